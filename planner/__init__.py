@@ -1,0 +1,1 @@
+"""Receding-horizon MPC planner with probability-weighted collision constraints."""

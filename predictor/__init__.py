@@ -1,0 +1,1 @@
+"""TNT trajectory predictor (VectorNet encoder, target-driven three-stage decoder)."""

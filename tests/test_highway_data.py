@@ -1,0 +1,101 @@
+import json
+import os
+
+import numpy as np
+import pytest
+
+from tnt_plan.highway.dataset import FUTURE_STEPS, HISTORY_STEPS, WindowDataset, episode_path, full_future_windows, load_episode
+from tnt_plan.highway.datagen import generate, sample_traffic
+
+
+def test_full_future_windows():
+    valid = np.zeros((2, 40), dtype=bool)
+    valid[0, :] = True
+    valid[1, 5:38] = True  # 33 steps: windows at 5 and 6 and 7? 5..7 need 31 consecutive
+    windows = full_future_windows(valid, future_steps=30)
+    assert {tuple(w) for w in windows if w[0] == 0} == {(0, t) for t in range(0, 10)}
+    assert {tuple(w) for w in windows if w[0] == 1} == {(1, 5), (1, 6), (1, 7)}
+    assert len(full_future_windows(valid[:, :30])) == 0
+
+
+@pytest.fixture(scope="module")
+def merge_data(tmp_path_factory):
+    out = tmp_path_factory.mktemp("merge")
+    manifest = generate("merge", episodes=2, seed=7, out=out, workers=1, progress=False, duration=5.0)
+    return out, manifest
+
+
+def test_round_trip(merge_data):
+    out, manifest = merge_data
+    assert manifest["windows"] > 0 and manifest["episodes"] == 2
+    assert json.loads((out / "manifest.json").read_text())["windows"] == manifest["windows"]
+    dataset = WindowDataset(out)
+    assert len(dataset) == manifest["windows"]
+    episode = load_episode(episode_path(out, 0))
+    for index in (0, len(dataset) // 2, len(dataset) - 1):
+        window = dataset[index]
+        file_number, row = dataset.locate(index)
+        data = load_episode(dataset.files[file_number])
+        agent_row, step = data["windows"][row]
+        states = data["states"]
+        scene = window.scene
+        assert scene.ego_id == window.agent_id and scene.history.shape[1] == HISTORY_STEPS + 1
+        np.testing.assert_allclose(scene.current(window.agent_id)[:2], states[agent_row, step, :2], atol=1e-5)
+        np.testing.assert_allclose(window.future, states[agent_row, step + 1 : step + 1 + FUTURE_STEPS, :2], atol=1e-5)
+        assert window.future.shape == (FUTURE_STEPS, 2) and scene.lanes
+        for lane in scene.lanes:
+            assert np.all(np.linalg.norm(lane.centerline - scene.current(window.agent_id)[:2], axis=1) <= dataset.lane_range + 1e-6)
+    assert episode["states"].dtype == np.float32 and str(episode["scenario"]) == "merge"
+    with pytest.raises(IndexError):
+        dataset[len(dataset)]
+
+
+def test_same_seed_same_data_and_resume(merge_data, tmp_path):
+    out, manifest = merge_data
+    again = tmp_path / "again"
+    generate("merge", episodes=2, seed=7, out=again, workers=2, progress=False, duration=5.0)
+    for name in ("episode_00000.npz", "episode_00001.npz"):
+        a, b = load_episode(out / name), load_episode(again / name)
+        for key in a:
+            np.testing.assert_array_equal(a[key], b[key], err_msg=key)
+    # A rerun leaves complete files alone, and regenerates a corrupt one and a missing one.
+    kept = again / "episode_00000.npz"
+    stamp = os.stat(kept).st_mtime_ns
+    (again / "episode_00001.npz").write_bytes(b"truncated")
+    (again / "episode_00002.npz.tmp").write_bytes(b"half")
+    resumed = generate("merge", episodes=3, seed=7, out=again, progress=False, duration=5.0)
+    assert os.stat(kept).st_mtime_ns == stamp
+    assert resumed["generated_episodes"] == 2 and not list(again.glob("*.tmp"))
+    np.testing.assert_array_equal(load_episode(again / "episode_00001.npz")["states"], load_episode(out / "episode_00001.npz")["states"])
+
+
+def test_other_seed_other_data_and_folder_guard(merge_data, tmp_path):
+    out, _ = merge_data
+    with pytest.raises(ValueError, match="seed 7"):
+        generate("merge", episodes=1, seed=8, out=out, progress=False, duration=5.0)
+    generate("merge", episodes=1, seed=8, out=tmp_path, progress=False, duration=5.0)
+    assert not np.array_equal(load_episode(tmp_path / "episode_00000.npz")["states"][0], load_episode(out / "episode_00000.npz")["states"][0])
+
+
+def test_traffic_varies_between_episodes():
+    draws = [sample_traffic("highway", np.random.default_rng([0, e])) for e in range(8)]
+    assert len({d["lanes_count"] for d in draws}) > 1 and len({round(d["vehicles_density"], 3) for d in draws}) == 8
+
+
+def test_bad_arguments_and_corrupt_files(tmp_path):
+    with pytest.raises(ValueError, match="unknown scenario"):
+        generate("parking", 1, 0, tmp_path)
+    with pytest.raises(ValueError, match="episodes"):
+        generate("merge", 0, 0, tmp_path)
+    with pytest.raises(ValueError, match="does not exist"):
+        WindowDataset(tmp_path / "missing")
+    with pytest.raises(ValueError, match="no episode"):
+        WindowDataset(tmp_path)
+    (tmp_path / "episode_00000.npz").write_bytes(b"not a zip")
+    with pytest.raises(ValueError, match="corrupt"):
+        load_episode(tmp_path / "episode_00000.npz")
+    with pytest.raises(ValueError, match="corrupt"):
+        WindowDataset(tmp_path)
+    np.savez(tmp_path / "episode_00001.npz", states=np.zeros(3))
+    with pytest.raises(ValueError, match="missing"):
+        load_episode(tmp_path / "episode_00001.npz")

@@ -1,0 +1,64 @@
+import numpy as np
+import pytest
+
+from tnt_plan.highway import DT, SCENARIOS, continuous_action, ego_destination, ego_route, hand_ego_to_idm, make_env
+
+
+@pytest.mark.parametrize("scenario", list(SCENARIOS))
+def test_every_scenario_steps_with_continuous_actions(scenario):
+    env = make_env(scenario, seed=0)
+    unwrapped = env.unwrapped
+    assert unwrapped.config["policy_frequency"] == 10
+    assert unwrapped.config["simulation_frequency"] % 10 == 0
+    assert type(unwrapped.action_type).__name__ == "ContinuousAction"
+    start = unwrapped.vehicle.position.copy()
+    for action in ([0.5, 0.0], [0.0, 0.1], [-0.2, -0.1]):
+        env.step(np.array(action, dtype=np.float32))
+    assert unwrapped.time == pytest.approx(3 * DT)
+    assert not np.allclose(unwrapped.vehicle.position, start)
+    assert env.render().ndim == 3
+    env.close()
+
+
+def test_unknown_scenario_lists_known_ones():
+    with pytest.raises(ValueError, match="highway.*merge.*roundabout.*intersection.*exit"):
+        make_env("parking")
+
+
+def test_config_overrides_and_frequency_check():
+    env = make_env("highway", seed=1, lanes_count=2, vehicles_count=5, duration=3)
+    assert env.unwrapped.config["lanes_count"] == 2
+    assert len(env.unwrapped.road.network.graph["0"]["1"]) == 2
+    with pytest.raises(ValueError, match="simulation_frequency"):
+        make_env("highway", simulation_frequency=15)
+
+
+def test_seed_reproduces_traffic():
+    a = make_env("highway", seed=5).unwrapped
+    b = make_env("highway", seed=5).unwrapped
+    np.testing.assert_allclose([v.position for v in a.road.vehicles], [v.position for v in b.road.vehicles])
+
+
+def test_intersection_destination_is_kept_and_routable():
+    env = make_env("intersection", seed=2)
+    destination = ego_destination(env)
+    assert destination in {"o1", "o2", "o3"}
+    route = ego_route(env)
+    assert route[0] == env.unwrapped.vehicle.lane_index and route[-1][1] == destination
+
+
+def test_idm_ego_drives_itself_along_its_route():
+    env = make_env("roundabout", seed=0)
+    ego = hand_ego_to_idm(env)
+    assert env.unwrapped.vehicle is ego and ego in env.unwrapped.road.vehicles
+    assert ego.route[-1][1] == "nxr"
+    for _ in range(30):
+        env.step(np.array([-1.0, 1.0], dtype=np.float32))  # ignored: IDM decides
+    assert ego.speed > 1.0 and not ego.crashed
+
+
+def test_continuous_action_mapping():
+    env = make_env("highway", seed=0)
+    np.testing.assert_allclose(continuous_action(0.0, 0.0, env), [0.0, 0.0], atol=1e-6)
+    np.testing.assert_allclose(continuous_action(5.0, np.pi / 4, env), [1.0, 1.0], atol=1e-6)
+    np.testing.assert_allclose(continuous_action(100.0, -10.0, env), [1.0, -1.0])

@@ -1,0 +1,77 @@
+import numpy as np
+import pytest
+
+from tnt_plan.highway import EGO_ID, SceneRecorder, make_env
+
+
+def run(env, recorder, steps):
+    for _ in range(steps):
+        env.step(np.array([0.0, 0.0], dtype=np.float32))
+        recorder.record(env)
+
+
+def test_scene_before_reset_is_an_error():
+    with pytest.raises(ValueError, match="reset"):
+        SceneRecorder().scene()
+
+
+def test_merge_first_frame_masks_and_stable_ids():
+    env = make_env("merge", seed=0)
+    recorder = SceneRecorder(history_steps=10)
+    recorder.reset(env)
+    scene = recorder.scene()
+    assert scene.ego_id == EGO_ID and recorder.vehicle(EGO_ID) is env.unwrapped.vehicle
+    assert scene.valid[:, -1].all() and not scene.valid[:, :-1].any(), "only the first frame is observed"
+    assert scene.lanes and all(np.all(np.linalg.norm(np.diff(l.centerline, axis=0), axis=1) <= 1.0 + 1e-6) for l in scene.lanes)
+    vehicles = {agent: recorder.vehicle(agent) for agent in scene.agent_ids}
+    run(env, recorder, 15)
+    scene = recorder.scene()
+    assert scene.valid.all(), "after 15 steps every vehicle present from the start has a full history"
+    for agent in scene.agent_ids:
+        assert recorder.vehicle(agent) is vehicles[agent], "a vehicle keeps its id"
+        row = scene.index_of(agent)
+        np.testing.assert_allclose(scene.history[row, -1, :2], vehicles[agent].position)
+        np.testing.assert_allclose(scene.history[row, -1, 4], vehicles[agent].heading)
+    ego_track = scene.history[scene.index_of(EGO_ID), :, 0]
+    assert np.all(np.diff(ego_track) > 0)
+    assert scene.time == pytest.approx(1.5)
+
+
+def test_intersection_vehicles_appear_and_disappear():
+    env = make_env("intersection", seed=3, spawn_probability=1.0, duration=30)
+    recorder = SceneRecorder(history_steps=10, agent_range=1000.0)
+    recorder.reset(env)
+    seen = {}
+    appeared, disappeared = [], []
+    previous = set()
+    for _ in range(120):
+        run(env, recorder, 1)
+        scene = recorder.scene()
+        ids = set(scene.agent_ids.tolist())
+        for agent in ids:
+            vehicle = recorder.vehicle(agent)
+            assert seen.setdefault(agent, vehicle) is vehicle, "ids are never reused"
+        for agent in ids - previous:
+            if previous:
+                appeared.append(agent)
+                row = scene.index_of(agent)
+                assert scene.valid[row, -1] and not scene.valid[row, :-1].any(), "slots before a vehicle appeared are invalid"
+        disappeared.extend(previous - ids)
+        previous = ids
+        if env.unwrapped.vehicle.crashed:
+            break
+    assert appeared, "spawn_probability=1 adds vehicles during the episode"
+    assert disappeared, "vehicles that leave the intersection are removed"
+    assert min(appeared) > 0 and sorted(appeared) == appeared, "a new vehicle gets a new, larger id"
+    for agent in disappeared:
+        assert recorder.vehicle(agent) not in env.unwrapped.road.vehicles
+
+
+def test_tracks_cover_the_episode():
+    env = make_env("highway", seed=0, vehicles_count=10)
+    recorder = SceneRecorder()
+    recorder.reset(env)
+    run(env, recorder, 5)
+    ids, states, valid, size = recorder.tracks()
+    assert states.shape == (len(ids), 6, 5) and valid.all()
+    np.testing.assert_allclose(size[0], [5.0, 2.0])

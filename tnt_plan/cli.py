@@ -1,0 +1,82 @@
+"""The ``tnt-plan`` command."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from collections import Counter
+from pathlib import Path
+
+import numpy as np
+
+
+def _generate(args: argparse.Namespace) -> int:
+    from tnt_plan.highway.datagen import generate
+
+    manifest = generate(args.scenario, args.episodes, args.seed, args.out, workers=args.workers, progress=not args.quiet)
+    print(json.dumps({k: v for k, v in manifest.items() if k != "windows_per_episode"}, indent=2))
+    return 0
+
+
+def _inspect(args: argparse.Namespace) -> int:
+    from tnt_plan.highway.dataset import WindowDataset, load_episode
+
+    dataset = WindowDataset(args.data)
+    agents, steps, lanes, scenarios = 0, 0, 0, Counter()
+    for path in dataset.files:
+        episode = load_episode(path)
+        agents += len(episode["agent_ids"])
+        steps += episode["states"].shape[1]
+        lanes += len(episode["lane_ids"])
+        scenarios[str(episode["scenario"])] += 1
+    print(f"{args.data}: {len(dataset.files)} episodes ({dict(scenarios)}), {agents} vehicles, {steps} recorded steps, {len(dataset)} windows")
+    rng = np.random.default_rng(0)
+    shown = rng.choice(len(dataset), size=min(args.show, len(dataset)), replace=False) if len(dataset) else []
+    for index in shown:
+        window = dataset[int(index)]
+        scene = window.scene
+        state = scene.current(window.agent_id)
+        travelled = np.linalg.norm(window.future[-1] - state[:2])
+        print(
+            f"  window {int(index)} [{window.scenario}] agent {window.agent_id} at t={scene.time:.1f}s: "
+            f"{scene.num_agents} agents, {int(scene.valid[scene.index_of(window.agent_id)].sum())}/{scene.history.shape[1]} history steps, "
+            f"{len(scene.lanes)} lanes ({sum(len(l.centerline) for l in scene.lanes)} points), "
+            f"speed {np.hypot(*state[2:4]):.1f} m/s, moves {travelled:.1f} m in {len(window.future) * scene.dt:.1f} s"
+        )
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    from tnt_plan.highway.envs import SCENARIOS
+
+    parser = argparse.ArgumentParser(prog="tnt-plan", description="Prediction-aware motion planning with TNT and MPC.")
+    commands = parser.add_subparsers(dest="command", required=True)
+
+    gen = commands.add_parser("generate", help="simulate IDM/MOBIL traffic and write training windows")
+    gen.add_argument("--scenario", required=True, choices=list(SCENARIOS))
+    gen.add_argument("--episodes", type=int, required=True)
+    gen.add_argument("--seed", type=int, default=0)
+    gen.add_argument("--workers", type=int, default=1)
+    gen.add_argument("--out", type=Path, required=True)
+    gen.add_argument("--quiet", action="store_true", help="no progress bar")
+    gen.set_defaults(run=_generate)
+
+    inspect = commands.add_parser("inspect", help="summarise a data folder written by generate")
+    inspect.add_argument("data", type=Path)
+    inspect.add_argument("--show", type=int, default=5, help="number of sample windows to describe")
+    inspect.set_defaults(run=_inspect)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        return args.run(args)
+    except ValueError as error:
+        print(f"tnt-plan {args.command}: error: {error}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())

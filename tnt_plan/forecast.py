@@ -1,0 +1,68 @@
+"""The forecast contract: K weighted future trajectories per agent, and the Predictor protocol.
+
+Numpy only; imports nothing else from the project except the Scene type for annotations.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import TYPE_CHECKING, Protocol, runtime_checkable
+
+import numpy as np
+
+if TYPE_CHECKING:
+    from tnt_plan.scene import Scene
+
+PROBABILITY_TOLERANCE = 1e-4
+
+
+@dataclass(frozen=True)
+class AgentForecast:
+    """K world-frame trajectories at dt, 2 dt, ..., T dt, with probabilities sorted descending."""
+
+    agent_id: int
+    trajectories: np.ndarray  # (K, T, 2)
+    probabilities: np.ndarray  # (K,)
+    dt: float = 0.1
+
+    def __post_init__(self) -> None:
+        trajectories = np.asarray(self.trajectories, dtype=float)
+        if trajectories.ndim != 3 or trajectories.shape[2] != 2 or 0 in trajectories.shape[:2]:
+            raise ValueError(f"agent {self.agent_id}: trajectories must have shape (K, T, 2) with K, T >= 1, got {trajectories.shape}")
+        if not np.all(np.isfinite(trajectories)):
+            raise ValueError(f"agent {self.agent_id}: trajectories contain NaN or infinite values")
+        probabilities = np.asarray(self.probabilities, dtype=float)
+        if probabilities.shape != (trajectories.shape[0],):
+            raise ValueError(f"agent {self.agent_id}: probabilities must have shape ({trajectories.shape[0]},), got {probabilities.shape}")
+        if not np.all(np.isfinite(probabilities)):
+            raise ValueError(f"agent {self.agent_id}: probabilities contain NaN or infinite values")
+        if np.any(probabilities < 0):
+            raise ValueError(f"agent {self.agent_id}: probabilities must be non-negative, got {probabilities}")
+        if abs(probabilities.sum() - 1.0) > PROBABILITY_TOLERANCE:
+            raise ValueError(f"agent {self.agent_id}: probabilities must sum to 1, got sum {probabilities.sum():.6f}")
+        if np.any(np.diff(probabilities) > PROBABILITY_TOLERANCE):
+            raise ValueError(f"agent {self.agent_id}: probabilities must be sorted descending, got {probabilities}")
+        if not np.isfinite(self.dt) or self.dt <= 0:
+            raise ValueError(f"agent {self.agent_id}: dt must be positive, got {self.dt}")
+        object.__setattr__(self, "agent_id", int(self.agent_id))
+        object.__setattr__(self, "trajectories", trajectories)
+        object.__setattr__(self, "probabilities", probabilities)
+        object.__setattr__(self, "dt", float(self.dt))
+
+    @property
+    def num_modes(self) -> int:
+        return self.trajectories.shape[0]
+
+    @property
+    def horizon(self) -> int:
+        return self.trajectories.shape[1]
+
+
+@runtime_checkable
+class Predictor(Protocol):
+    """Anything that forecasts agents of a scene: TNT, constant velocity, an oracle, your model."""
+
+    def predict(self, scene: Scene, agent_ids: Sequence[int] | None = None) -> dict[int, AgentForecast]:
+        """Forecast ``agent_ids`` (default: every agent but the ego) in the world frame."""
+        ...

@@ -1,0 +1,187 @@
+"""Generate training windows from highway-env traffic driven by IDM/MOBIL, ego included.
+
+Each episode draws its own traffic (density, lane count, vehicle mix, speeds) from
+``numpy.random.default_rng([seed, episode])``, so a seed gives the same data whatever the number of
+workers, and episode files already on disk are skipped: a rerun resumes.
+"""
+
+from __future__ import annotations
+
+import json
+import multiprocessing
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+from tqdm import tqdm
+
+from tnt_plan.highway.dataset import (
+    FORMAT_VERSION, FUTURE_STEPS, HISTORY_STEPS, episode_path, full_future_windows, load_episode, save_episode, write_atomic,
+)  # fmt: skip
+from tnt_plan.highway.envs import DT, SCENARIOS, hand_ego_to_idm, make_env
+from tnt_plan.highway.recorder import EGO_ID, SceneRecorder
+
+DRIVER_TYPES = {
+    "highway_env.vehicle.behavior.IDMVehicle": 0.6,
+    "highway_env.vehicle.behavior.AggressiveVehicle": 0.2,
+    "highway_env.vehicle.behavior.DefensiveVehicle": 0.2,
+}
+DURATION = {"highway": 40, "merge": 15, "roundabout": 15, "intersection": 20, "exit": 25, "u-turn": 10}
+LANE_RANGE = 100.0  # m around each recorded vehicle; covers a 3 s future at highway speed
+
+
+def sample_traffic(scenario: str, rng: np.random.Generator) -> dict:
+    """highway-env config overrides for one episode, plus the speed spread of its drivers."""
+    types = list(DRIVER_TYPES)
+    traffic = {
+        "other_vehicles_type": str(rng.choice(types, p=list(DRIVER_TYPES.values()))),
+        "duration": DURATION[scenario],
+        "speed_spread": float(rng.uniform(0.0, 0.15)),
+    }
+    if scenario == "highway":
+        traffic.update(lanes_count=int(rng.integers(2, 6)), vehicles_count=int(rng.integers(20, 61)), vehicles_density=float(rng.uniform(0.7, 2.0)))
+    elif scenario == "exit":
+        traffic.update(lanes_count=int(rng.integers(2, 5)), vehicles_count=int(rng.integers(15, 31)), vehicles_density=float(rng.uniform(1.0, 2.0)))
+    elif scenario == "intersection":
+        traffic.update(spawn_probability=float(rng.uniform(0.3, 0.9)), initial_vehicle_count=int(rng.integers(6, 14)))
+    return traffic
+
+
+def simulate_episode(scenario: str, seed: int, episode: int, duration: float | None = None) -> dict:
+    """Simulate one IDM/MOBIL episode and return what an episode file holds.
+
+    :param duration: seconds to simulate; default ``DURATION[scenario]``
+    """
+    rng = np.random.default_rng([seed, episode])
+    traffic = sample_traffic(scenario, rng)
+    if duration is not None:
+        traffic["duration"] = duration
+    config = {k: v for k, v in traffic.items() if k != "speed_spread"}
+    env = make_env(scenario, **config)
+    env.reset(seed=int(rng.integers(2**31 - 1)))
+    hand_ego_to_idm(env)
+    for vehicle in env.unwrapped.road.vehicles:
+        if hasattr(vehicle, "target_speed"):
+            vehicle.target_speed *= 1.0 + rng.uniform(-1.0, 1.0) * traffic["speed_spread"]
+    recorder = SceneRecorder(HISTORY_STEPS, lane_range=LANE_RANGE)
+    recorder.reset(env)
+    steps = int(round(traffic["duration"] / DT))
+    action = np.zeros(2, dtype=np.float32)  # ignored by the IDM ego
+    for _ in range(steps):
+        env.step(action)
+        recorder.record(env)
+        if env.unwrapped.vehicle.crashed:
+            break
+    agent_ids, states, valid, size = recorder.tracks()
+    # Sample the lanes every vehicle drove past, once a second; the lane map caches and merges them.
+    stride = int(round(1.0 / DT))
+    for row in range(len(agent_ids)):
+        for step in np.flatnonzero(valid[row])[::stride]:
+            recorder.lane_map.lanes_near(states[row, step, :2], LANE_RANGE)
+    env.close()
+    return dict(
+        scenario=scenario, episode=episode, seed=seed, traffic=traffic, agent_ids=agent_ids, ego_id=EGO_ID,
+        states=states, valid=valid, size=size, lanes=recorder.lane_map.sampled_lanes(), windows=full_future_windows(valid),
+    )  # fmt: skip
+
+
+@dataclass(frozen=True)
+class _Job:
+    scenario: str
+    seed: int
+    episode: int
+    out: Path
+    duration: float | None
+
+
+def _run_job(job: _Job) -> tuple[int, int, float]:
+    start = time.perf_counter()
+    episode = simulate_episode(job.scenario, job.seed, job.episode, job.duration)
+    save_episode(episode_path(job.out, job.episode), **episode)
+    return job.episode, len(episode["windows"]), time.perf_counter() - start
+
+
+def _existing_windows(path: Path) -> int | None:
+    """Window count of a complete episode file, or None if it is absent or unreadable."""
+    if not path.exists():
+        return None
+    try:
+        return len(load_episode(path)["windows"])
+    except ValueError:
+        return None
+
+
+def generate(
+    scenario: str, episodes: int, seed: int, out: str | Path, workers: int = 1, progress: bool = True, duration: float | None = None
+) -> dict:
+    """Write ``episodes`` episode files and a manifest to ``out``; resume where files exist.
+
+    :return: the manifest: scenario, seed, episodes, windows and throughput
+    """
+    if scenario not in SCENARIOS:
+        raise ValueError(f"unknown scenario {scenario!r}; known scenarios: {', '.join(SCENARIOS)}")
+    if episodes < 1:
+        raise ValueError(f"episodes must be >= 1, got {episodes}")
+    if workers < 1:
+        raise ValueError(f"workers must be >= 1, got {workers}")
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    manifest_path = out / "manifest.json"
+    if manifest_path.exists():
+        previous = json.loads(manifest_path.read_text())
+        if (previous.get("scenario"), previous.get("seed"), previous.get("duration")) != (scenario, seed, duration):
+            raise ValueError(
+                f"{out} holds data for scenario {previous.get('scenario')!r} seed {previous.get('seed')} "
+                f"duration {previous.get('duration')}; use another folder for scenario {scenario!r} seed {seed} duration {duration}"
+            )
+    for stale in out.glob("*.tmp"):
+        stale.unlink()  # left by an interrupted write; never trusted
+
+    windows = {}
+    todo = []
+    for episode in range(episodes):
+        count = _existing_windows(episode_path(out, episode))
+        if count is None:
+            todo.append(_Job(scenario, seed, episode, out, duration))
+        else:
+            windows[episode] = count
+    start = time.perf_counter()
+    bar = tqdm(total=episodes, initial=len(windows), desc=f"generate {scenario}", unit="episode", disable=not progress)
+    new_windows = 0
+    if workers == 1:
+        results = map(_run_job, todo)
+        pool = None
+    else:
+        pool = multiprocessing.get_context("spawn").Pool(workers)
+        results = pool.imap_unordered(_run_job, todo)
+    try:
+        for episode, count, _seconds in results:
+            windows[episode] = count
+            new_windows += count
+            bar.update(1)
+            bar.set_postfix(windows=sum(windows.values()))
+    finally:
+        bar.close()
+        if pool is not None:
+            pool.close()
+            pool.join()
+    elapsed = time.perf_counter() - start
+    manifest = {
+        "format_version": FORMAT_VERSION,
+        "scenario": scenario,
+        "seed": seed,
+        "duration": duration,
+        "episodes": episodes,
+        "windows": int(sum(windows.values())),
+        "windows_per_episode": {str(k): v for k, v in sorted(windows.items())},
+        "history_steps": HISTORY_STEPS,
+        "future_steps": FUTURE_STEPS,
+        "dt": DT,
+        "generated_episodes": len(todo),
+        "generation_seconds": round(elapsed, 3),
+        "windows_per_second": round(new_windows / elapsed, 1) if todo and elapsed > 0 else None,
+        "workers": workers,
+    }
+    write_atomic(manifest_path, lambda handle: handle.write(json.dumps(manifest, indent=2).encode()))
+    return manifest

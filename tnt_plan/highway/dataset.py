@@ -1,0 +1,200 @@
+"""On-disk training windows from highway-env episodes (format in docs/data-format.md).
+
+A data set is a folder of ``episode_NNNNN.npz`` files (uncompressed, one per episode) and a
+``manifest.json``. Each episode file holds every vehicle's 10 Hz track, the lane centerlines its
+vehicles drove past, and the list of windows ``(agent row, step)``: the agent is observed at
+``step`` and for all ``FUTURE_STEPS`` after it. ``WindowDataset`` turns a window into a Scene
+centred on that agent plus its true future, loading one episode file at a time.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import zipfile
+from dataclasses import dataclass
+from functools import lru_cache
+from pathlib import Path
+
+import numpy as np
+
+from tnt_plan.highway.envs import DT
+from tnt_plan.scene import Lane, Scene
+
+FORMAT_VERSION = 1
+HISTORY_STEPS = 10
+FUTURE_STEPS = 30
+EPISODE_KEYS = (
+    "scenario", "episode", "seed", "traffic", "agent_ids", "ego_id", "states", "valid", "size",
+    "lane_ids", "lane_widths", "lane_offsets", "lane_points", "windows",
+)  # fmt: skip
+
+
+def episode_path(folder: Path, episode: int) -> Path:
+    return Path(folder) / f"episode_{episode:05d}.npz"
+
+
+def write_atomic(path: Path, write) -> None:
+    """Write through ``write(file)`` to a temporary name, then rename: readers never see half a file."""
+    path = Path(path)
+    tmp = path.with_name(path.name + ".tmp")
+    with open(tmp, "wb") as handle:
+        write(handle)
+        handle.flush()
+        os.fsync(handle.fileno())
+    os.replace(tmp, path)
+
+
+def save_episode(path: Path, *, scenario, episode, seed, traffic, agent_ids, ego_id, states, valid, size, lanes, windows) -> None:
+    """Write one episode file atomically."""
+    offsets = np.cumsum([0] + [len(lane.centerline) for lane in lanes]).astype(np.int64)
+    points = np.concatenate([lane.centerline for lane in lanes]) if lanes else np.zeros((0, 2))
+    arrays = dict(
+        scenario=np.array(scenario),
+        episode=np.array(episode, dtype=np.int64),
+        seed=np.array(seed, dtype=np.int64),
+        traffic=np.array(json.dumps(traffic, sort_keys=True)),
+        agent_ids=np.asarray(agent_ids, dtype=np.int64),
+        ego_id=np.array(ego_id, dtype=np.int64),
+        states=np.asarray(states, dtype=np.float32),
+        valid=np.asarray(valid, dtype=bool),
+        size=np.asarray(size, dtype=np.float32),
+        lane_ids=np.array([lane.id for lane in lanes], dtype=str),
+        lane_widths=np.array([lane.width for lane in lanes], dtype=np.float32),
+        lane_offsets=offsets,
+        lane_points=points.astype(np.float32),
+        windows=np.asarray(windows, dtype=np.int32).reshape(-1, 2),
+    )
+    write_atomic(path, lambda handle: np.savez(handle, **arrays))
+
+
+def _read(path: Path, keys: tuple[str, ...]) -> dict:
+    try:
+        with np.load(path, allow_pickle=False) as data:
+            present = set(data.files)
+            arrays = {key: data[key] for key in keys if key in present}
+    except (OSError, EOFError, ValueError, zipfile.BadZipFile) as error:
+        raise ValueError(f"{path}: corrupt or unreadable episode file ({error})") from error
+    missing = [key for key in keys if key not in arrays]
+    if missing:
+        raise ValueError(f"{path}: not an episode file, missing {missing}")
+    return arrays
+
+
+def load_episode(path: Path) -> dict:
+    """Read an episode file fully; ValueError if it is missing keys or unreadable."""
+    return _read(path, EPISODE_KEYS)
+
+
+def episode_lanes(data: dict) -> list[Lane]:
+    offsets = data["lane_offsets"]
+    points = data["lane_points"].astype(float)
+    return [
+        Lane(str(identifier), points[offsets[i] : offsets[i + 1]], float(width))
+        for i, (identifier, width) in enumerate(zip(data["lane_ids"], data["lane_widths"]))
+    ]
+
+
+@dataclass(frozen=True)
+class Window:
+    """One training sample: a Scene centred on ``agent_id`` (its ego_id) and that agent's true future."""
+
+    scene: Scene
+    agent_id: int
+    future: np.ndarray  # (FUTURE_STEPS, 2) world positions at dt ... FUTURE_STEPS dt
+    scenario: str
+
+
+def episode_files(folder: Path) -> list[Path]:
+    folder = Path(folder)
+    if not folder.is_dir():
+        raise ValueError(f"data folder {folder} does not exist")
+    files = sorted(folder.glob("episode_*.npz"))
+    if not files:
+        raise ValueError(f"data folder {folder} holds no episode_*.npz files")
+    return files
+
+
+class WindowDataset:
+    """Random access to the windows of one or more data folders, one episode file in memory at a time.
+
+    :param folders: data folders written by ``tnt-plan generate``
+    :param agent_range: other agents within this distance of the centre agent are its context [m]
+    :param lane_range: lane points within this distance of the centre agent are kept [m]
+    """
+
+    def __init__(self, *folders: str | Path, agent_range: float = 60.0, lane_range: float = 100.0, cache_episodes: int = 4):
+        if not folders:
+            raise ValueError("WindowDataset needs at least one data folder")
+        self.files = [path for folder in folders for path in episode_files(folder)]
+        self.agent_range = agent_range
+        self.lane_range = lane_range
+        counts = [len(_read(path, ("windows",))["windows"]) for path in self.files]
+        self._starts = np.concatenate([[0], np.cumsum(counts)]).astype(np.int64)
+        self._load = lru_cache(maxsize=cache_episodes)(self._load_uncached)
+
+    def __len__(self) -> int:
+        return int(self._starts[-1])
+
+    def _load_uncached(self, file_number: int) -> tuple[dict, list[Lane]]:
+        data = load_episode(self.files[file_number])
+        return data, episode_lanes(data)
+
+    def locate(self, index: int) -> tuple[int, int]:
+        """(file number, window row) of global window ``index``."""
+        if not 0 <= index < len(self):
+            raise IndexError(f"window index {index} out of range for {len(self)} windows")
+        file_number = int(np.searchsorted(self._starts, index, side="right") - 1)
+        return file_number, int(index - self._starts[file_number])
+
+    def __getitem__(self, index: int) -> Window:
+        file_number, row = self.locate(int(index))
+        data, lanes = self._load(file_number)
+        agent_row, step = (int(v) for v in data["windows"][row])
+        return window_from_episode(data, lanes, agent_row, step, self.agent_range, self.lane_range)
+
+    def __iter__(self):
+        for index in range(len(self)):
+            yield self[index]
+
+
+def window_from_episode(data: dict, lanes: list[Lane], agent_row: int, step: int, agent_range: float, lane_range: float) -> Window:
+    """Cut the window of ``agent_row`` at ``step`` out of a loaded episode."""
+    states, valid = data["states"], data["valid"]
+    lo = step - HISTORY_STEPS
+    pad = max(0, -lo)
+    history = states[:, max(lo, 0) : step + 1].astype(float)
+    history_valid = valid[:, max(lo, 0) : step + 1]
+    if pad:
+        history = np.concatenate([np.zeros((len(states), pad, 5)), history], axis=1)
+        history_valid = np.concatenate([np.zeros((len(states), pad), dtype=bool), history_valid], axis=1)
+    centre = states[agent_row, step, :2].astype(float)
+    near = valid[:, step] & (np.linalg.norm(states[:, step, :2] - centre, axis=1) <= agent_range)
+    near[agent_row] = True
+    rows = np.flatnonzero(near)
+    kept_lanes = [cropped for lane in lanes if (cropped := lane.crop(centre, lane_range)) is not None and len(cropped.centerline) >= 2]
+    agent_id = int(data["agent_ids"][agent_row])
+    scene = Scene(
+        time=step * DT,
+        dt=DT,
+        agent_ids=data["agent_ids"][rows],
+        ego_id=agent_id,
+        history=history[rows],
+        valid=history_valid[rows],
+        size=data["size"][rows].astype(float),
+        lanes=kept_lanes,
+    )
+    future = states[agent_row, step + 1 : step + 1 + FUTURE_STEPS, :2].astype(float)
+    return Window(scene=scene, agent_id=agent_id, future=future, scenario=str(data["scenario"]))
+
+
+def full_future_windows(valid: np.ndarray, future_steps: int = FUTURE_STEPS) -> np.ndarray:
+    """Every (agent row, step) observed at step and for all ``future_steps`` after it."""
+    num_steps = valid.shape[1]
+    if num_steps <= future_steps:
+        return np.zeros((0, 2), dtype=np.int32)
+    # run[a, t] = valid[a, t] and valid[a, t + 1 .. t + future_steps], via a cumulative sum.
+    counts = np.concatenate([np.zeros((len(valid), 1), dtype=np.int64), np.cumsum(valid, axis=1)], axis=1)
+    span = counts[:, future_steps + 1 :] - counts[:, : num_steps - future_steps]
+    rows, steps = np.nonzero(span == future_steps + 1)
+    return np.stack([rows, steps], axis=1).astype(np.int32)

@@ -1,0 +1,181 @@
+"""highway-env factory: every scenario with a continuous ego action at 10 Hz.
+
+highway-env 1.12 assumes a discrete meta-action in some rewards (``action in [0, 2]``) and loses the
+ego's route when the ego is a plain ``Vehicle`` (it has no ``plan_route_to``). The subclasses below
+fix both, so that every listed scenario steps with ``ContinuousAction`` and exposes
+``ego_destination``: the road-network node the ego is meant to reach (None: keep driving).
+"""
+
+from __future__ import annotations
+
+import copy
+
+import gymnasium as gym
+import numpy as np
+from highway_env.envs.exit_env import ExitEnv
+from highway_env.envs.highway_env import HighwayEnv
+from highway_env.envs.intersection_env import IntersectionEnv
+from highway_env.envs.merge_env import MergeEnv
+from highway_env.envs.roundabout_env import RoundaboutEnv
+from highway_env.envs.u_turn_env import UTurnEnv
+
+POLICY_FREQUENCY = 10  # Hz, so dt = 0.1 s (DESIGN.md)
+DT = 1.0 / POLICY_FREQUENCY
+_NO_DISCRETE_ACTION = -1  # highway-env rewards test `action in [0, 2]`; a continuous action is neither
+
+
+class _ContinuousRewards:
+    """Evaluate highway-env's rewards with a sentinel instead of the continuous action array."""
+
+    ego_destination: str | None = None
+
+    def _rewards(self, action):  # noqa: D401 - highway-env hook
+        return super()._rewards(_NO_DISCRETE_ACTION)  # type: ignore[misc]
+
+
+class TntHighwayEnv(_ContinuousRewards, HighwayEnv):
+    """Straight multi-lane highway."""
+
+
+class TntMergeEnv(_ContinuousRewards, MergeEnv):
+    """Highway with an on-ramp merging from the right."""
+
+    ego_destination = "d"
+
+
+class TntRoundaboutEnv(_ContinuousRewards, RoundaboutEnv):
+    """Two-lane roundabout; the ego enters from the south and leaves to the north."""
+
+    ego_destination = "nxr"
+
+
+class TntIntersectionEnv(_ContinuousRewards, IntersectionEnv):
+    """Four-way unsignalised intersection; the ego's destination is drawn per episode."""
+
+    def _make_vehicles(self, n_vehicles: int = 10) -> None:
+        configured = self.config["destination"]
+        # Draw the destination here (highway-env draws it too, but forgets it for a plain Vehicle).
+        self.ego_destination = configured or "o" + str(self.np_random.integers(1, 4))
+        self.config["destination"] = self.ego_destination
+        try:
+            super()._make_vehicles(n_vehicles)
+        finally:
+            self.config["destination"] = configured
+
+
+class TntExitEnv(_ContinuousRewards, ExitEnv):
+    """Highway with an exit ramp on the right at x = 500 m."""
+
+    ego_destination = "exit"
+
+
+class TntUTurnEnv(_ContinuousRewards, UTurnEnv):
+    """Two-lane road with a U-turn."""
+
+    ego_destination = "d"
+
+
+SCENARIOS: dict[str, type] = {
+    "highway": TntHighwayEnv,
+    "merge": TntMergeEnv,
+    "roundabout": TntRoundaboutEnv,
+    "intersection": TntIntersectionEnv,
+    "exit": TntExitEnv,
+    "u-turn": TntUTurnEnv,
+}
+
+_BASE_CONFIG = {
+    "action": {"type": "ContinuousAction"},
+    "observation": {"type": "Kinematics"},
+    "policy_frequency": POLICY_FREQUENCY,
+    "simulation_frequency": POLICY_FREQUENCY,
+    "offscreen_rendering": True,
+}
+
+for _name, _cls in SCENARIOS.items():
+    _id = f"tnt_plan/{_name}-v0"
+    if _id not in gym.registry:
+        gym.register(id=_id, entry_point=f"{__name__}:{_cls.__name__}")
+
+
+def make_env(scenario: str, seed: int | None = None, **config) -> gym.Env:
+    """Make a highway-env environment with a continuous ego action at 10 Hz.
+
+    :param scenario: one of ``SCENARIOS`` ("highway", "merge", "roundabout", "intersection", "exit",
+        "u-turn")
+    :param seed: if given, the env is reset once with this seed, so its first state is reproducible
+    :param config: overrides of highway-env's config (lanes_count, vehicles_count, duration, ...)
+    :return: the env, wrapped as ``gymnasium.make`` wraps it, rendering to ``rgb_array``
+    """
+    if scenario not in SCENARIOS:
+        raise ValueError(f"unknown scenario {scenario!r}; known scenarios: {', '.join(SCENARIOS)}")
+    merged = copy.deepcopy(_BASE_CONFIG)
+    merged.update(config)
+    sim = merged["simulation_frequency"]
+    if merged["policy_frequency"] != POLICY_FREQUENCY or sim % POLICY_FREQUENCY:
+        raise ValueError(
+            f"policy_frequency must be {POLICY_FREQUENCY} Hz and simulation_frequency a multiple of it; "
+            f"got {merged['policy_frequency']} and {sim}"
+        )
+    env = gym.make(f"tnt_plan/{scenario}-v0", render_mode="rgb_array", config=merged)
+    if seed is not None:
+        env.reset(seed=seed)
+    return env
+
+
+def ego_destination(env: gym.Env) -> str | None:
+    """The road-network node the ego is routed to in this episode, or None to keep driving."""
+    return getattr(env.unwrapped, "ego_destination", None)
+
+
+def ego_route(env: gym.Env) -> list[tuple[str, str, int]] | None:
+    """Lane indices from the ego's current lane to its destination, or None without one."""
+    unwrapped = env.unwrapped
+    destination = ego_destination(env)
+    if destination is None:
+        return None
+    lane_index = unwrapped.vehicle.lane_index
+    path = unwrapped.road.network.shortest_path(lane_index[1], destination)
+    if not path:
+        return [lane_index]
+    return [lane_index] + [(path[i], path[i + 1], None) for i in range(len(path) - 1)]
+
+
+def continuous_action(acceleration: float, steering: float, env: gym.Env) -> np.ndarray:
+    """Map (acceleration m/s^2, steering rad) to the env's [-1, 1] ContinuousAction."""
+    action_type = env.unwrapped.action_type
+    a_lo, a_hi = action_type.acceleration_range
+    s_lo, s_hi = action_type.steering_range
+    a = 2.0 * (acceleration - a_lo) / (a_hi - a_lo) - 1.0
+    s = 2.0 * (steering - s_lo) / (s_hi - s_lo) - 1.0
+    return np.clip(np.array([a, s], dtype=np.float32), -1.0, 1.0)
+
+
+def hand_ego_to_idm(env: gym.Env, target_speed: float | None = None):
+    """Replace the ego by highway-env's own IDM/MOBIL driver, keeping its state and route.
+
+    Under ContinuousAction the ego is a plain ``Vehicle``, so ``IDMVehicle.create_from`` fails on it;
+    the IDM vehicle is built from its position, heading, speed and closest lane instead. The
+    continuous action passed to ``env.step`` is then ignored: the IDM driver decides.
+    """
+    from highway_env.vehicle.behavior import IDMVehicle
+
+    unwrapped = env.unwrapped
+    ego = unwrapped.vehicle
+    road = unwrapped.road
+    lane_index = road.network.get_closest_lane_index(ego.position, ego.heading)
+    idm = IDMVehicle(
+        road,
+        np.array(ego.position, dtype=float),
+        heading=ego.heading,
+        speed=ego.speed,
+        target_lane_index=lane_index,
+        target_speed=ego.speed if target_speed is None else target_speed,
+    )
+    destination = ego_destination(env)
+    if destination is not None:
+        idm.plan_route_to(destination)
+    road.vehicles[road.vehicles.index(ego)] = idm
+    unwrapped.vehicle = idm
+    unwrapped.action_type.controlled_vehicle = idm
+    return idm

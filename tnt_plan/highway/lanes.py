@@ -1,0 +1,111 @@
+"""Lane centerlines from a highway-env road network: the project's one lane sampler.
+
+Any highway-env lane (StraightLane, SineLane, CircularLane, PolyLane) is sampled through
+``lane.position(s, 0)``. Long lanes (a highway's 10 km) are sampled lazily in fixed chunks and
+cached, so an episode only ever samples the stretch its vehicles drive past.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from highway_env.road.lane import AbstractLane
+from highway_env.road.road import RoadNetwork
+
+from tnt_plan.scene import Lane
+
+CHUNK_LENGTH = 100.0  # m; lanes longer than this are sampled chunk by chunk
+
+
+def lane_id(index: tuple) -> str:
+    """A highway-env lane index ``(from, to, i)`` as text: ``"from:to:i"``."""
+    return ":".join(str(part) for part in index)
+
+
+def sample_lane(lane: AbstractLane, spacing: float = 1.0, start: float = 0.0, end: float | None = None) -> np.ndarray:
+    """Centerline points of ``lane`` every ``spacing`` metres of s in [start, end], both ends kept."""
+    if spacing <= 0:
+        raise ValueError(f"spacing must be positive, got {spacing}")
+    end = lane.length if end is None else min(end, lane.length)
+    start = max(0.0, start)
+    if end <= start:
+        return np.zeros((0, 2))
+    s = np.arange(start, end, spacing)
+    if end - s[-1] > 1e-6:
+        s = np.append(s, end)
+    return np.array([lane.position(float(si), 0.0) for si in s], dtype=float)
+
+
+class LaneMap:
+    """Cached centerline samples of every lane in a road network, queried by distance."""
+
+    def __init__(self, network: RoadNetwork, spacing: float = 1.0):
+        if spacing <= 0:
+            raise ValueError(f"spacing must be positive, got {spacing}")
+        self.network = network
+        self.spacing = spacing
+        self._lanes: list[tuple[str, AbstractLane]] = [
+            (lane_id((a, b, i)), lane)
+            for a, targets in network.graph.items()
+            for b, lanes in targets.items()
+            for i, lane in enumerate(lanes)
+        ]
+        self._chunks: dict[tuple[int, int], np.ndarray] = {}
+
+    def _chunk(self, lane_number: int, k: int) -> np.ndarray:
+        key = (lane_number, k)
+        if key not in self._chunks:
+            lane = self._lanes[lane_number][1]
+            # Each chunk ends one spacing short of the next chunk's start, so chunks join seamlessly.
+            start = k * CHUNK_LENGTH
+            end = min((k + 1) * CHUNK_LENGTH, lane.length)
+            points = sample_lane(lane, self.spacing, start, end)
+            if end < lane.length:
+                points = points[:-1]
+            self._chunks[key] = points
+        return self._chunks[key]
+
+    def _points_between(self, lane_number: int, s_start: float, s_end: float) -> np.ndarray:
+        lane = self._lanes[lane_number][1]
+        first = max(0, int(np.floor(s_start / CHUNK_LENGTH)))
+        last = min(int(np.ceil(lane.length / CHUNK_LENGTH)) - 1, int(np.floor(s_end / CHUNK_LENGTH)))
+        if last < first:
+            return np.zeros((0, 2))
+        return np.concatenate([self._chunk(lane_number, k) for k in range(first, last + 1)])
+
+    def lanes_near(self, center: np.ndarray, radius: float) -> list[Lane]:
+        """Every lane's longest run of centerline points within ``radius`` of ``center``."""
+        center = np.asarray(center, dtype=float)
+        result = []
+        for number, (identifier, lane) in enumerate(self._lanes):
+            if lane.length <= 2 * CHUNK_LENGTH:
+                points = self._points_between(number, 0.0, lane.length)
+            else:
+                s, r = lane.local_coordinates(center)
+                if abs(r) > radius + lane.width_at(s):
+                    continue
+                points = self._points_between(number, s - radius, s + radius)
+            if len(points) == 0:
+                continue
+            width = float(lane.width_at(0.0))
+            cropped = Lane(identifier, points, width).crop(center, radius)
+            if cropped is not None and len(cropped.centerline) >= 2:
+                result.append(cropped)
+        return result
+
+    def sampled_lanes(self) -> list[Lane]:
+        """Every stretch sampled so far, one Lane per run of consecutive chunks, in driving order."""
+        result = []
+        for number, (identifier, lane) in enumerate(self._lanes):
+            chunks = sorted(k for (n, k) in self._chunks if n == number)
+            runs: list[list[int]] = []
+            for k in chunks:
+                if runs and k == runs[-1][-1] + 1:
+                    runs[-1].append(k)
+                else:
+                    runs.append([k])
+            width = float(lane.width_at(0.0))
+            for run in runs:
+                points = np.concatenate([self._chunks[(number, k)] for k in run])
+                if len(points) >= 2:
+                    result.append(Lane(identifier, points, width))
+        return result

@@ -1,0 +1,154 @@
+"""The scene contract: one time instant, everything needed to forecast and plan.
+
+Numpy only; imports nothing else from the project (see DESIGN.md). World frame, SI units.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+STATE_FIELDS = ("x", "y", "vx", "vy", "heading")
+
+
+def _finite(name: str, array: np.ndarray) -> None:
+    if not np.all(np.isfinite(array)):
+        raise ValueError(f"{name} contains NaN or infinite values")
+
+
+def resample_polyline(points: np.ndarray, spacing: float) -> np.ndarray:
+    """Resample a polyline to points ``spacing`` metres apart along its arc length.
+
+    The first and last points are kept, so the last gap may be shorter than ``spacing``.
+    """
+    points = np.asarray(points, dtype=float)
+    if points.ndim != 2 or points.shape[1] != 2:
+        raise ValueError(f"polyline must have shape (P, 2), got {points.shape}")
+    if spacing <= 0:
+        raise ValueError(f"spacing must be positive, got {spacing}")
+    if len(points) < 2:
+        return points.copy()
+    arc = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(points, axis=0), axis=1))])
+    if arc[-1] == 0:
+        return points[:1].copy()
+    s = np.arange(0.0, arc[-1], spacing)
+    if arc[-1] - s[-1] > 1e-6:
+        s = np.append(s, arc[-1])
+    return np.stack([np.interp(s, arc, points[:, 0]), np.interp(s, arc, points[:, 1])], axis=1)
+
+
+@dataclass(frozen=True)
+class Lane:
+    """A lane centerline, ordered in driving direction, with points about 1 m apart."""
+
+    id: str
+    centerline: np.ndarray  # (P, 2)
+    width: float = 4.0
+
+    def __post_init__(self) -> None:
+        centerline = np.asarray(self.centerline, dtype=float)
+        if centerline.ndim != 2 or centerline.shape[1] != 2 or len(centerline) < 1:
+            raise ValueError(f"Lane {self.id!r}: centerline must have shape (P, 2) with P >= 1, got {centerline.shape}")
+        _finite(f"Lane {self.id!r}: centerline", centerline)
+        if not np.isfinite(self.width) or self.width <= 0:
+            raise ValueError(f"Lane {self.id!r}: width must be positive and finite, got {self.width}")
+        object.__setattr__(self, "centerline", centerline)
+        object.__setattr__(self, "width", float(self.width))
+
+    def crop(self, center: np.ndarray, radius: float) -> Lane | None:
+        """The longest run of consecutive points within ``radius`` of ``center``, or None."""
+        inside = np.linalg.norm(self.centerline - np.asarray(center, dtype=float), axis=1) <= radius
+        if not inside.any():
+            return None
+        if inside.all():
+            return self
+        # Longest run of True: a curved lane can leave and re-enter the disc.
+        edges = np.flatnonzero(np.diff(np.concatenate([[0], inside.astype(np.int8), [0]])))
+        starts, ends = edges[::2], edges[1::2]
+        k = int(np.argmax(ends - starts))
+        return Lane(self.id, self.centerline[starts[k] : ends[k]], self.width)
+
+
+@dataclass(frozen=True)
+class Scene:
+    """One time instant: agent histories, the controlled vehicle and nearby lanes.
+
+    ``history[a, -1]`` is agent ``a`` now; ``valid[a, h]`` is False where it was not observed.
+    Invalid history entries are ignored by validation and by consumers.
+    """
+
+    time: float
+    dt: float
+    agent_ids: np.ndarray  # (A,) int
+    ego_id: int
+    history: np.ndarray  # (A, H+1, 5) [x, y, vx, vy, heading]
+    valid: np.ndarray  # (A, H+1) bool
+    size: np.ndarray  # (A, 2) [length, width]
+    lanes: list[Lane] = field(default_factory=list)
+
+    def __post_init__(self) -> None:
+        agent_ids = np.asarray(self.agent_ids)
+        if agent_ids.ndim != 1 or len(agent_ids) == 0:
+            raise ValueError(f"agent_ids must be a non-empty 1-D array, got shape {agent_ids.shape}")
+        if not np.issubdtype(agent_ids.dtype, np.integer):
+            raise ValueError(f"agent_ids must be integers, got dtype {agent_ids.dtype}")
+        if len(np.unique(agent_ids)) != len(agent_ids):
+            raise ValueError("agent_ids contains duplicate ids")
+        num_agents = len(agent_ids)
+        if int(self.ego_id) not in set(agent_ids.tolist()):
+            raise ValueError(f"ego_id {self.ego_id} is not in agent_ids")
+        if not np.isfinite(self.time):
+            raise ValueError(f"time must be finite, got {self.time}")
+        if not np.isfinite(self.dt) or self.dt <= 0:
+            raise ValueError(f"dt must be positive, got {self.dt}")
+
+        history = np.asarray(self.history, dtype=float)
+        if history.ndim != 3 or history.shape[0] != num_agents or history.shape[2] != len(STATE_FIELDS):
+            raise ValueError(f"history must have shape ({num_agents}, H+1, 5), got {history.shape}")
+        valid = np.asarray(self.valid)
+        if valid.shape != history.shape[:2]:
+            raise ValueError(f"valid must have shape {history.shape[:2]}, got {valid.shape}")
+        if valid.dtype != bool:
+            raise ValueError(f"valid must be boolean, got dtype {valid.dtype}")
+        _finite("history (valid entries)", history[valid])
+        if not valid[:, -1].all():
+            missing = agent_ids[~valid[:, -1]].tolist()
+            raise ValueError(f"valid: every agent must be observed now (last step); not observed: {missing}")
+        size = np.asarray(self.size, dtype=float)
+        if size.shape != (num_agents, 2):
+            raise ValueError(f"size must have shape ({num_agents}, 2), got {size.shape}")
+        _finite("size", size)
+        if np.any(size <= 0):
+            raise ValueError("size must be positive")
+        lanes = list(self.lanes)
+        for lane in lanes:
+            if not isinstance(lane, Lane):
+                raise ValueError(f"lanes must hold Lane objects, got {type(lane).__name__}")
+
+        object.__setattr__(self, "agent_ids", agent_ids.astype(np.int64))
+        object.__setattr__(self, "ego_id", int(self.ego_id))
+        object.__setattr__(self, "history", history)
+        object.__setattr__(self, "valid", valid)
+        object.__setattr__(self, "size", size)
+        object.__setattr__(self, "lanes", lanes)
+
+    @property
+    def num_agents(self) -> int:
+        return len(self.agent_ids)
+
+    @property
+    def history_steps(self) -> int:
+        """H: the number of past steps before the current one."""
+        return self.history.shape[1] - 1
+
+    def index_of(self, agent_id: int) -> int:
+        """Row of ``agent_id`` in the arrays; ValueError if absent."""
+        rows = np.flatnonzero(self.agent_ids == int(agent_id))
+        if len(rows) == 0:
+            raise ValueError(f"agent {agent_id} is not in the scene (agents: {self.agent_ids.tolist()})")
+        return int(rows[0])
+
+    def current(self, agent_id: int) -> np.ndarray:
+        """State ``[x, y, vx, vy, heading]`` of ``agent_id`` now."""
+        return self.history[self.index_of(agent_id), -1]
