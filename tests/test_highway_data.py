@@ -71,7 +71,7 @@ def test_same_seed_same_data_and_resume(merge_data, tmp_path):
 
 def test_other_seed_other_data_and_folder_guard(merge_data, tmp_path):
     out, _ = merge_data
-    with pytest.raises(ValueError, match="seed 7"):
+    with pytest.raises(ValueError, match="another folder"):
         generate("merge", episodes=1, seed=8, out=out, progress=False, duration=5.0)
     generate("merge", episodes=1, seed=8, out=tmp_path, progress=False, duration=5.0)
     assert not np.array_equal(load_episode(tmp_path / "episode_00000.npz")["states"][0], load_episode(out / "episode_00000.npz")["states"][0])
@@ -80,6 +80,10 @@ def test_other_seed_other_data_and_folder_guard(merge_data, tmp_path):
 def test_traffic_varies_between_episodes():
     draws = [sample_traffic("highway", np.random.default_rng([0, e])) for e in range(8)]
     assert len({d["lanes_count"] for d in draws}) > 1 and len({round(d["vehicles_density"], 3) for d in draws}) == 8
+    held_out = [sample_traffic("highway", np.random.default_rng([1, e]), {"lanes_count": [4], "vehicles_density": [2.0, 2.5]}) for e in range(8)]
+    assert all(d["lanes_count"] == 4 and 2.0 <= d["vehicles_density"] <= 2.5 for d in held_out)
+    with pytest.raises(ValueError, match="highway"):
+        sample_traffic("merge", np.random.default_rng(0), {"lanes_count": [2]})
 
 
 def test_bad_arguments_and_corrupt_files(tmp_path):

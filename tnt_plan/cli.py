@@ -14,7 +14,16 @@ import numpy as np
 def _generate(args: argparse.Namespace) -> int:
     from tnt_plan.highway.datagen import generate
 
-    manifest = generate(args.scenario, args.episodes, args.seed, args.out, workers=args.workers, progress=not args.quiet)
+    ranges = {}
+    if args.lanes:
+        ranges["lanes_count"] = [int(n) for n in args.lanes.split(",")]
+    if args.density:
+        ranges["vehicles_density"] = [float(d) for d in args.density.split(",")]
+        if len(ranges["vehicles_density"]) != 2:
+            raise ValueError(f"--density takes LOW,HIGH, got {args.density!r}")
+    manifest = generate(
+        args.scenario, args.episodes, args.seed, args.out, workers=args.workers, progress=not args.quiet, ranges=ranges or None
+    )
     print(json.dumps({k: v for k, v in manifest.items() if k != "windows_per_episode"}, indent=2))
     return 0
 
@@ -59,6 +68,8 @@ def build_parser() -> argparse.ArgumentParser:
     gen.add_argument("--seed", type=int, default=0)
     gen.add_argument("--workers", type=int, default=1)
     gen.add_argument("--out", type=Path, required=True)
+    gen.add_argument("--lanes", help="highway/exit: lane counts to draw from, e.g. 2,3,5")
+    gen.add_argument("--density", help="highway/exit: vehicles_density range LOW,HIGH, e.g. 0.7,1.5")
     gen.add_argument("--quiet", action="store_true", help="no progress bar")
     gen.set_defaults(run=_generate)
 

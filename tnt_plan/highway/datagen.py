@@ -31,30 +31,46 @@ DURATION = {"highway": 40, "merge": 15, "roundabout": 15, "intersection": 20, "e
 LANE_RANGE = 100.0  # m around each recorded vehicle; covers a 3 s future at highway speed
 
 
-def sample_traffic(scenario: str, rng: np.random.Generator) -> dict:
-    """highway-env config overrides for one episode, plus the speed spread of its drivers."""
+DEFAULT_RANGES = {
+    "highway": {"lanes_count": [2, 3, 4, 5], "vehicles_count": [20, 60], "vehicles_density": [0.7, 2.0]},
+    "exit": {"lanes_count": [2, 3, 4], "vehicles_count": [15, 30], "vehicles_density": [1.0, 2.0]},
+}
+
+
+def sample_traffic(scenario: str, rng: np.random.Generator, ranges: dict | None = None) -> dict:
+    """highway-env config overrides for one episode, plus the speed spread of its drivers.
+
+    :param ranges: for highway and exit, overrides of ``DEFAULT_RANGES``: ``lanes_count`` (choices),
+        ``vehicles_count`` and ``vehicles_density`` ([low, high])
+    """
     types = list(DRIVER_TYPES)
     traffic = {
         "other_vehicles_type": str(rng.choice(types, p=list(DRIVER_TYPES.values()))),
         "duration": DURATION[scenario],
         "speed_spread": float(rng.uniform(0.0, 0.15)),
     }
-    if scenario == "highway":
-        traffic.update(lanes_count=int(rng.integers(2, 6)), vehicles_count=int(rng.integers(20, 61)), vehicles_density=float(rng.uniform(0.7, 2.0)))
-    elif scenario == "exit":
-        traffic.update(lanes_count=int(rng.integers(2, 5)), vehicles_count=int(rng.integers(15, 31)), vehicles_density=float(rng.uniform(1.0, 2.0)))
-    elif scenario == "intersection":
+    if scenario in DEFAULT_RANGES:
+        bounds = {**DEFAULT_RANGES[scenario], **(ranges or {})}
+        traffic.update(
+            lanes_count=int(rng.choice(bounds["lanes_count"])),
+            vehicles_count=int(rng.integers(bounds["vehicles_count"][0], bounds["vehicles_count"][1] + 1)),
+            vehicles_density=float(rng.uniform(*bounds["vehicles_density"])),
+        )
+    elif ranges:
+        raise ValueError(f"traffic ranges apply to {', '.join(DEFAULT_RANGES)} only, not {scenario!r}")
+    if scenario == "intersection":
         traffic.update(spawn_probability=float(rng.uniform(0.3, 0.9)), initial_vehicle_count=int(rng.integers(6, 14)))
     return traffic
 
 
-def simulate_episode(scenario: str, seed: int, episode: int, duration: float | None = None) -> dict:
+def simulate_episode(scenario: str, seed: int, episode: int, duration: float | None = None, ranges: dict | None = None) -> dict:
     """Simulate one IDM/MOBIL episode and return what an episode file holds.
 
     :param duration: seconds to simulate; default ``DURATION[scenario]``
+    :param ranges: traffic ranges, see ``sample_traffic``
     """
     rng = np.random.default_rng([seed, episode])
-    traffic = sample_traffic(scenario, rng)
+    traffic = sample_traffic(scenario, rng, ranges)
     if duration is not None:
         traffic["duration"] = duration
     config = {k: v for k, v in traffic.items() if k != "speed_spread"}
@@ -93,11 +109,12 @@ class _Job:
     episode: int
     out: Path
     duration: float | None
+    ranges: dict | None
 
 
 def _run_job(job: _Job) -> tuple[int, int, float]:
     start = time.perf_counter()
-    episode = simulate_episode(job.scenario, job.seed, job.episode, job.duration)
+    episode = simulate_episode(job.scenario, job.seed, job.episode, job.duration, job.ranges)
     save_episode(episode_path(job.out, job.episode), **episode)
     return job.episode, len(episode["windows"]), time.perf_counter() - start
 
@@ -113,10 +130,18 @@ def _existing_windows(path: Path) -> int | None:
 
 
 def generate(
-    scenario: str, episodes: int, seed: int, out: str | Path, workers: int = 1, progress: bool = True, duration: float | None = None
+    scenario: str,
+    episodes: int,
+    seed: int,
+    out: str | Path,
+    workers: int = 1,
+    progress: bool = True,
+    duration: float | None = None,
+    ranges: dict | None = None,
 ) -> dict:
     """Write ``episodes`` episode files and a manifest to ``out``; resume where files exist.
 
+    :param ranges: traffic ranges for highway and exit, see ``sample_traffic``
     :return: the manifest: scenario, seed, episodes, windows and throughput
     """
     if scenario not in SCENARIOS:
@@ -125,16 +150,16 @@ def generate(
         raise ValueError(f"episodes must be >= 1, got {episodes}")
     if workers < 1:
         raise ValueError(f"workers must be >= 1, got {workers}")
+    sample_traffic(scenario, np.random.default_rng(0), ranges)  # reject bad ranges before any work
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     manifest_path = out / "manifest.json"
     if manifest_path.exists():
         previous = json.loads(manifest_path.read_text())
-        if (previous.get("scenario"), previous.get("seed"), previous.get("duration")) != (scenario, seed, duration):
-            raise ValueError(
-                f"{out} holds data for scenario {previous.get('scenario')!r} seed {previous.get('seed')} "
-                f"duration {previous.get('duration')}; use another folder for scenario {scenario!r} seed {seed} duration {duration}"
-            )
+        wanted = {"scenario": scenario, "seed": seed, "duration": duration, "ranges": ranges}
+        held = {key: previous.get(key) for key in wanted}
+        if held != wanted:
+            raise ValueError(f"{out} holds data for {held}; use another folder for {wanted}")
     for stale in out.glob("*.tmp"):
         stale.unlink()  # left by an interrupted write; never trusted
 
@@ -143,7 +168,7 @@ def generate(
     for episode in range(episodes):
         count = _existing_windows(episode_path(out, episode))
         if count is None:
-            todo.append(_Job(scenario, seed, episode, out, duration))
+            todo.append(_Job(scenario, seed, episode, out, duration, ranges))
         else:
             windows[episode] = count
     start = time.perf_counter()
@@ -172,6 +197,7 @@ def generate(
         "scenario": scenario,
         "seed": seed,
         "duration": duration,
+        "ranges": ranges,
         "episodes": episodes,
         "windows": int(sum(windows.values())),
         "windows_per_episode": {str(k): v for k, v in sorted(windows.items())},
