@@ -45,6 +45,7 @@ class Lane:
     id: str
     centerline: np.ndarray  # (P, 2)
     width: float = 4.0
+    speed_limit: float | None = None  # m/s, where the map gives one
 
     def __post_init__(self) -> None:
         centerline = np.asarray(self.centerline, dtype=float)
@@ -53,6 +54,8 @@ class Lane:
         _finite(f"Lane {self.id!r}: centerline", centerline)
         if not np.isfinite(self.width) or self.width <= 0:
             raise ValueError(f"Lane {self.id!r}: width must be positive and finite, got {self.width}")
+        if self.speed_limit is not None and (not np.isfinite(self.speed_limit) or self.speed_limit <= 0):
+            raise ValueError(f"Lane {self.id!r}: speed_limit must be positive and finite, got {self.speed_limit}")
         object.__setattr__(self, "centerline", centerline)
         object.__setattr__(self, "width", float(self.width))
 
@@ -67,7 +70,7 @@ class Lane:
         edges = np.flatnonzero(np.diff(np.concatenate([[0], inside.astype(np.int8), [0]])))
         starts, ends = edges[::2], edges[1::2]
         k = int(np.argmax(ends - starts))
-        return Lane(self.id, self.centerline[starts[k] : ends[k]], self.width)
+        return Lane(self.id, self.centerline[starts[k] : ends[k]], self.width, self.speed_limit)
 
 
 @dataclass(frozen=True)

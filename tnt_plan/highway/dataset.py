@@ -26,7 +26,7 @@ HISTORY_STEPS = 10
 FUTURE_STEPS = 30
 EPISODE_KEYS = (
     "scenario", "episode", "seed", "traffic", "agent_ids", "ego_id", "states", "valid", "size",
-    "lane_ids", "lane_widths", "lane_offsets", "lane_points", "windows",
+    "lane_ids", "lane_widths", "lane_speed_limits", "lane_offsets", "lane_points", "windows",
 )  # fmt: skip
 
 
@@ -61,6 +61,7 @@ def save_episode(path: Path, *, scenario, episode, seed, traffic, agent_ids, ego
         size=np.asarray(size, dtype=np.float32),
         lane_ids=np.array([lane.id for lane in lanes], dtype=str),
         lane_widths=np.array([lane.width for lane in lanes], dtype=np.float32),
+        lane_speed_limits=np.array([lane.speed_limit or np.nan for lane in lanes], dtype=np.float32),
         lane_offsets=offsets,
         lane_points=points.astype(np.float32),
         windows=np.asarray(windows, dtype=np.int32).reshape(-1, 2),
@@ -89,8 +90,9 @@ def load_episode(path: Path) -> dict:
 def episode_lanes(data: dict) -> list[Lane]:
     offsets = data["lane_offsets"]
     points = data["lane_points"].astype(float)
+    limits = data["lane_speed_limits"]
     return [
-        Lane(str(identifier), points[offsets[i] : offsets[i + 1]], float(width))
+        Lane(str(identifier), points[offsets[i] : offsets[i + 1]], float(width), float(limits[i]) if np.isfinite(limits[i]) else None)
         for i, (identifier, width) in enumerate(zip(data["lane_ids"], data["lane_widths"]))
     ]
 

@@ -72,6 +72,11 @@ class LaneMap:
             return np.zeros((0, 2))
         return np.concatenate([self._chunk(lane_number, k) for k in range(first, last + 1)])
 
+    @staticmethod
+    def _lane(identifier: str, lane: AbstractLane, points: np.ndarray) -> Lane:
+        limit = getattr(lane, "speed_limit", None)
+        return Lane(identifier, points, float(lane.width_at(0.0)), float(limit) if limit else None)
+
     def lanes_near(self, center: np.ndarray, radius: float) -> list[Lane]:
         """Every lane's longest run of centerline points within ``radius`` of ``center``."""
         center = np.asarray(center, dtype=float)
@@ -86,8 +91,7 @@ class LaneMap:
                 points = self._points_between(number, s - radius, s + radius)
             if len(points) == 0:
                 continue
-            width = float(lane.width_at(0.0))
-            cropped = Lane(identifier, points, width).crop(center, radius)
+            cropped = self._lane(identifier, lane, points).crop(center, radius)
             if cropped is not None and len(cropped.centerline) >= 2:
                 result.append(cropped)
         return result
@@ -103,9 +107,8 @@ class LaneMap:
                     runs[-1].append(k)
                 else:
                     runs.append([k])
-            width = float(lane.width_at(0.0))
             for run in runs:
                 points = np.concatenate([self._chunks[(number, k)] for k in run])
                 if len(points) >= 2:
-                    result.append(Lane(identifier, points, width))
+                    result.append(self._lane(identifier, lane, points))
         return result
