@@ -56,6 +56,56 @@ def _inspect(args: argparse.Namespace) -> int:
     return 0
 
 
+def _train(args: argparse.Namespace) -> int:
+    from predictor.config import TNTConfig
+    from predictor.train import train
+    from tnt_plan.evaluate.prediction import training_set
+
+    overrides = {k: v for k, v in (("batch_size", args.batch_size), ("learning_rate", args.lr), ("epochs", args.epochs)) if v is not None}
+    config = TNTConfig(**overrides)
+    train_set = training_set(args.data, config, args.stride, args.max_windows, progress=not args.quiet)
+    val_set = training_set(args.val, config, args.stride, args.max_windows, progress=not args.quiet)
+    print(f"training on {len(train_set)} windows, validating on {len(val_set)}")
+    result = train(train_set, val_set, args.out, config=config, progress=not args.quiet, seed=args.seed)
+    print(f"best validation minFDE_{config.num_modes}: {result['best_val_min_fde']:.3f} m; weights in {result['weights']}")
+    return 0
+
+
+def _eval_pred(args: argparse.Namespace) -> int:
+    from predictor.tnt import TNT
+    from tnt_plan.evaluate.prediction import evaluate_folders, format_report
+
+    model = TNT() if args.weights is None else TNT.load(args.weights)
+    report = evaluate_folders(model, args.data, stride=args.stride, max_windows=args.max_windows, progress=not args.quiet)
+    print(format_report(report))
+    if args.json:
+        from tnt_plan.io import write_atomic
+
+        write_atomic(args.json, lambda handle: handle.write(json.dumps(report, indent=2).encode()))
+    return 0
+
+
+def _bench(args: argparse.Namespace) -> int:
+    if args.what == "latency":
+        from predictor.tnt import TNT
+        from tnt_plan.evaluate.bench import predict_latency
+
+        model = TNT() if args.weights is None else TNT.load(args.weights)
+        result = predict_latency(model, args.agents, args.repeats)
+        print(f"predict latency on a {result['scene_agents']}-agent highway scene ({result['machine']}):")
+        for count in args.agents:
+            tnt, cv = result["tnt"][count], result["constant_velocity"][count]
+            print(
+                f"  {count:3d} agents: TNT median {tnt['median_ms']:.2f} ms, p95 {tnt['p95_ms']:.2f} ms;"
+                f" constant velocity median {cv['median_ms']:.3f} ms"
+            )
+    if args.json:
+        from tnt_plan.io import write_atomic
+
+        write_atomic(args.json, lambda handle: handle.write(json.dumps(result, indent=2).encode()))
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     from tnt_plan.highway.envs import SCENARIOS
 
@@ -72,6 +122,36 @@ def build_parser() -> argparse.ArgumentParser:
     gen.add_argument("--density", help="highway/exit: vehicles_density range LOW,HIGH, e.g. 0.7,1.5")
     gen.add_argument("--quiet", action="store_true", help="no progress bar")
     gen.set_defaults(run=_generate)
+
+    train = commands.add_parser("train", help="train TNT on data folders written by generate")
+    train.add_argument("--data", type=Path, nargs="+", required=True, help="training data folders")
+    train.add_argument("--val", type=Path, nargs="+", required=True, help="validation data folders (other seeds)")
+    train.add_argument("--out", type=Path, required=True, help="weights file; the best epoch is kept here, state in OUT.state")
+    train.add_argument("--epochs", type=int)
+    train.add_argument("--batch-size", type=int)
+    train.add_argument("--lr", type=float)
+    train.add_argument("--stride", type=int, default=5, help="use windows whose step is a multiple of this")
+    train.add_argument("--max-windows", type=int, help="at most this many windows per folder (a seeded subset)")
+    train.add_argument("--seed", type=int, default=0)
+    train.add_argument("--quiet", action="store_true")
+    train.set_defaults(run=_train)
+
+    evaluate = commands.add_parser("eval-pred", help="open-loop prediction metrics of TNT and the baselines")
+    evaluate.add_argument("--data", type=Path, nargs="+", required=True)
+    evaluate.add_argument("--weights", type=Path, help="weights file (default: the shipped weights)")
+    evaluate.add_argument("--json", type=Path, help="write the full report here")
+    evaluate.add_argument("--stride", type=int, default=10)
+    evaluate.add_argument("--max-windows", type=int)
+    evaluate.add_argument("--quiet", action="store_true")
+    evaluate.set_defaults(run=_eval_pred)
+
+    bench = commands.add_parser("bench", help="benchmarks")
+    bench.add_argument("what", choices=["latency"])
+    bench.add_argument("--weights", type=Path)
+    bench.add_argument("--agents", type=int, nargs="+", default=[1, 8, 16, 32])
+    bench.add_argument("--repeats", type=int, default=50)
+    bench.add_argument("--json", type=Path)
+    bench.set_defaults(run=_bench)
 
     inspect = commands.add_parser("inspect", help="summarise a data folder written by generate")
     inspect.add_argument("data", type=Path)

@@ -17,10 +17,11 @@ import numpy as np
 from tqdm import tqdm
 
 from tnt_plan.highway.dataset import (
-    FORMAT_VERSION, FUTURE_STEPS, HISTORY_STEPS, episode_path, full_future_windows, load_episode, save_episode, write_atomic,
+    FORMAT_VERSION, FUTURE_STEPS, HISTORY_STEPS, episode_path, full_future_windows, load_episode, save_episode,
 )  # fmt: skip
 from tnt_plan.highway.envs import DT, SCENARIOS, hand_ego_to_idm, make_env
 from tnt_plan.highway.recorder import EGO_ID, SceneRecorder
+from tnt_plan.io import write_atomic
 
 DRIVER_TYPES = {
     "highway_env.vehicle.behavior.IDMVehicle": 0.6,

@@ -10,7 +10,6 @@ centred on that agent plus its true future, loading one episode file at a time.
 from __future__ import annotations
 
 import json
-import os
 import zipfile
 from dataclasses import dataclass
 from functools import lru_cache
@@ -19,6 +18,7 @@ from pathlib import Path
 import numpy as np
 
 from tnt_plan.highway.envs import DT
+from tnt_plan.io import write_atomic
 from tnt_plan.scene import Lane, Scene
 
 FORMAT_VERSION = 1
@@ -32,17 +32,6 @@ EPISODE_KEYS = (
 
 def episode_path(folder: Path, episode: int) -> Path:
     return Path(folder) / f"episode_{episode:05d}.npz"
-
-
-def write_atomic(path: Path, write) -> None:
-    """Write through ``write(file)`` to a temporary name, then rename: readers never see half a file."""
-    path = Path(path)
-    tmp = path.with_name(path.name + ".tmp")
-    with open(tmp, "wb") as handle:
-        write(handle)
-        handle.flush()
-        os.fsync(handle.fileno())
-    os.replace(tmp, path)
 
 
 def save_episode(path: Path, *, scenario, episode, seed, traffic, agent_ids, ego_id, states, valid, size, lanes, windows) -> None:
@@ -131,8 +120,8 @@ class WindowDataset:
         self.files = [path for folder in folders for path in episode_files(folder)]
         self.agent_range = agent_range
         self.lane_range = lane_range
-        counts = [len(_read(path, ("windows",))["windows"]) for path in self.files]
-        self._starts = np.concatenate([[0], np.cumsum(counts)]).astype(np.int64)
+        self._windows = [_read(path, ("windows",))["windows"] for path in self.files]
+        self._starts = np.concatenate([[0], np.cumsum([len(w) for w in self._windows])]).astype(np.int64)
         self._load = lru_cache(maxsize=cache_episodes)(self._load_uncached)
 
     def __len__(self) -> int:
@@ -141,6 +130,12 @@ class WindowDataset:
     def _load_uncached(self, file_number: int) -> tuple[dict, list[Lane]]:
         data = load_episode(self.files[file_number])
         return data, episode_lanes(data)
+
+    def indices(self, stride: int = 1) -> np.ndarray:
+        """Global indices of the windows whose step is a multiple of ``stride`` (consecutive windows overlap heavily)."""
+        if stride < 1:
+            raise ValueError(f"stride must be >= 1, got {stride}")
+        return np.concatenate([start + np.flatnonzero(w[:, 1] % stride == 0) for start, w in zip(self._starts, self._windows)])
 
     def locate(self, index: int) -> tuple[int, int]:
         """(file number, window row) of global window ``index``."""

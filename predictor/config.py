@@ -1,0 +1,78 @@
+"""TNT hyper-parameters. Paper defaults where the paper gives one; each other choice says why."""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, fields
+
+
+@dataclass(frozen=True)
+class TNTConfig:
+    # Time: DESIGN.md's 10 + 1 history steps and 30 future steps at 0.1 s.
+    history_steps: int = 10
+    future_steps: int = 30
+    dt: float = 0.1
+
+    # VectorNet context encoder (paper: 3 subgraph layers, 64 hidden units, one global attention layer).
+    hidden: int = 64
+    subgraph_layers: int = 3
+    agent_range: float = 60.0  # m; other agents within this distance of the predicted one are context
+    lane_range: float = 100.0  # m; lane vectors within this distance are context
+    lane_behind: float = 30.0  # m; lane polylines wholly further behind the agent are dropped (they cannot be reached in 3 s)
+    lane_vector_length: float = 2.0  # m; context vectors only need the lane's shape, so coarser than targets
+    polyline_vectors: int = 10  # vectors per lane polyline (VectorNet splits lanes into segments)
+    position_scale: float = 10.0  # m; network inputs and trajectory outputs are in units of 10 m
+    speed_scale: float = 10.0  # m/s
+
+    # Stage 1: targets (paper: about one candidate per metre, N up to ~1000, keep M = 50).
+    target_mode: str = "lane"  # "lane": lane centerlines, grid as fallback; "grid": always the grid
+    target_spacing: float = 1.0  # m
+    max_candidates: int = 1000
+    candidate_behind: float = 10.0  # m; lane points further behind the agent are not targets (vehicles do not reverse)
+    grid_size: float = 20.0  # m, side of the square grid
+    grid_cell: float = 0.5  # m
+    grid_centre: str = "constant_velocity"  # "agent" (paper, pedestrians) or "constant_velocity" endpoint
+    num_targets: int = 50  # M
+
+    # Stage 3: scoring and selection (paper: alpha = 0.01, K = 6).
+    num_modes: int = 6  # K
+    score_temperature: float = 0.01  # alpha, with D in m^2
+    nms_threshold: float = 4.0  # m^2 of D: a trajectory is kept if D > 4 m^2 (2 m apart at some step) from all kept
+
+    # Training (paper: 0.1 / 1.0 / 0.1, Adam, lr 1e-3, batch 128, ~50 epochs).
+    loss_weights: tuple[float, float, float] = (0.1, 1.0, 0.1)
+    learning_rate: float = 1e-3
+    batch_size: int = 128
+    epochs: int = 50
+    lr_decay: float = 0.3  # multiply the learning rate by this ...
+    lr_decay_every: int = 5  # ... every this many epochs (the paper does not say; a step decay stabilises short runs)
+
+    def __post_init__(self) -> None:
+        if self.target_mode not in ("lane", "grid"):
+            raise ValueError(f"target_mode must be 'lane' or 'grid', got {self.target_mode!r}")
+        if self.grid_centre not in ("agent", "constant_velocity"):
+            raise ValueError(f"grid_centre must be 'agent' or 'constant_velocity', got {self.grid_centre!r}")
+        for name in ("history_steps", "future_steps", "hidden", "subgraph_layers", "polyline_vectors", "max_candidates", "num_targets", "num_modes"):
+            if getattr(self, name) < 1:
+                raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
+        for name in ("dt", "agent_range", "lane_range", "lane_vector_length", "target_spacing", "grid_size", "grid_cell", "score_temperature"):
+            if getattr(self, name) <= 0:
+                raise ValueError(f"{name} must be positive, got {getattr(self, name)}")
+
+        if (self.grid_size / self.grid_cell) ** 2 < self.num_modes:
+            raise ValueError(f"the grid of {self.grid_size} m at {self.grid_cell} m has fewer cells than num_modes={self.num_modes}")
+
+    def to_dict(self) -> dict:
+        data = asdict(self)
+        data["loss_weights"] = list(self.loss_weights)
+        return data
+
+    @classmethod
+    def from_dict(cls, data: dict) -> TNTConfig:
+        known = {f.name for f in fields(cls)}
+        unknown = set(data) - known
+        if unknown:
+            raise ValueError(f"unknown TNTConfig fields: {sorted(unknown)}")
+        data = dict(data)
+        if "loss_weights" in data:
+            data["loss_weights"] = tuple(data["loss_weights"])
+        return cls(**data)

@@ -1,0 +1,102 @@
+"""Training sets: featurised (scene, agent, future) samples, cached on disk.
+
+The source of windows is the caller's (highway-env episodes, ETH/UCY, ...): this module takes any
+iterable of ``(scene, agent_id, future)`` with ``future`` (T, 2) in the world frame.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from collections.abc import Iterable
+from dataclasses import dataclass, fields
+from pathlib import Path
+
+import numpy as np
+from tqdm import tqdm
+
+from predictor.config import TNTConfig
+from predictor.features import Samples, SceneFeaturizer, rotation
+from tnt_plan.io import write_atomic
+
+# The config fields that change features; a cache made with other values is not reused.
+FEATURE_FIELDS = (
+    "history_steps", "future_steps", "dt", "agent_range", "lane_range", "lane_behind", "lane_vector_length", "polyline_vectors",
+    "position_scale", "speed_scale", "target_mode", "target_spacing", "max_candidates", "candidate_behind",
+    "grid_size", "grid_cell", "grid_centre",
+)  # fmt: skip
+CACHE_VERSION = 1
+
+
+@dataclass
+class TrainingSet:
+    """Samples plus their futures in the agent frame and a label per sample (scenario name)."""
+
+    samples: Samples
+    futures: np.ndarray  # (S, T, 2) agent frame
+    labels: np.ndarray  # (S,) str
+
+    def __len__(self) -> int:
+        return len(self.futures)
+
+    def batch(self, indices: np.ndarray) -> dict[str, np.ndarray]:
+        arrays = self.samples.pad(indices)
+        arrays["future"] = self.futures[indices].astype(np.float32)
+        return arrays
+
+    def save(self, path: Path) -> None:
+        arrays = {f.name: getattr(self.samples, f.name) for f in fields(Samples)}
+        arrays["polylines"] = arrays["polylines"].astype(np.float16)  # halves the cache; features are O(1)
+        write_atomic(path, lambda handle: np.savez(handle, futures=self.futures, labels=self.labels, **arrays))
+
+    @staticmethod
+    def load(path: Path) -> TrainingSet:
+        try:
+            with np.load(path, allow_pickle=False) as data:
+                samples = Samples(**{f.name: data[f.name] for f in fields(Samples)})
+                return TrainingSet(samples, data["futures"], data["labels"])
+        except (OSError, KeyError, ValueError) as error:
+            raise ValueError(f"{path}: corrupt or incomplete training set cache ({error})") from error
+
+    @staticmethod
+    def concatenate(parts: list[TrainingSet]) -> TrainingSet:
+        return TrainingSet(
+            Samples.concatenate([p.samples for p in parts]),
+            np.concatenate([p.futures for p in parts]),
+            np.concatenate([p.labels for p in parts]),
+        )
+
+
+def build_training_set(windows: Iterable, config: TNTConfig, label: str = "", total: int | None = None, progress: bool = True) -> TrainingSet:
+    """Featurise ``(scene, agent_id, future)`` windows one at a time."""
+    featurizer = SceneFeaturizer(config)
+    parts, futures = [], []
+    for scene, agent_id, future in tqdm(windows, total=total, desc=f"features {label}".strip(), unit="window", disable=not progress):
+        future = np.asarray(future, dtype=float)
+        if future.shape != (config.future_steps, 2):
+            raise ValueError(f"future must have shape ({config.future_steps}, 2), got {future.shape}")
+        sample = featurizer(scene, [agent_id])
+        futures.append((future - sample.origins[0]) @ rotation(sample.headings[0]).T)
+        parts.append(sample)
+    if not parts:
+        raise ValueError(f"no windows to build the training set {label!r} from")
+    return TrainingSet(Samples.concatenate(parts), np.array(futures, dtype=np.float32), np.array([label] * len(parts)))
+
+
+def cache_key(config: TNTConfig, **extra) -> str:
+    """Short hash of the feature settings and the window selection, used in cache file names."""
+    described = {name: getattr(config, name) for name in FEATURE_FIELDS} | extra | {"version": CACHE_VERSION}
+    return hashlib.sha1(json.dumps(described, sort_keys=True, default=str).encode()).hexdigest()[:10]
+
+
+def cached_training_set(path: Path, build) -> TrainingSet:
+    """Load ``path`` if a complete cache is there, otherwise ``build()`` and save it atomically."""
+    path = Path(path)
+    if path.exists():
+        try:
+            return TrainingSet.load(path)
+        except ValueError:
+            path.unlink()  # an unreadable cache is rebuilt, never trusted
+    training_set = build()
+    training_set.save(path)
+    return training_set

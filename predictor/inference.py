@@ -1,0 +1,63 @@
+"""TNT inference (paper, section 3.5): encode, top-M targets, one trajectory each, score, select K."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+
+from predictor.config import TNTConfig
+from predictor.models.tnt import TNTNet
+from predictor.selection import select_trajectories
+
+
+@dataclass
+class Inference:
+    """Agent-frame outputs of every stage for S samples."""
+
+    targets: np.ndarray  # (S, M, 2) stage 1 targets (candidate + offset), by target probability
+    target_probabilities: np.ndarray  # (S, M)
+    valid: np.ndarray  # (S, M) False where a sample had fewer than M candidates
+    trajectories: np.ndarray  # (S, M, T, 2) stage 2, one per target
+    scores: np.ndarray  # (S, M) stage 3 phi, softmax over the valid M
+    selected: np.ndarray  # (S, K) indices into M, stage 3 selection, best first
+
+    def final(self) -> tuple[np.ndarray, np.ndarray]:
+        """K trajectories (S, K, T, 2) and probabilities (S, K), renormalised over the kept ones and sorted."""
+        rows = np.arange(len(self.selected))[:, None]
+        probabilities = self.scores[rows, self.selected]
+        probabilities = probabilities / probabilities.sum(axis=1, keepdims=True)
+        order = np.argsort(-probabilities, axis=1, kind="stable")
+        return self.trajectories[rows, self.selected[rows, order]], probabilities[rows, order]
+
+
+def to_tensors(arrays: dict[str, np.ndarray]) -> dict[str, torch.Tensor]:
+    return {name: torch.from_numpy(np.ascontiguousarray(value)) for name, value in arrays.items()}
+
+
+@torch.inference_mode()
+def infer(net: TNTNet, batch: dict[str, torch.Tensor], config: TNTConfig) -> Inference:
+    """Run all three stages on a padded batch."""
+    context = net.encode(batch["polylines"], batch["vector_mask"])
+    logits, offsets = net.targets(context, batch["candidates"], batch["candidate_mask"])
+    targets, valid, target_probabilities = net.top_targets(logits, offsets, batch["candidates"], config.num_targets)
+    trajectories = net.trajectories(context, targets)
+    scores = torch.softmax(net.score(context, trajectories, valid), dim=1)
+    trajectories_np, scores_np = trajectories.numpy().astype(float), scores.numpy().astype(float)
+    valid_np = valid.numpy()
+    k = min(config.num_modes, trajectories_np.shape[1])
+    selected = np.stack(
+        [
+            select_trajectories(trajectories_np[i], np.where(valid_np[i], scores_np[i], -np.inf), k, config.nms_threshold)
+            for i in range(len(scores_np))
+        ]
+    ) if len(scores_np) else np.zeros((0, k), dtype=int)
+    return Inference(
+        targets=targets.numpy().astype(float),
+        target_probabilities=target_probabilities.numpy().astype(float),
+        valid=valid_np,
+        trajectories=trajectories_np,
+        scores=scores_np,
+        selected=selected,
+    )

@@ -1,0 +1,73 @@
+"""TNT heads (Zhao et al., CoRL 2020): target prediction, target-conditioned motion, trajectory scoring.
+
+Each head is the paper's 2-layer MLP of 64 hidden units on ``[x, input]``. Its first layer is split
+into ``W_x x + W_u u``: the same function as a Linear on the concatenation, but the context part
+is computed once per agent instead of once per candidate (1000 candidates per agent).
+"""
+
+from __future__ import annotations
+
+import torch
+from torch import nn
+
+from predictor.config import TNTConfig
+from predictor.features import NUM_FEATURES
+from predictor.models.vectornet import VectorNet
+
+
+class ConditionedMLP(nn.Module):
+    """2-layer MLP of ``[context, inputs]`` for many inputs per context."""
+
+    def __init__(self, context: int, inputs: int, hidden: int, out: int):
+        super().__init__()
+        self.context = nn.Linear(context, hidden)
+        self.inputs = nn.Linear(inputs, hidden, bias=False)
+        self.body = nn.Sequential(nn.LayerNorm(hidden), nn.ReLU(), nn.Linear(hidden, out))
+
+    def forward(self, context: torch.Tensor, inputs: torch.Tensor) -> torch.Tensor:
+        """:param context: (B, D); :param inputs: (B, N, I); :return: (B, N, out)"""
+        return self.body(self.context(context).unsqueeze(1) + self.inputs(inputs))
+
+
+class TNTNet(nn.Module):
+    """All positions in and out are agent-frame metres; the scaling to network units happens here."""
+
+    def __init__(self, config: TNTConfig):
+        super().__init__()
+        self.config = config
+        h, t = config.hidden, config.future_steps
+        self.encoder = VectorNet(NUM_FEATURES, h, config.subgraph_layers)
+        self.target_score = ConditionedMLP(h, 2, h, 1)  # f(tau, x)
+        self.target_offset = ConditionedMLP(h, 2, h, 2)  # nu(tau, x)
+        self.motion = ConditionedMLP(h, 2, h, 2 * t)  # stage 2
+        self.trajectory_score = ConditionedMLP(h, 2 * t, h, 1)  # g(s_F, x)
+
+    def encode(self, polylines: torch.Tensor, vector_mask: torch.Tensor) -> torch.Tensor:
+        return self.encoder(polylines, vector_mask)
+
+    def targets(self, context: torch.Tensor, candidates: torch.Tensor, candidate_mask: torch.Tensor):
+        """Stage 1. :return: logits (B, C) with -inf on padding, offsets (B, C, 2) in metres"""
+        scaled = candidates / self.config.position_scale
+        logits = self.target_score(context, scaled).squeeze(-1).masked_fill(~candidate_mask, float("-inf"))
+        return logits, self.target_offset(context, scaled)
+
+    def trajectories(self, context: torch.Tensor, targets: torch.Tensor) -> torch.Tensor:
+        """Stage 2. :param targets: (B, M, 2) metres; :return: (B, M, T, 2) metres"""
+        scale = self.config.position_scale
+        out = self.motion(context, targets / scale)
+        return out.view(*targets.shape[:2], self.config.future_steps, 2) * scale
+
+    def score(self, context: torch.Tensor, trajectories: torch.Tensor, mask: torch.Tensor | None = None) -> torch.Tensor:
+        """Stage 3 logits g (B, M); softmax over M gives phi."""
+        flat = trajectories.flatten(2) / self.config.position_scale
+        logits = self.trajectory_score(context, flat).squeeze(-1)
+        return logits if mask is None else logits.masked_fill(~mask, float("-inf"))
+
+    def top_targets(self, logits: torch.Tensor, offsets: torch.Tensor, candidates: torch.Tensor, m: int):
+        """The M likeliest candidates plus their offsets. :return: targets (B, M, 2), valid (B, M), probs (B, M)"""
+        m = min(m, logits.shape[1])
+        top_logits, index = logits.topk(m, dim=1)
+        gather = index.unsqueeze(-1).expand(-1, -1, 2)
+        targets = candidates.gather(1, gather) + offsets.gather(1, gather)
+        probabilities = torch.softmax(logits, dim=1).gather(1, index)
+        return targets, torch.isfinite(top_logits), probabilities

@@ -1,0 +1,111 @@
+"""``TNT``: the predictor people use. Loads shipped weights, forecasts a Scene in one batched pass."""
+
+from __future__ import annotations
+
+import io
+import pickle
+import zipfile
+from collections.abc import Sequence
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from predictor.config import TNTConfig
+from predictor.features import SceneFeaturizer, to_world_frame
+from predictor.inference import Inference, infer, to_tensors
+from predictor.models.tnt import TNTNet
+from tnt_plan.forecast import AgentForecast
+from tnt_plan.io import write_atomic
+from tnt_plan.scene import Scene
+
+WEIGHTS_DIR = Path(__file__).parent / "weights"
+SHIPPED_WEIGHTS = WEIGHTS_DIR / "tnt_highway.pt"
+FILE_FORMAT = "tnt-plan/tnt-weights"
+FILE_VERSION = 1
+_SHIPPED = object()
+
+
+def read_weights(path: str | Path) -> tuple[TNTConfig, dict]:
+    """Config and state dict from a weights file; ValueError if it is missing, corrupt or not ours."""
+    path = Path(path)
+    if not path.is_file():
+        raise ValueError(f"weights file {path} does not exist")
+    try:
+        payload = torch.load(path, map_location="cpu", weights_only=True)
+    except (RuntimeError, pickle.UnpicklingError, zipfile.BadZipFile, EOFError, OSError, ValueError) as error:
+        raise ValueError(f"weights file {path} is corrupt or not a torch file ({error})") from error
+    if not isinstance(payload, dict) or payload.get("format") != FILE_FORMAT:
+        raise ValueError(f"weights file {path} is not a tnt-plan TNT weights file")
+    if payload.get("version") != FILE_VERSION:
+        raise ValueError(f"weights file {path} has version {payload.get('version')}, expected {FILE_VERSION}")
+    return TNTConfig.from_dict(payload["config"]), payload["state_dict"]
+
+
+class TNT:
+    """Target-driveN Trajectory prediction with a VectorNet encoder.
+
+    :param weights: a weights file, None for an untrained model, or (default) the shipped weights
+    :param config: the model config; for a weights file it must equal the file's config (or be None)
+    """
+
+    def __init__(self, weights: str | Path | None = _SHIPPED, config: TNTConfig | None = None):  # type: ignore[assignment]
+        if weights is _SHIPPED:
+            weights = SHIPPED_WEIGHTS
+        if weights is None:
+            self.config = config or TNTConfig()
+            torch.manual_seed(0)
+            self.net = TNTNet(self.config)
+        else:
+            file_config, state = read_weights(weights)
+            if config is not None and config != file_config:
+                differences = {k: (v, file_config.to_dict()[k]) for k, v in config.to_dict().items() if file_config.to_dict()[k] != v}
+                raise ValueError(f"weights file {weights} was trained with another config; differences (given, file): {differences}")
+            self.config = file_config
+            self.net = TNTNet(self.config)
+            try:
+                self.net.load_state_dict(state)
+            except RuntimeError as error:
+                raise ValueError(f"weights file {weights} does not fit the model of its config ({error})") from error
+        self.net.eval()
+        self.featurizer = SceneFeaturizer(self.config)
+
+    @classmethod
+    def load(cls, path: str | Path) -> TNT:
+        return cls(weights=path)
+
+    def save(self, path: str | Path) -> None:
+        payload = {"format": FILE_FORMAT, "version": FILE_VERSION, "config": self.config.to_dict(), "state_dict": self.net.state_dict()}
+        buffer = io.BytesIO()
+        torch.save(payload, buffer)
+        write_atomic(path, lambda handle: handle.write(buffer.getvalue()))
+
+    def infer(self, scene: Scene, agent_ids: Sequence[int]) -> tuple[Inference, np.ndarray, np.ndarray]:
+        """All stage outputs in each agent's frame, plus the frames' origins and headings."""
+        samples = self.featurizer(scene, agent_ids)
+        self.net.eval()
+        result = infer(self.net, to_tensors(samples.pad(np.arange(len(samples)))), self.config)
+        return result, samples.origins, samples.headings
+
+    def predict(self, scene: Scene, agent_ids: Sequence[int] | None = None) -> dict[int, AgentForecast]:
+        """K world-frame trajectories per agent (default: every agent but the ego), in one batched pass."""
+        if not isinstance(scene, Scene):
+            raise ValueError(f"predict expects a Scene, got {type(scene).__name__}")
+        if agent_ids is None:
+            agent_ids = [int(a) for a in scene.agent_ids if a != scene.ego_id]
+        agent_ids = [int(a) for a in agent_ids]
+        if len(set(agent_ids)) != len(agent_ids):
+            raise ValueError(f"agent_ids contains duplicates: {agent_ids}")
+        if not agent_ids:
+            return {}
+        result, origins, headings = self.infer(scene, agent_ids)
+        trajectories, probabilities = result.final()
+        return {
+            agent: AgentForecast(
+                agent_id=agent,
+                trajectories=to_world_frame(trajectories[i], origins[i], headings[i]),
+                probabilities=probabilities[i],
+                dt=self.config.dt,
+            )
+            for i, agent in enumerate(agent_ids)
+        }

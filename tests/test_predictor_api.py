@@ -1,0 +1,88 @@
+import numpy as np
+import pytest
+import torch
+
+from predictor.config import TNTConfig
+from predictor.tnt import SHIPPED_WEIGHTS, TNT
+from tnt_plan import AgentForecast, Scene
+from tnt_plan.highway import SceneRecorder, make_env
+
+
+@pytest.fixture(scope="module")
+def highway_scene():
+    env = make_env("highway", seed=4, lanes_count=4, vehicles_count=30)
+    recorder = SceneRecorder()
+    recorder.reset(env)
+    for _ in range(12):
+        env.step(np.array([0.0, 0.0], dtype=np.float32))
+        recorder.record(env)
+    return recorder.scene()
+
+
+def check_forecasts(scene: Scene, forecasts: dict, k: int, agent_ids):
+    assert sorted(forecasts) == sorted(agent_ids)
+    for agent, forecast in forecasts.items():
+        assert isinstance(forecast, AgentForecast) and forecast.trajectories.shape == (k, 30, 2)
+        assert np.all(np.diff(forecast.probabilities) <= 1e-9) and forecast.probabilities.sum() == pytest.approx(1.0)
+        start = scene.current(agent)[:2]
+        assert np.linalg.norm(forecast.trajectories[:, 0] - start, axis=1).max() < 10.0, "world frame, starting at the agent"
+
+
+def test_shipped_weights_predict_a_recorded_highway_scene(highway_scene):
+    model = TNT()
+    forecasts = model.predict(highway_scene)
+    others = [a for a in highway_scene.agent_ids if a != highway_scene.ego_id]
+    check_forecasts(highway_scene, forecasts, 6, others)
+    # Trained weights move agents forward along the road at roughly their speed.
+    for agent, forecast in forecasts.items():
+        state = highway_scene.current(agent)
+        travelled = forecast.trajectories[0, -1, 0] - state[0]
+        assert 0.5 * 3 * state[2] < travelled < 1.5 * 3 * state[2] + 5
+    assert model.predict(highway_scene, agent_ids=[]) == {}
+
+
+def test_untrained_model_batches_and_short_histories(highway_scene):
+    valid = highway_scene.valid.copy()
+    valid[1, :-1] = False  # one agent seen only now
+    scene = Scene(highway_scene.time, highway_scene.dt, highway_scene.agent_ids, highway_scene.ego_id, highway_scene.history, valid, highway_scene.size, highway_scene.lanes)
+    model = TNT(weights=None)
+    agents = [int(a) for a in scene.agent_ids[:4]]
+    check_forecasts(scene, model.predict(scene, agents), 6, agents)
+    # One batched pass gives what one pass per agent gives.
+    alone = model.predict(scene, [agents[2]])[agents[2]]
+    np.testing.assert_allclose(model.predict(scene, agents)[agents[2]].trajectories, alone.trajectories, atol=1e-4)
+
+
+def test_save_load_round_trip_and_bad_files(tmp_path, highway_scene):
+    config = TNTConfig(hidden=32, num_modes=3)
+    model = TNT(weights=None, config=config)
+    path = tmp_path / "w.pt"
+    model.save(path)
+    loaded = TNT.load(path)
+    assert loaded.config == config
+    agent = int(highway_scene.agent_ids[1])
+    np.testing.assert_allclose(loaded.predict(highway_scene, [agent])[agent].trajectories, model.predict(highway_scene, [agent])[agent].trajectories)
+    with pytest.raises(ValueError, match="another config"):
+        TNT(weights=path, config=TNTConfig())
+    with pytest.raises(ValueError, match="does not exist"):
+        TNT.load(tmp_path / "missing.pt")
+    (tmp_path / "corrupt.pt").write_bytes(path.read_bytes()[: len(path.read_bytes()) // 2])
+    with pytest.raises(ValueError, match="corrupt"):
+        TNT.load(tmp_path / "corrupt.pt")
+    torch.save({"weights": 1}, tmp_path / "other.pt")
+    with pytest.raises(ValueError, match="not a tnt-plan"):
+        TNT.load(tmp_path / "other.pt")
+
+
+def test_predict_bad_input(highway_scene):
+    model = TNT(weights=None)
+    with pytest.raises(ValueError, match="not in the scene"):
+        model.predict(highway_scene, [999])
+    with pytest.raises(ValueError, match="duplicates"):
+        model.predict(highway_scene, [1, 1])
+    with pytest.raises(ValueError, match="Scene"):
+        model.predict({"history": []})
+
+
+def test_shipped_weights_are_small():
+    assert SHIPPED_WEIGHTS.stat().st_size < 2_000_000

@@ -1,0 +1,127 @@
+import numpy as np
+import pytest
+import torch
+
+from predictor.config import TNTConfig
+from predictor.data import TrainingSet, build_training_set, cached_training_set
+from predictor.inference import to_tensors
+from predictor.losses import max_squared_distance, nearest_candidate, score_target, tnt_losses
+from predictor.metrics import prediction_metrics
+from predictor.selection import select_trajectories
+from predictor.train import evaluate, train
+from predictor.tnt import TNT
+from tnt_plan.highway.datagen import generate
+from tnt_plan.highway.dataset import WindowDataset
+
+
+def test_psi_and_its_temperature():
+    truth = torch.zeros(1, 3, 2)
+    trajectories = torch.zeros(1, 2, 3, 2)
+    trajectories[0, 1, 2] = torch.tensor([1.0, 0.0])  # D = 1 m^2 at the last step only
+    mask = torch.ones(1, 2, dtype=torch.bool)
+    assert float(max_squared_distance(trajectories, truth.unsqueeze(1))[0, 1]) == pytest.approx(1.0)
+    sharp = score_target(trajectories, truth, mask, 0.01)
+    assert float(sharp[0, 0]) == pytest.approx(1.0) and float(sharp[0, 1]) < 1e-40
+    soft = score_target(trajectories, truth, mask, 1.0)
+    torch.testing.assert_close(soft[0], torch.softmax(torch.tensor([0.0, -1.0]), 0))
+    masked = score_target(trajectories, truth, torch.tensor([[False, True]]), 0.01)
+    assert float(masked[0, 0]) == 0.0 and float(masked[0, 1]) == pytest.approx(1.0)
+
+
+def test_cross_entropy_target_is_the_nearest_valid_candidate():
+    candidates = torch.tensor([[[0.0, 0.0], [10.0, 0.0], [9.0, 0.2], [10.0, 0.1]]])
+    mask = torch.tensor([[True, True, True, False]])
+    assert int(nearest_candidate(candidates, mask, torch.tensor([[10.0, 0.1]]))[0]) == 1
+
+
+def test_metrics_on_hand_made_trajectories():
+    truth = np.zeros((2, 4, 2))
+    truth[:, :, 0] = np.arange(1, 5)
+    predictions = np.repeat(truth[:, None], 2, axis=1).copy()
+    predictions[0, 0, :, 1] = 3.0  # mode 0 off by 3 m everywhere
+    predictions[1, :, -1, 1] = 2.5  # sample 1: both modes end 2.5 m off
+    m1 = prediction_metrics(predictions, truth, k=1)
+    assert m1["min_ade"] == pytest.approx((3.0 + 2.5 / 4) / 2) and m1["min_fde"] == pytest.approx(2.75) and m1["miss_rate"] == 1.0
+    m2 = prediction_metrics(predictions, truth, k=2)
+    assert m2["min_fde"] == pytest.approx(1.25) and m2["miss_rate"] == 0.5
+    with pytest.raises(ValueError, match="do not match"):
+        prediction_metrics(predictions[:, :, :3], truth)
+
+
+def test_selection_threshold_fill_and_padding():
+    base = np.zeros((1, 30, 2))
+    trajectories = np.concatenate([base, base + [0.0, 1.0], base + [0.0, 3.0], base + [0.0, 3.5]])  # D: 1, 9, 12.25 m^2 from the first
+    scores = np.array([0.4, 0.3, 0.2, 0.1])
+    picked = select_trajectories(trajectories, scores, k=2, threshold=4.0)
+    assert picked.tolist() == [0, 2], "1 m from the best is a near-duplicate; 3 m is kept"
+    # Fewer than K survive: the rest is filled with the best-scored rejected ones, all distinct.
+    picked = select_trajectories(trajectories, scores, k=4, threshold=4.0)
+    assert picked.tolist() == [0, 2, 1, 3] and len(set(picked.tolist())) == 4
+    assert select_trajectories(trajectories, np.array([-np.inf, 0.1, -np.inf, 0.3]), k=4, threshold=0.0).tolist() == [3, 1]
+    with pytest.raises(ValueError, match="no valid"):
+        select_trajectories(trajectories, np.full(4, -np.inf), k=2, threshold=1.0)
+
+
+@pytest.fixture(scope="module")
+def tiny_set(tmp_path_factory):
+    out = tmp_path_factory.mktemp("tiny")
+    generate("merge", episodes=1, seed=3, out=out, progress=False, duration=6.0)
+    dataset = WindowDataset(out)
+    indices = dataset.indices(stride=3)[:24]
+    windows = [(w.scene, w.agent_id, w.future) for w in (dataset[int(i)] for i in indices)]
+    return windows
+
+
+def test_teacher_forcing_uses_the_true_endpoint(tiny_set):
+    config = TNTConfig(hidden=16)
+    data = build_training_set(tiny_set[:4], config, progress=False)
+    torch.manual_seed(0)
+    model = TNT(weights=None, config=config)
+    batch = to_tensors(data.batch(np.arange(4)))
+    s2 = tnt_losses(model.net, batch, config)["s2"]
+    # Moving every candidate changes stage 1 but not the teacher-forced stage 2.
+    shifted = dict(batch, candidates=batch["candidates"] + 5.0)
+    torch.testing.assert_close(tnt_losses(model.net, shifted, config)["s2"], s2)
+    context = model.net.encode(batch["polylines"], batch["vector_mask"])
+    forced = model.net.trajectories(context, batch["future"][:, -1:])[:, 0]
+    expected = torch.nn.functional.huber_loss(forced, batch["future"], reduction="none").sum(dim=(1, 2)).mean()
+    torch.testing.assert_close(s2, expected)
+
+
+def test_overfitting_a_tiny_set_lowers_loss_and_min_fde(tiny_set, tmp_path):
+    config = TNTConfig(batch_size=8, learning_rate=3e-3, lr_decay_every=1000)
+    data = build_training_set(tiny_set[:16], config, progress=False)
+    torch.manual_seed(0)
+    before = evaluate(TNT(weights=None, config=config), data)
+    result = train(data, data, tmp_path / "tiny.pt", config=config, epochs=40, progress=False, log=lambda _: None)
+    history = result["history"]
+    assert history[-1]["loss_total"] < 0.2 * history[0]["loss_total"]
+    after = evaluate(TNT.load(tmp_path / "tiny.pt"), data)
+    assert after["min_fde_k6"] < 1.5 and after["min_fde_k6"] < 0.2 * before["min_fde_k6"], (before, after)
+
+
+def test_training_resumes(tiny_set, tmp_path):
+    config = TNTConfig(hidden=16, batch_size=8)
+    data = build_training_set(tiny_set[:8], config, progress=False)
+    out = tmp_path / "resume.pt"
+    train(data, data, out, config=config, epochs=1, progress=False, log=lambda _: None)
+    messages = []
+    result = train(data, data, out, config=config, epochs=2, progress=False, log=messages.append)
+    assert "resuming after epoch 1" in messages[0] and [h["epoch"] for h in result["history"]] == [1, 2]
+    with pytest.raises(ValueError, match="another config"):
+        train(data, data, out, config=TNTConfig(hidden=8), epochs=3, progress=False, log=lambda _: None)
+
+
+def test_training_set_cache_round_trip_and_corruption(tiny_set, tmp_path):
+    config = TNTConfig()
+    path = tmp_path / "cache.npz"
+    built = cached_training_set(path, lambda: build_training_set(tiny_set[:3], config, label="merge", progress=False))
+    loaded = TrainingSet.load(path)
+    np.testing.assert_allclose(loaded.futures, built.futures)
+    np.testing.assert_allclose(loaded.samples.polylines, built.samples.polylines, atol=1e-2)  # float16 on disk
+    assert loaded.labels.tolist() == ["merge"] * 3
+    path.write_bytes(b"garbage")
+    rebuilt = cached_training_set(path, lambda: build_training_set(tiny_set[:2], config, progress=False))
+    assert len(rebuilt) == 2
+    with pytest.raises(ValueError, match="future"):
+        build_training_set([(tiny_set[0][0], tiny_set[0][1], np.zeros((10, 2)))], config, progress=False)

@@ -1,0 +1,104 @@
+"""Baseline predictors, each a ``Predictor``: constant velocity and constant speed along the lane."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import numpy as np
+
+from tnt_plan.forecast import AgentForecast
+from tnt_plan.scene import Lane, Scene
+
+
+def _agents(scene: Scene, agent_ids: Sequence[int] | None) -> list[int]:
+    if agent_ids is None:
+        return [int(a) for a in scene.agent_ids if a != scene.ego_id]
+    return [int(a) for a in agent_ids]
+
+
+class ConstantVelocity:
+    """One mode: the current velocity held for the whole horizon."""
+
+    def __init__(self, horizon: int = 30, dt: float = 0.1):
+        self.horizon, self.dt = horizon, dt
+
+    def predict(self, scene: Scene, agent_ids: Sequence[int] | None = None) -> dict[int, AgentForecast]:
+        steps = np.arange(1, self.horizon + 1)[:, None] * self.dt
+        result = {}
+        for agent in _agents(scene, agent_ids):
+            state = scene.current(agent)
+            path = state[:2] + steps * state[2:4]
+            result[agent] = AgentForecast(agent, path[None], np.ones(1), self.dt)
+        return result
+
+
+class ConstantSpeedLane:
+    """One mode: the current speed along the closest lane (and its successors); constant velocity off-lane.
+
+    A lane is a candidate when its centerline is within ``max_offset`` of the agent and its
+    direction within ``max_angle`` of the agent's heading. A successor is a lane that starts within
+    ``join_distance`` of where the current one ends; of several (a junction), the straightest.
+    """
+
+    def __init__(self, horizon: int = 30, dt: float = 0.1, max_offset: float = 3.0, max_angle: float = np.pi / 4, join_distance: float = 1.5):
+        self.horizon, self.dt = horizon, dt
+        self.max_offset, self.max_angle, self.join_distance = max_offset, max_angle, join_distance
+        self.fallback = ConstantVelocity(horizon, dt)
+
+    def _closest(self, lanes: list[Lane], position: np.ndarray, heading: float) -> tuple[Lane, int] | None:
+        best, best_distance = None, self.max_offset
+        for lane in lanes:
+            line = lane.centerline
+            distance = np.linalg.norm(line - position, axis=1)
+            i = int(np.argmin(distance))
+            j = min(i + 1, len(line) - 1)
+            k = max(j - 1, 0)
+            direction = np.arctan2(*(line[j] - line[k])[::-1])
+            angle = abs((direction - heading + np.pi) % (2 * np.pi) - np.pi)
+            if distance[i] < best_distance and angle < self.max_angle:
+                best, best_distance = (lane, i), distance[i]
+        return best
+
+    def _successor(self, lanes: list[Lane], lane: Lane) -> Lane | None:
+        end = lane.centerline[-1]
+        exit_direction = lane.centerline[-1] - lane.centerline[-2]
+        best, best_turn = None, np.inf
+        for other in lanes:
+            if other is lane or len(other.centerline) < 2 or np.linalg.norm(other.centerline[0] - end) > self.join_distance:
+                continue
+            entry = other.centerline[1] - other.centerline[0]
+            turn = abs(np.arctan2(np.cross(exit_direction, entry), np.dot(exit_direction, entry)))
+            if turn < best_turn:
+                best, best_turn = other, turn
+        return best
+
+    def predict(self, scene: Scene, agent_ids: Sequence[int] | None = None) -> dict[int, AgentForecast]:
+        result = {}
+        for agent in _agents(scene, agent_ids):
+            state = scene.current(agent)
+            speed = float(np.hypot(state[2], state[3]))
+            found = self._closest(scene.lanes, state[:2], state[4])
+            if found is None:
+                result.update(self.fallback.predict(scene, [agent]))
+                continue
+            lane, i = found
+            path, visited = [lane.centerline[i:]], {id(lane)}
+            length = np.linalg.norm(np.diff(path[0], axis=0), axis=1).sum()
+            while length < speed * self.horizon * self.dt:
+                lane = self._successor(scene.lanes, lane)
+                if lane is None or id(lane) in visited:
+                    break
+                visited.add(id(lane))
+                path.append(lane.centerline[1:])
+                length += np.linalg.norm(np.diff(lane.centerline, axis=0), axis=1).sum()
+            line = np.concatenate(path)
+            arc = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(line, axis=0), axis=1))])
+            s = speed * np.arange(1, self.horizon + 1) * self.dt
+            positions = np.stack([np.interp(s, arc, line[:, 0]), np.interp(s, arc, line[:, 1])], axis=1)
+            beyond = s > arc[-1]  # past the known lanes: keep going straight along the last direction
+            if beyond.any():
+                direction = line[-1] - line[-2] if len(line) > 1 else np.array([np.cos(state[4]), np.sin(state[4])])
+                direction = direction / max(np.linalg.norm(direction), 1e-9)
+                positions[beyond] = line[-1] + (s[beyond] - arc[-1])[:, None] * direction
+            result[agent] = AgentForecast(agent, positions[None], np.ones(1), self.dt)
+        return result

@@ -1,0 +1,57 @@
+"""Micro-benchmarks: ``predict`` latency on a recorded highway scene, against a baseline in the same run."""
+
+from __future__ import annotations
+
+import platform
+import time
+
+import numpy as np
+
+from tnt_plan.evaluate.baselines import ConstantVelocity
+from tnt_plan.highway import SceneRecorder, make_env
+
+
+def dense_highway_scene(seed: int = 0, vehicles: int = 80, steps: int = 12):
+    """A 4-lane dense highway scene with at least 32 agents besides the ego."""
+    env = make_env("highway", seed=seed, lanes_count=4, vehicles_count=vehicles, vehicles_density=2.0)
+    recorder = SceneRecorder(agent_range=400.0, lane_range=400.0)
+    recorder.reset(env)
+    for _ in range(steps):
+        env.step(np.zeros(2, dtype=np.float32))
+        recorder.record(env)
+    return recorder.scene()
+
+
+def time_calls(function, repeats: int, warmup: int = 3) -> dict:
+    for _ in range(warmup):
+        function()
+    samples = []
+    for _ in range(repeats):
+        start = time.perf_counter()
+        function()
+        samples.append(time.perf_counter() - start)
+    samples = np.array(samples) * 1000
+    return {"median_ms": float(np.median(samples)), "p95_ms": float(np.percentile(samples, 95)), "repeats": repeats}
+
+
+def predict_latency(model, agent_counts=(1, 8, 16, 32), repeats: int = 50) -> dict:
+    """Median and p95 of ``model.predict`` for each number of agents, and of constant velocity."""
+    import torch
+
+    scene = dense_highway_scene()
+    others = [int(a) for a in scene.agent_ids if a != scene.ego_id]
+    if len(others) < max(agent_counts):
+        raise ValueError(f"the benchmark scene has only {len(others)} agents, fewer than {max(agent_counts)}")
+    baseline = ConstantVelocity()
+    result = {
+        "machine": f"{platform.processor() or platform.machine()}, torch threads {torch.get_num_threads()}",
+        "scene_agents": len(others),
+        "scene_lanes": len(scene.lanes),
+        "tnt": {},
+        "constant_velocity": {},
+    }
+    for count in agent_counts:
+        agents = others[:count]
+        result["tnt"][count] = time_calls(lambda: model.predict(scene, agents), repeats)
+        result["constant_velocity"][count] = time_calls(lambda: baseline.predict(scene, agents), repeats)
+    return result

@@ -1,0 +1,150 @@
+"""Open-loop prediction: training sets from highway-env data folders, and the eval-pred report."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+from tqdm import tqdm
+
+from predictor.config import TNTConfig
+from predictor.data import TrainingSet, build_training_set, cache_key, cached_training_set
+from predictor.metrics import prediction_metrics
+from predictor.train import run_inference
+from predictor.tnt import TNT
+from tnt_plan.evaluate.baselines import ConstantSpeedLane, ConstantVelocity
+from tnt_plan.highway.dataset import WindowDataset
+
+MANEUVER_CV_FDE = 1.0  # m: a window whose constant-velocity FDE exceeds this is "maneuvering"
+FAR = 1e6  # stands in for a padded target, so it never wins a min
+
+
+def selected_windows(dataset: WindowDataset, stride: int, max_windows: int | None, seed: int = 0) -> np.ndarray:
+    """Windows whose step is a multiple of ``stride``, at most ``max_windows`` of them (a seeded subset)."""
+    indices = dataset.indices(stride)
+    if max_windows is not None and len(indices) > max_windows:
+        indices = np.sort(np.random.default_rng(seed).choice(indices, max_windows, replace=False))
+    return indices
+
+
+def folder_training_set(folder: Path, config: TNTConfig, stride: int, max_windows: int | None = None, progress: bool = True) -> TrainingSet:
+    """The featurised windows of one data folder, cached in that folder."""
+    folder = Path(folder)
+    dataset = WindowDataset(folder, agent_range=config.agent_range, lane_range=config.lane_range)
+    indices = selected_windows(dataset, stride, max_windows)
+    key = cache_key(config, stride=stride, max_windows=max_windows, files=len(dataset.files), windows=len(dataset))
+    label = str(dataset[int(indices[0])].scenario) if len(indices) else folder.name
+
+    def windows():
+        for index in indices:
+            window = dataset[int(index)]
+            yield window.scene, window.agent_id, window.future
+
+    return cached_training_set(
+        folder / f"tnt_features_{key}.npz", lambda: build_training_set(windows(), config, label=label, total=len(indices), progress=progress)
+    )
+
+
+def training_set(folders: list[Path], config: TNTConfig, stride: int, max_windows: int | None = None, progress: bool = True) -> TrainingSet:
+    return TrainingSet.concatenate([folder_training_set(f, config, stride, max_windows, progress) for f in folders])
+
+
+def _baseline_predictions(folder: Path, config: TNTConfig, stride: int, max_windows: int | None, progress: bool):
+    """Constant-velocity and constant-speed-lane predictions (world frame) and the true futures."""
+    dataset = WindowDataset(folder, agent_range=config.agent_range, lane_range=config.lane_range)
+    cv, lane = ConstantVelocity(config.future_steps, config.dt), ConstantSpeedLane(config.future_steps, config.dt)
+    futures, cv_paths, lane_paths = [], [], []
+    for index in tqdm(selected_windows(dataset, stride, max_windows), desc=f"baselines {Path(folder).name}", disable=not progress):
+        window = dataset[int(index)]
+        futures.append(window.future)
+        cv_paths.append(cv.predict(window.scene, [window.agent_id])[window.agent_id].trajectories)
+        lane_paths.append(lane.predict(window.scene, [window.agent_id])[window.agent_id].trajectories)
+    return np.array(futures), np.array(cv_paths), np.array(lane_paths)
+
+
+def _metrics(predictions: np.ndarray, truth: np.ndarray, k: int, subset: np.ndarray) -> dict:
+    out = {}
+    for name, mask in (("all", np.ones(len(truth), dtype=bool)), ("maneuvering", subset)):
+        if not mask.any():
+            out[name] = {"min_ade": None, "min_fde": None, "miss_rate": None, "count": 0}
+            continue
+        m = prediction_metrics(predictions[mask], truth[mask], k=k)
+        out[name] = {key: m[key] for key in ("min_ade", "min_fde", "miss_rate", "count")}
+    return out
+
+
+def evaluate_folders(model: TNT, folders: list[Path], stride: int = 10, max_windows: int | None = None, progress: bool = True) -> dict:
+    """The eval-pred report: TNT at K = 1 and K, the per-stage breakdown, both baselines; per scenario and overall.
+
+    Each figure is given on all windows and on the maneuvering subset (constant-velocity FDE > 1 m).
+    """
+    config = model.config
+    k, m = config.num_modes, config.num_targets
+    pieces = []
+    for folder in folders:
+        data = folder_training_set(folder, config, stride, max_windows, progress)
+        futures, cv_paths, lane_paths = _baseline_predictions(folder, config, stride, max_windows, progress)
+        pieces.append((data, futures, cv_paths, lane_paths))
+    report = {"stride": stride, "num_modes": k, "num_targets": m, "scenarios": {}}
+    labels = sorted({str(p[0].labels[0]) for p in pieces})
+    groups = {label: [p for p in pieces if str(p[0].labels[0]) == label] for label in labels}
+    if len(labels) > 1:
+        groups["all"] = pieces
+    for label, group in groups.items():
+        data = TrainingSet.concatenate([p[0] for p in group])
+        futures_world = np.concatenate([p[1] for p in group])
+        cv_paths = np.concatenate([p[2] for p in group])
+        lane_paths = np.concatenate([p[3] for p in group])
+        truth = data.futures.astype(float)
+        cv_fde = np.linalg.norm(cv_paths[:, 0, -1] - futures_world[:, -1], axis=1)
+        subset = cv_fde > MANEUVER_CV_FDE
+        inference = run_inference(model, data)
+        final, _ = inference.final()
+        targets = np.where(inference.valid[..., None], inference.targets, FAR)[:, :, None]  # endpoints as 1-step paths
+        stage2 = np.where(inference.valid[..., None, None], inference.trajectories, FAR)
+        report["scenarios"][label] = {
+            "windows": len(truth),
+            "maneuvering_windows": int(subset.sum()),
+            "tnt_k1": _metrics(final, truth, 1, subset),
+            f"tnt_k{k}": _metrics(final, truth, k, subset),
+            "breakdown": {
+                f"s1_m{m}": _metrics(targets, truth[:, -1:], m, subset),
+                f"s1_k{k}": _metrics(targets, truth[:, -1:], k, subset),
+                f"s1s2_m{m}": _metrics(stage2, truth, m, subset),
+                f"s1s2_k{k}": _metrics(stage2, truth, k, subset),
+                f"s1s2s3_k{k}": _metrics(final, truth, k, subset),
+            },
+            "constant_velocity": _metrics(cv_paths, futures_world, 1, subset),
+            "constant_speed_lane": _metrics(lane_paths, futures_world, 1, subset),
+        }
+    return report
+
+
+def format_report(report: dict) -> str:
+    """The report as text tables."""
+    k, m = report["num_modes"], report["num_targets"]
+    lines = []
+
+    def row(name: str, metrics: dict) -> str:
+        def cell(entry: dict) -> str:
+            if not entry["count"]:
+                return f"{'-':>7} {'-':>7} {'-':>6}"
+            return f"{entry['min_ade']:7.3f} {entry['min_fde']:7.3f} {100 * entry['miss_rate']:5.1f}%"
+
+        return f"  {name:<22} {cell(metrics['all'])}   {cell(metrics['maneuvering'])}"
+
+    for label, result in report["scenarios"].items():
+        lines.append(f"{label}: {result['windows']} windows, {result['maneuvering_windows']} maneuvering (CV FDE > {MANEUVER_CV_FDE} m)")
+        lines.append(f"  {'':<22} {'all: ADE':>7} {'FDE':>7} {'MR@2m':>6}   {'maneuvering: ADE':>7} {'FDE':>7} {'MR@2m':>6}")
+        lines.append(row("TNT K=1", result["tnt_k1"]))
+        lines.append(row(f"TNT K={k}", result[f"tnt_k{k}"]))
+        lines.append(row("constant velocity", result["constant_velocity"]))
+        lines.append(row("const. speed on lane", result["constant_speed_lane"]))
+        b = result["breakdown"]
+        lines.append(f"  per stage (S1 rows: ADE is the endpoint error)")
+        lines.append(row(f"S1 M={m}", b[f"s1_m{m}"]))
+        lines.append(row(f"S1 K={k}", b[f"s1_k{k}"]))
+        lines.append(row(f"S1+S2 M={m}", b[f"s1s2_m{m}"]))
+        lines.append(row(f"S1+S2 K={k}", b[f"s1s2_k{k}"]))
+        lines.append(row(f"S1+S2+S3 K={k}", b[f"s1s2s3_k{k}"]))
+    return "\n".join(lines)
