@@ -2,9 +2,9 @@
 PYTHON ?= python3
 VENV := .venv
 BIN := $(VENV)/bin
-export SDL_VIDEODRIVER := dummy
+export SDL_VIDEODRIVER := offscreen  # renders without a screen (pygame-ce's "dummy" draws blank frames)
 
-.PHONY: setup demo test clean
+.PHONY: setup demo test clean data weights eval-pred
 
 $(BIN)/activate:
 	$(PYTHON) -m venv $(VENV)
@@ -24,6 +24,35 @@ demo: setup
 
 test: setup
 	$(BIN)/python -m pytest -n 2 -q
+
+# The shipped TNT weights' recipe: train/validation/test data from disjoint seeds (test traffic also
+# has other lane counts and densities), then training. About 5 min of data and 40 min of training on 2 cores.
+T := $(BIN)/tnt-plan
+data: setup
+	$(T) generate --scenario highway --episodes 30 --seed 0 --workers 2 --lanes 2,3,5 --density 0.7,1.6 --out data/train/highway
+	$(T) generate --scenario merge --episodes 120 --seed 0 --workers 2 --out data/train/merge
+	$(T) generate --scenario roundabout --episodes 150 --seed 0 --workers 2 --out data/train/roundabout
+	$(T) generate --scenario intersection --episodes 60 --seed 0 --workers 2 --out data/train/intersection
+	$(T) generate --scenario exit --episodes 40 --seed 0 --workers 2 --lanes 2,3 --density 1.0,1.6 --out data/train/exit
+	$(T) generate --scenario highway --episodes 4 --seed 1 --workers 2 --lanes 2,3,5 --density 0.7,1.6 --out data/val/highway
+	$(T) generate --scenario merge --episodes 15 --seed 1 --workers 2 --out data/val/merge
+	$(T) generate --scenario roundabout --episodes 15 --seed 1 --workers 2 --out data/val/roundabout
+	$(T) generate --scenario intersection --episodes 8 --seed 1 --workers 2 --out data/val/intersection
+	$(T) generate --scenario exit --episodes 5 --seed 1 --workers 2 --lanes 2,3 --density 1.0,1.6 --out data/val/exit
+	$(T) generate --scenario highway --episodes 6 --seed 2 --workers 2 --lanes 4 --density 1.6,2.2 --out data/test/highway
+	$(T) generate --scenario merge --episodes 30 --seed 2 --workers 2 --out data/test/merge
+	$(T) generate --scenario roundabout --episodes 40 --seed 2 --workers 2 --out data/test/roundabout
+	$(T) generate --scenario intersection --episodes 15 --seed 2 --workers 2 --out data/test/intersection
+	$(T) generate --scenario exit --episodes 8 --seed 2 --workers 2 --lanes 4 --density 1.6,2.2 --out data/test/exit
+
+SCENES := highway merge roundabout intersection exit
+weights: data
+	$(T) train --data $(addprefix data/train/,$(SCENES)) --val $(addprefix data/val/,$(SCENES)) \
+		--out runs/tnt_mix.pt --epochs 6 --stride 5 --max-windows 15000
+	cp runs/tnt_mix.pt predictor/weights/tnt_highway.pt
+
+eval-pred: setup
+	$(T) eval-pred --data $(addprefix data/test/,$(SCENES)) --json runs/eval_pred.json
 
 clean:
 	rm -rf $(VENV) data/demo-highway

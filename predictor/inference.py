@@ -47,12 +47,7 @@ def infer(net: TNTNet, batch: dict[str, torch.Tensor], config: TNTConfig) -> Inf
     trajectories_np, scores_np = trajectories.numpy().astype(float), scores.numpy().astype(float)
     valid_np = valid.numpy()
     k = min(config.num_modes, trajectories_np.shape[1])
-    selected = np.stack(
-        [
-            select_trajectories(trajectories_np[i], np.where(valid_np[i], scores_np[i], -np.inf), k, config.nms_threshold)
-            for i in range(len(scores_np))
-        ]
-    ) if len(scores_np) else np.zeros((0, k), dtype=int)
+    selected = select_trajectories(trajectories_np, np.where(valid_np, scores_np, -np.inf), k, config.nms_threshold)
     return Inference(
         targets=targets.numpy().astype(float),
         target_probabilities=target_probabilities.numpy().astype(float),

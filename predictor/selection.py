@@ -11,24 +11,31 @@ def max_squared_distance(a: np.ndarray, b: np.ndarray) -> np.ndarray:
 
 
 def select_trajectories(trajectories: np.ndarray, scores: np.ndarray, k: int, threshold: float) -> np.ndarray:
-    """Indices of up to ``k`` trajectories, best score first, each more than ``threshold`` (D, m^2) from those kept.
+    """For each sample, ``k`` trajectory indices, best score first, each more than ``threshold`` (D, m^2) from those kept.
 
-    When fewer than ``k`` survive the threshold, the remaining slots are filled with the
-    best-scored rejected trajectories, so a caller always gets ``min(k, M)`` distinct indices.
+    Greedy, all samples at once: take the best-scored trajectory not yet suppressed, then suppress
+    every trajectory within ``threshold`` of it. When fewer than ``k`` survive, the remaining slots
+    are filled with the best-scored suppressed trajectories, so every sample gets ``k`` distinct indices.
 
-    :param trajectories: (M, T, 2)
-    :param scores: (M,) higher is better; -inf marks a padded trajectory, never selected
+    :param trajectories: (S, M, T, 2)
+    :param scores: (S, M), higher is better; -inf marks a padded trajectory, never selected
+    :return: (S, k) indices into M
     """
-    scores = np.asarray(scores, dtype=float)
-    order = [int(i) for i in np.argsort(-scores, kind="stable") if np.isfinite(scores[i])]
-    if not order:
-        raise ValueError("no valid trajectory to select from")
-    distance = max_squared_distance(trajectories[:, None], trajectories[None, :])
-    kept: list[int] = []
-    for i in order:
-        if all(distance[i, j] > threshold for j in kept):
-            kept.append(i)
-            if len(kept) == k:
-                return np.array(kept)
-    rejected = [i for i in order if i not in kept]
-    return np.array(kept + rejected[: k - len(kept)])
+    trajectories, scores = np.asarray(trajectories, dtype=float), np.asarray(scores, dtype=float)
+    valid = np.isfinite(scores)
+    if np.any(valid.sum(axis=1) < k):
+        raise ValueError(f"every sample needs at least k={k} valid trajectories, got {valid.sum(axis=1).min()}")
+    rows = np.arange(len(scores))
+    selected = np.zeros((len(scores), k), dtype=np.int64)
+    chosen = np.zeros_like(valid)
+    candidates = valid.copy()  # neither chosen nor suppressed
+    for slot in range(k):
+        best = np.where(candidates, scores, -np.inf).argmax(axis=1)
+        survivor = candidates[rows, best]
+        refill = np.where(valid & ~chosen, scores, -np.inf).argmax(axis=1)
+        pick = np.where(survivor, best, refill)
+        selected[:, slot] = pick
+        chosen[rows, pick] = True
+        near = max_squared_distance(trajectories, trajectories[rows, pick][:, None]) <= threshold
+        candidates &= ~chosen & ~(survivor[:, None] & near)
+    return selected

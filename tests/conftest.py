@@ -3,7 +3,8 @@ from pathlib import Path
 
 import pytest
 
-os.environ.setdefault("SDL_VIDEODRIVER", "dummy")
+# pygame-ce 2.5's "dummy" video driver renders blank frames; SDL's "offscreen" driver draws them.
+os.environ["SDL_VIDEODRIVER"] = "offscreen"
 
 SHARED_DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data"
 

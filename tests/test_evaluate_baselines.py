@@ -34,3 +34,25 @@ def test_constant_speed_lane_falls_back_off_lane():
     history[1, -1] = [100.0, -50.0, 5.0, 0.0, 0.0]
     far = Scene(0.0, 0.1, scene.agent_ids, 0, history, scene.valid, scene.size, scene.lanes)
     np.testing.assert_allclose(ConstantSpeedLane().predict(far)[1].trajectories[0, -1], [115.0, -50.0])
+
+
+def test_oracle_matches_the_real_future_when_the_ego_repeats_its_action():
+    from tnt_plan.evaluate.baselines import Oracle
+    from tnt_plan.highway import SceneRecorder, make_env
+
+    env = make_env("highway", seed=3, vehicles_count=20)
+    recorder = SceneRecorder()
+    recorder.reset(env)
+    oracle, everyone = Oracle(horizon=10), Oracle(horizon=10, copy_range=1e9)
+    oracle.bind(env)
+    everyone.bind(env)
+    scene = recorder.scene()
+    forecasts, exact = oracle.predict(scene), everyone.predict(scene)
+    action = np.array([0.0, 0.0], dtype=np.float32)  # zero acceleration and steering, as the copy assumes
+    for _ in range(10):
+        env.step(action)
+        recorder.record(env)
+    for agent, forecast in forecasts.items():
+        np.testing.assert_allclose(exact[agent].trajectories[0, -1], recorder.vehicle(agent).position, atol=1e-9)
+        # Leaving out vehicles beyond 200 m changes the others' IDM decisions only by millimetres.
+        np.testing.assert_allclose(forecast.trajectories[0, -1], recorder.vehicle(agent).position, atol=0.05)

@@ -16,7 +16,8 @@ def test_every_scenario_steps_with_continuous_actions(scenario):
         env.step(np.array(action, dtype=np.float32))
     assert unwrapped.time == pytest.approx(3 * DT)
     assert not np.allclose(unwrapped.vehicle.position, start)
-    assert env.render().ndim == 3
+    frame = env.render()
+    assert frame.ndim == 3 and len(np.unique(frame.reshape(-1, 3), axis=0)) > 3, "a drawn frame, not a blank one"
     env.close()
 
 

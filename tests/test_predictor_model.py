@@ -111,3 +111,4 @@ def test_vectornet_and_heads_shapes():
     assert trajectories.shape == (2, config.num_targets, config.future_steps, 2)
     assert net.score(context, trajectories).shape == (2, config.num_targets)
     assert isinstance(net.encoder, VectorNet)
+

@@ -52,14 +52,20 @@ def test_selection_threshold_fill_and_padding():
     base = np.zeros((1, 30, 2))
     trajectories = np.concatenate([base, base + [0.0, 1.0], base + [0.0, 3.0], base + [0.0, 3.5]])  # D: 1, 9, 12.25 m^2 from the first
     scores = np.array([0.4, 0.3, 0.2, 0.1])
-    picked = select_trajectories(trajectories, scores, k=2, threshold=4.0)
-    assert picked.tolist() == [0, 2], "1 m from the best is a near-duplicate; 3 m is kept"
-    # Fewer than K survive: the rest is filled with the best-scored rejected ones, all distinct.
-    picked = select_trajectories(trajectories, scores, k=4, threshold=4.0)
-    assert picked.tolist() == [0, 2, 1, 3] and len(set(picked.tolist())) == 4
-    assert select_trajectories(trajectories, np.array([-np.inf, 0.1, -np.inf, 0.3]), k=4, threshold=0.0).tolist() == [3, 1]
-    with pytest.raises(ValueError, match="no valid"):
-        select_trajectories(trajectories, np.full(4, -np.inf), k=2, threshold=1.0)
+
+    def select(scores, k, threshold):
+        return select_trajectories(trajectories[None], scores[None], k, threshold)[0].tolist()
+
+    assert select(scores, 2, 4.0) == [0, 2], "1 m from the best is a near-duplicate; 3 m is kept"
+    assert select(scores, 2, 0.5) == [0, 1], "below the threshold nothing is a duplicate"
+    # 3.5 m is within 2 m of 3 m: only two survive, the rest is filled with the best-scored suppressed ones.
+    assert select(scores, 4, 4.0) == [0, 2, 1, 3]
+    assert select(np.array([-np.inf, 0.1, -np.inf, 0.3]), 2, 0.0) == [3, 1], "padded (-inf) is never selected"
+    with pytest.raises(ValueError, match="at least k=3"):
+        select(np.array([-np.inf, 0.1, -np.inf, 0.3]), 3, 0.0)
+    # Batched: each sample is selected on its own.
+    both = select_trajectories(np.stack([trajectories, trajectories[::-1]]), np.stack([scores, scores]), 2, 4.0)
+    assert both.tolist() == [[0, 2], [0, 2]]
 
 
 @pytest.fixture(scope="module")

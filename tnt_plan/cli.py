@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 from collections import Counter
 from pathlib import Path
@@ -86,6 +87,35 @@ def _eval_pred(args: argparse.Namespace) -> int:
 
 
 def _bench(args: argparse.Namespace) -> int:
+    if args.what == "av2":
+        from predictor.tnt import TNT
+        from tnt_plan.evaluate.argoverse2 import av2_domain_gap
+
+        if args.data is None:
+            raise ValueError("bench av2 needs --data DIR (a folder of Argoverse 2 scenario folders)")
+        result = av2_domain_gap(args.data, TNT() if args.weights is None else TNT.load(args.weights))
+        print(f"Argoverse 2, first {result['horizon_steps']} future steps, all agents with a full future (focal agent in brackets)")
+        for sid, entry in result["scenarios"].items():
+            if not entry["agents"]:
+                print(f"  {sid}: {entry['note']}")
+                continue
+            cells = "  ".join(
+                f"{name} ADE {m['min_ade']:.2f} FDE {m['min_fde']:.2f} ({m.get('focal_fde', float('nan')):.2f})"
+                for name, m in entry.items() if isinstance(m, dict)
+            )  # fmt: skip
+            print(f"  {sid} [{entry['city']}, {entry['agents']} agents]: {cells}")
+    if args.what == "eth-ucy":
+        from tnt_plan.evaluate.eth_ucy import bench_eth_ucy
+
+        if args.data is None:
+            raise ValueError("bench eth-ucy needs --data DIR (the folder of ETH/UCY .txt files)")
+        result = bench_eth_ucy(args.data, work=args.work, eval_only=args.eval_only, epochs=args.epochs, progress=not args.quiet)
+        print(f"{'scene':<8} {'minADE20':>9} {'minFDE20':>9} {'minADE5':>8} {'minFDE5':>8} {'CV ADE':>7} {'CV FDE':>7} {'windows':>8}")
+        for name, row in [*result["scenes"].items(), ("average", result["average"])]:
+            print(
+                f"{name:<8} {row['minade20']:9.3f} {row['minfde20']:9.3f} {row['minade5']:8.3f} {row['minfde5']:8.3f}"
+                f" {row['cv_ade']:7.3f} {row['cv_fde']:7.3f} {row.get('windows', ''):>8}"
+            )
     if args.what == "latency":
         from predictor.tnt import TNT
         from tnt_plan.evaluate.bench import predict_latency
@@ -103,6 +133,54 @@ def _bench(args: argparse.Namespace) -> int:
         from tnt_plan.io import write_atomic
 
         write_atomic(args.json, lambda handle: handle.write(json.dumps(result, indent=2).encode()))
+    return 0
+
+
+def _drive(args: argparse.Namespace) -> int:
+    import platform
+
+    from tnt_plan.evaluate.closed_loop import EpisodeTask, aggregate, iter_episodes
+    from tnt_plan.io import write_atomic
+
+    if args.episodes < 1:
+        raise ValueError(f"--episodes must be >= 1, got {args.episodes}")
+    predictor = "none" if args.policy == "idm" else args.predictor
+    tasks = [
+        EpisodeTask(
+            args.scenario, args.seed + i, args.policy, predictor,
+            video=str(args.video / f"{args.scenario}_{args.policy}_{predictor}_{args.seed + i}.gif") if args.video else None,
+        )  # fmt: skip
+        for i in range(args.episodes)
+    ]
+    # Finished episodes are appended to OUT.partial, so an interrupted sweep resumes where it stopped.
+    partial = Path(f"{args.json}.partial") if args.json else None
+    done = {}
+    if partial and partial.exists():
+        for line in partial.read_text().splitlines():
+            if line.strip():
+                record = json.loads(line)
+                done[record["seed"]] = record
+    todo = [t for t in tasks if t.seed not in done]
+    with open(partial, "a") if partial else open(os.devnull, "w") as sink:
+        for result in iter_episodes(todo, workers=args.workers, weights=args.weights, progress=not args.quiet):
+            done[result["seed"]] = result
+            sink.write(json.dumps(result) + "\n")
+            sink.flush()
+    results = [done[t.seed] for t in tasks]
+    summary = aggregate(results)
+    label = f"{args.policy}" + (f"+{predictor}" if args.policy == "mpc" else "")
+    print(f"{args.scenario} {label}: {len(results)} episodes (seeds {args.seed}..{args.seed + args.episodes - 1})")
+    for key, value in summary.items():
+        print(f"  {key:<26} {value if value is None or isinstance(value, int) else round(value, 4)}")
+    if args.json:
+        report = {
+            "command": "tnt-plan " + " ".join(sys.argv[1:]),
+            "machine": f"{platform.processor() or platform.machine()}, {os.cpu_count()} cores",
+            "scenario": args.scenario, "policy": args.policy, "predictor": predictor,
+            "aggregate": summary, "episodes": results,
+        }  # fmt: skip
+        write_atomic(args.json, lambda handle: handle.write(json.dumps(report, indent=2).encode()))
+        partial.unlink(missing_ok=True)
     return 0
 
 
@@ -145,9 +223,27 @@ def build_parser() -> argparse.ArgumentParser:
     evaluate.add_argument("--quiet", action="store_true")
     evaluate.set_defaults(run=_eval_pred)
 
+    drive = commands.add_parser("drive", help="closed-loop episodes: the MPC with a predictor, or the IDM ego")
+    drive.add_argument("--scenario", required=True, choices=list(SCENARIOS))
+    drive.add_argument("--episodes", type=int, default=10)
+    drive.add_argument("--seed", type=int, default=0, help="first seed; episode i uses seed + i for every policy")
+    drive.add_argument("--predictor", choices=["tnt", "cv", "oracle", "none"], default="tnt")
+    drive.add_argument("--policy", choices=["mpc", "idm"], default="mpc", help="idm: highway-env's own IDM/MOBIL ego")
+    drive.add_argument("--weights", type=Path, help="TNT weights (default: the shipped ones)")
+    drive.add_argument("--workers", type=int, default=1)
+    drive.add_argument("--json", type=Path, help="write per-episode and aggregate metrics here")
+    drive.add_argument("--video", type=Path, help="write one GIF per episode into this folder")
+    drive.add_argument("--quiet", action="store_true")
+    drive.set_defaults(run=_drive)
+
     bench = commands.add_parser("bench", help="benchmarks")
-    bench.add_argument("what", choices=["latency"])
-    bench.add_argument("--weights", type=Path)
+    bench.add_argument("what", choices=["latency", "eth-ucy", "av2"])
+    bench.add_argument("--data", type=Path, help="eth-ucy: the folder of ETH/UCY .txt files; av2: the folder of scenario folders")
+    bench.add_argument("--eval-only", action="store_true", help="eth-ucy: evaluate the shipped weights, no training")
+    bench.add_argument("--work", type=Path, default=Path("runs/eth-ucy"), help="eth-ucy: caches and checkpoints")
+    bench.add_argument("--epochs", type=int, help="eth-ucy: training epochs per split")
+    bench.add_argument("--quiet", action="store_true")
+    bench.add_argument("--weights", type=Path, help="latency, av2: TNT weights file (default: the shipped weights)")
     bench.add_argument("--agents", type=int, nargs="+", default=[1, 8, 16, 32])
     bench.add_argument("--repeats", type=int, default=50)
     bench.add_argument("--json", type=Path)

@@ -102,3 +102,65 @@ class ConstantSpeedLane:
                 positions[beyond] = line[-1] + (s[beyond] - arc[-1])[:, None] * direction
             result[agent] = AgentForecast(agent, positions[None], np.ones(1), self.dt)
         return result
+
+
+class Static:
+    """One mode: every vehicle held where it is (the planner's "none" predictor)."""
+
+    def __init__(self, horizon: int = 30, dt: float = 0.1):
+        self.horizon, self.dt = horizon, dt
+
+    def predict(self, scene: Scene, agent_ids: Sequence[int] | None = None) -> dict[int, AgentForecast]:
+        return {
+            agent: AgentForecast(agent, np.repeat(scene.current(agent)[None, None, :2], self.horizon, axis=1), np.ones(1), self.dt)
+            for agent in _agents(scene, agent_ids)
+        }
+
+
+class Oracle:
+    """One mode: each vehicle's real future, from simulating a copy of the env's road.
+
+    ``bind(env)`` before use. In the copy the ego repeats its last action; the other vehicles react
+    to it as they would. Vehicles that spawn later are not in the scene, so they are not needed.
+    """
+
+    def __init__(self, horizon: int = 30, dt: float = 0.1, copy_range: float = 200.0):
+        self.horizon, self.dt, self.copy_range = horizon, dt, copy_range
+        self.env = None
+
+    def bind(self, env) -> None:
+        self.env = env
+
+    def predict(self, scene: Scene, agent_ids: Sequence[int] | None = None) -> dict[int, AgentForecast]:
+        import copy
+
+        if self.env is None:
+            raise ValueError("Oracle.predict needs bind(env) first")
+        unwrapped = self.env.unwrapped
+        agents = _agents(scene, agent_ids)
+        # Only vehicles near the ego can reach the forecast agents within the horizon; copying the
+        # rest (and the static road network) would only cost time.
+        everyone = unwrapped.road.vehicles
+        ego = unwrapped.vehicle.position
+        near = [v for v in everyone if np.linalg.norm(v.position - ego) <= self.copy_range]
+        positions = np.array([v.position for v in near])
+        rows = []
+        for agent in agents:
+            distance = np.linalg.norm(positions - scene.current(agent)[:2], axis=1)
+            if distance.min() > 1e-6:
+                raise ValueError(f"agent {agent} is not a vehicle of the bound env within {self.copy_range} m of the ego")
+            rows.append(int(np.argmin(distance)))
+        unwrapped.road.vehicles = near
+        try:
+            road = copy.deepcopy(unwrapped.road, memo={id(unwrapped.road.network): unwrapped.road.network})
+        finally:
+            unwrapped.road.vehicles = everyone
+        frequency = int(unwrapped.config["simulation_frequency"])
+        substeps = int(round(frequency * self.dt))
+        paths = np.zeros((len(agents), self.horizon, 2))
+        for t in range(self.horizon):
+            for _ in range(substeps):
+                road.act()
+                road.step(1.0 / frequency)
+            paths[:, t] = [road.vehicles[row].position for row in rows]
+        return {agent: AgentForecast(agent, paths[i][None], np.ones(1), self.dt) for i, agent in enumerate(agents)}

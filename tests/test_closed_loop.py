@@ -1,0 +1,54 @@
+import json
+
+import imageio.v3 as iio
+import numpy as np
+import pytest
+
+from tnt_plan.cli import main
+from tnt_plan.evaluate.closed_loop import EpisodeTask, aggregate, run_episode
+
+SHORT = {"duration": 1.5}
+
+
+@pytest.mark.parametrize("predictor", ["tnt", "cv", "oracle", "none"])
+def test_one_short_highway_episode_per_predictor(predictor):
+    result = run_episode(EpisodeTask("highway", 0, "mpc", predictor, config=SHORT))
+    assert result["steps"] == 15 and not result["collision"] and not result["off_road"]
+    assert result["mean_speed"] > 10 and result["planner_time_median"] > 0
+    assert result["fallbacks"] <= 2
+    if predictor != "oracle":
+        assert result["prediction"]["forecasts_scored"] >= 0
+
+
+@pytest.mark.parametrize("scenario", ["merge", "roundabout", "intersection", "exit"])
+def test_one_short_episode_per_scenario(scenario):
+    result = run_episode(EpisodeTask(scenario, 1, "mpc", "cv", config=SHORT))
+    assert result["steps"] >= 1 and np.isfinite(result["mean_speed"])
+    assert not result["collision"]
+
+
+def test_idm_reference_policy_and_aggregate():
+    results = [run_episode(EpisodeTask("merge", seed, "idm", "none", config={"duration": 2.0})) for seed in (0, 1)]
+    summary = aggregate(results)
+    assert summary["episodes"] == 2 and summary["collision_rate"] == 0.0 and summary["mean_speed"] > 15
+    assert summary["planner_time_median"] is None and results[0]["prediction"] is None
+
+
+def test_video_shows_the_plan(tmp_path):
+    path = tmp_path / "episode.gif"
+    run_episode(EpisodeTask("highway", 2, "mpc", "cv", video=str(path), config={"duration": 0.5}))
+    frames = iio.imread(path, index=None)
+    assert frames.shape[0] == 5 and frames.shape[1:3] == (300, 900)
+    assert len(np.unique(frames[0].reshape(-1, frames.shape[-1]), axis=0)) > 5, "the road is drawn, not a blank frame"
+    assert np.any(np.all(frames[0][..., :3] == [30, 90, 255], axis=-1)), "the ego plan is drawn in blue"
+
+
+def test_drive_command_writes_json_and_resumes(tmp_path, capsys):
+    out = tmp_path / "drive.json"
+    partial = tmp_path / "drive.json.partial"
+    partial.write_text(json.dumps({**run_episode(EpisodeTask("u-turn", 5, "mpc", "cv", config={"duration": 0.3})), "marker": "kept"}) + "\n")
+    assert main(["drive", "--scenario", "u-turn", "--episodes", "2", "--seed", "5", "--predictor", "cv", "--json", str(out), "--quiet"]) == 0
+    report = json.loads(out.read_text())
+    assert [e["seed"] for e in report["episodes"]] == [5, 6] and report["episodes"][0]["marker"] == "kept"
+    assert report["aggregate"]["episodes"] == 2 and not partial.exists()
+    assert "u-turn mpc+cv" in capsys.readouterr().out

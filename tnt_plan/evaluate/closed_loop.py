@@ -1,0 +1,261 @@
+"""Closed-loop episodes in highway-env: the MPC with a chosen predictor, or highway-env's own IDM ego.
+
+``run_episode`` drives one episode and returns its metrics; ``iter_episodes`` runs many in parallel
+processes. The same (scenario, seed) gives the same initial traffic for every policy.
+"""
+
+from __future__ import annotations
+
+import multiprocessing
+import os
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+from tqdm import tqdm
+
+from tnt_plan.evaluate.metrics import driving_metrics
+from tnt_plan.highway import DT, EGO_ID, SceneRecorder, hand_ego_to_idm, make_env
+
+PREDICTORS = ("tnt", "cv", "oracle", "none")
+POLICIES = ("mpc", "idm")
+# The scoreboard's traffic: highway is the 4-lane dense case; the others keep highway-env's layout.
+SCENARIO_CONFIG = {
+    "highway": {"lanes_count": 4, "vehicles_count": 50, "vehicles_density": 2.0, "duration": 40},
+    "merge": {"duration": 20},
+    "roundabout": {"duration": 15},
+    "intersection": {"duration": 15},
+    "exit": {"duration": 20},
+    "u-turn": {"duration": 10},
+}
+FORECAST_EVERY = 10  # steps between the forecasts scored open loop during an episode
+FORECAST_RANGE = 50.0  # m; forecasts of agents this close to the ego are scored
+
+
+@dataclass(frozen=True)
+class EpisodeTask:
+    scenario: str
+    seed: int
+    policy: str = "mpc"
+    predictor: str = "tnt"
+    video: str | None = None  # GIF path
+    config: dict = field(default_factory=dict)  # highway-env overrides on top of SCENARIO_CONFIG
+
+
+def make_predictor(name: str, weights: str | None = None):
+    from tnt_plan.evaluate.baselines import ConstantVelocity, Oracle, Static
+
+    if name == "tnt":
+        from predictor.tnt import TNT
+
+        return TNT() if weights is None else TNT.load(weights)
+    if name == "cv":
+        return ConstantVelocity()
+    if name == "oracle":
+        return Oracle()
+    if name == "none":
+        return Static()
+    raise ValueError(f"unknown predictor {name!r}; known: {', '.join(PREDICTORS)}")
+
+
+def completed(env, crashed: bool, off_road: bool, truncated: bool, terminated: bool) -> bool:
+    """Reached the time limit, or the scenario's own goal, without a collision or leaving the road."""
+    if crashed or off_road:
+        return False
+    unwrapped = env.unwrapped
+    goal = getattr(unwrapped, "has_arrived", None)
+    if callable(goal) and terminated:
+        try:
+            return bool(goal(unwrapped.vehicle))
+        except TypeError:
+            return bool(goal())
+    return truncated or terminated
+
+
+def _open_loop_errors(forecasts: list[tuple[int, dict]], recorder: SceneRecorder) -> dict:
+    """minADE/minFDE (K = all modes) of the forecasts made during the episode, against what happened."""
+    from predictor.metrics import prediction_metrics
+
+    predictions, truths = [], []
+    ids, states, valid, _ = recorder.tracks()
+    row_of = {int(a): r for r, a in enumerate(ids)}
+    for step, by_agent in forecasts:
+        for agent, forecast in by_agent.items():
+            horizon = forecast.horizon
+            row = row_of[agent]
+            if step + horizon >= states.shape[1] or not valid[row, step + 1 : step + 1 + horizon].all():
+                continue
+            predictions.append(forecast.trajectories)
+            truths.append(states[row, step + 1 : step + 1 + horizon, :2])
+    if not predictions:
+        return {"forecasts_scored": 0, "min_ade": None, "min_fde": None}
+    modes = max(len(p) for p in predictions)
+    padded = np.array([np.concatenate([p, np.repeat(p[-1:], modes - len(p), axis=0)]) for p in predictions])
+    metrics = prediction_metrics(padded, np.array(truths))
+    return {"forecasts_scored": metrics["count"], "min_ade": metrics["min_ade"], "min_fde": metrics["min_fde"]}
+
+
+def run_episode(task: EpisodeTask, weights: str | None = None) -> dict:
+    """Drive one episode; never raises for a planner failure (the planner falls back and says so)."""
+    from planner import Planner
+
+    if task.policy not in POLICIES:
+        raise ValueError(f"unknown policy {task.policy!r}; known: {', '.join(POLICIES)}")
+    config = {**SCENARIO_CONFIG.get(task.scenario, {}), **task.config}
+    if task.video:
+        os.environ.setdefault("SDL_VIDEODRIVER", "offscreen")  # pygame-ce's "dummy" driver renders blank frames
+        config.setdefault("screen_width", 900)
+        config.setdefault("screen_height", 300)
+    env = make_env(task.scenario, **config)
+    env.reset(seed=task.seed)
+    planner = None
+    if task.policy == "idm":
+        hand_ego_to_idm(env)
+    else:
+        predictor = make_predictor(task.predictor, weights)
+        if hasattr(predictor, "bind"):
+            predictor.bind(env)
+        planner = Planner(predictor=predictor)
+        planner.reset()
+    recorder = SceneRecorder()
+    recorder.reset(env)
+    frames, plan_times, forecasts, fallbacks = [], [], [], 0
+    crashed = off_road = terminated = truncated = False
+    steps = int(round(config.get("duration", env.unwrapped.config["duration"]) / DT))
+    started = time.perf_counter()
+    for step in range(steps):
+        if planner is None:
+            action = np.zeros(2, dtype=np.float32)
+        else:
+            tick = time.perf_counter()
+            action = planner.act(env)
+            plan_times.append(time.perf_counter() - tick)
+            plan = planner.last_plan
+            fallbacks += int(plan.fallback)
+            if step % FORECAST_EVERY == 0 and task.predictor != "oracle":
+                ego = env.unwrapped.vehicle.position
+                near = {a: f for a, f in plan.forecasts.items() if np.linalg.norm(recorder.vehicle(a).position - ego) <= FORECAST_RANGE}
+                forecasts.append((recorder.step, near))
+        if task.video:
+            frames.append(draw_frame(env, planner.last_plan if planner else None))
+        _, _, terminated, truncated, _ = env.step(action)
+        recorder.record(env)
+        vehicle = env.unwrapped.vehicle
+        crashed = crashed or bool(vehicle.crashed)
+        off_road = off_road or not bool(vehicle.on_road)
+        if terminated or truncated or crashed or off_road:
+            break
+    wall = time.perf_counter() - started
+    ids, states, valid, _ = recorder.tracks()
+    others = ids != EGO_ID
+    result = {
+        **asdict(task),
+        "steps": recorder.step,
+        "collision": crashed,
+        "off_road": off_road,
+        "completed": completed(env, crashed, off_road, truncated or recorder.step >= steps, terminated),
+        **driving_metrics(states[~others][0], states[others], valid[others], DT),
+        "planner_time_median": float(np.median(plan_times)) if plan_times else None,
+        "planner_time_p99": float(np.percentile(plan_times, 99)) if plan_times else None,
+        "fallbacks": fallbacks,
+        "real_time_factor": recorder.step * DT / wall if wall > 0 else None,
+        "prediction": _open_loop_errors(forecasts, recorder) if planner is not None else None,
+    }
+    env.close()
+    if task.video and frames:
+        save_gif(frames, task.video)
+    return result
+
+
+def _run(args):
+    task, weights = args
+    return run_episode(task, weights)
+
+
+def iter_episodes(tasks: list[EpisodeTask], workers: int = 1, weights: str | None = None, progress: bool = True):
+    """Yield each episode's result as soon as it ends (any order), running ``workers`` processes, with a progress bar."""
+    jobs = [(task, weights) for task in tasks]
+    pool = multiprocessing.get_context("spawn").Pool(workers) if workers > 1 else None
+    results = pool.imap_unordered(_run, jobs) if pool else map(_run, jobs)
+    try:
+        with tqdm(total=len(tasks), desc="episodes", unit="episode", disable=not progress) as bar:
+            for result in results:
+                bar.update(1)
+                yield result
+    finally:
+        if pool:
+            pool.terminate()
+            pool.join()
+
+
+def aggregate(results: list[dict]) -> dict:
+    """Rates and means over episodes; planner time median/p99 over the episodes' medians/p99s."""
+    if not results:
+        raise ValueError("no episode results to aggregate")
+
+    def mean(key):
+        values = [r[key] for r in results if r[key] is not None and np.isfinite(r[key])]
+        return float(np.mean(values)) if values else None
+
+    def minimum(key):
+        values = [r[key] for r in results if r[key] is not None]
+        return float(np.min(values)) if values else None
+
+    ade = [r["prediction"]["min_ade"] for r in results if r.get("prediction") and r["prediction"]["min_ade"] is not None]
+    fde = [r["prediction"]["min_fde"] for r in results if r.get("prediction") and r["prediction"]["min_fde"] is not None]
+    times = [r["planner_time_median"] for r in results if r["planner_time_median"] is not None]
+    p99 = [r["planner_time_p99"] for r in results if r["planner_time_p99"] is not None]
+    return {
+        "episodes": len(results),
+        "collision_rate": float(np.mean([r["collision"] for r in results])),
+        "off_road_rate": float(np.mean([r["off_road"] for r in results])),
+        "completion_rate": float(np.mean([r["completed"] for r in results])),
+        "mean_speed": mean("mean_speed"),
+        "mean_distance": mean("distance"),
+        "mean_rms_jerk": mean("rms_jerk"),
+        "max_lateral_acceleration": mean("max_lateral_acceleration"),
+        "min_ttc": minimum("min_ttc"),
+        "mean_min_ttc": mean("min_ttc"),
+        "min_gap": minimum("min_gap"),
+        "planner_time_median": float(np.median(times)) if times else None,
+        "planner_time_p99": float(np.max(p99)) if p99 else None,
+        "fallbacks": int(sum(r["fallbacks"] for r in results)),
+        "real_time_factor": mean("real_time_factor"),
+        "prediction_min_ade": float(np.mean(ade)) if ade else None,
+        "prediction_min_fde": float(np.mean(fde)) if fde else None,
+    }
+
+
+def draw_frame(env, plan) -> np.ndarray:
+    """The env's rendering with the ego plan (blue) and each forecast mode (orange, opacity = probability)."""
+    from PIL import Image, ImageDraw
+
+    frame = env.render()
+    viewer = env.unwrapped.viewer
+    if plan is None or viewer is None:
+        return frame
+    surface = viewer.sim_surface
+    image = Image.fromarray(frame).convert("RGBA")
+    overlay = Image.new("RGBA", image.size, (0, 0, 0, 0))
+    draw = ImageDraw.Draw(overlay)
+
+    def pixels(points):
+        return [surface.pos2pix(float(x), float(y)) for x, y in points]
+
+    for forecast in plan.forecasts.values():
+        for path, probability in zip(forecast.trajectories, forecast.probabilities):
+            alpha = int(40 + 215 * float(probability))
+            draw.line(pixels(path), fill=(255, 140, 0, alpha), width=2)
+    draw.line(pixels(plan.trajectory[:, :2]), fill=(30, 90, 255, 255), width=3)
+    return np.array(Image.alpha_composite(image, overlay).convert("RGB"))
+
+
+def save_gif(frames: list[np.ndarray], path: str | Path, fps: int = 10) -> None:
+    import imageio.v3 as iio
+
+    from tnt_plan.io import write_atomic
+
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    write_atomic(path, lambda handle: iio.imwrite(handle, np.stack(frames), extension=".gif", duration=1000 / fps, loop=0))
