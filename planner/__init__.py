@@ -1,1 +1,5 @@
 """Receding-horizon MPC planner with probability-weighted collision constraints."""
+
+from planner.planner import Plan, Planner, PlannerConfig
+
+__all__ = ["Plan", "Planner", "PlannerConfig"]

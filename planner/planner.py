@@ -1,0 +1,559 @@
+"""The Planner facade: receding-horizon MPC with probability-weighted collision constraints.
+
+One control step (``plan``):
+
+1. forecast the other agents (the predictor) and keep each agent's likeliest modes;
+2. choose the lane to follow (current / beside, by cost with hysteresis; along the route at
+   junctions) and build its reference path;
+3. linearise the bicycle model along the previous solution shifted by one step (real-time
+   iteration), rolled out from the measured state;
+4. build the collision half-planes at that linearisation point, fill the QP and solve it;
+5. if the QP fails, brake in lane while tracking the lane centre (``fallback``).
+
+Where errors go: input that breaks a contract raises ``ValueError`` at once (a scene that is not a
+Scene or has NaN states, a scene dt other than the planner's, no usable lane, forecasts with NaN,
+wrong shapes, probabilities not summing to 1, a dt or horizon mismatch, agents not in the scene;
+a predictor that returns such forecasts is a bug to surface, not to drive around). Everything
+that can go wrong while planning a well-formed scene (no lane in the ego's direction, an
+infeasible or failed QP, any numerical trouble) returns a fallback Plan with ``fallback=True``
+and the reason in ``status``; ``plan`` then never raises.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from planner.constraints import (
+    CollisionConstraints,
+    ForecastModes,
+    collision_constraints,
+    rank_within_step,
+    stack_modes,
+    validate_forecasts,
+)
+from planner.model import CONTROL_SIZE, BicycleModel
+from planner.qp import CollisionRows, CostWeights, MpcQP, StepData
+from planner.reference import LaneGraph, LaneSelector, ReferencePath, RouteEdge, admissible_lanes, parse_lane_id
+from tnt_plan.forecast import AgentForecast
+from tnt_plan.scene import Scene
+
+
+class _SolveFailed(Exception):
+    """The QP gave no usable solution; the planner falls back."""
+
+    def __init__(self, reason: str, solution=None):
+        super().__init__(reason)
+        self.solution = solution
+
+
+@dataclass(frozen=True)
+class PlannerConfig:
+    """Planner parameters (SI units). Defaults match highway-env's vehicles and ContinuousAction.
+
+    :param horizon: N, planning steps
+    :param forecast_range: only agents this close to the ego are forecast and constrained [m]; at 3 s
+        and highway-env's speed differences, farther ones cannot reach the ego's plan
+    :param dt: step [s]; scenes and forecasts must use the same
+    :param substeps: Euler steps of the model per step (the env's simulation / policy frequency)
+    :param desired_speed: speed wanted where the lane's speed limit and traffic allow [m/s]
+    :param max_speed: upper speed bound (highway-env's Vehicle.MAX_SPEED) [m/s]
+    :param min_acceleration: braking bound (highway-env: -5) [m/s^2]
+    :param max_acceleration: acceleration bound (highway-env: 5) [m/s^2]
+    :param max_steering: steering bound (highway-env: pi/4) [rad]
+    :param curve_acceleration: lateral acceleration allowed in curves; lowers the speed reference [m/s^2]
+    :param comfort_acceleration: rate at which the speed reference moves towards the speed the lane
+        allows [m/s^2]; harder braking comes from the collision constraints
+    :param max_heading_error: bound on the heading error against the lane direction (relaxed to
+        the current error when that is larger) [rad]
+    :param weights: QP cost weights
+    :param margin: clearance kept between the ego's and an agent's rectangles [m]
+    :param gate: collision rows are built only where the rectangles are closer than this at the
+        linearisation point [m]
+    :param rows_per_step: R, the most collision rows per step (closest first)
+    :param merge_angle: an agent's rows at one step with normals within this bin [rad] merge into
+        the tightest, carrying their summed probability (0: no merging)
+    :param follower_factor: weight factor (and never hard) for agents that start behind the ego
+        heading its way: the ego does not swerve for traffic closing in from behind
+    :param mode_epsilon: each agent's least likely modes are dropped while at most this mass goes
+    :param min_probability: modes at or below this probability are always dropped (p = 0 never counts)
+    :param hard_probability: modes at least this likely get hard rows
+    :param soft_weight: weight on a soft row's squared slack per unit probability [1/m^2]
+    :param hard_weight: weight on a hard row's squared slack [1/m^2]
+    :param change_cost: a lane change must gain more than this [m/s]
+    :param route_cost: cost per lane change still needed to follow the route [m/s]
+    :param dead_end_cost: cost of a lane that ends ahead with no successor [m/s]
+    :param dead_end_distance: lane ends within this distance count as dead ends [m]
+    :param dwell_time: minimum time between lane changes [s]
+    :param headway: time gap kept to the car ahead and needed behind for a lane change [s]
+    :param min_gap: bumper gap kept at standstill [m]
+    :param check_probability: modes at least this likely must leave the gap for a lane change free
+    :param backend: QP solver, "osqp" (osqp package, measured faster) or "casadi" (casadi.conic osqp)
+    :param eps_abs: OSQP absolute tolerance
+    :param eps_rel: OSQP relative tolerance
+    :param max_iter: OSQP iteration limit
+    """
+
+    horizon: int = 30
+    dt: float = 0.1
+    forecast_range: float = 60.0
+    substeps: int = 1
+    desired_speed: float = 30.0
+    max_speed: float = 40.0
+    min_acceleration: float = -5.0
+    max_acceleration: float = 5.0
+    max_steering: float = np.pi / 4
+    curve_acceleration: float = 4.0
+    comfort_acceleration: float = 2.0
+    max_heading_error: float = 0.6
+    weights: CostWeights = field(default_factory=CostWeights)
+    margin: float = 0.3
+    gate: float = 8.0
+    rows_per_step: int = 12
+    merge_angle: float = np.deg2rad(15.0)
+    follower_factor: float = 0.1
+    mode_epsilon: float = 0.05
+    min_probability: float = 0.0
+    hard_probability: float = 0.5
+    soft_weight: float = 50.0
+    hard_weight: float = 1.0e3
+    change_cost: float = 2.0
+    route_cost: float = 30.0
+    dead_end_cost: float = 10.0
+    dead_end_distance: float = 60.0
+    dwell_time: float = 2.0
+    headway: float = 1.0
+    min_gap: float = 2.0
+    check_probability: float = 0.1
+    backend: str = "osqp"
+    eps_abs: float = 1e-3
+    eps_rel: float = 1e-3
+    max_iter: int = 4000
+
+    def __post_init__(self) -> None:
+        positive = ("dt", "forecast_range", "desired_speed", "max_speed", "max_acceleration", "max_steering", "curve_acceleration",
+                    "comfort_acceleration", "max_heading_error", "gate", "soft_weight", "hard_weight", "headway",
+                    "eps_abs", "eps_rel")  # fmt: skip
+        for name in positive:
+            value = getattr(self, name)
+            if not np.isfinite(value) or value <= 0:
+                raise ValueError(f"PlannerConfig.{name} must be positive and finite, got {value}")
+        for name in ("horizon", "substeps", "max_iter"):
+            if int(getattr(self, name)) != getattr(self, name) or getattr(self, name) < 1:
+                raise ValueError(f"PlannerConfig.{name} must be a positive integer, got {getattr(self, name)}")
+        if self.rows_per_step < 0 or int(self.rows_per_step) != self.rows_per_step:
+            raise ValueError(f"PlannerConfig.rows_per_step must be a non-negative integer, got {self.rows_per_step}")
+        if not (np.isfinite(self.min_acceleration) and self.min_acceleration < 0):
+            raise ValueError(f"PlannerConfig.min_acceleration must be negative, got {self.min_acceleration}")
+        if not 0 <= self.mode_epsilon < 1:
+            raise ValueError(f"PlannerConfig.mode_epsilon must be in [0, 1), got {self.mode_epsilon}")
+        for name in ("min_probability", "hard_probability", "check_probability"):
+            if not 0 <= getattr(self, name) <= 1:
+                raise ValueError(f"PlannerConfig.{name} must be in [0, 1], got {getattr(self, name)}")
+        for name in ("margin", "change_cost", "route_cost", "dead_end_cost", "dead_end_distance", "dwell_time", "min_gap"):
+            if not np.isfinite(getattr(self, name)) or getattr(self, name) < 0:
+                raise ValueError(f"PlannerConfig.{name} must be non-negative and finite, got {getattr(self, name)}")
+
+
+@dataclass
+class Plan:
+    """One planning step's result.
+
+    :param trajectory: (N+1, 4) [x, y, heading, speed] predicted by the model under ``controls``;
+        row 0 is the current state
+    :param controls: (N, 2) [acceleration m/s^2, steering rad]; row 0 is applied now
+    :param forecasts: the validated forecasts the plan was made against
+    :param constraints: the collision rows in the QP, ``active`` and ``slack`` filled in
+    :param fallback: True when the QP failed and the controls brake in lane instead
+    :param status: the solver's status ("solved", ...) or "fallback: <why>"
+    :param solve_time: planning time without prediction: lane choice, linearisation, constraints,
+        QP assembly and solve [s]
+    :param qp_time: the solver call alone [s]
+    :param prediction_time: the predictor call [s] (0 when forecasts were given)
+    :param iterations: solver iterations
+    :param lane_id: the lane followed at the ego's position
+    :param lane_costs: the lane choice's candidate costs {lane id: m/s-equivalent}
+    :param reference: (N+1, 2) reference-lane centre at the trajectory's projections
+    :param dropped_mass: {agent id: forecast probability mass pruned}
+    """
+
+    trajectory: np.ndarray
+    controls: np.ndarray
+    forecasts: dict[int, AgentForecast]
+    constraints: CollisionConstraints
+    fallback: bool
+    status: str
+    solve_time: float
+    qp_time: float = 0.0
+    prediction_time: float = 0.0
+    iterations: int = 0
+    lane_id: str = ""
+    lane_costs: dict[str, float] = field(default_factory=dict)
+    reference: np.ndarray | None = None
+    dropped_mass: dict[int, float] = field(default_factory=dict)
+
+
+class Planner:
+    """Receding-horizon MPC: ``act(env)`` for highway-env, ``plan(scene)`` for anything else.
+
+    :param predictor: any object with ``predict(scene, agent_ids=None) -> {id: AgentForecast}``
+    :param config: planner parameters
+    """
+
+    def __init__(self, predictor, config: PlannerConfig | None = None):
+        if not callable(getattr(predictor, "predict", None)):
+            raise ValueError(f"predictor must have a predict(scene) method, got {type(predictor).__name__}")
+        self.predictor = predictor
+        self.config = config = config or PlannerConfig()
+        if not isinstance(config, PlannerConfig):
+            raise ValueError(f"config must be a PlannerConfig, got {type(config).__name__}")
+        self.model = BicycleModel(dt=config.dt, substeps=config.substeps, horizon=config.horizon)
+        self.qp = MpcQP(
+            config.horizon, config.rows_per_step, config.weights, config.backend, config.eps_abs, config.eps_rel, config.max_iter
+        )
+        self.lanes = LaneSelector(
+            desired_speed=config.desired_speed,
+            horizon_time=config.horizon * config.dt,
+            dt=config.dt,
+            change_cost=config.change_cost,
+            route_cost=config.route_cost,
+            dead_end_cost=config.dead_end_cost,
+            dead_end_distance=config.dead_end_distance,
+            dwell_time=config.dwell_time,
+            headway=config.headway,
+            min_gap=config.min_gap,
+            check_probability=config.check_probability,
+            vehicle_length=self.model.length,
+        )
+        self._recorder = None
+        self.reset()
+
+    def reset(self) -> None:
+        """Start a new episode: forget the warm start, the lane memory and the recording."""
+        self.qp.reset()
+        self.lanes.reset()
+        self._previous: tuple[float, np.ndarray] | None = None  # (time, controls) of the last plan
+        self._last_control = np.zeros(CONTROL_SIZE)
+        self._recording = False
+        self._env_time = None
+        self._route: list[RouteEdge] | None = None
+        self.last_plan: Plan | None = None
+
+    # -- highway-env --------------------------------------------------------------------------
+
+    def act(self, env) -> np.ndarray:
+        """The ContinuousAction in [-1, 1] for ``env.step``: record the env, plan, map the first control.
+
+        The first call after ``reset()`` (or after the env was reset underneath) starts the
+        recording; later calls record one frame each (a repeated call without ``env.step`` in
+        between plans again on the same frame).
+
+        :param env: the env as ``tnt_plan.highway.make_env`` returns it (wrappers included)
+        :return: float32 array [acceleration, steering] in [-1, 1]
+        """
+        from tnt_plan.highway import EGO_ID, SceneRecorder, continuous_action
+
+        unwrapped = env.unwrapped
+        if self._recording and self._recorder.vehicle(EGO_ID) is not unwrapped.vehicle:
+            self.reset()  # the env was reset without planner.reset(): a new episode
+        if not self._recording:
+            self._check_env(env)
+            self._recorder = self._recorder or SceneRecorder()
+            self._recorder.reset(env)
+            self._recording = True
+        elif unwrapped.time != self._env_time:
+            self._recorder.record(env)
+        self._env_time = unwrapped.time
+        plan = self.plan(self._recorder.scene(), route=self._route_of(env))
+        self.last_plan = plan
+        return continuous_action(float(plan.controls[0, 0]), float(plan.controls[0, 1]), env)
+
+    def _check_env(self, env) -> None:
+        unwrapped = env.unwrapped
+        policy = unwrapped.config["policy_frequency"]
+        if abs(1.0 / policy - self.config.dt) > 1e-9:
+            raise ValueError(f"env policy_frequency {policy} Hz does not match the planner's dt {self.config.dt} s")
+        substeps = unwrapped.config["simulation_frequency"] / policy
+        if substeps != self.config.substeps:
+            raise ValueError(
+                f"env runs {substeps:g} simulation steps per action; "
+                f"set PlannerConfig(substeps={substeps:g}) so the model matches"
+            )
+        action = unwrapped.action_type
+        if not hasattr(action, "acceleration_range"):
+            raise ValueError(f"the env's action must be ContinuousAction, got {type(action).__name__}")
+        (a_lo, a_hi), (s_lo, s_hi) = action.acceleration_range, action.steering_range
+        c = self.config
+        if c.min_acceleration < a_lo - 1e-9 or c.max_acceleration > a_hi + 1e-9 or c.max_steering > min(-s_lo, s_hi) + 1e-9:
+            raise ValueError(
+                f"planner bounds (acceleration [{c.min_acceleration}, {c.max_acceleration}], "
+                f"steering +-{c.max_steering:.3f}) exceed the "
+                f"env's action ranges ({action.acceleration_range}, {action.steering_range})"
+            )
+
+    def _route_of(self, env) -> list[RouteEdge] | None:
+        """The ego's route with admissible lanes per edge, from the env's road network.
+
+        Planned once per episode and kept: highway-env's ``lane_index`` is the closest lane, which
+        near a junction can be a branch the ego is not taking, and a route re-planned from there
+        would lead elsewhere. It is re-planned only when neither that lane nor the lane the planner
+        follows is on it any more (the ego really left it).
+        """
+        from tnt_plan.highway import ego_route
+
+        if self._route is not None:
+            on_route = {(e.start, e.end) for e in self._route}
+            here = tuple(env.unwrapped.vehicle.lane_index[:2])
+            followed = parse_lane_id(self.last_plan.lane_id) if self.last_plan is not None and self.last_plan.lane_id else None
+            if here in on_route or (followed is not None and followed[:2] in on_route):
+                return self._route
+        route = ego_route(env)
+        if route is None:
+            return None
+        edges = tuple((a, b) for a, b, _ in route)
+        graph = env.unwrapped.road.network.graph
+        ends = {
+            (a, b): [(np.asarray(lane.position(0.0, 0.0)), np.asarray(lane.position(lane.length, 0.0))) for lane in graph[a][b]]
+            for a, b in edges
+            if a in graph and b in graph[a]
+        }
+        self._route = admissible_lanes(edges, ends)
+        return self._route
+
+    # -- planning -----------------------------------------------------------------------------
+
+    def plan(
+        self, scene: Scene, forecasts: Mapping[int, AgentForecast] | None = None, route: Sequence[RouteEdge] | None = None
+    ) -> Plan:
+        """Plan from a scene.
+
+        :param scene: the scene now (its ``ego_id`` is the vehicle planned for)
+        :param forecasts: the other agents' forecasts; None asks the predictor
+        :param route: the ego's route (``act`` builds it from the env); None follows lanes straight on
+        :return: the plan (a fallback plan when the QP fails; see the module docstring)
+        """
+        config = self.config
+        if not isinstance(scene, Scene):
+            raise ValueError(f"scene must be a Scene, got {type(scene).__name__}")
+        if abs(scene.dt - config.dt) > 1e-9:
+            raise ValueError(f"scene dt {scene.dt} does not match the planner's dt {config.dt}")
+        ego = scene.current(scene.ego_id)
+        if not np.all(np.isfinite(ego)):
+            raise ValueError(f"ego state contains NaN or infinite values: {ego}")
+        graph = LaneGraph(scene.lanes)
+        prediction_time = 0.0
+        if forecasts is None:
+            start = time.perf_counter()
+            distance = np.linalg.norm(scene.history[:, -1, :2] - ego[:2], axis=1)
+            near = [int(a) for a, d in zip(scene.agent_ids, distance) if a != scene.ego_id and d <= config.forecast_range]
+            forecasts = self.predictor.predict(scene, near)
+            prediction_time = time.perf_counter() - start
+        forecasts = validate_forecasts(forecasts, scene, config.horizon, config.dt)
+
+        start = time.perf_counter()
+        modes = stack_modes(scene, forecasts, config.horizon, config.mode_epsilon, config.min_probability)
+        heading = float(ego[4])
+        state = np.array([ego[0], ego[1], heading, ego[2] * np.cos(heading) + ego[3] * np.sin(heading)])
+        ego_size = scene.size[scene.index_of(scene.ego_id)]
+        try:
+            choice = self.lanes.choose(graph, state, modes, route, scene.time)
+            plan = self._solve(scene, state, ego_size, modes, graph, choice, forecasts)
+        except _SolveFailed as failure:
+            plan = self._fallback(state, graph, route, scene.time, forecasts, f"fallback: {failure}", failure.solution)
+        except Exception as error:  # noqa: BLE001 - never raise mid-episode; the reason goes in the plan
+            plan = self._fallback(state, graph, route, scene.time, forecasts, f"fallback: {type(error).__name__}: {error}")
+        plan.solve_time = time.perf_counter() - start
+        plan.prediction_time = prediction_time
+        plan.dropped_mass = modes.dropped_mass
+        self._previous = (scene.time, plan.controls)
+        self._last_control = plan.controls[0].copy()
+        return plan
+
+    def _guess(self, time_now: float, state: np.ndarray, path: ReferencePath, speed: float) -> np.ndarray:
+        """Linearisation controls: the last plan shifted by one step, or a lane-tracking guess."""
+        if self._previous is not None and 0.0 < time_now - self._previous[0] <= 1.5 * self.config.dt:
+            controls = self._previous[1]
+            return np.vstack([controls[1:], controls[-1:]])
+        return self._track(state, path, speed)
+
+    def _solve(self, scene: Scene, state, ego_size, modes: ForecastModes, graph: LaneGraph, choice, forecasts) -> Plan:
+        config, n = self.config, self.config.horizon
+        path = choice.path
+        controls = self._guess(scene.time, state, path, choice.speed)
+        nominal = self.model.rollout(state, controls)
+        jac_state, jac_control, next_states = self.model.linearise(nominal, controls)
+
+        # References at the nominal trajectory's projections onto the lane.
+        s, lateral = path.project(nominal[1:, :2])
+        _, tangent, ref_heading = path.sample(s)
+        normal = np.stack([-tangent[:, 1], tangent[:, 0]], axis=1)
+        heading = nominal[1:, 2]
+        ref_heading = ref_heading + 2 * np.pi * np.round((heading - ref_heading) / (2 * np.pi))
+        curve = path.value_at(path.curve_speed(config.curve_acceleration, lookahead=max(state[3], 5.0) * 1.5), s)
+        # Approach the speed the lane allows at a comfortable rate; harder braking is left to the
+        # collision constraints, when a forecast demands it.
+        times = np.arange(1, n + 1) * config.dt
+        change = config.comfort_acceleration * times
+        ramp = np.clip(choice.speed, state[3] - change, state[3] + change)
+        speed_ref = np.minimum(np.minimum(ramp, path.value_at(path.speed_limit, s)), curve)
+        # Road bounds change slowly along the path: evaluate every 5th step and interpolate.
+        coarse = np.unique(np.append(np.arange(0, n, 5), n - 1))
+        centre, coarse_tangent, _ = path.sample(s[coarse])
+        lower, upper = graph.road_bounds(centre, coarse_tangent, path.value_at(path.width, s[coarse]))
+        # Hard bounds that always admit the linearisation point (see planner/qp.py).
+        lower = np.minimum(np.interp(np.arange(n), coarse, lower) + 0.5 * ego_size[1], lateral - 0.01)
+        upper = np.maximum(np.interp(np.arange(n), coarse, upper) - 0.5 * ego_size[1], lateral + 0.01)
+
+        # The heading bound keeps the plan from turning across the lane (a swerve or a loop);
+        # it never excludes the heading the ego has now.
+        _, _, heading_now_ref = path.sample(path.project(state[None, :2])[0])
+        heading_now_error = float(np.angle(np.exp(1j * (state[2] - heading_now_ref[0]))))
+        speed_bounds = np.stack(
+            [
+                np.minimum(0.0, state[3] + config.max_acceleration * times),
+                np.maximum(config.max_speed, state[3] + config.min_acceleration * times),
+            ]
+        )
+        data = StepData(
+            jac_state=jac_state,
+            jac_control=jac_control,
+            defect=next_states - nominal[1:],
+            controls=controls,
+            previous_control=self._last_control,
+            normal=normal,
+            lateral=lateral,
+            heading_error=heading - ref_heading,
+            speed_error=nominal[1:, 3] - speed_ref,
+            speed=nominal[1:, 3],
+            control_bounds=np.array(
+                [[config.min_acceleration, -config.max_steering], [config.max_acceleration, config.max_steering]]
+            ),
+            speed_bounds=speed_bounds,
+            heading_bound=np.maximum(
+                max(config.max_heading_error, abs(heading_now_error) + 0.05), np.abs(heading - ref_heading) + 0.01
+            ),
+            road_bounds=np.stack([lower, upper]),
+        )
+
+        rows = collision_constraints(
+            nominal[:, :2],
+            nominal[:, 2],
+            ego_size,
+            modes,
+            config.margin,
+            config.gate,
+            config.hard_probability,
+            config.soft_weight,
+            config.hard_weight,
+            config.merge_angle,
+            config.follower_factor,
+        )
+        rank = rank_within_step(rows.step)
+        fits = rank < config.rows_per_step
+        overflow = int(np.count_nonzero(~fits))
+        rows = rows.subset(fits)
+        rows.overflow = overflow
+        slot = (rows.step - 1) * config.rows_per_step + rank[fits]
+        points = nominal[rows.step, :2]
+        rhs = rows.offset - np.einsum("ci,ci->c", rows.normal, points)
+        problem = self.qp.assemble(data, CollisionRows(slot, rows.normal, rhs, rows.weight, rows.agent_id * 1024 + rows.mode))
+        solution = self.qp.solve(problem)
+        if not solution.ok:
+            raise _SolveFailed(f"QP {solution.status}", solution)
+
+        dz = solution.dz
+        new_controls = controls + dz[self.qp.control_index]
+        new_controls[:, 0] = np.clip(new_controls[:, 0], config.min_acceleration, config.max_acceleration)
+        new_controls[:, 1] = np.clip(new_controls[:, 1], -config.max_steering, config.max_steering)
+        trajectory = self.model.rollout(state, new_controls)
+        if not np.all(np.isfinite(trajectory)):
+            raise _SolveFailed("non-finite trajectory", solution)
+        qp_positions = nominal[:, :2] + dz[self.qp.state_index[:, :2]]
+        rows.slack = self.qp.collision_slack(dz)[slot]
+        residual = np.einsum("ci,ci->c", rows.normal, qp_positions[rows.step]) + rows.slack - rows.offset
+        multiplier = solution.y[self.qp.row_collision + slot]
+        rows.active = (np.abs(multiplier) > 1e-6) | (residual < 1e-3)
+        s_plan, _ = path.project(trajectory[:, :2])
+        reference, _, _ = path.sample(s_plan)
+        return Plan(
+            trajectory=trajectory,
+            controls=new_controls,
+            forecasts=dict(forecasts),
+            constraints=rows,
+            fallback=False,
+            status=solution.status,
+            solve_time=0.0,
+            qp_time=solution.solve_time,
+            iterations=solution.iterations,
+            lane_id=choice.lane_id,
+            lane_costs=choice.costs,
+            reference=reference,
+        )
+
+    def _track(self, state: np.ndarray, path: ReferencePath | None, speed: float, braking: bool = False) -> np.ndarray:
+        """Controls of a pure-pursuit tracker along ``path`` (straight ahead without one), run on the model.
+
+        :param state: start state
+        :param path: lane to track, or None
+        :param speed: speed to approach at +-2 m/s^2 (ignored when braking)
+        :param braking: brake at ``min_acceleration`` to a stop instead
+        :return: (N, 2) controls
+        """
+        config = self.config
+        controls = np.zeros((config.horizon, CONTROL_SIZE))
+        current = np.asarray(state, dtype=float).copy()
+        half = 0.5 * self.model.length
+        for t in range(config.horizon):
+            velocity = current[3]
+            if braking:
+                acceleration = max(config.min_acceleration, -max(velocity, 0.0) / config.dt)
+            else:
+                acceleration = float(np.clip((speed - velocity) / 1.0, -2.0, 2.0))
+            steering = 0.0
+            if path is not None:
+                s_now, _ = path.project(current[None, :2])
+                lookahead = float(np.clip(velocity, 4.0, 15.0))
+                target, _, _ = path.sample(s_now + lookahead)
+                offset = target[0] - current[:2]
+                alpha = np.arctan2(offset[1], offset[0]) - current[2]
+                curvature = 2.0 * np.sin(alpha) / max(np.linalg.norm(offset), 1e-6)
+                beta = np.arcsin(np.clip(curvature * half, -0.999, 0.999))
+                steering = float(np.clip(np.arctan(2.0 * np.tan(beta)), -config.max_steering, config.max_steering))
+            controls[t] = acceleration, steering
+            current = self.model.step(current, controls[t])
+        return controls
+
+    def _fallback(self, state, graph: LaneGraph, route, time_now: float, forecasts, status: str, solution=None) -> Plan:
+        """Brake in the lane the ego is in while tracking its centre (straight ahead if there is no lane)."""
+        path = None
+        try:
+            lane = graph.locate(state[:2], float(state[2]))
+            if lane is not None:
+                ahead = max(float(state[3]) * self.config.horizon * self.config.dt, 0.0) + 30.0
+                path = graph.path(lane, state[:2], ahead, 10.0, route)
+                self.lanes.previous, self.lanes.previous_time = path, time_now  # keep this lane next step
+        except Exception:  # noqa: BLE001 - the fallback itself must not fail: brake straight ahead
+            path = None
+        controls = self._track(state, path, 0.0, braking=True)
+        trajectory = self.model.rollout(state, controls)
+        reference = None
+        if path is not None:
+            s_plan, _ = path.project(trajectory[:, :2])
+            reference = path.sample(s_plan)[0]
+        self.qp.reset()
+        return Plan(
+            trajectory=trajectory,
+            controls=controls,
+            forecasts=dict(forecasts),
+            constraints=CollisionConstraints.empty(),
+            fallback=True,
+            status=status,
+            solve_time=0.0,
+            qp_time=solution.solve_time if solution is not None else 0.0,
+            iterations=solution.iterations if solution is not None else 0,
+            lane_id=path.lane_ids[0] if path is not None and path.lane_ids else "",
+            reference=reference,
+        )

@@ -1,0 +1,260 @@
+"""The Planner on hand-built scenes and in short closed loops in highway-env (real OSQP solves)."""
+
+import numpy as np
+import pytest
+
+from planner import Plan, Planner, PlannerConfig
+from planner.reference import parse_lane_id
+from tnt_plan.forecast import AgentForecast
+from tnt_plan.highway import make_env
+from tnt_plan.scene import Lane, Scene
+
+N, DT = 30, 0.1
+SIZE = np.array([5.0, 2.0])
+
+
+class ConstantVelocity:
+    """Each agent keeps its current velocity: one mode, p = 1."""
+
+    def predict(self, scene, agent_ids=None):
+        ids = [a for a in scene.agent_ids.tolist() if a != scene.ego_id] if agent_ids is None else list(agent_ids)
+        t = np.arange(1, N + 1)[:, None] * DT
+        forecasts = {}
+        for agent in ids:
+            x, y, vx, vy, _ = scene.current(agent)
+            forecasts[agent] = AgentForecast(agent, (np.array([x, y]) + t * np.array([vx, vy]))[None], np.ones(1), DT)
+        return forecasts
+
+
+class Fixed:
+    """Returns the forecasts it was given, whatever the scene."""
+
+    def __init__(self, forecasts):
+        self.forecasts = forecasts
+
+    def predict(self, scene, agent_ids=None):
+        return self.forecasts
+
+
+def two_lane_scene(agents: dict, ego_speed=25.0):
+    """Lanes a:b:0 (y = 0) and a:b:1 (y = 4) along +x; the ego at the origin in lane 0."""
+    ids = [0, *agents]
+    states = [(0.0, 0.0, ego_speed, 0.0, 0.0), *agents.values()]
+    history = np.zeros((len(ids), 11, 5))
+    for row, (x, y, vx, vy, heading) in enumerate(states):
+        back = (np.arange(11) - 10)[:, None] * DT
+        history[row] = np.hstack([np.array([x, y]) + back * np.array([vx, vy]), np.tile([vx, vy, heading], (11, 1))])
+    x = np.arange(-50.0, 300.0)
+    lanes = [Lane(f"a:b:{i}", np.stack([x, np.full_like(x, 4.0 * i)], axis=1), 4.0, 30.0) for i in range(2)]
+    return Scene(0.0, DT, np.array(ids), 0, history, np.ones(history.shape[:2], bool), np.tile(SIZE, (len(ids), 1)), lanes)
+
+
+def corners(centre, heading):
+    u = np.array([np.cos(heading), np.sin(heading)])
+    v = np.array([-np.sin(heading), np.cos(heading)])
+    return np.array([centre + sx * 2.5 * u + sy * 1.0 * v for sx, sy in [(1, 1), (1, -1), (-1, -1), (-1, 1)]])
+
+
+def overlap(a, b):
+    for polygon in (a, b):
+        for i in range(4):
+            edge = polygon[(i + 1) % 4] - polygon[i]
+            axis = np.array([-edge[1], edge[0]])
+            if (a @ axis).max() < (b @ axis).min() or (b @ axis).max() < (a @ axis).min():
+                return False
+    return True
+
+
+def clear_of(plan: Plan, positions: np.ndarray) -> bool:
+    """Whether the planned ego rectangles miss an agent following ``positions`` (N, 2) at steps 1..N."""
+    travel = np.diff(np.vstack([positions[:1] - (positions[1] - positions[0]), positions]), axis=0)
+    headings = np.arctan2(travel[:, 1], travel[:, 0])
+    ego = [corners(plan.trajectory[t, :2], plan.trajectory[t, 2]) for t in range(1, N + 1)]
+    return not any(overlap(ego[t], corners(positions[t], headings[t])) for t in range(N))
+
+
+def cut_in(start_x=10.0, speed=20.0, duration=1.0):
+    """From (start_x, 4) at `speed`, into lane 0 over `duration` seconds."""
+    t = np.arange(1, N + 1) * DT
+    progress = np.clip(t / duration, 0.0, 1.0)
+    return np.stack([start_x + speed * t, 4.0 - 4.0 * (3 * progress**2 - 2 * progress**3)], axis=1)
+
+
+def stay(start_x=10.0, speed=20.0):
+    return np.stack([start_x + speed * np.arange(1, N + 1) * DT, np.full(N, 4.0)], axis=1)
+
+
+# -- hand-built scenes ------------------------------------------------------------------------
+
+
+def test_plan_has_the_documented_shape():
+    scene = two_lane_scene({1: (50.0, 4.0, 25.0, 0.0, 0.0), 2: (75.0, 4.0, 25.0, 0.0, 0.0)})
+    plan = Planner(ConstantVelocity()).plan(scene)
+    assert plan.trajectory.shape == (N + 1, 4) and plan.controls.shape == (N, 2)
+    np.testing.assert_allclose(plan.trajectory[0], [0.0, 0.0, 0.0, 25.0])
+    assert not plan.fallback and plan.status.startswith("solved")
+    assert 0 < plan.qp_time <= plan.solve_time
+    assert set(plan.forecasts) == {1}, "agent 2 is beyond forecast_range (60 m)"
+    assert set(Planner(ConstantVelocity(), PlannerConfig(forecast_range=80.0)).plan(scene).forecasts) == {1, 2}
+    assert plan.lane_id == "a:b:0"
+    assert np.all(np.abs(plan.controls[:, 0]) <= 5.0) and np.all(np.abs(plan.controls[:, 1]) <= np.pi / 4)
+
+
+def test_behind_a_slower_car_it_brakes_or_changes_lane():
+    scene = two_lane_scene({1: (25.0, 0.0, 15.0, 0.0, 0.0)})
+    plan = Planner(ConstantVelocity()).plan(scene)
+    assert not plan.fallback
+    braked = plan.trajectory[-1, 3] < 21.0
+    changed = plan.trajectory[-1, 1] > 2.0
+    assert braked or changed
+    assert clear_of(plan, ConstantVelocity().predict(scene)[1].trajectories[0])
+
+
+def test_behind_a_slower_car_with_the_other_lane_taken_it_brakes():
+    scene = two_lane_scene({1: (25.0, 0.0, 15.0, 0.0, 0.0), 2: (-2.0, 4.0, 25.0, 0.0, 0.0)})
+    planner = Planner(ConstantVelocity())
+    plan = planner.plan(scene)
+    assert not plan.fallback
+    assert plan.lane_id == "a:b:0"
+    assert plan.trajectory[-1, 3] < 21.0 and abs(plan.trajectory[:, 1]).max() < 1.0
+    for forecast in ConstantVelocity().predict(scene).values():
+        assert clear_of(plan, forecast.trajectories[0])
+
+
+def test_with_a_free_lane_beside_it_overtakes():
+    scene = two_lane_scene({1: (30.0, 0.0, 12.0, 0.0, 0.0)})
+    planner = Planner(ConstantVelocity())
+    plan = planner.plan(scene)
+    assert plan.lane_id == "a:b:1" and plan.trajectory[-1, 1] > 2.0
+    assert plan.lane_costs["a:b:1"] < plan.lane_costs["a:b:0"]
+
+
+def test_it_does_not_swerve_for_nothing():
+    # A car ahead just a little slower (1 m/s): not worth a lane change (hysteresis).
+    scene = two_lane_scene({1: (60.0, 0.0, 24.0, 0.0, 0.0)})
+    plan = Planner(ConstantVelocity()).plan(scene)
+    assert plan.lane_id == "a:b:0" and abs(plan.trajectory[:, 1]).max() < 0.3
+
+
+def cut_in_forecast(p_cut: float) -> dict:
+    if p_cut == 0.0:
+        return {1: AgentForecast(1, np.stack([stay(), cut_in()]), np.array([1.0, 0.0]))}
+    return {1: AgentForecast(1, np.stack([cut_in(), stay()]), np.array([p_cut, 1.0 - p_cut]))}
+
+
+def test_a_likely_cut_in_keeps_the_plan_clear_of_it():
+    scene = two_lane_scene({1: (10.0, 4.0, 20.0, 0.0, 0.0)})
+    config = PlannerConfig(change_cost=1e3)  # stay in lane: this is about yielding to the cut-in
+    plan = Planner(Fixed(cut_in_forecast(0.9)), config).plan(scene)
+    assert not plan.fallback
+    assert clear_of(plan, cut_in())
+    assert plan.controls[0, 0] < -1.5  # brakes harder than the comfortable speed ramp (-0.84) would
+    mine = plan.constraints.mode == 0
+    assert plan.constraints.hard[mine].all() and plan.constraints.active[mine].any()
+    assert plan.constraints.slack.max() < 0.05
+
+
+def test_an_impossible_cut_in_changes_nothing():
+    scene = two_lane_scene({1: (10.0, 4.0, 20.0, 0.0, 0.0)})
+    config = PlannerConfig(change_cost=1e3)
+    at_zero = Planner(Fixed(cut_in_forecast(0.0)), config).plan(scene)
+    without = Planner(Fixed({1: AgentForecast(1, stay()[None], np.ones(1))}), config).plan(scene)
+    likely = Planner(Fixed(cut_in_forecast(0.9)), config).plan(scene)
+    np.testing.assert_allclose(at_zero.trajectory, without.trajectory, atol=1e-9)
+    np.testing.assert_allclose(at_zero.controls, without.controls, atol=1e-9)
+    assert set(at_zero.constraints.mode.tolist()) <= {0}  # the p = 0 mode made no rows
+    assert not clear_of(at_zero, cut_in())  # it really ignores the cut-in...
+    assert np.abs(likely.trajectory[:, 0] - at_zero.trajectory[:, 0]).max() > 1.0  # ...which p = 0.9 does not
+
+
+def test_a_solver_failure_falls_back_to_braking_in_lane():
+    scene = two_lane_scene({1: (10.0, 4.0, 20.0, 0.0, 0.0)})
+    plan = Planner(Fixed(cut_in_forecast(0.9)), PlannerConfig(max_iter=1)).plan(scene)
+    assert plan.fallback and plan.status.startswith("fallback") and "QP" in plan.status
+    assert np.all(plan.controls[:, 0] <= 0.0) and plan.trajectory[-1, 3] < 25.0 - 10.0
+    assert abs(plan.trajectory[:, 1]).max() < 0.5
+
+
+def test_bad_input_raises():
+    scene = two_lane_scene({1: (30.0, 0.0, 20.0, 0.0, 0.0)})
+    planner = Planner(ConstantVelocity())
+    with pytest.raises(ValueError, match="Scene"):
+        planner.plan("not a scene")
+    with pytest.raises(ValueError, match="dt"):
+        planner.plan(Scene(0.0, 0.2, scene.agent_ids, 0, scene.history, scene.valid, scene.size, scene.lanes))
+    with pytest.raises(ValueError, match="lane"):
+        planner.plan(Scene(0.0, DT, scene.agent_ids, 0, scene.history, scene.valid, scene.size, []))
+    scene.history[0, -1, 3] = np.nan  # arrays stay mutable after validation
+    with pytest.raises(ValueError, match="NaN"):
+        planner.plan(scene)
+    short = {1: AgentForecast(1, np.zeros((1, 10, 2)), np.ones(1))}
+    with pytest.raises(ValueError, match="shorter"):
+        Planner(Fixed(short)).plan(two_lane_scene({1: (30.0, 0.0, 20.0, 0.0, 0.0)}))
+    with pytest.raises(ValueError, match="predict"):
+        Planner(object())
+    with pytest.raises(ValueError, match="mode_epsilon"):
+        PlannerConfig(mode_epsilon=1.0)
+    with pytest.raises(ValueError, match="horizon"):
+        PlannerConfig(horizon=0)
+
+
+# -- closed loop in highway-env ---------------------------------------------------------------
+
+
+def test_highway_closed_loop_without_collision_or_fallbacks():
+    env = make_env("highway", seed=0)
+    planner = Planner(ConstantVelocity())
+    planner.reset()
+    fallbacks, speeds = 0, []
+    for _ in range(50):
+        action = planner.act(env)
+        assert action.shape == (2,) and action.dtype == np.float32 and np.all(np.abs(action) <= 1.0)
+        fallbacks += planner.last_plan.fallback
+        env.step(action)
+        assert not env.unwrapped.vehicle.crashed
+        speeds.append(env.unwrapped.vehicle.speed)
+    assert fallbacks <= 2
+    assert np.mean(speeds) > 18.0
+    assert planner._recorder.step == 49  # the first call starts the recording
+
+
+@pytest.mark.parametrize("scenario", ["merge", "roundabout", "intersection", "exit"])
+def test_one_step_at_each_junction_follows_the_route(scenario):
+    env = make_env(scenario, seed=0)
+    planner = Planner(ConstantVelocity())
+    action = planner.act(env)
+    assert action.shape == (2,) and np.all(np.abs(action) <= 1.0)
+    plan = planner.last_plan
+    assert not plan.fallback, plan.status
+    route = planner._route_of(env)
+    assert route and parse_lane_id(plan.lane_id)[:2] in {(e.start, e.end) for e in route}
+    env.step(action)
+    assert not env.unwrapped.vehicle.crashed
+
+
+def test_act_starts_over_when_the_env_is_reset_underneath():
+    env = make_env("highway", seed=1)
+    planner = Planner(ConstantVelocity())
+    for _ in range(3):
+        env.step(planner.act(env))
+    assert planner._recorder.step == 2
+    env.reset(seed=2)
+    planner.act(env)
+    assert planner._recorder.step == 0
+
+
+def test_act_checks_the_env_matches_the_model():
+    env = make_env("highway", seed=0, simulation_frequency=20)
+    with pytest.raises(ValueError, match="substeps=2"):
+        Planner(ConstantVelocity()).act(env)
+    action = Planner(ConstantVelocity(), PlannerConfig(substeps=2)).act(env)
+    assert np.all(np.abs(action) <= 1.0)
+
+
+def test_planner_imports_neither_torch_nor_the_simulator():
+    import subprocess
+    import sys
+
+    code = "import sys, planner; print(sorted(m for m in ('torch', 'highway_env', 'gymnasium', 'predictor') if m in sys.modules))"
+    result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert result.stdout.strip() == "[]"

@@ -1,0 +1,188 @@
+"""QP assembly and real OSQP solves (both backends)."""
+
+import numpy as np
+import osqp
+import pytest
+
+from planner.model import STATE_SIZE as STATE, BicycleModel
+from planner.qp import CollisionRows, CostWeights, MpcQP, StepData
+
+N, R, DT = 30, 4, 0.1
+
+
+def step_data(model, speed=20.0, lateral=0.0, speed_ref=20.0, controls=None, state=None):
+    """A straight road along +x with the ego `lateral` metres to its left, linearised along a rollout."""
+    controls = np.zeros((N, 2)) if controls is None else controls
+    state = np.array([0.0, lateral, 0.0, speed]) if state is None else state
+    nominal = model.rollout(state, controls)
+    jac_state, jac_control, next_states = model.linearise(nominal, controls)
+    return nominal, StepData(
+        jac_state=jac_state,
+        jac_control=jac_control,
+        defect=next_states - nominal[1:],
+        controls=controls,
+        previous_control=np.zeros(2),
+        normal=np.tile([0.0, 1.0], (N, 1)),
+        lateral=nominal[1:, 1],
+        heading_error=nominal[1:, 2],
+        speed_error=nominal[1:, 3] - speed_ref,
+        speed=nominal[1:, 3],
+        control_bounds=np.array([[-5.0, -np.pi / 4], [5.0, np.pi / 4]]),
+        speed_bounds=np.stack([np.zeros(N), np.full(N, 40.0)]),
+        heading_bound=np.full(N, 0.6),
+        road_bounds=np.stack([np.full(N, -5.0), np.full(N, 5.0)]),
+    )
+
+
+def no_rows():
+    return CollisionRows(np.zeros(0, np.int64), np.zeros((0, 2)), np.zeros(0), np.zeros(0), np.zeros(0, np.int64))
+
+
+def wall_ahead(nominal, x_limit, weight, steps=range(1, N + 1)):
+    """Rows x_t <= x_limit (n = (-1, 0)) in deviation form, one per step, slot 0 of each step."""
+    steps = np.array(list(steps))
+    normal = np.tile([-1.0, 0.0], (len(steps), 1))
+    rhs = -x_limit - np.einsum("ci,ci->c", normal, nominal[steps, :2])
+    return CollisionRows((steps - 1) * R, normal, rhs, np.full(len(steps), weight), np.arange(len(steps)))
+
+
+def rows_at(slots, keys):
+    """Placeholder rows in the given slots with the given (agent, mode) keys."""
+    count = len(slots)
+    return CollisionRows(np.array(slots), np.tile([-1.0, 0.0], (count, 1)), np.zeros(count), np.ones(count), np.array(keys))
+
+
+def solution(qp, nominal, data, dz):
+    states = nominal + dz[qp.state_index]
+    controls = data.controls + dz[qp.control_index]
+    return states, controls
+
+
+def test_patterns_are_built_once_and_updates_match_a_fresh_solve():
+    model = BicycleModel(horizon=N)
+    qp = MpcQP(N, R, CostWeights())
+    nominal_a, data_a = step_data(model, lateral=1.0)
+    nominal_b, data_b = step_data(model, speed=15.0, lateral=-0.5, speed_ref=25.0)
+    problem_a = qp.assemble(data_a, no_rows())
+    first = qp.solve(problem_a)
+    solver = qp._solver
+    problem_b = qp.assemble(data_b, wall_ahead(nominal_b, 30.0, 1.0e4))
+    assert len(problem_a.P) == len(problem_b.P) and len(problem_a.A) == len(problem_b.A)
+    second = qp.solve(problem_b)
+    assert qp._solver is solver  # updated in place, not set up again
+    assert first.ok and second.ok
+    fresh = osqp.OSQP()
+    fresh.setup(qp.hessian.csc(problem_b.P), problem_b.q, qp.constraints.csc(problem_b.A), problem_b.l, problem_b.u,
+                verbose=False, eps_abs=1e-6, eps_rel=1e-6, max_iter=20000)  # fmt: skip
+    reference = fresh.solve(raise_error=False)
+    np.testing.assert_allclose(second.dz[qp.control_index], reference.x[qp.control_index], atol=2e-2)
+
+
+def test_tracking_returns_to_the_lane_centre_within_bounds():
+    model = BicycleModel(horizon=N)
+    qp = MpcQP(N, R, CostWeights())
+    nominal, data = step_data(model, lateral=1.5)
+    result = qp.solve(qp.assemble(data, no_rows()))
+    assert result.ok, result.status
+    states, controls = solution(qp, nominal, data, result.dz)
+    assert np.all(np.abs(controls[:, 1]) <= np.pi / 4 + 1e-3) and np.all(np.abs(controls[:, 0]) <= 5.0 + 1e-3)
+    assert abs(states[-1, 1]) < 0.5 < abs(states[0, 1])  # steers back towards y = 0
+    # The QP's states follow its linearised dynamics, close to the true model for this manoeuvre.
+    np.testing.assert_allclose(states, model.rollout(states[0], controls), atol=0.1)
+
+
+def test_collision_rows_are_enforced():
+    model = BicycleModel(horizon=N)
+    qp = MpcQP(N, R, CostWeights())
+    nominal, data = step_data(model, speed=20.0)
+    assert nominal[-1, 0] > 50.0
+    result = qp.solve(qp.assemble(data, wall_ahead(nominal, 40.0, 1.0e4)))
+    assert result.ok
+    states, controls = solution(qp, nominal, data, result.dz)
+    assert states[:, 0].max() <= 40.0 + 0.05
+    assert controls[0, 0] < -1.0  # brakes now
+    assert qp.collision_slack(result.dz).max() < 0.05
+
+
+def test_soft_rows_give_way_by_their_weight():
+    model = BicycleModel(horizon=N)
+    nominal, data = step_data(model, speed=20.0)
+    violation = {}
+    for weight in (1.0, 100.0, 1.0e4):
+        qp = MpcQP(N, R, CostWeights())
+        result = qp.solve(qp.assemble(data, wall_ahead(nominal, 45.0, weight)))
+        states, _ = solution(qp, nominal, data, result.dz)
+        violation[weight] = max(states[:, 0].max() - 45.0, 0.0)
+    assert violation[1.0] > violation[100.0] > violation[1.0e4]
+    assert violation[1.0] > 5.0 and violation[1.0e4] < 0.1
+
+
+def test_slack_is_reported_in_metres():
+    model = BicycleModel(horizon=N)
+    qp = MpcQP(N, R, CostWeights())
+    nominal, data = step_data(model, speed=20.0)
+    # x_1 is 2 m ahead whatever the controls: asking for x_1 <= 1 m is 1 m infeasible.
+    rows = wall_ahead(nominal, 1.0, 1.0e4, steps=[1])
+    result = qp.solve(qp.assemble(data, rows))
+    assert result.ok
+    assert qp.collision_slack(result.dz)[rows.slot[0]] == pytest.approx(1.0, abs=0.02)
+
+
+def test_warm_start_saves_iterations_along_a_receding_horizon():
+    model = BicycleModel(horizon=N)
+    iterations = {}
+    for warm in (True, False):
+        qp = MpcQP(N, R, CostWeights(), eps_abs=1e-4, eps_rel=1e-4)
+        state, controls, total = np.array([0.0, 0.8, 0.0, 20.0]), np.zeros((N, 2)), 0
+        for step in range(15):
+            if not warm:
+                qp.reset()
+            nominal, data = step_data(model, controls=controls, state=state)
+            result = qp.solve(qp.assemble(data, wall_ahead(nominal, 50.0, 1.0e4)))
+            assert result.ok
+            total += result.iterations
+            controls = data.controls + result.dz[qp.control_index]
+            state = model.step(state, controls[0])
+            controls = np.vstack([controls[1:], controls[-1:]])
+        iterations[warm] = total
+    assert iterations[True] < iterations[False]
+
+
+def test_casadi_backend_solves_the_same_problem():
+    model = BicycleModel(horizon=N)
+    nominal, data = step_data(model, speed=20.0, lateral=1.0)
+    rows = wall_ahead(nominal, 40.0, 1.0e4)
+    answers = {}
+    for backend in ("osqp", "casadi"):
+        qp = MpcQP(N, R, CostWeights(), backend=backend, eps_abs=1e-5, eps_rel=1e-5)
+        result = qp.solve(qp.assemble(data, rows))
+        assert result.ok, (backend, result.status)
+        answers[backend] = result.dz
+    np.testing.assert_allclose(answers["osqp"][: qp.sc0], answers["casadi"][: qp.sc0], atol=5e-3)
+
+
+def test_bad_arguments():
+    with pytest.raises(ValueError, match="unknown QP backend"):
+        MpcQP(N, R, CostWeights(), backend="gurobi")
+    with pytest.raises(ValueError, match="horizon"):
+        MpcQP(0, R, CostWeights())
+
+
+def test_duals_move_one_step_earlier_with_their_rows():
+    qp = MpcQP(N, R, CostWeights())
+    model = BicycleModel(horizon=N)
+    nominal, data = step_data(model)
+    # Last step: agent-mode 7 had rows at steps 5 and 6; this step the same key sits at step 4 and 5.
+    qp.assemble(data, rows_at([4 * R + 1, 5 * R], [7, 7]))
+    old_keys = qp._keys
+    y = np.zeros(qp.num_rows)
+    y[qp.row_collision + 4 * R + 1] = 11.0  # key 7 at step 5
+    y[qp.row_collision + 5 * R] = 22.0  # key 7 at step 6
+    dynamics = np.arange(STATE * N, dtype=float)
+    y[qp.row_dynamics : qp.row_controls] = dynamics
+    qp.assemble(data, rows_at([3 * R + 2, 4 * R + 3, 6 * R], [7, 7, 8]))
+    shifted = qp._shift_duals(y, old_keys)
+    assert shifted[qp.row_collision + 3 * R + 2] == 11.0  # step 4 <- old step 5
+    assert shifted[qp.row_collision + 4 * R + 3] == 22.0  # step 5 <- old step 6
+    assert shifted[qp.row_collision + 6 * R] == 0.0  # a new key starts from zero
+    np.testing.assert_array_equal(shifted[qp.row_dynamics : qp.row_dynamics + STATE * (N - 1)], dynamics[STATE:])
