@@ -4,7 +4,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 export SDL_VIDEODRIVER := offscreen  # renders without a screen (pygame-ce's "dummy" draws blank frames)
 
-.PHONY: setup demo test clean data weights eval-pred
+.PHONY: setup demo test clean data weights eval-pred scoreboard
 
 $(BIN)/activate:
 	$(PYTHON) -m venv $(VENV)
@@ -19,8 +19,7 @@ $(VENV)/.installed: $(BIN)/activate pyproject.toml
 setup: $(VENV)/.installed
 
 demo: setup
-	$(BIN)/tnt-plan generate --scenario highway --episodes 2 --seed 0 --workers 2 --out data/demo-highway
-	$(BIN)/tnt-plan inspect data/demo-highway
+	$(BIN)/python examples/closed_loop.py --out runs/closed_loop.gif
 
 test: setup
 	$(BIN)/python -m pytest -n 2 -q
@@ -54,5 +53,10 @@ weights: data
 eval-pred: setup
 	$(T) eval-pred --data $(addprefix data/test/,$(SCENES)) --json runs/eval_pred.json
 
+# The closed-loop table of BENCHMARKS.md (EPISODES per scenario and policy; resumable).
+scoreboard: setup
+	EPISODES=$${EPISODES:-20} bash scripts/scoreboard.sh
+	$(T) drive-report runs/drive/*.json
+
 clean:
-	rm -rf $(VENV) data/demo-highway
+	rm -rf $(VENV) runs/closed_loop.gif

@@ -184,6 +184,35 @@ def _drive(args: argparse.Namespace) -> int:
     return 0
 
 
+def _drive_report(args: argparse.Namespace) -> int:
+    """A markdown table of `drive --json` reports: one row per scenario and policy."""
+    rows = []
+    for path in args.reports:
+        report = json.loads(Path(path).read_text())
+        a = report["aggregate"]
+        label = "IDM ego" if report["policy"] == "idm" else f"MPC + {report['predictor']}"
+
+        def ms(value):
+            return "-" if value is None else f"{1000 * value:.1f}"
+
+        def num(value, digits=2):
+            return "-" if value is None else f"{value:.{digits}f}"
+
+        rows.append(
+            f"| {report['scenario']} | {label} | {a['episodes']} | {100 * a['collision_rate']:.0f} % | {100 * a['off_road_rate']:.0f} % |"
+            f" {100 * a['completion_rate']:.0f} % | {num(a['mean_speed'], 1)} | {num(a['mean_distance'], 0)} | {num(a['mean_rms_jerk'])} |"
+            f" {num(a['max_lateral_acceleration'])} | {num(a['min_ttc'])} | {num(a['min_gap'], 1)} | {ms(a['planner_time_median'])} |"
+            f" {ms(a['planner_time_p99'])} | {a['fallbacks']} | {num(a['real_time_factor'], 1)} | {num(a['prediction_min_ade'])} / {num(a['prediction_min_fde'])} |"
+        )
+    print(
+        "| scenario | policy | episodes | collisions | off-road | completed | mean speed (m/s) | distance (m) | RMS jerk | "
+        "max lat. acc. | min TTC (s) | min gap (m) | plan median (ms) | plan p99 (ms) | fallbacks | x real time | minADE / minFDE |"
+    )
+    print("|" + "---|" * 17)
+    print("\n".join(rows))
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     from tnt_plan.highway.envs import SCENARIOS
 
@@ -235,6 +264,10 @@ def build_parser() -> argparse.ArgumentParser:
     drive.add_argument("--video", type=Path, help="write one GIF per episode into this folder")
     drive.add_argument("--quiet", action="store_true")
     drive.set_defaults(run=_drive)
+
+    report = commands.add_parser("drive-report", help="a markdown table of drive --json reports")
+    report.add_argument("reports", type=Path, nargs="+")
+    report.set_defaults(run=_drive_report)
 
     bench = commands.add_parser("bench", help="benchmarks")
     bench.add_argument("what", choices=["latency", "eth-ucy", "av2"])

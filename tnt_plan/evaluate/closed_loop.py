@@ -22,7 +22,7 @@ PREDICTORS = ("tnt", "cv", "oracle", "none")
 POLICIES = ("mpc", "idm")
 # The scoreboard's traffic: highway is the 4-lane dense case; the others keep highway-env's layout.
 SCENARIO_CONFIG = {
-    "highway": {"lanes_count": 4, "vehicles_count": 50, "vehicles_density": 2.0, "duration": 40},
+    "highway": {"lanes_count": 4, "vehicles_count": 50, "vehicles_density": 2.0, "duration": 20},
     "merge": {"duration": 20},
     "roundabout": {"duration": 15},
     "intersection": {"duration": 15},
@@ -47,8 +47,13 @@ def make_predictor(name: str, weights: str | None = None):
     from tnt_plan.evaluate.baselines import ConstantVelocity, Oracle, Static
 
     if name == "tnt":
+        import torch
+
         from predictor.tnt import TNT
 
+        # One thread: a planning step's small batch gains nothing from a second one, and parallel
+        # episodes need the cores (threads that spin-wait on a busy core slow everything down).
+        torch.set_num_threads(1)
         return TNT() if weights is None else TNT.load(weights)
     if name == "cv":
         return ConstantVelocity()
