@@ -115,7 +115,7 @@ class PlannerConfig:
     rows_per_step: int = 12
     merge_angle: float = np.deg2rad(15.0)
     follower_factor: float = 0.1
-    mode_epsilon: float = 0.05
+    mode_epsilon: float = 0.2
     min_probability: float = 0.0
     hard_probability: float = 0.5
     soft_weight: float = 50.0
