@@ -313,7 +313,6 @@ class LaneGraph:
         # Each resampled point belongs to the lane of the next raw point: a chord joining two
         # lanes (a roundabout entry or exit) belongs to the lane it leads to.
         index = np.clip(np.searchsorted(raw_arc, new_arc - 1e-9, side="left"), 0, len(raw) - 1)
-        lane_of = np.array(chain)[raw_piece[index]]
         limits = np.array([self.lanes[k].speed_limit or np.inf for k in chain])[raw_piece[index]]
         widths = np.array([self.lanes[k].width for k in chain])[raw_piece[index]]
         lane_ids = tuple(self.lanes[k].id for k in chain)

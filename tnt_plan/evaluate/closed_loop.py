@@ -69,12 +69,8 @@ def completed(env, crashed: bool, off_road: bool, truncated: bool, terminated: b
     if crashed or off_road:
         return False
     unwrapped = env.unwrapped
-    goal = getattr(unwrapped, "has_arrived", None)
-    if callable(goal) and terminated:
-        try:
-            return bool(goal(unwrapped.vehicle))
-        except TypeError:
-            return bool(goal())
+    if terminated and hasattr(unwrapped, "has_arrived"):  # intersection: ended by arriving, or not
+        return bool(unwrapped.has_arrived(unwrapped.vehicle))
     return truncated or terminated
 
 

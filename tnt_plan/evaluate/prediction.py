@@ -141,7 +141,7 @@ def format_report(report: dict) -> str:
         lines.append(row("constant velocity", result["constant_velocity"]))
         lines.append(row("const. speed on lane", result["constant_speed_lane"]))
         b = result["breakdown"]
-        lines.append(f"  per stage (S1 rows: ADE is the endpoint error)")
+        lines.append("  per stage (S1 rows: ADE is the endpoint error)")
         lines.append(row(f"S1 M={m}", b[f"s1_m{m}"]))
         lines.append(row(f"S1 K={k}", b[f"s1_k{k}"]))
         lines.append(row(f"S1+S2 M={m}", b[f"s1s2_m{m}"]))
