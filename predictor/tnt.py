@@ -45,7 +45,8 @@ def read_weights(path: str | Path) -> tuple[TNTConfig, dict]:
 class TNT:
     """Target-driveN Trajectory prediction with a VectorNet encoder.
 
-    :param weights: a weights file, None for an untrained model, or (default) the shipped weights
+    :param weights: a weights file, None for an untrained model (initialised from seed 0), or (default)
+        the shipped weights
     :param config: the model config; for a weights file it must equal the file's config (or be None)
     """
 
@@ -54,8 +55,9 @@ class TNT:
             weights = SHIPPED_WEIGHTS
         if weights is None:
             self.config = config or TNTConfig()
-            torch.manual_seed(0)
-            self.net = TNTNet(self.config)
+            with torch.random.fork_rng():  # a reproducible initialisation that leaves the caller's RNG alone
+                torch.manual_seed(0)
+                self.net = TNTNet(self.config)
         else:
             file_config, state = read_weights(weights)
             if config is not None and config != file_config:

@@ -80,13 +80,13 @@ def train(
 ) -> dict:
     """Train TNT, keep the best weights (by validation minFDE_K) at ``out``, resume from ``out``.state.
 
+    :param seed: the order of the training windows in each epoch (the weights start from seed 0)
     :param max_batches: stop each epoch after this many batches (for quick checks)
     :return: the training history: one dict per epoch with losses, validation metrics and seconds
     """
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)
     state_path = out.with_name(out.name + ".state")
-    torch.manual_seed(seed)
     model = TNT(weights=None, config=config)
     config = model.config
     epochs = epochs or config.epochs
