@@ -52,6 +52,7 @@ def test_oracle_matches_the_real_future_when_the_ego_repeats_its_action():
     for _ in range(10):
         env.step(action)
         recorder.record(env)
+    assert oracle.predict(scene, []) == {}
     ego = scene.current(scene.ego_id)[:2]
     for agent, forecast in forecasts.items():
         np.testing.assert_allclose(exact[agent].trajectories[0, -1], recorder.vehicle(agent).position, atol=1e-9)

@@ -138,6 +138,8 @@ class Oracle:
             raise ValueError("Oracle.predict needs bind(env) first")
         unwrapped = self.env.unwrapped
         agents = _agents(scene, agent_ids)
+        if not agents:
+            return {}
         # Only vehicles near the ego can reach the forecast agents within the horizon; copying the
         # rest (and the static road network) would only cost time.
         everyone = unwrapped.road.vehicles
