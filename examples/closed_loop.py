@@ -53,7 +53,7 @@ def main() -> None:
     save_gif(frames, args.out)
     print(f"{args.scenario} seed {args.seed}: {len(speeds)} steps ({len(speeds) / 10:.1f} s simulated in {wall:.1f} s, frames included)")
     print(f"  collision: {ego.crashed}, on road: {ego.on_road}, mean speed {np.mean(speeds):.1f} m/s")
-    print(f"  QP solve time median {1000 * np.median(solve_times):.1f} ms, fallbacks {fallbacks}")
+    print(f"  planning time (prediction excluded) median {1000 * np.median(solve_times):.1f} ms, fallbacks {fallbacks}")
     print(f"  video: {args.out}")
 
 
