@@ -214,20 +214,7 @@ class Planner:
         self.qp = MpcQP(
             config.horizon, config.rows_per_step, config.weights, config.backend, config.eps_abs, config.eps_rel, config.max_iter
         )
-        self.lanes = LaneSelector(
-            desired_speed=config.desired_speed,
-            horizon_time=config.horizon * config.dt,
-            dt=config.dt,
-            change_cost=config.change_cost,
-            route_cost=config.route_cost,
-            dead_end_cost=config.dead_end_cost,
-            dead_end_distance=config.dead_end_distance,
-            dwell_time=config.dwell_time,
-            headway=config.headway,
-            min_gap=config.min_gap,
-            check_probability=config.check_probability,
-            vehicle_length=self.model.length,
-        )
+        self.lanes = LaneSelector(config, vehicle_length=self.model.length)
         self._recorder = None
         self.reset()
 

@@ -10,10 +10,14 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from tnt_plan.scene import Lane, resample_polyline
+
+if TYPE_CHECKING:
+    from planner.planner import PlannerConfig
 
 SPACING = 1.0  # m between reference-path points
 ALIGNED = 0.7  # cos of the largest heading difference for a lane to count as "same direction"
@@ -381,46 +385,14 @@ class LaneSelector:
     When the route needs a change that traffic blocks, the speed wanted drops to what the blocked
     lane's traffic allows (at least half the lane's speed), so that a gap opens beside the ego.
 
-    :param desired_speed: speed to drive at where the lane and traffic allow [m/s]
-    :param horizon_time: look-ahead of the forecasts used [s]
-    :param dt: forecast step [s]
-    :param change_cost: hysteresis: a change must gain more than this [m/s]
-    :param route_cost: cost per lane change still needed to follow the route [m/s]
-    :param dead_end_cost: cost of a lane that ends ahead without a successor [m/s]
-    :param dead_end_distance: how far ahead a lane end counts as a dead end [m]
-    :param dwell_time: minimum time between two lane changes [s]
-    :param headway: time gap kept to vehicles ahead and required to vehicles behind [s]
-    :param min_gap: bumper-to-bumper gap kept at standstill [m]
-    :param check_probability: modes at least this likely are checked for a lane change's safety
+    :param config: the planner's config (desired speed, dt, horizon, and the lane-choice costs,
+        times and gaps above; see ``PlannerConfig``)
     :param vehicle_length: ego length [m]
     """
 
-    def __init__(
-        self,
-        desired_speed: float,
-        horizon_time: float,
-        dt: float,
-        change_cost: float,
-        route_cost: float,
-        dead_end_cost: float,
-        dead_end_distance: float,
-        dwell_time: float,
-        headway: float,
-        min_gap: float,
-        check_probability: float,
-        vehicle_length: float,
-    ):
-        self.desired_speed = desired_speed
-        self.horizon_time = horizon_time
-        self.dt = dt
-        self.change_cost = change_cost
-        self.route_cost = route_cost
-        self.dead_end_cost = dead_end_cost
-        self.dead_end_distance = dead_end_distance
-        self.dwell_time = dwell_time
-        self.headway = headway
-        self.min_gap = min_gap
-        self.check_probability = check_probability
+    def __init__(self, config: PlannerConfig, vehicle_length: float):
+        self.config = config
+        self.horizon_time = config.horizon * config.dt
         self.vehicle_length = vehicle_length
         self.reset()
 
@@ -473,21 +445,21 @@ class LaneSelector:
         costs, allowed, changes, blocked = {}, {}, {}, {}
         for lane, offset in candidates.items():
             limit = graph.lanes[lane].speed_limit or np.inf
-            lane_desired = min(self.desired_speed, limit)
+            lane_desired = min(self.config.desired_speed, limit)
             in_lane = np.abs(e_items - offset) < 0.5 * graph.width[lane] + 0.5 * modes.size[:, 1, None] - 0.5
             allowed[lane] = self._speed_allowed(s_items, in_lane, times, s_ego[0], speed, lane_desired, modes)
             changes[lane] = self._route_changes(graph, lane, route)
             cost = lane_desired - allowed[lane]  # speed lost to traffic (a lower limit is a rule, not a cost)
-            cost += self.route_cost * changes[lane]
-            if self._lane_left(graph, lane, position, route) < self.dead_end_distance:
-                cost += self.dead_end_cost
+            cost += self.config.route_cost * changes[lane]
+            if self._lane_left(graph, lane, position, route) < self.config.dead_end_distance:
+                cost += self.config.dead_end_cost
             needs_gap = lane != target or lane != physical
             blocked[lane] = needs_gap and not self._gap_is_safe(s_items, in_lane, times, s_ego[0], speed, modes)
             if blocked[lane]:
                 cost = np.inf
             if lane != target:
-                cost += self.change_cost
-                if time - self.last_change < self.dwell_time and np.isfinite(costs.get(target, 0.0)):
+                cost += self.config.change_cost
+                if time - self.last_change < self.config.dwell_time and np.isfinite(costs.get(target, 0.0)):
                     cost = np.inf
             costs[lane] = cost
         # The target only loses its place to a finite alternative; if everything is unsafe stay put.
@@ -501,7 +473,7 @@ class LaneSelector:
         # opens beside the ego (but do not crawl for it: at least half the lane's speed).
         for lane in candidates:
             if changes[lane] < changes[chosen] and blocked[lane]:
-                floor = 0.5 * min(self.desired_speed, graph.lanes[chosen].speed_limit or np.inf)
+                floor = 0.5 * min(self.config.desired_speed, graph.lanes[chosen].speed_limit or np.inf)
                 speed_wanted = min(speed_wanted, max(allowed[lane], floor))
         if chosen not in paths:
             paths[chosen] = graph.path(chosen, position, ahead, 10.0, route)
@@ -549,7 +521,7 @@ class LaneSelector:
         nearest = int(np.argmin(np.linalg.norm(centerline - position, axis=1)))
         left = float(np.sum(np.linalg.norm(np.diff(centerline[nearest:], axis=0), axis=1)))
         seen = {lane}
-        while left < self.dead_end_distance:
+        while left < self.config.dead_end_distance:
             nxt = graph.successor(lane, route)
             if nxt is None or nxt in seen:
                 return left
@@ -560,10 +532,10 @@ class LaneSelector:
 
     def _frenet_items(self, path: ReferencePath, modes) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Arc length and lateral offset of every mode now and at each second of the forecast: (M, S) each."""
-        steps = np.arange(0, int(round(self.horizon_time / self.dt)) + 1, int(round(1.0 / self.dt)))
+        steps = np.arange(0, int(round(self.horizon_time / self.config.dt)) + 1, int(round(1.0 / self.config.dt)))
         horizon = modes.positions.shape[1]
         steps = steps[steps <= horizon]
-        times = steps * self.dt
+        times = steps * self.config.dt
         if modes.count == 0:
             return np.zeros((0, len(steps))), np.zeros((0, len(steps))), times
         points = np.concatenate([modes.start[:, None], modes.positions[:, steps[1:] - 1]], axis=1)
@@ -584,7 +556,7 @@ class LaneSelector:
             return lane_desired
         later = slice(1, None)  # t = 0 is the collision constraints' business
         ahead = in_lane[:, later] & (s_items[:, later] > s_ego)
-        reach = (s_items[:, later] - s_ego - self.vehicle_length - self.min_gap) / (times[later] + self.headway)
+        reach = (s_items[:, later] - s_ego - self.vehicle_length - self.config.min_gap) / (times[later] + self.config.headway)
         allowed = np.clip(np.where(ahead, reach, lane_desired).min(axis=1), 0.0, lane_desired)
         _, agent = np.unique(modes.agent_id, return_inverse=True)
         mass = np.bincount(agent, weights=modes.probability)
@@ -596,9 +568,9 @@ class LaneSelector:
         if modes.count == 0:
             return True
         gap = s_items - (s_ego + speed * times)  # centre to centre
-        item_speed = (s_items[:, -1] - s_items[:, 0]) / max(times[-1], self.dt)
-        front = self.vehicle_length + self.min_gap + self.headway * np.maximum(speed - item_speed, 0.0)
-        rear = self.vehicle_length + self.min_gap + self.headway * np.maximum(item_speed - speed, 0.0)
+        item_speed = (s_items[:, -1] - s_items[:, 0]) / max(times[-1], self.config.dt)
+        front = self.vehicle_length + self.config.min_gap + self.config.headway * np.maximum(speed - item_speed, 0.0)
+        rear = self.vehicle_length + self.config.min_gap + self.config.headway * np.maximum(item_speed - speed, 0.0)
         close = (gap < front[:, None]) & (gap > -rear[:, None])
-        likely = modes.probability >= self.check_probability
+        likely = modes.probability >= self.config.check_probability
         return not np.any(close & in_lane & likely[:, None])
