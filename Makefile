@@ -55,7 +55,7 @@ eval-pred: setup
 
 # The closed-loop table of BENCHMARKS.md (EPISODES per scenario and policy; resumable).
 scoreboard: setup
-	EPISODES=$${EPISODES:-20} bash scripts/scoreboard.sh
+	EPISODES=$${EPISODES:-50} bash scripts/scoreboard.sh
 	$(T) drive-report runs/drive/*.json
 
 clean:

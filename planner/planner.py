@@ -64,6 +64,8 @@ class PlannerConfig:
     :param min_acceleration: braking bound (highway-env: -5) [m/s^2]
     :param max_acceleration: acceleration bound (highway-env: 5) [m/s^2]
     :param max_steering: steering bound (highway-env: pi/4) [rad]
+    :param max_lateral_acceleration: steering is bounded so that v^2 / R stays below this: about
+        0.8 g, the tyre-road friction limit on dry asphalt (highway-env itself has none) [m/s^2]
     :param curve_acceleration: lateral acceleration allowed in curves; lowers the speed reference [m/s^2]
     :param comfort_acceleration: rate at which the speed reference moves towards the speed the lane
         allows [m/s^2]; harder braking comes from the collision constraints
@@ -106,6 +108,7 @@ class PlannerConfig:
     min_acceleration: float = -5.0
     max_acceleration: float = 5.0
     max_steering: float = np.pi / 4
+    max_lateral_acceleration: float = 8.0
     curve_acceleration: float = 4.0
     comfort_acceleration: float = 2.0
     max_heading_error: float = 0.6
@@ -134,7 +137,7 @@ class PlannerConfig:
     max_iter: int = 4000
 
     def __post_init__(self) -> None:
-        positive = ("dt", "forecast_range", "desired_speed", "max_speed", "max_acceleration", "max_steering", "curve_acceleration",
+        positive = ("dt", "forecast_range", "desired_speed", "max_speed", "max_acceleration", "max_steering", "max_lateral_acceleration", "curve_acceleration",
                     "comfort_acceleration", "max_heading_error", "gate", "soft_weight", "hard_weight", "headway",
                     "eps_abs", "eps_rel")  # fmt: skip
         for name in positive:
@@ -394,6 +397,15 @@ class Planner:
         lower = np.minimum(np.interp(np.arange(n), coarse, lower) + 0.5 * ego_size[1], lateral - 0.01)
         upper = np.maximum(np.interp(np.arange(n), coarse, upper) - 0.5 * ego_size[1], lateral + 0.01)
 
+        # Steering within tyre friction: v^2 sin(beta) / (L/2) <= max_lateral_acceleration at the
+        # nominal speed (beta = atan(tan(delta) / 2)), never excluding the linearisation point.
+        sin_beta = np.clip(config.max_lateral_acceleration * self.model.length / (2.0 * np.maximum(nominal[:-1, 3], 0.1) ** 2), 0.0, 1.0)
+        friction = np.arctan(2.0 * np.tan(np.arcsin(sin_beta)))
+        steering = np.maximum(np.minimum(config.max_steering, friction), np.abs(controls[:, 1]))
+        control_bounds = np.zeros((2, n, CONTROL_SIZE))
+        control_bounds[0, :, 0], control_bounds[1, :, 0] = config.min_acceleration, config.max_acceleration
+        control_bounds[0, :, 1], control_bounds[1, :, 1] = -steering, steering
+
         # The heading bound keeps the plan from turning across the lane (a swerve or a loop);
         # it never excludes the heading the ego has now.
         _, _, heading_now_ref = path.sample(path.project(state[None, :2])[0])
@@ -415,14 +427,14 @@ class Planner:
             heading_error=heading - ref_heading,
             speed_error=nominal[1:, 3] - speed_ref,
             speed=nominal[1:, 3],
-            control_bounds=np.array(
-                [[config.min_acceleration, -config.max_steering], [config.max_acceleration, config.max_steering]]
-            ),
+            control_bounds=control_bounds,
             speed_bounds=speed_bounds,
             heading_bound=np.maximum(
                 max(config.max_heading_error, abs(heading_now_error) + 0.05), np.abs(heading - ref_heading) + 0.01
             ),
             road_bounds=np.stack([lower, upper]),
+            # Control t acts from state t; small-angle bicycle: yaw rate ~ v delta / L.
+            steering_gain=nominal[:-1, 3] ** 2 / self.model.length,
         )
 
         rows = collision_constraints(

@@ -59,6 +59,8 @@ class CostWeights:
     :param speed: speed error against the reference speed [s^2/m^2]
     :param acceleration: acceleration [s^4/m^2]
     :param steering: steering angle [1/rad^2]
+    :param lateral_acceleration: lateral acceleration v^2 delta / L, linearised at the nominal
+        speed [s^4/m^2]; makes steering cost grow with speed, so lane changes stay smooth at 30 m/s
     :param acceleration_rate: change of acceleration between steps [s^4/m^2]
     :param steering_rate: change of steering between steps [1/rad^2]
     :param terminal: factor on the lateral, heading and speed terms at the last step
@@ -69,6 +71,7 @@ class CostWeights:
     speed: float = 0.5
     acceleration: float = 0.05
     steering: float = 5.0
+    lateral_acceleration: float = 0.2
     acceleration_rate: float = 0.5
     steering_rate: float = 200.0
     terminal: float = 3.0
@@ -90,10 +93,12 @@ class StepData:
     :param heading_error: (N,) psi_bar_t - psi_ref_t
     :param speed_error: (N,) v_bar_t - v_ref_t
     :param speed: (N,) v_bar_t
-    :param control_bounds: (2, 2) [[a_min, delta_min], [a_max, delta_max]]
+    :param control_bounds: (2, 2) [[a_min, delta_min], [a_max, delta_max]], or (2, N, 2) per step
     :param speed_bounds: (2, N) [v_min_t, v_max_t]
     :param heading_bound: (N,) largest heading error h_t against the lane direction [rad]
     :param road_bounds: (2, N) lateral [lower_t, upper_t] for the ego centre
+    :param steering_gain: (N,) lateral acceleration per unit steering at step t, v_bar_t^2 / L
+        [m/s^2/rad]; zeros leave out the lateral-acceleration term
     """
 
     jac_state: np.ndarray
@@ -110,6 +115,7 @@ class StepData:
     speed_bounds: np.ndarray
     heading_bound: np.ndarray
     road_bounds: np.ndarray
+    steering_gain: np.ndarray
 
 
 @dataclass
@@ -318,7 +324,8 @@ class MpcQP:
         p_values[self.p_yy] = lateral * normal[:, 1] ** 2
         p_values[self.p_psi] = 2.0 * w.heading * terminal
         p_values[self.p_v] = 2.0 * w.speed * terminal
-        effort = np.array([w.acceleration, w.steering])
+        effort = np.tile([w.acceleration, w.steering], (n, 1))
+        effort[:, 1] += w.lateral_acceleration * data.steering_gain**2
         rate = np.array([w.acceleration_rate, w.steering_rate])
         # Each u_t appears in the rate terms with u_{t-1} and u_{t+1} (u_{-1}: last applied control).
         rate_count = np.full((n, 1), 2.0)

@@ -1,19 +1,22 @@
 #!/usr/bin/env bash
 # The closed-loop scoreboard of BENCHMARKS.md: every scenario, every policy, the same seeds.
-# A finished report is kept; an interrupted one resumes from its .partial file.
+# EPISODES per cell (50), and twice that for highway TNT-MPC, whose target is zero collisions in 100.
+# A finished report with enough episodes is kept, a shorter one is extended, an interrupted one resumes.
 set -u
 cd "$(dirname "$0")/.."
 export SDL_VIDEODRIVER=offscreen
-EPISODES=${EPISODES:-20}
+EPISODES=${EPISODES:-50}
 mkdir -p runs/drive
-drive() {  # drive OUT ARGS...
-  local out=$1; shift
-  if [ -f "$out" ] && python3 -c "import json,sys; sys.exit(json.load(open('$out'))['aggregate']['episodes'] < $EPISODES)"; then return; fi
-  .venv/bin/tnt-plan drive --episodes "$EPISODES" --seed 1000 --workers 2 --quiet --json "$out" "$@"
+drive() {  # drive EPISODES OUT ARGS...
+  local episodes=$1 out=$2; shift 2
+  if [ -f "$out" ] && python3 -c "import json,sys; sys.exit(json.load(open('$out'))['aggregate']['episodes'] < $episodes)"; then return; fi
+  .venv/bin/tnt-plan drive --episodes "$episodes" --seed 1000 --workers 2 --quiet --json "$out" "$@"
 }
 for scenario in highway intersection roundabout merge exit; do
   for predictor in tnt cv oracle none; do
-    drive runs/drive/${scenario}_mpc_${predictor}.json --scenario $scenario --predictor $predictor
+    episodes=$EPISODES
+    if [ "$scenario$predictor" = highwaytnt ]; then episodes=$((2 * EPISODES)); fi
+    drive "$episodes" runs/drive/${scenario}_mpc_${predictor}.json --scenario $scenario --predictor $predictor
   done
-  drive runs/drive/${scenario}_idm.json --scenario $scenario --policy idm
+  drive "$EPISODES" runs/drive/${scenario}_idm.json --scenario $scenario --policy idm
 done

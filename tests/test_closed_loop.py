@@ -52,3 +52,30 @@ def test_drive_command_writes_json_and_resumes(tmp_path, capsys):
     assert [e["seed"] for e in report["episodes"]] == [5, 6] and report["episodes"][0]["marker"] == "kept"
     assert report["aggregate"]["episodes"] == 2 and not partial.exists()
     assert "u-turn mpc+cv" in capsys.readouterr().out
+    # A finished report is extended, not rerun: seed 5 keeps its marker while seed 7 is added.
+    assert main(["drive", "--scenario", "u-turn", "--episodes", "3", "--seed", "5", "--predictor", "cv", "--json", str(out), "--quiet"]) == 0
+    report = json.loads(out.read_text())
+    assert [e["seed"] for e in report["episodes"]] == [5, 6, 7] and report["episodes"][0]["marker"] == "kept"
+    assert main(["drive", "--scenario", "u-turn", "--episodes", "3", "--seed", "5", "--predictor", "none", "--json", str(out), "--quiet"]) == 2
+    assert "holds another cell" in capsys.readouterr().err
+
+
+def test_exit_counts_as_completed_only_once_the_ego_took_the_exit():
+    from tnt_plan.evaluate.closed_loop import completed, reached_exit
+    from tnt_plan.highway import make_env
+
+    env = make_env("exit")
+    env.reset(seed=0)
+    ego = env.unwrapped.vehicle
+    assert not reached_exit(env)
+    assert not completed(env, crashed=False, off_road=False, truncated=True, terminated=False, exited=False)
+    exit_lane = env.unwrapped.road.network.get_lane(("1", "2", env.unwrapped.config["lanes_count"]))
+    ego.position = exit_lane.position(50.0, 0.0)
+    ego.heading = exit_lane.heading_at(50.0)
+    ego.on_state_update()
+    assert reached_exit(env)
+    assert completed(env, crashed=False, off_road=False, truncated=True, terminated=False, exited=True)
+    highway = make_env("highway", vehicles_count=5)
+    highway.reset(seed=0)
+    assert not reached_exit(highway)
+    env.close()

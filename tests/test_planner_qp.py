@@ -31,6 +31,7 @@ def step_data(model, speed=20.0, lateral=0.0, speed_ref=20.0, controls=None, sta
         speed_bounds=np.stack([np.zeros(N), np.full(N, 40.0)]),
         heading_bound=np.full(N, 0.6),
         road_bounds=np.stack([np.full(N, -5.0), np.full(N, 5.0)]),
+        steering_gain=nominal[:-1, 3] ** 2 / 5.0,
     )
 
 
@@ -91,6 +92,20 @@ def test_tracking_returns_to_the_lane_centre_within_bounds():
     np.testing.assert_allclose(states, model.rollout(states[0], controls), atol=0.1)
 
 
+def test_lateral_acceleration_term_smooths_a_fast_lane_change():
+    """At 30 m/s a 4 m lane change is far gentler with the v^2-scaled steering cost than without."""
+    model = BicycleModel(horizon=N)
+    peaks = {}
+    for weight in (0.0, CostWeights().lateral_acceleration):
+        qp = MpcQP(N, R, CostWeights(lateral_acceleration=weight))
+        nominal, data = step_data(model, speed=30.0, lateral=4.0, speed_ref=30.0)
+        result = qp.solve(qp.assemble(data, no_rows()))
+        assert result.ok, result.status
+        states, controls = solution(qp, nominal, data, result.dz)
+        peaks[weight] = np.max(np.abs(states[:-1, 3] ** 2 * controls[:, 1] / model.length))
+    assert weight > 0 and peaks[weight] < 0.5 * peaks[0.0], peaks
+
+
 def test_collision_rows_are_enforced():
     model = BicycleModel(horizon=N)
     qp = MpcQP(N, R, CostWeights())
@@ -128,24 +143,25 @@ def test_slack_is_reported_in_metres():
     assert qp.collision_slack(result.dz)[rows.slot[0]] == pytest.approx(1.0, abs=0.02)
 
 
-def test_warm_start_saves_iterations_along_a_receding_horizon():
-    model = BicycleModel(horizon=N)
-    iterations = {}
+def test_warm_start_saves_iterations_along_a_receding_horizon(monkeypatch):
+    """In a closed-loop highway episode, shifted duals save OSQP iterations over cold starts."""
+    from tnt_plan.evaluate.closed_loop import EpisodeTask, run_episode
+
+    solve, iterations = MpcQP.solve, {}
     for warm in (True, False):
-        qp = MpcQP(N, R, CostWeights(), eps_abs=1e-4, eps_rel=1e-4)
-        state, controls, total = np.array([0.0, 0.8, 0.0, 20.0]), np.zeros((N, 2)), 0
-        for step in range(15):
+        counts = []
+
+        def counted(self, problem, warm=warm, counts=counts):
             if not warm:
-                qp.reset()
-            nominal, data = step_data(model, controls=controls, state=state)
-            result = qp.solve(qp.assemble(data, wall_ahead(nominal, 50.0, 1.0e4)))
-            assert result.ok
-            total += result.iterations
-            controls = data.controls + result.dz[qp.control_index]
-            state = model.step(state, controls[0])
-            controls = np.vstack([controls[1:], controls[-1:]])
-        iterations[warm] = total
-    assert iterations[True] < iterations[False]
+                self.reset()
+            result = solve(self, problem)
+            counts.append(result.iterations)
+            return result
+
+        monkeypatch.setattr(MpcQP, "solve", counted)
+        run_episode(EpisodeTask("highway", 1, "mpc", "cv", config={"duration": 5.0}))
+        iterations[warm] = sum(counts)
+    assert iterations[True] < 0.85 * iterations[False], iterations
 
 
 def test_casadi_backend_solves_the_same_problem():

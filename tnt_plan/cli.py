@@ -152,9 +152,17 @@ def _drive(args: argparse.Namespace) -> int:
         )  # fmt: skip
         for i in range(args.episodes)
     ]
-    # Finished episodes are appended to OUT.partial, so an interrupted sweep resumes where it stopped.
+    # Finished episodes are appended to OUT.partial, so an interrupted sweep resumes where it stopped,
+    # and a finished OUT of the same cell is extended, not rerun (delete OUT after changing the code).
     partial = Path(f"{args.json}.partial") if args.json else None
     done = {}
+    if args.json and Path(args.json).exists():
+        previous = json.loads(Path(args.json).read_text())
+        cell = (args.scenario, args.policy, predictor, args.weights)
+        if (previous["scenario"], previous["policy"], previous["predictor"], previous.get("weights")) != cell:
+            raise ValueError(f"{args.json} holds another cell {previous['scenario']}/{previous['policy']}/"
+                             f"{previous['predictor']}; choose another --json or delete it")
+        done = {record["seed"]: record for record in previous["episodes"]}
     if partial and partial.exists():
         for line in partial.read_text().splitlines():
             if line.strip():
@@ -176,7 +184,7 @@ def _drive(args: argparse.Namespace) -> int:
         report = {
             "command": "tnt-plan " + " ".join(sys.argv[1:]),
             "machine": f"{platform.processor() or platform.machine()}, {os.cpu_count()} cores",
-            "scenario": args.scenario, "policy": args.policy, "predictor": predictor,
+            "scenario": args.scenario, "policy": args.policy, "predictor": predictor, "weights": args.weights,
             "aggregate": summary, "episodes": results,
         }  # fmt: skip
         write_atomic(args.json, lambda handle: handle.write(json.dumps(report, indent=2).encode()))

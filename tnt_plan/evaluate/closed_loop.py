@@ -64,11 +64,24 @@ def make_predictor(name: str, weights: str | None = None):
     raise ValueError(f"unknown predictor {name!r}; known: {', '.join(PREDICTORS)}")
 
 
-def completed(env, crashed: bool, off_road: bool, truncated: bool, terminated: bool) -> bool:
-    """Reached the time limit, or the scenario's own goal, without a collision or leaving the road."""
+def reached_exit(env) -> bool:
+    """Exit scenario: the ego is on the exit lane or the ramp (highway-env's own success test)."""
+    from highway_env.envs.exit_env import ExitEnv
+
+    unwrapped = env.unwrapped
+    return isinstance(unwrapped, ExitEnv) and bool(unwrapped._is_success())
+
+
+def completed(env, crashed: bool, off_road: bool, truncated: bool, terminated: bool, exited: bool = False) -> bool:
+    """Reached the scenario's goal (intersection: arrived; exit: took the exit), or else the time
+    limit where the scenario has no goal, without a collision or leaving the road."""
+    from highway_env.envs.exit_env import ExitEnv
+
     if crashed or off_road:
         return False
     unwrapped = env.unwrapped
+    if isinstance(unwrapped, ExitEnv):  # driving past the ramp until the time limit is no success
+        return exited
     if terminated and hasattr(unwrapped, "has_arrived"):  # intersection: ended by arriving, or not
         return bool(unwrapped.has_arrived(unwrapped.vehicle))
     return truncated or terminated
@@ -122,7 +135,7 @@ def run_episode(task: EpisodeTask, weights: str | None = None) -> dict:
     recorder = SceneRecorder()
     recorder.reset(env)
     frames, plan_times, forecasts, fallbacks = [], [], [], 0
-    crashed = off_road = terminated = truncated = False
+    crashed = off_road = terminated = truncated = exited = False
     steps = int(round(config.get("duration", env.unwrapped.config["duration"]) / DT))
     started = time.perf_counter()
     for step in range(steps):
@@ -145,6 +158,7 @@ def run_episode(task: EpisodeTask, weights: str | None = None) -> dict:
         vehicle = env.unwrapped.vehicle
         crashed = crashed or bool(vehicle.crashed)
         off_road = off_road or not bool(vehicle.on_road)
+        exited = exited or reached_exit(env)
         if terminated or truncated or crashed or off_road:
             break
     wall = time.perf_counter() - started
@@ -155,7 +169,7 @@ def run_episode(task: EpisodeTask, weights: str | None = None) -> dict:
         "steps": recorder.step,
         "collision": crashed,
         "off_road": off_road,
-        "completed": completed(env, crashed, off_road, truncated or recorder.step >= steps, terminated),
+        "completed": completed(env, crashed, off_road, truncated or recorder.step >= steps, terminated, exited),
         **driving_metrics(states[~others][0], states[others], valid[others], DT),
         "planner_time_median": float(np.median(plan_times)) if plan_times else None,
         "planner_time_p99": float(np.percentile(plan_times, 99)) if plan_times else None,
