@@ -91,6 +91,12 @@ class BicycleModel:
         self._rollout = self.step_function.mapaccum("bicycle_rollout", self.horizon)
         self._linearise = self.jacobian_function.map(self.horizon)
 
+    def steering_for_curvature(self, curvature) -> np.ndarray:
+        """Steering whose steady turn has this curvature [1/m]: kappa = sin(beta) / (L/2),
+        beta = atan(tan(delta) / 2) (curvatures beyond the model's reach are clipped)."""
+        beta = np.arcsin(np.clip(np.asarray(curvature, dtype=float) * self.length / 2.0, -0.999, 0.999))
+        return np.arctan(2.0 * np.tan(beta))
+
     def step(self, state: np.ndarray, control: np.ndarray) -> np.ndarray:
         """One control step: the state after holding ``control`` for ``dt``.
 

@@ -399,8 +399,7 @@ class Planner:
 
         # Steering within tyre friction: v^2 sin(beta) / (L/2) <= max_lateral_acceleration at the
         # nominal speed (beta = atan(tan(delta) / 2)), never excluding the linearisation point.
-        sin_beta = np.clip(config.max_lateral_acceleration * self.model.length / (2.0 * np.maximum(nominal[:-1, 3], 0.1) ** 2), 0.0, 1.0)
-        friction = np.arctan(2.0 * np.tan(np.arcsin(sin_beta)))
+        friction = self.model.steering_for_curvature(config.max_lateral_acceleration / np.maximum(nominal[:-1, 3], 0.1) ** 2)
         steering = np.maximum(np.minimum(config.max_steering, friction), np.abs(controls[:, 1]))
         control_bounds = np.zeros((2, n, CONTROL_SIZE))
         control_bounds[0, :, 0], control_bounds[1, :, 0] = config.min_acceleration, config.max_acceleration
@@ -435,6 +434,7 @@ class Planner:
             road_bounds=np.stack([lower, upper]),
             # Control t acts from state t; small-angle bicycle: yaw rate ~ v delta / L.
             steering_gain=nominal[:-1, 3] ** 2 / self.model.length,
+            steering_reference=self.model.steering_for_curvature(path.value_at(path.curvature(), np.concatenate([s[:1], s[:-1]]))),
         )
 
         rows = collision_constraints(
@@ -504,7 +504,6 @@ class Planner:
         config = self.config
         controls = np.zeros((config.horizon, CONTROL_SIZE))
         current = np.asarray(state, dtype=float).copy()
-        half = 0.5 * self.model.length
         for t in range(config.horizon):
             velocity = current[3]
             if braking:
@@ -519,8 +518,7 @@ class Planner:
                 offset = target[0] - current[:2]
                 alpha = np.arctan2(offset[1], offset[0]) - current[2]
                 curvature = 2.0 * np.sin(alpha) / max(np.linalg.norm(offset), 1e-6)
-                beta = np.arcsin(np.clip(curvature * half, -0.999, 0.999))
-                steering = float(np.clip(np.arctan(2.0 * np.tan(beta)), -config.max_steering, config.max_steering))
+                steering = float(np.clip(self.model.steering_for_curvature(curvature), -config.max_steering, config.max_steering))
             controls[t] = acceleration, steering
             current = self.model.step(current, controls[t])
         return controls

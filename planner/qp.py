@@ -59,8 +59,9 @@ class CostWeights:
     :param speed: speed error against the reference speed [s^2/m^2]
     :param acceleration: acceleration [s^4/m^2]
     :param steering: steering angle [1/rad^2]
-    :param lateral_acceleration: lateral acceleration v^2 delta / L, linearised at the nominal
-        speed [s^4/m^2]; makes steering cost grow with speed, so lane changes stay smooth at 30 m/s
+    :param lateral_acceleration: lateral acceleration beyond the path's own, v^2 (delta -
+        delta_path) / L at the nominal speed [s^4/m^2]; makes steering away from the path cost
+        more with speed, so lane changes stay smooth at 30 m/s while curves are still followed
     :param acceleration_rate: change of acceleration between steps [s^4/m^2]
     :param steering_rate: change of steering between steps [1/rad^2]
     :param terminal: factor on the lateral, heading and speed terms at the last step
@@ -99,6 +100,7 @@ class StepData:
     :param road_bounds: (2, N) lateral [lower_t, upper_t] for the ego centre
     :param steering_gain: (N,) lateral acceleration per unit steering at step t, v_bar_t^2 / L
         [m/s^2/rad]; zeros leave out the lateral-acceleration term
+    :param steering_reference: (N,) steering that follows the path's curvature at step t [rad]
     """
 
     jac_state: np.ndarray
@@ -116,6 +118,7 @@ class StepData:
     heading_bound: np.ndarray
     road_bounds: np.ndarray
     steering_gain: np.ndarray
+    steering_reference: np.ndarray
 
 
 @dataclass
@@ -325,7 +328,8 @@ class MpcQP:
         p_values[self.p_psi] = 2.0 * w.heading * terminal
         p_values[self.p_v] = 2.0 * w.speed * terminal
         effort = np.tile([w.acceleration, w.steering], (n, 1))
-        effort[:, 1] += w.lateral_acceleration * data.steering_gain**2
+        curve = w.lateral_acceleration * data.steering_gain**2  # on (delta - delta_path)^2
+        effort[:, 1] += curve
         rate = np.array([w.acceleration_rate, w.steering_rate])
         # Each u_t appears in the rate terms with u_{t-1} and u_{t+1} (u_{-1}: last applied control).
         rate_count = np.full((n, 1), 2.0)
@@ -350,6 +354,7 @@ class MpcQP:
         previous = np.vstack([data.previous_control[None], data.controls[:-1]])
         change = data.controls - previous  # u_bar_t - u_bar_{t-1}
         grad_u = 2.0 * effort * data.controls + 2.0 * rate * change
+        grad_u[:, 1] -= 2.0 * curve * data.steering_reference
         grad_u[:-1] -= 2.0 * rate * change[1:]
         q[ui.ravel()] = grad_u.ravel()
 

@@ -160,12 +160,15 @@ class ReferencePath:
         index = np.minimum(np.maximum(index, 0), len(self.arc) - 1)
         return values[index]
 
+    def curvature(self) -> np.ndarray:
+        """(P,) signed curvature [1/m] (positive to the left), smoothed over +-2 m: chords between
+        joined lanes make single-point kinks."""
+        curvature = np.gradient(self.headings, self.arc, edge_order=1)
+        return np.convolve(curvature, np.ones(5) / 5, mode="same")
+
     def curve_speed(self, lateral_acceleration: float, lookahead: float) -> np.ndarray:
         """(P,) speed at which the curvature within ``lookahead`` metres ahead stays under the limit."""
-        curvature = np.abs(np.gradient(self.headings, self.arc, edge_order=1))
-        # Smooth over +-2 m: chords between joined lanes make single-point kinks.
-        curvature = np.convolve(curvature, np.ones(5) / 5, mode="same")
-        speed = np.sqrt(lateral_acceleration / np.maximum(curvature, 1e-6))
+        speed = np.sqrt(lateral_acceleration / np.maximum(np.abs(self.curvature()), 1e-6))
         window = max(1, int(round(lookahead / SPACING)))
         padded = np.concatenate([speed, np.full(window - 1, speed[-1])])
         return np.lib.stride_tricks.sliding_window_view(padded, window).min(axis=1)
@@ -446,8 +449,12 @@ class LaneSelector:
         for lane, offset in candidates.items():
             limit = graph.lanes[lane].speed_limit or np.inf
             lane_desired = min(self.config.desired_speed, limit)
-            in_lane = np.abs(e_items - offset) < 0.5 * graph.width[lane] + 0.5 * modes.size[:, 1, None] - 0.5
-            allowed[lane] = self._speed_allowed(s_items, in_lane, times, s_ego[0], speed, lane_desired, modes)
+            lateral = np.abs(e_items - offset)
+            # A lane change needs the gap free of anything that overlaps the lane (by over 0.5 m);
+            # the speed only yields to what is in it (centre inside), else a car alongside whose
+            # modes drift a metre towards the line would hold the ego beside it.
+            in_lane = lateral < 0.5 * graph.width[lane] + 0.5 * modes.size[:, 1, None] - 0.5
+            allowed[lane] = self._speed_allowed(s_items, lateral < 0.5 * graph.width[lane], times, s_ego[0], speed, lane_desired, modes)
             changes[lane] = self._route_changes(graph, lane, route)
             cost = lane_desired - allowed[lane]  # speed lost to traffic (a lower limit is a rule, not a cost)
             cost += self.config.route_cost * changes[lane]
@@ -545,7 +552,8 @@ class LaneSelector:
     def _speed_allowed(self, s_items, in_lane, times, s_ego, speed, lane_desired, modes) -> float:
         """The speed the traffic in a lane allows, probability-weighted per agent.
 
-        A mode that is in the lane ahead of the ego at forecast time t (1 s, 2 s, ...) allows the
+        A mode of an agent ahead of the ego now that is in the lane ahead of the ego's current
+        position at forecast time t (1 s, 2 s, ...) allows the
         constant speed that brings the ego to ``min_gap + headway * v`` behind it at t:
         ``v = (s_item(t) - s_ego - L - min_gap) / (t + headway)``. A leader at speed v_l settles at
         a gap ``min_gap + headway * v_l``; a car crossing the path only limits the ego at the
@@ -555,7 +563,8 @@ class LaneSelector:
         if modes.count == 0 or len(times) < 2:
             return lane_desired
         later = slice(1, None)  # t = 0 is the collision constraints' business
-        ahead = in_lane[:, later] & (s_items[:, later] > s_ego)
+        # Only agents ahead now lead: a follower's future positions pass the ego's current one too.
+        ahead = in_lane[:, later] & (s_items[:, later] > s_ego) & (s_items[:, :1] > s_ego)
         reach = (s_items[:, later] - s_ego - self.vehicle_length - self.config.min_gap) / (times[later] + self.config.headway)
         allowed = np.clip(np.where(ahead, reach, lane_desired).min(axis=1), 0.0, lane_desired)
         _, agent = np.unique(modes.agent_id, return_inverse=True)

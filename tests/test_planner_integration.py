@@ -129,6 +129,15 @@ def test_with_a_free_lane_beside_it_overtakes():
     assert plan.lane_costs["a:b:1"] < plan.lane_costs["a:b:0"]
 
 
+def test_a_follower_close_behind_does_not_slow_the_ego():
+    # Its future positions pass the ego's current one, but it is behind: no leader, no lost speed.
+    scene = two_lane_scene({1: (-8.0, 0.0, 25.0, 0.0, 0.0)})
+    plan = Planner(ConstantVelocity()).plan(scene)
+    assert not plan.fallback and plan.lane_id == "a:b:0"
+    assert plan.lane_costs["a:b:0"] == pytest.approx(0.0)
+    assert plan.trajectory[-1, 3] >= 25.0
+
+
 def test_it_does_not_swerve_for_nothing():
     # A car ahead just a little slower (1 m/s): not worth a lane change (hysteresis).
     scene = two_lane_scene({1: (60.0, 0.0, 24.0, 0.0, 0.0)})

@@ -117,3 +117,12 @@ def test_bad_shapes():
         model.rollout(np.zeros(4), np.zeros((3, 2)))
     with pytest.raises(ValueError, match="linearise"):
         model.linearise(np.zeros((4, 4)), np.zeros((4, 3)))
+
+
+@pytest.mark.parametrize("curvature", [0.05, -0.02, 0.0])
+def test_steering_for_curvature_drives_that_circle(curvature):
+    model = BicycleModel(dt=0.01, horizon=2000)
+    steering = float(model.steering_for_curvature(curvature))
+    states = model.rollout(np.array([0.0, 0.0, 0.0, 8.0]), np.tile([0.0, steering], (2000, 1)))
+    heading_rate_per_metre = np.diff(states[:, 2]) / np.linalg.norm(np.diff(states[:, :2], axis=0), axis=1)
+    np.testing.assert_allclose(heading_rate_per_metre, curvature, atol=1e-6)

@@ -32,6 +32,7 @@ def step_data(model, speed=20.0, lateral=0.0, speed_ref=20.0, controls=None, sta
         heading_bound=np.full(N, 0.6),
         road_bounds=np.stack([np.full(N, -5.0), np.full(N, 5.0)]),
         steering_gain=nominal[:-1, 3] ** 2 / 5.0,
+        steering_reference=np.zeros(N),
     )
 
 

@@ -29,6 +29,9 @@ SCENARIO_CONFIG = {
     "exit": {"duration": 20},
     "u-turn": {"duration": 10},
 }
+# Every policy reads the simulator's state, never the observation: the cheapest one highway-env has
+# (one vehicle, no normalising) saves about a fifth of a dense highway step.
+OBSERVATION = {"type": "Kinematics", "vehicles_count": 1, "normalize": False, "clip": False}
 FORECAST_EVERY = 10  # steps between the forecasts scored open loop during an episode
 FORECAST_RANGE = 50.0  # m; forecasts of agents this close to the ego are scored
 
@@ -116,7 +119,7 @@ def run_episode(task: EpisodeTask, weights: str | None = None) -> dict:
 
     if task.policy not in POLICIES:
         raise ValueError(f"unknown policy {task.policy!r}; known: {', '.join(POLICIES)}")
-    config = {**SCENARIO_CONFIG.get(task.scenario, {}), **task.config}
+    config = {"observation": OBSERVATION, **SCENARIO_CONFIG.get(task.scenario, {}), **task.config}
     if task.video:
         os.environ.setdefault("SDL_VIDEODRIVER", "offscreen")  # pygame-ce's "dummy" driver renders blank frames
         config.setdefault("screen_width", 900)
