@@ -374,6 +374,12 @@ class Planner:
         path = choice.path
         controls = self._guess(scene.time, state, path, choice.speed)
         nominal = self.model.rollout(state, controls)
+        one_second = min(n, int(round(1.0 / config.dt)))
+        if choice.speed < state[3] - 2.0 and nominal[one_second, 3] > state[3] - 0.5:
+            # The lane now wants the ego slower (it yields) but the last plan holds its speed: its
+            # collision rows would be linearised passing in front; start from slowing down instead.
+            controls = self._track(state, path, choice.speed)
+            nominal = self.model.rollout(state, controls)
         jac_state, jac_control, next_states = self.model.linearise(nominal, controls)
 
         # References at the nominal trajectory's projections onto the lane.

@@ -24,6 +24,7 @@ ALIGNED = 0.7  # cos of the largest heading difference for a lane to count as "s
 PARALLEL = 0.9  # cos of the largest heading difference for a neighbour lane or a road-bound lane
 ABEAM = 0.75  # m; a lane point this close longitudinally counts as beside a query point
 JOIN_DISTANCE = 8.0  # m; a lane starting this close to another's end can follow it
+YIELD_DECELERATION = 3.0  # m/s^2; the ego yields to crossing traffic only if it can stop at this rate
 
 
 def parse_lane_id(lane_id: str) -> tuple[str, str, int] | None:
@@ -444,7 +445,7 @@ class LaneSelector:
         if physical not in candidates:
             candidates[physical] = float(paths[target].project(self._nearest_point(graph, physical, position)[None])[1][0])
 
-        s_items, e_items, times = self._frenet_items(paths[target], modes)
+        s_items, e_items, times, crossing = self._frenet_items(paths[target], modes)
         costs, allowed, changes, blocked = {}, {}, {}, {}
         for lane, offset in candidates.items():
             limit = graph.lanes[lane].speed_limit or np.inf
@@ -454,7 +455,8 @@ class LaneSelector:
             # the speed only yields to what is in it (centre inside), else a car alongside whose
             # modes drift a metre towards the line would hold the ego beside it.
             in_lane = lateral < 0.5 * graph.width[lane] + 0.5 * modes.size[:, 1, None] - 0.5
-            allowed[lane] = self._speed_allowed(s_items, lateral < 0.5 * graph.width[lane], times, s_ego[0], speed, lane_desired, modes)
+            occupied = lateral < 0.5 * graph.width[lane]
+            allowed[lane] = self._speed_allowed(s_items, occupied, crossing, times, s_ego[0], speed, lane_desired, modes)
             changes[lane] = self._route_changes(graph, lane, route)
             cost = lane_desired - allowed[lane]  # speed lost to traffic (a lower limit is a rule, not a cost)
             cost += self.config.route_cost * changes[lane]
@@ -538,22 +540,29 @@ class LaneSelector:
         return left
 
     def _frenet_items(self, path: ReferencePath, modes) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Arc length and lateral offset of every mode now and at each second of the forecast: (M, S) each."""
-        steps = np.arange(0, int(round(self.horizon_time / self.config.dt)) + 1, int(round(1.0 / self.config.dt)))
+        """Arc length, lateral offset and whether it crosses the path, for every mode now and every
+        0.2 s of the forecast: (M, S) each, and the times (S,).
+
+        0.2 s, not coarser: a car crossing the path at 8 m/s spends about half a second on it."""
+        steps = np.arange(0, int(round(self.horizon_time / self.config.dt)) + 1, max(1, int(round(0.2 / self.config.dt))))
         horizon = modes.positions.shape[1]
         steps = steps[steps <= horizon]
         times = steps * self.config.dt
         if modes.count == 0:
-            return np.zeros((0, len(steps))), np.zeros((0, len(steps))), times
+            return np.zeros((0, len(steps))), np.zeros((0, len(steps))), times, np.zeros((0, len(steps)), bool)
         points = np.concatenate([modes.start[:, None], modes.positions[:, steps[1:] - 1]], axis=1)
         s, lateral = path.project(points.reshape(-1, 2))
-        return s.reshape(points.shape[:2]), lateral.reshape(points.shape[:2]), times
+        s, lateral = s.reshape(points.shape[:2]), lateral.reshape(points.shape[:2])
+        # Crossing: moving (over 1 m/s) more than 45 degrees off the path's direction.
+        travel = np.linalg.norm(np.gradient(points, axis=1), axis=2)
+        crossing = (travel > 1.0 * (times[1] - times[0])) & (np.gradient(s, axis=1) < np.cos(np.pi / 4) * travel)
+        return s, lateral, times, crossing
 
-    def _speed_allowed(self, s_items, in_lane, times, s_ego, speed, lane_desired, modes) -> float:
+    def _speed_allowed(self, s_items, in_lane, crossing, times, s_ego, speed, lane_desired, modes) -> float:
         """The speed the traffic in a lane allows, probability-weighted per agent.
 
         A mode of an agent ahead of the ego now that is in the lane ahead of the ego's current
-        position at forecast time t (1 s, 2 s, ...) allows the
+        position at forecast time t (0.2 s, 0.4 s, ...) allows the
         constant speed that brings the ego to ``min_gap + headway * v`` behind it at t:
         ``v = (s_item(t) - s_ego - L - min_gap) / (t + headway)``. A leader at speed v_l settles at
         a gap ``min_gap + headway * v_l``; a car crossing the path only limits the ego at the
@@ -565,7 +574,11 @@ class LaneSelector:
         later = slice(1, None)  # t = 0 is the collision constraints' business
         # Only agents ahead now lead: a follower's future positions pass the ego's current one too.
         ahead = in_lane[:, later] & (s_items[:, later] > s_ego) & (s_items[:, :1] > s_ego)
-        reach = (s_items[:, later] - s_ego - self.vehicle_length - self.config.min_gap) / (times[later] + self.config.headway)
+        room = s_items[:, later] - s_ego - self.vehicle_length - self.config.min_gap
+        # Yield to a crossing car only while the ego can still stop before it at a firm 3 m/s^2;
+        # past that point, stopping would leave it in the crossing car's way: it commits.
+        ahead &= ~crossing[:, later] | (room >= speed**2 / (2.0 * YIELD_DECELERATION))
+        reach = room / (times[later] + self.config.headway)
         allowed = np.clip(np.where(ahead, reach, lane_desired).min(axis=1), 0.0, lane_desired)
         _, agent = np.unique(modes.agent_id, return_inverse=True)
         mass = np.bincount(agent, weights=modes.probability)

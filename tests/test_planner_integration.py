@@ -138,6 +138,18 @@ def test_a_follower_close_behind_does_not_slow_the_ego():
     assert plan.trajectory[-1, 3] >= 25.0
 
 
+def test_it_yields_to_a_crossing_car_it_can_stop_for_and_commits_when_it_cannot():
+    # A car crossing both lanes at 8 m/s, 1 s from the ego's lane; the ego at 10 m/s needs 17 m to stop at 3 m/s^2.
+    def lost_speed(x):
+        scene = two_lane_scene({1: (x, 10.0, 0.0, -8.0, -np.pi / 2)}, ego_speed=10.0)
+        plan = Planner(ConstantVelocity()).plan(scene)
+        assert not plan.fallback
+        return plan.lane_costs["a:b:0"]
+
+    assert lost_speed(30.0) > 10.0  # 23 m of room: it slows to let the car pass
+    assert lost_speed(12.0) == pytest.approx(0.0)  # 5 m: stopping would leave it in the car's way
+
+
 def test_it_does_not_swerve_for_nothing():
     # A car ahead just a little slower (1 m/s): not worth a lane change (hysteresis).
     scene = two_lane_scene({1: (60.0, 0.0, 24.0, 0.0, 0.0)})

@@ -21,12 +21,14 @@ from tnt_plan.highway import DT, EGO_ID, SceneRecorder, hand_ego_to_idm, make_en
 PREDICTORS = ("tnt", "cv", "oracle", "none")
 POLICIES = ("mpc", "idm")
 # The scoreboard's traffic: highway is the 4-lane dense case; the others keep highway-env's layout.
+# exit runs 30 s, not highway-env's 18: the ramp is six lane changes away, into lanes whose speed
+# limits fall to 9 and 5.6 m/s, and no episode of 18-20 s gave the MPC time to reach it.
 SCENARIO_CONFIG = {
     "highway": {"lanes_count": 4, "vehicles_count": 50, "vehicles_density": 2.0, "duration": 20},
     "merge": {"duration": 20},
     "roundabout": {"duration": 15},
     "intersection": {"duration": 15},
-    "exit": {"duration": 20},
+    "exit": {"duration": 30},
     "u-turn": {"duration": 10},
 }
 # Every policy reads the simulator's state, never the observation: the cheapest one highway-env has
