@@ -63,3 +63,22 @@ def test_continuous_action_mapping():
     np.testing.assert_allclose(continuous_action(0.0, 0.0, env), [0.0, 0.0], atol=1e-6)
     np.testing.assert_allclose(continuous_action(5.0, np.pi / 4, env), [1.0, 1.0], atol=1e-6)
     np.testing.assert_allclose(continuous_action(100.0, -10.0, env), [1.0, -1.0])
+
+
+def test_intersection_ego_predicts_its_path_like_highway_env_without_copying_the_road():
+    from highway_env.vehicle.kinematics import Vehicle
+
+    env = make_env("intersection", seed=3)
+    ego = env.unwrapped.vehicle
+    times = np.arange(0.25, 3.0, 0.25)
+    for _ in range(3):
+        for _ in range(5):
+            env.step(np.array([0.4, 0.3], dtype=np.float32))
+        fast, reference = ego.predict_trajectory_constant_speed(times), Vehicle.predict_trajectory_constant_speed(ego, times)
+        np.testing.assert_array_equal(np.array(fast[0]), np.array(reference[0]))
+        np.testing.assert_array_equal(np.array(fast[1]), np.array(reference[1]))
+        assert abs(reference[1][-1] - ego.heading) > 0.01, "the steering is held, so the path turns"
+    position = ego.position.copy()
+    ego.predict_trajectory_constant_speed(times)
+    np.testing.assert_array_equal(ego.position, position)
+    env.close()

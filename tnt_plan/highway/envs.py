@@ -9,6 +9,7 @@ fix both, so that every listed scenario steps with ``ContinuousAction`` and expo
 from __future__ import annotations
 
 import copy
+import functools
 
 import gymnasium as gym
 import numpy as np
@@ -49,6 +50,32 @@ class TntRoundaboutEnv(_ContinuousRewards, RoundaboutEnv):
     ego_destination = "nxr"
 
 
+def constant_speed_path(vehicle, times: np.ndarray) -> tuple[list[np.ndarray], list[float]]:
+    """``Vehicle.predict_trajectory_constant_speed`` of highway-env, on a shallow copy.
+
+    highway-env deep-copies the vehicle, and with it its road: the network and every vehicle on
+    it. The intersection's road rules call it for the ego against every other vehicle, which made
+    them most of a step. Stepping a copy only rebinds its attributes, except the position (added
+    to in place), which is copied; without a road the copy skips finding its lane at each step,
+    which the path does not depend on.
+    """
+    from highway_env.vehicle.kinematics import Vehicle
+
+    steering = {"zero_steering": 0.0, "constant_steering": vehicle.action["steering"]}.get(vehicle.prediction_type)
+    if steering is None:
+        raise ValueError(f"unknown prediction type {vehicle.prediction_type!r}")
+    ghost = copy.copy(vehicle)
+    ghost.position = vehicle.position.copy()
+    ghost.road = None
+    Vehicle.act(ghost, {"acceleration": 0.0, "steering": steering})
+    positions, headings = [], []
+    for dt in np.diff(np.concatenate(([0.0], times))):
+        Vehicle.step(ghost, dt)
+        positions.append(ghost.position.copy())
+        headings.append(ghost.heading)
+    return positions, headings
+
+
 class TntIntersectionEnv(_ContinuousRewards, IntersectionEnv):
     """Four-way unsignalised intersection; the ego's destination is drawn per episode."""
 
@@ -61,6 +88,11 @@ class TntIntersectionEnv(_ContinuousRewards, IntersectionEnv):
             super()._make_vehicles(n_vehicles)
         finally:
             self.config["destination"] = configured
+        from highway_env.vehicle.controller import ControlledVehicle
+
+        for vehicle in self.controlled_vehicles:
+            if not isinstance(vehicle, ControlledVehicle):  # those predict along their route, without a copy
+                vehicle.predict_trajectory_constant_speed = functools.partial(constant_speed_path, vehicle)
 
 
 class TntExitEnv(_ContinuousRewards, ExitEnv):
