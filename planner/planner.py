@@ -369,6 +369,13 @@ class Planner:
             return np.vstack([controls[1:], controls[-1:]])
         return self._track(state, path, speed)
 
+    def _collision_rows(self, nominal: np.ndarray, ego_size, modes: ForecastModes) -> CollisionConstraints:
+        config = self.config
+        return collision_constraints(
+            nominal[:, :2], nominal[:, 2], ego_size, modes, config.margin, config.gate, config.hard_probability,
+            config.soft_weight, config.hard_weight, config.merge_angle, config.follower_factor,
+        )  # fmt: skip
+
     def _solve(self, scene: Scene, state, ego_size, modes: ForecastModes, graph: LaneGraph, choice, forecasts) -> Plan:
         config, n = self.config, self.config.horizon
         path = choice.path
@@ -380,6 +387,19 @@ class Planner:
             # collision rows would be linearised passing in front; start from slowing down instead.
             controls = self._track(state, path, choice.speed)
             nominal = self.model.rollout(state, controls)
+        rows = self._collision_rows(nominal, ego_size, modes)
+        if np.any(rows.hard & (rows.clearance < 0.0)):
+            # The linearisation point runs through a likely mode (an aborted lane change, a car
+            # that cut in): a half-plane built inside it can point the wrong way, even ahead of a
+            # slower leader. Take the alternative that stays clearest of the likely modes.
+            def worst(rows):
+                return rows.clearance[rows.hard].min(initial=np.inf)
+
+            for alternative in (self._track(state, path, choice.speed), self._track(state, path, 0.0, braking=True)):
+                alternative_nominal = self.model.rollout(state, alternative)
+                alternative_rows = self._collision_rows(alternative_nominal, ego_size, modes)
+                if worst(alternative_rows) > worst(rows):
+                    controls, nominal, rows = alternative, alternative_nominal, alternative_rows
         jac_state, jac_control, next_states = self.model.linearise(nominal, controls)
 
         # References at the nominal trajectory's projections onto the lane.
@@ -443,19 +463,6 @@ class Planner:
             steering_reference=self.model.steering_for_curvature(path.value_at(path.curvature(), np.concatenate([s[:1], s[:-1]]))),
         )
 
-        rows = collision_constraints(
-            nominal[:, :2],
-            nominal[:, 2],
-            ego_size,
-            modes,
-            config.margin,
-            config.gate,
-            config.hard_probability,
-            config.soft_weight,
-            config.hard_weight,
-            config.merge_angle,
-            config.follower_factor,
-        )
         rank = rank_within_step(rows.step)
         fits = rank < config.rows_per_step
         overflow = int(np.count_nonzero(~fits))

@@ -478,6 +478,8 @@ class LaneSelector:
         if changed:
             self.last_change = time
         speed_wanted = allowed[chosen]
+        if chosen != physical:  # until it has left its lane, the ego keeps behind that lane's traffic too
+            speed_wanted = min(speed_wanted, allowed[physical])
         # The route needs a lane change that traffic blocks: adapt to that lane's traffic so a gap
         # opens beside the ego (but do not crawl for it: at least half the lane's speed).
         for lane in candidates:
