@@ -546,7 +546,8 @@ class LaneSelector:
         0.2 s of the forecast: (M, S) each, and the times (S,).
 
         0.2 s, not coarser: a car crossing the path at 8 m/s spends about half a second on it."""
-        steps = np.arange(0, int(round(self.horizon_time / self.config.dt)) + 1, max(1, int(round(0.2 / self.config.dt))))
+        every = max(1, int(round(0.2 / self.config.dt)))
+        steps = np.arange(0, int(round(self.horizon_time / self.config.dt)) + 1, every)
         horizon = modes.positions.shape[1]
         steps = steps[steps <= horizon]
         times = steps * self.config.dt
@@ -555,9 +556,11 @@ class LaneSelector:
         points = np.concatenate([modes.start[:, None], modes.positions[:, steps[1:] - 1]], axis=1)
         s, lateral = path.project(points.reshape(-1, 2))
         s, lateral = s.reshape(points.shape[:2]), lateral.reshape(points.shape[:2])
+        if len(steps) < 2:  # a horizon shorter than one sample: nothing to tell a crossing by
+            return s, lateral, times, np.zeros(s.shape, bool)
         # Crossing: moving (over 1 m/s) more than 45 degrees off the path's direction.
         travel = np.linalg.norm(np.gradient(points, axis=1), axis=2)
-        crossing = (travel > 1.0 * (times[1] - times[0])) & (np.gradient(s, axis=1) < np.cos(np.pi / 4) * travel)
+        crossing = (travel > 1.0 * every * self.config.dt) & (np.gradient(s, axis=1) < np.cos(np.pi / 4) * travel)
         return s, lateral, times, crossing
 
     def _speed_allowed(self, s_items, in_lane, crossing, times, s_ego, speed, lane_desired, modes) -> float:

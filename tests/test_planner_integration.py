@@ -150,6 +150,15 @@ def test_it_yields_to_a_crossing_car_it_can_stop_for_and_commits_when_it_cannot(
     assert lost_speed(12.0) == pytest.approx(0.0)  # 5 m: stopping would leave it in the car's way
 
 
+def test_a_one_step_horizon_plans_with_forecasts_around():
+    # One step is shorter than the lane choice's 0.2 s sampling: no crossing test, and no fallback.
+    scene = two_lane_scene({1: (30.0, 10.0, 0.0, -8.0, -np.pi / 2)}, ego_speed=10.0)
+    forecast = ConstantVelocity().predict(scene)[1]
+    short = {1: AgentForecast(1, forecast.trajectories[:, :1], forecast.probabilities, DT)}
+    plan = Planner(Fixed(short), PlannerConfig(horizon=1)).plan(scene)
+    assert not plan.fallback and plan.status.startswith("solved"), plan.status
+
+
 def test_it_does_not_swerve_for_nothing():
     # A car ahead just a little slower (1 m/s): not worth a lane change (hysteresis).
     scene = two_lane_scene({1: (60.0, 0.0, 24.0, 0.0, 0.0)})
