@@ -382,7 +382,8 @@ class Planner:
         controls = self._guess(scene.time, state, path, choice.speed)
         nominal = self.model.rollout(state, controls)
         one_second = min(n, int(round(1.0 / config.dt)))
-        if choice.speed < state[3] - 2.0 and nominal[one_second, 3] > state[3] - 0.5:
+        tracking = choice.speed < state[3] - 2.0 and nominal[one_second, 3] > state[3] - 0.5
+        if tracking:
             # The lane now wants the ego slower (it yields) but the last plan holds its speed: its
             # collision rows would be linearised passing in front; start from slowing down instead.
             controls = self._track(state, path, choice.speed)
@@ -395,7 +396,8 @@ class Planner:
             def worst(rows):
                 return rows.clearance[rows.hard].min(initial=np.inf)
 
-            for alternative in (self._track(state, path, choice.speed), self._track(state, path, 0.0, braking=True)):
+            alternatives = [] if tracking else [self._track(state, path, choice.speed)]
+            for alternative in alternatives + [self._track(state, path, 0.0, braking=True)]:
                 alternative_nominal = self.model.rollout(state, alternative)
                 alternative_rows = self._collision_rows(alternative_nominal, ego_size, modes)
                 if worst(alternative_rows) > worst(rows):
@@ -460,7 +462,7 @@ class Planner:
             road_bounds=np.stack([lower, upper]),
             # Control t acts from state t; small-angle bicycle: yaw rate ~ v delta / L.
             steering_gain=nominal[:-1, 3] ** 2 / self.model.length,
-            steering_reference=self.model.steering_for_curvature(path.value_at(path.curvature(), np.concatenate([s[:1], s[:-1]]))),
+            steering_reference=self.model.steering_for_curvature(path.value_at(path.curvature, np.concatenate([s[:1], s[:-1]]))),
         )
 
         rank = rank_within_step(rows.step)

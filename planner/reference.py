@@ -8,6 +8,7 @@ env's road network).
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
@@ -161,6 +162,7 @@ class ReferencePath:
         index = np.minimum(np.maximum(index, 0), len(self.arc) - 1)
         return values[index]
 
+    @functools.cached_property
     def curvature(self) -> np.ndarray:
         """(P,) signed curvature [1/m] (positive to the left), smoothed over +-2 m: chords between
         joined lanes make single-point kinks."""
@@ -169,7 +171,7 @@ class ReferencePath:
 
     def curve_speed(self, lateral_acceleration: float, lookahead: float) -> np.ndarray:
         """(P,) speed at which the curvature within ``lookahead`` metres ahead stays under the limit."""
-        speed = np.sqrt(lateral_acceleration / np.maximum(np.abs(self.curvature()), 1e-6))
+        speed = np.sqrt(lateral_acceleration / np.maximum(np.abs(self.curvature), 1e-6))
         window = max(1, int(round(lookahead / SPACING)))
         padded = np.concatenate([speed, np.full(window - 1, speed[-1])])
         return np.lib.stride_tricks.sliding_window_view(padded, window).min(axis=1)

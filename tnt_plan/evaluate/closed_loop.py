@@ -13,6 +13,7 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 import numpy as np
+from highway_env.envs.exit_env import ExitEnv
 from tqdm import tqdm
 
 from tnt_plan.evaluate.metrics import driving_metrics
@@ -71,8 +72,6 @@ def make_predictor(name: str, weights: str | None = None):
 
 def reached_exit(env) -> bool:
     """Exit scenario: the ego is on the exit lane or the ramp (highway-env's own success test)."""
-    from highway_env.envs.exit_env import ExitEnv
-
     unwrapped = env.unwrapped
     return isinstance(unwrapped, ExitEnv) and bool(unwrapped._is_success())
 
@@ -80,8 +79,6 @@ def reached_exit(env) -> bool:
 def completed(env, crashed: bool, off_road: bool, truncated: bool, terminated: bool, exited: bool = False) -> bool:
     """Reached the scenario's goal (intersection: arrived; exit: took the exit), or else the time
     limit where the scenario has no goal, without a collision or leaving the road."""
-    from highway_env.envs.exit_env import ExitEnv
-
     if crashed or off_road:
         return False
     unwrapped = env.unwrapped
