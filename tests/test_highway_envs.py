@@ -82,3 +82,15 @@ def test_intersection_ego_predicts_its_path_like_highway_env_without_copying_the
     ego.predict_trajectory_constant_speed(times)
     np.testing.assert_array_equal(ego.position, position)
     env.close()
+
+
+def test_the_intersection_tunes_its_own_drivers_not_every_later_envs():
+    from highway_env.vehicle.behavior import IDMVehicle
+
+    before = (IDMVehicle.DISTANCE_WANTED, IDMVehicle.COMFORT_ACC_MAX, IDMVehicle.COMFORT_ACC_MIN)
+    env = make_env("intersection", seed=0)
+    traffic = [v for v in env.unwrapped.road.vehicles if v is not env.unwrapped.vehicle]
+    assert traffic and all(v.DISTANCE_WANTED == 7 and v.COMFORT_ACC_MIN == -3 for v in traffic)
+    assert (IDMVehicle.DISTANCE_WANTED, IDMVehicle.COMFORT_ACC_MAX, IDMVehicle.COMFORT_ACC_MIN) == before
+    assert hand_ego_to_idm(env).DISTANCE_WANTED == 7, "the IDM ego drives like the intersection's traffic"
+    env.close()

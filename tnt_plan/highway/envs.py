@@ -19,6 +19,7 @@ from highway_env.envs.intersection_env import IntersectionEnv
 from highway_env.envs.merge_env import MergeEnv
 from highway_env.envs.roundabout_env import RoundaboutEnv
 from highway_env.envs.u_turn_env import UTurnEnv
+from highway_env.vehicle.behavior import IDMVehicle
 
 POLICY_FREQUENCY = 10  # Hz, so dt = 0.1 s (DESIGN.md)
 DT = 1.0 / POLICY_FREQUENCY
@@ -30,7 +31,7 @@ class _ContinuousRewards:
 
     ego_destination: str | None = None
 
-    def _rewards(self, action):  # noqa: D401 - highway-env hook
+    def _rewards(self, action):
         return super()._rewards(_NO_DISCRETE_ACTION)  # type: ignore[misc]
 
 
@@ -76,8 +77,23 @@ def constant_speed_path(vehicle, times: np.ndarray) -> tuple[list[np.ndarray], l
     return positions, headings
 
 
+class IntersectionIDMVehicle(IDMVehicle):
+    """highway-env's IDM/MOBIL driver, as the intersection's traffic.
+
+    ``IntersectionEnv`` sets a shorter jam distance and other comfort accelerations on the class of
+    ``other_vehicles_type``. On ``IDMVehicle`` itself that leaked into every env made later in the
+    same process: an exit episode run after an intersection one drove differently.
+    """
+
+
 class TntIntersectionEnv(_ContinuousRewards, IntersectionEnv):
     """Four-way unsignalised intersection; the ego's destination is drawn per episode."""
+
+    @classmethod
+    def default_config(cls) -> dict:
+        config = super().default_config()
+        config["other_vehicles_type"] = f"{__name__}.{IntersectionIDMVehicle.__name__}"
+        return config
 
     def _make_vehicles(self, n_vehicles: int = 10) -> None:
         configured = self.config["destination"]
@@ -188,15 +204,16 @@ def hand_ego_to_idm(env: gym.Env, target_speed: float | None = None):
 
     Under ContinuousAction the ego is a plain ``Vehicle``, so ``IDMVehicle.create_from`` fails on it;
     the IDM vehicle is built from its position, heading, speed and closest lane instead. The
-    continuous action passed to ``env.step`` is then ignored: the IDM driver decides.
+    continuous action passed to ``env.step`` is then ignored: the IDM driver decides, as the
+    scenario's traffic does (``other_vehicles_type``).
     """
-    from highway_env.vehicle.behavior import IDMVehicle
+    from highway_env import utils
 
     unwrapped = env.unwrapped
     ego = unwrapped.vehicle
     road = unwrapped.road
     lane_index = road.network.get_closest_lane_index(ego.position, ego.heading)
-    idm = IDMVehicle(
+    idm = utils.class_from_path(unwrapped.config["other_vehicles_type"])(
         road,
         np.array(ego.position, dtype=float),
         heading=ego.heading,
