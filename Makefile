@@ -2,7 +2,11 @@
 PYTHON ?= python3
 VENV := .venv
 BIN := $(VENV)/bin
-export SDL_VIDEODRIVER := offscreen  # renders without a screen (pygame-ce's "dummy" draws blank frames)
+# Renders without a screen: pygame-ce's "dummy" driver draws blank frames. (No comment may follow a
+# value on its line: make keeps the spaces before it, and SDL then knows no driver "offscreen  ".)
+export SDL_VIDEODRIVER := offscreen
+# Extra arguments of the demo, e.g. make demo DEMO_ARGS="--steps 30"
+DEMO_ARGS ?=
 
 .PHONY: setup demo test clean data weights eval-pred scoreboard
 
@@ -19,7 +23,7 @@ $(VENV)/.installed: $(BIN)/activate pyproject.toml
 setup: $(VENV)/.installed
 
 demo: setup
-	$(BIN)/python examples/closed_loop.py --out runs/closed_loop.gif
+	$(BIN)/python examples/closed_loop.py --out runs/closed_loop.gif $(DEMO_ARGS)
 
 test: setup
 	$(BIN)/python -m pytest -n 2 -q
