@@ -22,6 +22,11 @@ class Inference:
     trajectories: np.ndarray  # (S, M, T, 2) stage 2, one per target
     scores: np.ndarray  # (S, M) stage 3 phi, softmax over the valid M
     selected: np.ndarray  # (S, K) indices into M, stage 3 selection, best first
+    # Stage 1 over all candidates, padded to the batch's most (None where not kept: evaluation
+    # over many batches would hold every window's ~1000 candidates).
+    candidates: np.ndarray | None = None  # (S, C, 2)
+    candidate_probabilities: np.ndarray | None = None  # (S, C), 0 on padding
+    candidate_mask: np.ndarray | None = None  # (S, C) bool, False on padding
 
     def final(self) -> tuple[np.ndarray, np.ndarray]:
         """K trajectories (S, K, T, 2) and probabilities (S, K), renormalised over the kept ones and sorted."""
@@ -49,6 +54,9 @@ def infer(net: TNTNet, batch: dict[str, torch.Tensor], config: TNTConfig) -> Inf
     k = min(config.num_modes, trajectories_np.shape[1])
     selected = select_trajectories(trajectories_np, np.where(valid_np, scores_np, -np.inf), k, config.nms_threshold)
     return Inference(
+        candidates=batch["candidates"].numpy().astype(float),
+        candidate_probabilities=torch.softmax(logits, dim=1).numpy().astype(float),
+        candidate_mask=batch["candidate_mask"].numpy(),
         targets=targets.numpy().astype(float),
         target_probabilities=target_probabilities.numpy().astype(float),
         valid=valid_np,

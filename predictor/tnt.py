@@ -15,7 +15,7 @@ from predictor.config import TNTConfig
 from predictor.features import SceneFeaturizer, to_world_frame
 from predictor.inference import Inference, infer, to_tensors
 from predictor.models.tnt import TNTNet
-from tnt_plan.forecast import AgentForecast
+from tnt_plan.forecast import AgentForecast, TargetSelection
 from tnt_plan.io import write_atomic
 from tnt_plan.scene import Scene
 
@@ -102,12 +102,21 @@ class TNT:
             return {}
         result, origins, headings = self.infer(scene, agent_ids)
         trajectories, probabilities = result.final()
-        return {
-            agent: AgentForecast(
+        forecasts = {}
+        for i, agent in enumerate(agent_ids):
+            kept = result.candidate_mask[i]
+            targets = result.valid[i]
+            selection = TargetSelection(
+                candidates=to_world_frame(result.candidates[i][kept], origins[i], headings[i]),
+                candidate_probabilities=result.candidate_probabilities[i][kept],
+                targets=to_world_frame(result.targets[i][targets], origins[i], headings[i]),
+                target_probabilities=result.target_probabilities[i][targets],
+            )
+            forecasts[agent] = AgentForecast(
                 agent_id=agent,
                 trajectories=to_world_frame(trajectories[i], origins[i], headings[i]),
                 probabilities=probabilities[i],
                 dt=self.config.dt,
+                target_selection=selection,
             )
-            for i, agent in enumerate(agent_ids)
-        }
+        return forecasts

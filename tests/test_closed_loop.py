@@ -6,6 +6,7 @@ import pytest
 
 from tnt_plan.cli import main
 from tnt_plan.evaluate.closed_loop import EpisodeTask, aggregate, run_episode
+from tnt_plan.evaluate.video import blank_frames, screen_config
 
 SHORT = {"duration": 1.5}
 
@@ -38,8 +39,8 @@ def test_video_shows_the_plan(tmp_path):
     path = tmp_path / "episode.gif"
     run_episode(EpisodeTask("highway", 2, "mpc", "cv", video=str(path), config={"duration": 0.5}))
     frames = iio.imread(path, index=None)
-    assert frames.shape[0] == 5 and frames.shape[1:3] == (300, 900)
-    assert len(np.unique(frames[0].reshape(-1, frames.shape[-1]), axis=0)) > 5, "the road is drawn, not a blank frame"
+    assert frames.shape[0] == 5 and frames.shape[2] == screen_config("highway")["screen_width"]
+    assert not blank_frames(frames), "the road is drawn, not a blank frame"
     assert np.any(np.all(frames[0][..., :3] == [30, 90, 255], axis=-1)), "the ego plan is drawn in blue"
 
 

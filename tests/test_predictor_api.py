@@ -86,3 +86,33 @@ def test_predict_bad_input(highway_scene):
 
 def test_shipped_weights_are_small():
     assert SHIPPED_WEIGHTS.stat().st_size < 2_000_000
+
+
+def test_forecasts_carry_the_stage_one_targets_in_the_world_frame(highway_scene):
+    model = TNT()
+    forecasts = model.predict(highway_scene)
+    lane_points = np.concatenate([lane.centerline for lane in highway_scene.lanes])
+    for agent, forecast in forecasts.items():
+        selection = forecast.target_selection
+        assert selection.candidate_probabilities.sum() == pytest.approx(1.0, abs=1e-5)
+        assert len(selection.targets) == model.config.num_targets
+        assert np.all(np.diff(selection.target_probabilities) <= 1e-9)  # likeliest first
+        # Highway candidates are sampled on lane centrelines (world frame, not the agent's).
+        nearest = np.min(np.linalg.norm(selection.candidates[:, None] - lane_points[None], axis=2), axis=1)
+        assert nearest.max() < 1.0, agent
+        # The K trajectories end near kept targets (stage 2 is conditioned on them).
+        ends = forecast.trajectories[:, -1]
+        assert np.min(np.linalg.norm(ends[:, None] - selection.targets[None], axis=2), axis=1).max() < 3.0
+
+
+def test_target_selection_rejects_bad_arrays():
+    from tnt_plan.forecast import TargetSelection
+
+    good = dict(candidates=np.zeros((3, 2)), candidate_probabilities=np.ones(3) / 3, targets=np.zeros((2, 2)), target_probabilities=np.ones(2) / 2)
+    TargetSelection(**good)
+    with pytest.raises(ValueError, match="candidates"):
+        TargetSelection(**{**good, "candidate_probabilities": np.ones(2)})
+    with pytest.raises(ValueError, match="NaN"):
+        TargetSelection(**{**good, "targets": np.full((2, 2), np.nan)})
+    with pytest.raises(ValueError, match="target_selection"):
+        AgentForecast(1, np.zeros((1, 30, 2)), np.ones(1), target_selection="targets")

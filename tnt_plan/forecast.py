@@ -18,13 +18,44 @@ PROBABILITY_TOLERANCE = 1e-4
 
 
 @dataclass(frozen=True)
+class TargetSelection:
+    """What a target-driven predictor chose its modes from (TNT's stage 1), world frame; for plots.
+
+    :param candidates: (C, 2) target candidates
+    :param candidate_probabilities: (C,) their stage-1 probabilities
+    :param targets: (M, 2) the M kept targets (candidate + offset), likeliest first
+    :param target_probabilities: (M,) their stage-1 probabilities
+    """
+
+    candidates: np.ndarray
+    candidate_probabilities: np.ndarray
+    targets: np.ndarray
+    target_probabilities: np.ndarray
+
+    def __post_init__(self) -> None:
+        for points, scores in (("candidates", "candidate_probabilities"), ("targets", "target_probabilities")):
+            xy = np.asarray(getattr(self, points), dtype=float)
+            p = np.asarray(getattr(self, scores), dtype=float)
+            if xy.ndim != 2 or xy.shape[1] != 2 or p.shape != (len(xy),):
+                raise ValueError(f"TargetSelection: {points} must be (N, 2) and {scores} (N,), got {xy.shape} and {p.shape}")
+            if not (np.all(np.isfinite(xy)) and np.all(np.isfinite(p))):
+                raise ValueError(f"TargetSelection: {points} or {scores} contain NaN or infinite values")
+            object.__setattr__(self, points, xy)
+            object.__setattr__(self, scores, p)
+
+
+@dataclass(frozen=True)
 class AgentForecast:
-    """K world-frame trajectories at dt, 2 dt, ..., T dt, with probabilities sorted descending."""
+    """K world-frame trajectories at dt, 2 dt, ..., T dt, with probabilities sorted descending.
+
+    ``target_selection`` is optional: a target-driven predictor may say which targets it chose from.
+    """
 
     agent_id: int
     trajectories: np.ndarray  # (K, T, 2)
     probabilities: np.ndarray  # (K,)
     dt: float = 0.1
+    target_selection: TargetSelection | None = None
 
     def __post_init__(self) -> None:
         trajectories = np.asarray(self.trajectories, dtype=float)
@@ -45,6 +76,8 @@ class AgentForecast:
             raise ValueError(f"agent {self.agent_id}: probabilities must be sorted descending, got {probabilities}")
         if not np.isfinite(self.dt) or self.dt <= 0:
             raise ValueError(f"agent {self.agent_id}: dt must be positive, got {self.dt}")
+        if self.target_selection is not None and not isinstance(self.target_selection, TargetSelection):
+            raise ValueError(f"agent {self.agent_id}: target_selection must be a TargetSelection, got {type(self.target_selection).__name__}")
         object.__setattr__(self, "agent_id", int(self.agent_id))
         object.__setattr__(self, "trajectories", trajectories)
         object.__setattr__(self, "probabilities", probabilities)

@@ -17,6 +17,7 @@ from highway_env.envs.exit_env import ExitEnv
 from tqdm import tqdm
 
 from tnt_plan.evaluate.metrics import driving_metrics
+from tnt_plan.evaluate.video import draw_frame, save_video, screen_config
 from tnt_plan.highway import DT, EGO_ID, SceneRecorder, hand_ego_to_idm, make_env
 
 PREDICTORS = ("tnt", "cv", "oracle", "none")
@@ -45,7 +46,7 @@ class EpisodeTask:
     seed: int
     policy: str = "mpc"
     predictor: str = "tnt"
-    video: str | None = None  # GIF path
+    video: str | None = None  # GIF or MP4 path
     config: dict = field(default_factory=dict)  # highway-env overrides on top of SCENARIO_CONFIG
 
 
@@ -121,8 +122,7 @@ def run_episode(task: EpisodeTask, weights: str | None = None) -> dict:
     config = {"observation": OBSERVATION, **SCENARIO_CONFIG.get(task.scenario, {}), **task.config}
     if task.video:
         os.environ.setdefault("SDL_VIDEODRIVER", "offscreen")  # pygame-ce's "dummy" driver renders blank frames
-        config.setdefault("screen_width", 900)
-        config.setdefault("screen_height", 300)
+        config = {**screen_config(task.scenario), **config}
     env = make_env(task.scenario, **config)
     env.reset(seed=task.seed)
     planner = None
@@ -154,7 +154,8 @@ def run_episode(task: EpisodeTask, weights: str | None = None) -> dict:
                 near = {a: f for a, f in plan.forecasts.items() if np.linalg.norm(recorder.vehicle(a).position - ego) <= FORECAST_RANGE}
                 forecasts.append((recorder.step, near))
         if task.video:
-            frames.append(draw_frame(env, planner.last_plan if planner else None))
+            label = "IDM ego" if planner is None else task.predictor
+            frames.append(draw_frame(env, planner.last_plan if planner else None, predictor=label, fallbacks=fallbacks))
         _, _, terminated, truncated, _ = env.step(action)
         recorder.record(env)
         vehicle = env.unwrapped.vehicle
@@ -181,7 +182,7 @@ def run_episode(task: EpisodeTask, weights: str | None = None) -> dict:
     }
     env.close()
     if task.video and frames:
-        save_gif(frames, task.video)
+        save_video(frames, task.video)
     return result
 
 
@@ -242,37 +243,3 @@ def aggregate(results: list[dict]) -> dict:
         "prediction_min_ade": float(np.mean(ade)) if ade else None,
         "prediction_min_fde": float(np.mean(fde)) if fde else None,
     }
-
-
-def draw_frame(env, plan) -> np.ndarray:
-    """The env's rendering with the ego plan (blue) and each forecast mode (orange, opacity = probability)."""
-    from PIL import Image, ImageDraw
-
-    frame = env.render()
-    viewer = env.unwrapped.viewer
-    if plan is None or viewer is None:
-        return frame
-    surface = viewer.sim_surface
-    image = Image.fromarray(frame).convert("RGBA")
-    overlay = Image.new("RGBA", image.size, (0, 0, 0, 0))
-    draw = ImageDraw.Draw(overlay)
-
-    def pixels(points):
-        return [surface.pos2pix(float(x), float(y)) for x, y in points]
-
-    for forecast in plan.forecasts.values():
-        for path, probability in zip(forecast.trajectories, forecast.probabilities):
-            alpha = int(40 + 215 * float(probability))
-            draw.line(pixels(path), fill=(255, 140, 0, alpha), width=2)
-    draw.line(pixels(plan.trajectory[:, :2]), fill=(30, 90, 255, 255), width=3)
-    return np.array(Image.alpha_composite(image, overlay).convert("RGB"))
-
-
-def save_gif(frames: list[np.ndarray], path: str | Path, fps: int = 10) -> None:
-    import imageio.v3 as iio
-
-    from tnt_plan.io import write_atomic
-
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    write_atomic(path, lambda handle: iio.imwrite(handle, np.stack(frames), extension=".gif", duration=1000 / fps, loop=0))

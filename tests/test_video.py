@@ -1,0 +1,89 @@
+"""Closed-loop video frames (real highway-env rendering, real TNT forecasts) and video files."""
+
+import imageio.v3 as iio
+import numpy as np
+import pytest
+
+from planner import Planner
+from predictor import TNT
+from tnt_plan.evaluate.video import (
+    EGO_PLAN,
+    EXPLAINED,
+    blank_frames,
+    check_explain,
+    draw_frame,
+    save_video,
+    screen_config,
+)
+from tnt_plan.highway import make_env
+
+
+def colour_pixels(frame, colour, tolerance=12):
+    """Pixels of ``colour`` on the road: the rows between the bands (the legend has every colour)."""
+    road = frame[len(frame) // 8 : -len(frame) // 8]
+    return int((np.abs(road.astype(int) - np.array(colour)).max(axis=2) <= tolerance).sum())
+
+
+@pytest.fixture(scope="module")
+def planned_env():
+    env = make_env("highway", seed=0, lanes_count=4, vehicles_density=2.0, **screen_config("highway"))
+    env.reset(seed=0)
+    planner = Planner(predictor=TNT())
+    for _ in range(3):
+        env.step(planner.act(env))
+    planner.act(env)
+    yield env, planner.last_plan
+    env.close()
+
+
+def test_frame_shows_the_plan_the_explained_agent_and_the_heads_up_line(planned_env):
+    env, plan = planned_env
+    frame = draw_frame(env, plan, predictor="TNT", fallbacks=2)
+    assert frame.dtype == np.uint8 and frame.shape[1] == 1280 and frame.shape[0] % 16 == 0
+    assert frame.shape[0] > env.render().shape[0]  # the bands
+    assert not blank_frames([frame])
+    assert colour_pixels(frame, EGO_PLAN) > 50
+    assert colour_pixels(frame, EXPLAINED) > 20
+    none = draw_frame(env, plan, predictor="TNT", explain="none")
+    assert colour_pixels(none, EXPLAINED) == 0
+    every = draw_frame(env, plan, predictor="TNT", explain="all")
+    assert colour_pixels(every, EXPLAINED) > colour_pixels(frame, EXPLAINED)
+    # The heads-up band differs when what it reports differs.
+    other = draw_frame(env, plan, predictor="TNT", fallbacks=7)
+    assert not np.array_equal(other[:20], frame[:20])
+
+
+def test_an_agent_id_picks_whom_to_explain_and_bad_choices_are_refused(planned_env):
+    env, plan = planned_env
+    agent = sorted(plan.forecasts)[-1]
+    frame = draw_frame(env, plan, explain=agent)
+    assert colour_pixels(frame, EXPLAINED) > 0
+    for bad in ("nobody", 1.5j, None):
+        with pytest.raises(ValueError, match="explain"):
+            check_explain(bad)
+    with pytest.raises(ValueError, match="explain"):
+        draw_frame(env, plan, explain="nobody")
+
+
+def test_blank_frames_finds_a_uniform_rendering():
+    drawn = np.zeros((64, 64, 3), np.uint8)
+    drawn[20:44, ::3] = 255
+    assert blank_frames([np.full((64, 64, 3), 100, np.uint8), drawn]) == [0]
+
+
+@pytest.mark.parametrize("suffix", [".gif", ".mp4"])
+def test_save_video_round_trip(tmp_path, suffix):
+    rng = np.random.default_rng(0)
+    frames = [rng.integers(0, 255, (96, 128, 3), dtype=np.uint8) for _ in range(5)]
+    path = tmp_path / f"clip{suffix}"
+    save_video(frames, path)
+    read = iio.imread(path, index=None, **({"plugin": "FFMPEG"} if suffix == ".mp4" else {}))
+    assert len(read) == 5 and read.shape[1:3] == (96, 128)
+    assert sorted(p.name for p in tmp_path.iterdir()) == [path.name]  # no temporary file left
+
+
+def test_save_video_refuses_bad_paths_and_no_frames(tmp_path):
+    with pytest.raises(ValueError, match="suffix"):
+        save_video([np.zeros((16, 16, 3), np.uint8)], tmp_path / "clip.avi")
+    with pytest.raises(ValueError, match="no frames"):
+        save_video([], tmp_path / "clip.gif")

@@ -1,0 +1,242 @@
+"""Closed-loop video: highway-env's rendering with the plan, the forecasts and what TNT chose from.
+
+Each frame is the env's own rendering between two bands: a heads-up line on top (time, ego speed,
+predictor, plan status, fallbacks) and a legend below. On the road: the ego's plan (blue), every
+forecast mode of the other vehicles (orange, more opaque = more likely) and, for the explained
+agent, what the paper's Fig. 4 shows: TNT's stage-1 target candidates shaded by score, the M
+targets kept, and the K final trajectories with their probabilities.
+
+``save_video`` writes GIF or MP4 by the file's suffix, atomically.
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import numpy as np
+
+# Screens (widths divisible by 16, as H.264 wants; the bands pad the height): straight roads wide and zoomed
+# in to 10 px/m (128 m across, 4 lanes 160 px tall), junctions square at highway-env's own scale.
+SCREEN = {
+    "roundabout": {"screen_width": 896, "screen_height": 640},
+    "intersection": {"screen_width": 896, "screen_height": 640},
+    "u-turn": {"screen_width": 1024, "screen_height": 448},
+}
+WIDE_SCREEN = {"screen_width": 1280, "screen_height": 288, "scaling": 10.0}
+CANDIDATE_COLOURS = "plasma"  # dark blue (unlikely) to yellow (likely), visible on the grey road
+CANDIDATE_DECADES = 3.0  # candidate shading spans scores from the best one down to 1/1000 of it
+VIDEO_FORMATS = (".gif", ".mp4")
+
+EGO_PLAN = (30, 90, 255)
+FORECAST = (255, 140, 0)
+EXPLAINED = (220, 20, 90)
+TARGET = (20, 20, 20)
+BAND_COLOUR = (28, 28, 32)
+TEXT = (240, 240, 240)
+
+SWATCH = 28  # px before an item's text for its legend sample
+ITEM_GAP = 22  # px between items
+LINE_HEIGHT = 22
+BAND_PADDING = 10
+LEGEND = [
+    ("line", EGO_PLAN, "ego plan"),
+    ("line", FORECAST, "forecasts (opacity = probability)"),
+    ("line", EXPLAINED, "explained agent: K trajectories, p"),
+    ("dots", None, "stage-1 candidates (log score)"),
+    ("ring", None, "M selected targets"),
+]
+
+
+def screen_config(scenario: str) -> dict:
+    """highway-env's screen settings for a video of ``scenario``."""
+    return dict(SCREEN.get(scenario, WIDE_SCREEN))
+
+
+def _font(size: int):
+    from PIL import ImageFont
+
+    return ImageFont.load_default(size=size)
+
+
+def _explained_agents(plan, ego_position: np.ndarray, explain) -> list[int]:
+    """The agents whose target selection is drawn: "nearest", "all", "none" or one agent id."""
+    chosen = [a for a, f in plan.forecasts.items() if f.target_selection is not None]
+    if explain == "none" or not chosen:
+        return []
+    if explain == "all":
+        return chosen
+    if explain == "nearest":
+        return [min(chosen, key=lambda a: np.linalg.norm(plan.forecasts[a].trajectories[0, 0] - ego_position))]
+    return [int(explain)] if int(explain) in chosen else []
+
+
+def check_explain(explain) -> None:
+    """ValueError unless ``explain`` is "nearest", "all", "none" or an agent id."""
+    if explain in ("nearest", "all", "none"):
+        return
+    try:
+        int(explain)
+    except (TypeError, ValueError):
+        raise ValueError(f"explain must be 'nearest', 'all', 'none' or an agent id, got {explain!r}") from None
+
+
+def draw_frame(env, plan=None, *, predictor: str = "", fallbacks: int = 0, explain="nearest") -> np.ndarray:
+    """One video frame (W wide, uint8 RGB): heads-up band, the rendering with overlays, legend band.
+
+    :param env: the env, rendering with ``render_mode="rgb_array"``
+    :param plan: the planner's last ``Plan`` (None: the env's rendering and the heads-up line only)
+    :param predictor: the predictor's name, for the heads-up line
+    :param fallbacks: fallbacks so far in the episode
+    :param explain: whose target selection to draw: "nearest" (to the ego), "all", "none" or an agent id
+    """
+    from matplotlib import colormaps
+    from PIL import Image, ImageDraw
+
+    check_explain(explain)
+    rendering = Image.fromarray(env.render()).convert("RGBA")
+    width, height = rendering.size
+    unwrapped = env.unwrapped
+    ego = unwrapped.vehicle
+    overlay = Image.new("RGBA", rendering.size, (0, 0, 0, 0))
+    draw = ImageDraw.Draw(overlay)
+    small = _font(13)
+    explained = []
+    if plan is not None and unwrapped.viewer is not None:
+        surface = unwrapped.viewer.sim_surface
+
+        def pixels(points):
+            return [surface.pos2pix(float(x), float(y)) for x, y in points]
+
+        explained = _explained_agents(plan, np.asarray(ego.position), explain)
+        for agent, forecast in plan.forecasts.items():
+            if agent in explained:
+                continue
+            for path, probability in zip(forecast.trajectories, forecast.probabilities):
+                draw.line(pixels(path), fill=(*FORECAST, int(40 + 215 * float(probability))), width=2)
+        shade = colormaps[CANDIDATE_COLOURS]
+        for agent in explained:
+            forecast = plan.forecasts[agent]
+            selection = forecast.target_selection
+            # Log shading: a few candidates hold most of the mass, and a linear scale shows only them.
+            relative = selection.candidate_probabilities / max(selection.candidate_probabilities.max(), 1e-300)
+            scores = np.clip(1.0 + np.log10(np.maximum(relative, 1e-300)) / CANDIDATE_DECADES, 0.0, 1.0)
+            for (x, y), score in zip(pixels(selection.candidates), scores):
+                r, g, b, _ = shade(float(score))
+                draw.ellipse((x - 3, y - 3, x + 3, y + 3), fill=(int(255 * r), int(255 * g), int(255 * b), int(90 + 165 * score)))
+            for x, y in pixels(selection.targets):
+                draw.ellipse((x - 5, y - 5, x + 5, y + 5), outline=(*TARGET, 255), width=2)
+            labels = []
+            for path, probability in zip(forecast.trajectories, forecast.probabilities):
+                points = pixels(path)
+                draw.line(points, fill=(*EXPLAINED, int(90 + 165 * float(probability))), width=3)
+                labels.append((points[-1], f"{probability:.2f}"))
+            _draw_labels(draw, labels, small, width)
+            x, y = pixels(forecast.trajectories[:1, 0])[0]
+            draw.ellipse((x - 9, y - 9, x + 9, y + 9), outline=(*EXPLAINED, 255), width=2)
+        draw.line(pixels(plan.trajectory[:, :2]), fill=(*EGO_PLAN, 255), width=4)
+    road = Image.alpha_composite(rendering, overlay).convert("RGB")
+
+    font = _font(16)
+    status = "-" if plan is None else plan.status
+    heads_up = [f"t {float(unwrapped.time):.1f} s", f"ego {float(ego.speed):.1f} m/s", f"predictor {predictor or '-'}",
+                f"plan: {status}", f"fallbacks {fallbacks}"]  # fmt: skip
+    if explained:
+        heads_up.append(f"targets of agent {', '.join(map(str, explained))}")
+    top = _layout(draw, [(None, None, text) for text in heads_up], width, font)
+    bottom = _layout(draw, LEGEND, width, font)
+    top_height = BAND_PADDING + LINE_HEIGHT * len(top)
+    bottom_height = BAND_PADDING + LINE_HEIGHT * len(bottom)
+    bottom_height += -(top_height + height + bottom_height) % 16  # H.264 wants sizes divisible by 16
+    frame = Image.new("RGB", (width, top_height + height + bottom_height), BAND_COLOUR)
+    frame.paste(road, (0, top_height))
+    draw = ImageDraw.Draw(frame)
+    _draw_band(draw, top, BAND_PADDING // 2, font)
+    _draw_band(draw, bottom, top_height + height + BAND_PADDING // 2, font)
+    return np.asarray(frame)
+
+
+def _draw_labels(draw, labels: list[tuple[tuple[float, float], str]], font, width: int) -> None:
+    """Probability labels beside trajectory ends, kept inside the frame, each moved down until it overlaps no other."""
+    placed: list[tuple[float, float, float, float]] = []
+    for (x, y), text in labels:
+        left, top, right, bottom = draw.textbbox((x + 6, y - 7), text, font=font, anchor="lt")
+        dx = max(0.0, 3 - left) - max(0.0, right + 3 - width)
+        left, right = left + dx, right + dx
+        step = bottom - top + 2
+        while any(left < r and right > l and top < b and bottom > t for l, t, r, b in placed):
+            top, bottom = top + step, bottom + step
+        placed.append((left, top, right, bottom))
+        draw.rectangle((left - 2, top - 1, right + 2, bottom + 1), fill=(255, 255, 255, 210))
+        draw.text((left, top), text, fill=(*EXPLAINED, 255), font=font, anchor="lt")
+
+
+def _layout(draw, items, width: int, font) -> list[list[tuple]]:
+    """Items (swatch kind or None, colour, text) wrapped into lines that fit ``width``."""
+    lines: list[list[tuple]] = [[]]
+    x = 10
+    for item in items:
+        size = (SWATCH if item[0] else 0) + int(draw.textlength(item[2], font=font)) + ITEM_GAP
+        if lines[-1] and x + size > width:
+            lines.append([])
+            x = 10
+        lines[-1].append(item)
+        x += size
+    return lines
+
+
+def _draw_band(draw, lines: list[list[tuple]], y: int, font) -> None:
+    from matplotlib import colormaps
+
+    for line in lines:
+        x, middle = 10, y + 9
+        for kind, colour, text in line:
+            if kind == "line":
+                draw.line((x, middle, x + 22, middle), fill=colour, width=4)
+            elif kind == "ring":
+                draw.ellipse((x + 6, middle - 5, x + 16, middle + 5), outline=TEXT, width=2)
+            elif kind == "dots":
+                for i, score in enumerate((0.1, 0.5, 1.0)):
+                    r, g, b, _ = colormaps[CANDIDATE_COLOURS](score)
+                    draw.ellipse((x + 8 * i, middle - 3, x + 8 * i + 6, middle + 3), fill=(int(255 * r), int(255 * g), int(255 * b)))
+            x += SWATCH if kind else 0
+            draw.text((x, y), text, fill=TEXT, font=font)
+            x += int(draw.textlength(text, font=font)) + ITEM_GAP
+        y += LINE_HEIGHT
+
+
+def save_video(frames: list[np.ndarray], path: str | Path, fps: int = 10) -> None:
+    """Write ``frames`` as a GIF or an MP4 (H.264), chosen by the suffix of ``path``, atomically."""
+    import imageio.v3 as iio
+
+    path = Path(path)
+    suffix = path.suffix.lower()
+    if suffix not in VIDEO_FORMATS:
+        raise ValueError(f"video {path}: the suffix must be one of {', '.join(VIDEO_FORMATS)}")
+    if not frames:
+        raise ValueError(f"video {path}: no frames to write")
+    path.parent.mkdir(parents=True, exist_ok=True)
+    # The temporary file keeps the suffix: imageio picks the format by it.
+    tmp = path.with_name(f"{path.stem}.tmp{suffix}")
+    if suffix == ".gif":
+        iio.imwrite(tmp, np.stack(frames), extension=".gif", duration=1000 / fps, loop=0)
+    else:
+        iio.imwrite(tmp, np.stack(frames), plugin="FFMPEG", fps=fps, codec="libx264", macro_block_size=16)
+    os.replace(tmp, path)
+
+
+def blank_frames(frames) -> list[int]:
+    """Indices of frames whose rendering is blank: one colour fills 99 % of the frame's middle half.
+
+    The middle half of the rows lies inside the rendering whatever the bands' heights. SDL's
+    "dummy" video driver (pygame-ce 2.5) renders such frames; a drawn road never does.
+    """
+    blank = []
+    for index, frame in enumerate(frames):
+        frame = np.asarray(frame)
+        rows = len(frame)
+        rendering = frame[rows // 4 : rows - rows // 4, :, :3].reshape(-1, 3)
+        _, counts = np.unique(rendering, axis=0, return_counts=True)
+        if counts.max() > 0.99 * len(rendering):
+            blank.append(index)
+    return blank
