@@ -80,6 +80,9 @@ def train(
 ) -> dict:
     """Train TNT, keep the best weights (by validation minFDE_K) at ``out``, resume from ``out``.state.
 
+    The history so far is also written to ``out``.history.json after every epoch (plots read it
+    without torch: ``tnt-plan plot learning-curve``).
+
     :param seed: the order of the training windows in each epoch (the weights start from seed 0)
     :param max_batches: stop each epoch after this many batches (for quick checks)
     :return: the training history: one dict per epoch with losses, validation metrics and seconds
@@ -87,6 +90,7 @@ def train(
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)
     state_path = out.with_name(out.name + ".state")
+    history_path = out.with_name(out.name + ".history.json")
     model = TNT(weights=None, config=config)
     config = model.config
     epochs = epochs or config.epochs
@@ -138,4 +142,5 @@ def train(
             {"config": config.to_dict(), "model": model.net.state_dict(), "optimizer": optimizer.state_dict(),
              "scheduler": scheduler.state_dict(), "history": history, "best": best, "epoch": epoch + 1},
         )  # fmt: skip
+        write_atomic(history_path, lambda handle: handle.write(json.dumps({"config": config.to_dict(), "history": history}, indent=1).encode()))
     return {"history": history, "best_val_min_fde": best, "weights": str(out)}

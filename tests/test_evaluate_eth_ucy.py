@@ -1,6 +1,7 @@
 import dataclasses
 
 import numpy as np
+import pytest
 
 from predictor.train import evaluate, train
 from predictor.tnt import TNT
@@ -20,3 +21,12 @@ def test_tiny_training_run_on_eth_ucy_lowers_the_loss(shared_data, tmp_path):
     assert history[-1]["loss_total"] < 0.5 * history[0]["loss_total"]
     after = evaluate(TNT.load(tmp_path / "eth.pt"), data)
     assert after["min_ade_k20"] < before["min_ade_k20"]
+
+
+def test_installing_weights_needs_training(tmp_path):
+    from tnt_plan.cli import main
+    from tnt_plan.evaluate.eth_ucy import bench_eth_ucy
+
+    with pytest.raises(ValueError, match="--install-weights"):
+        bench_eth_ucy(tmp_path, work=tmp_path / "work", eval_only=True, install_weights=True)
+    assert main(["bench", "eth-ucy", "--data", str(tmp_path), "--eval-only", "--install-weights", "--quiet"]) == 2

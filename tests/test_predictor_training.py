@@ -1,3 +1,5 @@
+import json
+
 import numpy as np
 import pytest
 import torch
@@ -114,6 +116,8 @@ def test_training_resumes(tiny_set, tmp_path):
     messages = []
     result = train(data, data, out, config=config, epochs=2, progress=False, log=messages.append)
     assert "resuming after epoch 1" in messages[0] and [h["epoch"] for h in result["history"]] == [1, 2]
+    written = json.loads((tmp_path / "resume.pt.history.json").read_text())
+    assert written["history"] == result["history"] and written["config"] == config.to_dict()
     with pytest.raises(ValueError, match="another config"):
         train(data, data, out, config=TNTConfig(hidden=8), epochs=3, progress=False, log=lambda _: None)
 

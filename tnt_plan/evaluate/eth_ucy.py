@@ -7,7 +7,6 @@ pedestrians present. Choices the paper leaves open are in ``ETH_UCY_CONFIG`` wit
 from __future__ import annotations
 
 import json
-import shutil
 import time
 from pathlib import Path
 
@@ -63,12 +62,26 @@ def constant_velocity_metrics(windows: Windows) -> dict:
     return prediction_metrics(np.array(paths), windows.future)
 
 
-def bench_eth_ucy(data_dir: str | Path, work: str | Path = "runs/eth-ucy", eval_only: bool = False, epochs: int | None = None, progress: bool = True) -> dict:
-    """Train (unless ``eval_only``) and evaluate one model per split; the report follows the issue's JSON schema."""
+def bench_eth_ucy(
+    data_dir: str | Path,
+    work: str | Path = "runs/eth-ucy",
+    eval_only: bool = False,
+    epochs: int | None = None,
+    progress: bool = True,
+    install_weights: bool = False,
+) -> dict:
+    """Train (unless ``eval_only``) and evaluate one model per split; the report follows the issue's JSON schema.
+
+    Trained weights stay in ``work`` (``SPLIT.pt``) and are the ones evaluated; ``eval_only``
+    evaluates the shipped weights instead. Only ``install_weights`` copies the trained ones into
+    the package (``predictor/weights/``), replacing the shipped ones.
+    """
+    if eval_only and install_weights:
+        raise ValueError("--install-weights needs training: it cannot be combined with --eval-only")
     data_dir, work = Path(data_dir), Path(work)
     work.mkdir(parents=True, exist_ok=True)
     config = ETH_UCY_CONFIG
-    report: dict = {"scenes": {}, "training": {}}
+    report: dict = {"scenes": {}, "training": {}, "weights": {}}
     for split in SPLITS:
         if not eval_only:
             began = time.perf_counter()
@@ -77,7 +90,9 @@ def bench_eth_ucy(data_dir: str | Path, work: str | Path = "runs/eth-ucy", eval_
             train_set = cached_training_set(work / f"{split}_train_{key}.npz", lambda: windows_training_set(train_windows, config, f"{split} train", progress))
             val_set = cached_training_set(work / f"{split}_val_{key}.npz", lambda: windows_training_set(val_windows, config, f"{split} val", progress))
             result = train(train_set, val_set, work / f"{split}.pt", config=config, epochs=epochs, progress=progress)
-            shutil.copyfile(work / f"{split}.pt", weights_path(split))
+            if install_weights:
+                trained = (work / f"{split}.pt").read_bytes()
+                write_atomic(weights_path(split), lambda handle: handle.write(trained))
             report["training"][split] = {
                 "train_windows": len(train_set),
                 "val_windows": len(val_set),
@@ -85,7 +100,9 @@ def bench_eth_ucy(data_dir: str | Path, work: str | Path = "runs/eth-ucy", eval_
                 "seconds": round(time.perf_counter() - began, 1),
                 "best_val_min_fde20": result["best_val_min_fde"],
             }
-        model = TNT.load(weights_path(split))
+        weights = weights_path(split) if eval_only else work / f"{split}.pt"
+        report["weights"][split] = str(weights)
+        model = TNT.load(weights)
         windows = test_windows(data_dir, split)
         test_set = windows_training_set(windows, model.config, f"{split} test", progress)
         trajectories, _ = run_inference(model, test_set).final()
