@@ -2,7 +2,7 @@
 
     python examples/closed_loop.py                      # highway, shipped TNT weights, runs/closed_loop.gif
     python examples/closed_loop.py --scenario roundabout --seed 3 --out runs/roundabout.mp4
-    python examples/closed_loop.py --steps 30 --explain all
+    python examples/closed_loop.py --steps 30 --explain all --snapshot runs/last_frame.png
 
 The video shows the env's rendering, the ego's plan (blue), the K forecasts of nearby vehicles
 (orange, more opaque = more likely) and, for one vehicle (the nearest by default), TNT's stage-1
@@ -17,6 +17,7 @@ import os
 import time
 from pathlib import Path
 
+import imageio.v3 as iio
 import numpy as np
 
 os.environ.setdefault("SDL_VIDEODRIVER", "offscreen")  # no screen needed; "dummy" renders blank frames
@@ -35,6 +36,7 @@ def main() -> None:
     parser.add_argument("--steps", type=int, help="stop after this many steps (default: the scenario's duration)")
     parser.add_argument("--out", type=Path, default=Path("runs/closed_loop.gif"), help="video file, .gif or .mp4")
     parser.add_argument("--explain", default="nearest", help="whose TNT targets to draw: nearest, all, none or an agent id")
+    parser.add_argument("--snapshot", type=Path, help="also write the last frame here as a PNG")
     args = parser.parse_args()
     if args.out.suffix.lower() not in VIDEO_FORMATS:
         parser.error(f"--out must end in {' or '.join(VIDEO_FORMATS)}, got {args.out}")
@@ -68,6 +70,9 @@ def main() -> None:
     wall = time.perf_counter() - started
     ego = env.unwrapped.vehicle
     save_video(frames, args.out)
+    if args.snapshot:
+        args.snapshot.parent.mkdir(parents=True, exist_ok=True)
+        iio.imwrite(args.snapshot, frames[-1])
     print(f"{args.scenario} seed {args.seed}: {len(speeds)} steps ({len(speeds) * DT:.1f} s simulated in {wall:.1f} s, frames included)")
     print(f"  collision: {ego.crashed}, on road: {ego.on_road}, mean speed {np.mean(speeds):.1f} m/s")
     print(f"  planning time (prediction excluded) median {1000 * np.median(plan_times):.1f} ms, fallbacks {fallbacks}")

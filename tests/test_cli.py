@@ -12,3 +12,41 @@ def test_generate_and_inspect(tmp_path, capsys):
 def test_errors_are_reported_not_raised(tmp_path, capsys):
     assert main(["inspect", str(tmp_path / "nothing")]) == 2
     assert "does not exist" in capsys.readouterr().err
+
+
+def test_drive_report_plots_the_scoreboard_and_refuses_what_is_not_a_report(tmp_path, capsys):
+    from pathlib import Path
+
+    import imageio.v3 as iio
+
+    reports = sorted(str(p) for p in (Path(__file__).parents[1] / "docs" / "results" / "drive").glob("*.json"))
+    assert reports, "the committed scoreboard reports"
+    figure = tmp_path / "scoreboard.png"
+    assert main(["drive-report", *reports, "--plot", str(figure)]) == 0
+    out = capsys.readouterr().out
+    assert out.count("\n| ") == len(reports)  # one row per report after the header
+    image = iio.imread(figure)
+    assert image.shape[0] > 400 and len(set(map(tuple, image.reshape(-1, image.shape[2])[::97]))) > 20
+    bad = tmp_path / "bad.json"
+    bad.write_text('{"scenario": "highway"}')
+    assert main(["drive-report", str(bad)]) == 2
+    assert "no policy, predictor, aggregate" in capsys.readouterr().err
+    bad.write_text("not json")
+    assert main(["drive-report", str(bad), "--plot", str(tmp_path / "x.png")]) == 2
+    assert not (tmp_path / "x.png").exists()
+
+
+def test_plot_learning_curve_from_a_history_file(tmp_path, capsys):
+    import json
+
+    history = [
+        {"epoch": e, "lr": 1e-3, "loss_total": 3.0 / e, "loss_s1": 1.0 / e, "loss_s2": 1.5 / e, "loss_s3": 0.5 / e,
+         "val_min_ade_k6": 1.0 / e, "val_min_fde_k6": 2.0 / e, "val_miss_rate_k6": 0.3 / e, "seconds": 10.0}
+        for e in range(1, 5)
+    ]  # fmt: skip
+    path = tmp_path / "run.pt.history.json"
+    path.write_text(json.dumps({"config": {}, "history": history}))
+    assert main(["plot", "learning-curve", str(path), "--out", str(tmp_path / "curve.png")]) == 0
+    assert (tmp_path / "curve.png").stat().st_size > 10_000
+    assert main(["plot", "latency", str(path), str(path), "--out", str(tmp_path / "l.png")]) == 2
+    assert "one JSON file" in capsys.readouterr().err

@@ -109,7 +109,9 @@ def _bench(args: argparse.Namespace) -> int:
 
         if args.data is None:
             raise ValueError("bench eth-ucy needs --data DIR (the folder of ETH/UCY .txt files)")
-        result = bench_eth_ucy(args.data, work=args.work, eval_only=args.eval_only, epochs=args.epochs, progress=not args.quiet)
+        result = bench_eth_ucy(
+            args.data, work=args.work, eval_only=args.eval_only, epochs=args.epochs, progress=not args.quiet, install_weights=args.install_weights
+        )
         print(f"{'scene':<8} {'minADE20':>9} {'minFDE20':>9} {'minADE5':>8} {'minFDE5':>8} {'CV ADE':>7} {'CV FDE':>7} {'windows':>8}")
         for name, row in [*result["scenes"].items(), ("average", result["average"])]:
             print(
@@ -148,7 +150,7 @@ def _drive(args: argparse.Namespace) -> int:
     tasks = [
         EpisodeTask(
             args.scenario, args.seed + i, args.policy, predictor,
-            video=str(args.video / f"{args.scenario}_{args.policy}_{predictor}_{args.seed + i}.gif") if args.video else None,
+            video=str(args.video / f"{args.scenario}_{args.policy}_{predictor}_{args.seed + i}.{args.video_format}") if args.video else None,
         )  # fmt: skip
         for i in range(args.episodes)
     ]
@@ -192,11 +194,27 @@ def _drive(args: argparse.Namespace) -> int:
     return 0
 
 
-def _drive_report(args: argparse.Namespace) -> int:
-    """A markdown table of `drive --json` reports: one row per scenario and policy."""
-    rows = []
-    for path in args.reports:
+def _load_report(path: Path) -> dict:
+    """A `drive --json` report; ValueError naming the file if it is not one."""
+    try:
         report = json.loads(Path(path).read_text())
+        missing = [key for key in ("scenario", "policy", "predictor", "aggregate") if key not in report]
+    except (OSError, json.JSONDecodeError, TypeError) as error:
+        raise ValueError(f"{path} is not a readable drive report ({error})") from error
+    if missing:
+        raise ValueError(f"{path} is not a drive report: no {', '.join(missing)}")
+    return report
+
+
+def _drive_report(args: argparse.Namespace) -> int:
+    """A markdown table of `drive --json` reports (one row per scenario and policy), and optionally a figure."""
+    reports = [_load_report(path) for path in args.reports]
+    if args.plot is not None:
+        from tnt_plan.evaluate.plots import scoreboard_figure  # matplotlib only when a figure is asked for
+
+        scoreboard_figure(reports, args.plot)  # before the table: it names what a malformed report lacks
+    rows = []
+    for report in reports:
         a = report["aggregate"]
         label = "IDM ego" if report["policy"] == "idm" else f"MPC + {report['predictor']}"
 
@@ -218,6 +236,34 @@ def _drive_report(args: argparse.Namespace) -> int:
     )
     print("|" + "---|" * 17)
     print("\n".join(rows))
+    if args.plot is not None:
+        print(f"figure: {args.plot}", file=sys.stderr)
+    return 0
+
+
+def _plot(args: argparse.Namespace) -> int:
+    """Figures from the files that training and the benchmarks write."""
+    from tnt_plan.evaluate import plots
+
+    def one_json(what: str) -> dict:
+        if len(args.inputs) != 1:
+            raise ValueError(f"plot {what} takes one JSON file, got {len(args.inputs)}")
+        try:
+            return json.loads(args.inputs[0].read_text())
+        except (OSError, json.JSONDecodeError) as error:
+            raise ValueError(f"{args.inputs[0]} is not a readable JSON file ({error})") from error
+
+    if args.what == "learning-curve":
+        if len(args.inputs) != 1:
+            raise ValueError(f"plot learning-curve takes one history file, got {len(args.inputs)}")
+        plots.learning_curve_figure(plots.load_history(args.inputs[0]), args.out, title=args.title)
+    elif args.what == "latency":
+        plots.latency_figure(one_json("latency"), args.out)
+    elif args.what == "planner-time":
+        plots.planner_time_figure([_load_report(path) for path in args.inputs], args.out)
+    elif args.what == "qp":
+        plots.qp_solver_figure(one_json("qp"), args.out)
+    print(f"figure: {args.out}")
     return 0
 
 
@@ -269,19 +315,22 @@ def build_parser() -> argparse.ArgumentParser:
     drive.add_argument("--weights", type=Path, help="TNT weights (default: the shipped ones)")
     drive.add_argument("--workers", type=int, default=1)
     drive.add_argument("--json", type=Path, help="write per-episode and aggregate metrics here")
-    drive.add_argument("--video", type=Path, help="write one GIF per episode into this folder")
+    drive.add_argument("--video", type=Path, help="write one video per episode into this folder")
+    drive.add_argument("--video-format", choices=["gif", "mp4"], default="gif")
     drive.add_argument("--quiet", action="store_true")
     drive.set_defaults(run=_drive)
 
     report = commands.add_parser("drive-report", help="a markdown table of drive --json reports")
     report.add_argument("reports", type=Path, nargs="+")
+    report.add_argument("--plot", type=Path, help="also draw the scoreboard (collision, off-road, completion, speed) as this PNG")
     report.set_defaults(run=_drive_report)
 
     bench = commands.add_parser("bench", help="benchmarks")
     bench.add_argument("what", choices=["latency", "eth-ucy", "av2"])
     bench.add_argument("--data", type=Path, help="eth-ucy: the folder of ETH/UCY .txt files; av2: the folder of scenario folders")
     bench.add_argument("--eval-only", action="store_true", help="eth-ucy: evaluate the shipped weights, no training")
-    bench.add_argument("--work", type=Path, default=Path("runs/eth-ucy"), help="eth-ucy: caches and checkpoints")
+    bench.add_argument("--work", type=Path, default=Path("runs/eth-ucy"), help="eth-ucy: caches, checkpoints and the trained weights")
+    bench.add_argument("--install-weights", action="store_true", help="eth-ucy: copy the trained weights into predictor/weights/ (the shipped ones)")
     bench.add_argument("--epochs", type=int, help="eth-ucy: training epochs per split")
     bench.add_argument("--quiet", action="store_true")
     bench.add_argument("--weights", type=Path, help="latency, av2: TNT weights file (default: the shipped weights)")
@@ -289,6 +338,17 @@ def build_parser() -> argparse.ArgumentParser:
     bench.add_argument("--repeats", type=int, default=50)
     bench.add_argument("--json", type=Path)
     bench.set_defaults(run=_bench)
+
+    plot = commands.add_parser("plot", help="figures from training histories and benchmark reports")
+    plot.add_argument("what", choices=["learning-curve", "latency", "planner-time", "qp"])
+    plot.add_argument(
+        "inputs", type=Path, nargs="+",
+        help="learning-curve: OUT.history.json or OUT.state of train; latency: bench latency --json; "
+        "planner-time: drive --json reports of the MPC; qp: bench qp --json",
+    )  # fmt: skip
+    plot.add_argument("--out", type=Path, required=True, help="the PNG to write")
+    plot.add_argument("--title", help="learning-curve: the figure's title")
+    plot.set_defaults(run=_plot)
 
     inspect = commands.add_parser("inspect", help="summarise a data folder written by generate")
     inspect.add_argument("data", type=Path)

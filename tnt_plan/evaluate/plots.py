@@ -1,0 +1,503 @@
+"""Figures for the docs: the closed-loop scoreboard, planner and QP solve times, ``predict`` latency, learning curves.
+
+Every figure is drawn on a ``matplotlib.figure.Figure`` with its own Agg canvas, so importing this module selects
+no backend and touches no pyplot state; PNGs are written with :func:`tnt_plan.io.write_atomic`.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from collections import Counter
+from collections.abc import Callable, Iterable, Sequence
+from pathlib import Path
+
+import numpy as np
+from matplotlib.backends.backend_agg import FigureCanvasAgg
+from matplotlib.figure import Figure
+from matplotlib.ticker import FuncFormatter, MaxNLocator, NullLocator, PercentFormatter
+
+from tnt_plan.io import write_atomic
+
+DPI = 150
+PLANNER_BUDGET_MS = 100.0  # one plan per 0.1 s control step keeps the 10 Hz loop real time
+PREDICT_BUDGET_MS = 10.0
+# Known policies first, in the order a reader compares them: no prediction < cheap < learned < perfect.
+POLICY_ORDER = ("IDM ego", "MPC + none", "MPC + cv", "MPC + tnt", "MPC + oracle")
+PREDICTOR_ORDER = ("none", "cv", "tnt", "oracle")
+KNOWN_COLORS = {"IDM ego": "0.6", "none": "C1", "cv": "C2", "tnt": "C0", "oracle": "C4"}
+SERIES_LABELS = {"tnt": "TNT", "constant_velocity": "constant velocity"}
+REPORT_KEYS = ("scenario", "policy", "predictor", "aggregate")
+AGGREGATE_KEYS = ("episodes", "collision_rate", "off_road_rate", "completion_rate", "mean_speed")
+
+
+# ---------------------------------------------------------------------------------------------------------------------
+# shared helpers
+
+
+def _figure(rows: int, cols: int, size: tuple[float, float], **subplots) -> tuple[Figure, np.ndarray]:
+    """A figure on its own Agg canvas and its axes as a 2-D array."""
+    figure = Figure(figsize=size, layout="constrained")
+    FigureCanvasAgg(figure)
+    return figure, figure.subplots(rows, cols, squeeze=False, **subplots)
+
+
+def _save(figure: Figure, path: str | Path, dpi: int = DPI) -> Path:
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    write_atomic(path, lambda handle: figure.savefig(handle, format="png", dpi=dpi))
+    return path
+
+
+def _colors(names: Sequence[str]) -> dict[str, str]:
+    """A colour per policy or predictor name, the same in every figure ("MPC + tnt" and "tnt" agree)."""
+    spare = iter(["C3", "C5", "C6", "C8", "C9", "C7"] * len(names))
+    return {name: KNOWN_COLORS.get(name.removeprefix("MPC + ")) or next(spare) for name in names}
+
+
+def _ordered(names: Iterable[str], order: Sequence[str]) -> list[str]:
+    """Unique ``names``: those in ``order`` first, in that order, then the others as they came."""
+    unique = list(dict.fromkeys(names))
+    return [n for n in order if n in unique] + [n for n in unique if n not in order]
+
+
+def _budget(axes, value_ms: float, label: str) -> None:
+    axes.axhline(value_ms, color="0.25", linestyle="--", linewidth=1.2, label=label, zorder=1)
+
+
+def _caption(axes, text: str) -> None:
+    """Small grey provenance (machine, sample sizes) above the axes' right end, where it never meets the data."""
+    axes.set_title(text, loc="right", fontsize=7, color="0.4")
+
+
+def _log_ms_axis(axes) -> None:
+    """A log time axis labelled in plain numbers (0.1, 1, 10 ms) rather than powers of ten."""
+    axes.set_yscale("log")
+    axes.yaxis.set_major_formatter(FuncFormatter(lambda value, _: f"{value:g}"))
+    axes.grid(axis="y", which="major", alpha=0.3)
+
+
+def _grouped_bars(axes, groups: Sequence[str], series: Sequence[str], value: Callable, colors: dict, error=None) -> None:
+    """One cluster of bars per group, one bar per series; a missing value leaves a gap.
+
+    :param value: ``value(group, series)`` -> a number, or None where there is no data
+    :param error: optional ``error(group, series)`` -> (low, high) whiskers around the value, or None
+    """
+    width = 0.8 / len(series)
+    for i, name in enumerate(series):
+        offsets = np.arange(len(groups)) + (i - (len(series) - 1) / 2) * width
+        heights = [value(g, name) for g in groups]
+        keep = [h is not None for h in heights]
+        x = offsets[keep]
+        y = np.array([h for h in heights if h is not None], dtype=float)
+        # The edge in the bar's own colour keeps a zero-height bar visible as a line: zero, not missing.
+        axes.bar(x, y, width * 0.92, color=colors[name], edgecolor=colors[name], linewidth=0.8, label=name, zorder=2)
+        if error is not None:
+            spans = [error(g, name) for g, k in zip(groups, keep) if k]
+            low = np.array([y_ - s[0] for y_, s in zip(y, spans)])
+            high = np.array([s[1] - y_ for y_, s in zip(y, spans)])
+            axes.errorbar(x, y, yerr=[low, high], fmt="none", ecolor="0.35", elinewidth=0.6, capsize=1.5, zorder=3)
+    axes.set_xticks(np.arange(len(groups)), groups)
+    axes.set_xlim(-0.5, len(groups) - 0.5)
+    axes.grid(axis="y", alpha=0.3, zorder=0)
+
+
+def _boxes(axes, positions: Sequence[float], samples: Sequence[Sequence[float]], colors: Sequence[str], width: float) -> None:
+    """Box plots with every sample drawn on top as a jittered dot (a box hides how few or bimodal samples are)."""
+    parts = axes.boxplot(
+        samples, positions=positions, widths=width, patch_artist=True, showfliers=False, whis=(5, 95),
+        medianprops={"color": "black", "linewidth": 1.2}, manage_ticks=False,
+    )  # fmt: skip
+    for patch, color in zip(parts["boxes"], colors):
+        patch.set(facecolor=color, alpha=0.35, edgecolor=color)
+    jitter = np.random.default_rng(0)  # seeded: the same input draws the same PNG
+    for x, values, color in zip(positions, samples, colors):
+        spread = jitter.uniform(-width * 0.3, width * 0.3, len(values))
+        axes.scatter(np.full(len(values), x) + spread, values, s=6, color=color, alpha=0.8, linewidths=0, zorder=3)
+
+
+def _require(mapping, keys: Iterable[str], what: str) -> None:
+    if not isinstance(mapping, dict):
+        raise ValueError(f"{what} is a {type(mapping).__name__}, not a dict")
+    missing = [k for k in keys if k not in mapping]
+    if missing:
+        raise ValueError(f"{what} lacks {', '.join(repr(k) for k in missing)}")
+
+
+def _number(value, what: str, optional: bool = False, positive: bool = False) -> float | None:
+    """``value`` as a finite float, or a ValueError naming ``what`` (None passes where ``optional``)."""
+    if value is None and optional:
+        return None
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value) or (positive and value <= 0):
+        raise ValueError(f"{what} is {value!r}, not a {'positive ' if positive else ''}finite number")
+    return float(value)
+
+
+def policy_label(report: dict) -> str:
+    """The policy column of ``drive-report``: "IDM ego" or "MPC + <predictor>"."""
+    return "IDM ego" if report["policy"] == "idm" else f"MPC + {report['predictor']}"
+
+
+def _name(report: dict, index: int) -> str:
+    return f"report {index} ({report.get('scenario', '?')}, {report.get('policy', '?')}, {report.get('predictor', '?')})"
+
+
+def _index_reports(reports: list[dict]) -> dict[tuple[str, str], dict]:
+    """Validate drive reports and key them by (scenario, policy label); two reports for one cell is an error."""
+    if not isinstance(reports, (list, tuple)) or not reports:
+        raise ValueError("no drive reports given")
+    cells: dict[tuple[str, str], dict] = {}
+    for index, report in enumerate(reports):
+        _require(report, REPORT_KEYS, f"report {index}")
+        aggregate = report["aggregate"]
+        _require(aggregate, AGGREGATE_KEYS, f"the aggregate of {_name(report, index)}")
+        for field in AGGREGATE_KEYS:
+            # mean_speed is None for a report of zero-length episodes; the rates and counts always exist.
+            _number(aggregate[field], f"{field} of {_name(report, index)}", optional=field == "mean_speed")
+        key = (str(report["scenario"]), policy_label(report))
+        if key in cells:
+            raise ValueError(f"two reports for scenario {key[0]!r} and policy {key[1]!r}")
+        cells[key] = report
+    return cells
+
+
+def _episode_note(cells: dict[tuple[str, str], dict]) -> str:
+    """"50 episodes per bar", naming the cells that ran another number of episodes."""
+    counts = {key: int(r["aggregate"]["episodes"]) for key, r in cells.items()}
+    usual = Counter(counts.values()).most_common(1)[0][0]
+    others = [f"{scenario} / {policy}: {n}" for (scenario, policy), n in counts.items() if n != usual]
+    return f"{usual} episodes per bar" + (f" ({'; '.join(others)})" if others else "")
+
+
+def _machines(reports: Iterable[dict]) -> str:
+    machines = list(dict.fromkeys(str(r["machine"]) for r in reports if r.get("machine")))
+    return "; ".join(machines) if machines else "machine not recorded"
+
+
+def _wilson(rate: float, n: int, z: float = 1.96) -> tuple[float, float]:
+    """95 % Wilson score interval of a rate seen over ``n`` episodes (sane at 0 % and 100 %, unlike rate +- 2 SE)."""
+    if n <= 0:
+        return rate, rate
+    centre = (rate + z * z / (2 * n)) / (1 + z * z / n)
+    half = z / (1 + z * z / n) * math.sqrt(rate * (1 - rate) / n + z * z / (4 * n * n))
+    return max(0.0, centre - half), min(1.0, centre + half)
+
+
+# ---------------------------------------------------------------------------------------------------------------------
+# closed loop
+
+
+def scoreboard_figure(reports: list[dict], path: str | Path) -> Path:
+    """The closed-loop scoreboard: collision, off-road and completion rate and mean speed, per scenario and policy.
+
+    :param reports: the JSON reports written by ``tnt-plan drive --json``, one per scenario and policy
+    :param path: the PNG to write
+    :return: ``path``
+    """
+    cells = _index_reports(reports)
+    scenarios = list(dict.fromkeys(s for s, _ in cells))
+    policies = _ordered((p for _, p in cells), POLICY_ORDER)
+    colors = _colors(policies)
+    figure, axes = _figure(2, 2, (11, 7), sharex=True)
+
+    def rate(key: str) -> Callable:
+        return lambda s, p: None if (s, p) not in cells else cells[s, p]["aggregate"][key]
+
+    def interval(key: str) -> Callable:
+        return lambda s, p: _wilson(cells[s, p]["aggregate"][key], int(cells[s, p]["aggregate"]["episodes"]))
+
+    panels = [
+        ("collision_rate", "collision rate", True),
+        ("off_road_rate", "off-road rate", True),
+        ("completion_rate", "completion rate", True),
+        ("mean_speed", "mean speed (m/s)", False),
+    ]
+    for ax, (key, label, is_rate) in zip(axes.flat, panels):
+        _grouped_bars(ax, scenarios, policies, rate(key), colors, error=interval(key) if is_rate else None)
+        ax.set_ylabel(label)
+        if is_rate:
+            # Room for the whiskers, but never above 100 %: rare events keep a readable scale.
+            ax.set_ylim(0, min(1.04, ax.get_ylim()[1] * 1.05))
+            ax.yaxis.set_major_formatter(PercentFormatter(1.0, decimals=0))
+        ax.set_title(label.split(" (")[0], loc="left", fontsize=10)
+    _caption(axes[0, 1], _machines(cells.values()))
+    handles, labels = axes[0, 0].get_legend_handles_labels()
+    # Below the panels: a legend above them would fight the title for the same strip.
+    figure.legend(handles, labels, loc="outside lower center", ncols=len(policies), frameon=False)
+    figure.suptitle(f"Closed loop, {_episode_note(cells)}; whiskers: 95 % Wilson interval of a rate", fontsize=11)
+    return _save(figure, path)
+
+
+def planner_time_figure(reports: list[dict], path: str | Path) -> Path:
+    """The MPC's time per ``plan()`` call: per scenario and predictor, the per-episode medians and p99s.
+
+    :param reports: ``tnt-plan drive --json`` reports; those without planner times (the IDM ego) are skipped
+    :param path: the PNG to write
+    :return: ``path``
+    """
+    _index_reports(reports)
+    runs: dict[tuple[str, str], tuple[list[float], list[float]]] = {}
+    for index, report in enumerate(reports):
+        if report["policy"] == "idm":
+            continue
+        episodes = report.get("episodes")
+        if not isinstance(episodes, list):
+            raise ValueError(f"{_name(report, index)} has no per-episode list (was it written by drive --json?)")
+        medians, p99 = [], []
+        for number, episode in enumerate(episodes):
+            what = f"episode {number} of {_name(report, index)}"
+            _require(episode, ("planner_time_median", "planner_time_p99"), what)
+            for key, column in (("planner_time_median", medians), ("planner_time_p99", p99)):
+                seconds = _number(episode[key], f"{key} of {what}", optional=True, positive=True)
+                if seconds is not None:  # None: an episode that ended before the first plan
+                    column.append(1000 * seconds)
+        if medians:
+            runs[str(report["scenario"]), str(report["predictor"])] = (medians, p99)
+    if not runs:
+        raise ValueError("no report has planner times (only IDM-ego reports, or episodes without a plan)")
+    scenarios = list(dict.fromkeys(s for s, _ in runs))
+    predictors = _ordered((p for _, p in runs), PREDICTOR_ORDER)
+    colors = _colors(predictors)
+    figure, axes = _figure(1, 1, (11, 4.8))
+    ax = axes[0, 0]
+    width = 0.8 / len(predictors)
+    for i, predictor in enumerate(predictors):
+        keys = [(s, predictor) for s in scenarios if (s, predictor) in runs]
+        slots = [scenarios.index(s) + (i - (len(predictors) - 1) / 2) * width for s, _ in keys]
+        _boxes(ax, slots, [runs[k][0] for k in keys], [colors[predictor]] * len(keys), width * 0.7)
+        for x, key in zip(slots, keys):
+            p99 = runs[key][1]
+            ax.scatter(np.full(len(p99), x), p99, marker="_", s=40, color=colors[predictor], alpha=0.5, zorder=2)
+        ax.scatter([], [], marker="s", color=colors[predictor], alpha=0.6, label=f"MPC + {predictor}")
+    ax.scatter([], [], marker="_", s=40, color="0.3", label="per-episode p99")
+    _budget(ax, PLANNER_BUDGET_MS, f"{PLANNER_BUDGET_MS:g} ms budget (10 Hz)")
+    _log_ms_axis(ax)
+    ax.set_xticks(np.arange(len(scenarios)), scenarios)
+    ax.set_xlim(-0.5, len(scenarios) - 0.5)
+    ax.set_ylabel("plan() time per step (ms)")
+    figure.legend(*ax.get_legend_handles_labels(), loc="outside lower center", ncols=len(predictors) + 2, frameon=False, fontsize=9)
+    figure.suptitle(
+        "MPC plan time per step: per-episode median (box 25–75 %, whiskers 5–95 %, dots: episodes), per-episode p99 (ticks)",
+        fontsize=10,
+    )  # fmt: skip
+    _caption(ax, _machines(reports))
+    return _save(figure, path)
+
+
+# ---------------------------------------------------------------------------------------------------------------------
+# timing benchmarks
+
+
+def latency_figure(result: dict, path: str | Path) -> Path:
+    """``predict`` latency against the number of agents: median line, band up to p95, the 10 ms budget.
+
+    :param result: what :func:`tnt_plan.evaluate.bench.predict_latency` returns, or its JSON (string agent counts)
+    :param path: the PNG to write
+    :return: ``path``
+    """
+    if not isinstance(result, dict):
+        raise ValueError(f"the latency result is a {type(result).__name__}, not a dict")
+    # Every dict-valued entry is a series (tnt, constant_velocity, ...); the rest is metadata.
+    series = {name: table for name, table in result.items() if isinstance(table, dict)}
+    if not series:
+        raise ValueError("the latency result has no series (expected 'tnt' and 'constant_velocity')")
+    figure, axes = _figure(1, 1, (7, 4.5))
+    ax = axes[0, 0]
+    colors = {name: f"C{i}" for i, name in enumerate(series)}
+    counts_seen: set[int] = set()
+    handles: list = []
+    labels: list[str] = []
+    for name, table in series.items():
+        if not table:
+            raise ValueError(f"the latency series {name!r} is empty")
+        rows = []
+        for count, timing in table.items():
+            what = f"{name} at {count} agents"
+            _require(timing, ("median_ms", "p95_ms"), what)
+            try:
+                agents = int(count)  # an int from predict_latency, a string once through JSON
+            except (TypeError, ValueError):
+                raise ValueError(f"{name}: the agent count {count!r} is not an integer") from None
+            _number(agents, f"{name}: the agent count", positive=True)
+            rows.append((agents, *(_number(timing[key], f"{key} of {what}", positive=True) for key in ("median_ms", "p95_ms"))))
+        counts, median, p95 = (np.array(column) for column in zip(*sorted(rows)))
+        counts_seen.update(counts.tolist())
+        (line,) = ax.plot(counts, median, marker="o", color=colors[name])
+        band = ax.fill_between(counts, median, p95, color=colors[name], alpha=0.25, linewidth=0)
+        handles.append((band, line))  # one legend entry draws both
+        labels.append(SERIES_LABELS.get(name, name))
+    _budget(ax, PREDICT_BUDGET_MS, f"{PREDICT_BUDGET_MS:g} ms budget")
+    handles.append(ax.get_lines()[-1])
+    labels.append(f"{PREDICT_BUDGET_MS:g} ms budget")
+    _log_ms_axis(ax)
+    ax.set_xscale("log", base=2)
+    ax.set_xticks(sorted(counts_seen), [str(c) for c in sorted(counts_seen)])
+    ax.xaxis.set_minor_locator(NullLocator())
+    ax.set_xlabel("agents predicted in one call")
+    ax.set_ylabel("predict() latency (ms)")
+    ax.legend(handles, labels, title="line: median, band: up to p95", loc="center left", frameon=False, fontsize=9,
+              title_fontsize=8)  # fmt: skip
+    repeats = {int(t.get("repeats", 0)) for table in series.values() for t in table.values()} - {0}
+    details = [f"{result['scene_agents']}-agent highway scene" if "scene_agents" in result else None,
+               f"{'/'.join(map(str, sorted(repeats)))} calls per point" if repeats else None,
+               str(result.get("machine", "machine not recorded"))]  # fmt: skip
+    ax.set_title("predict() latency", loc="left", fontsize=11)
+    _caption(ax, ", ".join(d for d in details if d))
+    return _save(figure, path)
+
+
+def qp_solver_figure(result: dict, path: str | Path) -> Path:
+    """Solve time per QP solver, as box plots on a log axis.
+
+    Expected input (the lead adapts the keys to ``qp_bench``'s final result)::
+
+        {"solvers": {"osqp": {"times_ms": [1.2, 0.9, ...]}, "ipopt": {"times_ms": [...]}},
+         "machine": "x86_64, 2 cores"}
+
+    Other keys in each solver's dict are ignored.
+
+    :param result: per-solver lists of solve times in milliseconds, and the machine they ran on
+    :param path: the PNG to write
+    :return: ``path``
+    """
+    _require(result, ("solvers",), "the QP benchmark result")
+    solvers = result["solvers"]
+    if not isinstance(solvers, dict) or not solvers:
+        raise ValueError("the QP benchmark result has no solvers")
+    samples = []
+    for name, entry in solvers.items():
+        _require(entry, ("times_ms",), f"solver {name!r}")
+        times = entry["times_ms"]
+        if not isinstance(times, (list, tuple, np.ndarray)) or len(times) == 0:
+            raise ValueError(f"solver {name!r}: times_ms must be a non-empty list")
+        samples.append(np.array([_number(t, f"a solve time of {name!r}", positive=True) for t in times]))
+    names = list(solvers)
+    figure, axes = _figure(1, 1, (max(6, 1.3 * len(names) + 3), 4.5))
+    ax = axes[0, 0]
+    _boxes(ax, np.arange(len(names)), samples, [f"C{i}" for i in range(len(names))], 0.5)
+    for x, times in enumerate(samples):
+        ax.annotate(f"{np.median(times):.3g}", (x + 0.3, np.median(times)), fontsize=8, va="center")
+    _log_ms_axis(ax)
+    ax.set_xticks(np.arange(len(names)), [f"{n}\n({len(s)} solves)" for n, s in zip(names, samples)])
+    ax.set_xlim(-0.6, len(names) - 0.4)
+    ax.set_ylabel("solve time (ms)")
+    ax.set_title("QP solve time", loc="left", fontsize=11)
+    ax.set_xlabel("box 25–75 %, whiskers 5–95 %, dots: solves, number: median (ms)", fontsize=8)
+    _caption(ax, str(result.get("machine", "machine not recorded")))
+    return _save(figure, path)
+
+
+# ---------------------------------------------------------------------------------------------------------------------
+# training
+
+
+def _modes(history: list[dict]) -> int:
+    """K of the validation metrics: the largest k with a ``val_min_fde_k<k>`` key (k1 is the single best mode)."""
+    ks = [int(key.removeprefix("val_min_fde_k")) for key in history[0] if key.startswith("val_min_fde_k")]
+    if not ks:
+        raise ValueError("the training history has no 'val_min_fde_k<K>' key (was it written by predictor.train?)")
+    return max(ks)
+
+
+def learning_curve_figure(history: list[dict], path: str | Path, title: str | None = None) -> Path:
+    """Training loss terms and validation minADE_K / minFDE_K / miss rate by epoch, with the best epoch marked.
+
+    :param history: one dict per epoch, as ``predictor.train.train`` records it (``epoch``, ``loss_*``, ``val_*``)
+    :param path: the PNG to write
+    :param title: the figure's title (default: "TNT training")
+    :return: ``path``
+    """
+    if not isinstance(history, (list, tuple)) or not history:
+        raise ValueError("the training history is empty")
+    k = _modes(history)
+    metrics = {f"val_min_ade_k{k}": f"minADE$_{k}$", f"val_min_fde_k{k}": f"minFDE$_{k}$"}
+    miss = f"val_miss_rate_k{k}"
+    losses = [key for key in history[0] if key.startswith("loss_")]
+    if not losses:
+        raise ValueError("the training history has no 'loss_*' key")
+    for index, record in enumerate(history):
+        _require(record, ["epoch", *losses, *metrics], f"epoch record {index}")
+
+    def column(key: str) -> np.ndarray:
+        return np.array([np.nan if r.get(key) is None else float(r[key]) for r in history])
+
+    epochs = column("epoch")
+    fde = column(f"val_min_fde_k{k}")
+    if np.all(np.isnan(fde)):
+        raise ValueError(f"every epoch's val_min_fde_k{k} is missing or NaN")
+    best = int(np.nanargmin(fde))
+    figure, axes = _figure(1, 2, (11, 4.2), sharex=True)
+    left, right = axes[0]
+    # The total first and thickest; s1 is the sum of s1_cls and s1_offset, so draw the parts dashed.
+    for key in sorted(losses, key=lambda name: (name != "loss_total", name)):
+        name = key.removeprefix("loss_")
+        style = {"linewidth": 2.2} if name == "total" else {"linestyle": "--"} if name.startswith("s1_") else {}
+        left.plot(epochs, column(key), marker="o", markersize=2.5, label=name, **style)  # markers: one epoch still shows
+    left.set_yscale("log")
+    left.set_ylabel("training loss (mean over batches)")
+    left.set_title("training loss terms", loc="left", fontsize=10)
+    # Legends under the panels: curves fill the whole frame, whatever corner a legend took it would cover one.
+    below = {"loc": "upper center", "bbox_to_anchor": (0.5, -0.16), "frameon": False, "fontsize": 8}
+    left.legend(ncols=3, **below)
+    for key, label in metrics.items():
+        right.plot(epochs, column(key), marker="o", markersize=3, label=label)
+    right.set_ylabel("validation error (m)")
+    right.set_title(f"validation, K = {k}", loc="left", fontsize=10)
+    handles, labels = right.get_legend_handles_labels()
+    if miss in history[0]:
+        # A rate next to metres: its own axis on the right.
+        twin = right.twinx()
+        twin.plot(epochs, column(miss), color="C3", marker="s", markersize=3, linestyle=":", label=f"miss rate (K = {k})")
+        twin.yaxis.set_major_formatter(PercentFormatter(1.0, decimals=0))
+        twin.set_ylim(bottom=0)
+        twin.set_ylabel("miss rate")
+        more_handles, more_labels = twin.get_legend_handles_labels()
+        handles, labels = handles + more_handles, labels + more_labels
+    for ax in (left, right):
+        ax.axvline(epochs[best], color="0.4", linestyle=":", linewidth=1)
+        ax.set_xlabel("epoch")
+        ax.xaxis.set_major_locator(MaxNLocator(integer=True))
+        ax.grid(alpha=0.3)
+    right.scatter([epochs[best]], [fde[best]], s=80, facecolors="none", edgecolors="black", zorder=4)
+    best_label = f"best epoch {epochs[best]:g}: minFDE$_{k}$ {fde[best]:.2f} m"
+    handles.append(right.scatter([], [], s=80, facecolors="none", edgecolors="black"))
+    labels.append(best_label)
+    right.legend(handles, labels, ncols=2, **below)
+    seconds = np.nansum(column("seconds"))
+    note = "" if seconds == 0 else f", {seconds:.0f} s" if seconds < 120 else f", {seconds / 60:.0f} min"
+    figure.suptitle(f"{title or 'TNT training'} ({len(history)} epoch{'s' if len(history) > 1 else ''}{note})", fontsize=11)
+    return _save(figure, path)
+
+
+def load_history(path: str | Path) -> list[dict]:
+    """The per-epoch history from a training state file (``OUT.state``) or a JSON file.
+
+    :param path: ``OUT.state`` written by ``predictor.train.train`` (a torch file with a "history" key), or JSON
+        holding either the list of epoch records or ``{"history": [...], ...}`` (``OUT.history.json``, or what
+        ``train`` returns)
+    :return: the list of epoch records
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise ValueError(f"{path} does not exist")
+    raw = path.read_bytes()
+    if raw.lstrip()[:1] in (b"[", b"{"):
+        try:
+            content = json.loads(raw)
+        except json.JSONDecodeError as error:
+            raise ValueError(f"{path} is not valid JSON: {error}") from None
+    else:
+        import torch  # only here: plotting a JSON history must not need torch
+
+        try:
+            # weights_only: the state holds tensors, numbers and lists only, so no pickled code needs to run.
+            content = torch.load(path, map_location="cpu", weights_only=True)
+        except Exception as error:  # torch raises pickle, zip and runtime errors alike for a file it cannot read
+            raise ValueError(f"{path} is neither JSON nor a readable torch state file: {error}") from None
+    if isinstance(content, dict):
+        if "history" not in content:
+            raise ValueError(f"{path} holds a dict without a 'history' key")
+        content = content["history"]
+    if not isinstance(content, list) or not all(isinstance(record, dict) for record in content):
+        raise ValueError(f"{path}: the history is not a list of per-epoch dicts")
+    return content
