@@ -36,7 +36,7 @@ from planner.constraints import (
     validate_forecasts,
 )
 from planner.model import CONTROL_SIZE, BicycleModel
-from planner.qp import CollisionRows, CostWeights, MpcQP, StepData
+from planner.qp import CollisionRows, CostWeights, MpcQP, StepData, check_backend
 from planner.reference import LaneGraph, LaneSelector, ReferencePath, RouteEdge, admissible_lanes, parse_lane_id
 from tnt_plan.forecast import AgentForecast
 from tnt_plan.scene import Scene
@@ -93,10 +93,12 @@ class PlannerConfig:
     :param headway: time gap kept to the car ahead and needed behind for a lane change [s]
     :param min_gap: bumper gap kept at standstill [m]
     :param check_probability: modes at least this likely must leave the gap for a lane change free
-    :param backend: QP solver, "osqp" (osqp package, measured faster) or "casadi" (casadi.conic osqp)
-    :param eps_abs: OSQP absolute tolerance
-    :param eps_rel: OSQP relative tolerance
-    :param max_iter: OSQP iteration limit
+    :param qp_backend: QP solver: "osqp" (the osqp package with warm starts, measured fastest),
+        "casadi" (casadi.conic osqp) or "qpsolvers:NAME" for an installed qpsolvers solver (see
+        ``planner.qp.available_backends``)
+    :param eps_abs: QP absolute tolerance (OSQP's; see planner/qp.py for the other solvers)
+    :param eps_rel: QP relative tolerance
+    :param max_iter: QP iteration limit
     """
 
     horizon: int = 30
@@ -131,7 +133,7 @@ class PlannerConfig:
     headway: float = 1.0
     min_gap: float = 2.0
     check_probability: float = 0.1
-    backend: str = "osqp"
+    qp_backend: str = "osqp"
     eps_abs: float = 1e-3
     eps_rel: float = 1e-3
     max_iter: int = 4000
@@ -156,6 +158,10 @@ class PlannerConfig:
         for name in ("min_probability", "hard_probability", "check_probability"):
             if not 0 <= getattr(self, name) <= 1:
                 raise ValueError(f"PlannerConfig.{name} must be in [0, 1], got {getattr(self, name)}")
+        try:
+            check_backend(self.qp_backend)
+        except ValueError as error:
+            raise ValueError(f"PlannerConfig.qp_backend: {error}") from None
         for name in ("margin", "change_cost", "route_cost", "dead_end_cost", "dead_end_distance", "dwell_time", "min_gap"):
             if not np.isfinite(getattr(self, name)) or getattr(self, name) < 0:
                 raise ValueError(f"PlannerConfig.{name} must be non-negative and finite, got {getattr(self, name)}")
@@ -215,8 +221,9 @@ class Planner:
             raise ValueError(f"config must be a PlannerConfig, got {type(config).__name__}")
         self.model = BicycleModel(dt=config.dt, substeps=config.substeps, horizon=config.horizon)
         self.qp = MpcQP(
-            config.horizon, config.rows_per_step, config.weights, config.backend, config.eps_abs, config.eps_rel, config.max_iter
-        )
+            config.horizon, config.rows_per_step, config.weights, config.qp_backend,
+            config.eps_abs, config.eps_rel, config.max_iter,
+        )  # fmt: skip
         self.lanes = LaneSelector(config, vehicle_length=self.model.length)
         self._recorder = None
         self.reset()

@@ -29,15 +29,29 @@ only tightens its row, so the optimum keeps it >= 0 without a bound row. (An L1 
 ``s >= 0`` would be exact, but every inactive row then carries a multiplier equal to its weight on
 the bound row, and OSQP needs thousands of iterations to build those up; see docs/planner.md.)
 
-Two backends solve the same data: ``"osqp"`` (the osqp package: setup once, then
-``update(Px, Ax, q, l, u)`` + ``warm_start`` per step) and ``"casadi"`` (``casadi.conic`` with
-the ``osqp`` plugin, sparsity fixed at construction). docs/planner.md records which is faster.
+Backends (``MpcQP(backend=...)``, ``PlannerConfig.qp_backend``) solve the same data:
+
+- ``"osqp"`` (default): the osqp package directly: setup once, then ``update(Px, Ax, q, l, u)``
+  and a warm start (primal and shifted duals) per step;
+- ``"casadi"``: ``casadi.conic`` with the ``osqp`` plugin, sparsity fixed at construction;
+- ``"qpsolvers:NAME"``: any solver in ``qpsolvers.available_solvers`` (osqp, piqp, proxqp,
+  clarabel, daqp, ...) through ``qpsolvers.solve_problem``, a fresh setup per call, on the problem
+  rewritten as ``A z = b``, ``G z <= h`` (see ``_QpsolversSolver``; dense matrices for the
+  dense-only daqp). Its multipliers are mapped back to OSQP's convention, so ``QPSolution.y``
+  means the same on every backend, but only the primal warm start goes in (``initvals``, which
+  the interior-point piqp and clarabel ignore): qpsolvers has no dual warm start. Tolerances:
+  see ``_qpsolvers_settings``.
+
+``tnt-plan bench qp`` (``tnt_plan/evaluate/qp_bench.py``) replays recorded closed-loop QPs on all
+of them; docs/planner.md section 6 has the numbers.
 """
 
 from __future__ import annotations
 
 import time
+import warnings
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import casadi as ca
 import numpy as np
@@ -47,7 +61,35 @@ import scipy.sparse as sp
 from planner.model import CONTROL_SIZE, STATE_SIZE
 
 BACKENDS = ("osqp", "casadi")
+QPSOLVERS_PREFIX = "qpsolvers:"
 INFINITY = np.inf  # osqp clips to its own OSQP_INFTY; casadi passes inf through
+# OSQP settings besides the tolerances, the same for every way OSQP is called.
+OSQP_OPTIONS = {"polishing": True, "adaptive_rho": True, "adaptive_rho_tolerance": 2.0}
+
+
+def available_backends() -> list[str]:
+    """Every QP backend usable here: ``BACKENDS`` and ``"qpsolvers:NAME"`` per installed qpsolvers solver."""
+    import qpsolvers  # imports every solver it finds: only when asked for
+
+    return [*BACKENDS, *(QPSOLVERS_PREFIX + name for name in qpsolvers.available_solvers)]
+
+
+def check_backend(backend: str) -> None:
+    """Raise ValueError unless ``backend`` is usable here (see ``available_backends``).
+
+    :param backend: "osqp", "casadi" or "qpsolvers:NAME"
+    """
+    if backend in BACKENDS:
+        return
+    if isinstance(backend, str) and backend.startswith(QPSOLVERS_PREFIX):
+        available = available_backends()
+        if backend in available:
+            return
+        raise ValueError(
+            f"unknown QP backend {backend!r}: {backend[len(QPSOLVERS_PREFIX):]!r} is not an installed qpsolvers "
+            f"solver; available: {', '.join(available)}"
+        )
+    raise ValueError(f"unknown QP backend {backend!r}; available: {', '.join(available_backends())}")
 
 
 @dataclass(frozen=True)
@@ -202,6 +244,16 @@ class _Pattern:
     def csc(self, values: np.ndarray) -> sp.csc_matrix:
         return sp.csc_matrix((values, self.indices, self.indptr), shape=self.shape)
 
+    def symmetric(self) -> tuple[sp.csc_matrix, np.ndarray]:
+        """The full symmetric pattern of this upper triangle, for solvers that want both halves.
+
+        :return: the full pattern (sorted CSC) and ``order``: its data = this pattern's CSC data[order]
+        """
+        upper = self.csc(np.arange(1, self.size + 1, dtype=float))
+        full = (upper + sp.triu(upper, 1).T).tocsc()
+        full.sort_indices()
+        return full, full.data.astype(np.int64) - 1
+
 
 class MpcQP:
     """The planner's QP for a horizon N with R collision rows per step.
@@ -209,10 +261,10 @@ class MpcQP:
     :param horizon: N
     :param rows_per_step: R, collision rows available at each step (the closest rows are kept)
     :param weights: cost weights
-    :param backend: "osqp" or "casadi"
-    :param eps_abs: OSQP absolute tolerance
-    :param eps_rel: OSQP relative tolerance
-    :param max_iter: OSQP iteration limit
+    :param backend: "osqp", "casadi" or "qpsolvers:NAME" (see ``available_backends``)
+    :param eps_abs: absolute tolerance (OSQP's; mapped to other solvers in ``_qpsolvers_settings``)
+    :param eps_rel: relative tolerance (likewise)
+    :param max_iter: iteration limit
     """
 
     def __init__(
@@ -225,8 +277,7 @@ class MpcQP:
         eps_rel: float = 1e-3,
         max_iter: int = 4000,
     ):
-        if backend not in BACKENDS:
-            raise ValueError(f"unknown QP backend {backend!r}; known: {', '.join(BACKENDS)}")
+        check_backend(backend)
         if horizon < 1 or rows_per_step < 0:
             raise ValueError(f"horizon must be >= 1 and rows_per_step >= 0, got {horizon} and {rows_per_step}")
         self.horizon = n = horizon
@@ -400,9 +451,18 @@ class MpcQP:
         self._warm = None
 
     def solve(self, problem: QPProblem) -> QPSolution:
-        """Solve, warm-started from the last solution: primal dz = 0 (the shifted plan), duals shifted one step."""
+        """Solve, warm-started from the last solution: primal dz = 0 (the shifted plan), duals shifted one step.
+
+        A solver's failure gives ``ok=False``; a problem that does not fit the layout raises ValueError.
+        """
+        sizes = dict(P=self.hessian.size, q=self.num_variables, A=self.constraints.size, l=self.num_rows, u=self.num_rows)
+        wrong = [f"{name} has shape {np.shape(getattr(problem, name))}, not ({size},)"
+                 for name, size in sizes.items() if np.shape(getattr(problem, name)) != (size,)]  # fmt: skip
+        if wrong:  # a programming error; some solvers (piqp) crash the process on mis-sized data
+            raise ValueError(f"QPProblem does not fit this MpcQP's layout: {'; '.join(wrong)}")
         if self._solver is None:
-            self._solver = (_OsqpSolver if self.backend == "osqp" else _CasadiSolver)(self, problem)
+            solver = {"osqp": _OsqpSolver, "casadi": _CasadiSolver}.get(self.backend, _QpsolversSolver)
+            self._solver = solver(self, problem)
         warm = None if self._warm is None else (np.zeros(self.num_variables), self._shift_duals(*self._warm))
         start = time.perf_counter()
         dz, y, status, ok, iterations = self._solver.solve(problem, warm)
@@ -457,10 +517,8 @@ class _OsqpSolver:
             problem.l,
             problem.u,
             verbose=False,
-            polishing=True,
             warm_starting=True,
-            adaptive_rho=True,
-            adaptive_rho_tolerance=2.0,
+            **OSQP_OPTIONS,
             **qp.settings,
         )
 
@@ -481,10 +539,7 @@ class _CasadiSolver:
 
     def __init__(self, qp: MpcQP, problem: QPProblem):
         # CasADi wants the full symmetric Hessian: mirror the upper triangle.
-        upper = qp.hessian.csc(np.arange(1, qp.hessian.size + 1, dtype=float))
-        full = (upper + sp.triu(upper, 1).T).tocsc()
-        full.sort_indices()
-        self.full_order = full.data.astype(np.int64) - 1  # full data = upper data[order]
+        full, self.full_order = qp.hessian.symmetric()
         self.h_sparsity = ca.Sparsity(full.shape[0], full.shape[1], full.indptr.tolist(), full.indices.tolist())
         a = qp.constraints.csc(np.ones(qp.constraints.size))
         self.a_sparsity = ca.Sparsity(a.shape[0], a.shape[1], a.indptr.tolist(), a.indices.tolist())
@@ -517,3 +572,134 @@ class _CasadiSolver:
         ok = bool(stats.get("success", False)) or status in ("solved", "solved inaccurate")
         iterations = int(stats.get("iter_count", -1)) if "iter_count" in stats else -1
         return np.asarray(result["x"]).ravel(), np.asarray(result["lam_a"]).ravel(), status, ok, iterations
+
+
+def _qpsolvers_settings(name: str, settings: dict) -> dict:
+    """qpsolvers keyword arguments for ``MpcQP``'s eps_abs, eps_rel and max_iter.
+
+    osqp, piqp and proxqp take these names (all three test residuals against eps_abs + eps_rel
+    times the problem's norms); osqp also gets the planner's ``OSQP_OPTIONS``. Clarabel has gap
+    and (relative) feasibility tolerances instead. DAQP, an active-set method, solves each active
+    set exactly and keeps its own tolerances (primal 1e-6); only its iteration limit is set.
+    Other solvers keep their defaults.
+    """
+    if name == "osqp":
+        return {**OSQP_OPTIONS, **settings, "raise_error": False}
+    if name in ("piqp", "proxqp"):
+        return dict(settings)
+    if name == "clarabel":
+        return {"tol_gap_abs": settings["eps_abs"], "tol_gap_rel": settings["eps_rel"], "tol_feas": settings["eps_rel"],
+                "max_iter": settings["max_iter"]}  # fmt: skip
+    if name == "daqp":
+        return {"iter_limit": settings["max_iter"]}
+    return {}
+
+
+class _RowBlock(NamedTuple):
+    """Rows ``sign * A[rows]`` of the constraint pattern, as CSR gathers from A's CSR data."""
+
+    rows: np.ndarray  # source row of each block row
+    sign: np.ndarray  # +1: a z <= u (or a z = b), -1: -a z <= -l
+    lengths: np.ndarray  # entries per block row
+    columns: np.ndarray  # column of each entry
+    gather: np.ndarray  # index of each entry in A's CSR data
+    entry_sign: np.ndarray  # sign of each entry
+
+
+class _QpsolversSolver:
+    """A qpsolvers solver on ``min 1/2 z'Pz + q'z  s.t.  A_eq z = b, G z <= h``; a fresh setup per call.
+
+    Our rows ``l <= a z <= u`` become: an equality row where l == u, a G row ``a z <= u`` where u is
+    finite and a G row ``-a z <= -l`` where l is finite; rows with both bounds infinite are
+    dropped. Which kind a row is stays fixed for all rows but the collision rows (l = -inf while
+    unused), so the gathers of the others are cached and those of the collision rows built per
+    call. Multipliers come back in OSQP's convention (``P z + q + A'y = 0``, y > 0 at an active
+    upper bound): y of an equality row, z of its upper minus z of its lower G row otherwise.
+    """
+
+    def __init__(self, qp: MpcQP, problem: QPProblem):
+        import qpsolvers
+
+        self.qpsolvers = qpsolvers
+        self.name = qp.backend[len(QPSOLVERS_PREFIX) :]
+        self.dense = self.name not in qpsolvers.sparse_solvers  # daqp: numpy matrices only
+        self.settings = _qpsolvers_settings(self.name, qp.settings)
+        self.n, self.m = qp.num_variables, qp.num_rows
+        self.hessian, self.hessian_order = qp.hessian.symmetric()
+        csr = qp.constraints.csc(np.arange(1, qp.constraints.size + 1, dtype=float)).tocsr()
+        csr.sort_indices()
+        self.a_order = csr.data.astype(np.int64) - 1  # A's CSR data = its CSC data[a_order]
+        self.a_indptr, self.a_indices = csr.indptr, csr.indices
+        self.fixed_rows = qp.row_collision
+        self._fixed: tuple[np.ndarray, tuple[_RowBlock, _RowBlock]] | None = None  # (row kinds, blocks)
+
+    def _block(self, rows: np.ndarray, sign: np.ndarray) -> _RowBlock:
+        start = self.a_indptr[rows]
+        lengths = self.a_indptr[rows + 1] - start
+        first = np.cumsum(lengths) - lengths  # where each row's entries start in the block
+        gather = np.repeat(start - first, lengths) + np.arange(lengths.sum())
+        return _RowBlock(rows, sign, lengths, self.a_indices[gather], gather, np.repeat(sign, lengths))
+
+    def _split(self, kinds: np.ndarray, offset: int) -> tuple[_RowBlock, _RowBlock]:
+        """The equality and the inequality block of rows ``offset + i`` of the given kinds."""
+        equal, upper, lower = kinds
+        rows = offset + np.arange(kinds.shape[1])
+        below = np.concatenate([rows[upper], rows[lower]])
+        sign = np.concatenate([np.ones(np.count_nonzero(upper)), -np.ones(np.count_nonzero(lower))])
+        return self._block(rows[equal], np.ones(np.count_nonzero(equal))), self._block(below, sign)
+
+    def _blocks(self, problem: QPProblem) -> list[_RowBlock]:
+        equal = problem.l == problem.u
+        kinds = np.stack([equal, ~equal & np.isfinite(problem.u), ~equal & np.isfinite(problem.l)])
+        fixed = kinds[:, : self.fixed_rows]
+        if self._fixed is None or not np.array_equal(self._fixed[0], fixed):
+            self._fixed = (fixed.copy(), self._split(fixed, 0))
+        collision = self._split(kinds[:, self.fixed_rows :], self.fixed_rows)
+        return [_RowBlock(*map(np.concatenate, zip(*pair))) for pair in zip(self._fixed[1], collision)]
+
+    def _matrix(self, block: _RowBlock, a_csr: np.ndarray):
+        if not len(block.rows):
+            return None
+        values = a_csr[block.gather] * block.entry_sign
+        shape = (len(block.rows), self.n)
+        if self.dense:
+            matrix = np.zeros(shape)
+            matrix[np.repeat(np.arange(shape[0]), block.lengths), block.columns] = values
+            return matrix
+        return sp.csr_matrix((values, block.columns, np.append(0, np.cumsum(block.lengths))), shape=shape).tocsc()
+
+    def solve(self, problem: QPProblem, warm):
+        qpsolvers = self.qpsolvers
+        finite = all(np.all(np.isfinite(values)) for values in (problem.P, problem.q, problem.A))
+        if not finite or np.isnan(problem.l).any() or np.isnan(problem.u).any():
+            # proxqp loops forever on NaN data, daqp reports it solved: never hand it over.
+            return np.full(self.n, np.nan), np.zeros(self.m), "not solved (non-finite QP data)", False, -1
+        equality, inequality = self._blocks(problem)
+        a_csr = problem.A[self.a_order]
+        hessian = self.hessian.copy()
+        hessian.data = problem.P[self.hessian_order]
+        qp_problem = qpsolvers.Problem(
+            hessian.toarray() if self.dense else hessian,
+            problem.q,
+            self._matrix(inequality, a_csr),
+            np.where(inequality.sign > 0, problem.u[inequality.rows], -problem.l[inequality.rows]),
+            self._matrix(equality, a_csr),
+            problem.u[equality.rows],
+        )
+        try:
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore")  # some solvers warn on every unsolved QP; the status says it
+                solution = qpsolvers.solve_problem(
+                    qp_problem, self.name, initvals=None if warm is None else warm[0], **self.settings
+                )
+        except qpsolvers.SolverError as error:  # the solver gave up; anything else is a bug here
+            return np.full(self.n, np.nan), np.zeros(self.m), f"failed: {error}", False, -1
+        info = solution.extras.get("info")
+        iterations = int(getattr(info, "iter", -1))  # qpsolvers passes no iteration count for clarabel, daqp
+        text = getattr(info, "status", solution.extras.get("status", "qpsolvers passes no status"))
+        if not solution.found or solution.x is None:
+            return np.full(self.n, np.nan), np.zeros(self.m), f"not solved ({text})", False, iterations
+        y = np.zeros(self.m)
+        y[equality.rows] = solution.y
+        np.add.at(y, inequality.rows, inequality.sign * solution.z)
+        return np.asarray(solution.x, dtype=float), y, "solved", True, iterations

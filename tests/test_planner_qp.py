@@ -1,11 +1,15 @@
-"""QP assembly and real OSQP solves (both backends)."""
+"""QP assembly and real solves on every backend (osqp, casadi, qpsolvers:NAME)."""
+
+from dataclasses import replace
 
 import numpy as np
 import osqp
 import pytest
+import scipy.sparse as sp
 
+from planner import Planner, PlannerConfig
 from planner.model import STATE_SIZE as STATE, BicycleModel
-from planner.qp import CollisionRows, CostWeights, MpcQP, StepData
+from planner.qp import CollisionRows, CostWeights, MpcQP, StepData, _QpsolversSolver
 
 N, R, DT = 30, 4, 0.1
 
@@ -178,9 +182,127 @@ def test_casadi_backend_solves_the_same_problem():
     np.testing.assert_allclose(answers["osqp"][: qp.sc0], answers["casadi"][: qp.sc0], atol=5e-3)
 
 
+def objective(qp, problem, dz):
+    """1/2 dz'P dz + q'dz with the full P (the problem stores its upper triangle)."""
+    upper = qp.hessian.csc(problem.P)
+    return 0.5 * dz @ ((upper + sp.triu(upper, 1).T) @ dz) + problem.q @ dz
+
+
+def installed(name):
+    qpsolvers = pytest.importorskip("qpsolvers")
+    if name not in qpsolvers.available_solvers:
+        pytest.skip(f"qpsolvers has no {name} here (installed: {qpsolvers.available_solvers})")
+
+
+@pytest.mark.parametrize("name", ["osqp", "piqp", "proxqp", "clarabel", "daqp"])
+def test_qpsolvers_backends_solve_the_same_problems(name):
+    """The same two steps (no rows, then a wall: some collision rows used, some not) as direct osqp, duals included."""
+    installed(name)
+    model = BicycleModel(horizon=N)
+    nominal_a, data_a = step_data(model, speed=20.0, lateral=1.0)
+    nominal_b, data_b = step_data(model, speed=18.0, lateral=0.5)
+    steps = [(data_a, no_rows()), (data_b, wall_ahead(nominal_b, 38.0, 1.0e4, steps=range(10, N + 1)))]
+    reference = MpcQP(N, R, CostWeights(), eps_abs=1e-6, eps_rel=1e-6)
+    qp = MpcQP(N, R, CostWeights(), backend=f"qpsolvers:{name}", eps_abs=1e-6, eps_rel=1e-6)
+    for data, rows in steps:
+        expected = reference.solve(reference.assemble(data, rows))
+        problem = qp.assemble(data, rows)
+        result = qp.solve(problem)
+        assert expected.ok and result.ok, (result.status, expected.status)
+        assert result.status == "solved"
+        np.testing.assert_allclose(result.dz[: qp.sc0], expected.dz[: qp.sc0], atol=5e-3)
+        f, f_expected = objective(qp, problem, result.dz), objective(reference, problem, expected.dz)
+        assert f == pytest.approx(f_expected, rel=1e-4, abs=1e-4)
+        # Multipliers in OSQP's convention: same values, negative at the active lower (collision) bounds.
+        scale = np.abs(expected.y).max()
+        np.testing.assert_allclose(result.y, expected.y, atol=1e-4 * scale)
+    active = qp.row_collision + rows.slot[expected.y[qp.row_collision + rows.slot] < -1e-3 * scale]
+    assert len(active) and np.all(result.y[active] < 0)
+    if name in ("osqp", "piqp", "proxqp"):  # the solvers whose iteration count qpsolvers passes on
+        assert result.iterations > 0
+
+
+@pytest.mark.parametrize("name", ["osqp", "piqp", "proxqp", "clarabel", "daqp"])
+def test_qpsolvers_rows_that_change_kind_are_handled(name):
+    """Rows that are two-sided in the layout can arrive as equalities or free rows: the cached split is rebuilt."""
+    installed(name)
+    model = BicycleModel(horizon=N)
+    nominal, data = step_data(model, speed=20.0, lateral=1.0)
+    qp = MpcQP(N, R, CostWeights(), backend=f"qpsolvers:{name}", eps_abs=1e-7, eps_rel=1e-7)
+    reference = MpcQP(N, R, CostWeights(), eps_abs=1e-7, eps_rel=1e-7)
+    problem = qp.assemble(data, wall_ahead(nominal, 40.0, 1.0e4))
+    assert qp.solve(problem).ok
+    changed = replace(problem, l=problem.l.copy(), u=problem.u.copy())
+    changed.l[qp.row_heading : qp.row_road] = -np.inf  # heading rows free
+    changed.u[qp.row_heading : qp.row_road] = np.inf
+    changed.l[qp.row_speed + 5] = changed.u[qp.row_speed + 5] = 0.5  # dv_6 = 0.5 exactly
+    result, expected = qp.solve(changed), reference.solve(changed)
+    assert result.ok and expected.ok
+    np.testing.assert_allclose(result.dz[: qp.sc0], expected.dz[: qp.sc0], atol=1e-3)
+    assert result.dz[qp.state_index[6, 3]] == pytest.approx(0.5, abs=1e-5)
+    np.testing.assert_allclose(result.y, expected.y, atol=1e-3 * np.abs(expected.y).max())
+
+
+def test_qpsolvers_failures_give_ok_false_and_bad_problems_raise():
+    installed("piqp")
+    model = BicycleModel(horizon=N)
+    nominal, data = step_data(model, speed=20.0, lateral=1.0)
+    rows = wall_ahead(nominal, 40.0, 1.0e4)
+    qp = MpcQP(N, R, CostWeights(), backend="qpsolvers:piqp", max_iter=1)
+    problem = qp.assemble(data, rows)
+    result = qp.solve(problem)
+    assert not result.ok and result.status.startswith("not solved") and "MAX_ITER" in result.status
+    qp = MpcQP(N, R, CostWeights(), backend="qpsolvers:piqp")
+    broken = replace(problem, q=problem.q.copy())
+    broken.q[qp.control_index[0, 0]] = np.nan  # never reaches the solver (proxqp would loop forever)
+    result = qp.solve(broken)
+    assert not result.ok and "non-finite" in result.status
+    with pytest.raises(ValueError, match="does not fit"):
+        qp.solve(replace(problem, q=problem.q[:-1]))  # a programming error raises (piqp would crash)
+
+
+def test_planner_plans_with_a_qpsolvers_backend():
+    """A likely cut-in with piqp: solved, no fallback, and the same plan as with osqp."""
+    installed("piqp")
+    from test_planner_integration import Fixed, clear_of, cut_in, cut_in_forecast, two_lane_scene
+
+    scene = two_lane_scene({1: (10.0, 4.0, 20.0, 0.0, 0.0)})
+    planners = {
+        backend: Planner(Fixed(cut_in_forecast(0.9)), PlannerConfig(change_cost=1e3, qp_backend=backend))
+        for backend in ("osqp", "qpsolvers:piqp")
+    }
+    plans = {backend: planner.plan(scene) for backend, planner in planners.items()}
+    assert isinstance(planners["qpsolvers:piqp"].qp._solver, _QpsolversSolver)
+    plan = plans["qpsolvers:piqp"]
+    assert not plan.fallback and plan.status == "solved" and plan.iterations > 0
+    assert clear_of(plan, cut_in()) and plan.constraints.active.any()
+    np.testing.assert_allclose(plan.controls, plans["osqp"].controls, atol=0.05)
+
+
+def test_highway_closed_loop_with_a_qpsolvers_backend():
+    installed("piqp")
+    from test_planner_integration import ConstantVelocity
+
+    from tnt_plan.highway import make_env
+
+    env = make_env("highway", seed=0)
+    planner = Planner(ConstantVelocity(), PlannerConfig(qp_backend="qpsolvers:piqp"))
+    for _ in range(10):
+        env.step(planner.act(env))
+        assert not planner.last_plan.fallback, planner.last_plan.status
+    assert not env.unwrapped.vehicle.crashed
+    assert isinstance(planner.qp._solver, _QpsolversSolver) and planner.qp._solver.name == "piqp"
+
+
 def test_bad_arguments():
-    with pytest.raises(ValueError, match="unknown QP backend"):
+    with pytest.raises(ValueError, match="unknown QP backend 'gurobi'; available: osqp, casadi"):
         MpcQP(N, R, CostWeights(), backend="gurobi")
+    with pytest.raises(ValueError, match="'qpsolvers:nonexistent'.*not an installed qpsolvers solver; available: osqp, casadi"):
+        MpcQP(N, R, CostWeights(), backend="qpsolvers:nonexistent")
+    with pytest.raises(ValueError, match="PlannerConfig.qp_backend: unknown QP backend 'gurobi'"):
+        PlannerConfig(qp_backend="gurobi")
+    with pytest.raises(ValueError, match="PlannerConfig.qp_backend: .*'qpsolvers:nonexistent'"):
+        PlannerConfig(qp_backend="qpsolvers:nonexistent")
     with pytest.raises(ValueError, match="horizon"):
         MpcQP(0, R, CostWeights())
 

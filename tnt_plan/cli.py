@@ -131,9 +131,17 @@ def _bench(args: argparse.Namespace) -> int:
                 f"  {count:3d} agents: TNT median {tnt['median_ms']:.2f} ms, p95 {tnt['p95_ms']:.2f} ms;"
                 f" constant velocity median {cv['median_ms']:.3f} ms"
             )
+    if args.what == "qp":
+        from tnt_plan.evaluate.qp_bench import format_qp_table, qp_benchmark
+
+        if args.steps < 1:
+            raise ValueError(f"--steps must be >= 1, got {args.steps}")
+        result = qp_benchmark(steps=args.steps, progress=not args.quiet, command="tnt-plan " + " ".join(sys.argv[1:]))
+        print(format_qp_table(result))
     if args.json:
         from tnt_plan.io import write_atomic
 
+        result = {"command": "tnt-plan " + " ".join(sys.argv[1:]), **result}
         write_atomic(args.json, lambda handle: handle.write(json.dumps(result, indent=2).encode()))
     return 0
 
@@ -326,7 +334,8 @@ def build_parser() -> argparse.ArgumentParser:
     report.set_defaults(run=_drive_report)
 
     bench = commands.add_parser("bench", help="benchmarks")
-    bench.add_argument("what", choices=["latency", "eth-ucy", "av2"])
+    bench.add_argument("what", choices=["latency", "eth-ucy", "av2", "qp"])
+    bench.add_argument("--steps", type=int, default=300, help="qp: closed-loop steps (seeds 1 and 2) whose QPs every solver replays")
     bench.add_argument("--data", type=Path, help="eth-ucy: the folder of ETH/UCY .txt files; av2: the folder of scenario folders")
     bench.add_argument("--eval-only", action="store_true", help="eth-ucy: evaluate the shipped weights, no training")
     bench.add_argument("--work", type=Path, default=Path("runs/eth-ucy"), help="eth-ucy: caches, checkpoints and the trained weights")

@@ -229,7 +229,7 @@ def scoreboard_figure(reports: list[dict], path: str | Path) -> Path:
 
 
 def planner_time_figure(reports: list[dict], path: str | Path) -> Path:
-    """The MPC's time per ``plan()`` call: per scenario and predictor, the per-episode medians and p99s.
+    """The MPC's time per step (``planner.act``: prediction and planning): per scenario and predictor, the per-episode medians and p99s.
 
     :param reports: ``tnt-plan drive --json`` reports; those without planner times (the IDM ego) are skipped
     :param path: the PNG to write
@@ -274,10 +274,10 @@ def planner_time_figure(reports: list[dict], path: str | Path) -> Path:
     _log_ms_axis(ax)
     ax.set_xticks(np.arange(len(scenarios)), scenarios)
     ax.set_xlim(-0.5, len(scenarios) - 0.5)
-    ax.set_ylabel("plan() time per step (ms)")
+    ax.set_ylabel("time per step, prediction included (ms)")
     figure.legend(*ax.get_legend_handles_labels(), loc="outside lower center", ncols=len(predictors) + 2, frameon=False, fontsize=9)
     figure.suptitle(
-        "MPC plan time per step: per-episode median (box 25–75 %, whiskers 5–95 %, dots: episodes), per-episode p99 (ticks)",
+        "planner.act() per step (prediction + plan): per-episode median (box 25–75 %, whiskers 5–95 %, dots: episodes), per-episode p99 (ticks)",
         fontsize=10,
     )  # fmt: skip
     _caption(ax, _machines(reports))
@@ -349,12 +349,12 @@ def latency_figure(result: dict, path: str | Path) -> Path:
 def qp_solver_figure(result: dict, path: str | Path) -> Path:
     """Solve time per QP solver, as box plots on a log axis.
 
-    Expected input (the lead adapts the keys to ``qp_bench``'s final result)::
+    Input: what ``tnt_plan.evaluate.qp_bench.qp_benchmark`` returns (``tnt-plan bench qp --json``)::
 
-        {"solvers": {"osqp": {"times_ms": [1.2, 0.9, ...]}, "ipopt": {"times_ms": [...]}},
-         "machine": "x86_64, 2 cores"}
+        {"solvers": {"osqp": {"times_ms": [1.2, 0.9, ...]}, "qpsolvers:piqp": {"times_ms": [...]}},
+         "machine": {"cpu_model": "...", "cpu_count": 2, ...}}
 
-    Other keys in each solver's dict are ignored.
+    Other keys are ignored; ``machine`` may also be plain text.
 
     :param result: per-solver lists of solve times in milliseconds, and the machine they ran on
     :param path: the PNG to write
@@ -383,7 +383,10 @@ def qp_solver_figure(result: dict, path: str | Path) -> Path:
     ax.set_ylabel("solve time (ms)")
     ax.set_title("QP solve time", loc="left", fontsize=11)
     ax.set_xlabel("box 25–75 %, whiskers 5–95 %, dots: solves, number: median (ms)", fontsize=8)
-    _caption(ax, str(result.get("machine", "machine not recorded")))
+    machine = result.get("machine", "machine not recorded")
+    if isinstance(machine, dict):
+        machine = f"{machine.get('cpu_model', machine.get('processor', '?'))}, {machine.get('cpu_count', '?')} cores"
+    _caption(ax, f"{result.get('qps', len(samples[0]))} recorded closed-loop QPs, {machine}")
     return _save(figure, path)
 
 
