@@ -25,7 +25,7 @@ FEATURE_FIELDS = (
     "position_scale", "speed_scale", "target_mode", "target_spacing", "max_candidates", "candidate_behind",
     "grid_size", "grid_cell", "grid_centre",
 )  # fmt: skip
-CACHE_VERSION = 1
+CACHE_VERSION = 2  # 2: lanes anchored to Lane.start, points beyond lane_range masked
 
 
 @dataclass

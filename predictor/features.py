@@ -18,7 +18,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from predictor.config import TNTConfig
-from tnt_plan.scene import Scene, resample_polyline
+from tnt_plan.scene import Lane, Scene, arc_length
 
 NUM_FEATURES = 13
 
@@ -91,6 +91,19 @@ class Samples:
         return dict(polylines=polylines, vector_mask=vector_mask, candidates=candidates, candidate_mask=c_valid)
 
 
+def anchored_samples(lane: Lane, spacing: float) -> tuple[np.ndarray, np.ndarray]:
+    """Points of ``lane`` at every multiple k of ``spacing`` along the map's lane, and their k.
+
+    Anchored to ``Lane.start`` rather than to the lane's first point, so the samples of a lane do
+    not depend on where it was cut.
+    """
+    arc = lane.start + arc_length(lane.centerline)
+    ks = np.arange(int(np.ceil(arc[0] / spacing - 1e-9)), int(np.floor(arc[-1] / spacing + 1e-9)) + 1)
+    s = np.clip(ks * spacing, arc[0], arc[-1])
+    points = np.stack([np.interp(s, arc, lane.centerline[:, 0]), np.interp(s, arc, lane.centerline[:, 1])], axis=1)
+    return points, ks
+
+
 class SceneFeaturizer:
     """Turns a Scene and the agents to predict into ``Samples``."""
 
@@ -99,19 +112,25 @@ class SceneFeaturizer:
         self.vectors = max(config.history_steps + 1, config.polyline_vectors)
 
     def lane_segments(self, scene: Scene) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """World-frame lane polylines of ``polyline_vectors`` vectors: points (S, V+1, 2), point mask, widths."""
+        """World-frame lane polylines of ``polyline_vectors`` vectors: points (S, V+1, 2), point mask, widths.
+
+        Points sit at multiples of ``lane_vector_length`` along the map's lane (``Lane.start``), and
+        polylines break at multiples of ``polyline_vectors`` of them, so a lane cut anywhere gives
+        the same vectors where it is present.
+        """
         n = self.config.polyline_vectors
         points, masks, widths = [], [], []
         for lane in scene.lanes:
-            line = resample_polyline(lane.centerline, self.config.lane_vector_length)
+            line, ks = anchored_samples(lane, self.config.lane_vector_length)
             if len(line) < 2:
                 continue
-            for start in range(0, len(line) - 1, n):
-                piece = line[start : start + n + 1]
+            for group in range(ks[0] // n, (ks[-1] - 1) // n + 1):
+                slots = ks - group * n
+                inside = (slots >= 0) & (slots <= n)
                 padded = np.zeros((n + 1, 2))
-                padded[: len(piece)] = piece
+                padded[slots[inside]] = line[inside]
                 mask = np.zeros(n + 1, dtype=bool)
-                mask[: len(piece)] = True
+                mask[slots[inside]] = True
                 points.append(padded)
                 masks.append(mask)
                 widths.append(lane.width)
@@ -120,10 +139,10 @@ class SceneFeaturizer:
         return np.array(points), np.array(masks), np.array(widths)
 
     def lane_points(self, scene: Scene) -> np.ndarray:
-        """World-frame target candidate points on every lane, ``target_spacing`` apart."""
+        """World-frame target candidate points on every lane, ``target_spacing`` apart along the map's lane."""
         if not scene.lanes:
             return np.zeros((0, 2))
-        return np.concatenate([resample_polyline(lane.centerline, self.config.target_spacing) for lane in scene.lanes])
+        return np.concatenate([anchored_samples(lane, self.config.target_spacing)[0] for lane in scene.lanes])
 
     def grid(self, velocity: np.ndarray) -> np.ndarray:
         """Agent-frame grid cell centres, around the agent or its constant-velocity endpoint."""
@@ -145,6 +164,14 @@ class SceneFeaturizer:
         rows = [scene.index_of(agent) for agent in agent_ids]
         if not rows:
             raise ValueError("no agents to predict")
+        for agent, row in zip(agent_ids, rows):
+            if not scene.covers(scene.history[row, -1, :2], c.lane_range):
+                centre, radius = scene.lane_region
+                raise ValueError(
+                    f"agent {agent}: the scene's lanes are complete within {radius:.0f} m of {np.round(centre, 1).tolist()}, "
+                    f"which does not hold the {c.lane_range:.0f} m around the agent that TNT reads; cut the scene around "
+                    f"it (SceneRecorder covers every vehicle it holds)"
+                )
         seg_points, seg_mask, seg_width = self.lane_segments(scene)
         world_candidates = self.lane_points(scene) if c.target_mode == "lane" else np.zeros((0, 2))
         current = scene.history[:, -1]
@@ -205,9 +232,10 @@ class SceneFeaturizer:
     def _lanes(self, seg_points, seg_mask, seg_width, origin, rot):
         c = self.config
         local = (seg_points - origin) @ rot.T
-        distance = np.where(seg_mask, np.linalg.norm(local, axis=2), np.inf).min(axis=1)
+        # Only points within lane_range count, as in a training window cut at that distance.
+        seg_mask = seg_mask & (np.linalg.norm(local, axis=2) <= c.lane_range)
         ahead = np.where(seg_mask, local[:, :, 0], -np.inf).max(axis=1)
-        keep = (distance <= c.lane_range) & (ahead >= -c.lane_behind)
+        keep = (seg_mask[:, 1:] & seg_mask[:, :-1]).any(axis=1) & (ahead >= -c.lane_behind)
         local, mask, width = local[keep] / c.position_scale, seg_mask[keep], seg_width[keep]
         vector_mask = mask[:, 1:] & mask[:, :-1]
         start, end = local[:, :-1], local[:, 1:]

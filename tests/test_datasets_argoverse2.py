@@ -92,8 +92,15 @@ def test_lanes_about_one_metre_apart_near_the_focal_agent(folders):
             assert segments[lane.id]["lane_type"] in DEFAULT_LANE_TYPES
             gaps = np.linalg.norm(np.diff(lane.centerline, axis=0), axis=1)
             # 1 m of arc length apart: chords are at most 1 m, a little less across bends.
-            assert np.all(gaps <= 1.0 + 1e-6) and np.all(gaps[:-1] > 0.95) and np.median(gaps) == pytest.approx(1.0, abs=0.01)
-            assert np.all(np.linalg.norm(lane.centerline - focal, axis=1) <= 60.0)
+            assert np.all(gaps <= 1.0 + 1e-6) and np.all(gaps[:-1] > 0.95)
+            assert len(gaps) < 5 or np.median(gaps) == pytest.approx(1.0, abs=0.01)  # a short lane's last gap is its own
+            # Within lane_range of some agent: the scene is cut to cover every agent it holds.
+            centre, radius = scenario.scene.lane_region
+            np.testing.assert_allclose(centre, focal)
+            farthest = np.linalg.norm(scenario.scene.history[:, -1, :2] - focal, axis=1).max()
+            assert radius == pytest.approx(farthest + 60.0)
+            assert np.all(np.linalg.norm(lane.centerline - focal, axis=1) <= radius)
+            assert all(scenario.scene.covers(scenario.scene.current(a)[:2], 60.0) for a in scenario.scene.agent_ids)
             assert 2.0 < lane.width < 8.0
 
 

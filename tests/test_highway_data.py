@@ -45,6 +45,10 @@ def test_round_trip(merge_data):
         assert window.future.shape == (FUTURE_STEPS, 2) and scene.lanes
         for lane in scene.lanes:
             assert np.all(np.linalg.norm(lane.centerline - scene.current(window.agent_id)[:2], axis=1) <= dataset.lane_range + 1e-6)
+        assert scene.covers(scene.current(window.agent_id)[:2], dataset.lane_range)
+    # Lanes keep their distance along the map's lane (anchoring TNT's vectors), and it round-trips.
+    starts = episode["lane_starts"]
+    assert starts.shape == episode["lane_ids"].shape and np.all(np.isfinite(starts)) and np.all(starts % 100.0 == 0.0)
     assert episode["states"].dtype == np.float32 and str(episode["scenario"]) == "merge"
     with pytest.raises(IndexError):
         dataset[len(dataset)]
@@ -103,3 +107,12 @@ def test_bad_arguments_and_corrupt_files(tmp_path):
     np.savez(tmp_path / "episode_00001.npz", states=np.zeros(3))
     with pytest.raises(ValueError, match="missing"):
         load_episode(tmp_path / "episode_00001.npz")
+
+
+def test_an_episode_file_of_format_1_asks_to_regenerate(merge_data, tmp_path):
+    out, _ = merge_data
+    with np.load(episode_path(out, 0)) as data:
+        old = {key: data[key] for key in data.files if key != "lane_starts"}
+    np.savez(tmp_path / "episode_00000.npz", **old)
+    with pytest.raises(ValueError, match="format 1 .* regenerate"):
+        load_episode(tmp_path / "episode_00000.npz")

@@ -22,7 +22,8 @@ def test_merge_first_frame_masks_and_stable_ids():
     scene = recorder.scene()
     assert scene.ego_id == EGO_ID and recorder.vehicle(EGO_ID) is env.unwrapped.vehicle
     assert scene.valid[:, -1].all() and not scene.valid[:, :-1].any(), "only the first frame is observed"
-    assert scene.lanes and all(np.all(np.linalg.norm(np.diff(l.centerline, axis=0), axis=1) <= 1.0 + 1e-6) for l in scene.lanes)
+    # About 1 m apart: points are 1 m apart in the lane's s, which on merge's sine lane is longitudinal.
+    assert scene.lanes and all(np.all(np.linalg.norm(np.diff(l.centerline, axis=0), axis=1) <= 1.02) for l in scene.lanes)
     vehicles = {agent: recorder.vehicle(agent) for agent in scene.agent_ids}
     run(env, recorder, 15)
     scene = recorder.scene()
@@ -75,3 +76,21 @@ def test_tracks_cover_the_episode():
     ids, states, valid, size = recorder.tracks()
     assert states.shape == (len(ids), 6, 5) and valid.all()
     np.testing.assert_allclose(size[0], [5.0, 2.0])
+
+
+def test_a_scene_covers_the_lanes_around_every_vehicle_in_it():
+    env = make_env("highway", seed=2, lanes_count=4, vehicles_count=40)
+    recorder = SceneRecorder(lane_range=100.0)
+    recorder.reset(env)
+    run(env, recorder, 5)
+    scene = recorder.scene()
+    centre, radius = scene.lane_region
+    np.testing.assert_allclose(centre, scene.current(EGO_ID)[:2])
+    farthest = max(np.linalg.norm(scene.current(a)[:2] - centre) for a in scene.agent_ids)
+    assert farthest > 50.0 and radius == pytest.approx(farthest + 100.0)
+    assert all(scene.covers(scene.current(a)[:2], 100.0) for a in scene.agent_ids)
+    # Every map lane point within the region is in the scene (the map's lanes are straight here).
+    points = np.concatenate([lane.centerline for lane in scene.lanes])
+    for lane in recorder.lane_map.lanes_near(centre, radius + 50.0):
+        inside = lane.centerline[np.linalg.norm(lane.centerline - centre, axis=1) <= radius - 1.0]
+        assert np.min(np.linalg.norm(inside[:, None] - points[None], axis=2), axis=1).max() < 1e-9

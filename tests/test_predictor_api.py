@@ -116,3 +116,46 @@ def test_target_selection_rejects_bad_arrays():
         TargetSelection(**{**good, "targets": np.full((2, 2), np.nan)})
     with pytest.raises(ValueError, match="target_selection"):
         AgentForecast(1, np.zeros((1, 30, 2)), np.ones(1), target_selection="targets")
+
+
+def test_a_forecast_does_not_depend_on_where_the_scene_was_cut():
+    """The same agent at the same instant, from the planner's ego-centred scene and from the
+    agent-centred training window, gets the same forecast."""
+    from tnt_plan.highway import hand_ego_to_idm
+    from tnt_plan.highway.dataset import window_from_episode
+
+    env = make_env("highway", seed=5, lanes_count=4, vehicles_count=40, vehicles_density=1.4)
+    env.reset(seed=5)
+    hand_ego_to_idm(env)
+    recorder = SceneRecorder()
+    recorder.reset(env)
+    for _ in range(20):
+        env.step(np.zeros(2, dtype=np.float32))
+        recorder.record(env)
+    scene = recorder.scene()
+    ego = scene.current(scene.ego_id)[:2]
+    agents = [int(a) for a in scene.agent_ids if a != scene.ego_id and np.linalg.norm(scene.current(a)[:2] - ego) <= 60.0]
+    assert max(np.linalg.norm(scene.current(a)[:2] - ego) for a in agents) > 40.0, "an agent far from the ego"
+    model = TNT()
+    forecasts = model.predict(scene, agents)
+    ids, states, valid, size = recorder.tracks()
+    episode = dict(states=states, valid=valid, size=size, agent_ids=ids, scenario="highway")
+    lanes = recorder.lane_map.sampled_lanes()  # what an episode file keeps
+    for agent in agents:
+        row = int(np.flatnonzero(ids == agent)[0])
+        window = window_from_episode(episode, lanes, row, recorder.step, model.config.agent_range, model.config.lane_range)
+        alone = model.predict(window.scene, [agent])[agent]
+        np.testing.assert_allclose(alone.trajectories, forecasts[agent].trajectories, atol=1e-3)
+        np.testing.assert_allclose(alone.probabilities, forecasts[agent].probabilities, atol=1e-4)
+
+
+def test_an_agent_the_scene_does_not_cover_is_refused(highway_scene):
+    import dataclasses
+
+    agent = int(highway_scene.agent_ids[1])
+    position = highway_scene.current(agent)[:2]
+    narrow = dataclasses.replace(highway_scene, lane_region=(position + np.array([30.0, 0.0]), 100.0))
+    with pytest.raises(ValueError, match=f"agent {agent}: the scene's lanes are complete within 100 m"):
+        TNT().predict(narrow, [agent])
+    wide = dataclasses.replace(highway_scene, lane_region=(position + np.array([30.0, 0.0]), 130.0))
+    assert agent in TNT().predict(wide, [agent])

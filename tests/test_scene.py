@@ -145,3 +145,30 @@ def test_top_level_imports():
     from tnt_plan.forecast import Predictor
 
     assert tnt_plan.Scene is Scene and tnt_plan.Predictor is Predictor
+
+
+def test_a_cut_lane_keeps_its_distance_along_the_map_lane():
+    from tnt_plan.scene import Lane
+
+    xs = np.arange(0.0, 50.0)
+    lane = Lane("a:b:0", np.stack([xs, np.zeros_like(xs)], 1), start=100.0)
+    cut = lane.crop(np.array([30.0, 0.0]), 5.0)
+    assert cut.centerline[0, 0] == 25.0 and cut.start == pytest.approx(125.0)
+    assert cut.crop(np.array([30.0, 0.0]), 2.0).start == pytest.approx(128.0)
+    with pytest.raises(ValueError, match="start"):
+        Lane("x", np.zeros((2, 2)) + [[0, 0], [1, 0]], start=np.nan)
+
+
+def test_lane_region_says_what_the_lanes_cover():
+    import dataclasses
+
+    from tnt_plan.scene import Lane
+
+    history = np.zeros((1, 1, 5))
+    scene = Scene(0.0, 0.1, np.array([0]), 0, history, np.ones((1, 1), bool), np.ones((1, 2)), [Lane("l", np.array([[0.0, 0], [1, 0]]))])
+    assert scene.covers(np.array([1e6, 0.0]), 100.0), "no region: the lanes are the whole map"
+    scene = dataclasses.replace(scene, lane_region=(np.array([0.0, 0.0]), 150.0))
+    assert scene.covers(np.array([50.0, 0.0]), 100.0) and not scene.covers(np.array([51.0, 0.0]), 100.0)
+    for bad in ((np.zeros(3), 1.0), (np.zeros(2), -1.0), (np.zeros(2), np.nan), "everywhere"):
+        with pytest.raises(ValueError, match="lane_region"):
+            dataclasses.replace(scene, lane_region=bad)

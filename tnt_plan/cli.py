@@ -12,18 +12,26 @@ from pathlib import Path
 import numpy as np
 
 
+def _traffic_ranges(args: argparse.Namespace) -> dict | None:
+    """--lanes and --density as ``sample_traffic`` ranges (None when neither is given)."""
+    ranges = {}
+    try:
+        if args.lanes:
+            ranges["lanes_count"] = [int(n) for n in args.lanes.split(",")]
+        if args.density:
+            ranges["vehicles_density"] = [float(d) for d in args.density.split(",")]
+    except ValueError:
+        raise ValueError(f"--lanes takes counts like 2,3,5 and --density LOW,HIGH; got {args.lanes!r} and {args.density!r}") from None
+    if args.density and len(ranges["vehicles_density"]) != 2:
+        raise ValueError(f"--density takes LOW,HIGH, got {args.density!r}")
+    return ranges or None
+
+
 def _generate(args: argparse.Namespace) -> int:
     from tnt_plan.highway.datagen import generate
 
-    ranges = {}
-    if args.lanes:
-        ranges["lanes_count"] = [int(n) for n in args.lanes.split(",")]
-    if args.density:
-        ranges["vehicles_density"] = [float(d) for d in args.density.split(",")]
-        if len(ranges["vehicles_density"]) != 2:
-            raise ValueError(f"--density takes LOW,HIGH, got {args.density!r}")
     manifest = generate(
-        args.scenario, args.episodes, args.seed, args.out, workers=args.workers, progress=not args.quiet, ranges=ranges or None
+        args.scenario, args.episodes, args.seed, args.out, workers=args.workers, progress=not args.quiet, ranges=_traffic_ranges(args)
     )
     print(json.dumps({k: v for k, v in manifest.items() if k != "windows_per_episode"}, indent=2))
     return 0
@@ -82,6 +90,24 @@ def _eval_pred(args: argparse.Namespace) -> int:
     if args.json:
         from tnt_plan.io import write_atomic
 
+        write_atomic(args.json, lambda handle: handle.write(json.dumps(report, indent=2).encode()))
+    return 0
+
+
+def _eval_live(args: argparse.Namespace) -> int:
+    from predictor.tnt import TNT
+    from tnt_plan.evaluate.prediction import evaluate_live, format_report
+
+    model = TNT() if args.weights is None else TNT.load(args.weights)
+    report = evaluate_live(
+        model, args.scenario, args.episodes, args.seed, ranges=_traffic_ranges(args), every=args.every,
+        forecast_range=args.forecast_range, progress=not args.quiet,
+    )  # fmt: skip
+    print(format_report(report))
+    if args.json:
+        from tnt_plan.io import write_atomic
+
+        report = {"command": "tnt-plan " + " ".join(sys.argv[1:]), **report}
         write_atomic(args.json, lambda handle: handle.write(json.dumps(report, indent=2).encode()))
     return 0
 
@@ -313,6 +339,21 @@ def build_parser() -> argparse.ArgumentParser:
     evaluate.add_argument("--max-windows", type=int)
     evaluate.add_argument("--quiet", action="store_true")
     evaluate.set_defaults(run=_eval_pred)
+
+    live = commands.add_parser(
+        "eval-live", help="open-loop prediction metrics on scenes recorded as the planner records them (IDM ego)"
+    )
+    live.add_argument("--scenario", required=True, choices=list(SCENARIOS))
+    live.add_argument("--episodes", type=int, default=5)
+    live.add_argument("--seed", type=int, default=2, help="traffic seed, as for generate (the test split is seed 2)")
+    live.add_argument("--lanes", help="highway/exit: lane counts to draw from, e.g. 4")
+    live.add_argument("--density", help="highway/exit: vehicles_density range LOW,HIGH")
+    live.add_argument("--every", type=int, default=10, help="steps between scored instants")
+    live.add_argument("--forecast-range", type=float, help="agents this close to the ego are forecast [m] (default: the planner's)")
+    live.add_argument("--weights", type=Path, help="weights file (default: the shipped weights)")
+    live.add_argument("--json", type=Path, help="write the full report here")
+    live.add_argument("--quiet", action="store_true")
+    live.set_defaults(run=_eval_live)
 
     drive = commands.add_parser("drive", help="closed-loop episodes: the MPC with a predictor, or the IDM ego")
     drive.add_argument("--scenario", required=True, choices=list(SCENARIOS))

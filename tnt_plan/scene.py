@@ -29,7 +29,7 @@ def resample_polyline(points: np.ndarray, spacing: float) -> np.ndarray:
         raise ValueError(f"spacing must be positive, got {spacing}")
     if len(points) < 2:
         return points.copy()
-    arc = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(points, axis=0), axis=1))])
+    arc = arc_length(points)
     if arc[-1] == 0:
         return points[:1].copy()
     s = np.arange(0.0, arc[-1], spacing)
@@ -38,14 +38,25 @@ def resample_polyline(points: np.ndarray, spacing: float) -> np.ndarray:
     return np.stack([np.interp(s, arc, points[:, 0]), np.interp(s, arc, points[:, 1])], axis=1)
 
 
+def arc_length(points: np.ndarray) -> np.ndarray:
+    """Cumulative length along a polyline (P, 2), starting at 0."""
+    return np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(points, axis=0), axis=1))])
+
+
 @dataclass(frozen=True)
 class Lane:
-    """A lane centerline, ordered in driving direction, with points about 1 m apart."""
+    """A lane centerline, ordered in driving direction, with points about 1 m apart.
+
+    ``start`` is the distance along the map's lane of the first point. A lane cut out of a longer
+    one keeps it, so whatever consumes lanes can anchor its sampling to the lane rather than to
+    where the cut fell (TNT's vectors and target candidates do).
+    """
 
     id: str
     centerline: np.ndarray  # (P, 2)
     width: float = 4.0
     speed_limit: float | None = None  # m/s, where the map gives one
+    start: float = 0.0  # m along the map's lane of centerline[0]
 
     def __post_init__(self) -> None:
         centerline = np.asarray(self.centerline, dtype=float)
@@ -56,8 +67,11 @@ class Lane:
             raise ValueError(f"Lane {self.id!r}: width must be positive and finite, got {self.width}")
         if self.speed_limit is not None and (not np.isfinite(self.speed_limit) or self.speed_limit <= 0):
             raise ValueError(f"Lane {self.id!r}: speed_limit must be positive and finite, got {self.speed_limit}")
+        if not np.isfinite(self.start):
+            raise ValueError(f"Lane {self.id!r}: start must be finite, got {self.start}")
         object.__setattr__(self, "centerline", centerline)
         object.__setattr__(self, "width", float(self.width))
+        object.__setattr__(self, "start", float(self.start))
 
     def crop(self, center: np.ndarray, radius: float) -> Lane | None:
         """The longest run of consecutive points within ``radius`` of ``center``, or None."""
@@ -70,7 +84,8 @@ class Lane:
         edges = np.flatnonzero(np.diff(np.concatenate([[0], inside.astype(np.int8), [0]])))
         starts, ends = edges[::2], edges[1::2]
         k = int(np.argmax(ends - starts))
-        return Lane(self.id, self.centerline[starts[k] : ends[k]], self.width, self.speed_limit)
+        start = self.start + arc_length(self.centerline[: starts[k] + 1])[-1]
+        return Lane(self.id, self.centerline[starts[k] : ends[k]], self.width, self.speed_limit, start)
 
 
 @dataclass(frozen=True)
@@ -79,6 +94,13 @@ class Scene:
 
     ``history[a, -1]`` is agent ``a`` now; ``valid[a, h]`` is False where it was not observed.
     Invalid history entries are ignored by validation and by consumers.
+
+    **Coverage.** ``lane_region = (centre, radius)`` says where ``lanes`` are complete: every lane
+    point of the map within ``radius`` of ``centre`` is in them. None means the lanes are the whole
+    map (a hand-built scene). A forecast must not depend on where a scene was cut, so a predictor
+    that reads lanes within some distance of an agent needs that disc inside the region
+    (``covers``), and refuses the agent otherwise: ``SceneRecorder`` cuts its scenes to cover every
+    agent in them, a training window covers its centre agent.
     """
 
     time: float
@@ -89,6 +111,7 @@ class Scene:
     valid: np.ndarray  # (A, H+1) bool
     size: np.ndarray  # (A, 2) [length, width]
     lanes: list[Lane] = field(default_factory=list)
+    lane_region: tuple[np.ndarray, float] | None = None  # (centre (2,), radius) where lanes are complete
 
     def __post_init__(self) -> None:
         agent_ids = np.asarray(self.agent_ids)
@@ -129,6 +152,14 @@ class Scene:
             if not isinstance(lane, Lane):
                 raise ValueError(f"lanes must hold Lane objects, got {type(lane).__name__}")
 
+        if self.lane_region is not None:
+            try:
+                centre, radius = np.asarray(self.lane_region[0], dtype=float), float(self.lane_region[1])
+            except (TypeError, ValueError, IndexError):
+                raise ValueError(f"lane_region must be (centre (2,), radius), got {self.lane_region!r}") from None
+            if centre.shape != (2,) or not np.all(np.isfinite(centre)) or not np.isfinite(radius) or radius < 0:
+                raise ValueError(f"lane_region must be (centre (2,), radius >= 0), finite, got {self.lane_region!r}")
+            object.__setattr__(self, "lane_region", (centre, radius))
         object.__setattr__(self, "agent_ids", agent_ids.astype(np.int64))
         object.__setattr__(self, "ego_id", int(self.ego_id))
         object.__setattr__(self, "history", history)
@@ -151,6 +182,13 @@ class Scene:
         if len(rows) == 0:
             raise ValueError(f"agent {agent_id} is not in the scene (agents: {self.agent_ids.tolist()})")
         return int(rows[0])
+
+    def covers(self, point: np.ndarray, radius: float) -> bool:
+        """Whether ``lanes`` hold every lane point within ``radius`` of ``point`` (see Coverage)."""
+        if self.lane_region is None:
+            return True
+        centre, region = self.lane_region
+        return float(np.linalg.norm(np.asarray(point, dtype=float) - centre)) + radius <= region + 1e-6
 
     def current(self, agent_id: int) -> np.ndarray:
         """State ``[x, y, vx, vy, heading]`` of ``agent_id`` now."""

@@ -35,8 +35,8 @@ Choices:
   map's where it has at least two points, else the mean of the two boundaries after resampling
   both to the same number of points by arc length. Width is the mean distance between those paired
   boundary points. The centerline is resampled about 1 m apart with ``resample_polyline`` and
-  cropped to ``lane_range`` metres around the focal agent (``Lane.crop``: the longest run inside;
-  a crop of one point is dropped).
+  cropped around the focal agent out to the farthest kept agent plus ``lane_range`` (``Lane.crop``:
+  the longest run inside; a crop of one point is dropped), which the Scene's ``lane_region`` says.
   The map has no speed limits, so ``speed_limit`` is None. The lane id is the segment id as text.
 """
 
@@ -257,7 +257,8 @@ def load_scenario(
         is found beside it)
     :param history_steps: H, past steps in the Scene's history (current step excluded)
     :param dt: the Scene's step [s], a whole multiple of 0.1 s
-    :param lane_range: keep lane points within this distance of the focal agent [m]
+    :param lane_range: keep lane points within this distance of every kept agent [m] (the Scene's
+        ``lane_region``: around the focal agent, out to the farthest agent plus this)
     :param lane_spacing: distance between centerline points [m]
     :param agent_types: AV2 object types to keep as agents (the focal agent and AV are always kept)
     :param lane_types: AV2 lane types to keep
@@ -320,9 +321,11 @@ def load_scenario(
             futures[track_ids[track]] = future
 
     focal_position = states[row_of[focal_track], CURRENT_STEP, :2]
+    # Around the focal agent, out to the farthest kept agent plus lane_range: every agent is covered.
+    region = float(np.max(np.linalg.norm(history[:, -1, :2] - focal_position, axis=1))) + lane_range
     lanes = []
     for lane in read_lanes(map_json, lane_types, lane_spacing):
-        cropped = lane.crop(focal_position, lane_range)
+        cropped = lane.crop(focal_position, region)
         if cropped is not None and len(cropped.centerline) >= 2:  # a lone point has no direction
             lanes.append(cropped)
 
@@ -336,6 +339,7 @@ def load_scenario(
         valid=valid,
         size=size,
         lanes=lanes,
+        lane_region=(focal_position, region),
     )
     return Av2Scenario(
         scenario_id=str(columns["scenario_id"][0]),

@@ -1,4 +1,14 @@
-"""Open-loop prediction: training sets from highway-env data folders, and the eval-pred report."""
+"""Open-loop prediction: training sets from highway-env data folders, and two eval-pred views.
+
+- **windows** (``evaluate_folders``): the windows of data folders, cut the way training cuts them
+  (lanes around the predicted agent);
+- **live** (``evaluate_live``): scenes as the planner receives them, recorded by ``SceneRecorder``
+  in episodes with highway-env's IDM ego, every agent within the planner's ``forecast_range`` of
+  the ego forecast in one call, scored against what it then did.
+
+A predictor that scores well on the first and badly on the second depends on where its scene was
+cut (DESIGN.md, "Coverage").
+"""
 
 from __future__ import annotations
 
@@ -13,6 +23,8 @@ from predictor.metrics import prediction_metrics
 from predictor.train import run_inference
 from predictor.tnt import TNT
 from tnt_plan.evaluate.baselines import ConstantSpeedLane, ConstantVelocity
+from tnt_plan.highway import DT, EGO_ID, SceneRecorder
+from tnt_plan.highway.datagen import start_episode
 from tnt_plan.highway.dataset import WindowDataset
 
 MANEUVER_CV_FDE = 1.0  # m: a window whose constant-velocity FDE exceeds this is "maneuvering"
@@ -120,6 +132,101 @@ def evaluate_folders(model: TNT, folders: list[Path], stride: int = 10, max_wind
     return report
 
 
+def _live_episode(predictors: dict, scenario: str, seed: int, episode: int, ranges, every: int, forecast_range: float):
+    """One IDM-ego episode: every ``every`` steps, each predictor forecasts the agents near the ego
+    from the recorder's scene; afterwards, the forecasts of agents with a full future are scored.
+
+    :return: {predictor name: (K, T, 2) arrays}, the (T, 2) futures, in the same order
+    """
+    env, traffic = start_episode(scenario, seed, episode, ranges=ranges)
+    recorder = SceneRecorder()  # the planner's own recorder and defaults
+    recorder.reset(env)
+    steps = int(round(traffic["duration"] / DT))
+    made = []  # (step, agent, {name: trajectories})
+    for step in range(steps):
+        if step % every == 0:
+            scene = recorder.scene()
+            ego = scene.current(EGO_ID)[:2]
+            near = [int(a) for a in scene.agent_ids if a != EGO_ID and np.linalg.norm(scene.current(a)[:2] - ego) <= forecast_range]
+            if near:
+                by_name = {name: predictor.predict(scene, near) for name, predictor in predictors.items()}
+                made.extend((recorder.step, agent, {name: f[agent].trajectories for name, f in by_name.items()}) for agent in near)
+        env.step(np.zeros(2, dtype=np.float32))  # the IDM ego ignores the action
+        recorder.record(env)
+        if env.unwrapped.vehicle.crashed:
+            break
+    env.close()
+    ids, states, valid, _ = recorder.tracks()
+    row_of = {int(a): r for r, a in enumerate(ids)}
+    predictions = {name: [] for name in predictors}
+    futures = []
+    for step, agent, paths in made:
+        horizon = next(iter(paths.values())).shape[1]
+        row, future = row_of[agent], slice(step + 1, step + 1 + horizon)
+        if step + horizon >= states.shape[1] or not valid[row, future].all():
+            continue
+        futures.append(states[row, future, :2])
+        for name, trajectories in paths.items():
+            predictions[name].append(trajectories)
+    return predictions, futures
+
+
+def evaluate_live(
+    model: TNT,
+    scenario: str,
+    episodes: int,
+    seed: int,
+    ranges: dict | None = None,
+    every: int = 10,
+    forecast_range: float | None = None,
+    progress: bool = True,
+) -> dict:
+    """The live view: TNT at K = 1 and K and both baselines on scenes recorded as the planner records them.
+
+    :param scenario: a highway-env scenario of ``tnt_plan.highway.SCENARIOS``
+    :param episodes: episodes ``seed`` [0 .. episodes), traffic drawn as ``tnt-plan generate`` draws it
+    :param ranges: traffic ranges (``sample_traffic``), e.g. {"lanes_count": [4]}
+    :param every: steps between scored instants (10: once a second)
+    :param forecast_range: agents this close to the ego are forecast [m]; default the planner's
+    :return: a report in ``evaluate_folders``' format (no per-stage breakdown), with the view's settings
+    """
+    from planner import PlannerConfig
+
+    if episodes < 1 or every < 1:
+        raise ValueError(f"episodes and every must be >= 1, got {episodes} and {every}")
+    forecast_range = PlannerConfig().forecast_range if forecast_range is None else forecast_range
+    config = model.config
+    predictors = {
+        "tnt": model,
+        "constant_velocity": ConstantVelocity(config.future_steps, config.dt),
+        "constant_speed_lane": ConstantSpeedLane(config.future_steps, config.dt),
+    }
+    predictions = {name: [] for name in predictors}
+    futures = []
+    for episode in tqdm(range(episodes), desc=f"live {scenario}", unit="episode", disable=not progress):
+        paths, truth = _live_episode(predictors, scenario, seed, episode, ranges, every, forecast_range)
+        futures.extend(truth)
+        for name in predictors:
+            predictions[name].extend(paths[name])
+    if not futures:
+        raise ValueError(f"no {scenario} agent within {forecast_range} m of the ego had a full future to score")
+    truth = np.array(futures)
+    stacked = {name: np.array(paths) for name, paths in predictions.items()}
+    k = config.num_modes
+    cv_fde = np.linalg.norm(stacked["constant_velocity"][:, 0, -1] - truth[:, -1], axis=1)
+    subset = cv_fde > MANEUVER_CV_FDE
+    entry = {
+        "windows": len(truth),
+        "maneuvering_windows": int(subset.sum()),
+        "tnt_k1": _metrics(stacked["tnt"], truth, 1, subset),
+        f"tnt_k{k}": _metrics(stacked["tnt"], truth, k, subset),
+        "constant_velocity": _metrics(stacked["constant_velocity"], truth, 1, subset),
+        "constant_speed_lane": _metrics(stacked["constant_speed_lane"], truth, 1, subset),
+    }
+    view = {"episodes": episodes, "seed": seed, "ranges": ranges, "every": every, "forecast_range": forecast_range}
+    return {"view": "live", "settings": view, "num_modes": k, "num_targets": config.num_targets, "scenarios": {scenario: entry}}
+
+
 def format_report(report: dict) -> str:
     """The report as text tables."""
     k, m = report["num_modes"], report["num_targets"]
@@ -140,6 +247,8 @@ def format_report(report: dict) -> str:
         lines.append(row(f"TNT K={k}", result[f"tnt_k{k}"]))
         lines.append(row("constant velocity", result["constant_velocity"]))
         lines.append(row("const. speed on lane", result["constant_speed_lane"]))
+        if "breakdown" not in result:  # the live view has none
+            continue
         b = result["breakdown"]
         lines.append("  per stage (S1 rows: ADE is the endpoint error)")
         lines.append(row(f"S1 M={m}", b[f"s1_m{m}"]))

@@ -30,6 +30,7 @@ DRIVER_TYPES = {
 }
 DURATION = {"highway": 40, "merge": 15, "roundabout": 15, "intersection": 20, "exit": 25, "u-turn": 10}
 LANE_RANGE = 100.0  # m around each recorded vehicle; covers a 3 s future at highway speed
+MAX_SPEED = 40.0  # m/s, highway-env's Vehicle.MAX_SPEED
 
 
 DEFAULT_RANGES = {
@@ -64,11 +65,12 @@ def sample_traffic(scenario: str, rng: np.random.Generator, ranges: dict | None 
     return traffic
 
 
-def simulate_episode(scenario: str, seed: int, episode: int, duration: float | None = None, ranges: dict | None = None) -> dict:
-    """Simulate one IDM/MOBIL episode and return what an episode file holds.
+def start_episode(scenario: str, seed: int, episode: int, duration: float | None = None, ranges: dict | None = None):
+    """The env of one IDM/MOBIL episode (ego included), reset, with its traffic drawn from ``[seed, episode]``.
 
     :param duration: seconds to simulate; default ``DURATION[scenario]``
     :param ranges: traffic ranges, see ``sample_traffic``
+    :return: the env and its traffic (``sample_traffic``'s dict, ``duration`` set)
     """
     rng = np.random.default_rng([seed, episode])
     traffic = sample_traffic(scenario, rng, ranges)
@@ -81,6 +83,12 @@ def simulate_episode(scenario: str, seed: int, episode: int, duration: float | N
     for vehicle in env.unwrapped.road.vehicles:
         if hasattr(vehicle, "target_speed"):
             vehicle.target_speed *= 1.0 + rng.uniform(-1.0, 1.0) * traffic["speed_spread"]
+    return env, traffic
+
+
+def simulate_episode(scenario: str, seed: int, episode: int, duration: float | None = None, ranges: dict | None = None) -> dict:
+    """Simulate one IDM/MOBIL episode (``start_episode``) and return what an episode file holds."""
+    env, traffic = start_episode(scenario, seed, episode, duration, ranges)
     recorder = SceneRecorder(HISTORY_STEPS, lane_range=LANE_RANGE)
     recorder.reset(env)
     steps = int(round(traffic["duration"] / DT))
@@ -91,11 +99,12 @@ def simulate_episode(scenario: str, seed: int, episode: int, duration: float | N
         if env.unwrapped.vehicle.crashed:
             break
     agent_ids, states, valid, size = recorder.tracks()
-    # Sample the lanes every vehicle drove past, once a second; the lane map caches and merges them.
+    # Sample the lanes every vehicle drove past, once a second, out to LANE_RANGE plus what it can
+    # drive in that second, so each window's lanes are complete within LANE_RANGE of its agent.
     stride = int(round(1.0 / DT))
     for row in range(len(agent_ids)):
         for step in np.flatnonzero(valid[row])[::stride]:
-            recorder.lane_map.lanes_near(states[row, step, :2], LANE_RANGE)
+            recorder.lane_map.lanes_near(states[row, step, :2], LANE_RANGE + stride * DT * MAX_SPEED)
     env.close()
     return dict(
         scenario=scenario, episode=episode, seed=seed, traffic=traffic, agent_ids=agent_ids, ego_id=EGO_ID,

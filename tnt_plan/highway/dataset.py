@@ -21,12 +21,12 @@ from tnt_plan.highway.envs import DT
 from tnt_plan.io import write_atomic
 from tnt_plan.scene import Lane, Scene
 
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2  # 2: lane_starts
 HISTORY_STEPS = 10
 FUTURE_STEPS = 30
 EPISODE_KEYS = (
     "scenario", "episode", "seed", "traffic", "agent_ids", "ego_id", "states", "valid", "size",
-    "lane_ids", "lane_widths", "lane_speed_limits", "lane_offsets", "lane_points", "windows",
+    "lane_ids", "lane_widths", "lane_speed_limits", "lane_starts", "lane_offsets", "lane_points", "windows",
 )  # fmt: skip
 
 
@@ -51,6 +51,7 @@ def save_episode(path: Path, *, scenario, episode, seed, traffic, agent_ids, ego
         lane_ids=np.array([lane.id for lane in lanes], dtype=str),
         lane_widths=np.array([lane.width for lane in lanes], dtype=np.float32),
         lane_speed_limits=np.array([lane.speed_limit or np.nan for lane in lanes], dtype=np.float32),
+        lane_starts=np.array([lane.start for lane in lanes], dtype=np.float64),
         lane_offsets=offsets,
         lane_points=points.astype(np.float32),
         windows=np.asarray(windows, dtype=np.int32).reshape(-1, 2),
@@ -66,6 +67,8 @@ def _read(path: Path, keys: tuple[str, ...]) -> dict:
     except (OSError, EOFError, ValueError, zipfile.BadZipFile) as error:
         raise ValueError(f"{path}: corrupt or unreadable episode file ({error})") from error
     missing = [key for key in keys if key not in arrays]
+    if missing == ["lane_starts"]:
+        raise ValueError(f"{path}: an episode file of format 1 (no lane_starts); regenerate the data set with tnt-plan generate")
     if missing:
         raise ValueError(f"{path}: not an episode file, missing {missing}")
     return arrays
@@ -79,9 +82,9 @@ def load_episode(path: Path) -> dict:
 def episode_lanes(data: dict) -> list[Lane]:
     offsets = data["lane_offsets"]
     points = data["lane_points"].astype(float)
-    limits = data["lane_speed_limits"]
+    limits, starts = data["lane_speed_limits"], data["lane_starts"]
     return [
-        Lane(str(identifier), points[offsets[i] : offsets[i + 1]], float(width), float(limits[i]) if np.isfinite(limits[i]) else None)
+        Lane(str(identifier), points[offsets[i] : offsets[i + 1]], float(width), float(limits[i]) if np.isfinite(limits[i]) else None, float(starts[i]))
         for i, (identifier, width) in enumerate(zip(data["lane_ids"], data["lane_widths"]))
     ]
 
@@ -180,6 +183,7 @@ def window_from_episode(data: dict, lanes: list[Lane], agent_row: int, step: int
         valid=history_valid[rows],
         size=data["size"][rows].astype(float),
         lanes=kept_lanes,
+        lane_region=(centre, lane_range),
     )
     future = states[agent_row, step + 1 : step + 1 + FUTURE_STEPS, :2].astype(float)
     return Window(scene=scene, agent_id=agent_id, future=future, scenario=str(data["scenario"]))

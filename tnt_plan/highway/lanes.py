@@ -64,18 +64,19 @@ class LaneMap:
             self._chunks[key] = points
         return self._chunks[key]
 
-    def _points_between(self, lane_number: int, s_start: float, s_end: float) -> np.ndarray:
+    def _points_between(self, lane_number: int, s_start: float, s_end: float) -> tuple[np.ndarray, float]:
+        """The chunks' points covering s in [s_start, s_end], and the s of the first one."""
         lane = self._lanes[lane_number][1]
         first = max(0, int(np.floor(s_start / CHUNK_LENGTH)))
         last = min(int(np.ceil(lane.length / CHUNK_LENGTH)) - 1, int(np.floor(s_end / CHUNK_LENGTH)))
         if last < first:
-            return np.zeros((0, 2))
-        return np.concatenate([self._chunk(lane_number, k) for k in range(first, last + 1)])
+            return np.zeros((0, 2)), 0.0
+        return np.concatenate([self._chunk(lane_number, k) for k in range(first, last + 1)]), first * CHUNK_LENGTH
 
     @staticmethod
-    def _lane(identifier: str, lane: AbstractLane, points: np.ndarray) -> Lane:
+    def _lane(identifier: str, lane: AbstractLane, points: np.ndarray, start: float) -> Lane:
         limit = getattr(lane, "speed_limit", None)
-        return Lane(identifier, points, float(lane.width_at(0.0)), float(limit) if limit else None)
+        return Lane(identifier, points, float(lane.width_at(0.0)), float(limit) if limit else None, start)
 
     def lanes_near(self, center: np.ndarray, radius: float) -> list[Lane]:
         """Every lane's longest run of centerline points within ``radius`` of ``center``."""
@@ -83,15 +84,15 @@ class LaneMap:
         result = []
         for number, (identifier, lane) in enumerate(self._lanes):
             if lane.length <= 2 * CHUNK_LENGTH:
-                points = self._points_between(number, 0.0, lane.length)
+                points, start = self._points_between(number, 0.0, lane.length)
             else:
                 s, r = lane.local_coordinates(center)
                 if abs(r) > radius + lane.width_at(s):
                     continue
-                points = self._points_between(number, s - radius, s + radius)
+                points, start = self._points_between(number, s - radius, s + radius)
             if len(points) == 0:
                 continue
-            cropped = self._lane(identifier, lane, points).crop(center, radius)
+            cropped = self._lane(identifier, lane, points, start).crop(center, radius)
             if cropped is not None and len(cropped.centerline) >= 2:
                 result.append(cropped)
         return result
@@ -110,5 +111,5 @@ class LaneMap:
             for run in runs:
                 points = np.concatenate([self._chunks[(number, k)] for k in run])
                 if len(points) >= 2:
-                    result.append(self._lane(identifier, lane, points))
+                    result.append(self._lane(identifier, lane, points, run[0] * CHUNK_LENGTH))
         return result

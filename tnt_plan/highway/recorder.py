@@ -26,12 +26,15 @@ class SceneRecorder:
     The ego always has id 0; other vehicles get 1, 2, ... in the order they are first seen.
 
     :param history_steps: H, the number of past steps in a scene's history (current step excluded)
-    :param agent_range: a scene holds the vehicles within this distance of the ego [m]
-    :param lane_range: a scene holds the lane points within this distance of the ego [m]
+    :param agent_range: a scene holds the vehicles within this distance of the ego [m]; the default
+        covers the planner's ``forecast_range`` (60 m) plus TNT's context of 60 m around each agent
+    :param lane_range: a scene holds the lane points within this distance of every vehicle in it
+        [m]: it is cut around the ego, out to the farthest vehicle's distance plus ``lane_range``,
+        and says so in ``Scene.lane_region`` (DESIGN.md, "Coverage")
     :param lane_spacing: distance between centerline points [m]
     """
 
-    def __init__(self, history_steps: int = 10, agent_range: float = 100.0, lane_range: float = 100.0, lane_spacing: float = 1.0):
+    def __init__(self, history_steps: int = 10, agent_range: float = 150.0, lane_range: float = 100.0, lane_spacing: float = 1.0):
         if history_steps < 0:
             raise ValueError(f"history_steps must be >= 0, got {history_steps}")
         if agent_range <= 0 or lane_range <= 0:
@@ -119,7 +122,7 @@ class SceneRecorder:
         return np.array(ids, dtype=np.int64), states, valid, size
 
     def scene(self) -> Scene:
-        """The Scene now: vehicles within ``agent_range`` of the ego, lanes within ``lane_range``."""
+        """The Scene now: vehicles within ``agent_range`` of the ego, lanes within ``lane_range`` of each."""
         if self.lane_map is None:
             raise ValueError("SceneRecorder.scene called before reset(env)")
         ego_position = vehicle_state(self._vehicles[EGO_ID])[:2]
@@ -131,6 +134,8 @@ class SceneRecorder:
         if EGO_ID not in nearby:
             nearby.insert(0, EGO_ID)
         ids, states, valid, size = self.tracks(nearby, self.step - self.history_steps, self.step + 1)
+        farthest = float(np.max(np.linalg.norm(states[:, -1, :2] - ego_position, axis=1)))
+        radius = farthest + self.lane_range
         return Scene(
             time=self.time,
             dt=DT,
@@ -139,5 +144,6 @@ class SceneRecorder:
             history=states,
             valid=valid,
             size=size,
-            lanes=self.lane_map.lanes_near(ego_position, self.lane_range),
+            lanes=self.lane_map.lanes_near(ego_position, radius),
+            lane_region=(ego_position, radius),
         )
