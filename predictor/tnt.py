@@ -48,9 +48,16 @@ class TNT:
     :param weights: a weights file, None for an untrained model (initialised from seed 0), or (default)
         the shipped weights
     :param config: the model config; for a weights file it must equal the file's config (or be None)
+    :param threads: torch's intra-op threads while predicting (restored afterwards); None leaves
+        torch's own setting. One, because a planning step's batch gains nothing from a second
+        thread, and spin-waiting threads slow ``predict`` twentyfold when other processes keep the
+        cores busy (BENCHMARKS.md, "predict latency")
     """
 
-    def __init__(self, weights: str | Path | None = _SHIPPED, config: TNTConfig | None = None):  # type: ignore[assignment]
+    def __init__(self, weights: str | Path | None = _SHIPPED, config: TNTConfig | None = None, threads: int | None = 1):  # type: ignore[assignment]
+        if threads is not None and (int(threads) != threads or threads < 1):
+            raise ValueError(f"threads must be a positive integer or None, got {threads!r}")
+        self.threads = threads
         if weights is _SHIPPED:
             weights = SHIPPED_WEIGHTS
         if weights is None:
@@ -73,8 +80,8 @@ class TNT:
         self.featurizer = SceneFeaturizer(self.config)
 
     @classmethod
-    def load(cls, path: str | Path) -> TNT:
-        return cls(weights=path)
+    def load(cls, path: str | Path, threads: int | None = 1) -> TNT:
+        return cls(weights=path, threads=threads)
 
     def save(self, path: str | Path) -> None:
         payload = {"format": FILE_FORMAT, "version": FILE_VERSION, "config": self.config.to_dict(), "state_dict": self.net.state_dict()}
@@ -86,7 +93,13 @@ class TNT:
         """All stage outputs in each agent's frame, plus the frames' origins and headings."""
         samples = self.featurizer(scene, agent_ids)
         self.net.eval()
-        result = infer(self.net, to_tensors(samples.pad(np.arange(len(samples)))), self.config)
+        previous = torch.get_num_threads()
+        if self.threads is not None and previous != self.threads:
+            torch.set_num_threads(self.threads)
+        try:
+            result = infer(self.net, to_tensors(samples.pad(np.arange(len(samples)))), self.config)
+        finally:
+            torch.set_num_threads(previous)
         return result, samples.origins, samples.headings
 
     def predict(self, scene: Scene, agent_ids: Sequence[int] | None = None) -> dict[int, AgentForecast]:

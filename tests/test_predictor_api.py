@@ -159,3 +159,30 @@ def test_an_agent_the_scene_does_not_cover_is_refused(highway_scene):
         TNT().predict(narrow, [agent])
     wide = dataclasses.replace(highway_scene, lane_region=(position + np.array([30.0, 0.0]), 130.0))
     assert agent in TNT().predict(wide, [agent])
+
+
+def test_predict_owns_its_thread_count_and_gives_it_back(highway_scene):
+    before = torch.get_num_threads()
+    model = TNT()
+    assert model.threads == 1
+    seen = []
+    original = torch.set_num_threads
+    try:
+        torch.set_num_threads = lambda n: (seen.append(n), original(n))
+        model.predict(highway_scene)
+    finally:
+        torch.set_num_threads = original
+    assert torch.get_num_threads() == before
+    if before != 1:
+        assert seen == [1, before], "one thread while predicting, then torch's own setting again"
+    with pytest.raises(ValueError, match="threads"):
+        TNT(threads=0)
+
+
+def test_latency_benchmark_times_both_thread_settings_under_load():
+    from tnt_plan.evaluate.bench import predict_latency
+
+    result = predict_latency(TNT(), (1, 4), repeats=2, busy=1, busy_limit=60.0)
+    assert result["busy_processes"] == 1 and result["tnt_threads"] == 1
+    for series in ("tnt", "tnt_torch_threads", "constant_velocity"):
+        assert set(result[series]) == {1, 4} and all(entry["median_ms"] > 0 for entry in result[series].values())

@@ -149,12 +149,14 @@ def _bench(args: argparse.Namespace) -> int:
         from tnt_plan.evaluate.bench import predict_latency
 
         model = TNT() if args.weights is None else TNT.load(args.weights)
-        result = predict_latency(model, args.agents, args.repeats)
-        print(f"predict latency on a {result['scene_agents']}-agent highway scene ({result['machine']}):")
+        result = predict_latency(model, args.agents, args.repeats, busy=args.busy)
+        load = f", {args.busy} processes keeping cores busy" if args.busy else ""
+        print(f"predict latency on a {result['scene_agents']}-agent highway scene ({result['machine']}{load}):")
         for count in args.agents:
-            tnt, cv = result["tnt"][count], result["constant_velocity"][count]
+            tnt, torch_threads, cv = result["tnt"][count], result["tnt_torch_threads"][count], result["constant_velocity"][count]
             print(
                 f"  {count:3d} agents: TNT median {tnt['median_ms']:.2f} ms, p95 {tnt['p95_ms']:.2f} ms;"
+                f" with torch's {result['torch_threads']} threads median {torch_threads['median_ms']:.2f} ms;"
                 f" constant velocity median {cv['median_ms']:.3f} ms"
             )
     if args.what == "qp":
@@ -386,6 +388,7 @@ def build_parser() -> argparse.ArgumentParser:
     bench.add_argument("--weights", type=Path, help="latency, av2: TNT weights file (default: the shipped weights)")
     bench.add_argument("--agents", type=int, nargs="+", default=[1, 8, 16, 32])
     bench.add_argument("--repeats", type=int, default=50)
+    bench.add_argument("--busy", type=int, default=0, help="latency: processes that keep a core busy each while timing")
     bench.add_argument("--json", type=Path)
     bench.set_defaults(run=_bench)
 

@@ -34,24 +34,60 @@ def time_calls(function, repeats: int, warmup: int = 3) -> dict:
     return {"median_ms": float(np.median(samples)), "p95_ms": float(np.percentile(samples, 95)), "repeats": repeats}
 
 
-def predict_latency(model, agent_counts=(1, 8, 16, 32), repeats: int = 50) -> dict:
-    """Median and p95 of ``model.predict`` for each number of agents, and of constant velocity."""
+def _spin(stop_at: float) -> None:
+    """Keep one core busy until ``stop_at`` (``time.time()``): the load of a simulator or a second episode."""
+    while time.time() < stop_at:
+        pass
+
+
+def predict_latency(model, agent_counts=(1, 8, 16, 32), repeats: int = 50, busy: int = 0, busy_limit: float = 600.0) -> dict:
+    """Median and p95 of ``model.predict`` for each number of agents, and of constant velocity.
+
+    The same model is also timed with torch's own thread count (``threads=None``) in the same
+    run, the setting a user gets without TNT's.
+
+    :param busy: processes that keep a core busy each while timing (0: a quiet machine)
+    :param busy_limit: they stop by themselves after this many seconds at the latest
+    """
+    import multiprocessing
+    import os
+
     import torch
 
     scene = dense_highway_scene()
     others = [int(a) for a in scene.agent_ids if a != scene.ego_id]
     if len(others) < max(agent_counts):
         raise ValueError(f"the benchmark scene has only {len(others)} agents, fewer than {max(agent_counts)}")
+    if busy < 0:
+        raise ValueError(f"busy must be >= 0, got {busy}")
     baseline = ConstantVelocity()
+    own_threads = model.threads
     result = {
-        "machine": f"{platform.processor() or platform.machine()}, torch threads {torch.get_num_threads()}",
+        "machine": f"{platform.processor() or platform.machine()}, {os.cpu_count()} cores",
+        "tnt_threads": own_threads,
+        "torch_threads": torch.get_num_threads(),
+        "busy_processes": busy,
         "scene_agents": len(others),
         "scene_lanes": len(scene.lanes),
         "tnt": {},
+        "tnt_torch_threads": {},
         "constant_velocity": {},
     }
-    for count in agent_counts:
-        agents = others[:count]
-        result["tnt"][count] = time_calls(lambda: model.predict(scene, agents), repeats)
-        result["constant_velocity"][count] = time_calls(lambda: baseline.predict(scene, agents), repeats)
+    spinners = [multiprocessing.get_context("spawn").Process(target=_spin, args=(time.time() + busy_limit,), daemon=True) for _ in range(busy)]
+    for spinner in spinners:
+        spinner.start()
+    try:
+        for count in agent_counts:
+            agents = others[:count]
+            result["tnt"][count] = time_calls(lambda: model.predict(scene, agents), repeats)
+            model.threads = None
+            try:
+                result["tnt_torch_threads"][count] = time_calls(lambda: model.predict(scene, agents), repeats)
+            finally:
+                model.threads = own_threads
+            result["constant_velocity"][count] = time_calls(lambda: baseline.predict(scene, agents), repeats)
+    finally:
+        for spinner in spinners:
+            spinner.terminate()
+            spinner.join()
     return result

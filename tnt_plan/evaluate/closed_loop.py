@@ -54,14 +54,9 @@ def make_predictor(name: str, weights: str | None = None):
     from tnt_plan.evaluate.baselines import ConstantVelocity, Oracle, Static
 
     if name == "tnt":
-        import torch
-
         from predictor.tnt import TNT
 
-        # One thread: a planning step's small batch gains nothing from a second one, and parallel
-        # episodes need the cores (threads that spin-wait on a busy core slow everything down).
-        torch.set_num_threads(1)
-        return TNT() if weights is None else TNT.load(weights)
+        return TNT() if weights is None else TNT.load(weights)  # one torch thread while predicting (TNT's default)
     if name == "cv":
         return ConstantVelocity()
     if name == "oracle":
