@@ -12,9 +12,13 @@ from tnt_plan.highway import SceneRecorder, make_env
 
 
 def dense_highway_scene(seed: int = 0, vehicles: int = 80, steps: int = 12):
-    """A 4-lane dense highway scene with at least 32 agents besides the ego."""
+    """A 4-lane dense highway scene with at least 32 agents besides the ego.
+
+    Cut by the planner's rule (lanes within 100 m of every vehicle), with vehicles out to 400 m
+    where the planner keeps 150 m, so that one scene has enough agents.
+    """
     env = make_env("highway", seed=seed, lanes_count=4, vehicles_count=vehicles, vehicles_density=2.0)
-    recorder = SceneRecorder(agent_range=400.0, lane_range=400.0)
+    recorder = SceneRecorder(agent_range=400.0, lane_range=100.0)
     recorder.reset(env)
     for _ in range(steps):
         env.step(np.zeros(2, dtype=np.float32))
