@@ -150,7 +150,7 @@ def _bench(args: argparse.Namespace) -> int:
 
         model = TNT() if args.weights is None else TNT.load(args.weights)
         result = predict_latency(model, args.agents, args.repeats, busy=args.busy)
-        load = f", {args.busy} processes keeping cores busy" if args.busy else ""
+        load = f", {args.busy} other processes running TNT" if args.busy else ""
         print(f"predict latency on a {result['scene_agents']}-agent highway scene ({result['machine']}{load}):")
         for count in args.agents:
             tnt, torch_threads, cv = result["tnt"][count], result["tnt_torch_threads"][count], result["constant_velocity"][count]
@@ -388,7 +388,7 @@ def build_parser() -> argparse.ArgumentParser:
     bench.add_argument("--weights", type=Path, help="latency, av2: TNT weights file (default: the shipped weights)")
     bench.add_argument("--agents", type=int, nargs="+", default=[1, 8, 16, 32])
     bench.add_argument("--repeats", type=int, default=50)
-    bench.add_argument("--busy", type=int, default=0, help="latency: processes that keep a core busy each while timing")
+    bench.add_argument("--busy", type=int, default=0, help="latency: processes that run TNT beside the timed calls (second episodes)")
     bench.add_argument("--json", type=Path)
     bench.set_defaults(run=_bench)
 

@@ -38,10 +38,16 @@ def time_calls(function, repeats: int, warmup: int = 3) -> dict:
     return {"median_ms": float(np.median(samples)), "p95_ms": float(np.percentile(samples, 95)), "repeats": repeats}
 
 
-def _spin(stop_at: float) -> None:
-    """Keep one core busy until ``stop_at`` (``time.time()``): the load of a simulator or a second episode."""
+def _second_episode(stop_at: float) -> None:
+    """Forecast 16 agents again and again with torch's own thread count until ``stop_at``
+    (``time.time()``): the load of a second episode beside the one timed."""
+    from predictor.tnt import TNT
+
+    scene = dense_highway_scene()
+    model = TNT(threads=None)
+    agents = [int(a) for a in scene.agent_ids if a != scene.ego_id][:16]
     while time.time() < stop_at:
-        pass
+        model.predict(scene, agents)
 
 
 def predict_latency(model, agent_counts=(1, 8, 16, 32), repeats: int = 50, busy: int = 0, busy_limit: float = 600.0) -> dict:
@@ -50,7 +56,8 @@ def predict_latency(model, agent_counts=(1, 8, 16, 32), repeats: int = 50, busy:
     The same model is also timed with torch's own thread count (``threads=None``) in the same
     run, the setting a user gets without TNT's.
 
-    :param busy: processes that keep a core busy each while timing (0: a quiet machine)
+    :param busy: processes that run TNT beside the timed calls, as second episodes would (0: a
+        quiet machine); each forecasts 16 agents in a loop with torch's own thread count
     :param busy_limit: they stop by themselves after this many seconds at the latest
     """
     import multiprocessing
@@ -77,9 +84,12 @@ def predict_latency(model, agent_counts=(1, 8, 16, 32), repeats: int = 50, busy:
         "tnt_torch_threads": {},
         "constant_velocity": {},
     }
-    spinners = [multiprocessing.get_context("spawn").Process(target=_spin, args=(time.time() + busy_limit,), daemon=True) for _ in range(busy)]
-    for spinner in spinners:
-        spinner.start()
+    context = multiprocessing.get_context("spawn")
+    episodes = [context.Process(target=_second_episode, args=(time.time() + busy_limit,), daemon=True) for _ in range(busy)]
+    for episode in episodes:
+        episode.start()
+    if episodes:
+        time.sleep(5.0)  # until they are forecasting
     try:
         for count in agent_counts:
             agents = others[:count]
@@ -91,7 +101,7 @@ def predict_latency(model, agent_counts=(1, 8, 16, 32), repeats: int = 50, busy:
                 model.threads = own_threads
             result["constant_velocity"][count] = time_calls(lambda: baseline.predict(scene, agents), repeats)
     finally:
-        for spinner in spinners:
-            spinner.terminate()
-            spinner.join()
+        for episode in episodes:
+            episode.terminate()
+            episode.join()
     return result
