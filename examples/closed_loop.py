@@ -26,7 +26,7 @@ from planner import Planner  # noqa: E402
 from predictor import TNT  # noqa: E402
 from tnt_plan.evaluate.closed_loop import SCENARIO_CONFIG  # noqa: E402
 from tnt_plan.evaluate.video import VIDEO_FORMATS, check_explain, draw_frame, save_video, screen_config  # noqa: E402
-from tnt_plan.highway import DT, SCENARIOS, make_env  # noqa: E402
+from tnt_plan.highway import DT, SCENARIOS, Driver, make_env  # noqa: E402
 
 
 def main() -> None:
@@ -49,8 +49,7 @@ def main() -> None:
 
     env = make_env(args.scenario, **screen_config(args.scenario), **SCENARIO_CONFIG[args.scenario])
     env.reset(seed=args.seed)
-    planner = Planner(predictor=TNT())
-    planner.reset()
+    driver = Driver(Planner(predictor=TNT()))  # highway-env's side of the planner: env -> Scene, plan -> action
 
     frames, speeds, plan_times, fallbacks = [], [], [], 0
     steps = int(round(env.unwrapped.config["duration"] / DT))
@@ -58,8 +57,8 @@ def main() -> None:
         steps = min(steps, args.steps)
     started = time.perf_counter()
     for _ in range(steps):
-        action = planner.act(env)  # records the scene, forecasts with TNT, solves one QP
-        plan = planner.last_plan
+        action = driver.act(env)  # records the scene, forecasts with TNT, solves one QP
+        plan = driver.last_plan
         plan_times.append(plan.solve_time)
         fallbacks += plan.fallback
         frames.append(draw_frame(env, plan, predictor="TNT", fallbacks=fallbacks, explain=args.explain))

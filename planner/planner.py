@@ -37,7 +37,7 @@ from planner.constraints import (
 )
 from planner.model import CONTROL_SIZE, BicycleModel
 from planner.qp import CollisionRows, CostWeights, MpcQP, StepData, check_backend
-from planner.reference import LaneGraph, LaneSelector, ReferencePath, RouteEdge, admissible_lanes, parse_lane_id
+from planner.reference import LaneGraph, LaneSelector, ReferencePath, RouteEdge, admissible_lanes
 from tnt_plan.forecast import AgentForecast
 from tnt_plan.scene import Scene
 
@@ -206,7 +206,7 @@ class Plan:
 
 
 class Planner:
-    """Receding-horizon MPC: ``act(env)`` for highway-env, ``plan(scene)`` for anything else.
+    """Receding-horizon MPC: ``plan(scene)``; ``tnt_plan.highway.Driver(planner).act(env)`` drives highway-env with it.
 
     :param predictor: any object with ``predict(scene, agent_ids=None) -> {id: AgentForecast}``
     :param config: planner parameters
@@ -225,100 +225,27 @@ class Planner:
             config.eps_abs, config.eps_rel, config.max_iter,
         )  # fmt: skip
         self.lanes = LaneSelector(config, vehicle_length=self.model.length)
-        self._recorder = None
         self.reset()
 
     def reset(self) -> None:
-        """Start a new episode: forget the warm start, the lane memory and the recording."""
+        """Start a new episode: forget the warm start and the lane memory."""
         self.qp.reset()
         self.lanes.reset()
         self._previous: tuple[float, np.ndarray] | None = None  # (time, controls) of the last plan
         self._last_control = np.zeros(CONTROL_SIZE)
-        self._recording = False
-        self._env_time = None
-        self._route: list[RouteEdge] | None = None
         self.last_plan: Plan | None = None
 
-    # -- highway-env --------------------------------------------------------------------------
+    def route_through(
+        self, edges: Sequence[tuple[str, str]], ends: dict[tuple[str, str], list[tuple[np.ndarray, np.ndarray]]]
+    ) -> list[RouteEdge]:
+        """The route as ``plan`` takes it, from a road's route edges and their lanes' ends.
 
-    def act(self, env) -> np.ndarray:
-        """The ContinuousAction in [-1, 1] for ``env.step``: record the env, plan, map the first control.
+        A simulator adapter (``tnt_plan.highway.Driver``) reads these off its road network.
 
-        The first call after ``reset()`` (or after the env was reset underneath) starts the
-        recording; later calls record one frame each (a repeated call without ``env.step`` in
-        between plans again on the same frame).
-
-        :param env: the env as ``tnt_plan.highway.make_env`` returns it (wrappers included)
-        :return: float32 array [acceleration, steering] in [-1, 1]
+        :param edges: route edges (from, to) in driving order
+        :param ends: {(from, to): [(start point, end point) of lane 0, lane 1, ...]}
         """
-        from tnt_plan.highway import EGO_ID, SceneRecorder, continuous_action
-
-        unwrapped = env.unwrapped
-        if self._recording and self._recorder.vehicle(EGO_ID) is not unwrapped.vehicle:
-            self.reset()  # the env was reset without planner.reset(): a new episode
-        if not self._recording:
-            self._check_env(env)
-            self._recorder = self._recorder or SceneRecorder()
-            self._recorder.reset(env)
-            self._recording = True
-        elif unwrapped.time != self._env_time:
-            self._recorder.record(env)
-        self._env_time = unwrapped.time
-        plan = self.plan(self._recorder.scene(), route=self._route_of(env))
-        self.last_plan = plan
-        return continuous_action(float(plan.controls[0, 0]), float(plan.controls[0, 1]), env)
-
-    def _check_env(self, env) -> None:
-        unwrapped = env.unwrapped
-        policy = unwrapped.config["policy_frequency"]
-        if abs(1.0 / policy - self.config.dt) > 1e-9:
-            raise ValueError(f"env policy_frequency {policy} Hz does not match the planner's dt {self.config.dt} s")
-        substeps = unwrapped.config["simulation_frequency"] / policy
-        if substeps != self.config.substeps:
-            raise ValueError(
-                f"env runs {substeps:g} simulation steps per action; "
-                f"set PlannerConfig(substeps={substeps:g}) so the model matches"
-            )
-        action = unwrapped.action_type
-        if not hasattr(action, "acceleration_range"):
-            raise ValueError(f"the env's action must be ContinuousAction, got {type(action).__name__}")
-        (a_lo, a_hi), (s_lo, s_hi) = action.acceleration_range, action.steering_range
-        c = self.config
-        if c.min_acceleration < a_lo - 1e-9 or c.max_acceleration > a_hi + 1e-9 or c.max_steering > min(-s_lo, s_hi) + 1e-9:
-            raise ValueError(
-                f"planner bounds (acceleration [{c.min_acceleration}, {c.max_acceleration}], "
-                f"steering +-{c.max_steering:.3f}) exceed the "
-                f"env's action ranges ({action.acceleration_range}, {action.steering_range})"
-            )
-
-    def _route_of(self, env) -> list[RouteEdge] | None:
-        """The ego's route with admissible lanes per edge, from the env's road network.
-
-        Planned once per episode and kept: highway-env's ``lane_index`` is the closest lane, which
-        near a junction can be a branch the ego is not taking, and a route re-planned from there
-        would lead elsewhere. It is re-planned only when neither that lane nor the lane the planner
-        follows is on it any more (the ego really left it).
-        """
-        from tnt_plan.highway import ego_route
-
-        if self._route is not None:
-            on_route = {(e.start, e.end) for e in self._route}
-            here = tuple(env.unwrapped.vehicle.lane_index[:2])
-            followed = parse_lane_id(self.last_plan.lane_id) if self.last_plan is not None and self.last_plan.lane_id else None
-            if here in on_route or (followed is not None and followed[:2] in on_route):
-                return self._route
-        route = ego_route(env)
-        if route is None:
-            return None
-        edges = tuple((a, b) for a, b, _ in route)
-        graph = env.unwrapped.road.network.graph
-        ends = {
-            (a, b): [(np.asarray(lane.position(0.0, 0.0)), np.asarray(lane.position(lane.length, 0.0))) for lane in graph[a][b]]
-            for a, b in edges
-            if a in graph and b in graph[a]
-        }
-        self._route = admissible_lanes(edges, ends)
-        return self._route
+        return admissible_lanes(edges, ends)
 
     # -- planning -----------------------------------------------------------------------------
 
@@ -329,8 +256,10 @@ class Planner:
 
         :param scene: the scene now (its ``ego_id`` is the vehicle planned for)
         :param forecasts: the other agents' forecasts; None asks the predictor
-        :param route: the ego's route (``act`` builds it from the env); None follows lanes straight on
-        :return: the plan (a fallback plan when the QP fails; see the module docstring)
+        :param route: the ego's route (``route_through``; ``tnt_plan.highway.Driver`` builds it from
+            the env); None follows lanes straight on
+        :return: the plan, also kept as ``last_plan`` (a fallback plan when the QP fails; see the
+            module docstring)
         """
         config = self.config
         if not isinstance(scene, Scene):
@@ -367,6 +296,7 @@ class Planner:
         plan.dropped_mass = modes.dropped_mass
         self._previous = (scene.time, plan.controls)
         self._last_control = plan.controls[0].copy()
+        self.last_plan = plan
         return plan
 
     def _guess(self, time_now: float, state: np.ndarray, path: ReferencePath, speed: float) -> np.ndarray:

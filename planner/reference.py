@@ -2,7 +2,7 @@
 
 Everything here works on a Scene's lanes (id "from:to:i", centerline in driving order ~1 m apart,
 width, speed_limit) and on the stacked forecast modes; nothing touches the simulator. The route,
-when there is one, arrives as a list of ``RouteEdge`` (the Planner's ``act(env)`` builds it from the
+when there is one, arrives as a list of ``RouteEdge`` (``tnt_plan.highway.Driver`` builds it from the
 env's road network).
 """
 

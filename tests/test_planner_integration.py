@@ -1,12 +1,10 @@
-"""The Planner on hand-built scenes and in short closed loops in highway-env (real OSQP solves)."""
+"""The Planner on hand-built scenes (real OSQP solves); closed loops in highway-env are in test_highway_driver.py."""
 
 import numpy as np
 import pytest
 
 from planner import Plan, Planner, PlannerConfig
-from planner.reference import parse_lane_id
 from tnt_plan.forecast import AgentForecast
-from tnt_plan.highway import make_env
 from tnt_plan.scene import Lane, Scene
 
 N, DT = 30, 0.1
@@ -226,59 +224,6 @@ def test_bad_input_raises():
         PlannerConfig(mode_epsilon=1.0)
     with pytest.raises(ValueError, match="horizon"):
         PlannerConfig(horizon=0)
-
-
-# -- closed loop in highway-env ---------------------------------------------------------------
-
-
-def test_highway_closed_loop_without_collision_or_fallbacks():
-    env = make_env("highway", seed=0)
-    planner = Planner(ConstantVelocity())
-    planner.reset()
-    fallbacks, speeds = 0, []
-    for _ in range(50):
-        action = planner.act(env)
-        assert action.shape == (2,) and action.dtype == np.float32 and np.all(np.abs(action) <= 1.0)
-        fallbacks += planner.last_plan.fallback
-        env.step(action)
-        assert not env.unwrapped.vehicle.crashed
-        speeds.append(env.unwrapped.vehicle.speed)
-    assert fallbacks <= 2
-    assert np.mean(speeds) > 18.0
-    assert planner._recorder.step == 49  # the first call starts the recording
-
-
-@pytest.mark.parametrize("scenario", ["merge", "roundabout", "intersection", "exit"])
-def test_one_step_at_each_junction_follows_the_route(scenario):
-    env = make_env(scenario, seed=0)
-    planner = Planner(ConstantVelocity())
-    action = planner.act(env)
-    assert action.shape == (2,) and np.all(np.abs(action) <= 1.0)
-    plan = planner.last_plan
-    assert not plan.fallback, plan.status
-    route = planner._route_of(env)
-    assert route and parse_lane_id(plan.lane_id)[:2] in {(e.start, e.end) for e in route}
-    env.step(action)
-    assert not env.unwrapped.vehicle.crashed
-
-
-def test_act_starts_over_when_the_env_is_reset_underneath():
-    env = make_env("highway", seed=1)
-    planner = Planner(ConstantVelocity())
-    for _ in range(3):
-        env.step(planner.act(env))
-    assert planner._recorder.step == 2
-    env.reset(seed=2)
-    planner.act(env)
-    assert planner._recorder.step == 0
-
-
-def test_act_checks_the_env_matches_the_model():
-    env = make_env("highway", seed=0, simulation_frequency=20)
-    with pytest.raises(ValueError, match="substeps=2"):
-        Planner(ConstantVelocity()).act(env)
-    action = Planner(ConstantVelocity(), PlannerConfig(substeps=2)).act(env)
-    assert np.all(np.abs(action) <= 1.0)
 
 
 def test_planner_imports_neither_torch_nor_the_simulator():

@@ -283,12 +283,13 @@ def test_highway_closed_loop_with_a_qpsolvers_backend():
     installed("piqp")
     from test_planner_integration import ConstantVelocity
 
-    from tnt_plan.highway import make_env
+    from tnt_plan.highway import Driver, make_env
 
     env = make_env("highway", seed=0)
     planner = Planner(ConstantVelocity(), PlannerConfig(qp_backend="qpsolvers:piqp"))
+    driver = Driver(planner)
     for _ in range(10):
-        env.step(planner.act(env))
+        env.step(driver.act(env))
         assert not planner.last_plan.fallback, planner.last_plan.status
     assert not env.unwrapped.vehicle.crashed
     assert isinstance(planner.qp._solver, _QpsolversSolver) and planner.qp._solver.name == "piqp"

@@ -15,7 +15,7 @@ from tnt_plan.evaluate.video import (
     save_video,
     screen_config,
 )
-from tnt_plan.highway import make_env
+from tnt_plan.highway import Driver, make_env
 
 
 def colour_pixels(frame, colour, tolerance=12):
@@ -28,11 +28,11 @@ def colour_pixels(frame, colour, tolerance=12):
 def planned_env():
     env = make_env("highway", seed=0, lanes_count=4, vehicles_density=2.0, **screen_config("highway"))
     env.reset(seed=0)
-    planner = Planner(predictor=TNT())
+    driver = Driver(Planner(predictor=TNT()))
     for _ in range(3):
-        env.step(planner.act(env))
-    planner.act(env)
-    yield env, planner.last_plan
+        env.step(driver.act(env))
+    driver.act(env)
+    yield env, driver.last_plan
     env.close()
 
 

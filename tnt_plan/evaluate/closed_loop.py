@@ -18,7 +18,7 @@ from tqdm import tqdm
 
 from tnt_plan.evaluate.metrics import driving_metrics
 from tnt_plan.evaluate.video import draw_frame, save_video, screen_config
-from tnt_plan.highway import DT, EGO_ID, SceneRecorder, hand_ego_to_idm, make_env
+from tnt_plan.highway import DT, EGO_ID, Driver, SceneRecorder, hand_ego_to_idm, make_env
 
 PREDICTORS = ("tnt", "cv", "oracle", "none")
 POLICIES = ("mpc", "idm")
@@ -120,15 +120,14 @@ def run_episode(task: EpisodeTask, weights: str | None = None) -> dict:
         config = {**screen_config(task.scenario), **config}
     env = make_env(task.scenario, **config)
     env.reset(seed=task.seed)
-    planner = None
+    driver = None
     if task.policy == "idm":
         hand_ego_to_idm(env)
     else:
         predictor = make_predictor(task.predictor, weights)
         if hasattr(predictor, "bind"):
             predictor.bind(env)
-        planner = Planner(predictor=predictor)
-        planner.reset()
+        driver = Driver(Planner(predictor=predictor))
     recorder = SceneRecorder()
     recorder.reset(env)
     frames, plan_times, forecasts, fallbacks = [], [], [], 0
@@ -136,21 +135,21 @@ def run_episode(task: EpisodeTask, weights: str | None = None) -> dict:
     steps = int(round(config.get("duration", env.unwrapped.config["duration"]) / DT))
     started = time.perf_counter()
     for step in range(steps):
-        if planner is None:
+        if driver is None:
             action = np.zeros(2, dtype=np.float32)
         else:
             tick = time.perf_counter()
-            action = planner.act(env)
+            action = driver.act(env)
             plan_times.append(time.perf_counter() - tick)
-            plan = planner.last_plan
+            plan = driver.last_plan
             fallbacks += int(plan.fallback)
             if step % FORECAST_EVERY == 0 and task.predictor != "oracle":
                 ego = env.unwrapped.vehicle.position
                 near = {a: f for a, f in plan.forecasts.items() if np.linalg.norm(recorder.vehicle(a).position - ego) <= FORECAST_RANGE}
                 forecasts.append((recorder.step, near))
         if task.video:
-            label = "IDM ego" if planner is None else task.predictor
-            frames.append(draw_frame(env, planner.last_plan if planner else None, predictor=label, fallbacks=fallbacks))
+            label = "IDM ego" if driver is None else task.predictor
+            frames.append(draw_frame(env, driver.last_plan if driver else None, predictor=label, fallbacks=fallbacks))
         _, _, terminated, truncated, _ = env.step(action)
         recorder.record(env)
         vehicle = env.unwrapped.vehicle
@@ -173,7 +172,7 @@ def run_episode(task: EpisodeTask, weights: str | None = None) -> dict:
         "planner_time_p99": float(np.percentile(plan_times, 99)) if plan_times else None,
         "fallbacks": fallbacks,
         "real_time_factor": recorder.step * DT / wall if wall > 0 else None,
-        "prediction": _open_loop_errors(forecasts, recorder) if planner is not None else None,
+        "prediction": _open_loop_errors(forecasts, recorder) if driver is not None else None,
     }
     env.close()
     if task.video and frames:

@@ -229,7 +229,7 @@ def scoreboard_figure(reports: list[dict], path: str | Path) -> Path:
 
 
 def planner_time_figure(reports: list[dict], path: str | Path) -> Path:
-    """The MPC's time per step (``planner.act``: prediction and planning): per scenario and predictor, the per-episode medians and p99s.
+    """The MPC's time per step (``Driver.act``: prediction and planning): per scenario and predictor, the per-episode medians and p99s.
 
     :param reports: ``tnt-plan drive --json`` reports; those without planner times (the IDM ego) are skipped
     :param path: the PNG to write
@@ -277,7 +277,7 @@ def planner_time_figure(reports: list[dict], path: str | Path) -> Path:
     ax.set_ylabel("time per step, prediction included (ms)")
     figure.legend(*ax.get_legend_handles_labels(), loc="outside lower center", ncols=len(predictors) + 2, frameon=False, fontsize=9)
     figure.suptitle(
-        "planner.act() per step (prediction + plan): per-episode median (box 25–75 %, whiskers 5–95 %, dots: episodes), per-episode p99 (ticks)",
+        "Driver.act() per step (prediction + plan): per-episode median (box 25–75 %, whiskers 5–95 %, dots: episodes), per-episode p99 (ticks)",
         fontsize=10,
     )  # fmt: skip
     _caption(ax, _machines(reports))

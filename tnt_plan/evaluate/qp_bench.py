@@ -109,9 +109,10 @@ def record_qps(steps: int, seeds, config: PlannerConfig, progress: bool = True) 
     :param progress: show a progress bar
     :return: {"inputs": [(episode, StepData, CollisionRows)], "plans": [Plan], "episode_steps": [int]}
     """
-    from tnt_plan.highway import make_env
+    from tnt_plan.highway import Driver, make_env
 
     planner = Planner(SixModes(config.horizon, config.dt), config)
+    driver = Driver(planner)
     inputs, plans, episode_steps = [], [], []
     assemble = planner.qp.assemble
 
@@ -124,10 +125,10 @@ def record_qps(steps: int, seeds, config: PlannerConfig, progress: bool = True) 
     with tqdm(total=steps, desc="closed loop", disable=not progress) as bar:
         for episode, (seed, count) in enumerate(zip(seeds, counts)):
             env = make_env("highway", seed=seed, lanes_count=4, vehicles_density=2.0)
-            planner.reset()
+            driver.reset()
             episode_steps.append(0)
             for _ in range(count):
-                action = planner.act(env)
+                action = driver.act(env)
                 plans.append(planner.last_plan)
                 episode_steps[-1] += 1
                 bar.update()

@@ -1,0 +1,73 @@
+"""The Driver: a Planner in short closed loops in highway-env (real OSQP solves)."""
+
+import ast
+from pathlib import Path
+
+import numpy as np
+import pytest
+from test_planner_integration import ConstantVelocity
+
+from planner import Planner, PlannerConfig
+from planner.reference import parse_lane_id
+from tnt_plan.highway import Driver, make_env
+
+
+def test_highway_closed_loop_without_collision_or_fallbacks():
+    env = make_env("highway", seed=0)
+    driver = Driver(Planner(ConstantVelocity()))
+    fallbacks, speeds = 0, []
+    for _ in range(50):
+        action = driver.act(env)
+        assert action.shape == (2,) and action.dtype == np.float32 and np.all(np.abs(action) <= 1.0)
+        fallbacks += driver.last_plan.fallback
+        env.step(action)
+        assert not env.unwrapped.vehicle.crashed
+        speeds.append(env.unwrapped.vehicle.speed)
+    assert fallbacks <= 2
+    assert np.mean(speeds) > 18.0
+    assert driver.recorder.step == 49  # the first call starts the recording
+
+
+@pytest.mark.parametrize("scenario", ["merge", "roundabout", "intersection", "exit"])
+def test_one_step_at_each_junction_follows_the_route(scenario):
+    env = make_env(scenario, seed=0)
+    driver = Driver(Planner(ConstantVelocity()))
+    action = driver.act(env)
+    assert action.shape == (2,) and np.all(np.abs(action) <= 1.0)
+    plan = driver.last_plan
+    assert not plan.fallback, plan.status
+    route = driver.route(env)
+    assert route and parse_lane_id(plan.lane_id)[:2] in {(e.start, e.end) for e in route}
+    env.step(action)
+    assert not env.unwrapped.vehicle.crashed
+
+
+def test_act_starts_over_when_the_env_is_reset_underneath():
+    env = make_env("highway", seed=1)
+    driver = Driver(Planner(ConstantVelocity()))
+    for _ in range(3):
+        env.step(driver.act(env))
+    assert driver.recorder.step == 2
+    env.reset(seed=2)
+    driver.act(env)
+    assert driver.recorder.step == 0
+
+
+def test_act_checks_the_env_matches_the_model():
+    env = make_env("highway", seed=0, simulation_frequency=20)
+    with pytest.raises(ValueError, match="substeps=2"):
+        Driver(Planner(ConstantVelocity())).act(env)
+    action = Driver(Planner(ConstantVelocity(), PlannerConfig(substeps=2))).act(env)
+    assert np.all(np.abs(action) <= 1.0)
+    with pytest.raises(ValueError, match="plan"):
+        Driver(ConstantVelocity())
+
+
+def test_no_planner_module_imports_the_simulator_or_its_adapter():
+    """Not even lazily inside a function (DESIGN.md: the planner knows no simulator)."""
+    banned = ("highway_env", "gymnasium", "torch", "tnt_plan.highway", "tnt_plan.evaluate", "predictor")
+    for path in (Path(__file__).parents[1] / "planner").rglob("*.py"):
+        for node in ast.walk(ast.parse(path.read_text())):
+            names = [a.name for a in node.names] if isinstance(node, ast.Import) else [node.module or ""] if isinstance(node, ast.ImportFrom) else []
+            for name in names:
+                assert not any(name == b or name.startswith(b + ".") for b in banned), f"{path.name} imports {name}"
