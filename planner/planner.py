@@ -167,6 +167,14 @@ class PlannerConfig:
                 raise ValueError(f"PlannerConfig.{name} must be non-negative and finite, got {getattr(self, name)}")
 
 
+def build_qp(config: PlannerConfig, backend: str | None = None) -> MpcQP:
+    """The QP a ``Planner(config=config)`` solves, on ``backend`` (default ``config.qp_backend``)."""
+    return MpcQP(
+        config.horizon, config.rows_per_step, config.weights, backend or config.qp_backend,
+        config.eps_abs, config.eps_rel, config.max_iter,
+    )  # fmt: skip
+
+
 @dataclass
 class Plan:
     """One planning step's result.
@@ -220,10 +228,7 @@ class Planner:
         if not isinstance(config, PlannerConfig):
             raise ValueError(f"config must be a PlannerConfig, got {type(config).__name__}")
         self.model = BicycleModel(dt=config.dt, substeps=config.substeps, horizon=config.horizon)
-        self.qp = MpcQP(
-            config.horizon, config.rows_per_step, config.weights, config.qp_backend,
-            config.eps_abs, config.eps_rel, config.max_iter,
-        )  # fmt: skip
+        self.qp = build_qp(config)
         self.lanes = LaneSelector(config, vehicle_length=self.model.length)
         self.reset()
 

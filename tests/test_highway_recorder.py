@@ -94,3 +94,14 @@ def test_a_scene_covers_the_lanes_around_every_vehicle_in_it():
     for lane in recorder.lane_map.lanes_near(centre, radius + 50.0):
         inside = lane.centerline[np.linalg.norm(lane.centerline - centre, axis=1) <= radius - 1.0]
         assert np.min(np.linalg.norm(inside[:, None] - points[None], axis=2), axis=1).max() < 1e-9
+
+
+def test_future_is_where_an_agent_went_or_none():
+    env = make_env("highway", seed=2, lanes_count=4, vehicles_count=20)
+    recorder = SceneRecorder()
+    recorder.reset(env)
+    run(env, recorder, 6)
+    ids, states, valid, _ = recorder.tracks()
+    future = recorder.future(EGO_ID, 1, 5)
+    np.testing.assert_allclose(future, states[0, 2:7, :2])
+    assert recorder.future(EGO_ID, 2, 5) is None, "step 7 is not recorded yet"

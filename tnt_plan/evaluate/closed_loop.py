@@ -90,16 +90,12 @@ def _open_loop_errors(forecasts: list[tuple[int, dict]], recorder: SceneRecorder
     from predictor.metrics import prediction_metrics
 
     predictions, truths = [], []
-    ids, states, valid, _ = recorder.tracks()
-    row_of = {int(a): r for r, a in enumerate(ids)}
     for step, by_agent in forecasts:
         for agent, forecast in by_agent.items():
-            horizon = forecast.horizon
-            row = row_of[agent]
-            if step + horizon >= states.shape[1] or not valid[row, step + 1 : step + 1 + horizon].all():
-                continue
-            predictions.append(forecast.trajectories)
-            truths.append(states[row, step + 1 : step + 1 + horizon, :2])
+            future = recorder.future(agent, step, forecast.horizon)
+            if future is not None:
+                predictions.append(forecast.trajectories)
+                truths.append(future)
     if not predictions:
         return {"forecasts_scored": 0, "min_ade": None, "min_fde": None}
     modes = max(len(p) for p in predictions)

@@ -156,16 +156,13 @@ def _live_episode(predictors: dict, scenario: str, seed: int, episode: int, rang
         if env.unwrapped.vehicle.crashed:
             break
     env.close()
-    ids, states, valid, _ = recorder.tracks()
-    row_of = {int(a): r for r, a in enumerate(ids)}
     predictions = {name: [] for name in predictors}
     futures = []
     for step, agent, paths in made:
-        horizon = next(iter(paths.values())).shape[1]
-        row, future = row_of[agent], slice(step + 1, step + 1 + horizon)
-        if step + horizon >= states.shape[1] or not valid[row, future].all():
+        future = recorder.future(agent, step, next(iter(paths.values())).shape[1])
+        if future is None:
             continue
-        futures.append(states[row, future, :2])
+        futures.append(future)
         for name, trajectories in paths.items():
             predictions[name].append(trajectories)
     return predictions, futures

@@ -15,10 +15,10 @@ import sys
 from importlib import metadata
 
 import numpy as np
-import scipy.sparse as sp
 from tqdm import tqdm
 
 from planner import Planner, PlannerConfig
+from planner.planner import build_qp
 from planner.qp import QPSOLVERS_PREFIX, MpcQP, QPProblem, available_backends, check_backend
 from tnt_plan.forecast import AgentForecast
 
@@ -139,15 +139,10 @@ def record_qps(steps: int, seeds, config: PlannerConfig, progress: bool = True) 
     return {"inputs": inputs, "plans": plans, "episode_steps": episode_steps}
 
 
-def _planner_qp(config: PlannerConfig, backend: str) -> MpcQP:
-    """The QP ``Planner(config)`` builds, on another backend."""
-    return MpcQP(config.horizon, config.rows_per_step, config.weights, backend, config.eps_abs, config.eps_rel, config.max_iter)
-
-
 def _objective_and_violation(qp: MpcQP, problem: QPProblem, dz: np.ndarray) -> tuple[float, float]:
     """``1/2 dz'P dz + q'dz`` with the full symmetric P, and ``max(l - A dz, A dz - u, 0)``."""
-    upper = qp.hessian.csc(problem.P)
-    full = upper + sp.triu(upper, 1).T
+    full, order = qp.hessian.symmetric()
+    full.data = problem.P[order]
     objective = 0.5 * float(dz @ (full @ dz)) + float(problem.q @ dz)
     row = qp.constraints.csc(problem.A) @ dz
     violation = float(np.max(np.maximum(np.maximum(problem.l - row, row - problem.u), 0.0)))
@@ -190,7 +185,7 @@ def qp_benchmark(steps: int = 300, seeds=(1, 2), solvers=None, progress: bool = 
     with tqdm(total=len(solvers) * len(inputs), desc="replay", disable=not progress) as bar:
         for i, solver in enumerate(solvers):
             bar.set_postfix_str(solver)
-            qp = _planner_qp(config, solver)
+            qp = build_qp(config, solver)
             episode = None
             for j, (episode_now, data, rows) in enumerate(inputs):
                 if episode_now != episode:
@@ -224,7 +219,7 @@ def qp_benchmark(steps: int = 300, seeds=(1, 2), solvers=None, progress: bool = 
             "max_violation": float(np.max(violations[i][ok])) if ok.any() else None,
             "times_ms": [round(float(t) * 1e3, 4) for t in times[i]],  # per QP, in order (``tnt-plan plot qp``)
         }
-    qp = _planner_qp(config, "osqp")
+    qp = build_qp(config, "osqp")
     return {
         "command": command or f"{sys.executable} -c 'from tnt_plan.evaluate.qp_bench import qp_benchmark; {call}'",
         "machine": _machine(solvers),

@@ -121,6 +121,14 @@ class SceneRecorder:
         size = np.array([[self._vehicles[a].LENGTH, self._vehicles[a].WIDTH] for a in ids], dtype=float).reshape(-1, 2)
         return np.array(ids, dtype=np.int64), states, valid, size
 
+    def future(self, agent_id: int, step: int, horizon: int) -> np.ndarray | None:
+        """Where ``agent_id`` was at steps ``step + 1 .. step + horizon``: (horizon, 2), or None
+        unless it was observed at every one of them (to score a forecast made at ``step``)."""
+        if step + horizon > self.step:
+            return None
+        _, states, valid, _ = self.tracks([agent_id], step + 1, step + 1 + horizon)
+        return states[0, :, :2] if valid[0].all() else None
+
     def scene(self) -> Scene:
         """The Scene now: vehicles within ``agent_range`` of the ego, lanes within ``lane_range`` of each."""
         if self.lane_map is None:
