@@ -12,6 +12,17 @@ from pathlib import Path
 import numpy as np
 
 
+def _command() -> str:
+    """This process's command line, as the JSON reports record it."""
+    return "tnt-plan " + " ".join(sys.argv[1:])
+
+
+def _write_json(path: Path, payload: dict) -> None:
+    from tnt_plan.io import write_atomic
+
+    write_atomic(path, lambda handle: handle.write(json.dumps(payload, indent=2).encode()))
+
+
 def _traffic_ranges(args: argparse.Namespace) -> dict | None:
     """--lanes and --density as ``sample_traffic`` ranges (None when neither is given)."""
     ranges = {}
@@ -88,9 +99,7 @@ def _eval_pred(args: argparse.Namespace) -> int:
     report = evaluate_folders(model, args.data, stride=args.stride, max_windows=args.max_windows, progress=not args.quiet)
     print(format_report(report))
     if args.json:
-        from tnt_plan.io import write_atomic
-
-        write_atomic(args.json, lambda handle: handle.write(json.dumps(report, indent=2).encode()))
+        _write_json(args.json, report)
     return 0
 
 
@@ -105,10 +114,7 @@ def _eval_live(args: argparse.Namespace) -> int:
     )  # fmt: skip
     print(format_report(report))
     if args.json:
-        from tnt_plan.io import write_atomic
-
-        report = {"command": "tnt-plan " + " ".join(sys.argv[1:]), **report}
-        write_atomic(args.json, lambda handle: handle.write(json.dumps(report, indent=2).encode()))
+        _write_json(args.json, {"command": _command(), **report})
     return 0
 
 
@@ -164,13 +170,10 @@ def _bench(args: argparse.Namespace) -> int:
 
         if args.steps < 1:
             raise ValueError(f"--steps must be >= 1, got {args.steps}")
-        result = qp_benchmark(steps=args.steps, progress=not args.quiet, command="tnt-plan " + " ".join(sys.argv[1:]))
+        result = qp_benchmark(steps=args.steps, progress=not args.quiet, command=_command())
         print(format_qp_table(result))
     if args.json:
-        from tnt_plan.io import write_atomic
-
-        result = {"command": "tnt-plan " + " ".join(sys.argv[1:]), **result}
-        write_atomic(args.json, lambda handle: handle.write(json.dumps(result, indent=2).encode()))
+        _write_json(args.json, {"command": _command(), **result})
     return 0
 
 
@@ -178,7 +181,6 @@ def _drive(args: argparse.Namespace) -> int:
     import platform
 
     from tnt_plan.evaluate.closed_loop import EpisodeTask, aggregate, iter_episodes
-    from tnt_plan.io import write_atomic
 
     if args.episodes < 1:
         raise ValueError(f"--episodes must be >= 1, got {args.episodes}")
@@ -220,12 +222,12 @@ def _drive(args: argparse.Namespace) -> int:
         print(f"  {key:<26} {value if value is None or isinstance(value, int) else round(value, 4)}")
     if args.json:
         report = {
-            "command": "tnt-plan " + " ".join(sys.argv[1:]),
+            "command": _command(),
             "machine": f"{platform.processor() or platform.machine()}, {os.cpu_count()} cores",
             "scenario": args.scenario, "policy": args.policy, "predictor": predictor, "weights": args.weights,
             "aggregate": summary, "episodes": results,
         }  # fmt: skip
-        write_atomic(args.json, lambda handle: handle.write(json.dumps(report, indent=2).encode()))
+        _write_json(args.json, report)
         partial.unlink(missing_ok=True)
     return 0
 
@@ -281,24 +283,26 @@ def _plot(args: argparse.Namespace) -> int:
     """Figures from the files that training and the benchmarks write."""
     from tnt_plan.evaluate import plots
 
-    def one_json(what: str) -> dict:
+    def one_input(what: str) -> Path:
         if len(args.inputs) != 1:
-            raise ValueError(f"plot {what} takes one JSON file, got {len(args.inputs)}")
+            raise ValueError(f"plot {args.what} takes one {what}, got {len(args.inputs)}")
+        return args.inputs[0]
+
+    def one_json(what: str) -> dict:
+        path = one_input(what)
         try:
-            return json.loads(args.inputs[0].read_text())
+            return json.loads(path.read_text())
         except (OSError, json.JSONDecodeError) as error:
-            raise ValueError(f"{args.inputs[0]} is not a readable JSON file ({error})") from error
+            raise ValueError(f"{path} is not a readable JSON file ({error})") from error
 
     if args.what == "learning-curve":
-        if len(args.inputs) != 1:
-            raise ValueError(f"plot learning-curve takes one history file, got {len(args.inputs)}")
-        plots.learning_curve_figure(plots.load_history(args.inputs[0]), args.out, title=args.title)
+        plots.learning_curve_figure(plots.load_history(one_input("history file")), args.out, title=args.title)
     elif args.what == "latency":
-        plots.latency_figure(one_json("latency"), args.out)
+        plots.latency_figure(one_json("JSON file"), args.out)
     elif args.what == "planner-time":
         plots.planner_time_figure([_load_report(path) for path in args.inputs], args.out)
     elif args.what == "qp":
-        plots.qp_solver_figure(one_json("qp"), args.out)
+        plots.qp_solver_figure(one_json("JSON file"), args.out)
     print(f"figure: {args.out}")
     return 0
 
