@@ -90,7 +90,6 @@ def draw_frame(env, plan=None, *, predictor: str = "", fallbacks: int = 0, expla
     :param fallbacks: fallbacks so far in the episode
     :param explain: whose target selection to draw: "nearest" (to the ego), "all", "none" or an agent id
     """
-    from matplotlib import colormaps
     from PIL import Image, ImageDraw
 
     check_explain(explain)
@@ -114,16 +113,14 @@ def draw_frame(env, plan=None, *, predictor: str = "", fallbacks: int = 0, expla
                 continue
             for path, probability in zip(forecast.trajectories, forecast.probabilities):
                 draw.line(pixels(path), fill=(*FORECAST, int(40 + 215 * float(probability))), width=2)
-        shade = colormaps[CANDIDATE_COLOURS]
         for agent in explained:
             forecast = plan.forecasts[agent]
             selection = forecast.target_selection
             # Log shading: a few candidates hold most of the mass, and a linear scale shows only them.
             relative = selection.candidate_probabilities / max(selection.candidate_probabilities.max(), 1e-300)
             scores = np.clip(1.0 + np.log10(np.maximum(relative, 1e-300)) / CANDIDATE_DECADES, 0.0, 1.0)
-            for (x, y), score in zip(pixels(selection.candidates), scores):
-                r, g, b, _ = shade(float(score))
-                draw.ellipse((x - 3, y - 3, x + 3, y + 3), fill=(int(255 * r), int(255 * g), int(255 * b), int(90 + 165 * score)))
+            for (x, y), colour, score in zip(pixels(selection.candidates), candidate_colours(scores), scores):
+                draw.ellipse((x - 3, y - 3, x + 3, y + 3), fill=(*colour, int(90 + 165 * score)))
             for x, y in pixels(selection.targets):
                 draw.ellipse((x - 5, y - 5, x + 5, y + 5), outline=(*TARGET, 255), width=2)
             labels = []
@@ -156,6 +153,14 @@ def draw_frame(env, plan=None, *, predictor: str = "", fallbacks: int = 0, expla
     return np.asarray(frame)
 
 
+def candidate_colours(scores: np.ndarray) -> list[tuple[int, int, int]]:
+    """RGB of candidate shading scores in [0, 1] (``CANDIDATE_COLOURS``)."""
+    from matplotlib import colormaps
+
+    rgb = (np.asarray(colormaps[CANDIDATE_COLOURS](np.asarray(scores, dtype=float)))[..., :3] * 255).astype(int)
+    return [tuple(colour) for colour in rgb.tolist()]
+
+
 def _draw_labels(draw, labels: list[tuple[tuple[float, float], str]], font, width: int) -> None:
     """Probability labels beside trajectory ends, kept inside the frame, each moved down until it overlaps no other."""
     placed: list[tuple[float, float, float, float]] = []
@@ -186,8 +191,6 @@ def _layout(draw, items, width: int, font) -> list[list[tuple]]:
 
 
 def _draw_band(draw, lines: list[list[tuple]], y: int, font) -> None:
-    from matplotlib import colormaps
-
     for line in lines:
         x, middle = 10, y + 9
         for kind, colour, text in line:
@@ -196,9 +199,8 @@ def _draw_band(draw, lines: list[list[tuple]], y: int, font) -> None:
             elif kind == "ring":
                 draw.ellipse((x + 6, middle - 5, x + 16, middle + 5), outline=TEXT, width=2)
             elif kind == "dots":
-                for i, score in enumerate((0.1, 0.5, 1.0)):
-                    r, g, b, _ = colormaps[CANDIDATE_COLOURS](score)
-                    draw.ellipse((x + 8 * i, middle - 3, x + 8 * i + 6, middle + 3), fill=(int(255 * r), int(255 * g), int(255 * b)))
+                for i, colour in enumerate(candidate_colours(np.array([0.1, 0.5, 1.0]))):
+                    draw.ellipse((x + 8 * i, middle - 3, x + 8 * i + 6, middle + 3), fill=colour)
             x += SWATCH if kind else 0
             draw.text((x, y), text, fill=TEXT, font=font)
             x += int(draw.textlength(text, font=font)) + ITEM_GAP
