@@ -32,7 +32,7 @@ test: setup
 # has other lane counts and densities), then training. About 9 min of data and 20 min of training on 2 cores.
 T := $(BIN)/tnt-plan
 data: setup
-	$(T) generate --scenario highway --episodes 30 --seed 0 --workers 2 --lanes 2,3,5 --density 0.7,1.6 --out data/train/highway
+	$(T) generate --scenario highway --episodes 40 --seed 0 --workers 2 --lanes 2,3,5 --density 0.7,1.6 --out data/train/highway
 	$(T) generate --scenario merge --episodes 120 --seed 0 --workers 2 --out data/train/merge
 	$(T) generate --scenario roundabout --episodes 150 --seed 0 --workers 2 --out data/train/roundabout
 	$(T) generate --scenario intersection --episodes 60 --seed 0 --workers 2 --out data/train/intersection

@@ -13,10 +13,14 @@ class TNTConfig:
     dt: float = 0.1
 
     # VectorNet context encoder (paper: 3 subgraph layers, 64 hidden units, one global attention layer).
+    # "agent": the paper's, every polyline in the predicted agent's frame, encoded per agent; "scene":
+    # each polyline encoded once per scene in its own frame and related to each agent by its relative
+    # pose (HiVT, HPTR), so the cost of an extra agent is its attention, not a re-encoded road.
+    encoder: str = "scene"
     hidden: int = 64
     subgraph_layers: int = 3
     agent_range: float = 60.0  # m; other agents within this distance of the predicted one are context
-    lane_range: float = 100.0  # m; lane vectors within this distance are context
+    lane_range: float = 130.0  # m; lane segments with a point within this distance are context; covers 3 s at 40 m/s (highway-env's top speed)
     lane_behind: float = 30.0  # m; lane polylines wholly further behind the agent are dropped (they cannot be reached in 3 s)
     lane_vector_length: float = 2.0  # m; context vectors only need the lane's shape, so coarser than targets
     polyline_vectors: int = 10  # vectors per lane polyline (VectorNet splits lanes into segments)
@@ -28,10 +32,15 @@ class TNTConfig:
     target_spacing: float = 1.0  # m
     max_candidates: int = 1000
     candidate_behind: float = 10.0  # m; lane points further behind the agent are not targets (vehicles do not reverse)
+    # Lane candidates lie within the distance the agent can reach: speed * horizon + reach_acceleration * horizon^2 / 2
+    # + reach_margin, at most lane_range. A slow agent's candidates then stay 1 m apart at a junction full of lanes.
+    reach_acceleration: float = 5.0  # m/s^2
+    reach_margin: float = 10.0  # m
     grid_size: float = 20.0  # m, side of the square grid
     grid_cell: float = 0.5  # m
     grid_centre: str = "constant_velocity"  # "agent" (paper, pedestrians) or "constant_velocity" endpoint
     num_targets: int = 50  # M
+    target_head: str = "shared"  # "separate": the paper's two MLPs for score and offset; "shared": one MLP for both (models/tnt.py)
 
     # Stage 3: scoring and selection (paper: alpha = 0.01, K = 6).
     num_modes: int = 6  # K
@@ -44,9 +53,14 @@ class TNTConfig:
     batch_size: int = 128
     epochs: int = 50
     lr_decay: float = 0.3  # multiply the learning rate by this ...
-    lr_decay_every: int = 5  # ... every this many epochs (the paper does not say; a step decay stabilises short runs)
+    lr_patience: int = 1  # ... when validation minFDE_K has not improved for this many epochs (the paper gives no schedule)
+    early_stop: int = 3  # stop when it has not improved for this many epochs
 
     def __post_init__(self) -> None:
+        if self.encoder not in ("agent", "scene"):
+            raise ValueError(f"encoder must be 'agent' or 'scene', got {self.encoder!r}")
+        if self.target_head not in ("shared", "separate"):
+            raise ValueError(f"target_head must be 'shared' or 'separate', got {self.target_head!r}")
         if self.target_mode not in ("lane", "grid"):
             raise ValueError(f"target_mode must be 'lane' or 'grid', got {self.target_mode!r}")
         if self.grid_centre not in ("agent", "constant_velocity"):
@@ -60,6 +74,20 @@ class TNTConfig:
 
         if (self.grid_size / self.grid_cell) ** 2 < self.num_modes:
             raise ValueError(f"the grid of {self.grid_size} m at {self.grid_cell} m has fewer cells than num_modes={self.num_modes}")
+
+    @property
+    def horizon(self) -> float:
+        return self.future_steps * self.dt
+
+    @property
+    def scene_radius(self) -> float:
+        """Around each predicted agent, the distance within which a scene must hold every lane point (features.py, Context)."""
+        return self.lane_range + self.polyline_vectors * self.lane_vector_length
+
+    def reach(self, speed: float) -> float:
+        """Radius of an agent's lane candidates at ``speed`` [m/s]."""
+        t = self.horizon
+        return min(self.lane_range, speed * t + 0.5 * self.reach_acceleration * t * t + self.reach_margin)
 
     def to_dict(self) -> dict:
         data = asdict(self)

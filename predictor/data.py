@@ -21,11 +21,12 @@ from tnt_plan.io import write_atomic
 
 # The config fields that change features; a cache made with other values is not reused.
 FEATURE_FIELDS = (
-    "history_steps", "future_steps", "dt", "agent_range", "lane_range", "lane_behind", "lane_vector_length", "polyline_vectors",
+    "encoder", "history_steps", "future_steps", "dt", "agent_range", "lane_range", "lane_behind", "lane_vector_length", "polyline_vectors",
     "position_scale", "speed_scale", "target_mode", "target_spacing", "max_candidates", "candidate_behind",
+    "reach_acceleration", "reach_margin",
     "grid_size", "grid_cell", "grid_centre",
 )  # fmt: skip
-CACHE_VERSION = 2  # 2: lanes anchored to Lane.start, points beyond lane_range masked
+CACHE_VERSION = 3  # 2: lanes anchored to Lane.start; 3: shared polylines (context, poses), whole segments, reach
 
 
 @dataclass

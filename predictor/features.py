@@ -1,14 +1,29 @@
-"""Scene -> VectorNet polylines and target candidates, in the frame of the agent being predicted.
+"""Scene -> VectorNet polylines, their relation to each predicted agent, and target candidates.
 
-Numpy only. The agent frame has its origin at the agent's current position and its x axis along
+Numpy only. Every agent frame has its origin at the agent's current position and its x axis along
 the agent's heading. Every vector is ``[p_start, p_end, features]`` (paper, Implementation
 Details); the polyline id ``id_p`` is the vector's row in the padded polyline tensor rather than an
 input feature, since an arbitrary index carries no information a network could use.
 
+Two encoders read these features (``TNTConfig.encoder``):
+
+- ``"agent"``, the paper's: every context polyline is expressed in the predicted agent's frame, so
+  a scene with S agents to predict holds S copies of its road, each encoded on its own.
+- ``"scene"``: every polyline is expressed once in its own frame (an agent's at its current pose,
+  a lane segment's at its first point, along its chord), and ``poses`` says where that frame sits
+  in each predicted agent's frame (HiVT, HPTR). The road is encoded once per scene, whatever S is.
+
 Vector features (``NUM_FEATURES`` = 13), positions in units of ``position_scale``:
 ``0-3`` start and end point, ``4-5`` velocity (agents), ``6-7`` cos/sin of the heading (agents) or
 of the vector's direction (lanes), ``8`` time relative to now in [-1, 0] (agents), ``9`` is-lane,
-``10`` is-agent, ``11`` is-the-predicted-agent, ``12`` lane width / 4 m.
+``10`` is-agent, ``11`` is-the-predicted-agent (``"agent"`` only: in ``"scene"`` a polyline is shared
+by every sample, and the predicted agent is the first of its context instead), ``12`` lane width / 4 m.
+
+**Context.** A lane segment is in an agent's context when any of its points is within
+``lane_range`` of the agent (and it is not wholly ``lane_behind`` behind), and then it is used
+whole. So the scene must hold every lane point within ``TNTConfig.scene_radius`` (``lane_range``
+plus the longest segment) of each agent predicted: then a segment is the same in any scene that
+holds the agent, however it was cut (``Scene.lane_region``; the featurizer refuses agents outside).
 """
 
 from __future__ import annotations
@@ -29,6 +44,12 @@ def rotation(heading: float) -> np.ndarray:
     return np.array([[c, s], [-s, c]])
 
 
+def rotations(headings: np.ndarray) -> np.ndarray:
+    """``rotation`` of every heading: (..., 2, 2)."""
+    c, s = np.cos(headings), np.sin(headings)
+    return np.stack([np.stack([c, s], axis=-1), np.stack([-s, c], axis=-1)], axis=-2)
+
+
 def to_agent_frame(points: np.ndarray, origin: np.ndarray, heading: float) -> np.ndarray:
     return (np.asarray(points) - origin) @ rotation(heading).T
 
@@ -37,13 +58,21 @@ def to_world_frame(points: np.ndarray, origin: np.ndarray, heading: float) -> np
     return np.asarray(points) @ rotation(heading) + origin
 
 
+def _local(points: np.ndarray, origin: np.ndarray, rot: np.ndarray) -> np.ndarray:
+    """Points (..., P, 2) in the frames (origin (..., 2), rot (..., 2, 2)) broadcast over the leading axes."""
+    return (points - origin[..., None, :]) @ np.swapaxes(rot, -1, -2)
+
+
 @dataclass
 class Samples:
-    """Features of S (scene, agent) samples, stored ragged: sample i owns a slice of polylines and candidates."""
+    """Features of S (scene, agent) samples. Sample i's context is ``context[context_offsets[i]:context_offsets[i + 1]]``,
+    rows of ``polylines`` (shared between samples of one scene for the ``"scene"`` encoder), its predicted agent first."""
 
-    polylines: np.ndarray  # (N, V, F): for each sample, its predicted agent first, then other agents, then lanes
+    polylines: np.ndarray  # (N, V, F)
     vector_mask: np.ndarray  # (N, V) bool
-    polyline_offsets: np.ndarray  # (S + 1,)
+    context: np.ndarray  # (E,) rows of polylines
+    context_offsets: np.ndarray  # (S + 1,)
+    poses: np.ndarray  # (E, 4) each context polyline's frame in the sample agent's frame: x, y / position_scale, cos, sin; zero for "agent"
     candidates: np.ndarray  # (Nc, 2) agent frame, metres
     candidate_offsets: np.ndarray  # (S + 1,)
     origins: np.ndarray  # (S, 2) world position of each predicted agent
@@ -62,10 +91,13 @@ class Samples:
             sizes = np.concatenate([np.diff(getattr(p, name)) for p in parts])
             return np.concatenate([[0], np.cumsum(sizes)]).astype(np.int64)
 
+        shift = np.cumsum([0] + [len(p.polylines) for p in parts[:-1]])
         return Samples(
             polylines=np.concatenate([p.polylines for p in parts]),
             vector_mask=np.concatenate([p.vector_mask for p in parts]),
-            polyline_offsets=offsets("polyline_offsets"),
+            context=np.concatenate([p.context + s for p, s in zip(parts, shift)]).astype(np.int64),
+            context_offsets=offsets("context_offsets"),
+            poses=np.concatenate([p.poses for p in parts]),
             candidates=np.concatenate([p.candidates for p in parts]),
             candidate_offsets=offsets("candidate_offsets"),
             origins=np.concatenate([p.origins for p in parts]),
@@ -74,21 +106,33 @@ class Samples:
         )
 
     def pad(self, indices: np.ndarray) -> dict[str, np.ndarray]:
-        """Padded arrays for the samples ``indices``: a batch, with masks, ready for the network."""
+        """Padded arrays for the samples ``indices``: a batch, with masks, ready for the network.
+
+        ``polylines`` holds each polyline the batch uses once; ``context`` (B, P) indexes it.
+        """
         indices = np.asarray(indices)
-        p_lo, p_hi = self.polyline_offsets[indices], self.polyline_offsets[indices + 1]
+        e_lo, e_hi = self.context_offsets[indices], self.context_offsets[indices + 1]
         c_lo, c_hi = self.candidate_offsets[indices], self.candidate_offsets[indices + 1]
-        num_p, num_c = int((p_hi - p_lo).max()), int((c_hi - c_lo).max())
-        p_index = p_lo[:, None] + np.arange(num_p)[None, :]
-        p_valid = p_index < p_hi[:, None]
+        num_e, num_c = int((e_hi - e_lo).max()), int((c_hi - c_lo).max())
+        e_index = e_lo[:, None] + np.arange(num_e)[None, :]
+        e_valid = e_index < e_hi[:, None]
+        e_index = np.where(e_valid, e_index, e_lo[:, None])
+        rows, context = np.unique(self.context[e_index], return_inverse=True)
+        poses = self.poses[e_index].astype(np.float32)
+        poses[~e_valid] = 0.0
         c_index = c_lo[:, None] + np.arange(num_c)[None, :]
         c_valid = c_index < c_hi[:, None]
-        polylines = self.polylines[np.where(p_valid, p_index, 0)].astype(np.float32)
-        vector_mask = self.vector_mask[np.where(p_valid, p_index, 0)] & p_valid[:, :, None]
-        polylines[~vector_mask] = 0.0
         candidates = self.candidates[np.where(c_valid, c_index, 0)].astype(np.float32)
         candidates[~c_valid] = 0.0
-        return dict(polylines=polylines, vector_mask=vector_mask, candidates=candidates, candidate_mask=c_valid)
+        return dict(
+            polylines=self.polylines[rows].astype(np.float32),
+            vector_mask=self.vector_mask[rows],
+            context=context.reshape(e_index.shape).astype(np.int64),
+            context_mask=e_valid,
+            poses=poses,
+            candidates=candidates,
+            candidate_mask=c_valid,
+        )
 
 
 def anchored_samples(lane: Lane, spacing: float) -> tuple[np.ndarray, np.ndarray]:
@@ -104,19 +148,43 @@ def anchored_samples(lane: Lane, spacing: float) -> tuple[np.ndarray, np.ndarray
     return points, ks
 
 
+@dataclass
+class _Road:
+    """What a scene's lanes give, in the world frame; the same for every agent, so computed once."""
+
+    points: np.ndarray  # (L, n+1, 2) lane segment points
+    mask: np.ndarray  # (L, n+1)
+    widths: np.ndarray  # (L,)
+    candidates: np.ndarray  # (Nc, 2) lane points target_spacing apart
+
+
 class SceneFeaturizer:
-    """Turns a Scene and the agents to predict into ``Samples``."""
+    """Turns a Scene and the agents to predict into ``Samples``, all agents in one vectorised pass.
+
+    The road's part (lane segments, lane candidates) is kept for the last lanes seen, so a planner
+    that passes the same lanes every step (``SceneRecorder``) computes it once.
+    """
 
     def __init__(self, config: TNTConfig):
         self.config = config
         self.vectors = max(config.history_steps + 1, config.polyline_vectors)
+        self._road_key: tuple | None = None
+        self._road: _Road | None = None
+
+    def road(self, scene: Scene) -> _Road:
+        key = tuple((lane.id, lane.start, lane.width, lane.centerline.shape, lane.centerline.tobytes()) for lane in scene.lanes)
+        if key != self._road_key:
+            points, mask, widths = self.lane_segments(scene)
+            candidates = self.lane_points(scene) if self.config.target_mode == "lane" else np.zeros((0, 2))
+            self._road_key, self._road = key, _Road(points, mask, widths, candidates)
+        return self._road
 
     def lane_segments(self, scene: Scene) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """World-frame lane polylines of ``polyline_vectors`` vectors: points (S, V+1, 2), point mask, widths.
+        """World-frame lane polylines of ``polyline_vectors`` vectors: points (L, V+1, 2), point mask, widths.
 
         Points sit at multiples of ``lane_vector_length`` along the map's lane (``Lane.start``), and
         polylines break at multiples of ``polyline_vectors`` of them, so a lane cut anywhere gives
-        the same vectors where it is present.
+        the same vectors where it is present. A segment with fewer than two points is left out.
         """
         n = self.config.polyline_vectors
         points, masks, widths = [], [], []
@@ -124,19 +192,21 @@ class SceneFeaturizer:
             line, ks = anchored_samples(lane, self.config.lane_vector_length)
             if len(line) < 2:
                 continue
-            for group in range(ks[0] // n, (ks[-1] - 1) // n + 1):
-                slots = ks - group * n
-                inside = (slots >= 0) & (slots <= n)
-                padded = np.zeros((n + 1, 2))
-                padded[slots[inside]] = line[inside]
-                mask = np.zeros(n + 1, dtype=bool)
-                mask[slots[inside]] = True
-                points.append(padded)
-                masks.append(mask)
-                widths.append(lane.width)
+            groups = np.arange(ks[0] // n, (ks[-1] - 1) // n + 1)
+            slots = ks[None, :] - groups[:, None] * n  # (G, K)
+            inside = (slots >= 0) & (slots <= n)
+            g, k = np.nonzero(inside)
+            padded = np.zeros((len(groups), n + 1, 2))
+            padded[g, slots[g, k]] = line[k]
+            mask = np.zeros((len(groups), n + 1), dtype=bool)
+            mask[g, slots[g, k]] = True
+            keep = mask.sum(axis=1) >= 2
+            points.append(padded[keep])
+            masks.append(mask[keep])
+            widths.append(np.full(int(keep.sum()), lane.width))
         if not points:
             return np.zeros((0, n + 1, 2)), np.zeros((0, n + 1), dtype=bool), np.zeros(0)
-        return np.array(points), np.array(masks), np.array(widths)
+        return np.concatenate(points), np.concatenate(masks), np.concatenate(widths)
 
     def lane_points(self, scene: Scene) -> np.ndarray:
         """World-frame target candidate points on every lane, ``target_spacing`` apart along the map's lane."""
@@ -161,61 +231,108 @@ class SceneFeaturizer:
             raise ValueError(f"scene has {scene.history_steps} history steps, the model expects {c.history_steps}")
         if abs(scene.dt - c.dt) > 1e-6:
             raise ValueError(f"scene dt is {scene.dt}, the model expects {c.dt}")
-        rows = [scene.index_of(agent) for agent in agent_ids]
-        if not rows:
+        rows = np.array([scene.index_of(agent) for agent in agent_ids], dtype=np.int64)
+        if not len(rows):
             raise ValueError("no agents to predict")
+        current = scene.history[:, -1]
         for agent, row in zip(agent_ids, rows):
-            if not scene.covers(scene.history[row, -1, :2], c.lane_range):
+            if not scene.covers(current[row, :2], c.scene_radius):
                 centre, radius = scene.lane_region
                 raise ValueError(
                     f"agent {agent}: the scene's lanes are complete within {radius:.0f} m of {np.round(centre, 1).tolist()}, "
-                    f"which does not hold the {c.lane_range:.0f} m around the agent that TNT reads; cut the scene around "
-                    f"it (SceneRecorder covers every vehicle it holds)"
+                    f"which does not hold the {c.scene_radius:.0f} m around the agent that TNT reads (TNTConfig.scene_radius); "
+                    f"cut the scene around it (SceneRecorder covers every vehicle it holds)"
                 )
-        seg_points, seg_mask, seg_width = self.lane_segments(scene)
-        world_candidates = self.lane_points(scene) if c.target_mode == "lane" else np.zeros((0, 2))
-        current = scene.history[:, -1]
-        parts = []
-        for row in rows:
-            origin, heading = current[row, :2], float(current[row, 4])
-            rot = rotation(heading)
-            velocity = current[row, 2:4] @ rot.T
-            agent_polylines, agent_mask = self._agents(scene, row, origin, heading, rot)
-            lane_polylines, lane_mask = self._lanes(seg_points, seg_mask, seg_width, origin, rot)
-            polylines = np.concatenate([agent_polylines, lane_polylines])
-            candidates = self._candidates(world_candidates, origin, rot, velocity)
-            parts.append(
-                Samples(
-                    polylines=polylines.astype(np.float32),
-                    vector_mask=np.concatenate([agent_mask, lane_mask]),
-                    polyline_offsets=np.array([0, len(polylines)]),
-                    candidates=candidates.astype(np.float32),
-                    candidate_offsets=np.array([0, len(candidates)]),
-                    origins=origin[None].copy(),
-                    headings=np.array([heading]),
-                    velocities=velocity[None],
-                )
-            )
-        return Samples.concatenate(parts)
+        road = self.road(scene)
+        origins, headings = current[rows, :2], current[rows, 4]
+        rot = rotations(headings)  # (S, 2, 2)
+        velocities = np.einsum("sij,sj->si", rot, current[rows, 2:4])
 
-    def _agents(self, scene: Scene, row: int, origin: np.ndarray, heading: float, rot: np.ndarray):
+        # Context: the predicted agent, other agents within agent_range (nearest first), lane segments.
+        distance = np.linalg.norm(current[None, :, :2] - origins[:, None], axis=2)  # (S, A)
+        agent_near = distance <= c.agent_range
+        lane_local = _local(road.points[None], origins[:, None], rot[:, None])  # (S, L, n+1, 2)
+        lane_near = (road.mask[None] & ((lane_local**2).sum(axis=3) <= c.lane_range**2)).any(axis=2)
+        lane_ahead = np.where(road.mask[None], lane_local[..., 0], -np.inf).max(axis=2)
+        lane_near &= lane_ahead >= -c.lane_behind
+        contexts = []
+        for s, row in enumerate(rows):
+            others = [r for r in np.argsort(distance[s], kind="stable") if agent_near[s, r] and r != row]
+            contexts.append((np.array([row, *others], dtype=np.int64), np.flatnonzero(lane_near[s])))
+
+        if c.encoder == "scene":
+            polylines, vector_mask, context, poses = self._shared(scene, road, contexts, origins, headings, rot)
+        else:
+            polylines, vector_mask, context, poses = self._per_agent(scene, road, contexts, origins, headings, rot)
+        sizes = [len(a) + len(lanes) for a, lanes in contexts]
+        candidates = [self._candidates(road.candidates, origins[s], rot[s], velocities[s]) for s in range(len(rows))]
+        return Samples(
+            polylines=polylines.astype(np.float32),
+            vector_mask=vector_mask,
+            context=context,
+            context_offsets=np.concatenate([[0], np.cumsum(sizes)]).astype(np.int64),
+            poses=poses.astype(np.float32),
+            candidates=np.concatenate(candidates).astype(np.float32),
+            candidate_offsets=np.concatenate([[0], np.cumsum([len(x) for x in candidates])]).astype(np.int64),
+            origins=origins.copy(),
+            headings=headings.copy(),
+            velocities=velocities,
+        )
+
+    def _shared(self, scene, road, contexts, origins, headings, rot):
+        """Each agent and lane segment once, in its own frame; poses relate them to each predicted agent."""
         c = self.config
-        current = scene.history[:, -1, :2]
-        near = np.linalg.norm(current - origin, axis=1) <= c.agent_range
-        near[row] = True
-        order = [row] + [r for r in np.argsort(np.linalg.norm(current - origin, axis=1)) if near[r] and r != row]
-        history = scene.history[order]
-        valid = scene.valid[order]
-        points = (history[:, :, :2] - origin) @ rot.T / c.position_scale  # (A, H+1, 2)
-        velocity = history[:, :, 2:4] @ rot.T / c.speed_scale
-        relative_heading = history[:, :, 4] - heading
-        steps = c.history_steps + 1
+        current = scene.history[:, -1]
+        agents, agent_mask = self._agent_vectors(scene.history, scene.valid, current[:, :2], current[:, 4])
+        first = road.mask.argmax(axis=1)
+        last = road.mask.shape[1] - 1 - road.mask[:, ::-1].argmax(axis=1)
+        index = np.arange(len(road.points))
+        lane_origin = road.points[index, first]
+        chord = road.points[index, last] - lane_origin
+        lane_heading = np.arctan2(chord[:, 1], chord[:, 0])
+        lanes, lane_mask = self._lane_vectors(road.points, road.mask, road.widths, lane_origin, rotations(lane_heading))
+        frame_origin = np.concatenate([current[:, :2], lane_origin])
+        frame_heading = np.concatenate([current[:, 4], lane_heading])
+        members = [np.concatenate([agent_rows, scene.num_agents + lane_rows]) for agent_rows, lane_rows in contexts]
+        poses = []
+        for s, rows in enumerate(members):
+            position = (frame_origin[rows] - origins[s]) @ rot[s].T / c.position_scale
+            angle = frame_heading[rows] - headings[s]
+            poses.append(np.concatenate([position, np.cos(angle)[:, None], np.sin(angle)[:, None]], axis=1))
+        # Only the polylines some sample reads are kept (a training window predicts one agent of many).
+        used, context = np.unique(np.concatenate(members), return_inverse=True)
+        polylines = np.concatenate([agents, lanes])[used]
+        vector_mask = np.concatenate([agent_mask, lane_mask])[used]
+        return polylines, vector_mask, context.astype(np.int64), np.concatenate(poses)
+
+    def _per_agent(self, scene, road, contexts, origins, headings, rot):
+        """The paper's: every sample's own copy of its context, in its predicted agent's frame."""
+        polylines, masks = [], []
+        for s, (agent_rows, lane_rows) in enumerate(contexts):
+            agents, agent_mask = self._agent_vectors(scene.history[agent_rows], scene.valid[agent_rows], origins[s], headings[s])
+            agents[0, : self.config.history_steps + 1, 11] = 1.0
+            agents[0][~agent_mask[0]] = 0.0
+            lanes, lane_mask = self._lane_vectors(road.points[lane_rows], road.mask[lane_rows], road.widths[lane_rows], origins[s], rot[s])
+            polylines += [agents, lanes]
+            masks += [agent_mask, lane_mask]
+        polylines, vector_mask = np.concatenate(polylines), np.concatenate(masks)
+        return polylines, vector_mask, np.arange(len(polylines), dtype=np.int64), np.zeros((len(polylines), 4))
+
+    def _agent_vectors(self, history, valid, origin, heading):
+        """Agent polylines (A, V, F) and masks, ``history`` (A, H+1, 5) in the frame(s) (origin (..., 2), heading (...))."""
+        c = self.config
+        rot = rotations(np.asarray(heading, dtype=float))
+        origin = np.asarray(origin, dtype=float)
+        points = _local(history[:, :, :2], origin, rot) / c.position_scale  # (A, H+1, 2)
+        velocity = history[:, :, 2:4] @ np.swapaxes(rot, -1, -2) / c.speed_scale
+        relative_heading = history[:, :, 4] - np.asarray(heading)[..., None]
+        steps, count = c.history_steps + 1, len(history)
         # Vector t runs from point t-1 to point t; where t-1 is unobserved it starts at t (zero length),
         # so an agent seen only now still has one valid vector.
         start = np.concatenate([points[:, :1], points[:, :-1]], axis=1)
-        start_valid = np.concatenate([np.zeros((len(order), 1), dtype=bool), valid[:, :-1]], axis=1)
+        start_valid = np.concatenate([np.zeros((count, 1), dtype=bool), valid[:, :-1]], axis=1)
         start = np.where(start_valid[:, :, None], start, points)
-        features = np.zeros((len(order), self.vectors, NUM_FEATURES))
+        features = np.zeros((count, self.vectors, NUM_FEATURES))
         features[:, :steps, 0:2] = start
         features[:, :steps, 2:4] = points
         features[:, :steps, 4:6] = velocity
@@ -223,21 +340,16 @@ class SceneFeaturizer:
         features[:, :steps, 7] = np.sin(relative_heading)
         features[:, :steps, 8] = (np.arange(steps) - c.history_steps) / max(c.history_steps, 1)
         features[:, :steps, 10] = 1.0
-        features[0, :steps, 11] = 1.0
-        mask = np.zeros((len(order), self.vectors), dtype=bool)
+        mask = np.zeros((count, self.vectors), dtype=bool)
         mask[:, :steps] = valid
         features[~mask] = 0.0
         return features, mask
 
-    def _lanes(self, seg_points, seg_mask, seg_width, origin, rot):
+    def _lane_vectors(self, points, point_mask, widths, origin, rot):
+        """Lane polylines (L, V, F) and masks, ``points`` (L, n+1, 2) in the frame(s) (origin (..., 2), rot (..., 2, 2))."""
         c = self.config
-        local = (seg_points - origin) @ rot.T
-        # Only points within lane_range count, as in a training window cut at that distance.
-        seg_mask = seg_mask & (np.linalg.norm(local, axis=2) <= c.lane_range)
-        ahead = np.where(seg_mask, local[:, :, 0], -np.inf).max(axis=1)
-        keep = (seg_mask[:, 1:] & seg_mask[:, :-1]).any(axis=1) & (ahead >= -c.lane_behind)
-        local, mask, width = local[keep] / c.position_scale, seg_mask[keep], seg_width[keep]
-        vector_mask = mask[:, 1:] & mask[:, :-1]
+        local = _local(points, origin, rot) / c.position_scale
+        vector_mask = point_mask[:, 1:] & point_mask[:, :-1]
         start, end = local[:, :-1], local[:, 1:]
         direction = end - start
         norm = np.maximum(np.linalg.norm(direction, axis=2, keepdims=True), 1e-9)
@@ -247,17 +359,18 @@ class SceneFeaturizer:
         features[:, :n, 2:4] = end
         features[:, :n, 6:8] = direction / norm
         features[:, :n, 9] = 1.0
-        features[:, :n, 12] = width[:, None] / 4.0
+        features[:, :n, 12] = widths[:, None] / 4.0
         full_mask = np.zeros((len(local), self.vectors), dtype=bool)
         full_mask[:, :n] = vector_mask
         features[~full_mask] = 0.0
         return features, full_mask
 
     def _candidates(self, world_points, origin, rot, velocity):
+        """Lane points the agent can reach in the horizon (``TNTConfig.reach``), at most ``max_candidates``; else the grid."""
         c = self.config
         if len(world_points):
             local = (world_points - origin) @ rot.T
-            keep = (np.linalg.norm(local, axis=1) <= c.lane_range) & (local[:, 0] >= -c.candidate_behind)
+            keep = (np.linalg.norm(local, axis=1) <= c.reach(float(np.linalg.norm(velocity)))) & (local[:, 0] >= -c.candidate_behind)
             local = local[keep]
             if len(local) > c.max_candidates:
                 local = local[:: int(np.ceil(len(local) / c.max_candidates))]

@@ -44,15 +44,16 @@ def to_tensors(arrays: dict[str, np.ndarray]) -> dict[str, torch.Tensor]:
 @torch.inference_mode()
 def infer(net: TNTNet, batch: dict[str, torch.Tensor], config: TNTConfig) -> Inference:
     """Run all three stages on a padded batch."""
-    context = net.encode(batch["polylines"], batch["vector_mask"])
+    context = net.encode(batch)
     logits, offsets = net.targets(context, batch["candidates"], batch["candidate_mask"])
     targets, valid, target_probabilities = net.top_targets(logits, offsets, batch["candidates"], config.num_targets)
     trajectories = net.trajectories(context, targets)
     scores = torch.softmax(net.score(context, trajectories, valid), dim=1)
-    trajectories_np, scores_np = trajectories.numpy().astype(float), scores.numpy().astype(float)
+    trajectories_np, scores_np = trajectories.numpy(), scores.numpy().astype(float)
     valid_np = valid.numpy()
     k = min(config.num_modes, trajectories_np.shape[1])
     selected = select_trajectories(trajectories_np, np.where(valid_np, scores_np, -np.inf), k, config.nms_threshold)
+    trajectories_np = trajectories_np.astype(float)
     return Inference(
         candidates=batch["candidates"].numpy().astype(float),
         candidate_probabilities=torch.softmax(logits, dim=1).numpy().astype(float),

@@ -30,7 +30,7 @@ def tnt_losses(net: TNTNet, batch: dict[str, torch.Tensor], config: TNTConfig) -
     """All three stage losses and their weighted sum, for a batch with ``future`` (B, T, 2) in the agent frame."""
     future = batch["future"]
     endpoint = future[:, -1]
-    context = net.encode(batch["polylines"], batch["vector_mask"])
+    context = net.encode(batch)
     candidates, candidate_mask = batch["candidates"], batch["candidate_mask"]
 
     # Stage 1: cross-entropy on u, Huber on u's offset to the true endpoint.

@@ -21,7 +21,7 @@ def select_trajectories(trajectories: np.ndarray, scores: np.ndarray, k: int, th
     :param scores: (S, M), higher is better; -inf marks a padded trajectory, never selected
     :return: (S, k) indices into M
     """
-    trajectories, scores = np.asarray(trajectories, dtype=float), np.asarray(scores, dtype=float)
+    trajectories, scores = np.asarray(trajectories), np.asarray(scores, dtype=float)  # float32 trajectories stay float32: half the work
     valid = np.isfinite(scores)
     if np.any(valid.sum(axis=1) < k):
         raise ValueError(f"every sample needs at least k={k} valid trajectories, got {valid.sum(axis=1).min()}")

@@ -22,7 +22,7 @@ from tnt_plan.scene import Scene
 WEIGHTS_DIR = Path(__file__).parent / "weights"
 SHIPPED_WEIGHTS = WEIGHTS_DIR / "tnt_highway.pt"
 FILE_FORMAT = "tnt-plan/tnt-weights"
-FILE_VERSION = 1
+FILE_VERSION = 2  # 2: TNTConfig.encoder, reach, plateau schedule
 _SHIPPED = object()
 
 
@@ -37,9 +37,24 @@ def read_weights(path: str | Path) -> tuple[TNTConfig, dict]:
         raise ValueError(f"weights file {path} is corrupt or not a torch file ({error})") from error
     if not isinstance(payload, dict) or payload.get("format") != FILE_FORMAT:
         raise ValueError(f"weights file {path} is not a tnt-plan TNT weights file")
-    if payload.get("version") != FILE_VERSION:
+    config = payload.get("config")
+    if payload.get("version") == 1 and isinstance(config, dict):
+        config = _version_1_config(config)
+    elif payload.get("version") != FILE_VERSION:
         raise ValueError(f"weights file {path} has version {payload.get('version')}, expected {FILE_VERSION}")
-    return TNTConfig.from_dict(payload["config"]), payload["state_dict"]
+    try:
+        return TNTConfig.from_dict(config), payload["state_dict"]
+    except (TypeError, KeyError, ValueError) as error:
+        raise ValueError(f"weights file {path} has an invalid config ({error})") from error
+
+
+def _version_1_config(config: dict) -> dict:
+    """A version-1 file's config as version 2 reads it: the agent-centric encoder, separate target heads, candidates out to lane_range."""
+    config = {k: v for k, v in config.items() if k != "lr_decay_every"}  # a training-only field, since replaced
+    config.setdefault("encoder", "agent")
+    config.setdefault("target_head", "separate")
+    config.setdefault("reach_margin", config.get("lane_range", TNTConfig.lane_range))
+    return config
 
 
 class TNT:

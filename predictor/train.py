@@ -77,8 +77,14 @@ def train(
     progress: bool = True,
     log: Callable[[str], None] = print,
     max_batches: int | None = None,
+    max_minutes: float | None = None,
 ) -> dict:
     """Train TNT, keep the best weights (by validation minFDE_K) at ``out``, resume from ``out``.state.
+
+    Schedule: the learning rate is multiplied by ``lr_decay`` when validation minFDE_K has not
+    improved for ``lr_patience`` epochs, and training stops when it has not improved for
+    ``early_stop`` epochs, after ``epochs`` epochs, or once an epoch ends past ``max_minutes`` of
+    training (this run's and the resumed runs' together).
 
     The history so far is also written to ``out``.history.json after every epoch (plots read it
     without torch: ``tnt-plan plot learning-curve``).
@@ -95,7 +101,7 @@ def train(
     config = model.config
     epochs = epochs or config.epochs
     optimizer = torch.optim.Adam(model.net.parameters(), lr=config.learning_rate)
-    scheduler = torch.optim.lr_scheduler.StepLR(optimizer, step_size=config.lr_decay_every, gamma=config.lr_decay)
+    scheduler = torch.optim.lr_scheduler.ReduceLROnPlateau(optimizer, factor=config.lr_decay, patience=config.lr_patience)
     history: list[dict] = []
     best = float("inf")
     start_epoch = 0
@@ -110,7 +116,19 @@ def train(
         log(f"resuming after epoch {start_epoch} (best validation minFDE_{config.num_modes} {best:.3f} m)")
 
     k = config.num_modes
+
+    def stop_reason() -> str | None:
+        fde = [h[f"val_min_fde_k{k}"] for h in history]
+        if fde and len(fde) - 1 - int(np.argmin(fde)) >= config.early_stop:
+            return f"validation minFDE_{k} has not improved for {config.early_stop} epochs"
+        if max_minutes is not None and history and sum(h["seconds"] for h in history) >= 60 * max_minutes:
+            return f"the time budget of {max_minutes:g} min is spent"
+        return None
+
     for epoch in range(start_epoch, epochs):
+        if (reason := stop_reason()) is not None:
+            log(f"stopping after epoch {epoch}: {reason}")
+            break
         began = time.perf_counter()
         model.net.train()
         order = np.random.default_rng([seed, epoch]).permutation(len(train_set))
@@ -127,10 +145,10 @@ def train(
             for name, value in losses.items():
                 sums[name] = sums.get(name, 0.0) + float(value.detach())
             bar.set_postfix(loss=f"{float(losses['total'].detach()):.3f}")
-        scheduler.step()
         record = {"epoch": epoch + 1, "lr": optimizer.param_groups[0]["lr"]}
         record.update({f"loss_{name}": total / len(batches) for name, total in sums.items()})
         record.update({f"val_{name}": value for name, value in evaluate(model, val_set).items()})
+        scheduler.step(record[f"val_min_fde_k{k}"])
         record["seconds"] = round(time.perf_counter() - began, 1)
         history.append(record)
         log(json.dumps(record))

@@ -1,3 +1,4 @@
+import inspect
 import json
 import os
 
@@ -6,6 +7,7 @@ import pytest
 
 from tnt_plan.highway.dataset import FUTURE_STEPS, HISTORY_STEPS, WindowDataset, episode_path, full_future_windows, load_episode
 from tnt_plan.highway.datagen import generate, sample_traffic
+from tnt_plan.highway.recorder import SceneRecorder
 
 
 def test_full_future_windows():
@@ -90,6 +92,31 @@ def test_traffic_varies_between_episodes():
         sample_traffic("merge", np.random.default_rng(0), {"lanes_count": [2]})
 
 
+def test_fast_traffic_drives_faster_than_the_usual_limit():
+    """Some highway episodes let drivers reach up to 40 m/s, so TNT is trained on agents that fast."""
+    from tnt_plan.highway.datagen import FAST_SPEED_LIMIT, start_episode
+
+    draws = [sample_traffic("highway", np.random.default_rng([0, e])) for e in range(40)]
+    fast = [e for e, d in enumerate(draws) if "speed_limit" in d]
+    assert 0 < len(fast) < 40 and all(0.0 < draws[e]["fast_share"] < 1.0 for e in fast)
+    env, traffic = start_episode("highway", 0, fast[0], duration=1.0)
+    lanes = env.unwrapped.road.network.lanes_list()
+    assert all(lane.speed_limit == FAST_SPEED_LIMIT for lane in lanes)
+    targets = [v.target_speed for v in env.unwrapped.road.vehicles if hasattr(v, "target_speed")]
+    assert max(targets) > 32.0, "some drivers want more than highway-env's 30 m/s"
+    env.close()
+    assert "speed_limit" not in sample_traffic("merge", np.random.default_rng(0))
+
+
+def test_recorder_and_windows_cover_what_tnt_reads():
+    from predictor.config import TNTConfig
+    from tnt_plan.highway.datagen import LANE_RANGE
+
+    assert SceneRecorder().lane_range >= TNTConfig().scene_radius
+    assert inspect.signature(WindowDataset).parameters["lane_range"].default >= TNTConfig().scene_radius
+    assert LANE_RANGE >= TNTConfig().scene_radius
+
+
 def test_bad_arguments_and_corrupt_files(tmp_path):
     with pytest.raises(ValueError, match="unknown scenario"):
         generate("parking", 1, 0, tmp_path)
@@ -116,3 +143,18 @@ def test_an_episode_file_of_format_1_asks_to_regenerate(merge_data, tmp_path):
     np.savez(tmp_path / "episode_00000.npz", **old)
     with pytest.raises(ValueError, match="format 1 .* regenerate"):
         load_episode(tmp_path / "episode_00000.npz")
+
+
+def test_a_format_2_file_says_its_lanes_cover_100_m_and_tnt_refuses_it(merge_data, tmp_path):
+    """Format 2 had no lane_coverage: its lanes held 100 m around each vehicle, less than TNT reads,
+    so its windows say 100 m and TNT refuses them instead of reading lanes cut short."""
+    from predictor.tnt import TNT
+
+    out, _ = merge_data
+    with np.load(episode_path(out, 0)) as data:
+        old = {key: data[key] for key in data.files if key != "lane_coverage"}
+    np.savez(tmp_path / "episode_00000.npz", **old)
+    window = WindowDataset(tmp_path)[0]
+    assert window.scene.lane_region[1] == 100.0 and WindowDataset(out)[0].scene.lane_region[1] == 150.0
+    with pytest.raises(ValueError, match="complete within 100 m"):
+        TNT().predict(window.scene, [window.agent_id])

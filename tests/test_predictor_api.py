@@ -4,7 +4,7 @@ import torch
 
 from predictor.config import TNTConfig
 from predictor.tnt import SHIPPED_WEIGHTS, TNT
-from tnt_plan import AgentForecast, Scene
+from tnt_plan import AgentForecast, Lane, Scene
 from tnt_plan.highway import SceneRecorder, make_env
 
 
@@ -143,10 +143,26 @@ def test_a_forecast_does_not_depend_on_where_the_scene_was_cut():
     lanes = recorder.lane_map.sampled_lanes()  # what an episode file keeps
     for agent in agents:
         row = int(np.flatnonzero(ids == agent)[0])
-        window = window_from_episode(episode, lanes, row, recorder.step, model.config.agent_range, model.config.lane_range)
+        window = window_from_episode(episode, lanes, row, recorder.step, model.config.agent_range, model.config.scene_radius)
         alone = model.predict(window.scene, [agent])[agent]
         np.testing.assert_allclose(alone.trajectories, forecasts[agent].trajectories, atol=1e-3)
         np.testing.assert_allclose(alone.probabilities, forecasts[agent].probabilities, atol=1e-4)
+
+
+@pytest.mark.parametrize("speed", [20.0, 35.0])
+def test_a_fast_agent_far_ahead_keeps_its_speed(speed):
+    """An agent 60 m ahead of the ego, cruising on a straight 3-lane road: the top mode stays within
+    2 m of constant velocity, even at 35 m/s, where its 3 s reach (105 m) passes the old 100 m."""
+    lanes = [Lane(f"a:b:{i}", np.stack([np.arange(-200.0, 800.0), np.full(1000, 4.0 * i)], axis=1), 4.0, 30.0) for i in range(3)]
+    t = (np.arange(11) - 10) * 0.1
+    history = np.zeros((3, 11, 5))
+    for row, (x, y, v) in enumerate([(0.0, 4.0, 28.0), (60.0, 4.0, speed), (20.0, 0.0, 26.0)]):
+        history[row, :, 0], history[row, :, 1], history[row, :, 2] = x + v * t, y, v
+    scene = Scene(0.0, 0.1, np.arange(3), 0, history, np.ones((3, 11), dtype=bool), np.tile([5.0, 2.0], (3, 1)), lanes)
+    forecast = TNT().predict(scene, [1])[1]
+    constant_velocity = np.stack([60.0 + speed * 0.1 * np.arange(1, 31), np.full(30, 4.0)], axis=1)
+    error = np.linalg.norm(forecast.trajectories[0] - constant_velocity, axis=1)
+    assert error.max() <= 2.0, f"top mode (p = {forecast.probabilities[0]:.2f}) is {error.max():.2f} m from constant velocity"
 
 
 def test_an_agent_the_scene_does_not_cover_is_refused(highway_scene):
@@ -157,7 +173,7 @@ def test_an_agent_the_scene_does_not_cover_is_refused(highway_scene):
     narrow = dataclasses.replace(highway_scene, lane_region=(position + np.array([30.0, 0.0]), 100.0))
     with pytest.raises(ValueError, match=f"agent {agent}: the scene's lanes are complete within 100 m"):
         TNT().predict(narrow, [agent])
-    wide = dataclasses.replace(highway_scene, lane_region=(position + np.array([30.0, 0.0]), 130.0))
+    wide = dataclasses.replace(highway_scene, lane_region=(position + np.array([30.0, 0.0]), TNT().config.scene_radius + 30.0))
     assert agent in TNT().predict(wide, [agent])
 
 

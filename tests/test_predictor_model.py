@@ -5,6 +5,7 @@ import torch
 from predictor.config import TNTConfig
 from predictor.features import NUM_FEATURES, SceneFeaturizer, rotation, to_agent_frame, to_world_frame
 from predictor.models.tnt import TNTNet
+from predictor.models.scene_encoder import SceneEncoder
 from predictor.models.vectornet import GlobalGraph, SubGraph, VectorNet
 from tnt_plan import Lane, Scene
 
@@ -31,21 +32,65 @@ def test_frame_round_trip():
     assert np.allclose(rotation(heading) @ rotation(heading).T, np.eye(2))
 
 
-def test_features_shapes_masks_and_frame():
-    config = TNTConfig()
-    samples = SceneFeaturizer(config)(straight_scene(), [1, 2])
+@pytest.mark.parametrize("encoder", ["agent", "scene"])
+def test_features_shapes_masks_and_frame(encoder):
+    config = TNTConfig(encoder=encoder)
+    scene = straight_scene()
+    samples = SceneFeaturizer(config)(scene, [1, 2])
     assert len(samples) == 2 and samples.polylines.shape[1:] == (11, NUM_FEATURES)
     batch = samples.pad(np.arange(2))
-    p = batch["polylines"]
-    assert p.shape[0] == 2 and batch["vector_mask"].shape == p.shape[:3]
+    p, context, mask = batch["polylines"], batch["context"], batch["context_mask"]
+    assert batch["vector_mask"].shape == p.shape[:2] and context.shape == mask.shape == batch["poses"].shape[:2]
     assert np.all(p[~batch["vector_mask"]] == 0), "padded vectors are zero"
-    # Row 0 is the predicted agent, whose last vector ends at its own origin.
-    np.testing.assert_allclose(p[:, 0, 10, 2:4], 0.0, atol=1e-6)
-    assert np.all(p[:, 0, :, 11][batch["vector_mask"][:, 0]] == 1.0)
+    assert np.all(batch["poses"][~mask] == 0), "padded poses are zero"
+    # The first context polyline is the predicted agent, whose last vector ends at its own origin.
+    own = p[context[:, 0]]
+    np.testing.assert_allclose(own[:, 10, 2:4], 0.0, atol=1e-6)
+    np.testing.assert_allclose(batch["poses"][:, 0], [[0, 0, 1, 0]] * 2 if encoder == "scene" else 0.0, atol=1e-6)
+    if encoder == "agent":
+        assert np.all(own[:, :, 11][batch["vector_mask"][context[:, 0]]] == 1.0)
+        assert len(p) == mask.sum(), "every sample has its own copy of its context"
+    else:
+        lanes = len(SceneFeaturizer(config).lane_segments(scene)[0])
+        assert len(p) <= scene.num_agents + lanes < mask.sum(), "the samples share their polylines"
     cands = batch["candidates"][batch["candidate_mask"]]
-    assert cands[:, 0].min() >= -config.candidate_behind - 1e-6 and np.linalg.norm(cands, axis=1).max() <= config.lane_range + 1e-6
+    assert cands[:, 0].min() >= -config.candidate_behind - 1e-6 and np.linalg.norm(cands, axis=1).max() <= config.reach(20.0) + 1e-6
     spacing = np.linalg.norm(np.diff(samples.candidates[:50], axis=0), axis=1)
     np.testing.assert_allclose(spacing, config.target_spacing, atol=1e-5)
+
+
+def test_candidates_reach_what_the_agent_can_drive():
+    config = TNTConfig()
+    assert config.reach(0.0) == pytest.approx(0.5 * 5.0 * 9.0 + 10.0) and config.reach(40.0) == config.lane_range
+    assert config.lane_range >= 40.0 * config.horizon, "highway-env's top speed for 3 s"
+    slow = straight_scene(3)
+    slow.history[:, :, 2] = 2.0
+    slow.history[:, :, 0] = 10.0 * np.arange(3)[:, None] + np.arange(11) * 0.2
+    samples = SceneFeaturizer(config)(slow, [1])
+    assert np.linalg.norm(samples.candidates, axis=1).max() <= config.reach(2.0) + 1e-6 < 40.0
+
+
+@pytest.mark.parametrize("encoder", ["agent", "scene"])
+def test_forecast_is_the_same_in_any_world_frame_and_batch(encoder):
+    """Both encoders see the scene only from each agent's frame: moving and turning the world, or
+    predicting an agent with others beside it, changes nothing."""
+    from predictor.tnt import TNT
+
+    model = TNT(weights=None, config=TNTConfig(encoder=encoder))
+    scene = straight_scene(4)
+    scene.history[:, :, 0] += 0.37  # no lane point exactly at a range's edge, where rounding would decide
+    angle, shift = 0.7, np.array([30.0, -12.0])
+    rot = np.array([[np.cos(angle), -np.sin(angle)], [np.sin(angle), np.cos(angle)]])
+    history = scene.history.copy()
+    history[:, :, :2] = history[:, :, :2] @ rot.T + shift
+    history[:, :, 2:4] = history[:, :, 2:4] @ rot.T
+    history[:, :, 4] += angle
+    lanes = [Lane(lane.id, lane.centerline @ rot.T + shift, lane.width) for lane in scene.lanes]
+    moved = Scene(0.0, 0.1, scene.agent_ids, 0, history, scene.valid, scene.size, lanes)
+    together = model.predict(scene, [1, 2, 3])
+    alone = model.predict(moved, [2])[2]
+    np.testing.assert_allclose(alone.trajectories, together[2].trajectories @ rot.T + shift, atol=2e-3)
+    np.testing.assert_allclose(alone.probabilities, together[2].probabilities, atol=1e-4)
 
 
 def test_short_history_and_grid_fallback():
@@ -53,7 +98,7 @@ def test_short_history_and_grid_fallback():
     valid[2, :-1] = False  # agent 2 seen only now
     featurizer = SceneFeaturizer(TNTConfig())
     samples = featurizer(straight_scene(history_valid=valid, lanes=False), [2])
-    assert samples.vector_mask[0].sum() == 1, "an agent seen once has one (zero-length) vector"
+    assert samples.vector_mask[samples.context[0]].sum() == 1, "an agent seen once has one (zero-length) vector"
     config = TNTConfig()
     assert len(samples.candidates) == int(config.grid_size / config.grid_cell) ** 2, "no lanes: the grid"
     # The grid is centred on the constant-velocity endpoint (20 m/s for 3 s = 60 m ahead).
@@ -76,11 +121,14 @@ def test_global_graph_padded_keys_get_no_weight():
     x = torch.randn(2, 5, 8)
     mask = torch.tensor([[True, True, True, False, False], [True, False, False, False, False]])
     out, weights = graph(x, mask, return_weights=True)
-    assert torch.all(weights[~mask.unsqueeze(1).expand_as(weights)] == 0), "no query attends to a padded key"
-    torch.testing.assert_close(weights.sum(-1), torch.ones(2, 5))
+    assert out.shape == (2, 16) and torch.all(weights[~mask] == 0), "the agent attends to no padded key"
+    torch.testing.assert_close(weights.sum(-1), torch.ones(2))
     garbage = x.clone()
     garbage[~mask] = 1e3 * torch.randn(int((~mask).sum()), 8)
-    torch.testing.assert_close(graph(garbage, mask)[mask], out[mask]), "padded values cannot change valid rows"
+    torch.testing.assert_close(graph(garbage, mask), out), "padded values cannot change the output"
+    # The same as row 0 of full self-attention (VectorNet's global graph), which is all TNT reads.
+    full = torch.softmax((graph.query(x) @ graph.key(x).transpose(1, 2) * graph.scale).masked_fill(~mask.unsqueeze(1), float("-inf")), -1)
+    torch.testing.assert_close((full @ graph.value(x))[:, 0], out)
 
 
 def test_subgraph_ignores_padded_vectors():
@@ -94,12 +142,13 @@ def test_subgraph_ignores_padded_vectors():
     torch.testing.assert_close(sub(x, mask), sub(noisy, mask))
 
 
-def test_vectornet_and_heads_shapes():
-    config = TNTConfig(hidden=16)
+@pytest.mark.parametrize("encoder", ["agent", "scene"])
+def test_encoder_and_heads_shapes(encoder):
+    config = TNTConfig(hidden=16, encoder=encoder)
     net = TNTNet(config)
     batch = SceneFeaturizer(config)(straight_scene(), [1, 2]).pad(np.arange(2))
     tensors = {k: torch.from_numpy(v) for k, v in batch.items()}
-    context = net.encode(tensors["polylines"], tensors["vector_mask"])
+    context = net.encode(tensors)
     assert context.shape == (2, 16)
     logits, offsets = net.targets(context, tensors["candidates"], tensors["candidate_mask"])
     assert logits.shape == tensors["candidate_mask"].shape and offsets.shape == (*logits.shape, 2)
@@ -110,5 +159,5 @@ def test_vectornet_and_heads_shapes():
     trajectories = net.trajectories(context, targets)
     assert trajectories.shape == (2, config.num_targets, config.future_steps, 2)
     assert net.score(context, trajectories).shape == (2, config.num_targets)
-    assert isinstance(net.encoder, VectorNet)
+    assert isinstance(net.encoder, VectorNet if encoder == "agent" else SceneEncoder)
 

@@ -90,14 +90,14 @@ def test_teacher_forcing_uses_the_true_endpoint(tiny_set):
     # Moving every candidate changes stage 1 but not the teacher-forced stage 2.
     shifted = dict(batch, candidates=batch["candidates"] + 5.0)
     torch.testing.assert_close(tnt_losses(model.net, shifted, config)["s2"], s2)
-    context = model.net.encode(batch["polylines"], batch["vector_mask"])
+    context = model.net.encode(batch)
     forced = model.net.trajectories(context, batch["future"][:, -1:])[:, 0]
     expected = torch.nn.functional.huber_loss(forced, batch["future"], reduction="none").sum(dim=(1, 2)).mean()
     torch.testing.assert_close(s2, expected)
 
 
 def test_overfitting_a_tiny_set_lowers_loss_and_min_fde(tiny_set, tmp_path):
-    config = TNTConfig(batch_size=8, learning_rate=3e-3, lr_decay_every=1000)
+    config = TNTConfig(batch_size=8, learning_rate=3e-3, lr_patience=1000, early_stop=1000)
     data = build_training_set(tiny_set[:16], config, progress=False)
     torch.manual_seed(0)
     before = evaluate(TNT(weights=None, config=config), data)
@@ -120,6 +120,19 @@ def test_training_resumes(tiny_set, tmp_path):
     assert written["history"] == result["history"] and written["config"] == config.to_dict()
     with pytest.raises(ValueError, match="another config"):
         train(data, data, out, config=TNTConfig(hidden=8), epochs=3, progress=False, log=lambda _: None)
+
+
+def test_training_stops_early_and_on_its_time_budget(tiny_set, tmp_path):
+    config = TNTConfig(hidden=16, batch_size=8, learning_rate=0.0, early_stop=2)
+    data = build_training_set(tiny_set[:8], config, progress=False)
+    messages = []
+    result = train(data, data, tmp_path / "flat.pt", config=config, epochs=10, progress=False, log=messages.append)
+    assert [h["epoch"] for h in result["history"]] == [1, 2, 3], "no step changes the weights: epochs 2 and 3 do not improve"
+    assert "has not improved for 2 epochs" in messages[-1]
+    messages.clear()
+    result = train(data, data, tmp_path / "budget.pt", config=TNTConfig(hidden=16, batch_size=8), epochs=10, progress=False,
+                   log=messages.append, max_minutes=0.0)  # fmt: skip
+    assert len(result["history"]) == 1 and "time budget" in messages[-1]
 
 
 def test_training_set_cache_round_trip_and_corruption(tiny_set, tmp_path):

@@ -81,12 +81,16 @@ def _train(args: argparse.Namespace) -> int:
     from predictor.train import train
     from tnt_plan.evaluate.prediction import training_set
 
-    overrides = {k: v for k, v in (("batch_size", args.batch_size), ("learning_rate", args.lr), ("epochs", args.epochs)) if v is not None}
+    import torch
+
+    overrides = {k: v for k, v in (("batch_size", args.batch_size), ("learning_rate", args.lr), ("epochs", args.epochs), ("encoder", args.encoder)) if v is not None}
     config = TNTConfig(**overrides)
+    if args.threads is not None:
+        torch.set_num_threads(args.threads)
     train_set = training_set(args.data, config, args.stride, args.max_windows, progress=not args.quiet)
     val_set = training_set(args.val, config, args.stride, args.max_windows, progress=not args.quiet)
     print(f"training on {len(train_set)} windows, validating on {len(val_set)}")
-    result = train(train_set, val_set, args.out, config=config, progress=not args.quiet, seed=args.seed)
+    result = train(train_set, val_set, args.out, config=config, progress=not args.quiet, seed=args.seed, max_minutes=args.max_minutes)
     print(f"best validation minFDE_{config.num_modes}: {result['best_val_min_fde']:.3f} m; weights in {result['weights']}")
     return 0
 
@@ -155,7 +159,8 @@ def _bench(args: argparse.Namespace) -> int:
         from tnt_plan.evaluate.bench import predict_latency
 
         model = TNT() if args.weights is None else TNT.load(args.weights)
-        result = predict_latency(model, args.agents, args.repeats, busy=args.busy)
+        reference = None if args.reference is None else TNT.load(args.reference)
+        result = predict_latency(model, args.agents, args.repeats, busy=args.busy, reference=reference)
         load = f", {args.busy} other processes running TNT" if args.busy else ""
         print(f"predict latency on a {result['scene_agents']}-agent highway scene ({result['machine']}{load}):")
         for count in args.agents:
@@ -164,6 +169,7 @@ def _bench(args: argparse.Namespace) -> int:
                 f"  {count:3d} agents: TNT median {tnt['median_ms']:.2f} ms, p95 {tnt['p95_ms']:.2f} ms;"
                 f" with torch's {result['torch_threads']} threads median {torch_threads['median_ms']:.2f} ms;"
                 f" constant velocity median {cv['median_ms']:.3f} ms"
+                + (f"; reference ({reference.config.encoder} encoder) median {result['reference'][count]['median_ms']:.2f} ms" if reference else "")
             )
     if args.what == "qp":
         from tnt_plan.evaluate.qp_bench import format_qp_table, qp_benchmark
@@ -328,7 +334,10 @@ def build_parser() -> argparse.ArgumentParser:
     train.add_argument("--data", type=Path, nargs="+", required=True, help="training data folders")
     train.add_argument("--val", type=Path, nargs="+", required=True, help="validation data folders (other seeds)")
     train.add_argument("--out", type=Path, required=True, help="weights file; the best epoch is kept here, state in OUT.state")
-    train.add_argument("--epochs", type=int)
+    train.add_argument("--epochs", type=int, help="at most this many epochs (early stopping usually ends training first)")
+    train.add_argument("--encoder", choices=["scene", "agent"], help="scene-centric (default) or the paper's agent-centric VectorNet")
+    train.add_argument("--max-minutes", type=float, help="stop after the epoch that passes this much training time")
+    train.add_argument("--threads", type=int, help="torch threads (default: torch's own)")
     train.add_argument("--batch-size", type=int)
     train.add_argument("--lr", type=float)
     train.add_argument("--stride", type=int, default=5, help="use windows whose step is a multiple of this")
@@ -392,6 +401,7 @@ def build_parser() -> argparse.ArgumentParser:
     bench.add_argument("--weights", type=Path, help="latency, av2: TNT weights file (default: the shipped weights)")
     bench.add_argument("--agents", type=int, nargs="+", default=[1, 8, 16, 32])
     bench.add_argument("--repeats", type=int, default=50)
+    bench.add_argument("--reference", type=Path, help="latency: a second TNT weights file timed in the same run (e.g. the agent-centric encoder)")
     bench.add_argument("--busy", type=int, default=0, help="latency: processes that run TNT beside the timed calls (second episodes)")
     bench.add_argument("--json", type=Path)
     bench.set_defaults(run=_bench)

@@ -1,6 +1,7 @@
 """Networks: the VectorNet context encoder and the TNT heads."""
 
+from predictor.models.scene_encoder import SceneEncoder
 from predictor.models.tnt import TNTNet
 from predictor.models.vectornet import GlobalGraph, SubGraph, VectorNet
 
-__all__ = ["GlobalGraph", "SubGraph", "TNTNet", "VectorNet"]
+__all__ = ["GlobalGraph", "SceneEncoder", "SubGraph", "TNTNet", "VectorNet"]

@@ -3,6 +3,11 @@
 Each head is the paper's 2-layer MLP of 64 hidden units on ``[x, input]``. Its first layer is split
 into ``W_x x + W_u u``: the same function as a Linear on the concatenation, but the context part
 is computed once per agent instead of once per candidate (1000 candidates per agent).
+
+One deviation (``TNTConfig.target_head``): the paper's target score f and offset nu are two MLPs
+of the same input ``[x, tau]``; by default one MLP gives both (its last layer has 3 outputs).
+Stage 1 runs on every candidate of every agent, and sharing the hidden layer halves its cost
+(~7,000 candidates for 16 agents on a 4-lane highway).
 """
 
 from __future__ import annotations
@@ -12,6 +17,7 @@ from torch import nn
 
 from predictor.config import TNTConfig
 from predictor.features import NUM_FEATURES
+from predictor.models.scene_encoder import SceneEncoder
 from predictor.models.vectornet import VectorNet
 
 
@@ -36,20 +42,29 @@ class TNTNet(nn.Module):
         super().__init__()
         self.config = config
         h, t = config.hidden, config.future_steps
-        self.encoder = VectorNet(NUM_FEATURES, h, config.subgraph_layers)
-        self.target_score = ConditionedMLP(h, 2, h, 1)  # f(tau, x)
-        self.target_offset = ConditionedMLP(h, 2, h, 2)  # nu(tau, x)
+        encoder = SceneEncoder if config.encoder == "scene" else VectorNet
+        self.encoder = encoder(NUM_FEATURES, h, config.subgraph_layers)
+        if config.target_head == "shared":
+            self.target = ConditionedMLP(h, 2, h, 3)  # [f(tau, x), nu(tau, x)]
+        else:
+            self.target_score = ConditionedMLP(h, 2, h, 1)  # f(tau, x)
+            self.target_offset = ConditionedMLP(h, 2, h, 2)  # nu(tau, x), metres
         self.motion = ConditionedMLP(h, 2, h, 2 * t)  # stage 2
         self.trajectory_score = ConditionedMLP(h, 2 * t, h, 1)  # g(s_F, x)
 
-    def encode(self, polylines: torch.Tensor, vector_mask: torch.Tensor) -> torch.Tensor:
-        return self.encoder(polylines, vector_mask)
+    def encode(self, batch: dict[str, torch.Tensor]) -> torch.Tensor:
+        """Context x (B, hidden) of each sample's predicted agent, from ``Samples.pad``'s arrays."""
+        return self.encoder(batch)
 
     def targets(self, context: torch.Tensor, candidates: torch.Tensor, candidate_mask: torch.Tensor):
         """Stage 1. :return: logits (B, C) with -inf on padding, offsets (B, C, 2) in metres"""
         scaled = candidates / self.config.position_scale
-        logits = self.target_score(context, scaled).squeeze(-1).masked_fill(~candidate_mask, float("-inf"))
-        return logits, self.target_offset(context, scaled)
+        if self.config.target_head == "shared":
+            out = self.target(context, scaled)
+            logits, offsets = out[..., 0], out[..., 1:] * self.config.position_scale
+        else:
+            logits, offsets = self.target_score(context, scaled).squeeze(-1), self.target_offset(context, scaled)
+        return logits.masked_fill(~candidate_mask, float("-inf")), offsets
 
     def trajectories(self, context: torch.Tensor, targets: torch.Tensor) -> torch.Tensor:
         """Stage 2. :param targets: (B, M, 2) metres; :return: (B, M, T, 2) metres"""

@@ -45,7 +45,12 @@ class SubGraph(nn.Module):
 
 
 class GlobalGraph(nn.Module):
-    """One layer of single-head self-attention over polylines; padded keys get exactly zero weight."""
+    """One layer of single-head attention from each sample's first polyline (the predicted agent) to all of its polylines.
+
+    VectorNet's global graph is self-attention over every polyline, but TNT reads only the predicted
+    agent's output, and with one layer that row depends on no other row's output: attending from
+    it alone is the same function, P times cheaper. Padded keys get exactly zero weight.
+    """
 
     def __init__(self, in_features: int, hidden: int):
         super().__init__()
@@ -55,16 +60,20 @@ class GlobalGraph(nn.Module):
         self.scale = 1.0 / math.sqrt(hidden)
 
     def forward(self, polylines: torch.Tensor, mask: torch.Tensor, return_weights: bool = False):
-        """:param polylines: (B, P, D); :param mask: (B, P) valid polylines; :return: (B, P, hidden)"""
-        scores = torch.einsum("bqd,bkd->bqk", self.query(polylines), self.key(polylines)) * self.scale
-        scores = scores.masked_fill(~mask.unsqueeze(1), float("-inf"))
-        weights = torch.softmax(scores, dim=-1)  # every sample has a valid polyline 0, so no row is all -inf
-        out = weights @ self.value(polylines)
+        """:param polylines: (B, P, D); :param mask: (B, P) valid polylines, row 0 valid; :return: (B, hidden)"""
+        scores = torch.einsum("bd,bkd->bk", self.query(polylines[:, 0]), self.key(polylines)) * self.scale
+        weights = torch.softmax(scores.masked_fill(~mask, float("-inf")), dim=-1)
+        out = torch.einsum("bk,bkd->bd", weights, self.value(polylines))
         return (out, weights) if return_weights else out
 
 
+def gather_context(polylines: torch.Tensor, context: torch.Tensor, context_mask: torch.Tensor) -> torch.Tensor:
+    """Polyline features (N, D) -> each sample's context (B, P, D), zero on padding."""
+    return polylines[context] * context_mask.unsqueeze(-1)
+
+
 class VectorNet(nn.Module):
-    """Context feature of the agent whose polyline is row 0 of each sample."""
+    """The paper's agent-centric encoder: context feature of each sample's predicted agent, all polylines in its frame."""
 
     def __init__(self, in_features: int, hidden: int = 64, subgraph_layers: int = 3):
         super().__init__()
@@ -73,12 +82,9 @@ class VectorNet(nn.Module):
         self.skip = nn.Linear(self.subgraph.out_features, hidden)
         self.norm = nn.LayerNorm(hidden)
 
-    def forward(self, vectors: torch.Tensor, vector_mask: torch.Tensor) -> torch.Tensor:
-        """:param vectors: (B, P, V, F); :param vector_mask: (B, P, V); :return: (B, hidden) context x of the predicted agent"""
-        polyline_mask = vector_mask.any(dim=2)
-        # Encode only real polylines; padding rows stay zero and are masked out of attention.
-        polylines = vectors.new_zeros(*polyline_mask.shape, self.subgraph.out_features)
-        polylines[polyline_mask] = self.subgraph(vectors[polyline_mask], vector_mask[polyline_mask])
-        mixed = self.global_graph(polylines, polyline_mask)
+    def forward(self, batch: dict[str, torch.Tensor]) -> torch.Tensor:
+        """:param batch: ``Samples.pad``'s polylines (N, V, F), vector_mask (N, V), context and context_mask (B, P); :return: (B, hidden)"""
+        tokens = gather_context(self.subgraph(batch["polylines"], batch["vector_mask"]), batch["context"], batch["context_mask"])
+        mixed = self.global_graph(tokens, batch["context_mask"])
         # Residual from the agent's own polyline: attention alone can wash out its own history.
-        return self.norm(mixed[:, 0] + self.skip(polylines[:, 0]))
+        return self.norm(mixed + self.skip(tokens[:, 0]))

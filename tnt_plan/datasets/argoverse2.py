@@ -246,7 +246,7 @@ def load_scenario(
     folder_or_parquet: str | Path,
     history_steps: int = 10,
     dt: float = SOURCE_DT,
-    lane_range: float = 100.0,
+    lane_range: float = 150.0,
     lane_spacing: float = 1.0,
     agent_types: tuple[str, ...] = DYNAMIC_TYPES,
     lane_types: tuple[str, ...] = DEFAULT_LANE_TYPES,

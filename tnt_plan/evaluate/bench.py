@@ -14,11 +14,11 @@ from tnt_plan.highway import SceneRecorder, make_env
 def dense_highway_scene(seed: int = 0, vehicles: int = 80, steps: int = 12):
     """A 4-lane dense highway scene with at least 32 agents besides the ego.
 
-    Cut by the planner's rule (lanes within 100 m of every vehicle), with vehicles out to 400 m
+    Cut by the planner's rule (``SceneRecorder``'s lanes around every vehicle), with vehicles out to 400 m
     where the planner keeps 150 m, so that one scene has enough agents.
     """
     env = make_env("highway", seed=seed, lanes_count=4, vehicles_count=vehicles, vehicles_density=2.0)
-    recorder = SceneRecorder(agent_range=400.0, lane_range=100.0)
+    recorder = SceneRecorder(agent_range=400.0)
     recorder.reset(env)
     for _ in range(steps):
         env.step(np.zeros(2, dtype=np.float32))
@@ -50,11 +50,13 @@ def _second_episode(stop_at: float) -> None:
         model.predict(scene, agents)
 
 
-def predict_latency(model, agent_counts=(1, 8, 16, 32), repeats: int = 50, busy: int = 0, busy_limit: float = 600.0) -> dict:
+def predict_latency(model, agent_counts=(1, 8, 16, 32), repeats: int = 50, busy: int = 0, busy_limit: float = 600.0, reference=None) -> dict:
     """Median and p95 of ``model.predict`` for each number of agents, and of constant velocity.
 
     The same model is also timed with torch's own thread count (``threads=None``) in the same
     run, the setting a user gets without TNT's.
+
+    :param reference: another TNT (e.g. the agent-centric encoder) timed in the same run, call for call beside ``model``
 
     :param busy: processes that run TNT beside the timed calls, as second episodes would (0: a
         quiet machine); each forecasts 16 agents in a loop with torch's own thread count
@@ -80,6 +82,7 @@ def predict_latency(model, agent_counts=(1, 8, 16, 32), repeats: int = 50, busy:
         "busy_processes": busy,
         "scene_agents": len(others),
         "scene_lanes": len(scene.lanes),
+        "encoder": model.config.encoder,
         "tnt": {},
         "tnt_torch_threads": {},
         "constant_velocity": {},
@@ -100,6 +103,8 @@ def predict_latency(model, agent_counts=(1, 8, 16, 32), repeats: int = 50, busy:
             finally:
                 model.threads = own_threads
             result["constant_velocity"][count] = time_calls(lambda: baseline.predict(scene, agents), repeats)
+            if reference is not None:
+                result.setdefault("reference", {"encoder": reference.config.encoder})[count] = time_calls(lambda: reference.predict(scene, agents), repeats)
     finally:
         for episode in episodes:
             episode.terminate()

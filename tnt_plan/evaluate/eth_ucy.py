@@ -38,8 +38,8 @@ ETH_UCY_CONFIG = TNTConfig(
     num_modes=20,  # best-of-20 protocol; the first 5 by probability give K = 5
     num_targets=50,
     nms_threshold=0.25,  # m^2: modes at least 0.5 m apart at some step
-    epochs=12,
-    lr_decay_every=4,
+    encoder="agent",  # no lanes: a scene is a few pedestrians, nothing to share between them
+    epochs=40,  # an upper bound: early stopping ends each split's training
 )
 
 

@@ -42,7 +42,7 @@ def selected_windows(dataset: WindowDataset, stride: int, max_windows: int | Non
 def folder_training_set(folder: Path, config: TNTConfig, stride: int, max_windows: int | None = None, progress: bool = True) -> TrainingSet:
     """The featurised windows of one data folder, cached in that folder."""
     folder = Path(folder)
-    dataset = WindowDataset(folder, agent_range=config.agent_range, lane_range=config.lane_range)
+    dataset = WindowDataset(folder, agent_range=config.agent_range, lane_range=config.scene_radius)
     indices = selected_windows(dataset, stride, max_windows)
     key = cache_key(config, stride=stride, max_windows=max_windows, files=len(dataset.files), windows=len(dataset))
     label = str(dataset[int(indices[0])].scenario) if len(indices) else folder.name
@@ -63,7 +63,7 @@ def training_set(folders: list[Path], config: TNTConfig, stride: int, max_window
 
 def _baseline_predictions(folder: Path, config: TNTConfig, stride: int, max_windows: int | None, progress: bool):
     """Constant-velocity and constant-speed-lane predictions (world frame) and the true futures."""
-    dataset = WindowDataset(folder, agent_range=config.agent_range, lane_range=config.lane_range)
+    dataset = WindowDataset(folder, agent_range=config.agent_range, lane_range=config.scene_radius)
     cv, lane = ConstantVelocity(config.future_steps, config.dt), ConstantSpeedLane(config.future_steps, config.dt)
     futures, cv_paths, lane_paths = [], [], []
     for index in tqdm(selected_windows(dataset, stride, max_windows), desc=f"baselines {Path(folder).name}", disable=not progress):

@@ -29,9 +29,14 @@ DRIVER_TYPES = {
     "highway_env.vehicle.behavior.DefensiveVehicle": 0.2,
 }
 DURATION = {"highway": 40, "merge": 15, "roundabout": 15, "intersection": 20, "exit": 25, "u-turn": 10}
-LANE_RANGE = 100.0  # m around each recorded vehicle; covers a 3 s future at highway speed
+LANE_RANGE = 150.0  # m around each recorded vehicle: TNTConfig().scene_radius, a 3 s future at 40 m/s and a lane segment
 MAX_SPEED = 40.0  # m/s, highway-env's Vehicle.MAX_SPEED
 
+
+# Fast traffic: in this share of highway and exit episodes the lanes allow FAST_SPEED_LIMIT and some
+# drivers want to go faster than highway-env's 30 m/s limit, so training also sees agents up to 40 m/s.
+FAST_EPISODES = 0.3
+FAST_SPEED_LIMIT = MAX_SPEED
 
 DEFAULT_RANGES = {
     "highway": {"lanes_count": [2, 3, 4, 5], "vehicles_count": [20, 60], "vehicles_density": [0.7, 2.0]},
@@ -58,6 +63,8 @@ def sample_traffic(scenario: str, rng: np.random.Generator, ranges: dict | None 
             vehicles_count=int(rng.integers(bounds["vehicles_count"][0], bounds["vehicles_count"][1] + 1)),
             vehicles_density=float(rng.uniform(*bounds["vehicles_density"])),
         )
+        if rng.random() < FAST_EPISODES:
+            traffic.update(speed_limit=FAST_SPEED_LIMIT, fast_share=float(rng.uniform(0.2, 0.7)))
     elif ranges:
         raise ValueError(f"traffic ranges apply to {', '.join(DEFAULT_RANGES)} only, not {scenario!r}")
     if scenario == "intersection":
@@ -76,13 +83,19 @@ def start_episode(scenario: str, seed: int, episode: int, duration: float | None
     traffic = sample_traffic(scenario, rng, ranges)
     if duration is not None:
         traffic["duration"] = duration
-    config = {k: v for k, v in traffic.items() if k != "speed_spread"}
+    config = {k: v for k, v in traffic.items() if k not in ("speed_spread", "speed_limit", "fast_share")}
     env = make_env(scenario, **config)
     env.reset(seed=int(rng.integers(2**31 - 1)))
     hand_ego_to_idm(env)
-    for vehicle in env.unwrapped.road.vehicles:
+    road = env.unwrapped.road
+    if "speed_limit" in traffic:
+        for lane in road.network.lanes_list():
+            lane.speed_limit = traffic["speed_limit"]
+    for vehicle in road.vehicles:
         if hasattr(vehicle, "target_speed"):
             vehicle.target_speed *= 1.0 + rng.uniform(-1.0, 1.0) * traffic["speed_spread"]
+            if "fast_share" in traffic and rng.random() < traffic["fast_share"]:
+                vehicle.target_speed = float(rng.uniform(30.0, traffic["speed_limit"]))
     return env, traffic
 
 
@@ -108,7 +121,8 @@ def simulate_episode(scenario: str, seed: int, episode: int, duration: float | N
     env.close()
     return dict(
         scenario=scenario, episode=episode, seed=seed, traffic=traffic, agent_ids=agent_ids, ego_id=EGO_ID,
-        states=states, valid=valid, size=size, lanes=recorder.lane_map.sampled_lanes(), windows=full_future_windows(valid),
+        states=states, valid=valid, size=size, lanes=recorder.lane_map.sampled_lanes(), lane_coverage=LANE_RANGE,
+        windows=full_future_windows(valid),
     )  # fmt: skip
 
 

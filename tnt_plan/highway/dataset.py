@@ -21,12 +21,13 @@ from tnt_plan.highway.envs import DT
 from tnt_plan.io import write_atomic
 from tnt_plan.scene import Lane, Scene
 
-FORMAT_VERSION = 2  # 2: lane_starts
+FORMAT_VERSION = 3  # 2: lane_starts; 3: lane_coverage
+FORMAT_2_LANE_COVERAGE = 100.0  # m: what format-2 files' lanes cover (their generator's LANE_RANGE)
 HISTORY_STEPS = 10
 FUTURE_STEPS = 30
 EPISODE_KEYS = (
     "scenario", "episode", "seed", "traffic", "agent_ids", "ego_id", "states", "valid", "size",
-    "lane_ids", "lane_widths", "lane_speed_limits", "lane_starts", "lane_offsets", "lane_points", "windows",
+    "lane_ids", "lane_widths", "lane_speed_limits", "lane_starts", "lane_coverage", "lane_offsets", "lane_points", "windows",
 )  # fmt: skip
 
 
@@ -34,8 +35,11 @@ def episode_path(folder: Path, episode: int) -> Path:
     return Path(folder) / f"episode_{episode:05d}.npz"
 
 
-def save_episode(path: Path, *, scenario, episode, seed, traffic, agent_ids, ego_id, states, valid, size, lanes, windows) -> None:
-    """Write one episode file atomically."""
+def save_episode(path: Path, *, scenario, episode, seed, traffic, agent_ids, ego_id, states, valid, size, lanes, lane_coverage, windows) -> None:
+    """Write one episode file atomically.
+
+    :param lane_coverage: ``lanes`` hold every lane point within this distance of every vehicle at every step [m]
+    """
     offsets = np.cumsum([0] + [len(lane.centerline) for lane in lanes]).astype(np.int64)
     points = np.concatenate([lane.centerline for lane in lanes]) if lanes else np.zeros((0, 2))
     arrays = dict(
@@ -52,6 +56,7 @@ def save_episode(path: Path, *, scenario, episode, seed, traffic, agent_ids, ego
         lane_widths=np.array([lane.width for lane in lanes], dtype=np.float32),
         lane_speed_limits=np.array([lane.speed_limit or np.nan for lane in lanes], dtype=np.float32),
         lane_starts=np.array([lane.start for lane in lanes], dtype=np.float64),
+        lane_coverage=np.array(lane_coverage, dtype=np.float64),
         lane_offsets=offsets,
         lane_points=points.astype(np.float32),
         windows=np.asarray(windows, dtype=np.int32).reshape(-1, 2),
@@ -67,8 +72,11 @@ def _read(path: Path, keys: tuple[str, ...]) -> dict:
     except (OSError, EOFError, ValueError, zipfile.BadZipFile) as error:
         raise ValueError(f"{path}: corrupt or unreadable episode file ({error})") from error
     missing = [key for key in keys if key not in arrays]
-    if missing == ["lane_starts"]:
+    if "lane_starts" in missing and "lane_ids" not in missing:
         raise ValueError(f"{path}: an episode file of format 1 (no lane_starts); regenerate the data set with tnt-plan generate")
+    if missing == ["lane_coverage"]:  # format 2: its lanes covered 100 m, which windows then say (and TNT refuses)
+        arrays["lane_coverage"] = np.array(FORMAT_2_LANE_COVERAGE)
+        missing = []
     if missing:
         raise ValueError(f"{path}: not an episode file, missing {missing}")
     return arrays
@@ -114,10 +122,11 @@ class WindowDataset:
 
     :param folders: data folders written by ``tnt-plan generate``
     :param agent_range: other agents within this distance of the centre agent are its context [m]
-    :param lane_range: lane points within this distance of the centre agent are kept [m]
+    :param lane_range: lane points within this distance of the centre agent are kept [m]; the default is
+        what TNT reads around an agent (``TNTConfig().scene_radius``)
     """
 
-    def __init__(self, *folders: str | Path, agent_range: float = 60.0, lane_range: float = 100.0, cache_episodes: int = 4):
+    def __init__(self, *folders: str | Path, agent_range: float = 60.0, lane_range: float = 150.0, cache_episodes: int = 4):
         if not folders:
             raise ValueError("WindowDataset needs at least one data folder")
         self.files = [path for folder in folders for path in episode_files(folder)]
@@ -173,6 +182,7 @@ def window_from_episode(data: dict, lanes: list[Lane], agent_row: int, step: int
     near[agent_row] = True
     rows = np.flatnonzero(near)
     kept_lanes = [cropped for lane in lanes if (cropped := lane.crop(centre, lane_range)) is not None and len(cropped.centerline) >= 2]
+    covered = min(lane_range, float(data.get("lane_coverage", lane_range)))  # no more than the file holds
     agent_id = int(data["agent_ids"][agent_row])
     scene = Scene(
         time=step * DT,
@@ -183,7 +193,7 @@ def window_from_episode(data: dict, lanes: list[Lane], agent_row: int, step: int
         valid=history_valid[rows],
         size=data["size"][rows].astype(float),
         lanes=kept_lanes,
-        lane_region=(centre, lane_range),
+        lane_region=(centre, covered),
     )
     future = states[agent_row, step + 1 : step + 1 + FUTURE_STEPS, :2].astype(float)
     return Window(scene=scene, agent_id=agent_id, future=future, scenario=str(data["scenario"]))

@@ -30,11 +30,12 @@ class SceneRecorder:
         covers the planner's ``forecast_range`` (60 m) plus TNT's context of 60 m around each agent
     :param lane_range: a scene holds the lane points within this distance of every vehicle in it
         [m]: it is cut around the ego, out to the farthest vehicle's distance plus ``lane_range``,
-        and says so in ``Scene.lane_region`` (DESIGN.md, "Coverage")
+        and says so in ``Scene.lane_region`` (DESIGN.md, "Coverage"); the default is what TNT
+        reads around an agent (``TNTConfig().scene_radius``)
     :param lane_spacing: distance between centerline points [m]
     """
 
-    def __init__(self, history_steps: int = 10, agent_range: float = 150.0, lane_range: float = 100.0, lane_spacing: float = 1.0):
+    def __init__(self, history_steps: int = 10, agent_range: float = 150.0, lane_range: float = 150.0, lane_spacing: float = 1.0):
         if history_steps < 0:
             raise ValueError(f"history_steps must be >= 0, got {history_steps}")
         if agent_range <= 0 or lane_range <= 0:
