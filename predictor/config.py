@@ -53,7 +53,7 @@ class TNTConfig:
     batch_size: int = 128
     epochs: int = 50
     lr_decay: float = 0.3  # multiply the learning rate by this ...
-    lr_patience: int = 1  # ... when validation minFDE_K has not improved for this many epochs (the paper gives no schedule)
+    lr_patience: int = 1  # ... when validation minFDE_K has not improved for more than this many epochs (the paper gives no schedule)
     early_stop: int = 3  # stop when it has not improved for this many epochs
 
     def __post_init__(self) -> None:
@@ -68,6 +68,11 @@ class TNTConfig:
         for name in ("history_steps", "future_steps", "hidden", "subgraph_layers", "polyline_vectors", "max_candidates", "num_targets", "num_modes"):
             if getattr(self, name) < 1:
                 raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
+        for name in ("lr_patience", "reach_acceleration", "reach_margin"):
+            if getattr(self, name) < 0:
+                raise ValueError(f"{name} must be >= 0, got {getattr(self, name)}")
+        if self.early_stop < 1:
+            raise ValueError(f"early_stop must be >= 1, got {self.early_stop}")
         for name in ("dt", "agent_range", "lane_range", "lane_vector_length", "target_spacing", "grid_size", "grid_cell", "score_temperature"):
             if getattr(self, name) <= 0:
                 raise ValueError(f"{name} must be positive, got {getattr(self, name)}")

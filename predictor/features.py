@@ -161,23 +161,25 @@ class _Road:
 class SceneFeaturizer:
     """Turns a Scene and the agents to predict into ``Samples``, all agents in one vectorised pass.
 
-    The road's part (lane segments, lane candidates) is kept for the last lanes seen, so a planner
-    that passes the same lanes every step (``SceneRecorder``) computes it once.
+    The road's part (lane segments, lane candidates) is kept for the last lanes seen: ``SceneRecorder``
+    passes the same lanes step after step (whole sampled chunks) until a chunk enters or leaves.
     """
 
     def __init__(self, config: TNTConfig):
         self.config = config
         self.vectors = max(config.history_steps + 1, config.polyline_vectors)
-        self._road_key: tuple | None = None
-        self._road: _Road | None = None
+        self._road: tuple[tuple, _Road] | None = None  # (key, road), one attribute so a reader never sees a torn pair
 
     def road(self, scene: Scene) -> _Road:
         key = tuple((lane.id, lane.start, lane.width, lane.centerline.shape, lane.centerline.tobytes()) for lane in scene.lanes)
-        if key != self._road_key:
-            points, mask, widths = self.lane_segments(scene)
-            candidates = self.lane_points(scene) if self.config.target_mode == "lane" else np.zeros((0, 2))
-            self._road_key, self._road = key, _Road(points, mask, widths, candidates)
-        return self._road
+        cached = self._road
+        if cached is not None and cached[0] == key:
+            return cached[1]
+        points, mask, widths = self.lane_segments(scene)
+        candidates = self.lane_points(scene) if self.config.target_mode == "lane" else np.zeros((0, 2))
+        road = _Road(points, mask, widths, candidates)
+        self._road = (key, road)
+        return road
 
     def lane_segments(self, scene: Scene) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """World-frame lane polylines of ``polyline_vectors`` vectors: points (L, V+1, 2), point mask, widths.
@@ -222,7 +224,7 @@ class SceneFeaturizer:
         gx, gy = np.meshgrid(axis, axis, indexing="ij")
         cells = np.stack([gx.ravel(), gy.ravel()], axis=1)
         if c.grid_centre == "constant_velocity":
-            cells = cells + velocity * c.future_steps * c.dt
+            cells = cells + velocity * c.horizon
         return cells
 
     def __call__(self, scene: Scene, agent_ids) -> Samples:

@@ -42,14 +42,21 @@ def read_weights(path: str | Path) -> tuple[TNTConfig, dict]:
         config = _version_1_config(config)
     elif payload.get("version") != FILE_VERSION:
         raise ValueError(f"weights file {path} has version {payload.get('version')}, expected {FILE_VERSION}")
+    if "state_dict" not in payload:
+        raise ValueError(f"weights file {path} holds no state_dict")
     try:
         return TNTConfig.from_dict(config), payload["state_dict"]
-    except (TypeError, KeyError, ValueError) as error:
+    except (TypeError, ValueError) as error:
         raise ValueError(f"weights file {path} has an invalid config ({error})") from error
 
 
 def _version_1_config(config: dict) -> dict:
-    """A version-1 file's config as version 2 reads it: the agent-centric encoder, separate target heads, candidates out to lane_range."""
+    """A version-1 file's config as version 2 reads it: the agent-centric encoder, separate target heads, candidates out to lane_range.
+
+    One thing differs from version 1: lane segments reaching within ``lane_range`` are now read whole
+    (features.py, Context), where version 1 dropped their points beyond it. Weights trained on
+    lanes (the earlier highway ones) see slightly more lane than in training; ETH/UCY's have none.
+    """
     config = {k: v for k, v in config.items() if k != "lr_decay_every"}  # a training-only field, since replaced
     config.setdefault("encoder", "agent")
     config.setdefault("target_head", "separate")

@@ -82,7 +82,7 @@ def train(
     """Train TNT, keep the best weights (by validation minFDE_K) at ``out``, resume from ``out``.state.
 
     Schedule: the learning rate is multiplied by ``lr_decay`` when validation minFDE_K has not
-    improved for ``lr_patience`` epochs, and training stops when it has not improved for
+    improved for more than ``lr_patience`` epochs, and training stops when it has not improved for
     ``early_stop`` epochs, after ``epochs`` epochs, or once an epoch ends past ``max_minutes`` of
     training (this run's and the resumed runs' together).
 

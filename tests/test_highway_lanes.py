@@ -51,3 +51,16 @@ def test_lane_map_long_lane_is_sampled_near_the_query_only():
 def test_lane_map_rejects_bad_spacing():
     with pytest.raises(ValueError, match="spacing"):
         LaneMap(RoadNetwork(), spacing=0.0)
+
+
+def test_lanes_near_without_crop_gives_the_same_lanes_while_the_query_moves():
+    network = RoadNetwork()
+    network.add_lane("a", "b", StraightLane([0.0, 0.0], [10000.0, 0.0]))
+    lane_map = LaneMap(network)
+    first = lane_map.lanes_near(np.array([5010.0, 1.0]), 150.0, crop=False)
+    later = lane_map.lanes_near(np.array([5030.0, 1.0]), 150.0, crop=False)
+    assert len(first) == 1 and np.array_equal(first[0].centerline, later[0].centerline) and first[0].start == later[0].start
+    # A superset of the cropped lane: every point within the radius is in it.
+    cropped = lane_map.lanes_near(np.array([5030.0, 1.0]), 150.0)[0]
+    assert first[0].start <= cropped.start and first[0].start + len(first[0].centerline) >= cropped.start + len(cropped.centerline)
+    assert lane_map.lanes_near(np.array([5030.0, 400.0]), 150.0, crop=False) == []

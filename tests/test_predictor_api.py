@@ -139,7 +139,7 @@ def test_a_forecast_does_not_depend_on_where_the_scene_was_cut():
     model = TNT()
     forecasts = model.predict(scene, agents)
     ids, states, valid, size = recorder.tracks()
-    episode = dict(states=states, valid=valid, size=size, agent_ids=ids, scenario="highway")
+    episode = dict(states=states, valid=valid, size=size, agent_ids=ids, scenario="highway", lane_coverage=np.array(np.inf))
     lanes = recorder.lane_map.sampled_lanes()  # what an episode file keeps
     for agent in agents:
         row = int(np.flatnonzero(ids == agent)[0])
@@ -152,7 +152,8 @@ def test_a_forecast_does_not_depend_on_where_the_scene_was_cut():
 @pytest.mark.parametrize("speed", [20.0, 35.0])
 def test_a_fast_agent_far_ahead_keeps_its_speed(speed):
     """An agent 60 m ahead of the ego, cruising on a straight 3-lane road: the top mode stays within
-    2 m of constant velocity, even at 35 m/s, where its 3 s reach (105 m) passes the old 100 m."""
+    2 m of constant velocity, even at 35 m/s, where its 3 s of travel (105 m) pass the 100 m of
+    lanes and candidates the earlier weights read."""
     lanes = [Lane(f"a:b:{i}", np.stack([np.arange(-200.0, 800.0), np.full(1000, 4.0 * i)], axis=1), 4.0, 30.0) for i in range(3)]
     t = (np.arange(11) - 10) * 0.1
     history = np.zeros((3, 11, 5))

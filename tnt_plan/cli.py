@@ -162,7 +162,7 @@ def _bench(args: argparse.Namespace) -> int:
         reference = None if args.reference is None else TNT.load(args.reference)
         result = predict_latency(model, args.agents, args.repeats, busy=args.busy, reference=reference)
         load = f", {args.busy} other processes running TNT" if args.busy else ""
-        print(f"predict latency on a {result['scene_agents']}-agent highway scene ({result['machine']}{load}):")
+        print(f"predict latency on {result['scenes']} consecutive highway scenes of {result['scene_agents']}+ agents ({result['machine']}{load}):")
         for count in args.agents:
             tnt, torch_threads, cv = result["tnt"][count], result["tnt_torch_threads"][count], result["constant_velocity"][count]
             print(

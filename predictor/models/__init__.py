@@ -1,4 +1,4 @@
-"""Networks: the VectorNet context encoder and the TNT heads."""
+"""Networks: the context encoders (the paper's agent-centric VectorNet, the scene-centric one) and the TNT heads."""
 
 from predictor.models.scene_encoder import SceneEncoder
 from predictor.models.tnt import TNTNet

@@ -1,4 +1,4 @@
-"""VectorNet (Gao et al., CVPR 2020): polyline subgraphs, then one global self-attention layer."""
+"""VectorNet (Gao et al., CVPR 2020): polyline subgraphs, then one global attention layer; the paper's agent-centric encoder."""
 
 from __future__ import annotations
 

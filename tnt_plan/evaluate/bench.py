@@ -1,7 +1,8 @@
-"""Micro-benchmarks: ``predict`` latency on a recorded highway scene, against a baseline in the same run."""
+"""Micro-benchmarks: ``predict`` latency on consecutive recorded highway scenes, against a baseline in the same run."""
 
 from __future__ import annotations
 
+import itertools
 import platform
 import time
 
@@ -11,19 +12,23 @@ from tnt_plan.evaluate.baselines import ConstantVelocity
 from tnt_plan.highway import SceneRecorder, make_env
 
 
-def dense_highway_scene(seed: int = 0, vehicles: int = 80, steps: int = 12):
-    """A 4-lane dense highway scene with at least 32 agents besides the ego.
+def dense_highway_scenes(seed: int = 0, vehicles: int = 80, start: int = 12, count: int = 1) -> list:
+    """``count`` consecutive scenes (0.1 s apart, from step ``start``) of a dense 4-lane highway.
 
-    Cut by the planner's rule (``SceneRecorder``'s lanes around every vehicle), with vehicles out to 400 m
-    where the planner keeps 150 m, so that one scene has enough agents.
+    Recorded as the planner records them (``SceneRecorder``), with vehicles out to 400 m where the
+    planner keeps 150 m, so that a scene has enough agents. Timing a run of consecutive scenes
+    rather than one scene again and again gives what changes between steps its real cost.
     """
     env = make_env("highway", seed=seed, lanes_count=4, vehicles_count=vehicles, vehicles_density=2.0)
     recorder = SceneRecorder(agent_range=400.0)
     recorder.reset(env)
-    for _ in range(steps):
+    scenes = []
+    for step in range(start + count):
         env.step(np.zeros(2, dtype=np.float32))
         recorder.record(env)
-    return recorder.scene()
+        if step >= start:
+            scenes.append(recorder.scene())
+    return scenes
 
 
 def time_calls(function, repeats: int, warmup: int = 3) -> dict:
@@ -43,7 +48,7 @@ def _second_episode(stop_at: float) -> None:
     (``time.time()``): the load of a second episode beside the one timed."""
     from predictor.tnt import TNT
 
-    scene = dense_highway_scene()
+    scene = dense_highway_scenes()[0]
     model = TNT(threads=None)
     agents = [int(a) for a in scene.agent_ids if a != scene.ego_id][:16]
     while time.time() < stop_at:
@@ -56,7 +61,7 @@ def predict_latency(model, agent_counts=(1, 8, 16, 32), repeats: int = 50, busy:
     The same model is also timed with torch's own thread count (``threads=None``) in the same
     run, the setting a user gets without TNT's.
 
-    :param reference: another TNT (e.g. the agent-centric encoder) timed in the same run, call for call beside ``model``
+    :param reference: another TNT (e.g. the agent-centric encoder) timed in the same run, after ``model`` at each agent count
 
     :param busy: processes that run TNT beside the timed calls, as second episodes would (0: a
         quiet machine); each forecasts 16 agents in a loop with torch's own thread count
@@ -67,10 +72,10 @@ def predict_latency(model, agent_counts=(1, 8, 16, 32), repeats: int = 50, busy:
 
     import torch
 
-    scene = dense_highway_scene()
-    others = [int(a) for a in scene.agent_ids if a != scene.ego_id]
-    if len(others) < max(agent_counts):
-        raise ValueError(f"the benchmark scene has only {len(others)} agents, fewer than {max(agent_counts)}")
+    scenes = dense_highway_scenes(count=repeats + 3)
+    others = [[int(a) for a in scene.agent_ids if a != scene.ego_id] for scene in scenes]
+    if min(len(agents) for agents in others) < max(agent_counts):
+        raise ValueError(f"a benchmark scene has only {min(len(a) for a in others)} agents, fewer than {max(agent_counts)}")
     if busy < 0:
         raise ValueError(f"busy must be >= 0, got {busy}")
     baseline = ConstantVelocity()
@@ -80,8 +85,9 @@ def predict_latency(model, agent_counts=(1, 8, 16, 32), repeats: int = 50, busy:
         "tnt_threads": own_threads,
         "torch_threads": torch.get_num_threads(),
         "busy_processes": busy,
-        "scene_agents": len(others),
-        "scene_lanes": len(scene.lanes),
+        "scene_agents": min(len(agents) for agents in others),
+        "scene_lanes": len(scenes[0].lanes),
+        "scenes": len(scenes),
         "encoder": model.config.encoder,
         "tnt": {},
         "tnt_torch_threads": {},
@@ -95,16 +101,21 @@ def predict_latency(model, agent_counts=(1, 8, 16, 32), repeats: int = 50, busy:
         time.sleep(5.0)  # until they are forecasting
     try:
         for count in agent_counts:
-            agents = others[:count]
-            result["tnt"][count] = time_calls(lambda: model.predict(scene, agents), repeats)
+
+            def steps(predictor):
+                """One call per consecutive scene, its first ``count`` agents."""
+                order = itertools.cycle(range(len(scenes)))
+                return lambda: predictor.predict(scenes[(i := next(order))], others[i][:count])
+
+            result["tnt"][count] = time_calls(steps(model), repeats)
             model.threads = None
             try:
-                result["tnt_torch_threads"][count] = time_calls(lambda: model.predict(scene, agents), repeats)
+                result["tnt_torch_threads"][count] = time_calls(steps(model), repeats)
             finally:
                 model.threads = own_threads
-            result["constant_velocity"][count] = time_calls(lambda: baseline.predict(scene, agents), repeats)
+            result["constant_velocity"][count] = time_calls(steps(baseline), repeats)
             if reference is not None:
-                result.setdefault("reference", {"encoder": reference.config.encoder})[count] = time_calls(lambda: reference.predict(scene, agents), repeats)
+                result.setdefault("reference", {"encoder": reference.config.encoder})[count] = time_calls(steps(reference), repeats)
     finally:
         for episode in episodes:
             episode.terminate()

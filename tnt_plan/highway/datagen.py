@@ -20,7 +20,7 @@ from tnt_plan.highway.dataset import (
     FORMAT_VERSION, FUTURE_STEPS, HISTORY_STEPS, episode_path, full_future_windows, load_episode, save_episode,
 )  # fmt: skip
 from tnt_plan.highway.envs import DT, SCENARIOS, hand_ego_to_idm, make_env
-from tnt_plan.highway.recorder import EGO_ID, SceneRecorder
+from tnt_plan.highway.recorder import EGO_ID, LANE_RANGE, SceneRecorder
 from tnt_plan.io import write_atomic
 
 DRIVER_TYPES = {
@@ -29,7 +29,6 @@ DRIVER_TYPES = {
     "highway_env.vehicle.behavior.DefensiveVehicle": 0.2,
 }
 DURATION = {"highway": 40, "merge": 15, "roundabout": 15, "intersection": 20, "exit": 25, "u-turn": 10}
-LANE_RANGE = 150.0  # m around each recorded vehicle: TNTConfig().scene_radius, a 3 s future at 40 m/s and a lane segment
 MAX_SPEED = 40.0  # m/s, highway-env's Vehicle.MAX_SPEED
 
 
@@ -102,7 +101,7 @@ def start_episode(scenario: str, seed: int, episode: int, duration: float | None
 def simulate_episode(scenario: str, seed: int, episode: int, duration: float | None = None, ranges: dict | None = None) -> dict:
     """Simulate one IDM/MOBIL episode (``start_episode``) and return what an episode file holds."""
     env, traffic = start_episode(scenario, seed, episode, duration, ranges)
-    recorder = SceneRecorder(HISTORY_STEPS, lane_range=LANE_RANGE)
+    recorder = SceneRecorder(HISTORY_STEPS)
     recorder.reset(env)
     steps = int(round(traffic["duration"] / DT))
     action = np.zeros(2, dtype=np.float32)  # ignored by the IDM ego
@@ -144,13 +143,15 @@ def _run_job(job: _Job) -> tuple[int, int, float]:
 
 
 def _existing_windows(path: Path) -> int | None:
-    """Window count of a complete episode file, or None if it is absent or unreadable."""
+    """Window count of a complete episode file, or None if it is absent, unreadable or of an older
+    format whose lanes cover less than LANE_RANGE (it is then generated again)."""
     if not path.exists():
         return None
     try:
-        return len(load_episode(path)["windows"])
+        episode = load_episode(path)
     except ValueError:
         return None
+    return len(episode["windows"]) if float(episode["lane_coverage"]) >= LANE_RANGE else None
 
 
 def generate(

@@ -18,6 +18,7 @@ from pathlib import Path
 import numpy as np
 
 from tnt_plan.highway.envs import DT
+from tnt_plan.highway.recorder import LANE_RANGE
 from tnt_plan.io import write_atomic
 from tnt_plan.scene import Lane, Scene
 
@@ -126,7 +127,7 @@ class WindowDataset:
         what TNT reads around an agent (``TNTConfig().scene_radius``)
     """
 
-    def __init__(self, *folders: str | Path, agent_range: float = 60.0, lane_range: float = 150.0, cache_episodes: int = 4):
+    def __init__(self, *folders: str | Path, agent_range: float = 60.0, lane_range: float = LANE_RANGE, cache_episodes: int = 4):
         if not folders:
             raise ValueError("WindowDataset needs at least one data folder")
         self.files = [path for folder in folders for path in episode_files(folder)]
@@ -182,7 +183,7 @@ def window_from_episode(data: dict, lanes: list[Lane], agent_row: int, step: int
     near[agent_row] = True
     rows = np.flatnonzero(near)
     kept_lanes = [cropped for lane in lanes if (cropped := lane.crop(centre, lane_range)) is not None and len(cropped.centerline) >= 2]
-    covered = min(lane_range, float(data.get("lane_coverage", lane_range)))  # no more than the file holds
+    covered = min(lane_range, float(data["lane_coverage"]))  # no more than the file holds
     agent_id = int(data["agent_ids"][agent_row])
     scene = Scene(
         time=step * DT,

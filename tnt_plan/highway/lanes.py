@@ -78,8 +78,13 @@ class LaneMap:
         limit = getattr(lane, "speed_limit", None)
         return Lane(identifier, points, float(lane.width_at(0.0)), float(limit) if limit else None, start)
 
-    def lanes_near(self, center: np.ndarray, radius: float) -> list[Lane]:
-        """Every lane's longest run of centerline points within ``radius`` of ``center``."""
+    def lanes_near(self, center: np.ndarray, radius: float, crop: bool = True) -> list[Lane]:
+        """Every lane's longest run of centerline points within ``radius`` of ``center``.
+
+        :param crop: False keeps the whole sampled stretches (short lanes whole, long ones in whole
+            chunks) that reach within ``radius``: a superset, the same from one step to the next until
+            a chunk enters or leaves, so whatever caches work on the lanes (TNT's road) keeps it
+        """
         center = np.asarray(center, dtype=float)
         result = []
         for number, (identifier, lane) in enumerate(self._lanes):
@@ -92,7 +97,12 @@ class LaneMap:
                 points, start = self._points_between(number, s - radius, s + radius)
             if len(points) == 0:
                 continue
-            cropped = self._lane(identifier, lane, points, start).crop(center, radius)
+            whole = self._lane(identifier, lane, points, start)
+            if not crop:
+                if len(points) >= 2 and np.min(np.sum((points - center) ** 2, axis=1)) <= radius**2:
+                    result.append(whole)
+                continue
+            cropped = whole.crop(center, radius)
             if cropped is not None and len(cropped.centerline) >= 2:
                 result.append(cropped)
         return result

@@ -10,6 +10,7 @@ from tnt_plan.highway.lanes import LaneMap
 from tnt_plan.scene import Scene
 
 EGO_ID = 0
+LANE_RANGE = 150.0  # m of lanes around each vehicle: what TNT reads around an agent (TNTConfig().scene_radius)
 
 
 def vehicle_state(vehicle) -> np.ndarray:
@@ -35,7 +36,7 @@ class SceneRecorder:
     :param lane_spacing: distance between centerline points [m]
     """
 
-    def __init__(self, history_steps: int = 10, agent_range: float = 150.0, lane_range: float = 150.0, lane_spacing: float = 1.0):
+    def __init__(self, history_steps: int = 10, agent_range: float = 150.0, lane_range: float = LANE_RANGE, lane_spacing: float = 1.0):
         if history_steps < 0:
             raise ValueError(f"history_steps must be >= 0, got {history_steps}")
         if agent_range <= 0 or lane_range <= 0:
@@ -153,6 +154,6 @@ class SceneRecorder:
             history=states,
             valid=valid,
             size=size,
-            lanes=self.lane_map.lanes_near(ego_position, radius),
+            lanes=self.lane_map.lanes_near(ego_position, radius, crop=False),
             lane_region=(ego_position, radius),
         )
