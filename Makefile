@@ -8,7 +8,7 @@ export SDL_VIDEODRIVER := offscreen
 # Extra arguments of the demo, e.g. make demo DEMO_ARGS="--steps 30"
 DEMO_ARGS ?=
 
-.PHONY: setup demo test clean data weights eval-pred scoreboard
+.PHONY: setup demo test clean data weights weights-reference eval-pred scoreboard
 
 $(BIN)/activate:
 	$(PYTHON) -m venv $(VENV)
@@ -29,7 +29,7 @@ test: setup
 	$(BIN)/python -m pytest -n 2 -q
 
 # The shipped TNT weights' recipe: train/validation/test data from disjoint seeds (test traffic also
-# has other lane counts and densities), then training. About 9 min of data and 20 min of training on 2 cores.
+# has other lane counts and densities), then training. About 11 min of data and 55 min of training on 2 cores.
 T := $(BIN)/tnt-plan
 data: setup
 	$(T) generate --scenario highway --episodes 40 --seed 0 --workers 2 --lanes 2,3,5 --density 0.7,1.6 --out data/train/highway
@@ -49,10 +49,18 @@ data: setup
 	$(T) generate --scenario exit --episodes 8 --seed 2 --workers 2 --lanes 4 --density 1.6,2.2 --out data/test/exit
 
 SCENES := highway merge roundabout intersection exit
+# Training stops when validation minFDE_6 has not improved for 3 epochs, or after the epoch that
+# passes 55 min. `make weights` and `make weights-reference` were run side by side, one thread each.
+TRAIN = $(T) train --data $(addprefix data/train/,$(SCENES)) --val $(addprefix data/val/,$(SCENES)) \
+	--epochs 40 --max-minutes 55 --stride 5 --max-windows 20000 --threads 1
 weights: data
-	$(T) train --data $(addprefix data/train/,$(SCENES)) --val $(addprefix data/val/,$(SCENES)) \
-		--out runs/tnt_mix.pt --epochs 6 --stride 5 --max-windows 15000
-	cp runs/tnt_mix.pt predictor/weights/tnt_highway.pt
+	$(TRAIN) --encoder scene --out runs/tnt_scene.pt
+	cp runs/tnt_scene.pt predictor/weights/tnt_highway.pt
+
+# The paper's agent-centric encoder, the same recipe: the reference the shipped weights are measured against.
+weights-reference: data
+	$(TRAIN) --encoder agent --out runs/tnt_agent.pt
+	cp runs/tnt_agent.pt predictor/weights/tnt_highway_agent.pt
 
 eval-pred: setup
 	$(T) eval-pred --data $(addprefix data/test/,$(SCENES)) --json runs/eval_pred.json

@@ -61,7 +61,8 @@ class PlannerConfig:
     :param substeps: Euler steps of the model per step (the env's simulation / policy frequency)
     :param desired_speed: speed wanted where the lane's speed limit and traffic allow [m/s]
     :param max_speed: upper speed bound (highway-env's Vehicle.MAX_SPEED) [m/s]
-    :param min_acceleration: braking bound (highway-env: -5) [m/s^2]
+    :param min_acceleration: braking bound (``tnt_plan.highway.make_env``'s ego: -6, as hard as
+        highway-env's own drivers brake) [m/s^2]
     :param max_acceleration: acceleration bound (highway-env: 5) [m/s^2]
     :param max_steering: steering bound (highway-env: pi/4) [rad]
     :param max_lateral_acceleration: steering is bounded so that v^2 / R stays below this: about
@@ -107,7 +108,7 @@ class PlannerConfig:
     substeps: int = 1
     desired_speed: float = 30.0
     max_speed: float = 40.0
-    min_acceleration: float = -5.0
+    min_acceleration: float = -6.0
     max_acceleration: float = 5.0
     max_steering: float = np.pi / 4
     max_lateral_acceleration: float = 8.0

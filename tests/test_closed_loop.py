@@ -61,6 +61,18 @@ def test_drive_command_writes_json_and_resumes(tmp_path, capsys):
     assert "holds another cell" in capsys.readouterr().err
 
 
+def test_drive_with_a_weights_file_writes_it_into_the_report(tmp_path):
+    from predictor.tnt import SHIPPED_WEIGHTS
+
+    out = tmp_path / "drive.json"
+    done = run_episode(EpisodeTask("u-turn", 5, "mpc", "tnt", config={"duration": 0.3}))
+    (tmp_path / "drive.json.partial").write_text(json.dumps(done) + "\n")
+    args = ["drive", "--scenario", "u-turn", "--episodes", "1", "--seed", "5", "--weights", str(SHIPPED_WEIGHTS), "--json", str(out), "--quiet"]
+    assert main(args) == 0
+    assert json.loads(out.read_text())["weights"] == str(SHIPPED_WEIGHTS)
+    assert main(args) == 0, "the same cell again: the report is kept"
+
+
 def test_exit_counts_as_completed_only_once_the_ego_took_the_exit():
     from tnt_plan.evaluate.closed_loop import completed, reached_exit
     from tnt_plan.highway import make_env

@@ -60,7 +60,9 @@ def test_idm_ego_drives_itself_along_its_route():
 
 def test_continuous_action_mapping():
     env = make_env("highway", seed=0)
-    np.testing.assert_allclose(continuous_action(0.0, 0.0, env), [0.0, 0.0], atol=1e-6)
+    assert env.unwrapped.action_type.acceleration_range == (-6.0, 5.0), "the ego brakes as hard as highway-env's drivers"
+    np.testing.assert_allclose(continuous_action(0.0, 0.0, env), [1.0 / 11.0, 0.0], atol=1e-6)
+    np.testing.assert_allclose(continuous_action(-6.0, 0.0, env), [-1.0, 0.0], atol=1e-6)
     np.testing.assert_allclose(continuous_action(5.0, np.pi / 4, env), [1.0, 1.0], atol=1e-6)
     np.testing.assert_allclose(continuous_action(100.0, -10.0, env), [1.0, -1.0])
 

@@ -201,10 +201,11 @@ def _drive(args: argparse.Namespace) -> int:
     # Finished episodes are appended to OUT.partial, so an interrupted sweep resumes where it stopped,
     # and a finished OUT of the same cell is extended, not rerun (delete OUT after changing the code).
     partial = Path(f"{args.json}.partial") if args.json else None
+    weights = None if args.weights is None else str(args.weights)  # as the JSON report keeps it
     done = {}
     if args.json and Path(args.json).exists():
         previous = json.loads(Path(args.json).read_text())
-        cell = (args.scenario, args.policy, predictor, args.weights)
+        cell = (args.scenario, args.policy, predictor, weights)
         if (previous["scenario"], previous["policy"], previous["predictor"], previous.get("weights")) != cell:
             raise ValueError(f"{args.json} holds another cell {previous['scenario']}/{previous['policy']}/"
                              f"{previous['predictor']}; choose another --json or delete it")
@@ -230,7 +231,7 @@ def _drive(args: argparse.Namespace) -> int:
         report = {
             "command": _command(),
             "machine": f"{platform.processor() or platform.machine()}, {os.cpu_count()} cores",
-            "scenario": args.scenario, "policy": args.policy, "predictor": predictor, "weights": args.weights,
+            "scenario": args.scenario, "policy": args.policy, "predictor": predictor, "weights": weights,
             "aggregate": summary, "episodes": results,
         }  # fmt: skip
         _write_json(args.json, report)

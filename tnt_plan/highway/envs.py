@@ -132,8 +132,13 @@ SCENARIOS: dict[str, type] = {
     "u-turn": TntUTurnEnv,
 }
 
+# The ego may brake at 6 m/s^2, as highway-env's own drivers do (IDMVehicle.ACC_MAX); its
+# ContinuousAction's default of 5 left the planned ego unable to stay behind a car braking at 6
+# (BENCHMARKS.md, highway seed 1070).
+EGO_ACCELERATION_RANGE = (-6.0, 5.0)
+
 _BASE_CONFIG = {
-    "action": {"type": "ContinuousAction"},
+    "action": {"type": "ContinuousAction", "acceleration_range": EGO_ACCELERATION_RANGE},
     "observation": {"type": "Kinematics"},
     "policy_frequency": POLICY_FREQUENCY,
     "simulation_frequency": POLICY_FREQUENCY,
