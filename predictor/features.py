@@ -60,7 +60,11 @@ def to_world_frame(points: np.ndarray, origin: np.ndarray, heading: float) -> np
 
 def _local(points: np.ndarray, origin: np.ndarray, rot: np.ndarray) -> np.ndarray:
     """Points (..., P, 2) in the frames (origin (..., 2), rot (..., 2, 2)) broadcast over the leading axes."""
-    return (points - origin[..., None, :]) @ np.swapaxes(rot, -1, -2)
+    d = points - origin[..., None, :]
+    # Written out: numpy's matmul over many 2 x 2 blocks is several times slower.
+    x = rot[..., 0, 0, None] * d[..., 0] + rot[..., 0, 1, None] * d[..., 1]
+    y = rot[..., 1, 0, None] * d[..., 0] + rot[..., 1, 1, None] * d[..., 1]
+    return np.stack([x, y], axis=-1)
 
 
 @dataclass
@@ -267,7 +271,7 @@ class SceneFeaturizer:
         else:
             polylines, vector_mask, context, poses = self._per_agent(scene, road, contexts, origins, headings, rot)
         sizes = [len(a) + len(lanes) for a, lanes in contexts]
-        candidates = [self._candidates(road.candidates, origins[s], rot[s], velocities[s]) for s in range(len(rows))]
+        candidates = self._candidates(road.candidates, origins, rot, velocities)
         return Samples(
             polylines=polylines.astype(np.float32),
             vector_mask=vector_mask,
@@ -367,15 +371,17 @@ class SceneFeaturizer:
         features[~full_mask] = 0.0
         return features, full_mask
 
-    def _candidates(self, world_points, origin, rot, velocity):
-        """Lane points the agent can reach in the horizon (``TNTConfig.reach``), at most ``max_candidates``; else the grid."""
+    def _candidates(self, world_points, origins, rot, velocities) -> list[np.ndarray]:
+        """Each agent's lane points within its reach (``TNTConfig.reach``), at most ``max_candidates``; else the grid."""
         c = self.config
-        if len(world_points):
-            local = (world_points - origin) @ rot.T
-            keep = (np.linalg.norm(local, axis=1) <= c.reach(float(np.linalg.norm(velocity)))) & (local[:, 0] >= -c.candidate_behind)
-            local = local[keep]
-            if len(local) > c.max_candidates:
-                local = local[:: int(np.ceil(len(local) / c.max_candidates))]
-            if len(local) >= c.num_modes:
-                return local
-        return self.grid(velocity)  # no lane near (or fewer points than K): the documented fallback
+        local = _local(world_points, origins, rot) if len(world_points) else np.zeros((len(origins), 0, 2))
+        reach = np.array([c.reach(float(speed)) for speed in np.linalg.norm(velocities, axis=1)])
+        keep = ((local**2).sum(axis=2) <= reach[:, None] ** 2) & (local[:, :, 0] >= -c.candidate_behind)
+        result = []
+        for s in range(len(origins)):
+            points = local[s, keep[s]]
+            if len(points) > c.max_candidates:
+                points = points[:: int(np.ceil(len(points) / c.max_candidates))]
+            # No lane near (or fewer points than K): the documented fallback.
+            result.append(points if len(points) >= c.num_modes else self.grid(velocities[s]))
+        return result

@@ -7,7 +7,8 @@ import numpy as np
 
 def max_squared_distance(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """D(a, b) = max over t of ||a_t - b_t||^2 (paper, eq. for psi), broadcasting over leading axes."""
-    return ((np.asarray(a) - np.asarray(b)) ** 2).sum(axis=-1).max(axis=-1)
+    d = np.asarray(a) - np.asarray(b)
+    return (d[..., 0] ** 2 + d[..., 1] ** 2).max(axis=-1)  # not .sum(axis=-1): a reduction over 2 is numpy's slow path
 
 
 def select_trajectories(trajectories: np.ndarray, scores: np.ndarray, k: int, threshold: float) -> np.ndarray:

@@ -199,7 +199,8 @@ def test_predict_owns_its_thread_count_and_gives_it_back(highway_scene):
 def test_latency_benchmark_times_both_thread_settings_under_load():
     from tnt_plan.evaluate.bench import predict_latency
 
-    result = predict_latency(TNT(), (1, 4), repeats=2, busy=1, busy_limit=60.0)
-    assert result["busy_processes"] == 1 and result["tnt_threads"] == 1
+    result = predict_latency(TNT(), (1, 4), repeats=2, busy=1, busy_limit=60.0, reference=TNT(weights=None, config=TNTConfig(encoder="agent")))
+    assert result["busy_processes"] == 1 and result["tnt_threads"] == 1 and result["scenes"] == 5, "consecutive scenes, 3 for warm-up"
+    assert result["reference_encoder"] == "agent" and result["reference"][4]["median_ms"] > 0
     for series in ("tnt", "tnt_torch_threads", "constant_velocity"):
         assert set(result[series]) == {1, 4} and all(entry["median_ms"] > 0 for entry in result[series].values())

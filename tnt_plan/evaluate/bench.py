@@ -115,7 +115,8 @@ def predict_latency(model, agent_counts=(1, 8, 16, 32), repeats: int = 50, busy:
                 model.threads = own_threads
             result["constant_velocity"][count] = time_calls(steps(baseline), repeats)
             if reference is not None:
-                result.setdefault("reference", {"encoder": reference.config.encoder})[count] = time_calls(steps(reference), repeats)
+                result["reference_encoder"] = reference.config.encoder
+                result.setdefault("reference", {})[count] = time_calls(steps(reference), repeats)
     finally:
         for episode in episodes:
             episode.terminate()

@@ -26,7 +26,12 @@ PREDICT_BUDGET_MS = 10.0
 POLICY_ORDER = ("IDM ego", "MPC + none", "MPC + cv", "MPC + tnt", "MPC + oracle")
 PREDICTOR_ORDER = ("none", "cv", "tnt", "oracle")
 KNOWN_COLORS = {"IDM ego": "0.6", "none": "C1", "cv": "C2", "tnt": "C0", "oracle": "C4"}
-SERIES_LABELS = {"tnt": "TNT (one thread, its default)", "tnt_torch_threads": "TNT, torch's default threads", "constant_velocity": "constant velocity"}
+SERIES_LABELS = {
+    "tnt": "TNT (one thread, its default)",
+    "tnt_torch_threads": "TNT, torch's default threads",
+    "constant_velocity": "constant velocity",
+    "reference": "TNT, the paper's agent-centric encoder (one thread)",
+}
 REPORT_KEYS = ("scenario", "policy", "predictor", "aggregate")
 AGGREGATE_KEYS = ("episodes", "collision_rate", "off_road_rate", "completion_rate", "mean_speed")
 
