@@ -1,4 +1,4 @@
-"""TNT trajectory predictor (VectorNet encoder, target-driven three-stage decoder).
+"""TNT trajectory predictor (VectorNet context encoder, scene- or agent-centric; target-driven three-stage decoder).
 
 ``from predictor import TNT`` loads torch; ``predictor.metrics`` and ``predictor.selection`` are
 numpy only and can be imported without it.

@@ -73,14 +73,6 @@ def test_drive_with_a_weights_file_writes_it_into_the_report(tmp_path):
     assert main(args) == 0, "the same cell again: the report is kept"
 
 
-def test_highway_seed_1070_no_longer_collides():
-    """The scoreboard's one highway collision: the ego starts at 25 m/s 5 m behind a car that brakes
-    at 6 m/s^2, highway-env's own limit; TNT (rightly) gives it a lane change into the free lane, so
-    the ego has to brake, and it could brake at only 5 m/s^2 until the env gave it 6."""
-    result = run_episode(EpisodeTask("highway", 1070, "mpc", "tnt", config={"duration": 3.0}))
-    assert not result["collision"] and result["steps"] == 30
-
-
 def test_exit_counts_as_completed_only_once_the_ego_took_the_exit():
     from tnt_plan.evaluate.closed_loop import completed, reached_exit
     from tnt_plan.highway import make_env

@@ -276,7 +276,8 @@ def test_planner_plans_with_a_qpsolvers_backend():
     plan = plans["qpsolvers:piqp"]
     assert not plan.fallback and plan.status == "solved" and plan.iterations > 0
     assert clear_of(plan, cut_in()) and plan.constraints.active.any()
-    np.testing.assert_allclose(plan.controls, plans["osqp"].controls, atol=0.05)
+    # Both stop at eps 1e-3, so their controls agree to about 0.1 (m/s^2, rad), not to rounding.
+    np.testing.assert_allclose(plan.controls, plans["osqp"].controls, atol=0.1)
 
 
 def test_highway_closed_loop_with_a_qpsolvers_backend():
