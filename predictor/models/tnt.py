@@ -7,7 +7,7 @@ is computed once per agent instead of once per candidate (1000 candidates per ag
 One deviation (``TNTConfig.target_head``): the paper's target score f and offset nu are two MLPs
 of the same input ``[x, tau]``; by default one MLP gives both (its last layer has 3 outputs).
 Stage 1 runs on every candidate of every agent, and sharing the hidden layer halves its cost
-(~7,000 candidates for 16 agents on a 4-lane highway).
+(~6,000 candidates for 16 agents on a 4-lane highway).
 """
 
 from __future__ import annotations
