@@ -100,7 +100,9 @@ class Scene:
     map (a hand-built scene). A forecast must not depend on where a scene was cut, so a predictor
     that reads lanes within some distance of an agent needs that disc inside the region
     (``covers``), and refuses the agent otherwise: ``SceneRecorder`` cuts its scenes to cover every
-    agent in them, a training window covers its centre agent.
+    agent in them, a training window covers its centre agent. TNT needs the 150 m around each agent
+    it forecasts (``TNTConfig.scene_radius``: the 130 m it reaches in 3 s at 40 m/s, plus one 20 m
+    lane segment, since it reads segments whole).
     """
 
     time: float
