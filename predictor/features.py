@@ -40,8 +40,7 @@ NUM_FEATURES = 13
 
 def rotation(heading: float) -> np.ndarray:
     """World -> agent frame rotation: ``local = (world - origin) @ rotation(h).T``."""
-    c, s = np.cos(heading), np.sin(heading)
-    return np.array([[c, s], [-s, c]])
+    return rotations(np.asarray(heading, dtype=float))
 
 
 def rotations(headings: np.ndarray) -> np.ndarray:
@@ -286,17 +285,15 @@ class SceneFeaturizer:
         )
 
     def _shared(self, scene, road, contexts, origins, headings, rot):
-        """Each agent and lane segment once, in its own frame; poses relate them to each predicted agent."""
+        """Each agent and lane segment some sample reads, once, in its own frame; poses relate them to each predicted agent."""
         c = self.config
         current = scene.history[:, -1]
-        agents, agent_mask = self._agent_vectors(scene.history, scene.valid, current[:, :2], current[:, 4])
         first = road.mask.argmax(axis=1)
         last = road.mask.shape[1] - 1 - road.mask[:, ::-1].argmax(axis=1)
         index = np.arange(len(road.points))
         lane_origin = road.points[index, first]
         chord = road.points[index, last] - lane_origin
         lane_heading = np.arctan2(chord[:, 1], chord[:, 0])
-        lanes, lane_mask = self._lane_vectors(road.points, road.mask, road.widths, lane_origin, rotations(lane_heading))
         frame_origin = np.concatenate([current[:, :2], lane_origin])
         frame_heading = np.concatenate([current[:, 4], lane_heading])
         members = [np.concatenate([agent_rows, scene.num_agents + lane_rows]) for agent_rows, lane_rows in contexts]
@@ -305,10 +302,16 @@ class SceneFeaturizer:
             position = (frame_origin[rows] - origins[s]) @ rot[s].T / c.position_scale
             angle = frame_heading[rows] - headings[s]
             poses.append(np.concatenate([position, np.cos(angle)[:, None], np.sin(angle)[:, None]], axis=1))
-        # Only the polylines some sample reads are kept (a training window predicts one agent of many).
+        # Only the polylines some sample reads are featurised (a training window predicts one agent of many);
+        # ``used`` is sorted, so its agents come first, then its lane segments.
         used, context = np.unique(np.concatenate(members), return_inverse=True)
-        polylines = np.concatenate([agents, lanes])[used]
-        vector_mask = np.concatenate([agent_mask, lane_mask])[used]
+        agent_rows, lane_rows = used[used < scene.num_agents], used[used >= scene.num_agents] - scene.num_agents
+        agents, agent_mask = self._agent_vectors(scene.history[agent_rows], scene.valid[agent_rows], current[agent_rows, :2], current[agent_rows, 4])
+        lanes, lane_mask = self._lane_vectors(
+            road.points[lane_rows], road.mask[lane_rows], road.widths[lane_rows], lane_origin[lane_rows], rotations(lane_heading[lane_rows])
+        )
+        polylines = np.concatenate([agents, lanes])
+        vector_mask = np.concatenate([agent_mask, lane_mask])
         return polylines, vector_mask, context.astype(np.int64), np.concatenate(poses)
 
     def _per_agent(self, scene, road, contexts, origins, headings, rot):
