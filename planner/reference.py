@@ -593,13 +593,22 @@ class LaneSelector:
         return float(min(lane_desired, expected.min()))
 
     def _gap_is_safe(self, s_items, in_lane, times, s_ego, speed, modes) -> bool:
-        """Whether no likely mode in the lane comes within the required gap of the ego (at constant speed)."""
+        """Whether no likely mode in the lane comes within the required gap of the ego.
+
+        A mode that starts ahead of the ego need only stay ahead of the ego braking at
+        ``YIELD_DECELERATION`` (the lane's speed allowance then slows the ego behind it); one
+        beside or behind must keep its gap from the ego at constant speed, ``headway`` times the
+        speed it closes at, as a follower must not be made to brake hard.
+        """
         if modes.count == 0:
             return True
-        gap = s_items - (s_ego + speed * times)  # centre to centre
+        bumpers = self.vehicle_length + self.config.min_gap
+        gap = s_items - (s_ego + speed * times)  # centre to centre, the ego at constant speed
+        braking_time = np.minimum(times, speed / YIELD_DECELERATION)
+        braked = s_items - (s_ego + speed * braking_time - 0.5 * YIELD_DECELERATION * braking_time**2)
         item_speed = (s_items[:, -1] - s_items[:, 0]) / max(times[-1], self.config.dt)
-        front = self.vehicle_length + self.config.min_gap + self.config.headway * np.maximum(speed - item_speed, 0.0)
-        rear = self.vehicle_length + self.config.min_gap + self.config.headway * np.maximum(item_speed - speed, 0.0)
-        close = (gap < front[:, None]) & (gap > -rear[:, None])
+        rear = bumpers + self.config.headway * np.maximum(item_speed - speed, 0.0)
+        leads = gap[:, :1] >= bumpers  # ahead now, bumper to bumper
+        close = np.where(leads, braked < bumpers, (gap < bumpers) & (gap > -rear[:, None]))
         likely = modes.probability >= self.config.check_probability
         return not np.any(close & in_lane & likely[:, None])

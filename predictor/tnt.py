@@ -12,7 +12,7 @@ import numpy as np
 import torch
 
 from predictor.config import TNTConfig
-from predictor.features import SceneFeaturizer, to_world_frame
+from predictor.features import SceneFeaturizer, to_world_frames
 from predictor.inference import Inference, infer, to_tensors
 from predictor.models.tnt import TNTNet
 from tnt_plan.forecast import AgentForecast, TargetSelection
@@ -138,19 +138,22 @@ class TNT:
             return {}
         result, origins, headings = self.infer(scene, agent_ids)
         trajectories, probabilities = result.final()
+        # All samples' frames at once: per agent, these small transforms cost more than the network.
+        trajectories = to_world_frames(trajectories, origins, headings)
+        candidates = to_world_frames(result.candidates, origins, headings)
+        targets = to_world_frames(result.targets, origins, headings)
         forecasts = {}
         for i, agent in enumerate(agent_ids):
-            kept = result.candidate_mask[i]
-            targets = result.valid[i]
+            kept, valid = result.candidate_mask[i], result.valid[i]
             selection = TargetSelection(
-                candidates=to_world_frame(result.candidates[i][kept], origins[i], headings[i]),
+                candidates=candidates[i][kept],
                 candidate_probabilities=result.candidate_probabilities[i][kept],
-                targets=to_world_frame(result.targets[i][targets], origins[i], headings[i]),
-                target_probabilities=result.target_probabilities[i][targets],
+                targets=targets[i][valid],
+                target_probabilities=result.target_probabilities[i][valid],
             )
             forecasts[agent] = AgentForecast(
                 agent_id=agent,
-                trajectories=to_world_frame(trajectories[i], origins[i], headings[i]),
+                trajectories=trajectories[i],
                 probabilities=probabilities[i],
                 dt=self.config.dt,
                 target_selection=selection,

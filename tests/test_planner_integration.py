@@ -127,6 +127,52 @@ def test_with_a_free_lane_beside_it_overtakes():
     assert plan.lane_costs["a:b:1"] < plan.lane_costs["a:b:0"]
 
 
+class Braking:
+    """Agent ``braking`` brakes at ``deceleration`` from its current velocity (to a stop), the
+    others keep theirs: one mode each, p = 1."""
+
+    def __init__(self, braking, deceleration):
+        self.braking, self.deceleration = braking, deceleration
+
+    def predict(self, scene, agent_ids=None):
+        ids = [a for a in scene.agent_ids.tolist() if a != scene.ego_id] if agent_ids is None else list(agent_ids)
+        t = np.arange(1, N + 1) * DT
+        forecasts = {}
+        for agent in ids:
+            x, y, vx, _, _ = scene.current(agent)
+            deceleration = self.deceleration if agent == self.braking else 0.0
+            moving = np.minimum(t, vx / deceleration) if deceleration else t
+            path = np.stack([x + vx * moving - 0.5 * deceleration * moving**2, np.full(N, y)], axis=1)
+            forecasts[agent] = AgentForecast(agent, path[None], np.ones(1), DT)
+        return forecasts
+
+
+def test_a_slower_car_well_ahead_in_the_other_lane_does_not_block_an_escape():
+    # Seed 1070's start: the leader 5.4 m ahead brakes at 6 m/s^2, as hard as the ego can, so
+    # braking in lane cannot avoid it. A car 21 m ahead in the other lane at 17 m/s does not make
+    # that lane unsafe: the ego can stay behind it braking at 3 m/s^2.
+    scene = two_lane_scene({1: (10.4, 0.0, 21.3, 0.0, 0.0), 2: (31.6, 4.0, 17.0, 0.0, 0.0)})
+    plan = Planner(Braking(1, 6.0)).plan(scene)
+    assert plan.lane_id == "a:b:1", plan.lane_costs
+    assert np.isfinite(plan.lane_costs["a:b:1"])
+
+
+def test_a_faster_car_close_behind_in_the_other_lane_blocks_the_change():
+    # Beside the free lane's gap, a car 8 m behind closing at 5 m/s: a change would cut it off.
+    scene = two_lane_scene({1: (30.0, 0.0, 12.0, 0.0, 0.0), 2: (-8.0, 4.0, 30.0, 0.0, 0.0)})
+    plan = Planner(ConstantVelocity()).plan(scene)
+    assert plan.lane_id == "a:b:0"
+    assert plan.lane_costs["a:b:1"] == np.inf
+
+
+def test_a_car_just_ahead_in_the_other_lane_blocks_the_change():
+    # 6 m ahead, centre to centre: less than a car length and the minimum gap.
+    scene = two_lane_scene({1: (30.0, 0.0, 12.0, 0.0, 0.0), 2: (6.0, 4.0, 25.0, 0.0, 0.0)})
+    plan = Planner(ConstantVelocity()).plan(scene)
+    assert plan.lane_id == "a:b:0"
+    assert plan.lane_costs["a:b:1"] == np.inf
+
+
 def test_a_follower_close_behind_does_not_slow_the_ego():
     # Its future positions pass the ego's current one, but it is behind: no leader, no lost speed.
     scene = two_lane_scene({1: (-8.0, 0.0, 25.0, 0.0, 0.0)})

@@ -145,8 +145,18 @@ def _bench(args: argparse.Namespace) -> int:
 
         if args.data is None:
             raise ValueError("bench eth-ucy needs --data DIR (the folder of ETH/UCY .txt files)")
+        if args.threads is not None:
+            import torch
+
+            torch.set_num_threads(args.threads)
         result = bench_eth_ucy(
-            args.data, work=args.work, eval_only=args.eval_only, epochs=args.epochs, progress=not args.quiet, install_weights=args.install_weights
+            args.data,
+            work=args.work,
+            eval_only=args.eval_only,
+            epochs=args.epochs,
+            progress=not args.quiet,
+            install_weights=args.install_weights,
+            max_minutes=args.max_minutes,
         )
         print(f"{'scene':<8} {'minADE20':>9} {'minFDE20':>9} {'minADE5':>8} {'minFDE5':>8} {'CV ADE':>7} {'CV FDE':>7} {'windows':>8}")
         for name, row in [*result["scenes"].items(), ("average", result["average"])]:
@@ -398,6 +408,8 @@ def build_parser() -> argparse.ArgumentParser:
     bench.add_argument("--work", type=Path, default=Path("runs/eth-ucy"), help="eth-ucy: caches, checkpoints and the trained weights")
     bench.add_argument("--install-weights", action="store_true", help="eth-ucy: copy the trained weights into predictor/weights/ (the shipped ones)")
     bench.add_argument("--epochs", type=int, help="eth-ucy: training epochs per split")
+    bench.add_argument("--max-minutes", type=float, help="eth-ucy: each split's training budget in minutes")
+    bench.add_argument("--threads", type=int, help="eth-ucy: torch threads for training (default: torch's own)")
     bench.add_argument("--quiet", action="store_true")
     bench.add_argument("--weights", type=Path, help="latency, av2: TNT weights file (default: the shipped weights)")
     bench.add_argument("--agents", type=int, nargs="+", default=[1, 8, 16, 32])

@@ -69,12 +69,15 @@ def bench_eth_ucy(
     epochs: int | None = None,
     progress: bool = True,
     install_weights: bool = False,
+    max_minutes: float | None = None,
 ) -> dict:
     """Train (unless ``eval_only``) and evaluate one model per split; the report follows the issue's JSON schema.
 
     Trained weights stay in ``work`` (``SPLIT.pt``) and are the ones evaluated; ``eval_only``
     evaluates the shipped weights instead. Only ``install_weights`` copies the trained ones into
     the package (``predictor/weights/``), replacing the shipped ones.
+
+    :param max_minutes: each split's training budget (``train``'s ``max_minutes``)
     """
     if eval_only and install_weights:
         raise ValueError("--install-weights needs training: it cannot be combined with --eval-only")
@@ -89,7 +92,7 @@ def bench_eth_ucy(
             key = cache_key(config, split=split)
             train_set = cached_training_set(work / f"{split}_train_{key}.npz", lambda: windows_training_set(train_windows, config, f"{split} train", progress))
             val_set = cached_training_set(work / f"{split}_val_{key}.npz", lambda: windows_training_set(val_windows, config, f"{split} val", progress))
-            result = train(train_set, val_set, work / f"{split}.pt", config=config, epochs=epochs, progress=progress)
+            result = train(train_set, val_set, work / f"{split}.pt", config=config, epochs=epochs, progress=progress, max_minutes=max_minutes)
             if install_weights:
                 trained = (work / f"{split}.pt").read_bytes()
                 write_atomic(weights_path(split), lambda handle: handle.write(trained))
