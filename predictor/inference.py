@@ -41,27 +41,43 @@ def to_tensors(arrays: dict[str, np.ndarray]) -> dict[str, torch.Tensor]:
     return {name: torch.from_numpy(np.ascontiguousarray(value)) for name, value in arrays.items()}
 
 
-@torch.inference_mode()
-def infer(net: TNTNet, batch: dict[str, torch.Tensor], config: TNTConfig) -> Inference:
-    """Run all three stages on a padded batch."""
+NETWORK_INPUTS = ("polylines", "vector_mask", "context", "context_mask", "poses", "candidates", "candidate_mask")
+NETWORK_OUTPUTS = ("candidate_probabilities", "targets", "valid", "target_probabilities", "trajectories", "scores")
+
+
+def network_outputs(net: TNTNet, batch: dict[str, torch.Tensor], num_targets: int) -> tuple[torch.Tensor, ...]:
+    """The network's part of inference, stages 1-3 up to the scores: ``NETWORK_OUTPUTS`` in order.
+
+    One function for both runtimes: torch calls it, and ``predictor.runtime`` exports it to ONNX.
+    """
     context = net.encode(batch)
     logits, offsets = net.targets(context, batch["candidates"], batch["candidate_mask"])
-    targets, valid, target_probabilities = net.top_targets(logits, offsets, batch["candidates"], config.num_targets)
+    targets, valid, target_probabilities = net.top_targets(logits, offsets, batch["candidates"], num_targets)
     trajectories = net.trajectories(context, targets)
     scores = torch.softmax(net.score(context, trajectories, valid), dim=1)
-    trajectories_np, scores_np = trajectories.numpy(), scores.numpy().astype(float)
-    valid_np = valid.numpy()
-    k = min(config.num_modes, trajectories_np.shape[1])
-    selected = select_trajectories(trajectories_np, np.where(valid_np, scores_np, -np.inf), k, config.nms_threshold)
-    trajectories_np = trajectories_np.astype(float)
+    return torch.softmax(logits, dim=1), targets, valid, target_probabilities, trajectories, scores
+
+
+def infer(net: TNTNet, batch: dict[str, torch.Tensor], config: TNTConfig, session=None) -> Inference:
+    """Run all three stages on a padded batch: the network on torch, or on ``session``
+    (a ``predictor.runtime.OnnxNetwork`` of ``net``), then the selection."""
+    if session is None:
+        with torch.inference_mode():
+            outputs = dict(zip(NETWORK_OUTPUTS, (x.numpy() for x in network_outputs(net, batch, config.num_targets))))
+    else:
+        outputs = session.run({name: batch[name].numpy() for name in NETWORK_INPUTS})
+    trajectories, scores, valid = outputs["trajectories"], outputs["scores"].astype(float), outputs["valid"]
+    k = min(config.num_modes, trajectories.shape[1])
+    selected = select_trajectories(trajectories, np.where(valid, scores, -np.inf), k, config.nms_threshold)
+    candidate_mask = batch["candidate_mask"].numpy()
     return Inference(
         candidates=batch["candidates"].numpy().astype(float),
-        candidate_probabilities=torch.softmax(logits, dim=1).numpy().astype(float),
-        candidate_mask=batch["candidate_mask"].numpy(),
-        targets=targets.numpy().astype(float),
-        target_probabilities=target_probabilities.numpy().astype(float),
-        valid=valid_np,
-        trajectories=trajectories_np,
-        scores=scores_np,
+        candidate_probabilities=outputs["candidate_probabilities"][:, : candidate_mask.shape[1]].astype(float),
+        candidate_mask=candidate_mask,
+        targets=outputs["targets"].astype(float),
+        target_probabilities=outputs["target_probabilities"].astype(float),
+        valid=valid,
+        trajectories=trajectories.astype(float),
+        scores=scores,
         selected=selected,
     )

@@ -14,6 +14,7 @@ import torch
 from predictor.config import TNTConfig
 from predictor.features import SceneFeaturizer, to_world_frames
 from predictor.inference import Inference, infer, to_tensors
+from predictor.runtime import OnnxNetwork, parameters_version
 from predictor.models.tnt import TNTNet
 from tnt_plan.forecast import AgentForecast, TargetSelection
 from tnt_plan.io import write_atomic
@@ -25,6 +26,7 @@ REFERENCE_WEIGHTS = WEIGHTS_DIR / "tnt_highway_agent.pt"  # the paper's agent-ce
 FILE_FORMAT = "tnt-plan/tnt-weights"
 FILE_VERSION = 2  # 2: TNTConfig.encoder, reach, plateau schedule
 _SHIPPED = object()
+RUNTIMES = ("onnx", "torch")
 
 
 def read_weights(path: str | Path) -> tuple[TNTConfig, dict]:
@@ -71,16 +73,21 @@ class TNT:
     :param weights: a weights file, None for an untrained model (initialised from seed 0), or (default)
         the shipped weights
     :param config: the model config; for a weights file it must equal the file's config (or be None)
-    :param threads: torch's intra-op threads while predicting (restored afterwards); None leaves
-        torch's own setting. One, because a planning step's batch gains nothing from a second
-        thread, and spin-waiting threads slow ``predict`` twentyfold when other processes keep the
-        cores busy (BENCHMARKS.md, "predict latency")
+    :param threads: the intra-op threads while predicting (ONNX Runtime's session, or torch's,
+        restored afterwards); None leaves the runtime's own default. One, because a planning
+        step's batch gains nothing from a second thread, and spin-waiting threads slow ``predict``
+        twentyfold when other processes keep the cores busy (BENCHMARKS.md, "predict latency")
+    :param runtime: what runs the network in ``predict``: "onnx" (ONNX Runtime, ``predictor.runtime``;
+        the graph is exported on first use) or "torch". Training and ``run_inference`` use torch.
     """
 
-    def __init__(self, weights: str | Path | None = _SHIPPED, config: TNTConfig | None = None, threads: int | None = 1):  # type: ignore[assignment]
+    def __init__(self, weights: str | Path | None = _SHIPPED, config: TNTConfig | None = None, threads: int | None = 1, runtime: str = "onnx"):  # type: ignore[assignment]
         if threads is not None and (int(threads) != threads or threads < 1):
             raise ValueError(f"threads must be a positive integer or None, got {threads!r}")
-        self.threads = threads
+        if runtime not in RUNTIMES:
+            raise ValueError(f"unknown runtime {runtime!r}; known: {', '.join(RUNTIMES)}")
+        self.threads, self.runtime = threads, runtime
+        self._session = None
         if weights is _SHIPPED:
             weights = SHIPPED_WEIGHTS
         if weights is None:
@@ -103,8 +110,8 @@ class TNT:
         self.featurizer = SceneFeaturizer(self.config)
 
     @classmethod
-    def load(cls, path: str | Path, threads: int | None = 1) -> TNT:
-        return cls(weights=path, threads=threads)
+    def load(cls, path: str | Path, threads: int | None = 1, runtime: str = "onnx") -> TNT:
+        return cls(weights=path, threads=threads, runtime=runtime)
 
     def save(self, path: str | Path) -> None:
         payload = {"format": FILE_FORMAT, "version": FILE_VERSION, "config": self.config.to_dict(), "state_dict": self.net.state_dict()}
@@ -116,14 +123,23 @@ class TNT:
         """All stage outputs in each agent's frame, plus the frames' origins and headings."""
         samples = self.featurizer(scene, agent_ids)
         self.net.eval()
+        batch = to_tensors(samples.pad(np.arange(len(samples))))
+        if self.runtime == "onnx":
+            return infer(self.net, batch, self.config, session=self._onnx()), samples.origins, samples.headings
         previous = torch.get_num_threads()
         if self.threads is not None and previous != self.threads:
             torch.set_num_threads(self.threads)
         try:
-            result = infer(self.net, to_tensors(samples.pad(np.arange(len(samples)))), self.config)
+            result = infer(self.net, batch, self.config)
         finally:
             torch.set_num_threads(previous)
         return result, samples.origins, samples.headings
+
+    def _onnx(self) -> OnnxNetwork:
+        """The ONNX Runtime session of the current weights (exported again if they changed)."""
+        if self._session is None or self._session.weights_version != parameters_version(self.net):
+            self._session = OnnxNetwork(self.net, self.config.num_targets, self.threads)
+        return self._session
 
     def predict(self, scene: Scene, agent_ids: Sequence[int] | None = None) -> dict[int, AgentForecast]:
         """K world-frame trajectories per agent (default: every agent but the ego), in one batched pass."""

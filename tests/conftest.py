@@ -14,3 +14,19 @@ def shared_data() -> Path:
     if not SHARED_DATA.is_dir():
         pytest.skip(f"real data samples not found at {SHARED_DATA}")
     return SHARED_DATA
+
+
+@pytest.fixture(scope="module")
+def highway_scene():
+    """A scene recorded as the planner records it: 4-lane highway, 30 vehicles, 1.2 s in."""
+    import numpy as np
+
+    from tnt_plan.highway import SceneRecorder, make_env
+
+    env = make_env("highway", seed=4, lanes_count=4, vehicles_count=30)
+    recorder = SceneRecorder()
+    recorder.reset(env)
+    for _ in range(12):
+        env.step(np.array([0.0, 0.0], dtype=np.float32))
+        recorder.record(env)
+    return recorder.scene()

@@ -8,17 +8,6 @@ from tnt_plan import AgentForecast, Lane, Scene
 from tnt_plan.highway import SceneRecorder, make_env
 
 
-@pytest.fixture(scope="module")
-def highway_scene():
-    env = make_env("highway", seed=4, lanes_count=4, vehicles_count=30)
-    recorder = SceneRecorder()
-    recorder.reset(env)
-    for _ in range(12):
-        env.step(np.array([0.0, 0.0], dtype=np.float32))
-        recorder.record(env)
-    return recorder.scene()
-
-
 def check_forecasts(scene: Scene, forecasts: dict, k: int, agent_ids):
     assert sorted(forecasts) == sorted(agent_ids)
     for agent, forecast in forecasts.items():
@@ -178,9 +167,9 @@ def test_an_agent_the_scene_does_not_cover_is_refused(highway_scene):
     assert agent in TNT().predict(wide, [agent])
 
 
-def test_predict_owns_its_thread_count_and_gives_it_back(highway_scene):
+def test_predict_on_torch_owns_its_thread_count_and_gives_it_back(highway_scene):
     before = torch.get_num_threads()
-    model = TNT()
+    model = TNT(runtime="torch")
     assert model.threads == 1
     seen = []
     original = torch.set_num_threads
@@ -202,5 +191,6 @@ def test_latency_benchmark_times_both_thread_settings_under_load():
     result = predict_latency(TNT(), (1, 4), repeats=2, busy=1, busy_limit=60.0, reference=TNT(weights=None, config=TNTConfig(encoder="agent")))
     assert result["busy_processes"] == 1 and result["tnt_threads"] == 1 and result["scenes"] == 5, "consecutive scenes, 3 for warm-up"
     assert result["reference_encoder"] == "agent" and result["reference"][4]["median_ms"] > 0
-    for series in ("tnt", "tnt_torch_threads", "constant_velocity"):
+    assert result["runtime"] == "onnx"
+    for series in ("tnt", "tnt_torch", "tnt_torch_threads", "constant_velocity"):
         assert set(result[series]) == {1, 4} and all(entry["median_ms"] > 0 for entry in result[series].values())

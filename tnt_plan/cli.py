@@ -174,10 +174,11 @@ def _bench(args: argparse.Namespace) -> int:
         load = f", {args.busy} other processes running TNT" if args.busy else ""
         print(f"predict latency on {result['scenes']} consecutive highway scenes of {result['scene_agents']}+ agents ({result['machine']}{load}):")
         for count in args.agents:
-            tnt, torch_threads, cv = result["tnt"][count], result["tnt_torch_threads"][count], result["constant_velocity"][count]
+            tnt, on_torch, torch_threads = result["tnt"][count], result["tnt_torch"][count], result["tnt_torch_threads"][count]
+            cv = result["constant_velocity"][count]
             print(
-                f"  {count:3d} agents: TNT median {tnt['median_ms']:.2f} ms, p95 {tnt['p95_ms']:.2f} ms;"
-                f" with torch's {result['torch_threads']} threads median {torch_threads['median_ms']:.2f} ms;"
+                f"  {count:3d} agents: TNT ({result['runtime']}) median {tnt['median_ms']:.2f} ms, p95 {tnt['p95_ms']:.2f} ms;"
+                f" on torch median {on_torch['median_ms']:.2f} ms, with torch's {result['torch_threads']} threads {torch_threads['median_ms']:.2f} ms;"
                 f" constant velocity median {cv['median_ms']:.3f} ms"
                 + (f"; reference ({reference.config.encoder} encoder) median {result['reference'][count]['median_ms']:.2f} ms" if reference else "")
             )

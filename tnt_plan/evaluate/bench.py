@@ -44,12 +44,12 @@ def time_calls(function, repeats: int, warmup: int = 3) -> dict:
 
 
 def _second_episode(stop_at: float) -> None:
-    """Forecast 16 agents again and again with torch's own thread count until ``stop_at``
+    """Forecast 16 agents again and again on torch with its own thread count until ``stop_at``
     (``time.time()``): the load of a second episode beside the one timed."""
     from predictor.tnt import TNT
 
     scene = dense_highway_scenes()[0]
-    model = TNT(threads=None)
+    model = TNT(threads=None, runtime="torch")
     agents = [int(a) for a in scene.agent_ids if a != scene.ego_id][:16]
     while time.time() < stop_at:
         model.predict(scene, agents)
@@ -58,13 +58,14 @@ def _second_episode(stop_at: float) -> None:
 def predict_latency(model, agent_counts=(1, 8, 16, 32), repeats: int = 50, busy: int = 0, busy_limit: float = 600.0, reference=None) -> dict:
     """Median and p95 of ``model.predict`` for each number of agents, and of constant velocity.
 
-    The same model is also timed with torch's own thread count (``threads=None``) in the same
-    run, the setting a user gets without TNT's.
+    The same model is also timed in the same run on the torch runtime, with one thread
+    (``tnt_torch``: what ONNX Runtime gains) and with torch's own thread count
+    (``tnt_torch_threads``: the setting a user gets without TNT's).
 
     :param reference: another TNT (e.g. the agent-centric encoder) timed in the same run, after ``model`` at each agent count
 
     :param busy: processes that run TNT beside the timed calls, as second episodes would (0: a
-        quiet machine); each forecasts 16 agents in a loop with torch's own thread count
+        quiet machine); each forecasts 16 agents in a loop on torch with its own thread count
     :param busy_limit: they stop by themselves after this many seconds at the latest
     """
     import multiprocessing
@@ -89,7 +90,9 @@ def predict_latency(model, agent_counts=(1, 8, 16, 32), repeats: int = 50, busy:
         "scene_lanes": len(scenes[0].lanes),
         "scenes": len(scenes),
         "encoder": model.config.encoder,
+        "runtime": model.runtime,
         "tnt": {},
+        "tnt_torch": {},
         "tnt_torch_threads": {},
         "constant_velocity": {},
     }
@@ -108,11 +111,13 @@ def predict_latency(model, agent_counts=(1, 8, 16, 32), repeats: int = 50, busy:
                 return lambda: predictor.predict(scenes[(i := next(order))], others[i][:count])
 
             result["tnt"][count] = time_calls(steps(model), repeats)
-            model.threads = None
+            own_runtime, model.runtime = model.runtime, "torch"
             try:
+                result["tnt_torch"][count] = time_calls(steps(model), repeats)
+                model.threads = None
                 result["tnt_torch_threads"][count] = time_calls(steps(model), repeats)
             finally:
-                model.threads = own_threads
+                model.threads, model.runtime = own_threads, own_runtime
             result["constant_velocity"][count] = time_calls(steps(baseline), repeats)
             if reference is not None:
                 result["reference_encoder"] = reference.config.encoder

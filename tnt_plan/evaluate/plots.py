@@ -27,8 +27,9 @@ POLICY_ORDER = ("IDM ego", "MPC + none", "MPC + cv", "MPC + tnt", "MPC + oracle"
 PREDICTOR_ORDER = ("none", "cv", "tnt", "oracle")
 KNOWN_COLORS = {"IDM ego": "0.6", "none": "C1", "cv": "C2", "tnt": "C0", "oracle": "C4"}
 SERIES_LABELS = {
-    "tnt": "TNT (one thread, its default)",
-    "tnt_torch_threads": "TNT, torch's default threads",
+    "tnt": "TNT (ONNX Runtime, one thread: its default)",
+    "tnt_torch": "TNT on torch, one thread",
+    "tnt_torch_threads": "TNT on torch, torch's default threads",
     "constant_velocity": "constant velocity",
     "reference": "TNT, the paper's agent-centric encoder (one thread)",
 }

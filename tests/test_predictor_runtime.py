@@ -1,0 +1,57 @@
+"""ONNX Runtime against torch: the same forecasts, fresh weights picked up, small scenes, thread settings."""
+
+import numpy as np
+import pytest
+import torch
+
+from predictor.config import TNTConfig
+from predictor.tnt import TNT
+
+
+def assert_same_forecasts(a: dict, b: dict, atol: float = 1e-3) -> None:
+    assert a.keys() == b.keys()
+    for agent in a:
+        np.testing.assert_allclose(a[agent].trajectories, b[agent].trajectories, atol=atol)
+        np.testing.assert_allclose(a[agent].probabilities, b[agent].probabilities, atol=1e-4)
+        np.testing.assert_allclose(a[agent].target_selection.targets, b[agent].target_selection.targets, atol=atol)
+
+
+@pytest.mark.parametrize("weights", ["shipped", "reference"])
+def test_onnx_runtime_gives_the_torch_forecasts(highway_scene, weights):
+    from predictor.tnt import REFERENCE_WEIGHTS, SHIPPED_WEIGHTS
+
+    path = SHIPPED_WEIGHTS if weights == "shipped" else REFERENCE_WEIGHTS  # scene- and agent-centric encoders
+    onnx, torch_ = TNT(path), TNT(path, runtime="torch")
+    assert onnx.runtime == "onnx", "the default"
+    assert_same_forecasts(onnx.predict(highway_scene), torch_.predict(highway_scene))
+
+
+def test_the_session_follows_the_weights(highway_scene):
+    model = TNT(weights=None, config=TNTConfig(hidden=32))
+    before = model.predict(highway_scene)
+    with torch.no_grad():
+        for parameter in model.net.parameters():
+            parameter.mul_(1.5)  # as an optimiser step would, in place
+    after = model.predict(highway_scene)
+    reference = TNT(weights=None, config=TNTConfig(hidden=32), runtime="torch")
+    reference.net.load_state_dict(model.net.state_dict())
+    assert_same_forecasts(after, reference.predict(highway_scene))
+    moved = max(np.abs(after[a].trajectories - before[a].trajectories).max() for a in after)
+    assert moved > 0.1, "the new weights were used, not the exported graph of the old ones"
+
+
+def test_fewer_candidates_than_targets(highway_scene):
+    # 16 candidates per agent (a 4 m x 4 m grid at 1 m), fewer than M = 50: the graph's top-M gets padding.
+    config = TNTConfig(target_mode="grid", grid_size=4.0, grid_cell=1.0, num_targets=50)
+    onnx, torch_ = TNT(weights=None, config=config), TNT(weights=None, config=config, runtime="torch")
+    agents = [int(a) for a in highway_scene.agent_ids[1:4]]
+    assert_same_forecasts(onnx.predict(highway_scene, agents), torch_.predict(highway_scene, agents))
+
+
+def test_runtime_settings():
+    with pytest.raises(ValueError, match="runtime"):
+        TNT(runtime="tensorrt")
+    model = TNT()
+    session = model._onnx()
+    assert session.session.get_session_options().intra_op_num_threads == 1
+    assert model._onnx() is session, "exported once for unchanged weights"
