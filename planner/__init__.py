@@ -1,5 +1,7 @@
 """Receding-horizon MPC planner with probability-weighted collision constraints."""
 
-from planner.planner import Plan, Planner, PlannerConfig
+from planner.config import CollisionSettings, CostWeights, LaneChoiceSettings, PlannerConfig, SolverSettings
+from planner.errors import PlanningError
+from planner.planner import Plan, Planner
 
-__all__ = ["Plan", "Planner", "PlannerConfig"]
+__all__ = ["CollisionSettings", "CostWeights", "LaneChoiceSettings", "Plan", "Planner", "PlannerConfig", "PlanningError", "SolverSettings"]

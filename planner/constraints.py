@@ -20,43 +20,12 @@ so no circle cover inflates the footprint.
 
 from __future__ import annotations
 
-from collections.abc import Mapping
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 
-from tnt_plan.forecast import PROBABILITY_TOLERANCE, AgentForecast
-from tnt_plan.scene import Scene
-
-MIN_TRAVEL = 0.05  # m per step; below this a mode's heading is carried over from the previous step
-
-
-@dataclass(frozen=True)
-class ForecastModes:
-    """The kept modes of every forecast agent, stacked: M = total kept modes.
-
-    :param agent_id: (M,) agent of each mode
-    :param mode: (M,) index of the mode in that agent's forecast
-    :param probability: (M,) p_jk as forecast (not renormalised after pruning)
-    :param positions: (M, N, 2) centre at ego steps 1..N (forecast step t = ego step t)
-    :param headings: (M, N) heading along the mode, from its direction of travel
-    :param size: (M, 2) [length, width] of the agent
-    :param start: (M, 2) the agent's position now (step 0)
-    :param dropped_mass: {agent_id: probability mass pruned away}
-    """
-
-    agent_id: np.ndarray
-    mode: np.ndarray
-    probability: np.ndarray
-    positions: np.ndarray
-    headings: np.ndarray
-    size: np.ndarray
-    start: np.ndarray
-    dropped_mass: dict[int, float] = field(default_factory=dict)
-
-    @property
-    def count(self) -> int:
-        return len(self.agent_id)
+from planner.config import CollisionSettings
+from planner.modes import ForecastModes
 
 
 @dataclass
@@ -121,144 +90,6 @@ class CollisionConstraints:
 _ROW_FIELDS = ("agent_id", "mode", "step", "probability", "normal", "offset", "clearance", "weight", "hard", "active", "slack")
 
 
-def validate_forecasts(
-    forecasts: Mapping[int, AgentForecast], scene: Scene, horizon: int, dt: float
-) -> dict[int, AgentForecast]:
-    """Check forecasts against the scene and the planner's horizon and step.
-
-    AgentForecast validates itself when built, but its arrays stay mutable and a predictor may
-    return anything, so everything the constraints rely on is checked again here.
-
-    :param forecasts: {agent_id: AgentForecast}, as a Predictor returns them
-    :param scene: the scene they were predicted for
-    :param horizon: N, the planner's horizon; a forecast must cover at least N steps
-    :param dt: the planner's step [s]; a forecast must use the same one
-    :return: the forecasts of agents other than the ego (the ego's own forecast is ignored)
-    """
-    if not isinstance(forecasts, Mapping):
-        raise ValueError(f"forecasts must be a mapping agent_id -> AgentForecast, got {type(forecasts).__name__}")
-    known = set(scene.agent_ids.tolist())
-    result = {}
-    for key, forecast in forecasts.items():
-        if not isinstance(forecast, AgentForecast):
-            raise ValueError(f"forecast for agent {key} must be an AgentForecast, got {type(forecast).__name__}")
-        name = f"forecast for agent {forecast.agent_id}"
-        if int(key) != forecast.agent_id:
-            raise ValueError(f"{name} is stored under key {key}")
-        if forecast.agent_id not in known:
-            raise ValueError(f"{name}: agent is not in the scene (agents: {sorted(known)})")
-        if forecast.agent_id == scene.ego_id:
-            continue
-        trajectories = np.asarray(forecast.trajectories)
-        probabilities = np.asarray(forecast.probabilities)
-        if trajectories.ndim != 3 or trajectories.shape[2] != 2 or 0 in trajectories.shape[:2]:
-            raise ValueError(f"{name}: trajectories must have shape (K, T, 2), got {trajectories.shape}")
-        if probabilities.shape != (trajectories.shape[0],):
-            raise ValueError(f"{name}: probabilities must have shape ({trajectories.shape[0]},), got {probabilities.shape}")
-        if not np.all(np.isfinite(trajectories)):
-            raise ValueError(f"{name}: trajectories contain NaN or infinite values")
-        if not np.all(np.isfinite(probabilities)) or np.any(probabilities < 0):
-            raise ValueError(f"{name}: probabilities must be finite and non-negative, got {probabilities}")
-        if abs(probabilities.sum() - 1.0) > PROBABILITY_TOLERANCE:
-            raise ValueError(f"{name}: probabilities must sum to 1, got sum {probabilities.sum():.6f}")
-        if abs(forecast.dt - dt) > 1e-9:
-            raise ValueError(f"{name}: dt {forecast.dt} does not match the planner's dt {dt}")
-        if trajectories.shape[1] < horizon:
-            raise ValueError(f"{name}: horizon {trajectories.shape[1]} steps is shorter than the planner's {horizon} steps")
-        result[forecast.agent_id] = forecast
-    return result
-
-
-def prune_modes(
-    probabilities: np.ndarray, epsilon: float, min_probability: float = 0.0, group: np.ndarray | None = None
-) -> np.ndarray:
-    """Which modes to keep: per agent, the likeliest ones until at most ``epsilon`` of the mass is left out.
-
-    A mode is kept when the modes of its agent likelier than it hold less than ``1 - epsilon`` of
-    the mass and its own probability exceeds ``min_probability`` (so p = 0 modes are never kept).
-
-    :param probabilities: (K,) non-negative, summing to 1 per agent (any order)
-    :param epsilon: probability mass that may be dropped per agent, in [0, 1)
-    :param min_probability: modes at or below this probability are always dropped
-    :param group: (K,) agent of each mode, for several agents at once (default: one agent)
-    :return: (K,) boolean mask
-    """
-    probabilities = np.asarray(probabilities, dtype=float)
-    group = np.zeros(len(probabilities), dtype=np.int64) if group is None else np.asarray(group)
-    order = np.lexsort((-probabilities, group))  # by agent, likeliest first
-    sorted_p, sorted_group = probabilities[order], group[order]
-    total = np.cumsum(sorted_p)
-    first = np.flatnonzero(np.concatenate([[True], sorted_group[1:] != sorted_group[:-1]]))
-    start_mass = np.repeat(total[first] - sorted_p[first], np.diff(np.append(first, len(order))))
-    mass_before = total - sorted_p - start_mass
-    keep = np.zeros(len(probabilities), dtype=bool)
-    keep[order] = (mass_before < 1.0 - epsilon - 1e-12) & (sorted_p > min_probability)
-    return keep
-
-
-def headings_along(start: np.ndarray, start_heading: np.ndarray, positions: np.ndarray) -> np.ndarray:
-    """Heading of each mode at each step from its direction of travel.
-
-    The direction at step t is that of ``p_{t+1} - p_{t-1}`` (one-sided at the ends, with
-    ``p_0 = start``). Where a mode moves less than ``MIN_TRAVEL`` per step (a stopped car), the
-    previous step's heading is kept, starting from ``start_heading``.
-
-    :param start: (M, 2) current positions
-    :param start_heading: (M,) current headings
-    :param positions: (M, N, 2) positions at steps 1..N
-    :return: (M, N) headings
-    """
-    path = np.concatenate([start[:, None], positions], axis=1)  # (M, N+1, 2)
-    forward = np.concatenate([path[:, 2:], path[:, -1:]], axis=1)  # p_{t+1}, clamped at the end
-    delta = forward - path[:, :-1]  # over steps t-1 -> t+1 (two steps, one at the end)
-    span = np.where(np.arange(positions.shape[1]) < positions.shape[1] - 1, 2.0, 1.0)
-    moving = np.linalg.norm(delta, axis=2) > MIN_TRAVEL * span
-    raw = np.arctan2(delta[..., 1], delta[..., 0])
-    # Carry the last moving step's heading forward; column 0 holds the current heading.
-    values = np.concatenate([start_heading[:, None], raw], axis=1)
-    index = np.where(np.concatenate([np.ones((len(start), 1), bool), moving], axis=1), np.arange(values.shape[1]), 0)
-    index = np.maximum.accumulate(index, axis=1)
-    return np.take_along_axis(values, index, axis=1)[:, 1:]
-
-
-def stack_modes(
-    scene: Scene, forecasts: Mapping[int, AgentForecast], horizon: int, epsilon: float, min_probability: float = 0.0
-) -> ForecastModes:
-    """Prune each agent's modes and stack the kept ones over the planner's horizon.
-
-    :param scene: the scene (current positions, headings and sizes of the agents)
-    :param forecasts: validated forecasts (see ``validate_forecasts``), ego excluded
-    :param horizon: N; forecast steps beyond N are ignored
-    :param epsilon: probability mass each agent may lose to pruning
-    :param min_probability: modes at or below this probability are dropped
-    :return: the kept modes
-    """
-    if not forecasts:
-        empty = np.zeros(0, np.int64)
-        nothing = np.zeros((0, 2))
-        return ForecastModes(empty, empty, np.zeros(0), np.zeros((0, horizon, 2)), np.zeros((0, horizon)), nothing, nothing, {})
-    ids = list(forecasts)
-    counts = np.array([forecasts[a].num_modes for a in ids])
-    agent_of_mode = np.repeat(np.array(ids, dtype=np.int64), counts)
-    group = np.repeat(np.arange(len(ids)), counts)
-    probability = np.concatenate([forecasts[a].probabilities for a in ids])
-    mode = np.arange(len(group)) - np.repeat(np.cumsum(counts) - counts, counts)
-    keep = prune_modes(probability, epsilon, min_probability, group)
-    dropped = np.bincount(group, weights=np.where(keep, 0.0, probability), minlength=len(ids))
-    row_of = {agent: row for row, agent in enumerate(scene.agent_ids.tolist())}
-    rows = np.array([row_of[a] for a in ids])[group[keep]]
-    positions = np.concatenate([forecasts[a].trajectories[:, :horizon] for a in ids])[keep]
-    start = scene.history[rows, -1, :2]
-    return ForecastModes(
-        agent_id=agent_of_mode[keep],
-        mode=mode[keep],
-        probability=probability[keep],
-        positions=positions,
-        headings=headings_along(start, scene.history[rows, -1, 4], positions),
-        size=scene.size[rows],
-        start=start,
-        dropped_mass={agent: float(mass) for agent, mass in zip(ids, dropped)},
-    )
 
 
 def _axes(heading: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -351,17 +182,7 @@ def separating_half_planes(
 
 
 def collision_constraints(
-    ego_positions: np.ndarray,
-    ego_headings: np.ndarray,
-    ego_size: np.ndarray,
-    modes: ForecastModes,
-    margin: float,
-    gate: float,
-    hard_probability: float,
-    soft_weight: float,
-    hard_weight: float,
-    merge_angle: float = 0.0,
-    follower_factor: float = 1.0,
+    ego_positions: np.ndarray, ego_headings: np.ndarray, ego_size: np.ndarray, modes: ForecastModes, *, settings: CollisionSettings
 ) -> CollisionConstraints:
     """Linearised collision constraints of the ego against every kept mode at every step.
 
@@ -369,17 +190,12 @@ def collision_constraints(
     :param ego_headings: (N+1,) linearisation headings (frozen in the ego's footprint)
     :param ego_size: (2,) ego [length, width]
     :param modes: the kept forecast modes, positions at steps 1..N
-    :param margin: extra clearance required between the footprints [m]
-    :param gate: rows whose clearance at the linearisation point exceeds this are left out [m]
-    :param hard_probability: modes at or above this probability get hard rows (stiff penalty)
-    :param soft_weight: penalty weight on a soft row's squared slack, per unit probability [1/m^2]
-    :param hard_weight: penalty weight on a hard row's squared slack [1/m^2]
-    :param merge_angle: rows of one agent at one step whose normals fall in the same bin of this
-        width [rad] are merged into the tightest of them, with their summed probability (0: off)
-    :param follower_factor: weight factor for agents that start behind the ego (centre behind its
-        rear) heading its way within 45 degrees; their rows are never hard
+    :param settings: margin, gate, hard/soft weights, merging and the follower factor (see
+        ``CollisionSettings``); followers are agents that start behind the ego (centre behind its
+        rear) heading its way within 45 degrees, and their rows are never hard
     :return: the rows, sorted by step then clearance
     """
+    margin, gate = settings.margin, settings.gate
     ego_positions = np.asarray(ego_positions, dtype=float)
     ego_headings = np.asarray(ego_headings, dtype=float)
     horizon = len(ego_positions) - 1
@@ -407,6 +223,7 @@ def collision_constraints(
     near_mode, near_step, normal, clearance = near_mode[within], near_step[within], normal[within], clearance[within]
     probability = modes.probability[near_mode]
     agent_row = np.unique(modes.agent_id, return_inverse=True)[1][near_mode]
+    merge_angle = settings.merge_angle
     if merge_angle > 0 and len(near_mode):
         # The modes of one agent often give nearly the same half-plane at a step (they all start
         # where the agent is): keep the tightest row per (agent, step, normal direction bin) and
@@ -432,8 +249,9 @@ def collision_constraints(
     behind = (modes.start - ego_positions[0]) @ ego_direction < -0.5 * ego_size[0]
     same_way = np.cos(modes.headings[:, 0] - ego_headings[0]) > np.cos(np.pi / 4)
     follower = (behind & same_way)[near_mode]
-    hard = (probability >= hard_probability) & ~follower
-    weight = np.where(hard, hard_weight, soft_weight * probability * np.where(follower, follower_factor, 1.0))
+    hard = (probability >= settings.hard_probability) & ~follower
+    soft = settings.soft_weight * probability * np.where(follower, settings.follower_factor, 1.0)
+    weight = np.where(hard, settings.hard_weight, soft)
     # n . (p - c) >= h_A(n) + h_E(n) + margin, and n . (p_bar - c) - h_A - h_E = clearance.
     offset = np.einsum("ci,ci->c", normal, ego_positions[near_step + 1]) - clearance + margin
     count = len(near_mode)

@@ -24,6 +24,8 @@ from __future__ import annotations
 import casadi as ca
 import numpy as np
 
+from tnt_plan.scene import DT, FUTURE_STEPS
+
 STATE_SIZE = 4  # x, y, psi, v
 CONTROL_SIZE = 2  # acceleration, steering
 VEHICLE_LENGTH = 5.0  # m, highway-env's Vehicle.LENGTH
@@ -57,7 +59,7 @@ class BicycleModel:
     :param horizon: N, the number of steps that ``rollout`` and ``linearise`` handle in one call
     """
 
-    def __init__(self, dt: float = 0.1, length: float = VEHICLE_LENGTH, substeps: int = 1, horizon: int = 30):
+    def __init__(self, dt: float = DT, length: float = VEHICLE_LENGTH, substeps: int = 1, horizon: int = FUTURE_STEPS):
         if not np.isfinite(dt) or dt <= 0:
             raise ValueError(f"dt must be positive, got {dt}")
         if not np.isfinite(length) or length <= 0:

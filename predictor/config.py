@@ -4,13 +4,15 @@ from __future__ import annotations
 
 from dataclasses import asdict, dataclass, fields
 
+from tnt_plan.scene import DT, FUTURE_STEPS, HISTORY_STEPS
+
 
 @dataclass(frozen=True)
 class TNTConfig:
-    # Time: DESIGN.md's 10 + 1 history steps and 30 future steps at 0.1 s.
-    history_steps: int = 10
-    future_steps: int = 30
-    dt: float = 0.1
+    # Time: DESIGN.md's 10 + 1 history steps and 30 future steps at 0.1 s (tnt_plan.scene).
+    history_steps: int = HISTORY_STEPS
+    future_steps: int = FUTURE_STEPS
+    dt: float = DT
 
     # VectorNet context encoder (paper: 3 subgraph layers, 64 hidden units, one global attention layer).
     # "agent": the paper's, every polyline in the predicted agent's frame, encoded per agent; "scene":

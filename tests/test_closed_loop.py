@@ -16,7 +16,7 @@ def test_one_short_highway_episode_per_predictor(predictor):
     result = run_episode(EpisodeTask("highway", 0, "mpc", predictor, config=SHORT))
     assert result["steps"] == 15 and not result["collision"] and not result["off_road"]
     assert result["mean_speed"] > 10 and result["planner_time_median"] > 0
-    assert result["fallbacks"] <= 2
+    assert result["fallbacks"] == 0, result.get("fallback_reasons")
     if predictor != "oracle":
         assert result["prediction"]["forecasts_scored"] >= 0
 

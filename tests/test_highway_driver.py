@@ -8,13 +8,13 @@ import pytest
 from test_planner_integration import ConstantVelocity
 
 from planner import Planner, PlannerConfig
-from planner.reference import parse_lane_id
+from planner.lanes import parse_lane_id
 from tnt_plan.highway import Driver, make_env
 
 
 def test_highway_closed_loop_without_collision_or_fallbacks():
     env = make_env("highway", seed=0)
-    driver = Driver(Planner(ConstantVelocity()))
+    driver = Driver(Planner(ConstantVelocity(), strict=True))  # a fallback would raise PlanningError
     fallbacks, speeds = 0, []
     for _ in range(50):
         action = driver.act(env)
@@ -23,7 +23,7 @@ def test_highway_closed_loop_without_collision_or_fallbacks():
         env.step(action)
         assert not env.unwrapped.vehicle.crashed
         speeds.append(env.unwrapped.vehicle.speed)
-    assert fallbacks <= 2
+    assert fallbacks == 0
     assert np.mean(speeds) > 18.0
     assert driver.recorder.step == 49  # the first call starts the recording
 
@@ -31,7 +31,7 @@ def test_highway_closed_loop_without_collision_or_fallbacks():
 @pytest.mark.parametrize("scenario", ["merge", "roundabout", "intersection", "exit"])
 def test_one_step_at_each_junction_follows_the_route(scenario):
     env = make_env(scenario, seed=0)
-    driver = Driver(Planner(ConstantVelocity()))
+    driver = Driver(Planner(ConstantVelocity(), strict=True))
     action = driver.act(env)
     assert action.shape == (2,) and np.all(np.abs(action) <= 1.0)
     plan = driver.last_plan

@@ -1,23 +1,20 @@
 """Collision-constraint generation: geometry, probability weighting, time alignment, validation."""
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 
-from planner.constraints import (
-    ForecastModes,
-    collision_constraints,
-    prune_modes,
-    rank_within_step,
-    separating_half_planes,
-    stack_modes,
-    validate_forecasts,
-)
+from planner.config import CollisionSettings
+from planner.constraints import collision_constraints, rank_within_step, separating_half_planes
+from planner.modes import ForecastModes, prune_modes, stack_modes, validate_forecasts
 from tnt_plan.forecast import AgentForecast
 from tnt_plan.scene import Lane, Scene
 
 N, DT = 30, 0.1
 SIZE = np.array([5.0, 2.0])
-DEFAULTS = dict(margin=0.0, gate=8.0, hard_probability=0.5, soft_weight=500.0, hard_weight=1.0e4)
+# No merging and full follower weight unless a test asks: one row per (mode, step).
+DEFAULTS = CollisionSettings(margin=0.0, gate=8.0, hard_probability=0.5, soft_weight=500.0, hard_weight=1.0e4, merge_angle=0.0, follower_factor=1.0)
 
 
 # -- independent geometry (no planner code) ---------------------------------------------------
@@ -134,7 +131,7 @@ def test_points_inside_violate_and_far_points_satisfy(name):
     agent = np.array(offset_point)
     ego_positions = np.zeros((2, 2))
     modes = single_modes([agent], [agent_heading])
-    rows = collision_constraints(ego_positions, np.full(2, ego_heading), SIZE, modes, **DEFAULTS)
+    rows = collision_constraints(ego_positions, np.full(2, ego_heading), SIZE, modes, settings=DEFAULTS)
     assert rows.count == 1 and rows.step[0] == 1
     assert rows.satisfied(ego_positions)[0]
     inside = corners(agent, agent_heading, SIZE * 0.95)
@@ -153,16 +150,16 @@ def test_overlapping_rectangles_give_the_penetration_depth():
 
 def test_margin_shifts_the_half_plane():
     modes = single_modes([[10.0, 0.0]], [0.0])
-    base = collision_constraints(np.zeros((2, 2)), np.zeros(2), SIZE, modes, **DEFAULTS)
-    wide = collision_constraints(np.zeros((2, 2)), np.zeros(2), SIZE, modes, **{**DEFAULTS, "margin": 0.5})
+    base = collision_constraints(np.zeros((2, 2)), np.zeros(2), SIZE, modes, settings=DEFAULTS)
+    wide = collision_constraints(np.zeros((2, 2)), np.zeros(2), SIZE, modes, settings=replace(DEFAULTS, margin=0.5))
     assert wide.offset[0] - base.offset[0] == pytest.approx(0.5)
     assert base.clearance[0] == pytest.approx(5.0)  # 10 m centre to centre, 5 m long cars
 
 
 def test_gate_drops_far_agents():
     modes = single_modes([[40.0, 0.0]], [0.0])
-    assert collision_constraints(np.zeros((2, 2)), np.zeros(2), SIZE, modes, **DEFAULTS).count == 0
-    assert collision_constraints(np.zeros((2, 2)), np.zeros(2), SIZE, modes, **{**DEFAULTS, "gate": 40.0}).count == 1
+    assert collision_constraints(np.zeros((2, 2)), np.zeros(2), SIZE, modes, settings=DEFAULTS).count == 0
+    assert collision_constraints(np.zeros((2, 2)), np.zeros(2), SIZE, modes, settings=replace(DEFAULTS, gate=40.0)).count == 1
 
 
 # -- probability ------------------------------------------------------------------------------
@@ -178,7 +175,7 @@ def test_zero_probability_mode_is_ignored():
     forecasts = {1: AgentForecast(1, np.stack([stay, cut_in]), np.array([1.0, 0.0]))}
     modes = stack_modes(scene, forecasts, N, epsilon=0.0)
     assert modes.mode.tolist() == [0]
-    rows = collision_constraints(ego, heading, SIZE, modes, **DEFAULTS)
+    rows = collision_constraints(ego, heading, SIZE, modes, settings=DEFAULTS)
     assert rows.count > 0 and set(rows.mode.tolist()) == {0}
     assert modes.dropped_mass == {1: 0.0}
 
@@ -193,7 +190,7 @@ def test_weights_scale_with_probability_and_hard_above_threshold():
         2: AgentForecast(2, np.stack([far, hold(0.0, 3.5)]), np.array([0.7, 0.3])),  # soft, p = 0.3
         3: AgentForecast(3, np.stack([far, hold(0.0, -3.5)]), np.array([0.9, 0.1])),  # soft, p = 0.1
     }
-    rows = collision_constraints(ego, heading, SIZE, stack_modes(scene, forecasts, N, epsilon=0.0), **DEFAULTS)
+    rows = collision_constraints(ego, heading, SIZE, stack_modes(scene, forecasts, N, epsilon=0.0), settings=DEFAULTS)
     for agent, probability in [(1, 0.6), (2, 0.3), (3, 0.1)]:
         mine = rows.agent_id == agent
         assert mine.sum() == N  # one row per step, from the near mode only
@@ -237,7 +234,7 @@ def test_mode_step_t_constrains_ego_step_t():
     ego, heading = ego_straight(speed=20.0)
     agent_path = np.full((N, 2), 1000.0)
     agent_path[11] = ego[12] + [0.0, 1.0]  # forecast index 11 is t = 12 dt: where the ego is at step 12
-    rows = collision_constraints(ego, heading, SIZE, single_modes(agent_path, np.zeros(N)), **DEFAULTS)
+    rows = collision_constraints(ego, heading, SIZE, single_modes(agent_path, np.zeros(N)), settings=DEFAULTS)
     assert rows.step.tolist() == [12]
     assert rows.clearance[0] < 0  # overlapping there
     assert not rows.satisfied(ego)[0]
@@ -246,7 +243,7 @@ def test_mode_step_t_constrains_ego_step_t():
 def test_forecasts_longer_than_the_horizon_are_cut():
     scene = make_scene({1: (10.0, 0.0, 5.0, 0.0, 0.0)})
     forecasts = {1: AgentForecast(1, constant_velocity((10.0, 0.0, 5.0, 0.0), steps=50)[None], np.ones(1))}
-    modes = stack_modes(scene, validate_forecasts(forecasts, scene, N, DT), N, epsilon=0.0)
+    modes = stack_modes(scene, validate_forecasts(forecasts, scene, horizon=N, dt=DT), N, epsilon=0.0)
     assert modes.positions.shape == (1, N, 2)
     np.testing.assert_allclose(modes.positions[0, -1], [10.0 + 5.0 * N * DT, 0.0])
 
@@ -279,7 +276,7 @@ def test_several_agents_with_several_modes():
         forecasts[agent] = AgentForecast(agent, np.stack([base, brake, shift]), np.array([0.6, 0.3, 0.1]))
     modes = stack_modes(scene, forecasts, N, epsilon=0.0)
     assert modes.count == 9
-    rows = collision_constraints(ego, heading, SIZE, modes, **DEFAULTS)
+    rows = collision_constraints(ego, heading, SIZE, modes, settings=DEFAULTS)
     assert set(rows.agent_id.tolist()) == {1, 2}  # agent 3 stays 100 m away
     assert {(a, m) for a, m in zip(rows.agent_id, rows.mode)} >= {(1, 0), (1, 1), (2, 0), (2, 2)}
     # Sorted by step, then by clearance; ranks count rows within a step.
@@ -300,8 +297,8 @@ def test_identical_modes_merge_into_one_row_with_their_summed_probability():
     near_hold = hold + [0.3, 0.0]
     forecasts = {1: AgentForecast(1, np.stack([np.full((N, 2), 500.0), hold, near_hold]), np.array([0.4, 0.3, 0.3]))}
     modes = stack_modes(scene, forecasts, N, epsilon=0.0)
-    separate = collision_constraints(ego, heading, SIZE, modes, **DEFAULTS)
-    merged = collision_constraints(ego, heading, SIZE, modes, **DEFAULTS, merge_angle=np.deg2rad(15))
+    separate = collision_constraints(ego, heading, SIZE, modes, settings=DEFAULTS)
+    merged = collision_constraints(ego, heading, SIZE, modes, settings=replace(DEFAULTS, merge_angle=np.deg2rad(15)))
     assert separate.count == 2 * N and not separate.hard.any()
     assert merged.count == N
     np.testing.assert_allclose(merged.probability, 0.6)
@@ -314,7 +311,7 @@ def test_followers_get_weak_soft_rows():
     scene = make_scene({1: (-7.0, 0.0, 30.0, 0.0, 0.0)})
     forecasts = {1: AgentForecast(1, constant_velocity((-7.0, 0.0, 30.0, 0.0))[None], np.ones(1))}
     modes = stack_modes(scene, forecasts, N, epsilon=0.0)
-    rows = collision_constraints(ego, heading, SIZE, modes, **DEFAULTS, follower_factor=0.1)
+    rows = collision_constraints(ego, heading, SIZE, modes, settings=replace(DEFAULTS, follower_factor=0.1))
     assert rows.count > 0 and not rows.hard.any()
     np.testing.assert_allclose(rows.weight, 0.1 * 500.0)
 
@@ -327,22 +324,21 @@ def good_forecast(agent_id=1, steps=N, dt=DT, modes=2):
     return AgentForecast(agent_id, trajectories, np.full(modes, 1.0 / modes), dt)
 
 
-def broken(mutate):
+def test_a_forecast_cannot_change_after_it_was_checked():
+    # What the planner relies on is checked once, when the forecast is made (tnt_plan.forecast).
     forecast = good_forecast()
-    mutate(forecast)
-    return {1: forecast}
+    with pytest.raises(ValueError, match="read-only"):
+        forecast.trajectories[0, 3, 1] = np.nan
+    with pytest.raises(ValueError, match="read-only"):
+        forecast.probabilities[:] = [0.5, 0.2]
+    source = np.zeros((1, N, 2))
+    AgentForecast(1, source, np.ones(1))
+    source[0, 0, 0] = 1.0  # the caller's own array stays writable: the forecast holds a copy
 
 
 @pytest.mark.parametrize(
     "forecasts, match",
     [
-        (broken(lambda f: f.trajectories.__setitem__((0, 3, 1), np.nan)), "NaN"),
-        (broken(lambda f: f.trajectories.__setitem__((1, 0, 0), np.inf)), "NaN or infinite"),
-        (broken(lambda f: object.__setattr__(f, "trajectories", np.zeros((2, N, 3)))), r"shape \(K, T, 2\)"),
-        (broken(lambda f: object.__setattr__(f, "probabilities", np.ones(3) / 3)), r"probabilities must have shape \(2,\)"),
-        (broken(lambda f: f.probabilities.__setitem__(slice(None), [0.5, 0.2])), "sum to 1"),
-        (broken(lambda f: f.probabilities.__setitem__(slice(None), [1.5, -0.5])), "non-negative"),
-        (broken(lambda f: f.probabilities.__setitem__(0, np.nan)), "finite"),
         ({1: good_forecast(steps=20)}, "shorter than the planner's 30"),
         ({1: good_forecast(dt=0.2)}, "dt 0.2 does not match"),
         ({9: good_forecast(agent_id=9)}, "not in the scene"),
@@ -354,10 +350,10 @@ def broken(mutate):
 def test_bad_forecasts_raise_a_clear_error(forecasts, match):
     scene = make_scene({1: (10.0, 0.0, 10.0, 0.0, 0.0)})
     with pytest.raises(ValueError, match=match):
-        validate_forecasts(forecasts, scene, N, DT)
+        validate_forecasts(forecasts, scene, horizon=N, dt=DT)
 
 
 def test_the_egos_own_forecast_is_ignored():
     scene = make_scene({1: (10.0, 0.0, 10.0, 0.0, 0.0)})
-    result = validate_forecasts({0: good_forecast(agent_id=0), 1: good_forecast()}, scene, N, DT)
+    result = validate_forecasts({0: good_forecast(agent_id=0), 1: good_forecast()}, scene, horizon=N, dt=DT)
     assert list(result) == [1]

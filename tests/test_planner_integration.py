@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from planner import Plan, Planner, PlannerConfig
+from planner import CollisionSettings, LaneChoiceSettings, Plan, Planner, PlannerConfig, PlanningError, SolverSettings
 from tnt_plan.forecast import AgentForecast
 from tnt_plan.scene import Lane, Scene
 
@@ -218,7 +218,7 @@ def cut_in_forecast(p_cut: float) -> dict:
 
 def test_a_likely_cut_in_keeps_the_plan_clear_of_it():
     scene = two_lane_scene({1: (10.0, 4.0, 20.0, 0.0, 0.0)})
-    config = PlannerConfig(change_cost=1e3)  # stay in lane: this is about yielding to the cut-in
+    config = PlannerConfig(lanes=LaneChoiceSettings(change_cost=1e3))  # stay in lane: this is about yielding to the cut-in
     plan = Planner(Fixed(cut_in_forecast(0.9)), config).plan(scene)
     assert not plan.fallback
     assert clear_of(plan, cut_in())
@@ -230,7 +230,7 @@ def test_a_likely_cut_in_keeps_the_plan_clear_of_it():
 
 def test_an_impossible_cut_in_changes_nothing():
     scene = two_lane_scene({1: (10.0, 4.0, 20.0, 0.0, 0.0)})
-    config = PlannerConfig(change_cost=1e3)
+    config = PlannerConfig(lanes=LaneChoiceSettings(change_cost=1e3))
     at_zero = Planner(Fixed(cut_in_forecast(0.0)), config).plan(scene)
     without = Planner(Fixed({1: AgentForecast(1, stay()[None], np.ones(1))}), config).plan(scene)
     likely = Planner(Fixed(cut_in_forecast(0.9)), config).plan(scene)
@@ -243,10 +243,30 @@ def test_an_impossible_cut_in_changes_nothing():
 
 def test_a_solver_failure_falls_back_to_braking_in_lane():
     scene = two_lane_scene({1: (10.0, 4.0, 20.0, 0.0, 0.0)})
-    plan = Planner(Fixed(cut_in_forecast(0.9)), PlannerConfig(max_iter=1)).plan(scene)
+    plan = Planner(Fixed(cut_in_forecast(0.9)), PlannerConfig(solver=SolverSettings(max_iter=1))).plan(scene)
     assert plan.fallback and plan.status.startswith("fallback") and "QP" in plan.status
     assert np.all(plan.controls[:, 0] <= 0.0) and plan.trajectory[-1, 3] < 25.0 - 10.0
     assert abs(plan.trajectory[:, 1]).max() < 0.5
+    with pytest.raises(PlanningError, match="QP"):  # strict: the failure itself, not a fallback
+        Planner(Fixed(cut_in_forecast(0.9)), PlannerConfig(solver=SolverSettings(max_iter=1)), strict=True).plan(scene)
+
+
+def test_a_bug_is_not_a_fallback():
+    scene = two_lane_scene({1: (10.0, 4.0, 20.0, 0.0, 0.0)})
+    planner = Planner(ConstantVelocity())
+    planner.lanes.choose = lambda *args: [][0]  # an IndexError in lane code
+    with pytest.raises(IndexError):
+        planner.plan(scene)
+
+
+def test_no_lane_in_the_egos_direction_falls_back_with_the_reason():
+    scene = two_lane_scene({})
+    reversed_lanes = [Lane(lane.id, lane.centerline[::-1], lane.width, lane.speed_limit) for lane in scene.lanes]
+    scene = Scene(scene.time, scene.dt, scene.agent_ids, scene.ego_id, scene.history, scene.valid, scene.size, reversed_lanes)
+    plan = Planner(ConstantVelocity()).plan(scene)
+    assert plan.fallback and "no lane in the scene runs in the ego's direction" in plan.status
+    with pytest.raises(PlanningError, match="no lane"):
+        Planner(ConstantVelocity(), strict=True).plan(scene)
 
 
 def test_bad_input_raises():
@@ -267,7 +287,7 @@ def test_bad_input_raises():
     with pytest.raises(ValueError, match="predict"):
         Planner(object())
     with pytest.raises(ValueError, match="mode_epsilon"):
-        PlannerConfig(mode_epsilon=1.0)
+        CollisionSettings(mode_epsilon=1.0)
     with pytest.raises(ValueError, match="horizon"):
         PlannerConfig(horizon=0)
 

@@ -7,9 +7,11 @@ import osqp
 import pytest
 import scipy.sparse as sp
 
-from planner import Planner, PlannerConfig
+from planner import LaneChoiceSettings, Planner, PlannerConfig
 from planner.model import STATE_SIZE as STATE, BicycleModel
-from planner.qp import CollisionRows, CostWeights, MpcQP, StepData, _QpsolversSolver
+from planner.config import CostWeights, SolverSettings
+from planner.qp import CollisionRows, MpcQP, StepData
+from planner.solvers import _QpsolversSolver
 
 N, R, DT = 30, 4, 0.1
 
@@ -66,7 +68,7 @@ def solution(qp, nominal, data, dz):
 
 def test_patterns_are_built_once_and_updates_match_a_fresh_solve():
     model = BicycleModel(horizon=N)
-    qp = MpcQP(N, R, CostWeights())
+    qp = MpcQP(horizon=N, rows_per_step=R, weights=CostWeights(), solver=SolverSettings())
     nominal_a, data_a = step_data(model, lateral=1.0)
     nominal_b, data_b = step_data(model, speed=15.0, lateral=-0.5, speed_ref=25.0)
     problem_a = qp.assemble(data_a, no_rows())
@@ -86,7 +88,7 @@ def test_patterns_are_built_once_and_updates_match_a_fresh_solve():
 
 def test_tracking_returns_to_the_lane_centre_within_bounds():
     model = BicycleModel(horizon=N)
-    qp = MpcQP(N, R, CostWeights())
+    qp = MpcQP(horizon=N, rows_per_step=R, weights=CostWeights(), solver=SolverSettings())
     nominal, data = step_data(model, lateral=1.5)
     result = qp.solve(qp.assemble(data, no_rows()))
     assert result.ok, result.status
@@ -102,7 +104,7 @@ def test_lateral_acceleration_term_smooths_a_fast_lane_change():
     model = BicycleModel(horizon=N)
     peaks = {}
     for weight in (0.0, CostWeights().lateral_acceleration):
-        qp = MpcQP(N, R, CostWeights(lateral_acceleration=weight))
+        qp = MpcQP(horizon=N, rows_per_step=R, weights=CostWeights(lateral_acceleration=weight), solver=SolverSettings())
         nominal, data = step_data(model, speed=30.0, lateral=4.0, speed_ref=30.0)
         result = qp.solve(qp.assemble(data, no_rows()))
         assert result.ok, result.status
@@ -113,15 +115,16 @@ def test_lateral_acceleration_term_smooths_a_fast_lane_change():
 
 def test_collision_rows_are_enforced():
     model = BicycleModel(horizon=N)
-    qp = MpcQP(N, R, CostWeights())
+    qp = MpcQP(horizon=N, rows_per_step=R, weights=CostWeights(), solver=SolverSettings())
     nominal, data = step_data(model, speed=20.0)
     assert nominal[-1, 0] > 50.0
-    result = qp.solve(qp.assemble(data, wall_ahead(nominal, 40.0, 1.0e4)))
+    problem = qp.assemble(data, wall_ahead(nominal, 40.0, 1.0e4))
+    result = qp.solve(problem)
     assert result.ok
     states, controls = solution(qp, nominal, data, result.dz)
     assert states[:, 0].max() <= 40.0 + 0.05
     assert controls[0, 0] < -1.0  # brakes now
-    assert qp.collision_slack(result.dz).max() < 0.05
+    assert qp.collision_slack(result.dz, problem).max() < 0.05
 
 
 def test_soft_rows_give_way_by_their_weight():
@@ -129,7 +132,7 @@ def test_soft_rows_give_way_by_their_weight():
     nominal, data = step_data(model, speed=20.0)
     violation = {}
     for weight in (1.0, 100.0, 1.0e4):
-        qp = MpcQP(N, R, CostWeights())
+        qp = MpcQP(horizon=N, rows_per_step=R, weights=CostWeights(), solver=SolverSettings())
         result = qp.solve(qp.assemble(data, wall_ahead(nominal, 45.0, weight)))
         states, _ = solution(qp, nominal, data, result.dz)
         violation[weight] = max(states[:, 0].max() - 45.0, 0.0)
@@ -139,13 +142,14 @@ def test_soft_rows_give_way_by_their_weight():
 
 def test_slack_is_reported_in_metres():
     model = BicycleModel(horizon=N)
-    qp = MpcQP(N, R, CostWeights())
+    qp = MpcQP(horizon=N, rows_per_step=R, weights=CostWeights(), solver=SolverSettings())
     nominal, data = step_data(model, speed=20.0)
     # x_1 is 2 m ahead whatever the controls: asking for x_1 <= 1 m is 1 m infeasible.
     rows = wall_ahead(nominal, 1.0, 1.0e4, steps=[1])
-    result = qp.solve(qp.assemble(data, rows))
+    problem = qp.assemble(data, rows)
+    result = qp.solve(problem)
     assert result.ok
-    assert qp.collision_slack(result.dz)[rows.slot[0]] == pytest.approx(1.0, abs=0.02)
+    assert qp.collision_slack(result.dz, problem)[rows.slot[0]] == pytest.approx(1.0, abs=0.02)
 
 
 def test_warm_start_saves_iterations_along_a_receding_horizon(monkeypatch):
@@ -175,7 +179,7 @@ def test_casadi_backend_solves_the_same_problem():
     rows = wall_ahead(nominal, 40.0, 1.0e4)
     answers = {}
     for backend in ("osqp", "casadi"):
-        qp = MpcQP(N, R, CostWeights(), backend=backend, eps_abs=1e-5, eps_rel=1e-5)
+        qp = MpcQP(horizon=N, rows_per_step=R, weights=CostWeights(), solver=SolverSettings(backend=backend, eps_abs=1e-5, eps_rel=1e-5))
         result = qp.solve(qp.assemble(data, rows))
         assert result.ok, (backend, result.status)
         answers[backend] = result.dz
@@ -202,8 +206,8 @@ def test_qpsolvers_backends_solve_the_same_problems(name):
     nominal_a, data_a = step_data(model, speed=20.0, lateral=1.0)
     nominal_b, data_b = step_data(model, speed=18.0, lateral=0.5)
     steps = [(data_a, no_rows()), (data_b, wall_ahead(nominal_b, 38.0, 1.0e4, steps=range(10, N + 1)))]
-    reference = MpcQP(N, R, CostWeights(), eps_abs=1e-6, eps_rel=1e-6)
-    qp = MpcQP(N, R, CostWeights(), backend=f"qpsolvers:{name}", eps_abs=1e-6, eps_rel=1e-6)
+    reference = MpcQP(horizon=N, rows_per_step=R, weights=CostWeights(), solver=SolverSettings(eps_abs=1e-6, eps_rel=1e-6))
+    qp = MpcQP(horizon=N, rows_per_step=R, weights=CostWeights(), solver=SolverSettings(backend=f"qpsolvers:{name}", eps_abs=1e-6, eps_rel=1e-6))
     for data, rows in steps:
         expected = reference.solve(reference.assemble(data, rows))
         problem = qp.assemble(data, rows)
@@ -228,8 +232,8 @@ def test_qpsolvers_rows_that_change_kind_are_handled(name):
     installed(name)
     model = BicycleModel(horizon=N)
     nominal, data = step_data(model, speed=20.0, lateral=1.0)
-    qp = MpcQP(N, R, CostWeights(), backend=f"qpsolvers:{name}", eps_abs=1e-7, eps_rel=1e-7)
-    reference = MpcQP(N, R, CostWeights(), eps_abs=1e-7, eps_rel=1e-7)
+    qp = MpcQP(horizon=N, rows_per_step=R, weights=CostWeights(), solver=SolverSettings(backend=f"qpsolvers:{name}", eps_abs=1e-7, eps_rel=1e-7))
+    reference = MpcQP(horizon=N, rows_per_step=R, weights=CostWeights(), solver=SolverSettings(eps_abs=1e-7, eps_rel=1e-7))
     problem = qp.assemble(data, wall_ahead(nominal, 40.0, 1.0e4))
     assert qp.solve(problem).ok
     changed = replace(problem, l=problem.l.copy(), u=problem.u.copy())
@@ -248,11 +252,11 @@ def test_qpsolvers_failures_give_ok_false_and_bad_problems_raise():
     model = BicycleModel(horizon=N)
     nominal, data = step_data(model, speed=20.0, lateral=1.0)
     rows = wall_ahead(nominal, 40.0, 1.0e4)
-    qp = MpcQP(N, R, CostWeights(), backend="qpsolvers:piqp", max_iter=1)
+    qp = MpcQP(horizon=N, rows_per_step=R, weights=CostWeights(), solver=SolverSettings(backend="qpsolvers:piqp", max_iter=1))
     problem = qp.assemble(data, rows)
     result = qp.solve(problem)
     assert not result.ok and result.status.startswith("not solved") and "MAX_ITER" in result.status
-    qp = MpcQP(N, R, CostWeights(), backend="qpsolvers:piqp")
+    qp = MpcQP(horizon=N, rows_per_step=R, weights=CostWeights(), solver=SolverSettings(backend="qpsolvers:piqp"))
     broken = replace(problem, q=problem.q.copy())
     broken.q[qp.control_index[0, 0]] = np.nan  # never reaches the solver (proxqp would loop forever)
     result = qp.solve(broken)
@@ -268,7 +272,7 @@ def test_planner_plans_with_a_qpsolvers_backend():
 
     scene = two_lane_scene({1: (10.0, 4.0, 20.0, 0.0, 0.0)})
     planners = {
-        backend: Planner(Fixed(cut_in_forecast(0.9)), PlannerConfig(change_cost=1e3, qp_backend=backend))
+        backend: Planner(Fixed(cut_in_forecast(0.9)), PlannerConfig(lanes=LaneChoiceSettings(change_cost=1e3), solver=SolverSettings(backend=backend)))
         for backend in ("osqp", "qpsolvers:piqp")
     }
     plans = {backend: planner.plan(scene) for backend, planner in planners.items()}
@@ -287,7 +291,7 @@ def test_highway_closed_loop_with_a_qpsolvers_backend():
     from tnt_plan.highway import Driver, make_env
 
     env = make_env("highway", seed=0)
-    planner = Planner(ConstantVelocity(), PlannerConfig(qp_backend="qpsolvers:piqp"))
+    planner = Planner(ConstantVelocity(), PlannerConfig(solver=SolverSettings(backend="qpsolvers:piqp")))
     driver = Driver(planner)
     for _ in range(10):
         env.step(driver.act(env))
@@ -297,20 +301,18 @@ def test_highway_closed_loop_with_a_qpsolvers_backend():
 
 
 def test_bad_arguments():
-    with pytest.raises(ValueError, match="unknown QP backend 'gurobi'; available: osqp, casadi"):
-        MpcQP(N, R, CostWeights(), backend="gurobi")
-    with pytest.raises(ValueError, match="'qpsolvers:nonexistent'.*not an installed qpsolvers solver; available: osqp, casadi"):
-        MpcQP(N, R, CostWeights(), backend="qpsolvers:nonexistent")
-    with pytest.raises(ValueError, match="PlannerConfig.qp_backend: unknown QP backend 'gurobi'"):
-        PlannerConfig(qp_backend="gurobi")
-    with pytest.raises(ValueError, match="PlannerConfig.qp_backend: .*'qpsolvers:nonexistent'"):
-        PlannerConfig(qp_backend="qpsolvers:nonexistent")
+    with pytest.raises(ValueError, match="SolverSettings.backend: unknown QP backend 'gurobi'; available: osqp, casadi"):
+        SolverSettings(backend="gurobi")
+    with pytest.raises(ValueError, match="SolverSettings.backend: .*'qpsolvers:nonexistent'.*not an installed qpsolvers solver; available: osqp, casadi"):
+        SolverSettings(backend="qpsolvers:nonexistent")
     with pytest.raises(ValueError, match="horizon"):
-        MpcQP(0, R, CostWeights())
+        MpcQP(horizon=0, rows_per_step=R, weights=CostWeights(), solver=SolverSettings())
+    with pytest.raises(TypeError):
+        MpcQP(N, R, CostWeights(), SolverSettings())  # keyword-only: same-typed numbers cannot be swapped unnoticed
 
 
 def test_duals_move_one_step_earlier_with_their_rows():
-    qp = MpcQP(N, R, CostWeights())
+    qp = MpcQP(horizon=N, rows_per_step=R, weights=CostWeights(), solver=SolverSettings())
     model = BicycleModel(horizon=N)
     nominal, data = step_data(model)
     # Last step: agent-mode 7 had rows at steps 5 and 6; this step the same key sits at step 4 and 5.

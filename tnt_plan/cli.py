@@ -237,7 +237,7 @@ def _drive(args: argparse.Namespace) -> int:
     label = f"{args.policy}" + (f"+{predictor}" if args.policy == "mpc" else "")
     print(f"{args.scenario} {label}: {len(results)} episodes (seeds {args.seed}..{args.seed + args.episodes - 1})")
     for key, value in summary.items():
-        print(f"  {key:<26} {value if value is None or isinstance(value, int) else round(value, 4)}")
+        print(f"  {key:<26} {value if value is None or isinstance(value, (int, dict)) else round(value, 4)}")
     if args.json:
         report = {
             "command": _command(),

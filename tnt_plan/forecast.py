@@ -1,6 +1,6 @@
 """The forecast contract: K weighted future trajectories per agent, and the Predictor protocol.
 
-Numpy only; imports nothing else from the project except the Scene type for annotations.
+Numpy only; imports nothing else from the project except ``tnt_plan.scene`` (its time step, the Scene type).
 """
 
 from __future__ import annotations
@@ -11,15 +11,26 @@ from typing import TYPE_CHECKING, Protocol, runtime_checkable
 
 import numpy as np
 
+from tnt_plan.scene import DT
+
 if TYPE_CHECKING:
     from tnt_plan.scene import Scene
 
 PROBABILITY_TOLERANCE = 1e-4
 
 
+def _frozen(values, dtype=float) -> np.ndarray:
+    """A read-only copy: a forecast is checked once, when it is made, and cannot change after."""
+    array = np.array(values, dtype=dtype)
+    array.setflags(write=False)
+    return array
+
+
 @dataclass(frozen=True)
 class TargetSelection:
     """What a target-driven predictor chose its modes from (TNT's stage 1), world frame; for plots.
+
+    Its arrays are read-only copies.
 
     :param candidates: (C, 2) target candidates
     :param candidate_probabilities: (C,) their stage-1 probabilities
@@ -34,8 +45,8 @@ class TargetSelection:
 
     def __post_init__(self) -> None:
         for points, scores in (("candidates", "candidate_probabilities"), ("targets", "target_probabilities")):
-            xy = np.asarray(getattr(self, points), dtype=float)
-            p = np.asarray(getattr(self, scores), dtype=float)
+            xy = _frozen(getattr(self, points))
+            p = _frozen(getattr(self, scores))
             if xy.ndim != 2 or xy.shape[1] != 2 or p.shape != (len(xy),):
                 raise ValueError(f"TargetSelection: {points} must be (N, 2) and {scores} (N,), got {xy.shape} and {p.shape}")
             if not (np.all(np.isfinite(xy)) and np.all(np.isfinite(p))):
@@ -49,21 +60,22 @@ class AgentForecast:
     """K world-frame trajectories at dt, 2 dt, ..., T dt, with probabilities sorted descending.
 
     ``target_selection`` is optional: a target-driven predictor may say which targets it chose from.
+    The arrays are read-only copies, checked here once: whoever receives a forecast can rely on them.
     """
 
     agent_id: int
     trajectories: np.ndarray  # (K, T, 2)
     probabilities: np.ndarray  # (K,)
-    dt: float = 0.1
+    dt: float = DT
     target_selection: TargetSelection | None = None
 
     def __post_init__(self) -> None:
-        trajectories = np.asarray(self.trajectories, dtype=float)
+        trajectories = _frozen(self.trajectories)
         if trajectories.ndim != 3 or trajectories.shape[2] != 2 or 0 in trajectories.shape[:2]:
             raise ValueError(f"agent {self.agent_id}: trajectories must have shape (K, T, 2) with K, T >= 1, got {trajectories.shape}")
         if not np.all(np.isfinite(trajectories)):
             raise ValueError(f"agent {self.agent_id}: trajectories contain NaN or infinite values")
-        probabilities = np.asarray(self.probabilities, dtype=float)
+        probabilities = _frozen(self.probabilities)
         if probabilities.shape != (trajectories.shape[0],):
             raise ValueError(f"agent {self.agent_id}: probabilities must have shape ({trajectories.shape[0]},), got {probabilities.shape}")
         if not np.all(np.isfinite(probabilities)):

@@ -10,6 +10,10 @@ from dataclasses import dataclass, field
 import numpy as np
 
 STATE_FIELDS = ("x", "y", "vx", "vy", "heading")
+# DESIGN.md's time steps, the one place they are written: 10 Hz, 1 s of history, 3 s ahead.
+DT = 0.1  # s
+HISTORY_STEPS = 10  # past steps before the current one
+FUTURE_STEPS = 30  # forecast and planning horizon
 
 
 def _finite(name: str, array: np.ndarray) -> None:

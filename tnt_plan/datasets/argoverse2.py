@@ -50,7 +50,7 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
 
-from tnt_plan.scene import Lane, Scene, resample_polyline
+from tnt_plan.scene import Lane, Scene, arc_length, resample_polyline
 
 SOURCE_DT = 0.1  # AV2 is sampled at 10 Hz
 CURRENT_STEP = 49  # the last observed timestep
@@ -187,7 +187,7 @@ def _points(polyline: list[dict], what: str) -> np.ndarray:
 
 def _resample_count(points: np.ndarray, count: int) -> np.ndarray:
     """``count`` points evenly spaced by arc length along ``points``."""
-    arc = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(points, axis=0), axis=1))])
+    arc = arc_length(points)
     if arc[-1] == 0:
         return np.repeat(points[:1], count, axis=0)
     s = np.linspace(0.0, arc[-1], count)

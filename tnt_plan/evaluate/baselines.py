@@ -7,7 +7,7 @@ from collections.abc import Sequence
 import numpy as np
 
 from tnt_plan.forecast import AgentForecast
-from tnt_plan.scene import Lane, Scene
+from tnt_plan.scene import DT, FUTURE_STEPS, Lane, Scene, arc_length
 
 
 def _agents(scene: Scene, agent_ids: Sequence[int] | None) -> list[int]:
@@ -19,7 +19,7 @@ def _agents(scene: Scene, agent_ids: Sequence[int] | None) -> list[int]:
 class ConstantVelocity:
     """One mode: the current velocity held for the whole horizon."""
 
-    def __init__(self, horizon: int = 30, dt: float = 0.1):
+    def __init__(self, horizon: int = FUTURE_STEPS, dt: float = DT):
         self.horizon, self.dt = horizon, dt
 
     def predict(self, scene: Scene, agent_ids: Sequence[int] | None = None) -> dict[int, AgentForecast]:
@@ -40,7 +40,7 @@ class ConstantSpeedLane:
     ``join_distance`` of where the current one ends; of several (a junction), the straightest.
     """
 
-    def __init__(self, horizon: int = 30, dt: float = 0.1, max_offset: float = 3.0, max_angle: float = np.pi / 4, join_distance: float = 1.5):
+    def __init__(self, horizon: int = FUTURE_STEPS, dt: float = DT, max_offset: float = 3.0, max_angle: float = np.pi / 4, join_distance: float = 1.5):
         self.horizon, self.dt = horizon, dt
         self.max_offset, self.max_angle, self.join_distance = max_offset, max_angle, join_distance
         self.fallback = ConstantVelocity(horizon, dt)
@@ -83,16 +83,16 @@ class ConstantSpeedLane:
                 continue
             lane, i = found
             path, visited = [lane.centerline[i:]], {id(lane)}
-            length = np.linalg.norm(np.diff(path[0], axis=0), axis=1).sum()
+            length = arc_length(path[0])[-1]
             while length < speed * self.horizon * self.dt:
                 lane = self._successor(scene.lanes, lane)
                 if lane is None or id(lane) in visited:
                     break
                 visited.add(id(lane))
                 path.append(lane.centerline[1:])
-                length += np.linalg.norm(np.diff(lane.centerline, axis=0), axis=1).sum()
+                length += arc_length(lane.centerline)[-1]
             line = np.concatenate(path)
-            arc = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(line, axis=0), axis=1))])
+            arc = arc_length(line)
             s = speed * np.arange(1, self.horizon + 1) * self.dt
             positions = np.stack([np.interp(s, arc, line[:, 0]), np.interp(s, arc, line[:, 1])], axis=1)
             beyond = s > arc[-1]  # past the known lanes: keep going straight along the last direction
@@ -107,7 +107,7 @@ class ConstantSpeedLane:
 class Static:
     """One mode: every vehicle held where it is (the planner's "none" predictor)."""
 
-    def __init__(self, horizon: int = 30, dt: float = 0.1):
+    def __init__(self, horizon: int = FUTURE_STEPS, dt: float = DT):
         self.horizon, self.dt = horizon, dt
 
     def predict(self, scene: Scene, agent_ids: Sequence[int] | None = None) -> dict[int, AgentForecast]:
@@ -124,7 +124,7 @@ class Oracle:
     to it as they would. Vehicles that spawn later are not in the scene, so they are not needed.
     """
 
-    def __init__(self, horizon: int = 30, dt: float = 0.1, copy_range: float = 200.0):
+    def __init__(self, horizon: int = FUTURE_STEPS, dt: float = DT, copy_range: float = 200.0):
         self.horizon, self.dt, self.copy_range = horizon, dt, copy_range
         self.env = None
 

@@ -17,7 +17,7 @@ from highway_env.envs.exit_env import ExitEnv
 from tqdm import tqdm
 
 from tnt_plan.evaluate.metrics import driving_metrics
-from tnt_plan.evaluate.video import draw_frame, save_video, screen_config
+from tnt_plan.evaluate.video import check_explain, draw_frame, save_frame, save_video, screen_config
 from tnt_plan.highway import DT, EGO_ID, Driver, SceneRecorder, hand_ego_to_idm, make_env
 
 PREDICTORS = ("tnt", "cv", "oracle", "none")
@@ -48,6 +48,9 @@ class EpisodeTask:
     predictor: str = "tnt"
     video: str | None = None  # GIF or MP4 path
     config: dict = field(default_factory=dict)  # highway-env overrides on top of SCENARIO_CONFIG
+    steps: int | None = None  # stop after this many steps (default: the scenario's duration)
+    explain: str = "nearest"  # video: whose TNT target selection to draw (see video.draw_frame)
+    snapshot: str | None = None  # video: also write the last frame here as a PNG
 
 
 def make_predictor(name: str, weights: str | None = None):
@@ -110,6 +113,7 @@ def run_episode(task: EpisodeTask, weights: str | None = None) -> dict:
 
     if task.policy not in POLICIES:
         raise ValueError(f"unknown policy {task.policy!r}; known: {', '.join(POLICIES)}")
+    check_explain(task.explain)
     config = {"observation": OBSERVATION, **SCENARIO_CONFIG.get(task.scenario, {}), **task.config}
     if task.video:
         os.environ.setdefault("SDL_VIDEODRIVER", "offscreen")  # pygame-ce's "dummy" driver renders blank frames
@@ -126,9 +130,13 @@ def run_episode(task: EpisodeTask, weights: str | None = None) -> dict:
         driver = Driver(Planner(predictor=predictor))
     recorder = SceneRecorder()
     recorder.reset(env)
-    frames, plan_times, forecasts, fallbacks = [], [], [], 0
+    frames, plan_times, forecasts, fallbacks, fallback_reasons = [], [], [], 0, {}
     crashed = off_road = terminated = truncated = exited = False
     steps = int(round(config.get("duration", env.unwrapped.config["duration"]) / DT))
+    if task.steps is not None:
+        if task.steps < 1:
+            raise ValueError(f"steps must be >= 1, got {task.steps}")
+        steps = min(steps, task.steps)
     started = time.perf_counter()
     for step in range(steps):
         if driver is None:
@@ -139,13 +147,15 @@ def run_episode(task: EpisodeTask, weights: str | None = None) -> dict:
             plan_times.append(time.perf_counter() - tick)
             plan = driver.last_plan
             fallbacks += int(plan.fallback)
+            if plan.fallback:
+                fallback_reasons[plan.status] = fallback_reasons.get(plan.status, 0) + 1
             if step % FORECAST_EVERY == 0 and task.predictor != "oracle":
                 ego = env.unwrapped.vehicle.position
                 near = {a: f for a, f in plan.forecasts.items() if np.linalg.norm(recorder.vehicle(a).position - ego) <= FORECAST_RANGE}
                 forecasts.append((recorder.step, near))
         if task.video:
             label = "IDM ego" if driver is None else task.predictor
-            frames.append(draw_frame(env, driver.last_plan if driver else None, predictor=label, fallbacks=fallbacks))
+            frames.append(draw_frame(env, driver.last_plan if driver else None, predictor=label, fallbacks=fallbacks, explain=task.explain))
         _, _, terminated, truncated, _ = env.step(action)
         recorder.record(env)
         vehicle = env.unwrapped.vehicle
@@ -167,12 +177,15 @@ def run_episode(task: EpisodeTask, weights: str | None = None) -> dict:
         "planner_time_median": float(np.median(plan_times)) if plan_times else None,
         "planner_time_p99": float(np.percentile(plan_times, 99)) if plan_times else None,
         "fallbacks": fallbacks,
+        "fallback_reasons": fallback_reasons,
         "real_time_factor": recorder.step * DT / wall if wall > 0 else None,
         "prediction": _open_loop_errors(forecasts, recorder) if driver is not None else None,
     }
     env.close()
     if task.video and frames:
         save_video(frames, task.video)
+        if task.snapshot:
+            save_frame(frames[-1], task.snapshot)
     return result
 
 
@@ -195,6 +208,15 @@ def iter_episodes(tasks: list[EpisodeTask], workers: int = 1, weights: str | Non
         if pool:
             pool.terminate()
             pool.join()
+
+
+def _summed(counts) -> dict[str, int]:
+    """Counts per key over several {key: count} dicts."""
+    total: dict[str, int] = {}
+    for entry in counts:
+        for key, count in entry.items():
+            total[key] = total.get(key, 0) + count
+    return total
 
 
 def aggregate(results: list[dict]) -> dict:
@@ -229,6 +251,7 @@ def aggregate(results: list[dict]) -> dict:
         "planner_time_median": float(np.median(times)) if times else None,
         "planner_time_p99": float(np.max(p99)) if p99 else None,
         "fallbacks": int(sum(r["fallbacks"] for r in results)),
+        "fallback_reasons": _summed(r.get("fallback_reasons", {}) for r in results),
         "real_time_factor": mean("real_time_factor"),
         "prediction_min_ade": float(np.mean(ade)) if ade else None,
         "prediction_min_fde": float(np.mean(fde)) if fde else None,

@@ -9,6 +9,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from tnt_plan.scene import arc_length
+
 LANE_BAND = 2.0  # m, half-width of the band ahead of and behind the ego that counts as its lane
 VEHICLE_LENGTH = 5.0  # m, highway-env's vehicles
 
@@ -36,7 +38,7 @@ def max_lateral_acceleration(states: np.ndarray, dt: float) -> float:
 
 
 def distance_travelled(states: np.ndarray) -> float:
-    return float(np.linalg.norm(np.diff(states[:, :2], axis=0), axis=1).sum())
+    return float(arc_length(states[:, :2])[-1])
 
 
 def _in_lane_band(ego: np.ndarray, others: np.ndarray, valid: np.ndarray):

@@ -19,8 +19,10 @@ from tqdm import tqdm
 
 from planner import Planner, PlannerConfig
 from planner.planner import build_qp
-from planner.qp import QPSOLVERS_PREFIX, MpcQP, QPProblem, available_backends, check_backend
+from planner.qp import MpcQP
+from planner.solvers import QPSOLVERS_PREFIX, QPProblem, available_backends, check_backend
 from tnt_plan.forecast import AgentForecast
+from tnt_plan.scene import DT, FUTURE_STEPS
 
 # Solutions violating no row by more than this are feasible: only they set a QP's reference objective.
 FEASIBLE = 1e-6
@@ -43,7 +45,7 @@ class SixModes:
 
     probabilities = np.array([0.5, 0.15, 0.15, 0.1, 0.05, 0.05])
 
-    def __init__(self, horizon: int = 30, dt: float = 0.1):
+    def __init__(self, horizon: int = FUTURE_STEPS, dt: float = DT):
         self.dt = dt
         self.t = np.arange(1, horizon + 1) * dt
 

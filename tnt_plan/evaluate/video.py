@@ -207,6 +207,16 @@ def _draw_band(draw, lines: list[list[tuple]], y: int, font) -> None:
         y += LINE_HEIGHT
 
 
+def save_frame(frame: np.ndarray, path: str | Path) -> None:
+    """Write one frame as a PNG, atomically."""
+    import imageio.v3 as iio
+
+    from tnt_plan.io import write_atomic
+
+    Path(path).parent.mkdir(parents=True, exist_ok=True)
+    write_atomic(path, lambda handle: iio.imwrite(handle, frame, extension=".png"))
+
+
 def save_video(frames: list[np.ndarray], path: str | Path, fps: int = 10) -> None:
     """Write ``frames`` as a GIF or an MP4 (H.264), chosen by the suffix of ``path``, atomically."""
     import imageio.v3 as iio

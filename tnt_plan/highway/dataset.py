@@ -20,12 +20,10 @@ import numpy as np
 from tnt_plan.highway.envs import DT
 from tnt_plan.highway.recorder import LANE_RANGE
 from tnt_plan.io import write_atomic
-from tnt_plan.scene import Lane, Scene
+from tnt_plan.scene import FUTURE_STEPS, HISTORY_STEPS, Lane, Scene
 
 FORMAT_VERSION = 3  # 2: lane_starts; 3: lane_coverage
 FORMAT_2_LANE_COVERAGE = 100.0  # m: what format-2 files' lanes cover (their generator's LANE_RANGE)
-HISTORY_STEPS = 10
-FUTURE_STEPS = 30
 EPISODE_KEYS = (
     "scenario", "episode", "seed", "traffic", "agent_ids", "ego_id", "states", "valid", "size",
     "lane_ids", "lane_widths", "lane_speed_limits", "lane_starts", "lane_coverage", "lane_offsets", "lane_points", "windows",

@@ -21,8 +21,9 @@ from highway_env.envs.roundabout_env import RoundaboutEnv
 from highway_env.envs.u_turn_env import UTurnEnv
 from highway_env.vehicle.behavior import IDMVehicle
 
-POLICY_FREQUENCY = 10  # Hz, so dt = 0.1 s (DESIGN.md)
-DT = 1.0 / POLICY_FREQUENCY
+from tnt_plan.scene import DT
+
+POLICY_FREQUENCY = round(1.0 / DT)  # Hz: one action per scene step (DESIGN.md)
 _NO_DISCRETE_ACTION = -1  # highway-env rewards test `action in [0, 2]`; a continuous action is neither
 
 

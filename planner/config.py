@@ -1,0 +1,218 @@
+"""The planner's settings: one frozen dataclass per part, composed into ``PlannerConfig``.
+
+Each part of the planner receives only its own settings (keyword-only): the QP its ``CostWeights``
+and ``SolverSettings``, the collision rows their ``CollisionSettings``, the lane choice its
+``LaneChoiceSettings``. Units are SI; every field says why it has its default.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field, fields
+
+import numpy as np
+
+from planner.solvers import check_backend
+from tnt_plan.scene import DT, FUTURE_STEPS
+
+
+def _check(settings, positive=(), non_negative=(), probability=(), integer=()) -> None:
+    """ValueError naming the first field of ``settings`` that is not finite and in its range."""
+    name = type(settings).__name__
+    for key in positive:
+        value = getattr(settings, key)
+        if not np.isfinite(value) or value <= 0:
+            raise ValueError(f"{name}.{key} must be positive and finite, got {value}")
+    for key in non_negative:
+        value = getattr(settings, key)
+        if not np.isfinite(value) or value < 0:
+            raise ValueError(f"{name}.{key} must be non-negative and finite, got {value}")
+    for key in probability:
+        value = getattr(settings, key)
+        if not 0 <= value <= 1:
+            raise ValueError(f"{name}.{key} must be in [0, 1], got {value}")
+    for key, low in integer:
+        value = getattr(settings, key)
+        if int(value) != value or value < low:
+            raise ValueError(f"{name}.{key} must be an integer >= {low}, got {value}")
+
+
+@dataclass(frozen=True)
+class CostWeights:
+    """Weights of the QP's cost (each term is weight * residual^2 per step).
+
+    :param lateral: offset from the reference lane's centre [1/m^2]
+    :param heading: heading error against the lane direction [1/rad^2]
+    :param speed: speed error against the reference speed [s^2/m^2]
+    :param acceleration: acceleration [s^4/m^2]
+    :param steering: steering angle [1/rad^2]
+    :param lateral_acceleration: lateral acceleration beyond the path's own, v^2 (delta -
+        delta_path) / L at the nominal speed [s^4/m^2]; makes steering away from the path cost
+        more with speed, so lane changes stay smooth at 30 m/s while curves are still followed
+    :param acceleration_rate: change of acceleration between steps [s^4/m^2]
+    :param steering_rate: change of steering between steps [1/rad^2]
+    :param terminal: factor on the lateral, heading and speed terms at the last step
+    """
+
+    lateral: float = 0.5
+    heading: float = 4.0
+    speed: float = 0.5
+    acceleration: float = 0.05
+    steering: float = 5.0
+    lateral_acceleration: float = 0.2
+    acceleration_rate: float = 0.5
+    steering_rate: float = 200.0
+    terminal: float = 3.0
+
+    def __post_init__(self) -> None:
+        _check(self, non_negative=[f.name for f in fields(self)])
+
+
+@dataclass(frozen=True)
+class CollisionSettings:
+    """Which forecast modes become collision rows, and how hard each row is.
+
+    :param margin: clearance kept between the ego's and an agent's rectangles [m]
+    :param gate: rows are built only where the rectangles are closer than this at the
+        linearisation point [m]; farther ones cannot bind within one step's correction
+    :param rows_per_step: R, the most collision rows per step (closest first)
+    :param merge_angle: an agent's rows at one step with normals within this bin [rad] merge into
+        the tightest, carrying their summed probability (0: no merging)
+    :param follower_factor: weight factor (and never hard) for agents that start behind the ego
+        heading its way: the ego does not swerve for traffic closing in from behind
+    :param mode_epsilon: each agent's least likely modes are dropped while at most this mass goes
+    :param min_probability: modes at or below this probability are always dropped (p = 0 never counts)
+    :param hard_probability: modes at least this likely get hard rows
+    :param soft_weight: weight on a soft row's squared slack per unit probability [1/m^2]
+    :param hard_weight: weight on a hard row's squared slack [1/m^2]
+    """
+
+    margin: float = 0.3
+    gate: float = 8.0
+    rows_per_step: int = 12
+    merge_angle: float = float(np.deg2rad(15.0))
+    follower_factor: float = 0.1
+    mode_epsilon: float = 0.2
+    min_probability: float = 0.0
+    hard_probability: float = 0.5
+    soft_weight: float = 50.0
+    hard_weight: float = 1.0e3
+
+    def __post_init__(self) -> None:
+        _check(self, positive=("gate", "soft_weight", "hard_weight"), non_negative=("margin", "merge_angle", "follower_factor"),
+               probability=("min_probability", "hard_probability"), integer=[("rows_per_step", 0)])  # fmt: skip
+        if not 0 <= self.mode_epsilon < 1:
+            raise ValueError(f"CollisionSettings.mode_epsilon must be in [0, 1), got {self.mode_epsilon}")
+
+
+@dataclass(frozen=True)
+class LaneChoiceSettings:
+    """How the lane to follow is chosen (``planner.lane_choice``); costs are in m/s of speed lost.
+
+    :param change_cost: a lane change must gain more than this [m/s]
+    :param route_cost: cost per lane change still needed to follow the route [m/s]
+    :param dead_end_cost: cost of a lane that ends ahead with no successor [m/s]
+    :param dead_end_distance: lane ends within this distance count as dead ends [m]
+    :param dwell_time: minimum time between lane changes [s]
+    :param headway: time gap kept to the car ahead and needed behind for a lane change [s]
+    :param min_gap: bumper gap kept at standstill [m]
+    :param check_probability: modes at least this likely must leave the gap for a lane change free
+    :param yield_deceleration: the ego yields to crossing traffic only if it can stop at this
+        rate, and a car ahead in a target lane must stay ahead of the ego braking at it: a firm
+        but not an emergency stop [m/s^2]
+    """
+
+    change_cost: float = 2.0
+    route_cost: float = 30.0
+    dead_end_cost: float = 10.0
+    dead_end_distance: float = 60.0
+    dwell_time: float = 2.0
+    headway: float = 1.0
+    min_gap: float = 2.0
+    check_probability: float = 0.1
+    yield_deceleration: float = 3.0
+
+    def __post_init__(self) -> None:
+        _check(self, positive=("headway", "yield_deceleration"), probability=("check_probability",),
+               non_negative=("change_cost", "route_cost", "dead_end_cost", "dead_end_distance", "dwell_time", "min_gap"))  # fmt: skip
+
+
+@dataclass(frozen=True)
+class SolverSettings:
+    """The QP solver and its stopping rule.
+
+    :param backend: "osqp" (the osqp package with warm starts, measured fastest), "casadi"
+        (casadi.conic osqp) or "qpsolvers:NAME" for an installed qpsolvers solver (see
+        ``planner.solvers.available_backends``)
+    :param eps_abs: absolute tolerance (OSQP's; see ``planner.solvers`` for the other solvers)
+    :param eps_rel: relative tolerance
+    :param max_iter: iteration limit; a QP that needs more falls back (docs/planner.md)
+    """
+
+    backend: str = "osqp"
+    eps_abs: float = 1e-3
+    eps_rel: float = 1e-3
+    max_iter: int = 4000
+
+    def __post_init__(self) -> None:
+        _check(self, positive=("eps_abs", "eps_rel"), integer=[("max_iter", 1)])
+        try:
+            check_backend(self.backend)
+        except ValueError as error:
+            raise ValueError(f"SolverSettings.backend: {error}") from None
+
+
+@dataclass(frozen=True)
+class PlannerConfig:
+    """Planner parameters (SI units). Defaults match highway-env's vehicles and ContinuousAction.
+
+    :param horizon: N, planning steps (DESIGN.md: 30 steps of 0.1 s, the forecasts' horizon)
+    :param dt: step [s]; scenes and forecasts must use the same
+    :param forecast_range: only agents this close to the ego are forecast and constrained [m]; at 3 s
+        and highway-env's speed differences, farther ones cannot reach the ego's plan
+    :param substeps: Euler steps of the model per step (the env's simulation / policy frequency)
+    :param desired_speed: speed wanted where the lane's speed limit and traffic allow [m/s]
+    :param max_speed: upper speed bound (highway-env's Vehicle.MAX_SPEED) [m/s]
+    :param min_acceleration: braking bound (``tnt_plan.highway.make_env``'s ego: -6, as hard as
+        highway-env's own drivers brake) [m/s^2]
+    :param max_acceleration: acceleration bound (highway-env: 5) [m/s^2]
+    :param max_steering: steering bound (highway-env: pi/4) [rad]
+    :param max_lateral_acceleration: steering is bounded so that v^2 / R stays below this: about
+        0.8 g, the tyre-road friction limit on dry asphalt (highway-env itself has none) [m/s^2]
+    :param curve_acceleration: lateral acceleration allowed in curves; lowers the speed reference [m/s^2]
+    :param comfort_acceleration: rate at which the speed reference and the tracking guess move
+        towards the speed the lane allows [m/s^2]; harder braking comes from the collision rows
+    :param max_heading_error: bound on the heading error against the lane direction (relaxed to
+        the current error when that is larger) [rad]
+    :param weights: the QP's cost weights
+    :param collision: which modes become collision rows and how hard they are
+    :param lanes: the lane choice's costs, times and gaps
+    :param solver: the QP solver and its tolerances
+    """
+
+    horizon: int = FUTURE_STEPS
+    dt: float = DT
+    forecast_range: float = 60.0
+    substeps: int = 1
+    desired_speed: float = 30.0
+    max_speed: float = 40.0
+    min_acceleration: float = -6.0
+    max_acceleration: float = 5.0
+    max_steering: float = float(np.pi / 4)
+    max_lateral_acceleration: float = 8.0
+    curve_acceleration: float = 4.0
+    comfort_acceleration: float = 2.0
+    max_heading_error: float = 0.6
+    weights: CostWeights = field(default_factory=CostWeights)
+    collision: CollisionSettings = field(default_factory=CollisionSettings)
+    lanes: LaneChoiceSettings = field(default_factory=LaneChoiceSettings)
+    solver: SolverSettings = field(default_factory=SolverSettings)
+
+    def __post_init__(self) -> None:
+        _check(self, positive=("dt", "forecast_range", "desired_speed", "max_speed", "max_acceleration", "max_steering",
+                               "max_lateral_acceleration", "curve_acceleration", "comfort_acceleration", "max_heading_error"),
+               integer=[("horizon", 1), ("substeps", 1)])  # fmt: skip
+        if not (np.isfinite(self.min_acceleration) and self.min_acceleration < 0):
+            raise ValueError(f"PlannerConfig.min_acceleration must be negative, got {self.min_acceleration}")
+        for name, kind in (("weights", CostWeights), ("collision", CollisionSettings), ("lanes", LaneChoiceSettings), ("solver", SolverSettings)):
+            if not isinstance(getattr(self, name), kind):
+                raise ValueError(f"PlannerConfig.{name} must be a {kind.__name__}, got {type(getattr(self, name)).__name__}")

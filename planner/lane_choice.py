@@ -1,0 +1,306 @@
+"""Lane choice: which lane the ego follows this step, by a cost with hysteresis, and the speed it allows.
+
+Works on the lane graph (``planner.lanes``) and the stacked forecast modes (``planner.modes``).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from planner.config import LaneChoiceSettings
+from planner.errors import PlanningError
+from planner.lanes import LaneGraph, ReferencePath
+from planner.modes import ForecastModes
+from planner.route import RouteEdge
+from tnt_plan.scene import arc_length
+
+
+@dataclass
+class LaneChoice:
+    """The lane the planner follows this step, and why.
+
+    :param path: reference path along the chosen lane and its successors
+    :param lane_id: id of the chosen lane at the ego's position
+    :param costs: {candidate lane id: cost in m/s-equivalent; inf where changing there is unsafe}
+    :param speed: the speed the chosen lane allows now (desired speed capped by the traffic ahead) [m/s]
+    :param changed: whether the choice moved to another lane this step
+    """
+
+    path: ReferencePath
+    lane_id: str
+    costs: dict[str, float]
+    speed: float
+    changed: bool
+
+
+# Fixed choices of the lane choice (the tunable ones are in LaneChoiceSettings).
+CONSECUTIVE = 0.5  # s; a choice this recent is the last step's, kept for hysteresis
+PATH_BEHIND = 10.0  # m of reference path behind the ego: a chord into the target (a roundabout entry) stays in it
+PATH_AHEAD = 30.0  # m of path beyond what the horizon covers at the current speed ...
+MIN_PATH_AHEAD = 50.0  # ... and at least this much
+SAMPLE_EVERY = 0.2  # s between forecast samples: a car crossing at 8 m/s spends about half a second on the path
+CROSSING_SPEED = 1.0  # m/s; a mode moving faster than this ...
+CROSSING_ANGLE = np.pi / 4  # ... more than this off the path's direction crosses it
+ROUTE_SPEED_FLOOR = 0.5  # waiting for a gap the route needs, the ego keeps at least this share of the lane's speed
+
+
+class LaneSelector:
+    """Choose among the current lane and its neighbours by a cost, with hysteresis.
+
+    The lane kept from the last step (the "target") competes with the lanes beside it. A lane's
+    cost, in m/s, is the speed the traffic ahead in it takes away from its own desired speed
+    (``min(desired_speed, speed_limit)``; read from the forecasts, see ``_speed_allowed``), plus
+    ``route_cost`` per lane change still needed to stay on the route, plus ``dead_end_cost`` if it
+    ends within ``dead_end_distance`` with nowhere to go,
+    plus ``change_cost`` for a lane other than the target. A change must also be safe: no kept
+    mode with probability >= ``check_probability`` may be within the required gap beside the ego
+    during the forecast (``_gap_is_safe``), and at least ``dwell_time`` must have passed since the
+    last change. If the ego is between lanes and its target turns unsafe, it returns to the lane it
+    is in. When the route needs a change that traffic blocks, the speed wanted drops to what the
+    blocked lane's traffic allows (at least ``ROUTE_SPEED_FLOOR`` of the lane's speed), so that a
+    gap opens beside the ego.
+
+    :param settings: the costs, times and gaps above
+    :param desired_speed: speed wanted where the lanes and traffic allow [m/s]
+    :param horizon: planning steps; forecasts are read over them
+    :param dt: step [s]
+    :param vehicle_length: ego length [m]
+    """
+
+    def __init__(self, settings: LaneChoiceSettings, *, desired_speed: float, horizon: int, dt: float, vehicle_length: float):
+        self.settings = settings
+        self.desired_speed, self.horizon, self.dt = desired_speed, horizon, dt
+        self.horizon_time = horizon * dt
+        self.vehicle_length = vehicle_length
+        self.reset()
+
+    def reset(self) -> None:
+        self.previous: ReferencePath | None = None
+        self.previous_time = -np.inf
+        self.last_change = -np.inf
+
+    def remember(self, path: ReferencePath, time: float) -> None:
+        """Keep ``path``'s lane as the target from ``time`` on (the planner's fallback follows its own lane)."""
+        self.previous, self.previous_time = path, time
+
+    def choose(self, graph: LaneGraph, ego: np.ndarray, modes: ForecastModes, route: Sequence[RouteEdge] | None, time: float) -> LaneChoice:
+        """Pick the lane to follow.
+
+        :param graph: the scene's lanes
+        :param ego: ego state [x, y, heading, speed]
+        :param modes: the other agents' kept forecast modes
+        :param route: the ego's route, or None to keep driving
+        :param time: scene time [s], for the dwell time and to tell consecutive steps apart
+        :return: the choice
+        :raises PlanningError: no lane in the scene runs in the ego's direction
+        """
+        position, heading, speed = ego[:2], float(ego[2]), max(float(ego[3]), 0.0)
+        on_route = self._route_lanes(graph, route)
+        physical, target, start = self._target(graph, position, heading, on_route, route, time)
+        ahead = max(speed * self.horizon_time + PATH_AHEAD, MIN_PATH_AHEAD)
+        paths = {target: graph.path(start, position, ahead, PATH_BEHIND, route)}
+        s_ego, _ = paths[target].project(position[None])
+        candidates = self._candidates(graph, paths[target], physical, target, position, route, on_route)
+        s_items, e_items, times, crossing = self._frenet_items(paths[target], modes)
+        costs, allowed, changes, blocked = {}, {}, {}, {}
+        for lane, offset in candidates.items():
+            limit = graph.lanes[lane].speed_limit or np.inf
+            lane_desired = min(self.desired_speed, limit)
+            lateral = np.abs(e_items - offset)
+            # A lane change needs the gap free of anything that overlaps the lane (by over 0.5 m);
+            # the speed only yields to what is in it (centre inside), else a car alongside whose
+            # modes drift a metre towards the line would hold the ego beside it.
+            in_lane = lateral < 0.5 * graph.width[lane] + 0.5 * modes.size[:, 1, None] - 0.5
+            occupied = lateral < 0.5 * graph.width[lane]
+            allowed[lane] = self._speed_allowed(s_items, occupied, crossing, times, s_ego=s_ego[0], speed=speed, lane_desired=lane_desired, modes=modes)
+            changes[lane] = self._route_changes(graph, lane, route)
+            needs_gap = lane != target or lane != physical
+            blocked[lane] = needs_gap and not self._gap_is_safe(s_items, in_lane, times, s_ego=s_ego[0], speed=speed, modes=modes)
+            costs[lane] = self._cost(graph, lane, lane_desired - allowed[lane], changes[lane], blocked[lane], position, route,
+                                     is_target=lane == target, time=time, target_cost=costs.get(target, 0.0))  # fmt: skip
+        # The target only loses its place to a finite alternative; if everything is unsafe stay put.
+        finite = {lane: c for lane, c in costs.items() if np.isfinite(c)}
+        chosen = min(finite, key=finite.get) if finite else (physical if target != physical else target)
+        changed = chosen != target
+        if changed:
+            self.last_change = time
+        speed_wanted = allowed[chosen]
+        if chosen != physical:  # until it has left its lane, the ego keeps behind that lane's traffic too
+            speed_wanted = min(speed_wanted, allowed[physical])
+        # The route needs a lane change that traffic blocks: adapt to that lane's traffic so a gap
+        # opens beside the ego (but do not crawl for it).
+        for lane in candidates:
+            if changes[lane] < changes[chosen] and blocked[lane]:
+                floor = ROUTE_SPEED_FLOOR * min(self.desired_speed, graph.lanes[chosen].speed_limit or np.inf)
+                speed_wanted = min(speed_wanted, max(allowed[lane], floor))
+        if chosen not in paths:
+            paths[chosen] = graph.path(chosen, position, ahead, PATH_BEHIND, route)
+        self.remember(paths[chosen], time)
+        return LaneChoice(
+            path=paths[chosen],
+            lane_id=graph.lanes[chosen].id,
+            costs={graph.lanes[lane].id: float(c) for lane, c in costs.items()},
+            speed=float(speed_wanted),
+            changed=changed,
+        )
+
+    def _target(self, graph: LaneGraph, position, heading: float, on_route: set[int], route, time: float) -> tuple[int, int, int]:
+        """The lane the ego is in, the lane kept from the last step, and the lane its path starts in."""
+        physical = graph.locate(position, heading, on_route)
+        if physical is None:
+            raise PlanningError("no lane in the scene runs in the ego's direction")
+        target = start = physical
+        if self.previous is not None and 0.0 < time - self.previous_time <= CONSECUTIVE:
+            # Keep the lane chosen last step: the lane its path follows where the ego is now.
+            s_prev, _ = self.previous.project(position[None])
+            kept = graph.index(self.previous.lane_at(float(s_prev[0])))
+            if kept is None:  # that lane left the scene: the lane under the old path
+                point, _, prev_heading = self.previous.sample(s_prev)
+                kept = graph.locate(point[0], float(prev_heading[0]), on_route)
+            target = physical if kept is None else kept
+            # Start the new path where the old one was PATH_BEHIND back, so a chord that joins
+            # the previous lane to the target (a roundabout entry or exit) stays in it.
+            start = graph.index(self.previous.lane_at(float(s_prev[0]) - PATH_BEHIND))
+        if start is None or start == target or graph.successor(start, route) != target:
+            start = target
+        return physical, target, start
+
+    def _candidates(self, graph: LaneGraph, path: ReferencePath, physical: int, target: int, position, route, on_route) -> dict[int, float]:
+        """The lanes that compete: {lane: its lateral offset from the target's path}, the target first."""
+        candidates = {target: 0.0}
+        for lane in graph.neighbours(target, position).values():
+            if route and on_route and lane not in on_route and target in on_route:
+                continue  # with a route, never leave it for a lane off it (a wrong exit)
+            candidates[lane] = float(path.project(self._nearest_point(graph, lane, position)[None])[1][0])
+        if physical not in candidates:
+            candidates[physical] = float(path.project(self._nearest_point(graph, physical, position)[None])[1][0])
+        return candidates
+
+    def _cost(self, graph, lane: int, speed_lost: float, changes: float, blocked: bool, position, route, *, is_target: bool, time: float,
+              target_cost: float) -> float:  # fmt: skip
+        """A lane's cost in m/s: speed lost to traffic (a lower limit is a rule, not a cost), route and dead-end costs, the change."""
+        s = self.settings
+        cost = speed_lost + s.route_cost * changes
+        if self._lane_left(graph, lane, position, route) < s.dead_end_distance:
+            cost += s.dead_end_cost
+        if blocked:
+            cost = np.inf
+        if not is_target:
+            cost += s.change_cost
+            if time - self.last_change < s.dwell_time and np.isfinite(target_cost):
+                cost = np.inf
+        return cost
+
+    @staticmethod
+    def _nearest_point(graph: LaneGraph, lane: int, position: np.ndarray) -> np.ndarray:
+        own = np.flatnonzero(graph.lane_of_point == lane)
+        return graph.points[own[np.argmin(np.linalg.norm(graph.points[own] - position, axis=1))]]
+
+    @staticmethod
+    def _route_lanes(graph: LaneGraph, route: Sequence[RouteEdge] | None) -> set[int]:
+        if not route:
+            return set()
+        edges = {(e.start, e.end): e.lanes for e in route}
+        return {
+            k
+            for k, p in enumerate(graph.parsed)
+            if p is not None and p[:2] in edges and (edges[p[:2]] is None or p[2] in edges[p[:2]])
+        }
+
+    @staticmethod
+    def _route_changes(graph: LaneGraph, lane: int, route: Sequence[RouteEdge] | None) -> float:
+        """Lane changes still needed from ``lane`` to stay on the route (2 when off it)."""
+        parsed = graph.parsed[lane]
+        if not route or parsed is None:
+            return 0.0
+        edge = next((e for e in route if (e.start, e.end) == parsed[:2]), None)
+        if edge is None:
+            return 2.0
+        if edge.lanes is None:
+            return 0.0
+        return float(min(abs(parsed[2] - j) for j in edge.lanes))
+
+    def _lane_left(self, graph: LaneGraph, lane: int, position: np.ndarray, route: Sequence[RouteEdge] | None) -> float:
+        """Distance from ``position`` to where ``lane`` and its successors end, up to ``dead_end_distance``."""
+        centerline = graph.lanes[lane].centerline
+        nearest = int(np.argmin(np.linalg.norm(centerline - position, axis=1)))
+        left = float(arc_length(centerline[nearest:])[-1])
+        seen = {lane}
+        while left < self.settings.dead_end_distance:
+            nxt = graph.successor(lane, route)
+            if nxt is None or nxt in seen:
+                return left
+            seen.add(nxt)
+            lane = nxt
+            left += float(arc_length(graph.lanes[lane].centerline)[-1])
+        return left
+
+    def _frenet_items(self, path: ReferencePath, modes: ForecastModes) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """Arc length, lateral offset and whether it crosses the path, for every mode now and every
+        ``SAMPLE_EVERY`` of the forecast: (M, S) each, and the times (S,)."""
+        every = max(1, int(round(SAMPLE_EVERY / self.dt)))
+        steps = np.arange(0, self.horizon + 1, every)
+        steps = steps[steps <= modes.positions.shape[1]]
+        times = steps * self.dt
+        if modes.count == 0:
+            return np.zeros((0, len(steps))), np.zeros((0, len(steps))), times, np.zeros((0, len(steps)), bool)
+        points = np.concatenate([modes.start[:, None], modes.positions[:, steps[1:] - 1]], axis=1)
+        s, lateral = path.project(points.reshape(-1, 2))
+        s, lateral = s.reshape(points.shape[:2]), lateral.reshape(points.shape[:2])
+        if len(steps) < 2:  # a horizon shorter than one sample: nothing to tell a crossing by
+            return s, lateral, times, np.zeros(s.shape, bool)
+        travel = np.linalg.norm(np.gradient(points, axis=1), axis=2)
+        crossing = (travel > CROSSING_SPEED * every * self.dt) & (np.gradient(s, axis=1) < np.cos(CROSSING_ANGLE) * travel)
+        return s, lateral, times, crossing
+
+    def _speed_allowed(self, s_items, in_lane, crossing, times, *, s_ego: float, speed: float, lane_desired: float, modes: ForecastModes) -> float:
+        """The speed the traffic in a lane allows, probability-weighted per agent.
+
+        A mode of an agent ahead of the ego now that is in the lane ahead of the ego's current
+        position at forecast time t (0.2 s, 0.4 s, ...) allows the
+        constant speed that brings the ego to ``min_gap + headway * v`` behind it at t:
+        ``v = (s_item(t) - s_ego - L - min_gap) / (t + headway)``. A leader at speed v_l settles at
+        a gap ``min_gap + headway * v_l``; a car crossing the path only limits the ego at the
+        times it is on it. The agent's allowance is the expectation over its kept modes (modes
+        never in the lane allow the lane's desired speed); the lane's is the smallest over agents.
+        """
+        if modes.count == 0 or len(times) < 2:
+            return lane_desired
+        later = slice(1, None)  # t = 0 is the collision constraints' business
+        # Only agents ahead now lead: a follower's future positions pass the ego's current one too.
+        ahead = in_lane[:, later] & (s_items[:, later] > s_ego) & (s_items[:, :1] > s_ego)
+        room = s_items[:, later] - s_ego - self.vehicle_length - self.settings.min_gap
+        # Yield to a crossing car only while the ego can still stop before it at a firm rate;
+        # past that point, stopping would leave it in the crossing car's way: it commits.
+        ahead &= ~crossing[:, later] | (room >= speed**2 / (2.0 * self.settings.yield_deceleration))
+        reach = room / (times[later] + self.settings.headway)
+        allowed = np.clip(np.where(ahead, reach, lane_desired).min(axis=1), 0.0, lane_desired)
+        _, agent = np.unique(modes.agent_id, return_inverse=True)
+        mass = np.bincount(agent, weights=modes.probability)
+        expected = np.bincount(agent, weights=modes.probability * allowed) / np.maximum(mass, 1e-12)
+        return float(min(lane_desired, expected.min()))
+
+    def _gap_is_safe(self, s_items, in_lane, times, *, s_ego: float, speed: float, modes: ForecastModes) -> bool:
+        """Whether no likely mode in the lane comes within the required gap of the ego.
+
+        A mode that starts ahead of the ego need only stay ahead of the ego braking at
+        ``yield_deceleration`` (the lane's speed allowance then slows the ego behind it); one
+        beside or behind must keep its gap from the ego at constant speed, ``headway`` times the
+        speed it closes at, as a follower must not be made to brake hard.
+        """
+        if modes.count == 0:
+            return True
+        s = self.settings
+        bumpers = self.vehicle_length + s.min_gap
+        gap = s_items - (s_ego + speed * times)  # centre to centre, the ego at constant speed
+        braking_time = np.minimum(times, speed / s.yield_deceleration)
+        braked = s_items - (s_ego + speed * braking_time - 0.5 * s.yield_deceleration * braking_time**2)
+        item_speed = (s_items[:, -1] - s_items[:, 0]) / max(times[-1], self.dt)
+        rear = bumpers + s.headway * np.maximum(item_speed - speed, 0.0)
+        leads = gap[:, :1] >= bumpers  # ahead now, bumper to bumper
+        close = np.where(leads, braked < bumpers, (gap < bumpers) & (gap > -rear[:, None]))
+        likely = modes.probability >= s.check_probability
+        return not np.any(close & in_lane & likely[:, None])

@@ -1,0 +1,313 @@
+"""A scene's lanes for the planner: reference paths along them and the lane graph (locate, neighbours,
+successors, road bounds).
+
+Everything here works on a Scene's lanes (id "from:to:i", centerline in driving order ~1 m apart,
+width, speed_limit); nothing touches the simulator.
+"""
+
+from __future__ import annotations
+
+import functools
+from collections.abc import Sequence
+
+import numpy as np
+
+from planner.route import RouteEdge
+from tnt_plan.scene import Lane, arc_length, resample_polyline
+
+SPACING = 1.0  # m between reference-path points
+ALIGNED = 0.7  # cos of the largest heading difference for a lane to count as "same direction"
+PARALLEL = 0.9  # cos of the largest heading difference for a neighbour lane or a road-bound lane
+ABEAM = 0.75  # m; a lane point this close longitudinally counts as beside a query point
+JOIN_DISTANCE = 8.0  # m; a lane starting this close to another's end can follow it (a roundabout entry's gap)
+GAPLESS = 1.0  # m; a successor starting this close continues the lane, and beats one across a gap
+OFF_ROUTE = 2.0  # m added to the distance of a lane off the route when locating the ego (junction lanes overlap)
+MAX_CHAIN = 12  # lanes in one reference path at most (a loop guard; 12 short roundabout arcs still reach 100 m)
+ROAD_SEARCH = 15.0  # m around the reference points where lanes beside them are looked for
+MAX_LANES_BESIDE = 8  # lanes the drivable strip grows by on each side at most
+TOUCH = 0.5  # m; a lane whose edge is this close to the strip's edge touches it
+
+
+def parse_lane_id(lane_id: str) -> tuple[str, str, int] | None:
+    """``"from:to:i"`` -> ``(from, to, i)``, or None for ids of another form (real-data lanes)."""
+    parts = lane_id.split(":")
+    if len(parts) != 3 or not parts[2].lstrip("-").isdigit():
+        return None
+    return parts[0], parts[1], int(parts[2])
+
+
+
+class ReferencePath:
+    """A polyline along one or more lanes, resampled ``SPACING`` apart, with per-point lane data.
+
+    :param points: (P, 2) points in driving order, P >= 2
+    :param speed_limit: (P,) speed limit [m/s] at each point (inf where none)
+    :param width: (P,) lane width [m] at each point
+    :param lane_ids: the lanes it follows, in order
+    :param lane_of_point: (P,) index into ``lane_ids`` of the lane each point belongs to
+    """
+
+    def __init__(
+        self,
+        points: np.ndarray,
+        speed_limit: np.ndarray,
+        width: np.ndarray,
+        lane_ids: tuple[str, ...],
+        lane_of_point: np.ndarray | None = None,
+    ):
+        self.points = np.asarray(points, dtype=float)
+        self.lane_of_point = np.zeros(len(self.points), dtype=np.int64) if lane_of_point is None else np.asarray(lane_of_point)
+        delta = np.diff(self.points, axis=0)
+        length = np.linalg.norm(delta, axis=1)
+        self.arc = np.concatenate([[0.0], np.cumsum(length)])
+        self.segment_tangents = delta / np.maximum(length, 1e-9)[:, None]
+        # A point's tangent: that of the segment leaving it (the last point takes the last segment's).
+        self.tangents = np.vstack([self.segment_tangents, self.segment_tangents[-1:]])
+        self.headings = np.unwrap(np.arctan2(self.tangents[:, 1], self.tangents[:, 0]))
+        self.speed_limit = np.asarray(speed_limit, dtype=float)
+        self.width = np.asarray(width, dtype=float)
+        self.lane_ids = lane_ids
+        self._squared_norms = np.sum(self.points**2, axis=1)
+        self._segment_lengths = np.diff(self.arc)
+
+    @property
+    def length(self) -> float:
+        return float(self.arc[-1])
+
+    def lane_at(self, s: float) -> str:
+        """Id of the lane the path follows at arc length ``s``."""
+        return self.lane_ids[int(self.value_at(self.lane_of_point, np.array([s]))[0])]
+
+    def project(self, queries: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Arc length and signed lateral offset (along the left normal (-t_y, t_x)) of each query.
+
+        :param queries: (Q, 2) points
+        :return: s (Q,), lateral (Q,)
+        """
+        queries = np.asarray(queries, dtype=float).reshape(-1, 2)
+        # Nearest vertex by |q|^2 - 2 q.p + |p|^2 (a matrix product, no (Q, P, 2) temporary),
+        # then the exact foot point on the two segments around it.
+        squared = self._squared_norms - 2.0 * queries @ self.points.T
+        vertex = np.argmin(squared, axis=1)
+        last = len(self.points) - 2
+        segments = np.stack([np.maximum(np.minimum(vertex - 1, last), 0), np.minimum(vertex, last)], axis=1)  # (Q, 2)
+        start = self.points[segments]  # (Q, 2, 2)
+        tangent = self.segment_tangents[segments]
+        rel = queries[:, None] - start
+        along = np.minimum(np.maximum(np.einsum("qki,qki->qk", rel, tangent), 0.0), self._segment_lengths[segments])
+        offset = rel - along[..., None] * tangent
+        best = np.argmin(np.einsum("qki,qki->qk", offset, offset), axis=1)
+        rows = np.arange(len(queries))
+        segment, along, tangent, offset = segments[rows, best], along[rows, best], tangent[rows, best], offset[rows, best]
+        lateral = tangent[:, 0] * offset[:, 1] - tangent[:, 1] * offset[:, 0]
+        return self.arc[segment] + along, lateral
+
+    def sample(self, s: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Points, unit tangents and headings at arc lengths ``s`` (clamped to the path)."""
+        s = np.minimum(np.maximum(np.asarray(s, dtype=float), 0.0), self.arc[-1])
+        index = np.minimum(np.maximum(np.searchsorted(self.arc, s, side="right") - 1, 0), len(self.arc) - 2)
+        tangent = self.segment_tangents[index]
+        points = self.points[index] + (s - self.arc[index])[:, None] * tangent
+        return points, tangent, self.headings[np.minimum(index, len(self.headings) - 1)]
+
+    def value_at(self, values: np.ndarray, s: np.ndarray) -> np.ndarray:
+        """A per-point array (speed limit, width, ...) at arc lengths ``s`` (nearest point before)."""
+        index = np.searchsorted(self.arc, np.asarray(s, dtype=float), side="right") - 1
+        index = np.minimum(np.maximum(index, 0), len(self.arc) - 1)
+        return values[index]
+
+    @functools.cached_property
+    def curvature(self) -> np.ndarray:
+        """(P,) signed curvature [1/m] (positive to the left), smoothed over +-2 m: chords between
+        joined lanes make single-point kinks."""
+        curvature = np.gradient(self.headings, self.arc, edge_order=1)
+        return np.convolve(curvature, np.ones(5) / 5, mode="same")
+
+    def curve_speed(self, lateral_acceleration: float, lookahead: float) -> np.ndarray:
+        """(P,) speed at which the curvature within ``lookahead`` metres ahead stays under the limit."""
+        speed = np.sqrt(lateral_acceleration / np.maximum(np.abs(self.curvature), 1e-6))
+        window = max(1, int(round(lookahead / SPACING)))
+        padded = np.concatenate([speed, np.full(window - 1, speed[-1])])
+        return np.lib.stride_tricks.sliding_window_view(padded, window).min(axis=1)
+
+
+class LaneGraph:
+    """The lanes of one scene, stacked for vectorised queries.
+
+    :param lanes: the scene's lanes (at least one, each with two or more points)
+    """
+
+    def __init__(self, lanes: Sequence[Lane]):
+        lanes = [lane for lane in lanes if len(lane.centerline) >= 2]
+        if not lanes:
+            raise ValueError("the scene has no lane with two or more centerline points: the planner needs a lane to follow")
+        self.lanes = lanes
+        self.parsed = [parse_lane_id(lane.id) for lane in lanes]
+        self.lane_of_point = np.concatenate([np.full(len(lane.centerline), k) for k, lane in enumerate(lanes)])
+        self.points = np.concatenate([lane.centerline for lane in lanes])
+        tangents = []
+        for lane in lanes:
+            delta = np.diff(lane.centerline, axis=0)
+            delta = np.vstack([delta, delta[-1:]])
+            tangents.append(delta / np.maximum(np.linalg.norm(delta, axis=1), 1e-9)[:, None])
+        self.tangents = np.concatenate(tangents)
+        self.width = np.array([lane.width for lane in lanes])
+        self.starts = np.array([lane.centerline[0] for lane in lanes])
+        self.ends = np.array([lane.centerline[-1] for lane in lanes])
+        self.start_tangents = np.array([t[0] for t in tangents])
+        self.end_tangents = np.array([t[-1] for t in tangents])
+
+    def index(self, lane_id: str) -> int | None:
+        for k, lane in enumerate(self.lanes):
+            if lane.id == lane_id:
+                return k
+        return None
+
+    def _beside(self, position: np.ndarray, heading_vector: np.ndarray, cos_limit: float) -> tuple[np.ndarray, np.ndarray]:
+        """Lane points abeam ``position`` and roughly parallel to ``heading_vector``: (point indices, lateral offsets)."""
+        rel = self.points - position
+        along = rel @ heading_vector
+        lateral = heading_vector[0] * rel[:, 1] - heading_vector[1] * rel[:, 0]
+        ok = (np.abs(along) <= ABEAM) & (self.tangents @ heading_vector >= cos_limit)
+        return np.flatnonzero(ok), lateral[ok]
+
+    def locate(self, position: np.ndarray, heading: float, prefer: set[int] | None = None) -> int | None:
+        """The lane the point is in: the aligned lane closest laterally; lanes off ``prefer`` (the route) get 2 m added."""
+        direction = np.array([np.cos(heading), np.sin(heading)])
+        points, lateral = self._beside(np.asarray(position, dtype=float), direction, ALIGNED)
+        if len(points) == 0:  # a swerving ego: accept any lane within 90 degrees
+            points, lateral = self._beside(np.asarray(position, dtype=float), direction, 0.0)
+        if len(points) == 0:
+            # Beyond every lane end (or between joined lanes): the nearest aligned point.
+            aligned = np.flatnonzero(self.tangents @ direction >= ALIGNED)
+            if len(aligned) == 0:
+                aligned = np.flatnonzero(self.tangents @ direction >= 0.0)
+            if len(aligned) == 0:
+                return None
+            distance = np.linalg.norm(self.points[aligned] - position, axis=1)
+            if prefer:
+                distance = distance + OFF_ROUTE * ~np.isin(self.lane_of_point[aligned], list(prefer))
+            return int(self.lane_of_point[aligned[np.argmin(distance)]])
+        lanes = self.lane_of_point[points]
+        # A lane off the route only wins when it is clearly closer (a junction's lanes overlap).
+        score = np.abs(lateral) + (OFF_ROUTE * ~np.isin(lanes, list(prefer)) if prefer else 0.0)
+        return int(lanes[np.argmin(score)])
+
+    def neighbours(self, lane: int, position: np.ndarray) -> dict[int, int]:
+        """Lanes next to ``lane`` at ``position``: {-1: lane on the right-normal side, +1: left-normal side}.
+
+        Sides follow the sign of the lateral offset (left normal of the lane's direction). In
+        highway-env's frame (y down on screen) +1 is the driver's right, i.e. higher lane index.
+        """
+        position = np.asarray(position, dtype=float)
+        own = np.flatnonzero(self.lane_of_point == lane)
+        nearest = own[np.argmin(np.linalg.norm(self.points[own] - position, axis=1))]
+        direction, centre = self.tangents[nearest], self.points[nearest]
+        points, lateral = self._beside(centre, direction, PARALLEL)
+        width = self.width[lane]
+        result = {}
+        for side in (-1, 1):
+            ok = (side * lateral > 0.5 * width) & (side * lateral < 1.5 * width) & (self.lane_of_point[points] != lane)
+            if ok.any():
+                pick = np.flatnonzero(ok)[np.argmin(np.abs(np.abs(lateral[ok]) - width))]
+                result[side] = int(self.lane_of_point[points[pick]])
+        return result
+
+    def successor(self, lane: int, route: Sequence[RouteEdge] | None) -> int | None:
+        """The lane that continues ``lane``: along the route when it has the lane's edge, else straight on."""
+        gaps = np.linalg.norm(self.starts - self.ends[lane], axis=1)
+        turn = 1.0 - self.start_tangents @ self.end_tangents[lane]
+        ok = (gaps <= JOIN_DISTANCE) & (turn < 1.0) & (np.arange(len(self.lanes)) != lane)
+        parsed = self.parsed[lane]
+        if parsed is not None and route:
+            edge = next((k for k, e in enumerate(route) if (e.start, e.end) == parsed[:2]), None)
+            if edge is not None and edge + 1 < len(route):
+                nxt = route[edge + 1]
+                on_route = np.array([p is not None and p[:2] == (nxt.start, nxt.end) for p in self.parsed])
+                ok &= on_route
+                if nxt.lanes is not None:
+                    admissible = np.array([p is not None and p[2] in nxt.lanes for p in self.parsed])
+                    if (ok & admissible).any():
+                        ok &= admissible
+        if not ok.any():
+            return None
+        # A lane that continues without a gap beats a jump to another lane (that is a lane change,
+        # the lane choice's business); jumps are for lanes that end in a gap (roundabout entries).
+        if (ok & (gaps < GAPLESS)).any():
+            ok &= gaps < GAPLESS
+        same_index = np.array([p is not None and parsed is not None and p[2] == parsed[2] for p in self.parsed])
+        score = gaps + 5.0 * turn - 0.5 * same_index
+        candidates = np.flatnonzero(ok)
+        return int(candidates[np.argmin(score[candidates])])
+
+    def path(
+        self, lane: int, position: np.ndarray, ahead: float, behind: float, route: Sequence[RouteEdge] | None
+    ) -> ReferencePath:
+        """The reference path along ``lane`` and its successors, from ``behind`` m before ``position`` to ``ahead`` m after it."""
+        centerline = self.lanes[lane].centerline
+        arc = arc_length(centerline)
+        here = int(np.argmin(np.sum((centerline - position) ** 2, axis=1)))  # points are ~1 m apart
+        start_index = int(np.searchsorted(arc, arc[here] - behind))
+        pieces = [centerline[start_index:]]
+        chain = [lane]
+        length = arc[-1] - arc[start_index]
+        while length < ahead + behind and len(chain) < MAX_CHAIN:
+            nxt = self.successor(chain[-1], route)
+            if nxt is None or nxt in chain:
+                break
+            chain.append(nxt)
+            pieces.append(self.lanes[nxt].centerline)
+            gap = np.linalg.norm(pieces[-1][0] - pieces[-2][-1])
+            length += gap + float(arc_length(pieces[-1])[-1])
+        points = np.concatenate(pieces)
+        piece = np.concatenate([np.full(len(p), k) for k, p in enumerate(pieces)])
+        keep = np.concatenate([[True], np.linalg.norm(np.diff(points, axis=0), axis=1) > 1e-6])
+        points, piece = points[keep], piece[keep]
+        if len(points) < 2:  # a one-point remainder: extend along the lane's last direction
+            points = np.vstack([points, points[-1] + self.end_tangents[chain[-1]]])
+            piece = np.append(piece, piece[-1])
+        # Straight extensions before the start and after the end, so projections never clamp.
+        head = points[0] - (points[1] - points[0]) / max(np.linalg.norm(points[1] - points[0]), 1e-9) * behind
+        tail_dir = (points[-1] - points[-2]) / max(np.linalg.norm(points[-1] - points[-2]), 1e-9)
+        raw = np.vstack([head, points, points[-1] + tail_dir * (ahead + behind)])
+        raw_piece = np.concatenate([piece[:1], piece, piece[-1:]])
+        raw_arc = arc_length(raw)
+        resampled = resample_polyline(raw, SPACING)
+        new_arc = arc_length(resampled)
+        # Each resampled point belongs to the lane of the next raw point: a chord joining two
+        # lanes (a roundabout entry or exit) belongs to the lane it leads to.
+        index = np.clip(np.searchsorted(raw_arc, new_arc - 1e-9, side="left"), 0, len(raw) - 1)
+        limits = np.array([self.lanes[k].speed_limit or np.inf for k in chain])[raw_piece[index]]
+        widths = np.array([self.lanes[k].width for k in chain])[raw_piece[index]]
+        lane_ids = tuple(self.lanes[k].id for k in chain)
+        return ReferencePath(resampled, limits, widths, lane_ids, lane_of_point=raw_piece[index])
+
+    def road_bounds(self, centres: np.ndarray, tangents: np.ndarray, own_width: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Lateral road bounds at reference points: the outer edges of the parallel lanes touching the reference lane.
+
+        :param centres: (Q, 2) reference points
+        :param tangents: (Q, 2) unit tangents there
+        :param own_width: (Q,) width of the reference lane there
+        :return: lower (Q,), upper (Q,) lateral offsets along the left normal
+        """
+        # Only lane points near the queries can be beside them.
+        low_corner, high_corner = centres.min(axis=0) - ROAD_SEARCH, centres.max(axis=0) + ROAD_SEARCH
+        near = np.flatnonzero(np.all((self.points >= low_corner) & (self.points <= high_corner), axis=1))
+        points, lane_tangents = self.points[near], self.tangents[near]
+        rel = points[None] - centres[:, None]  # (Q, G, 2)
+        along = np.einsum("qgi,qi->qg", rel, tangents)
+        lateral = tangents[:, None, 0] * rel[..., 1] - tangents[:, None, 1] * rel[..., 0]
+        beside = (np.abs(along) <= ABEAM) & (lane_tangents @ tangents.T >= PARALLEL).T
+        half = 0.5 * self.width[self.lane_of_point[near]][None]
+        low = np.where(beside, lateral - half, np.inf)
+        high = np.where(beside, lateral + half, -np.inf)
+        lower, upper = -0.5 * own_width, 0.5 * own_width
+        # Grow the drivable strip lane by lane while the next lane touches it.
+        for _ in range(MAX_LANES_BESIDE):
+            grown_upper = np.maximum(upper, np.max(np.where(low <= upper[:, None] + TOUCH, high, -np.inf), axis=1, initial=-np.inf))
+            grown_lower = np.minimum(lower, np.min(np.where(high >= lower[:, None] - TOUCH, low, np.inf), axis=1, initial=np.inf))
+            if np.array_equal(grown_upper, upper) and np.array_equal(grown_lower, lower):
+                break
+            lower, upper = grown_lower, grown_upper
+        return lower, upper
+

@@ -1,0 +1,103 @@
+"""One step's QP data around the linearisation point: the model's Jacobians, the references along
+the lane (speed profile, curvature) and the bounds (controls with tyre friction, speed, heading, road).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from planner.config import PlannerConfig
+from planner.lanes import LaneGraph, ReferencePath
+from planner.model import CONTROL_SIZE, BicycleModel
+from planner.qp import StepData
+
+ROAD_BOUND_EVERY = 5  # steps; road bounds change slowly along the path, so evaluate every 5th and interpolate
+ADMIT = 0.01  # m or rad; bounds are widened to admit the linearisation point by this much
+HEADING_NOW_MARGIN = 0.05  # rad; the heading bound always admits the heading the ego has now, plus this
+CURVE_LOOKAHEAD_TIME = 1.5  # s of travel ahead whose curvature caps the speed reference ...
+MIN_CURVE_LOOKAHEAD_SPEED = 5.0  # m/s; ... at no less than this speed
+MIN_FRICTION_SPEED = 0.1  # m/s; the friction bound on steering is computed at no less than this speed
+
+
+def step_data(
+    model: BicycleModel,
+    config: PlannerConfig,
+    graph: LaneGraph,
+    path: ReferencePath,
+    speed_wanted: float,
+    state: np.ndarray,
+    ego_size: np.ndarray,
+    controls: np.ndarray,
+    nominal: np.ndarray,
+    previous_control: np.ndarray,
+) -> StepData:
+    """The QP's numbers for one step, linearised at ``controls`` and their rollout ``nominal``.
+
+    :param speed_wanted: the speed the lane choice allows [m/s]
+    :param state: the ego's state now [x, y, heading, speed]
+    :param ego_size: [length, width]
+    :param previous_control: the control applied last step (for the rate terms)
+    """
+    n = config.horizon
+    jac_state, jac_control, next_states = model.linearise(nominal, controls)
+
+    # References at the nominal trajectory's projections onto the lane.
+    s, lateral = path.project(nominal[1:, :2])
+    _, tangent, ref_heading = path.sample(s)
+    normal = np.stack([-tangent[:, 1], tangent[:, 0]], axis=1)
+    heading = nominal[1:, 2]
+    ref_heading = ref_heading + 2 * np.pi * np.round((heading - ref_heading) / (2 * np.pi))
+    lookahead = max(state[3], MIN_CURVE_LOOKAHEAD_SPEED) * CURVE_LOOKAHEAD_TIME
+    curve = path.value_at(path.curve_speed(config.curve_acceleration, lookahead=lookahead), s)
+    # Approach the speed the lane allows at a comfortable rate; harder braking is left to the
+    # collision constraints, when a forecast demands it.
+    times = np.arange(1, n + 1) * config.dt
+    change = config.comfort_acceleration * times
+    ramp = np.clip(speed_wanted, state[3] - change, state[3] + change)
+    speed_ref = np.minimum(np.minimum(ramp, path.value_at(path.speed_limit, s)), curve)
+
+    coarse = np.unique(np.append(np.arange(0, n, ROAD_BOUND_EVERY), n - 1))
+    centre, coarse_tangent, _ = path.sample(s[coarse])
+    lower, upper = graph.road_bounds(centre, coarse_tangent, path.value_at(path.width, s[coarse]))
+    # Hard bounds that always admit the linearisation point (see planner/qp.py).
+    lower = np.minimum(np.interp(np.arange(n), coarse, lower) + 0.5 * ego_size[1], lateral - ADMIT)
+    upper = np.maximum(np.interp(np.arange(n), coarse, upper) - 0.5 * ego_size[1], lateral + ADMIT)
+
+    # Steering within tyre friction: v^2 sin(beta) / (L/2) <= max_lateral_acceleration at the
+    # nominal speed (beta = atan(tan(delta) / 2)), never excluding the linearisation point.
+    friction = model.steering_for_curvature(config.max_lateral_acceleration / np.maximum(nominal[:-1, 3], MIN_FRICTION_SPEED) ** 2)
+    steering = np.maximum(np.minimum(config.max_steering, friction), np.abs(controls[:, 1]))
+    control_bounds = np.zeros((2, n, CONTROL_SIZE))
+    control_bounds[0, :, 0], control_bounds[1, :, 0] = config.min_acceleration, config.max_acceleration
+    control_bounds[0, :, 1], control_bounds[1, :, 1] = -steering, steering
+
+    # The heading bound keeps the plan from turning across the lane (a swerve or a loop);
+    # it never excludes the heading the ego has now.
+    _, _, heading_now_ref = path.sample(path.project(state[None, :2])[0])
+    heading_now_error = float(np.angle(np.exp(1j * (state[2] - heading_now_ref[0]))))
+    speed_bounds = np.stack(
+        [
+            np.minimum(0.0, state[3] + config.max_acceleration * times),
+            np.maximum(config.max_speed, state[3] + config.min_acceleration * times),
+        ]
+    )
+    heading_bound = np.maximum(max(config.max_heading_error, abs(heading_now_error) + HEADING_NOW_MARGIN), np.abs(heading - ref_heading) + ADMIT)
+    return StepData(
+        jac_state=jac_state,
+        jac_control=jac_control,
+        defect=next_states - nominal[1:],
+        controls=controls,
+        previous_control=previous_control,
+        normal=normal,
+        lateral=lateral,
+        heading_error=heading - ref_heading,
+        speed_error=nominal[1:, 3] - speed_ref,
+        speed=nominal[1:, 3],
+        control_bounds=control_bounds,
+        speed_bounds=speed_bounds,
+        heading_bound=heading_bound,
+        road_bounds=np.stack([lower, upper]),
+        # Control t acts from state t; small-angle bicycle: yaw rate ~ v delta / L.
+        steering_gain=nominal[:-1, 3] ** 2 / model.length,
+        steering_reference=model.steering_for_curvature(path.value_at(path.curvature, np.concatenate([s[:1], s[:-1]]))),
+    )
