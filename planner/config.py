@@ -18,6 +18,10 @@ from tnt_plan.scene import DT, FUTURE_STEPS
 def _check(settings, positive=(), non_negative=(), probability=(), integer=()) -> None:
     """ValueError naming the first field of ``settings`` that is not finite and in its range."""
     name = type(settings).__name__
+    for key in (*positive, *non_negative, *probability, *(key for key, _ in integer)):
+        value = getattr(settings, key)
+        if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)):
+            raise ValueError(f"{name}.{key} must be a number, got {value!r}")
     for key in positive:
         value = getattr(settings, key)
         if not np.isfinite(value) or value <= 0:
@@ -32,8 +36,8 @@ def _check(settings, positive=(), non_negative=(), probability=(), integer=()) -
             raise ValueError(f"{name}.{key} must be in [0, 1], got {value}")
     for key, low in integer:
         value = getattr(settings, key)
-        if int(value) != value or value < low:
-            raise ValueError(f"{name}.{key} must be an integer >= {low}, got {value}")
+        if not isinstance(value, (int, np.integer)) or value < low:
+            raise ValueError(f"{name}.{key} must be an integer >= {low}, got {value!r}")
 
 
 @dataclass(frozen=True)

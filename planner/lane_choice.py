@@ -15,7 +15,6 @@ from planner.errors import PlanningError
 from planner.lanes import LaneGraph, ReferencePath
 from planner.modes import ForecastModes
 from planner.route import RouteEdge
-from tnt_plan.scene import arc_length
 
 
 @dataclass
@@ -170,14 +169,17 @@ class LaneSelector:
 
     def _candidates(self, graph: LaneGraph, path: ReferencePath, physical: int, target: int, position, route, on_route) -> dict[int, float]:
         """The lanes that compete: {lane: its lateral offset from the target's path}, the target first."""
-        candidates = {target: 0.0}
+        others = []
         for lane in graph.neighbours(target, position).values():
             if route and on_route and lane not in on_route and target in on_route:
                 continue  # with a route, never leave it for a lane off it (a wrong exit)
-            candidates[lane] = float(path.project(self._nearest_point(graph, lane, position)[None])[1][0])
-        if physical not in candidates:
-            candidates[physical] = float(path.project(self._nearest_point(graph, physical, position)[None])[1][0])
-        return candidates
+            others.append(lane)
+        if physical != target and physical not in others:
+            others.append(physical)
+        if not others:
+            return {target: 0.0}
+        _, offsets = path.project(graph.points[[graph.nearest_point(lane, position) for lane in others]])
+        return {target: 0.0, **{lane: float(offset) for lane, offset in zip(others, offsets)}}
 
     def _cost(self, graph, lane: int, speed_lost: float, changes: float, blocked: bool, position, route, *, is_target: bool, time: float,
               target_cost: float) -> float:  # fmt: skip
@@ -193,11 +195,6 @@ class LaneSelector:
             if time - self.last_change < s.dwell_time and np.isfinite(target_cost):
                 cost = np.inf
         return cost
-
-    @staticmethod
-    def _nearest_point(graph: LaneGraph, lane: int, position: np.ndarray) -> np.ndarray:
-        own = np.flatnonzero(graph.lane_of_point == lane)
-        return graph.points[own[np.argmin(np.linalg.norm(graph.points[own] - position, axis=1))]]
 
     @staticmethod
     def _route_lanes(graph: LaneGraph, route: Sequence[RouteEdge] | None) -> set[int]:
@@ -225,9 +222,9 @@ class LaneSelector:
 
     def _lane_left(self, graph: LaneGraph, lane: int, position: np.ndarray, route: Sequence[RouteEdge] | None) -> float:
         """Distance from ``position`` to where ``lane`` and its successors end, up to ``dead_end_distance``."""
-        centerline = graph.lanes[lane].centerline
-        nearest = int(np.argmin(np.linalg.norm(centerline - position, axis=1)))
-        left = float(arc_length(centerline[nearest:])[-1])
+        arc = graph.arcs[lane]
+        nearest = graph.nearest_point(lane, position) - int(np.flatnonzero(graph.lane_of_point == lane)[0])
+        left = float(arc[-1] - arc[nearest])
         seen = {lane}
         while left < self.settings.dead_end_distance:
             nxt = graph.successor(lane, route)
@@ -235,7 +232,7 @@ class LaneSelector:
                 return left
             seen.add(nxt)
             lane = nxt
-            left += float(arc_length(graph.lanes[lane].centerline)[-1])
+            left += float(graph.arcs[lane][-1])
         return left
 
     def _frenet_items(self, path: ReferencePath, modes: ForecastModes) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:

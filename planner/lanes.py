@@ -8,9 +8,12 @@ width, speed_limit); nothing touches the simulator.
 from __future__ import annotations
 
 import functools
+import re
 from collections.abc import Sequence
 
 import numpy as np
+from scipy.ndimage import minimum_filter1d
+from scipy.spatial import cKDTree
 
 from planner.route import RouteEdge
 from tnt_plan.scene import Lane, arc_length, resample_polyline
@@ -31,7 +34,7 @@ TOUCH = 0.5  # m; a lane whose edge is this close to the strip's edge touches it
 def parse_lane_id(lane_id: str) -> tuple[str, str, int] | None:
     """``"from:to:i"`` -> ``(from, to, i)``, or None for ids of another form (real-data lanes)."""
     parts = lane_id.split(":")
-    if len(parts) != 3 or not parts[2].lstrip("-").isdigit():
+    if len(parts) != 3 or not re.fullmatch(r"-?[0-9]+", parts[2]):
         return None
     return parts[0], parts[1], int(parts[2])
 
@@ -67,8 +70,11 @@ class ReferencePath:
         self.speed_limit = np.asarray(speed_limit, dtype=float)
         self.width = np.asarray(width, dtype=float)
         self.lane_ids = lane_ids
-        self._squared_norms = np.sum(self.points**2, axis=1)
         self._segment_lengths = np.diff(self.arc)
+
+    @functools.cached_property
+    def _tree(self) -> cKDTree:
+        return cKDTree(self.points)
 
     @property
     def length(self) -> float:
@@ -85,10 +91,9 @@ class ReferencePath:
         :return: s (Q,), lateral (Q,)
         """
         queries = np.asarray(queries, dtype=float).reshape(-1, 2)
-        # Nearest vertex by |q|^2 - 2 q.p + |p|^2 (a matrix product, no (Q, P, 2) temporary),
-        # then the exact foot point on the two segments around it.
-        squared = self._squared_norms - 2.0 * queries @ self.points.T
-        vertex = np.argmin(squared, axis=1)
+        # Nearest vertex (a k-d tree: the lane choice projects ~1,000 mode points on a path of
+        # ~250), then the exact foot point on the two segments around it.
+        vertex = self._tree.query(queries)[1]
         last = len(self.points) - 2
         segments = np.stack([np.maximum(np.minimum(vertex - 1, last), 0), np.minimum(vertex, last)], axis=1)  # (Q, 2)
         start = self.points[segments]  # (Q, 2, 2)
@@ -127,8 +132,8 @@ class ReferencePath:
         """(P,) speed at which the curvature within ``lookahead`` metres ahead stays under the limit."""
         speed = np.sqrt(lateral_acceleration / np.maximum(np.abs(self.curvature), 1e-6))
         window = max(1, int(round(lookahead / SPACING)))
-        padded = np.concatenate([speed, np.full(window - 1, speed[-1])])
-        return np.lib.stride_tricks.sliding_window_view(padded, window).min(axis=1)
+        # The minimum over points i .. i + window - 1 (the last point's speed beyond the end).
+        return minimum_filter1d(speed, size=window, mode="nearest", origin=-(window // 2))
 
 
 class LaneGraph:
@@ -156,6 +161,21 @@ class LaneGraph:
         self.ends = np.array([lane.centerline[-1] for lane in lanes])
         self.start_tangents = np.array([t[0] for t in tangents])
         self.end_tangents = np.array([t[-1] for t in tangents])
+        self.arcs = [arc_length(lane.centerline) for lane in lanes]  # cumulative length along each lane
+
+    def same_lanes(self, lanes: Sequence[Lane]) -> bool:
+        """Whether ``lanes`` are this graph's (a recorder hands out the same lanes step after step)."""
+        lanes = [lane for lane in lanes if len(lane.centerline) >= 2]
+        return len(lanes) == len(self.lanes) and all(
+            a is b or (a.id == b.id and a.width == b.width and a.speed_limit == b.speed_limit and np.array_equal(a.centerline, b.centerline))
+            for a, b in zip(lanes, self.lanes)
+        )
+
+    def nearest_point(self, lane: int, position: np.ndarray) -> int:
+        """Index into ``points`` of ``lane``'s centerline point nearest to ``position``."""
+        own = np.flatnonzero(self.lane_of_point == lane)
+        offset = self.points[own] - position
+        return int(own[np.argmin(offset[:, 0] ** 2 + offset[:, 1] ** 2)])
 
     def index(self, lane_id: str) -> int | None:
         for k, lane in enumerate(self.lanes):
@@ -199,9 +219,7 @@ class LaneGraph:
         Sides follow the sign of the lateral offset (left normal of the lane's direction). In
         highway-env's frame (y down on screen) +1 is the driver's right, i.e. higher lane index.
         """
-        position = np.asarray(position, dtype=float)
-        own = np.flatnonzero(self.lane_of_point == lane)
-        nearest = own[np.argmin(np.linalg.norm(self.points[own] - position, axis=1))]
+        nearest = self.nearest_point(lane, np.asarray(position, dtype=float))
         direction, centre = self.tangents[nearest], self.points[nearest]
         points, lateral = self._beside(centre, direction, PARALLEL)
         width = self.width[lane]
@@ -244,8 +262,7 @@ class LaneGraph:
         self, lane: int, position: np.ndarray, ahead: float, behind: float, route: Sequence[RouteEdge] | None
     ) -> ReferencePath:
         """The reference path along ``lane`` and its successors, from ``behind`` m before ``position`` to ``ahead`` m after it."""
-        centerline = self.lanes[lane].centerline
-        arc = arc_length(centerline)
+        centerline, arc = self.lanes[lane].centerline, self.arcs[lane]
         here = int(np.argmin(np.sum((centerline - position) ** 2, axis=1)))  # points are ~1 m apart
         start_index = int(np.searchsorted(arc, arc[here] - behind))
         pieces = [centerline[start_index:]]
@@ -258,7 +275,7 @@ class LaneGraph:
             chain.append(nxt)
             pieces.append(self.lanes[nxt].centerline)
             gap = np.linalg.norm(pieces[-1][0] - pieces[-2][-1])
-            length += gap + float(arc_length(pieces[-1])[-1])
+            length += gap + float(self.arcs[nxt][-1])
         points = np.concatenate(pieces)
         piece = np.concatenate([np.full(len(p), k) for k, p in enumerate(pieces)])
         keep = np.concatenate([[True], np.linalg.norm(np.diff(points, axis=0), axis=1) > 1e-6])

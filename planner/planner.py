@@ -123,6 +123,7 @@ class Planner:
         self.lanes.reset()
         self._previous: tuple[float, np.ndarray] | None = None  # (time, controls) of the last plan
         self._last_control = np.zeros(CONTROL_SIZE)
+        self._graph: LaneGraph | None = None
         self.last_plan: Plan | None = None
 
     def route_through(
@@ -159,7 +160,7 @@ class Planner:
         ego = scene.current(scene.ego_id)
         if not np.all(np.isfinite(ego)):
             raise ValueError(f"ego state contains NaN or infinite values: {ego}")
-        graph = LaneGraph(scene.lanes)
+        graph = self._lane_graph(scene)
         prediction_time = 0.0
         if forecasts is None:
             start = time.perf_counter()
@@ -188,6 +189,12 @@ class Planner:
         self._last_control = plan.controls[0].copy()
         self.last_plan = plan
         return plan
+
+    def _lane_graph(self, scene: Scene) -> LaneGraph:
+        """The scene's lane graph, kept from the last step while the lanes stay the same."""
+        if self._graph is None or not self._graph.same_lanes(scene.lanes):
+            self._graph = LaneGraph(scene.lanes)
+        return self._graph
 
     def _solve(self, scene: Scene, state, ego_size, modes: ForecastModes, graph: LaneGraph, choice: LaneChoice, forecasts) -> Plan:
         """One QP around the linearisation point; raises ``PlanningError`` when it gives no usable plan."""

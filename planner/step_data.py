@@ -41,8 +41,9 @@ def step_data(
     n = config.horizon
     jac_state, jac_control, next_states = model.linearise(nominal, controls)
 
-    # References at the nominal trajectory's projections onto the lane.
-    s, lateral = path.project(nominal[1:, :2])
+    # References at the nominal trajectory's projections onto the lane (and the ego's now, in the same call).
+    s, lateral = path.project(np.vstack([nominal[1:, :2], state[None, :2]]))
+    s_now, s, lateral = s[-1:], s[:-1], lateral[:-1]
     _, tangent, ref_heading = path.sample(s)
     normal = np.stack([-tangent[:, 1], tangent[:, 0]], axis=1)
     heading = nominal[1:, 2]
@@ -73,7 +74,7 @@ def step_data(
 
     # The heading bound keeps the plan from turning across the lane (a swerve or a loop);
     # it never excludes the heading the ego has now.
-    _, _, heading_now_ref = path.sample(path.project(state[None, :2])[0])
+    _, _, heading_now_ref = path.sample(s_now)
     heading_now_error = float(np.angle(np.exp(1j * (state[2] - heading_now_ref[0]))))
     speed_bounds = np.stack(
         [

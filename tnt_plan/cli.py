@@ -182,6 +182,18 @@ def _bench(args: argparse.Namespace) -> int:
                 f" constant velocity median {cv['median_ms']:.3f} ms"
                 + (f"; reference ({reference.config.encoder} encoder) median {result['reference'][count]['median_ms']:.2f} ms" if reference else "")
             )
+    if args.what == "plan":
+        from tnt_plan.evaluate.plan_bench import plan_latency
+
+        result = plan_latency(args.scene_agents, args.modes, steps=args.repeats, closed_loop_steps=args.steps)
+        scene, loop = result["scene"], result["closed_loop"]
+        print(f"plan() on {result['machine']} (load {result['load_average_before'][0]:.2f}):")
+        print(f"  {scene['agents']} agents x {scene['modes']} modes, {scene['collision_rows_median']:.0f} collision rows: plan median "
+              f"{scene['plan']['median_ms']:.2f} ms (p95 {scene['plan']['p95_ms']:.2f}); its QP solve {scene['qp_solve_in_plan']['median_ms']:.2f} ms;"
+              f" raw OSQP solve of the same QPs {scene['raw_osqp_solve']['median_ms']:.2f} ms")
+        print(f"  closed loop (highway, cv forecasts, {loop['plan_without_prediction']['count']} steps): plan without prediction median "
+              f"{loop['plan_without_prediction']['median_ms']:.2f} ms (p95 {loop['plan_without_prediction']['p95_ms']:.2f});"
+              f" raw OSQP solve {loop['raw_osqp_solve']['median_ms']:.2f} ms")
     if args.what == "qp":
         from tnt_plan.evaluate.qp_bench import format_qp_table, qp_benchmark
 
@@ -402,8 +414,8 @@ def build_parser() -> argparse.ArgumentParser:
     report.set_defaults(run=_drive_report)
 
     bench = commands.add_parser("bench", help="benchmarks")
-    bench.add_argument("what", choices=["latency", "eth-ucy", "av2", "qp"])
-    bench.add_argument("--steps", type=int, default=300, help="qp: closed-loop steps (seeds 1 and 2) whose QPs every solver replays")
+    bench.add_argument("what", choices=["latency", "plan", "eth-ucy", "av2", "qp"])
+    bench.add_argument("--steps", type=int, default=300, help="qp: closed-loop steps (seeds 1 and 2) whose QPs every solver replays; plan: closed-loop steps timed")
     bench.add_argument("--data", type=Path, help="eth-ucy: the folder of ETH/UCY .txt files; av2: the folder of scenario folders")
     bench.add_argument("--eval-only", action="store_true", help="eth-ucy: evaluate the shipped weights, no training")
     bench.add_argument("--work", type=Path, default=Path("runs/eth-ucy"), help="eth-ucy: caches, checkpoints and the trained weights")
@@ -417,6 +429,8 @@ def build_parser() -> argparse.ArgumentParser:
     bench.add_argument("--repeats", type=int, default=50)
     bench.add_argument("--reference", type=Path, help="latency: a second TNT weights file timed in the same run (e.g. the agent-centric encoder)")
     bench.add_argument("--busy", type=int, default=0, help="latency: processes that run TNT beside the timed calls (second episodes)")
+    bench.add_argument("--scene-agents", type=int, default=10, help="plan: agents in the hand-built scene")
+    bench.add_argument("--modes", type=int, default=6, help="plan: forecast modes per agent in the hand-built scene")
     bench.add_argument("--json", type=Path)
     bench.set_defaults(run=_bench)
 
