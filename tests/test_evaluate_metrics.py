@@ -32,15 +32,26 @@ def test_lateral_acceleration_on_a_circle():
     assert max_lateral_acceleration(states, DT) == pytest.approx(speed**2 / radius, rel=1e-6)
 
 
+CARS = (5.0, np.array([5.0]))  # ego and other lengths [m]: highway-env's cars
+
+
 def test_gap_and_ttc_to_a_slower_car_ahead():
     ego = straight(0.0, 20.0)
     lead = straight(30.0, 10.0)[None]
     valid = np.ones((1, 50), dtype=bool)
     # The bumper gap closes from 25 m at 10 m/s: after 9 steps (0.9 s) it is 16 m, so TTC = 1.6 s.
-    assert min_gap(ego[:10], lead[:, :10], valid[:, :10]) == pytest.approx(16.0)
-    assert min_time_to_collision(ego[:10], lead[:, :10], valid[:, :10]) == pytest.approx(1.6)
+    assert min_gap(ego[:10], lead[:, :10], valid[:, :10], CARS) == pytest.approx(16.0)
+    assert min_time_to_collision(ego[:10], lead[:, :10], valid[:, :10], CARS) == pytest.approx(1.6)
     # Driving through the car is an overlap: a negative gap.
-    assert min_gap(ego, lead, valid) == pytest.approx(-5.0)
+    assert min_gap(ego, lead, valid, CARS) == pytest.approx(-5.0)
+
+
+def test_gaps_use_the_vehicles_own_lengths():
+    ego = straight(0.0, 20.0)
+    lead = straight(30.0, 20.0)[None]
+    valid = np.ones((1, 50), dtype=bool)
+    assert min_gap(ego, lead, valid, CARS) == pytest.approx(25.0)
+    assert min_gap(ego, lead, valid, (5.0, np.array([12.0]))) == pytest.approx(30.0 - 8.5), "a truck ahead: half of 5 m + half of 12 m"
 
 
 def test_neighbour_lane_and_opening_gaps_do_not_count():
@@ -48,17 +59,17 @@ def test_neighbour_lane_and_opening_gaps_do_not_count():
     beside = straight(2.0, 20.0, y=4.0)[None]  # next lane, alongside
     faster_ahead = straight(20.0, 30.0)[None]  # pulling away
     valid = np.ones((1, 50), dtype=bool)
-    assert min_gap(ego, beside, valid) == float("inf")
-    assert min_time_to_collision(ego, faster_ahead, valid) == float("inf")
-    assert min_gap(ego, faster_ahead, valid) == pytest.approx(15.0)
+    assert min_gap(ego, beside, valid, CARS) == float("inf")
+    assert min_time_to_collision(ego, faster_ahead, valid, CARS) == float("inf")
+    assert min_gap(ego, faster_ahead, valid, CARS) == pytest.approx(15.0)
     invalid = np.zeros((1, 50), dtype=bool)
-    assert min_gap(ego, straight(10.0, 20.0)[None], invalid) == float("inf")
+    assert min_gap(ego, straight(10.0, 20.0)[None], invalid, CARS) == float("inf")
 
 
 def test_driving_metrics_summary_and_bad_shapes():
     ego = straight(0.0, 20.0)
-    result = driving_metrics(ego, np.zeros((0, 50, 5)), np.zeros((0, 50), dtype=bool), DT)
+    result = driving_metrics(ego, np.zeros((0, 50, 5)), np.zeros((0, 50), dtype=bool), DT, lengths=(5.0, np.zeros(0)))
     assert result["mean_speed"] == pytest.approx(20.0) and result["distance"] == pytest.approx(20.0 * 4.9)
     assert result["min_ttc"] == float("inf")
     with pytest.raises(ValueError, match="ego"):
-        driving_metrics(ego[:, :4], np.zeros((0, 50, 5)), np.zeros((0, 50), dtype=bool), DT)
+        driving_metrics(ego[:, :4], np.zeros((0, 50, 5)), np.zeros((0, 50), dtype=bool), DT, lengths=(5.0, np.zeros(0)))

@@ -36,61 +36,52 @@ class ConstantSpeedLane:
     """One mode: the current speed along the closest lane (and its successors); constant velocity off-lane.
 
     A lane is a candidate when its centerline is within ``max_offset`` of the agent and its
-    direction within ``max_angle`` of the agent's heading. A successor is a lane that starts within
-    ``join_distance`` of where the current one ends; of several (a junction), the straightest.
+    direction within ``max_angle`` of the agent's heading. Its successors are the planner's
+    (``planner.lanes.LaneGraph.successor``: the lane that starts where it ends, straight on at a fork).
     """
 
-    def __init__(self, horizon: int = FUTURE_STEPS, dt: float = DT, max_offset: float = 3.0, max_angle: float = np.pi / 4, join_distance: float = 1.5):
+    def __init__(self, horizon: int = FUTURE_STEPS, dt: float = DT, max_offset: float = 3.0, max_angle: float = np.pi / 4):
         self.horizon, self.dt = horizon, dt
-        self.max_offset, self.max_angle, self.join_distance = max_offset, max_angle, join_distance
+        self.max_offset, self.max_angle = max_offset, max_angle
         self.fallback = ConstantVelocity(horizon, dt)
 
-    def _closest(self, lanes: list[Lane], position: np.ndarray, heading: float) -> tuple[Lane, int] | None:
+    def _closest(self, lanes: list[Lane], position: np.ndarray, heading: float) -> tuple[int, int] | None:
+        """(lane index, nearest point index) of the closest candidate lane, or None."""
         best, best_distance = None, self.max_offset
-        for lane in lanes:
+        for k, lane in enumerate(lanes):
             line = lane.centerline
             distance = np.linalg.norm(line - position, axis=1)
             i = int(np.argmin(distance))
             j = min(i + 1, len(line) - 1)
-            k = max(j - 1, 0)
-            direction = np.arctan2(*(line[j] - line[k])[::-1])
+            k_before = max(j - 1, 0)
+            direction = np.arctan2(*(line[j] - line[k_before])[::-1])
             angle = abs((direction - heading + np.pi) % (2 * np.pi) - np.pi)
             if distance[i] < best_distance and angle < self.max_angle:
-                best, best_distance = (lane, i), distance[i]
-        return best
-
-    def _successor(self, lanes: list[Lane], lane: Lane) -> Lane | None:
-        end = lane.centerline[-1]
-        exit_direction = lane.centerline[-1] - lane.centerline[-2]
-        best, best_turn = None, np.inf
-        for other in lanes:
-            if other is lane or len(other.centerline) < 2 or np.linalg.norm(other.centerline[0] - end) > self.join_distance:
-                continue
-            entry = other.centerline[1] - other.centerline[0]
-            turn = abs(np.arctan2(np.cross(exit_direction, entry), np.dot(exit_direction, entry)))
-            if turn < best_turn:
-                best, best_turn = other, turn
+                best, best_distance = (k, i), distance[i]
         return best
 
     def predict(self, scene: Scene, agent_ids: Sequence[int] | None = None) -> dict[int, AgentForecast]:
+        from planner.lanes import LaneGraph
+
+        graph = LaneGraph(scene.lanes) if any(len(lane.centerline) >= 2 for lane in scene.lanes) else None
         result = {}
         for agent in _agents(scene, agent_ids):
             state = scene.current(agent)
             speed = float(np.hypot(state[2], state[3]))
-            found = self._closest(scene.lanes, state[:2], state[4])
+            found = None if graph is None else self._closest(graph.lanes, state[:2], state[4])
             if found is None:
                 result.update(self.fallback.predict(scene, [agent]))
                 continue
             lane, i = found
-            path, visited = [lane.centerline[i:]], {id(lane)}
+            path, visited = [graph.lanes[lane].centerline[i:]], {lane}
             length = arc_length(path[0])[-1]
             while length < speed * self.horizon * self.dt:
-                lane = self._successor(scene.lanes, lane)
-                if lane is None or id(lane) in visited:
+                lane = graph.successor(lane, None)
+                if lane is None or lane in visited:
                     break
-                visited.add(id(lane))
-                path.append(lane.centerline[1:])
-                length += arc_length(lane.centerline)[-1]
+                visited.add(lane)
+                path.append(graph.lanes[lane].centerline[1:])
+                length += graph.arcs[lane][-1]
             line = np.concatenate(path)
             arc = arc_length(line)
             s = speed * np.arange(1, self.horizon + 1) * self.dt

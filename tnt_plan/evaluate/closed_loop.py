@@ -165,7 +165,7 @@ def run_episode(task: EpisodeTask, weights: str | None = None) -> dict:
         if terminated or truncated or crashed or off_road:
             break
     wall = time.perf_counter() - started
-    ids, states, valid, _ = recorder.tracks()
+    ids, states, valid, size = recorder.tracks()
     others = ids != EGO_ID
     result = {
         **asdict(task),
@@ -173,7 +173,7 @@ def run_episode(task: EpisodeTask, weights: str | None = None) -> dict:
         "collision": crashed,
         "off_road": off_road,
         "completed": completed(env, crashed, off_road, truncated or recorder.step >= steps, terminated, exited),
-        **driving_metrics(states[~others][0], states[others], valid[others], DT),
+        **driving_metrics(states[~others][0], states[others], valid[others], DT, lengths=(float(size[~others][0, 0]), size[others, 0])),
         "planner_time_median": float(np.median(plan_times)) if plan_times else None,
         "planner_time_p99": float(np.percentile(plan_times, 99)) if plan_times else None,
         "fallbacks": fallbacks,

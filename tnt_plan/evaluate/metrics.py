@@ -12,7 +12,6 @@ import numpy as np
 from tnt_plan.scene import arc_length
 
 LANE_BAND = 2.0  # m, half-width of the band ahead of and behind the ego that counts as its lane
-VEHICLE_LENGTH = 5.0  # m, highway-env's vehicles
 
 
 def speeds(states: np.ndarray) -> np.ndarray:
@@ -51,30 +50,46 @@ def _in_lane_band(ego: np.ndarray, others: np.ndarray, valid: np.ndarray):
     return longitudinal, valid & (np.abs(lateral) < LANE_BAND)
 
 
-def min_gap(ego: np.ndarray, others: np.ndarray, valid: np.ndarray) -> float:
-    """Smallest bumper-to-bumper distance to a vehicle in the ego's lane band [m]; inf if none."""
+def _bumpers(lengths: tuple[float, np.ndarray], count: int) -> np.ndarray:
+    """Centre-to-centre distance at which each other vehicle touches the ego, (A, 1): half of both lengths."""
+    ego_length, other_lengths = lengths
+    other_lengths = np.broadcast_to(np.asarray(other_lengths, dtype=float), (count,))
+    return (0.5 * (ego_length + other_lengths))[:, None]
+
+
+def min_gap(ego: np.ndarray, others: np.ndarray, valid: np.ndarray, lengths: tuple[float, np.ndarray]) -> float:
+    """Smallest bumper-to-bumper distance to a vehicle in the ego's lane band [m]; inf if none.
+
+    :param lengths: the ego's length and the others' (A,) [m] (``Scene.size``, the recorder's sizes)
+    """
     if others.size == 0:
         return float("inf")
     longitudinal, band = _in_lane_band(ego, others, valid)
-    gaps = np.abs(longitudinal) - VEHICLE_LENGTH
+    gaps = np.abs(longitudinal) - _bumpers(lengths, len(others))
     return float(np.min(gaps[band])) if band.any() else float("inf")
 
 
-def min_time_to_collision(ego: np.ndarray, others: np.ndarray, valid: np.ndarray) -> float:
-    """Smallest gap / closing speed to a vehicle in the ego's lane band, ahead or behind [s]; inf if none closes."""
+def min_time_to_collision(ego: np.ndarray, others: np.ndarray, valid: np.ndarray, lengths: tuple[float, np.ndarray]) -> float:
+    """Smallest gap / closing speed to a vehicle in the ego's lane band, ahead or behind [s]; inf if none closes.
+
+    :param lengths: the ego's length and the others' (A,) [m]
+    """
     if others.size == 0:
         return float("inf")
     longitudinal, band = _in_lane_band(ego, others, valid)
     c, s = np.cos(ego[:, 4]), np.sin(ego[:, 4])
     relative_speed = c * (others[:, :, 2] - ego[None, :, 2]) + s * (others[:, :, 3] - ego[None, :, 3])
     closing = -np.sign(longitudinal) * relative_speed  # > 0 when the gap shrinks
-    gap = np.maximum(np.abs(longitudinal) - VEHICLE_LENGTH, 0.0)
+    gap = np.maximum(np.abs(longitudinal) - _bumpers(lengths, len(others)), 0.0)
     mask = band & (closing > 1e-6)
     return float(np.min(gap[mask] / closing[mask])) if mask.any() else float("inf")
 
 
-def driving_metrics(ego: np.ndarray, others: np.ndarray, valid: np.ndarray, dt: float) -> dict:
-    """Speed, distance, comfort and safety margins of one episode's ego track."""
+def driving_metrics(ego: np.ndarray, others: np.ndarray, valid: np.ndarray, dt: float, *, lengths: tuple[float, np.ndarray]) -> dict:
+    """Speed, distance, comfort and safety margins of one episode's ego track.
+
+    :param lengths: the ego's length and the others' (A,) [m], for the gaps
+    """
     if ego.ndim != 2 or ego.shape[1] != 5 or len(ego) == 0:
         raise ValueError(f"ego states must have shape (T, 5) with T >= 1, got {ego.shape}")
     if others.shape[1:] != ego.shape or valid.shape != others.shape[:2]:
@@ -84,6 +99,6 @@ def driving_metrics(ego: np.ndarray, others: np.ndarray, valid: np.ndarray, dt: 
         "distance": distance_travelled(ego),
         "rms_jerk": rms_jerk(ego, dt),
         "max_lateral_acceleration": max_lateral_acceleration(ego, dt),
-        "min_ttc": min_time_to_collision(ego, others, valid),
-        "min_gap": min_gap(ego, others, valid),
+        "min_ttc": min_time_to_collision(ego, others, valid, lengths),
+        "min_gap": min_gap(ego, others, valid, lengths),
     }
