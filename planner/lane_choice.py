@@ -101,9 +101,15 @@ class LaneSelector:
         physical, target, start = self._target(graph, position, heading, on_route, route, time)
         ahead = max(speed * self.horizon_time + PATH_AHEAD, MIN_PATH_AHEAD)
         paths = {target: graph.path(start, position, ahead, PATH_BEHIND, route)}
-        s_ego, _ = paths[target].project(position[None])
-        candidates = self._candidates(graph, paths[target], physical, target, position, route, on_route)
-        s_items, e_items, times, crossing = self._frenet_items(paths[target], modes)
+        others = self._other_lanes(graph, physical, target, position, route, on_route)
+        points, times, every = self._mode_samples(modes)
+        # One projection onto the target's path: the ego, the other candidates' nearest points, the mode samples.
+        queries = np.vstack([position[None], graph.points[[graph.nearest_point(lane, position) for lane in others]], points.reshape(-1, 2)])
+        s_all, lateral_all = paths[target].project(queries)
+        s_ego = s_all[:1]
+        candidates = {target: 0.0, **{lane: float(offset) for lane, offset in zip(others, lateral_all[1 : 1 + len(others)])}}
+        s_items, e_items = s_all[1 + len(others) :].reshape(points.shape[:2]), lateral_all[1 + len(others) :].reshape(points.shape[:2])
+        crossing = self._crossing(points, s_items, every)
         costs, allowed, changes, blocked = {}, {}, {}, {}
         for lane, offset in candidates.items():
             limit = graph.lanes[lane].speed_limit or np.inf
@@ -167,8 +173,8 @@ class LaneSelector:
             start = target
         return physical, target, start
 
-    def _candidates(self, graph: LaneGraph, path: ReferencePath, physical: int, target: int, position, route, on_route) -> dict[int, float]:
-        """The lanes that compete: {lane: its lateral offset from the target's path}, the target first."""
+    def _other_lanes(self, graph: LaneGraph, physical: int, target: int, position, route, on_route) -> list[int]:
+        """The lanes that compete with the target: its neighbours (on the route, if it has one) and the lane the ego is in."""
         others = []
         for lane in graph.neighbours(target, position).values():
             if route and on_route and lane not in on_route and target in on_route:
@@ -176,10 +182,7 @@ class LaneSelector:
             others.append(lane)
         if physical != target and physical not in others:
             others.append(physical)
-        if not others:
-            return {target: 0.0}
-        _, offsets = path.project(graph.points[[graph.nearest_point(lane, position) for lane in others]])
-        return {target: 0.0, **{lane: float(offset) for lane, offset in zip(others, offsets)}}
+        return others
 
     def _cost(self, graph, lane: int, speed_lost: float, changes: float, blocked: bool, position, route, *, is_target: bool, time: float,
               target_cost: float) -> float:  # fmt: skip
@@ -235,23 +238,20 @@ class LaneSelector:
             left += float(graph.arcs[lane][-1])
         return left
 
-    def _frenet_items(self, path: ReferencePath, modes: ForecastModes) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        """Arc length, lateral offset and whether it crosses the path, for every mode now and every
-        ``SAMPLE_EVERY`` of the forecast: (M, S) each, and the times (S,)."""
+    def _mode_samples(self, modes: ForecastModes) -> tuple[np.ndarray, np.ndarray, int]:
+        """Every mode's position now and every ``SAMPLE_EVERY`` of the forecast: (M, S, 2), the times (S,), steps between samples."""
         every = max(1, int(round(SAMPLE_EVERY / self.dt)))
         steps = np.arange(0, self.horizon + 1, every)
         steps = steps[steps <= modes.positions.shape[1]]
-        times = steps * self.dt
-        if modes.count == 0:
-            return np.zeros((0, len(steps))), np.zeros((0, len(steps))), times, np.zeros((0, len(steps)), bool)
         points = np.concatenate([modes.start[:, None], modes.positions[:, steps[1:] - 1]], axis=1)
-        s, lateral = path.project(points.reshape(-1, 2))
-        s, lateral = s.reshape(points.shape[:2]), lateral.reshape(points.shape[:2])
-        if len(steps) < 2:  # a horizon shorter than one sample: nothing to tell a crossing by
-            return s, lateral, times, np.zeros(s.shape, bool)
+        return points, steps * self.dt, every
+
+    def _crossing(self, points: np.ndarray, s: np.ndarray, every: int) -> np.ndarray:
+        """(M, S) whether a mode sample moves across the path: faster than ``CROSSING_SPEED``, more than ``CROSSING_ANGLE`` off it."""
+        if points.shape[1] < 2:  # a horizon shorter than one sample: nothing to tell a crossing by
+            return np.zeros(s.shape, bool)
         travel = np.linalg.norm(np.gradient(points, axis=1), axis=2)
-        crossing = (travel > CROSSING_SPEED * every * self.dt) & (np.gradient(s, axis=1) < np.cos(CROSSING_ANGLE) * travel)
-        return s, lateral, times, crossing
+        return (travel > CROSSING_SPEED * every * self.dt) & (np.gradient(s, axis=1) < np.cos(CROSSING_ANGLE) * travel)
 
     def _speed_allowed(self, s_items, in_lane, crossing, times, *, s_ego: float, speed: float, lane_desired: float, modes: ForecastModes) -> float:
         """The speed the traffic in a lane allows, probability-weighted per agent.
