@@ -74,7 +74,7 @@ class Plan:
     :param iterations: solver iterations
     :param lane_id: the lane followed at the ego's position
     :param lane_costs: the lane choice's candidate costs {lane id: m/s-equivalent}
-    :param reference: (N+1, 2) reference-lane centre at the trajectory's projections
+    :param path: the reference path followed (None when a fallback found no lane)
     :param dropped_mass: {agent id: forecast probability mass pruned}
     """
 
@@ -90,8 +90,16 @@ class Plan:
     iterations: int = 0
     lane_id: str = ""
     lane_costs: dict[str, float] = field(default_factory=dict)
-    reference: np.ndarray | None = None
+    path: ReferencePath | None = None
     dropped_mass: dict[int, float] = field(default_factory=dict)
+
+    @property
+    def reference(self) -> np.ndarray | None:
+        """(N+1, 2) the reference lane's centre at the trajectory's projections (computed when asked)."""
+        if self.path is None:
+            return None
+        s_plan, _ = self.path.project(self.trajectory[:, :2])
+        return self.path.sample(s_plan)[0]
 
 
 class Planner:
@@ -232,7 +240,7 @@ class Planner:
             iterations=solution.iterations,
             lane_id=choice.lane_id,
             lane_costs=choice.costs,
-            reference=self._reference(choice.path, trajectory),
+            path=choice.path,
         )
 
     def _linearisation_point(self, time_now: float, state, ego_size, modes: ForecastModes, choice: LaneChoice):
@@ -281,14 +289,6 @@ class Planner:
         rows.overflow = overflow
         return rows, (rows.step - 1) * per_step + rank[fits]
 
-    @staticmethod
-    def _reference(path: ReferencePath | None, trajectory: np.ndarray) -> np.ndarray | None:
-        """The reference lane's centre at the trajectory's projections."""
-        if path is None:
-            return None
-        s_plan, _ = path.project(trajectory[:, :2])
-        return path.sample(s_plan)[0]
-
     def _track(self, state: np.ndarray, path: ReferencePath | None, speed: float, braking: bool = False) -> np.ndarray:
         c = self.config
         return track(self.model, state, path, speed, horizon=c.horizon, comfort_acceleration=c.comfort_acceleration,
@@ -316,5 +316,5 @@ class Planner:
             qp_time=solution.solve_time if solution is not None else 0.0,
             iterations=solution.iterations if solution is not None else 0,
             lane_id=path.lane_ids[0] if path is not None and path.lane_ids else "",
-            reference=self._reference(path, trajectory),
+            path=path,
         )
