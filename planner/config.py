@@ -173,6 +173,8 @@ class PlannerConfig:
     :param dt: step [s]; scenes and forecasts must use the same
     :param forecast_range: only agents this close to the ego are forecast and constrained [m]; at 3 s
         and highway-env's speed differences, farther ones cannot reach the ego's plan
+    :param prediction_budget: forecasts that take longer than this are replaced by the fallback
+        predictor's [s] (None: no limit; a control step is 0.1 s)
     :param substeps: Euler steps of the model per step (the env's simulation / policy frequency)
     :param desired_speed: speed wanted where the lane's speed limit and traffic allow [m/s]
     :param max_speed: upper speed bound (highway-env's Vehicle.MAX_SPEED) [m/s]
@@ -196,6 +198,7 @@ class PlannerConfig:
     horizon: int = FUTURE_STEPS
     dt: float = DT
     forecast_range: float = 60.0
+    prediction_budget: float | None = None
     substeps: int = 1
     desired_speed: float = 30.0
     max_speed: float = 40.0
@@ -215,6 +218,8 @@ class PlannerConfig:
         _check(self, positive=("dt", "forecast_range", "desired_speed", "max_speed", "max_acceleration", "max_steering",
                                "max_lateral_acceleration", "curve_acceleration", "comfort_acceleration", "max_heading_error"),
                integer=[("horizon", 1), ("substeps", 1)])  # fmt: skip
+        if self.prediction_budget is not None:
+            _check(self, positive=("prediction_budget",))
         if not (np.isfinite(self.min_acceleration) and self.min_acceleration < 0):
             raise ValueError(f"PlannerConfig.min_acceleration must be negative, got {self.min_acceleration}")
         for name, kind in (("weights", CostWeights), ("collision", CollisionSettings), ("lanes", LaneChoiceSettings), ("solver", SolverSettings)):

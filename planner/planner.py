@@ -38,7 +38,7 @@ from planner.qp import CollisionRows, MpcQP
 from planner.route import RouteEdge, admissible_lanes
 from planner.step_data import step_data
 from planner.tracker import track
-from tnt_plan.forecast import AgentForecast
+from tnt_plan.forecast import AgentForecast, ConstantVelocity
 from tnt_plan.scene import Scene
 
 # The linearisation point.
@@ -75,6 +75,9 @@ class Plan:
     :param lane_id: the lane followed at the ego's position
     :param lane_costs: the lane choice's candidate costs {lane id: m/s-equivalent}
     :param path: the reference path followed (None when a fallback found no lane)
+    :param prediction_fault: why the planner's predictor was replaced by its fallback predictor this
+        step ("" when it was not): "<exception type>: <message>" when it raised or returned forecasts
+        that do not fit, "missing: ..." when agents went unforecast, "late: ..." past the budget
     :param dropped_mass: {agent id: forecast probability mass pruned}
     """
 
@@ -91,6 +94,7 @@ class Plan:
     lane_id: str = ""
     lane_costs: dict[str, float] = field(default_factory=dict)
     path: ReferencePath | None = None
+    prediction_fault: str = ""
     dropped_mass: dict[int, float] = field(default_factory=dict)
 
     @property
@@ -108,16 +112,23 @@ class Planner:
     :param predictor: any object with ``predict(scene, agent_ids=None) -> {id: AgentForecast}``
     :param config: planner parameters
     :param strict: raise ``PlanningError`` instead of falling back (for tests: a fallback there hides a failure)
+    :param fallback_predictor: forecasts the step when ``predictor`` fails mid-episode (raises,
+        returns forecasts that do not fit the scene or the plan, or answers later than
+        ``PlannerConfig.prediction_budget``); default constant velocity
     """
 
-    def __init__(self, predictor, config: PlannerConfig | None = None, *, strict: bool = False):
-        if not callable(getattr(predictor, "predict", None)):
-            raise ValueError(f"predictor must have a predict(scene) method, got {type(predictor).__name__}")
+    def __init__(self, predictor, config: PlannerConfig | None = None, *, strict: bool = False, fallback_predictor=None):
+        for name, candidate in (("predictor", predictor), ("fallback_predictor", fallback_predictor)):
+            if candidate is not None and not callable(getattr(candidate, "predict", None)):
+                raise ValueError(f"{name} must have a predict(scene) method, got {type(candidate).__name__}")
+        if predictor is None:
+            raise ValueError("predictor must have a predict(scene) method, got NoneType")
         self.predictor = predictor
         self.config = config = config or PlannerConfig()
         if not isinstance(config, PlannerConfig):
             raise ValueError(f"config must be a PlannerConfig, got {type(config).__name__}")
         self.strict = bool(strict)
+        self.fallback_predictor = fallback_predictor or ConstantVelocity(config.horizon, config.dt)
         self.model = BicycleModel(dt=config.dt, substeps=config.substeps, horizon=config.horizon)
         self.qp = build_qp(config)
         self.lanes = LaneSelector(
@@ -169,14 +180,13 @@ class Planner:
         if not np.all(np.isfinite(ego)):
             raise ValueError(f"ego state contains NaN or infinite values: {ego}")
         graph = self._lane_graph(scene)
-        prediction_time = 0.0
+        prediction_time, fault = 0.0, ""
         if forecasts is None:
             start = time.perf_counter()
-            distance = np.linalg.norm(scene.history[:, -1, :2] - ego[:2], axis=1)
-            near = [int(a) for a, d in zip(scene.agent_ids, distance) if a != scene.ego_id and d <= config.forecast_range]
-            forecasts = self.predictor.predict(scene, near)
+            forecasts, fault = self._forecast(scene, ego)
             prediction_time = time.perf_counter() - start
-        forecasts = validate_forecasts(forecasts, scene, horizon=config.horizon, dt=config.dt)
+        else:  # the caller's own forecasts: bad ones are its error
+            forecasts = validate_forecasts(forecasts, scene, horizon=config.horizon, dt=config.dt)
 
         start = time.perf_counter()
         modes = stack_modes(scene, forecasts, config.horizon, epsilon=config.collision.mode_epsilon, min_probability=config.collision.min_probability)
@@ -192,11 +202,38 @@ class Planner:
             plan = self._fallback(state, graph, route, scene.time, forecasts, f"fallback: {failure}", failure.solution)
         plan.solve_time = time.perf_counter() - start
         plan.prediction_time = prediction_time
+        plan.prediction_fault = fault
         plan.dropped_mass = modes.dropped_mass
         self._previous = (scene.time, plan.controls)
         self._last_control = plan.controls[0].copy()
         self.last_plan = plan
         return plan
+
+    def _forecast(self, scene: Scene, ego: np.ndarray) -> tuple[dict[int, AgentForecast], str]:
+        """The predictor's forecasts of the agents within ``forecast_range``, or the fallback predictor's and why.
+
+        A predictor is another component: in a running episode its failure is a fault to survive,
+        whatever it raised. The fallback predictor's own failure is not caught.
+        """
+        config = self.config
+        distance = np.linalg.norm(scene.history[:, -1, :2] - ego[:2], axis=1)
+        near = [int(a) for a, d in zip(scene.agent_ids, distance) if a != scene.ego_id and d <= config.forecast_range]
+        start = time.perf_counter()
+        try:
+            forecasts = validate_forecasts(self.predictor.predict(scene, near), scene, horizon=config.horizon, dt=config.dt)
+            missing = sorted(set(near) - set(forecasts))
+            elapsed = time.perf_counter() - start
+            if missing:
+                fault = f"missing: no forecast for agents {missing}"
+            elif config.prediction_budget is not None and elapsed > config.prediction_budget:
+                fault = f"late: {1000 * elapsed:.0f} ms, budget {1000 * config.prediction_budget:.0f} ms"
+            else:
+                return forecasts, ""
+        except Exception as error:  # noqa: BLE001 - see the docstring: the predictor's failure is a fault here
+            fault = f"{type(error).__name__}: {error}"
+        if self.strict:
+            raise PlanningError(f"predictor failed: {fault}")
+        return validate_forecasts(self.fallback_predictor.predict(scene, near), scene, horizon=config.horizon, dt=config.dt), fault
 
     def _lane_graph(self, scene: Scene) -> LaneGraph:
         """The scene's lane graph, kept from the last step while the lanes stay the same."""

@@ -71,3 +71,24 @@ def test_no_planner_module_imports_the_simulator_or_its_adapter():
             names = [a.name for a in node.names] if isinstance(node, ast.Import) else [node.module or ""] if isinstance(node, ast.ImportFrom) else []
             for name in names:
                 assert not any(name == b or name.startswith(b + ".") for b in banned), f"{path.name} imports {name}"
+
+
+def test_a_predictor_failing_every_other_step_does_not_end_the_episode():
+    class Flaky(ConstantVelocity):
+        calls = 0
+
+        def predict(self, scene, agent_ids=None):
+            self.calls += 1
+            if self.calls % 2:
+                raise RuntimeError("dropped frame")
+            return super().predict(scene, agent_ids)
+
+    env = make_env("highway", seed=3)
+    driver = Driver(Planner(Flaky()))
+    faults = []
+    for _ in range(20):
+        env.step(driver.act(env))
+        faults.append(driver.last_plan.prediction_fault)
+        assert not driver.last_plan.fallback, driver.last_plan.status
+    assert faults.count("RuntimeError: dropped frame") == 10 and faults.count("") == 10
+    assert not env.unwrapped.vehicle.crashed

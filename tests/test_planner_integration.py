@@ -1,5 +1,8 @@
 """The Planner on hand-built scenes (real OSQP solves); closed loops in highway-env are in test_highway_driver.py."""
 
+import re
+import time
+
 import numpy as np
 import pytest
 
@@ -282,14 +285,59 @@ def test_bad_input_raises():
     with pytest.raises(ValueError, match="NaN"):
         planner.plan(scene)
     short = {1: AgentForecast(1, np.zeros((1, 10, 2)), np.ones(1))}
-    with pytest.raises(ValueError, match="shorter"):
-        Planner(Fixed(short)).plan(two_lane_scene({1: (30.0, 0.0, 20.0, 0.0, 0.0)}))
+    with pytest.raises(ValueError, match="shorter"):  # the caller's own forecasts: an error
+        Planner(ConstantVelocity()).plan(two_lane_scene({1: (30.0, 0.0, 20.0, 0.0, 0.0)}), forecasts=short)
     with pytest.raises(ValueError, match="predict"):
         Planner(object())
     with pytest.raises(ValueError, match="mode_epsilon"):
         CollisionSettings(mode_epsilon=1.0)
     with pytest.raises(ValueError, match="horizon"):
         PlannerConfig(horizon=0)
+
+
+class Raising:
+    def predict(self, scene, agent_ids=None):
+        raise RuntimeError("model server unreachable")
+
+
+class Slow(ConstantVelocity):
+    def predict(self, scene, agent_ids=None):
+        time.sleep(0.05)
+        return super().predict(scene, agent_ids)
+
+
+@pytest.mark.parametrize(
+    "predictor, config, fault",
+    [
+        (Raising(), PlannerConfig(), "RuntimeError: model server unreachable"),
+        (Fixed({1: AgentForecast(1, np.zeros((1, 10, 2)), np.ones(1))}), PlannerConfig(), "shorter than the planner's 30"),
+        (Fixed({}), PlannerConfig(), r"missing: no forecast for agents \[1\]"),
+        (Fixed([1, 2]), PlannerConfig(), "mapping"),
+        (Slow(), PlannerConfig(prediction_budget=0.01), "late: "),
+    ],
+)
+def test_a_failing_predictor_is_replaced_by_the_fallback_for_the_step(predictor, config, fault):
+    scene = two_lane_scene({1: (30.0, 0.0, 20.0, 0.0, 0.0)})
+    plan = Planner(predictor, config).plan(scene)
+    assert re.search(fault, plan.prediction_fault), plan.prediction_fault
+    assert not plan.fallback, "the plan itself is made, from the fallback's forecasts"
+    expected = ConstantVelocity().predict(scene)[1].trajectories
+    np.testing.assert_allclose(plan.forecasts[1].trajectories, expected)
+    with pytest.raises(PlanningError, match="predictor failed"):
+        Planner(predictor, config, strict=True).plan(scene)
+
+
+def test_the_fallback_predictor_is_a_setting():
+    class Still:
+        def predict(self, scene, agent_ids=None):
+            return {a: AgentForecast(a, np.repeat(scene.current(a)[None, None, :2], N, axis=1), np.ones(1)) for a in agent_ids}
+
+    scene = two_lane_scene({1: (30.0, 0.0, 20.0, 0.0, 0.0)})
+    plan = Planner(Raising(), fallback_predictor=Still()).plan(scene)
+    assert plan.prediction_fault and np.allclose(plan.forecasts[1].trajectories[0], [30.0, 0.0])
+    assert Planner(ConstantVelocity()).plan(scene).prediction_fault == ""
+    with pytest.raises(ValueError, match="fallback_predictor"):
+        Planner(ConstantVelocity(), fallback_predictor=object())
 
 
 def test_planner_imports_neither_torch_nor_the_simulator():

@@ -11,7 +11,7 @@ from typing import TYPE_CHECKING, Protocol, runtime_checkable
 
 import numpy as np
 
-from tnt_plan.scene import DT
+from tnt_plan.scene import DT, FUTURE_STEPS
 
 if TYPE_CHECKING:
     from tnt_plan.scene import Scene
@@ -111,3 +111,21 @@ class Predictor(Protocol):
     def predict(self, scene: Scene, agent_ids: Sequence[int] | None = None) -> dict[int, AgentForecast]:
         """Forecast ``agent_ids`` (default: every agent but the ego) in the world frame."""
         ...
+
+
+class ConstantVelocity:
+    """One mode: the current velocity held for the whole horizon. The simplest ``Predictor``: the
+    baseline every other is measured against, and the planner's fallback when its predictor fails."""
+
+    def __init__(self, horizon: int = FUTURE_STEPS, dt: float = DT):
+        self.horizon, self.dt = horizon, dt
+
+    def predict(self, scene: Scene, agent_ids: Sequence[int] | None = None) -> dict[int, AgentForecast]:
+        if agent_ids is None:
+            agent_ids = [a for a in scene.agent_ids.tolist() if a != scene.ego_id]
+        steps = np.arange(1, self.horizon + 1)[:, None] * self.dt
+        result = {}
+        for agent in agent_ids:
+            state = scene.current(int(agent))
+            result[int(agent)] = AgentForecast(int(agent), (state[:2] + steps * state[2:4])[None], np.ones(1), self.dt)
+        return result

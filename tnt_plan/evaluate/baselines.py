@@ -1,4 +1,5 @@
-"""Baseline predictors, each a ``Predictor``: constant velocity and constant speed along the lane."""
+"""Baseline predictors, each a ``Predictor``: constant velocity (``tnt_plan.forecast``), constant speed
+along the lane, vehicles held still, and the oracle."""
 
 from __future__ import annotations
 
@@ -6,7 +7,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from tnt_plan.forecast import AgentForecast
+from tnt_plan.forecast import AgentForecast, ConstantVelocity
 from tnt_plan.scene import DT, FUTURE_STEPS, Lane, Scene, arc_length
 
 
@@ -14,22 +15,6 @@ def _agents(scene: Scene, agent_ids: Sequence[int] | None) -> list[int]:
     if agent_ids is None:
         return [int(a) for a in scene.agent_ids if a != scene.ego_id]
     return [int(a) for a in agent_ids]
-
-
-class ConstantVelocity:
-    """One mode: the current velocity held for the whole horizon."""
-
-    def __init__(self, horizon: int = FUTURE_STEPS, dt: float = DT):
-        self.horizon, self.dt = horizon, dt
-
-    def predict(self, scene: Scene, agent_ids: Sequence[int] | None = None) -> dict[int, AgentForecast]:
-        steps = np.arange(1, self.horizon + 1)[:, None] * self.dt
-        result = {}
-        for agent in _agents(scene, agent_ids):
-            state = scene.current(agent)
-            path = state[:2] + steps * state[2:4]
-            result[agent] = AgentForecast(agent, path[None], np.ones(1), self.dt)
-        return result
 
 
 class ConstantSpeedLane:

@@ -130,7 +130,7 @@ def run_episode(task: EpisodeTask, weights: str | None = None) -> dict:
         driver = Driver(Planner(predictor=predictor))
     recorder = SceneRecorder()
     recorder.reset(env)
-    frames, plan_times, forecasts, fallbacks, fallback_reasons = [], [], [], 0, {}
+    frames, plan_times, forecasts, fallbacks, fallback_reasons, prediction_faults = [], [], [], 0, {}, {}
     crashed = off_road = terminated = truncated = exited = False
     steps = int(round(config.get("duration", env.unwrapped.config["duration"]) / DT))
     if task.steps is not None:
@@ -149,6 +149,9 @@ def run_episode(task: EpisodeTask, weights: str | None = None) -> dict:
             fallbacks += int(plan.fallback)
             if plan.fallback:
                 fallback_reasons[plan.status] = fallback_reasons.get(plan.status, 0) + 1
+            if plan.prediction_fault:  # counted by kind: the text before the first colon
+                kind = plan.prediction_fault.split(":")[0]
+                prediction_faults[kind] = prediction_faults.get(kind, 0) + 1
             if step % FORECAST_EVERY == 0 and task.predictor != "oracle":
                 ego = env.unwrapped.vehicle.position
                 near = {a: f for a, f in plan.forecasts.items() if np.linalg.norm(recorder.vehicle(a).position - ego) <= FORECAST_RANGE}
@@ -178,6 +181,7 @@ def run_episode(task: EpisodeTask, weights: str | None = None) -> dict:
         "planner_time_p99": float(np.percentile(plan_times, 99)) if plan_times else None,
         "fallbacks": fallbacks,
         "fallback_reasons": fallback_reasons,
+        "prediction_faults": prediction_faults,
         "real_time_factor": recorder.step * DT / wall if wall > 0 else None,
         "prediction": _open_loop_errors(forecasts, recorder) if driver is not None else None,
     }
@@ -252,6 +256,7 @@ def aggregate(results: list[dict]) -> dict:
         "planner_time_p99": float(np.max(p99)) if p99 else None,
         "fallbacks": int(sum(r["fallbacks"] for r in results)),
         "fallback_reasons": _summed(r.get("fallback_reasons", {}) for r in results),
+        "prediction_faults": _summed(r.get("prediction_faults", {}) for r in results),
         "real_time_factor": mean("real_time_factor"),
         "prediction_min_ade": float(np.mean(ade)) if ade else None,
         "prediction_min_fde": float(np.mean(fde)) if fde else None,
