@@ -210,14 +210,21 @@ def _drive(args: argparse.Namespace) -> int:
     import platform
 
     from tnt_plan.evaluate.closed_loop import EpisodeTask, aggregate, iter_episodes
+    from tnt_plan.evaluate.faults import FaultSettings
 
     if args.episodes < 1:
         raise ValueError(f"--episodes must be >= 1, got {args.episodes}")
     predictor = "none" if args.policy == "idm" else args.predictor
+    faults = FaultSettings(
+        position_noise=args.position_noise, heading_noise=args.heading_noise, velocity_noise=args.velocity_noise, dropout=args.dropout,
+        latency=args.latency, align_latency=not args.latency_ignored, predictor_failure=args.predictor_failure,
+        qp_failure=args.qp_failure, seed=args.fault_seed,
+    )  # fmt: skip
     tasks = [
         EpisodeTask(
             args.scenario, args.seed + i, args.policy, predictor,
             video=str(args.video / f"{args.scenario}_{args.policy}_{predictor}_{args.seed + i}.{args.video_format}") if args.video else None,
+            faults=faults,
         )  # fmt: skip
         for i in range(args.episodes)
     ]
@@ -228,10 +235,10 @@ def _drive(args: argparse.Namespace) -> int:
     done = {}
     if args.json and Path(args.json).exists():
         previous = json.loads(Path(args.json).read_text())
-        cell = (args.scenario, args.policy, predictor, weights)
-        if (previous["scenario"], previous["policy"], previous["predictor"], previous.get("weights")) != cell:
+        cell = (args.scenario, args.policy, predictor, weights, faults.to_dict())
+        if (previous["scenario"], previous["policy"], previous["predictor"], previous.get("weights"), previous.get("faults", FaultSettings().to_dict())) != cell:
             raise ValueError(f"{args.json} holds another cell {previous['scenario']}/{previous['policy']}/"
-                             f"{previous['predictor']}; choose another --json or delete it")
+                             f"{previous['predictor']} (or other weights or faults); choose another --json or delete it")
         done = {record["seed"]: record for record in previous["episodes"]}
     if partial and partial.exists():
         for line in partial.read_text().splitlines():
@@ -255,7 +262,7 @@ def _drive(args: argparse.Namespace) -> int:
             "command": _command(),
             "machine": f"{platform.processor() or platform.machine()}, {os.cpu_count()} cores",
             "scenario": args.scenario, "policy": args.policy, "predictor": predictor, "weights": weights,
-            "aggregate": summary, "episodes": results,
+            "faults": faults.to_dict(), "aggregate": summary, "episodes": results,
         }  # fmt: skip
         _write_json(args.json, report)
         partial.unlink(missing_ok=True)
@@ -406,6 +413,16 @@ def build_parser() -> argparse.ArgumentParser:
     drive.add_argument("--video", type=Path, help="write one video per episode into this folder")
     drive.add_argument("--video-format", choices=["gif", "mp4"], default="gif")
     drive.add_argument("--quiet", action="store_true")
+    faults = drive.add_argument_group("faults", "injected into what the planner receives (the simulator is untouched); seeded per episode")
+    faults.add_argument("--position-noise", type=float, default=0.0, help="sigma of the other agents' observed positions [m]")
+    faults.add_argument("--heading-noise", type=float, default=0.0, help="sigma of their observed headings [rad]")
+    faults.add_argument("--velocity-noise", type=float, default=0.0, help="sigma of their observed velocity components [m/s]")
+    faults.add_argument("--dropout", type=float, default=0.0, help="probability that an agent is missed at a step")
+    faults.add_argument("--latency", type=int, default=0, help="forecasts come from the scene this many steps old")
+    faults.add_argument("--latency-ignored", action="store_true", help="use late forecasts as if fresh (default: shift them to now)")
+    faults.add_argument("--predictor-failure", type=float, default=0.0, help="probability that the predictor raises at a step")
+    faults.add_argument("--qp-failure", type=float, default=0.0, help="probability that the QP solver stops early at a step")
+    faults.add_argument("--fault-seed", type=int, default=0, help="the faults' seed (combined with each episode's)")
     drive.set_defaults(run=_drive)
 
     report = commands.add_parser("drive-report", help="a markdown table of drive --json reports")

@@ -17,6 +17,7 @@ from highway_env.envs.exit_env import ExitEnv
 from tqdm import tqdm
 
 from tnt_plan.evaluate.metrics import driving_metrics
+from tnt_plan.evaluate.faults import Faults, FaultSettings
 from tnt_plan.evaluate.video import check_explain, draw_frame, save_frame, save_video, screen_config
 from tnt_plan.highway import DT, EGO_ID, Driver, SceneRecorder, hand_ego_to_idm, make_env
 
@@ -51,6 +52,7 @@ class EpisodeTask:
     steps: int | None = None  # stop after this many steps (default: the scenario's duration)
     explain: str = "nearest"  # video: whose TNT target selection to draw (see video.draw_frame)
     snapshot: str | None = None  # video: also write the last frame here as a PNG
+    faults: FaultSettings = field(default_factory=FaultSettings)  # what goes wrong in the planner's inputs
 
 
 def make_predictor(name: str, weights: str | None = None):
@@ -120,14 +122,19 @@ def run_episode(task: EpisodeTask, weights: str | None = None) -> dict:
         config = {**screen_config(task.scenario), **config}
     env = make_env(task.scenario, **config)
     env.reset(seed=task.seed)
-    driver = None
+    driver, faults = None, Faults(task.faults, task.seed)
     if task.policy == "idm":
+        if task.faults.active:
+            raise ValueError("faults act on the planner's inputs: the IDM ego has none")
         hand_ego_to_idm(env)
     else:
         predictor = make_predictor(task.predictor, weights)
         if hasattr(predictor, "bind"):
             predictor.bind(env)
-        driver = Driver(Planner(predictor=predictor))
+        if task.faults.latency or task.faults.predictor_failure:
+            predictor = faults.predictor(predictor)
+        driver = Driver(Planner(predictor=predictor), perceive=faults.perceive if task.faults.active else None)
+        faults.wrap_qp(driver.planner.qp)
     recorder = SceneRecorder()
     recorder.reset(env)
     frames, plan_times, forecasts, fallbacks, fallback_reasons, prediction_faults = [], [], [], 0, {}, {}
@@ -182,6 +189,7 @@ def run_episode(task: EpisodeTask, weights: str | None = None) -> dict:
         "fallbacks": fallbacks,
         "fallback_reasons": fallback_reasons,
         "prediction_faults": prediction_faults,
+        "fault_counts": faults.counts,
         "real_time_factor": recorder.step * DT / wall if wall > 0 else None,
         "prediction": _open_loop_errors(forecasts, recorder) if driver is not None else None,
     }
@@ -257,6 +265,7 @@ def aggregate(results: list[dict]) -> dict:
         "fallbacks": int(sum(r["fallbacks"] for r in results)),
         "fallback_reasons": _summed(r.get("fallback_reasons", {}) for r in results),
         "prediction_faults": _summed(r.get("prediction_faults", {}) for r in results),
+        "fault_counts": _summed(r.get("fault_counts", {}) for r in results),
         "real_time_factor": mean("real_time_factor"),
         "prediction_min_ade": float(np.mean(ade)) if ade else None,
         "prediction_min_fde": float(np.mean(fde)) if fde else None,

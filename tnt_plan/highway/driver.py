@@ -23,12 +23,16 @@ class Driver:
     """One planner driving the ego of a highway-env env, one ``act(env)`` per step.
 
     :param planner: the planner (see the module docstring)
+    :param perceive: turns the recorded scene into the one the planner gets (e.g. noisy perception,
+        ``tnt_plan.evaluate.faults``); None hands it over as recorded
     """
 
-    def __init__(self, planner):
+    def __init__(self, planner, perceive=None):
         if not callable(getattr(planner, "plan", None)):
             raise ValueError(f"planner must have a plan(scene) method, got {type(planner).__name__}")
-        self.planner = planner
+        if perceive is not None and not callable(perceive):
+            raise ValueError(f"perceive must be callable, got {type(perceive).__name__}")
+        self.planner, self.perceive = planner, perceive
         self.recorder = SceneRecorder()
         self.reset()
 
@@ -63,7 +67,10 @@ class Driver:
         elif unwrapped.time != self._env_time:
             self.recorder.record(env)
         self._env_time = unwrapped.time
-        plan = self.planner.plan(self.recorder.scene(), route=self.route(env))
+        scene = self.recorder.scene()
+        if self.perceive is not None:
+            scene = self.perceive(scene)
+        plan = self.planner.plan(scene, route=self.route(env))
         return continuous_action(float(plan.controls[0, 0]), float(plan.controls[0, 1]), env)
 
     def _check_env(self, env) -> None:
