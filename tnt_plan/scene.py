@@ -136,8 +136,8 @@ class Scene:
             raise ValueError(f"dt must be positive, got {self.dt}")
 
         history = np.asarray(self.history, dtype=float)
-        if history.ndim != 3 or history.shape[0] != num_agents or history.shape[2] != len(STATE_FIELDS):
-            raise ValueError(f"history must have shape ({num_agents}, H+1, 5), got {history.shape}")
+        if history.ndim != 3 or history.shape[0] != num_agents or history.shape[1] < 1 or history.shape[2] != len(STATE_FIELDS):
+            raise ValueError(f"history must have shape ({num_agents}, H+1, 5) with H >= 0, got {history.shape}")
         valid = np.asarray(self.valid)
         if valid.shape != history.shape[:2]:
             raise ValueError(f"valid must have shape {history.shape[:2]}, got {valid.shape}")
