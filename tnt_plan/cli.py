@@ -234,17 +234,14 @@ def _drive(args: argparse.Namespace) -> int:
     weights = None if args.weights is None else str(args.weights)  # as the JSON report keeps it
     done = {}
     if args.json and Path(args.json).exists():
-        previous = json.loads(Path(args.json).read_text())
+        previous = _load_report(Path(args.json))
         cell = (args.scenario, args.policy, predictor, weights, faults.to_dict())
         if (previous["scenario"], previous["policy"], previous["predictor"], previous.get("weights"), previous.get("faults", FaultSettings().to_dict())) != cell:
             raise ValueError(f"{args.json} holds another cell {previous['scenario']}/{previous['policy']}/"
                              f"{previous['predictor']} (or other weights or faults); choose another --json or delete it")
         done = {record["seed"]: record for record in previous["episodes"]}
     if partial and partial.exists():
-        for line in partial.read_text().splitlines():
-            if line.strip():
-                record = json.loads(line)
-                done[record["seed"]] = record
+        done.update(_resume_partial(partial))
     todo = [t for t in tasks if t.seed not in done]
     with open(partial, "a") if partial else open(os.devnull, "w") as sink:
         for result in iter_episodes(todo, workers=args.workers, weights=args.weights, progress=not args.quiet):
@@ -269,13 +266,40 @@ def _drive(args: argparse.Namespace) -> int:
     return 0
 
 
+def _resume_partial(partial: Path) -> dict[int, dict]:
+    """The episodes a `drive` run finished before it was stopped: {seed: record}.
+
+    A last line cut short is the write the process was killed in: dropped (and the file rewritten
+    without it, so that appending goes on from a whole line). A broken line before it is corruption.
+    """
+    from tnt_plan.io import write_atomic
+
+    try:
+        lines = [line for line in partial.read_text().splitlines() if line.strip()]
+    except (OSError, UnicodeDecodeError) as error:
+        raise ValueError(f"{partial} is not readable ({error}); delete it to rerun its episodes") from None
+    records = {}
+    for number, line in enumerate(lines, 1):
+        try:
+            record = json.loads(line)
+            records[int(record["seed"])] = record
+        except (json.JSONDecodeError, TypeError, KeyError, ValueError) as error:
+            if number < len(lines):
+                raise ValueError(f"{partial} line {number} is corrupt ({error}); delete the file to rerun its episodes") from None
+            kept = "".join(line + "\n" for line in lines[:-1])
+            write_atomic(partial, lambda handle: handle.write(kept.encode()))
+    return records
+
+
 def _load_report(path: Path) -> dict:
     """A `drive --json` report; ValueError naming the file if it is not one."""
     try:
         report = json.loads(Path(path).read_text())
-        missing = [key for key in ("scenario", "policy", "predictor", "aggregate") if key not in report]
-    except (OSError, json.JSONDecodeError, TypeError) as error:
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as error:
         raise ValueError(f"{path} is not a readable drive report ({error})") from error
+    if not isinstance(report, dict):
+        raise ValueError(f"{path} is not a drive report: it holds a {type(report).__name__}, not an object")
+    missing = [key for key in ("scenario", "policy", "predictor", "aggregate", "episodes") if key not in report]
     if missing:
         raise ValueError(f"{path} is not a drive report: no {', '.join(missing)}")
     return report
@@ -474,7 +498,8 @@ def main(argv: list[str] | None = None) -> int:
     try:
         return args.run(args)
     except ValueError as error:
-        print(f"tnt-plan {args.command}: error: {error}", file=sys.stderr)
+        message = " ".join(str(error).split())  # one line, whatever the message held (a library's own text may not)
+        print(f"tnt-plan {args.command}: error: {message}", file=sys.stderr)
         return 2
 
 

@@ -180,7 +180,12 @@ def generate(
     out.mkdir(parents=True, exist_ok=True)
     manifest_path = out / "manifest.json"
     if manifest_path.exists():
-        previous = json.loads(manifest_path.read_text())
+        try:
+            previous = json.loads(manifest_path.read_text())
+        except (UnicodeDecodeError, json.JSONDecodeError) as error:
+            raise ValueError(f"{manifest_path} is corrupt ({error}); delete it (the episode files are checked one by one)") from None
+        if not isinstance(previous, dict):
+            raise ValueError(f"{manifest_path} is corrupt: it holds a {type(previous).__name__}, not an object; delete it")
         wanted = {"scenario": scenario, "seed": seed, "duration": duration, "ranges": ranges}
         held = {key: previous.get(key) for key in wanted}
         if held != wanted:
