@@ -174,7 +174,14 @@ class LaneSelector:
         return physical, target, start
 
     def _other_lanes(self, graph: LaneGraph, physical: int, target: int, position, route, on_route) -> list[int]:
-        """The lanes that compete with the target: its neighbours (on the route, if it has one) and the lane the ego is in."""
+        """The lanes that compete with the target: its neighbours (on the route, if it has one) and the lane the ego is in.
+
+        In the middle of a lane change (the target beside the lane the ego is still in) only that
+        lane competes: one change at a time, finished or aborted, never a second one onto the
+        target's far neighbour before the ego has left its lane.
+        """
+        if physical != target and target in graph.neighbours(physical, position).values():
+            return [physical]
         others = []
         for lane in graph.neighbours(target, position).values():
             if route and on_route and lane not in on_route and target in on_route:

@@ -125,3 +125,23 @@ def test_remember_makes_that_path_the_target_next_step():
     assert choice.costs == pytest.approx({"a:b:1": 0.0, "a:b:0": 2.0})
     fresh = selector().choose(graph, EGO, modes, None, 0.1)
     assert fresh.lane_id == "a:b:0" and fresh.costs == pytest.approx({"a:b:0": 0.0, "a:b:1": 2.0})
+
+
+def three_lane_road(agents: dict):
+    """Like ``road``, with a third lane a:b:2 at y = 8."""
+    scene = two_lane_scene(agents)
+    x = np.arange(-50.0, 300.0)
+    lanes = [*scene.lanes, Lane("a:b:2", np.stack([x, np.full_like(x, 8.0)], axis=1), 4.0, 30.0)]
+    scene = Scene(scene.time, scene.dt, scene.agent_ids, scene.ego_id, scene.history, scene.valid, scene.size, lanes)
+    return LaneGraph(scene.lanes), stack_modes(scene, constant_velocity(scene), N, epsilon=0.0)
+
+
+def test_one_lane_change_at_a_time():
+    """Mid-change (still in lane 0, target lane 1), a car closing in lane 1 makes it abort to lane 0, not hop on to lane 2."""
+    lanes = selector(dwell_time=0.0)
+    graph, modes = three_lane_road(SLOW_AHEAD)
+    assert lanes.choose(graph, EGO, modes, None, 0.0).lane_id == "a:b:1"  # the change starts; the ego is still in lane 0
+    graph, modes = three_lane_road({**SLOW_AHEAD, 2: (-6.0, 4.0, 32.0, 0.0, 0.0)})  # a fast car right behind in lane 1
+    choice = lanes.choose(graph, EGO, modes, None, 0.1)
+    assert set(choice.costs) == {"a:b:0", "a:b:1"}, "lane 2 is not a candidate before the ego has left lane 0"
+    assert choice.lane_id == "a:b:0" and choice.costs["a:b:1"] == np.inf

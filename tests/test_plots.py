@@ -103,6 +103,14 @@ def test_scoreboard_from_hand_made_reports(small_reports, tmp_path):
     assert rgb.shape[1] > rgb.shape[0]  # landscape, like the README's other figures
 
 
+@pytest.mark.parametrize("n", [1, 50, 100, 1000])
+def test_wilson_intervals_hold_the_rate_at_0_and_100_percent(n):
+    for rate in (0.0, 1.0, 0.5):
+        low, high = plots._wilson(rate, n)
+        assert 0.0 <= low <= rate <= high <= 1.0
+    assert plots._wilson(0.0, n)[1] > 0 and plots._wilson(1.0, n)[0] < 1, "no certainty from finitely many episodes"
+
+
 def test_scoreboard_from_the_real_reports(drive_reports, tmp_path):
     pixels(plots.scoreboard_figure(drive_reports, tmp_path / "scoreboard.png"))
 

@@ -186,7 +186,8 @@ def _wilson(rate: float, n: int, z: float = 1.96) -> tuple[float, float]:
         return rate, rate
     centre = (rate + z * z / (2 * n)) / (1 + z * z / n)
     half = z / (1 + z * z / n) * math.sqrt(rate * (1 - rate) / n + z * z / (4 * n * n))
-    return max(0.0, centre - half), min(1.0, centre + half)
+    # The interval holds the rate itself: at 0 % and 100 % rounding would put a bound a hair beyond it.
+    return min(rate, max(0.0, centre - half)), max(rate, min(1.0, centre + half))
 
 
 # ---------------------------------------------------------------------------------------------------------------------
