@@ -55,12 +55,10 @@ def episodes(tmp_path_factory) -> Path:
     return folder
 
 
-@pytest.mark.parametrize("corruption", CORRUPTIONS)
+@pytest.mark.parametrize("corruption", [c for c in CORRUPTIONS if c != "nan"])  # a zip of tensors: "NaN" bytes are garbage, covered
 def test_weights(corruption, tmp_path, capsys):
     path = tmp_path / "w.pt"
     path.write_bytes(CORRUPTIONS[corruption](WEIGHTS.read_bytes()))
-    if corruption == "nan":
-        pytest.skip("a weights file is a zip of tensors: NaN bytes are garbage, covered above")
     status, err = run_broken(["bench", "latency", "--weights", path, "--agents", "1", "--repeats", "1"], path, capsys)
     if corruption == "duplicated" and status == 0:
         return  # a zip is read from its end: the second copy is a whole weights file

@@ -2,6 +2,7 @@
 
 import numpy as np
 import pytest
+from test_planner_integration import two_lane_scene  # lanes a:b:0 (y = 0) and a:b:1 (y = 4), the ego at the origin in lane 0
 
 from planner.config import LaneChoiceSettings
 from planner.errors import PlanningError
@@ -14,22 +15,6 @@ from tnt_plan.scene import Lane, Scene
 N, DT = 30, 0.1
 SIZE = np.array([5.0, 2.0])
 EGO = np.array([0.0, 0.0, 0.0, 25.0])  # [x, y, heading, speed]: at the origin in lane a:b:0
-
-
-def two_lane_scene(agents: dict, ego_speed=25.0):
-    """Lanes a:b:0 (y = 0) and a:b:1 (y = 4) along +x, limit 30 m/s; the ego at the origin in lane 0.
-
-    :param agents: {agent_id: (x, y, vx, vy, heading)}
-    """
-    ids = [0, *agents]
-    states = [(0.0, 0.0, ego_speed, 0.0, 0.0), *agents.values()]
-    history = np.zeros((len(ids), 11, 5))
-    for row, (x, y, vx, vy, heading) in enumerate(states):
-        back = (np.arange(11) - 10)[:, None] * DT
-        history[row] = np.hstack([np.array([x, y]) + back * np.array([vx, vy]), np.tile([vx, vy, heading], (11, 1))])
-    x = np.arange(-50.0, 300.0)
-    lanes = [Lane(f"a:b:{i}", np.stack([x, np.full_like(x, 4.0 * i)], axis=1), 4.0, 30.0) for i in range(2)]
-    return Scene(0.0, DT, np.array(ids), 0, history, np.ones(history.shape[:2], bool), np.tile(SIZE, (len(ids), 1)), lanes)
 
 
 def constant_velocity(scene):
