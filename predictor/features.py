@@ -54,7 +54,7 @@ def to_agent_frame(points: np.ndarray, origin: np.ndarray, heading: float) -> np
 
 
 def to_world_frame(points: np.ndarray, origin: np.ndarray, heading: float) -> np.ndarray:
-    return np.asarray(points) @ rotation(heading) + origin
+    return to_world_frames(np.asarray(points, dtype=float)[None], np.asarray(origin, dtype=float)[None], np.array([heading], dtype=float))[0]
 
 
 def to_world_frames(points: np.ndarray, origins: np.ndarray, headings: np.ndarray) -> np.ndarray:
@@ -66,12 +66,12 @@ def to_world_frames(points: np.ndarray, origins: np.ndarray, headings: np.ndarra
     return np.stack([c * x - s * y + origins[:, 0].reshape(shape), s * x + c * y + origins[:, 1].reshape(shape)], axis=-1)
 
 
-def _offsets(points: np.ndarray, origins: np.ndarray, rot: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Squared distance and agent-frame x of world points (P, 2) from each frame (origins (S, 2), rot (S, 2, 2)): (S, P) each, plus the
-    offsets (2, S, P); cheaper than ``_local`` where most points are only tested and dropped."""
+def _offsets(points: np.ndarray, origins: np.ndarray, rot: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Squared distance and agent-frame x of world points (P, 2) from each frame (origins (S, 2), rot (S, 2, 2)): (S, P) each;
+    cheaper than ``_local`` where most points are only tested and dropped."""
     d = points.T[:, None, :] - origins.T[:, :, None]
     ahead = rot[:, 0, 0, None] * d[0] + rot[:, 0, 1, None] * d[1]
-    return d[0] * d[0] + d[1] * d[1], ahead, d
+    return d[0] * d[0] + d[1] * d[1], ahead
 
 
 def _local(points: np.ndarray, origin: np.ndarray, rot: np.ndarray) -> np.ndarray:
@@ -273,7 +273,7 @@ class SceneFeaturizer:
         # Context: the predicted agent, other agents within agent_range (nearest first), lane segments.
         distance = np.linalg.norm(current[None, :, :2] - origins[:, None], axis=2)  # (S, A)
         agent_near = distance <= c.agent_range
-        squared, ahead, _ = _offsets(road.points.reshape(-1, 2), origins, rot)
+        squared, ahead = _offsets(road.points.reshape(-1, 2), origins, rot)
         squared, ahead = squared.reshape(len(rows), *road.mask.shape), ahead.reshape(len(rows), *road.mask.shape)  # (S, L, n+1)
         lane_near = (road.mask[None] & (squared <= c.lane_range**2)).any(axis=2)
         lane_ahead = np.where(road.mask[None], ahead, -np.inf).max(axis=2)
@@ -395,14 +395,13 @@ class SceneFeaturizer:
     def _candidates(self, world_points, origins, rot, velocities) -> list[np.ndarray]:
         """Each agent's lane points within its reach (``TNTConfig.reach``), at most ``max_candidates``; else the grid."""
         c = self.config
-        squared, ahead, offset = _offsets(world_points.reshape(-1, 2), origins, rot)
+        world_points = world_points.reshape(-1, 2)
+        squared, ahead = _offsets(world_points, origins, rot)
         reach = np.array([c.reach(float(speed)) for speed in np.linalg.norm(velocities, axis=1)])
         keep = (squared <= reach[:, None] ** 2) & (ahead >= -c.candidate_behind)
         result = []
         for s in range(len(origins)):
-            kept = np.flatnonzero(keep[s])
-            side = rot[s, 1, 0] * offset[0, s, kept] + rot[s, 1, 1] * offset[1, s, kept]
-            points = np.stack([ahead[s, kept], side], axis=1)
+            points = _local(world_points[keep[s]], origins[s], rot[s])  # only the kept points in full
             if len(points) > c.max_candidates:
                 points = points[:: int(np.ceil(len(points) / c.max_candidates))]
             # No lane near (or fewer points than K): the documented fallback.
