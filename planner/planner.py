@@ -23,7 +23,7 @@ from __future__ import annotations
 
 import time
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -52,7 +52,7 @@ ACTIVE_RESIDUAL = 1e-3  # m; ... or it holds with less room than this
 
 def build_qp(config: PlannerConfig, backend: str | None = None) -> MpcQP:
     """The QP a ``Planner(config=config)`` solves, on ``backend`` (default ``config.solver.backend``)."""
-    solver = config.solver if backend is None else type(config.solver)(**{**config.solver.__dict__, "backend": backend})
+    solver = config.solver if backend is None else replace(config.solver, backend=backend)
     return MpcQP(horizon=config.horizon, rows_per_step=config.collision.rows_per_step, weights=config.weights, solver=solver)
 
 

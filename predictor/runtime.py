@@ -19,6 +19,7 @@ import onnxruntime
 import torch
 from torch import nn
 
+from predictor.features import NUM_FEATURES
 from predictor.inference import NETWORK_INPUTS, NETWORK_OUTPUTS, network_outputs
 from predictor.models.tnt import TNTNet
 
@@ -38,8 +39,6 @@ class _Network(nn.Module):
 
 def _dummy_batch(net: TNTNet, num_targets: int) -> tuple[torch.Tensor, ...]:
     """A small valid batch to trace with: 2 samples, 3 polylines of 4 vectors, ``num_targets`` candidates."""
-    from predictor.features import NUM_FEATURES
-
     samples, polylines, vectors, context, candidates = 2, 3, 4, 2, num_targets
     return (
         torch.zeros(polylines, vectors, NUM_FEATURES),

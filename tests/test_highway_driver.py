@@ -5,10 +5,10 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from test_planner_integration import ConstantVelocity
 
 from planner import Planner, PlannerConfig
 from planner.lanes import parse_lane_id
+from tnt_plan.forecast import ConstantVelocity
 from tnt_plan.highway import Driver, make_env
 
 

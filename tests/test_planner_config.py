@@ -81,10 +81,10 @@ def test_settings_are_frozen(settings, field):
 
 
 def test_planner_imports_no_simulator_or_torch():
-    """Importing planner loads none of torch, highway_env, gymnasium, pygame."""
+    """Importing planner loads none of torch, highway_env, gymnasium, pygame, predictor."""
     code = (
         "import planner, sys; "
-        "print(sorted(m for m in sys.modules if m.split('.')[0] in {'torch','highway_env','gymnasium','pygame'}))"
+        "print(sorted(m for m in sys.modules if m.split('.')[0] in {'torch','highway_env','gymnasium','pygame','predictor'}))"
     )
     result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60, cwd=PLANNER_DIR.parent)
     assert result.returncode == 0, result.stderr

@@ -7,24 +7,11 @@ import numpy as np
 import pytest
 
 from planner import CollisionSettings, LaneChoiceSettings, Plan, Planner, PlannerConfig, PlanningError, SolverSettings
-from tnt_plan.forecast import AgentForecast
+from tnt_plan.forecast import AgentForecast, ConstantVelocity  # each agent keeps its current velocity: one mode, p = 1
 from tnt_plan.scene import Lane, Scene
 
 N, DT = 30, 0.1
 SIZE = np.array([5.0, 2.0])
-
-
-class ConstantVelocity:
-    """Each agent keeps its current velocity: one mode, p = 1."""
-
-    def predict(self, scene, agent_ids=None):
-        ids = [a for a in scene.agent_ids.tolist() if a != scene.ego_id] if agent_ids is None else list(agent_ids)
-        t = np.arange(1, N + 1)[:, None] * DT
-        forecasts = {}
-        for agent in ids:
-            x, y, vx, vy, _ = scene.current(agent)
-            forecasts[agent] = AgentForecast(agent, (np.array([x, y]) + t * np.array([vx, vy]))[None], np.ones(1), DT)
-        return forecasts
 
 
 class Fixed:
@@ -338,12 +325,3 @@ def test_the_fallback_predictor_is_a_setting():
     assert Planner(ConstantVelocity()).plan(scene).prediction_fault == ""
     with pytest.raises(ValueError, match="fallback_predictor"):
         Planner(ConstantVelocity(), fallback_predictor=object())
-
-
-def test_planner_imports_neither_torch_nor_the_simulator():
-    import subprocess
-    import sys
-
-    code = "import sys, planner; print(sorted(m for m in ('torch', 'highway_env', 'gymnasium', 'predictor') if m in sys.modules))"
-    result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
-    assert result.stdout.strip() == "[]"

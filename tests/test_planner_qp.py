@@ -286,7 +286,7 @@ def test_planner_plans_with_a_qpsolvers_backend():
 
 def test_highway_closed_loop_with_a_qpsolvers_backend():
     installed("piqp")
-    from test_planner_integration import ConstantVelocity
+    from tnt_plan.forecast import ConstantVelocity
 
     from tnt_plan.highway import Driver, make_env
 
