@@ -233,7 +233,7 @@ class LaneSelector:
     def _lane_left(self, graph: LaneGraph, lane: int, position: np.ndarray, route: Sequence[RouteEdge] | None) -> float:
         """Distance from ``position`` to where ``lane`` and its successors end, up to ``dead_end_distance``."""
         arc = graph.arcs[lane]
-        nearest = graph.nearest_point(lane, position) - int(np.flatnonzero(graph.lane_of_point == lane)[0])
+        nearest = graph.nearest_point(lane, position) - int(graph.first_point[lane])
         left = float(arc[-1] - arc[nearest])
         seen = {lane}
         while left < self.settings.dead_end_distance:

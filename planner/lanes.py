@@ -149,6 +149,8 @@ class LaneGraph:
         self.lanes = lanes
         self.parsed = [parse_lane_id(lane.id) for lane in lanes]
         self.lane_of_point = np.concatenate([np.full(len(lane.centerline), k) for k, lane in enumerate(lanes)])
+        # Each lane's points are one run of ``points``: lane k is points[first_point[k]:first_point[k + 1]].
+        self.first_point = np.concatenate([[0], np.cumsum([len(lane.centerline) for lane in lanes])])
         self.points = np.concatenate([lane.centerline for lane in lanes])
         tangents = []
         for lane in lanes:
@@ -173,9 +175,9 @@ class LaneGraph:
 
     def nearest_point(self, lane: int, position: np.ndarray) -> int:
         """Index into ``points`` of ``lane``'s centerline point nearest to ``position``."""
-        own = np.flatnonzero(self.lane_of_point == lane)
-        offset = self.points[own] - position
-        return int(own[np.argmin(offset[:, 0] ** 2 + offset[:, 1] ** 2)])
+        first = int(self.first_point[lane])
+        offset = self.points[first : self.first_point[lane + 1]] - position
+        return first + int(np.argmin(offset[:, 0] ** 2 + offset[:, 1] ** 2))
 
     def index(self, lane_id: str) -> int | None:
         for k, lane in enumerate(self.lanes):

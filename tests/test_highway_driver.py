@@ -9,7 +9,7 @@ import pytest
 from planner import Planner, PlannerConfig
 from planner.lanes import parse_lane_id
 from tnt_plan.forecast import ConstantVelocity
-from tnt_plan.highway import Driver, make_env
+from tnt_plan.highway import Driver, drive_seeds, make_env
 
 
 def test_highway_closed_loop_without_collision_or_fallbacks():
@@ -26,6 +26,19 @@ def test_highway_closed_loop_without_collision_or_fallbacks():
     assert fallbacks == 0
     assert np.mean(speeds) > 18.0
     assert driver.recorder.step == 49  # the first call starts the recording
+
+
+def test_drive_seeds_splits_the_steps_over_fresh_episodes():
+    driver = Driver(Planner(ConstantVelocity(), strict=True))
+    starts, episodes = {}, []
+    for episode in drive_seeds(driver, "highway", seeds=(3, 4), steps=7):
+        episodes.append(episode)
+        starts.setdefault(episode, driver.recorder.vehicle(0).position.copy())
+        assert not driver.last_plan.fallback
+    assert episodes == [0, 0, 0, 0, 1, 1, 1]
+    # Each seed is its own episode from its own first state: the recording restarted.
+    first = make_env("highway", seed=4).unwrapped.vehicle.position
+    assert np.allclose(starts[1], first) and not np.allclose(starts[0], starts[1])
 
 
 @pytest.mark.parametrize("scenario", ["merge", "roundabout", "intersection", "exit"])

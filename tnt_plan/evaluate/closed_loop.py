@@ -135,8 +135,10 @@ def run_episode(task: EpisodeTask, weights: str | None = None) -> dict:
             predictor = faults.predictor(predictor)
         driver = Driver(Planner(predictor=predictor), perceive=faults.perceive if task.faults.active else None)
         faults.wrap_qp(driver.planner.qp)
-    recorder = SceneRecorder()
-    recorder.reset(env)
+    # The driver records what it plans on; the IDM ego has no driver, so the episode records itself.
+    recorder = driver.recorder if driver is not None else SceneRecorder()
+    if driver is None:
+        recorder.reset(env)
     frames, plan_times, forecasts, fallbacks, fallback_reasons, prediction_faults = [], [], [], 0, {}, {}
     crashed = off_road = terminated = truncated = exited = False
     steps = int(round(config.get("duration", env.unwrapped.config["duration"]) / DT))
@@ -167,7 +169,8 @@ def run_episode(task: EpisodeTask, weights: str | None = None) -> dict:
             label = "IDM ego" if driver is None else task.predictor
             frames.append(draw_frame(env, driver.last_plan if driver else None, predictor=label, fallbacks=fallbacks, explain=task.explain))
         _, _, terminated, truncated, _ = env.step(action)
-        recorder.record(env)
+        if driver is None:
+            recorder.record(env)
         vehicle = env.unwrapped.vehicle
         crashed = crashed or bool(vehicle.crashed)
         off_road = off_road or not bool(vehicle.on_road)
@@ -175,6 +178,8 @@ def run_episode(task: EpisodeTask, weights: str | None = None) -> dict:
         if terminated or truncated or crashed or off_road:
             break
     wall = time.perf_counter() - started
+    if driver is not None:  # the driver records at its next act: the frame after the last step
+        recorder.record(env)
     ids, states, valid, size = recorder.tracks()
     others = ids != EGO_ID
     result = {

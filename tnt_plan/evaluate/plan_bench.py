@@ -142,11 +142,10 @@ def closed_loop_latency(steps: int = 200, seeds=(1000, 1001)) -> dict:
     """``plan`` without prediction in the scoreboard's highway with constant-velocity forecasts."""
     from tnt_plan.evaluate.baselines import ConstantVelocity
     from tnt_plan.evaluate.closed_loop import OBSERVATION, SCENARIO_CONFIG
-    from tnt_plan.highway import Driver, make_env
+    from tnt_plan.highway import Driver, drive_seeds
 
     planner = Planner(ConstantVelocity(), strict=True)
     problems = _recording(planner)
-    driver = Driver(planner)
     plan_call = planner.plan
     wall = []
 
@@ -157,14 +156,6 @@ def closed_loop_latency(steps: int = 200, seeds=(1000, 1001)) -> dict:
         return plan
 
     planner.plan = timed
-    per_seed = [steps // len(seeds) + (i < steps % len(seeds)) for i in range(len(seeds))]
-    for seed, count in zip(seeds, per_seed):
-        env = make_env("highway", observation=OBSERVATION, **SCENARIO_CONFIG["highway"])
-        env.reset(seed=seed)
-        driver.reset()
-        for _ in range(count):
-            _, _, terminated, truncated, _ = env.step(driver.act(env))
-            if terminated or truncated or env.unwrapped.vehicle.crashed:
-                break
-        env.close()
+    for _ in drive_seeds(Driver(planner), "highway", seeds, steps, observation=OBSERVATION, **SCENARIO_CONFIG["highway"]):
+        pass
     return {"seeds": list(seeds), "plan_without_prediction": _summary(wall), "raw_osqp_solve": _summary(raw_osqp_times(planner, problems))}

@@ -111,33 +111,24 @@ def record_qps(steps: int, seeds, config: PlannerConfig, progress: bool = True) 
     :param progress: show a progress bar
     :return: {"inputs": [(episode, StepData, CollisionRows)], "plans": [Plan], "episode_steps": [int]}
     """
-    from tnt_plan.highway import Driver, make_env
+    from tnt_plan.highway import Driver, drive_seeds
 
     planner = Planner(SixModes(config.horizon, config.dt), config)
-    driver = Driver(planner)
-    inputs, plans, episode_steps = [], [], []
+    inputs, plans, episode_steps, step_inputs = [], [], [0] * len(seeds), []
     assemble = planner.qp.assemble
 
     def recording(data, rows):
-        inputs.append((episode, data, rows))
+        step_inputs.append((data, rows))
         return assemble(data, rows)
 
     planner.qp.assemble = recording  # this instance only: one entry per QP the planner builds
-    counts = [steps // len(seeds) + (i < steps % len(seeds)) for i in range(len(seeds))]
     with tqdm(total=steps, desc="closed loop", disable=not progress) as bar:
-        for episode, (seed, count) in enumerate(zip(seeds, counts)):
-            env = make_env("highway", seed=seed, lanes_count=4, vehicles_density=2.0)
-            driver.reset()
-            episode_steps.append(0)
-            for _ in range(count):
-                action = driver.act(env)
-                plans.append(planner.last_plan)
-                episode_steps[-1] += 1
-                bar.update()
-                _, _, terminated, truncated, _ = env.step(action)
-                if terminated or truncated:
-                    break
-            env.close()
+        for episode in drive_seeds(Driver(planner), "highway", seeds, steps, lanes_count=4, vehicles_density=2.0):
+            inputs.extend((episode, data, rows) for data, rows in step_inputs)
+            step_inputs.clear()
+            plans.append(planner.last_plan)
+            episode_steps[episode] += 1
+            bar.update()
     return {"inputs": inputs, "plans": plans, "episode_steps": episode_steps}
 
 

@@ -13,9 +13,11 @@ planner's dt, substeps and control bounds can be driven (``planner.Planner`` is 
 
 from __future__ import annotations
 
+from collections.abc import Iterator, Sequence
+
 import numpy as np
 
-from tnt_plan.highway.envs import continuous_action, ego_route
+from tnt_plan.highway.envs import continuous_action, ego_route, make_env
 from tnt_plan.highway.recorder import EGO_ID, SceneRecorder
 
 
@@ -123,3 +125,28 @@ class Driver:
         }
         self._route = self.planner.route_through(edges, ends)
         return self._route
+
+
+def drive_seeds(driver: Driver, scenario: str, seeds: Sequence[int], steps: int, **config) -> Iterator[int]:
+    """Drive ``driver`` through one episode per seed, ``steps`` steps in all split evenly over them.
+
+    For benchmarks that look at the planner step by step (``driver.last_plan`` after each yield):
+    an episode ends early when it terminates, is truncated or the ego crashes.
+
+    :param scenario: a ``make_env`` scenario; ``config`` its env config
+    :return: yields the index of the episode each step belongs to, after ``act`` and before ``env.step``
+    """
+    counts = [steps // len(seeds) + (i < steps % len(seeds)) for i in range(len(seeds))]
+    for episode, (seed, count) in enumerate(zip(seeds, counts)):
+        env = make_env(scenario, **config)
+        env.reset(seed=seed)
+        driver.reset()
+        try:
+            for _ in range(count):
+                action = driver.act(env)
+                yield episode
+                _, _, terminated, truncated, _ = env.step(action)
+                if terminated or truncated or env.unwrapped.vehicle.crashed:
+                    break
+        finally:
+            env.close()
