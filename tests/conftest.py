@@ -30,3 +30,20 @@ def highway_scene():
         env.step(np.array([0.0, 0.0], dtype=np.float32))
         recorder.record(env)
     return recorder.scene()
+
+
+def recorded_scenes(seed: int, steps: int, lanes: int = 3, vehicles: int = 15) -> list:
+    """``steps`` consecutive scenes of a highway recorded as the planner records them, the ego coasting."""
+    import numpy as np
+
+    from tnt_plan.highway import SceneRecorder, make_env
+
+    env = make_env("highway", seed=seed, lanes_count=lanes, vehicles_count=vehicles)
+    recorder = SceneRecorder()
+    recorder.reset(env)
+    scenes = []
+    for _ in range(steps):
+        env.step(np.zeros(2, dtype=np.float32))
+        recorder.record(env)
+        scenes.append(recorder.scene())
+    return scenes

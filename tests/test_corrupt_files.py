@@ -77,6 +77,22 @@ def test_drive_reports(corruption, tmp_path, capsys):
 
 
 @pytest.mark.parametrize("corruption", CORRUPTIONS)
+def test_drive_report_timings(corruption, tmp_path, capsys):
+    from tnt_plan.evaluate.drive_reports import split_timings, timings_path
+
+    path = tmp_path / "report.json"
+    report, timings = split_timings(json.loads(DRIVE_REPORT.read_text()))
+    path.write_text(json.dumps(report))
+    timings_file = timings_path(path)
+    timings_file.write_bytes(CORRUPTIONS[corruption](json.dumps(timings).encode()))
+    status, err = run_broken(["drive-report", path], timings_file, capsys)
+    if corruption == "nan" and status == 0:
+        return  # NaN timings are numbers to a table
+    assert_one_line_error(status, err, "drive-report")
+    assert "timings" in err
+
+
+@pytest.mark.parametrize("corruption", CORRUPTIONS)
 def test_resumed_drive_report(corruption, tmp_path, capsys):
     path = tmp_path / "cell.json"
     path.write_bytes(CORRUPTIONS[corruption](DRIVE_REPORT.read_bytes()))

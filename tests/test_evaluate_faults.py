@@ -4,26 +4,18 @@ import json
 
 import numpy as np
 import pytest
+from conftest import recorded_scenes
 
 from planner import Planner
 from tnt_plan.cli import main
 from tnt_plan.evaluate.faults import Faults, FaultSettings, FaultyPredictor, InjectedFailure
 from tnt_plan.forecast import ConstantVelocity
-from tnt_plan.highway import SceneRecorder, make_env
 
 
 @pytest.fixture(scope="module")
 def scenes():
     """20 consecutive recorded highway scenes."""
-    env = make_env("highway", seed=2, lanes_count=3, vehicles_count=15)
-    recorder = SceneRecorder()
-    recorder.reset(env)
-    result = []
-    for _ in range(20):
-        env.step(np.zeros(2, dtype=np.float32))
-        recorder.record(env)
-        result.append(recorder.scene())
-    return result
+    return recorded_scenes(seed=2, steps=20)
 
 
 def test_the_same_seed_gives_the_same_faults_and_another_seed_others(scenes):

@@ -1,7 +1,9 @@
 """Nothing lost: a long command killed (SIGKILL) part-way and run again ends with the outputs of an uninterrupted run.
 
-Byte for byte for the episode files; the manifest and the drive report hold wall-clock timings
-(generation speed, planner time, real-time factor), so those fields alone are left out of the comparison.
+Byte for byte for generate's episode files and manifest and for drive's report: wall-clock
+figures (generation speed, planner time, real-time factor) live in files of their own
+(``generation.json``, ``OUT.timings.json``) and are not compared. Training resumes from its
+last finished epoch and ends where an uninterrupted run ends.
 """
 
 import json
@@ -14,16 +16,14 @@ from pathlib import Path
 
 import pytest
 
-TIMINGS = {"generation_seconds", "windows_per_second", "planner_time_median", "planner_time_p99", "real_time_factor", "command"}
-
 
 def tnt_plan(*args: str) -> list[str]:
     return [sys.executable, "-c", "import sys; from tnt_plan.cli import main; sys.exit(main(sys.argv[1:]))", *map(str, args)]
 
 
-def kill_when(command: list[str], ready, timeout: float = 120.0) -> None:
+def kill_when(command: list[str], ready, timeout: float = 120.0, cwd: Path | None = None) -> None:
     """Start ``command``, SIGKILL it as soon as ``ready()`` holds (fail if it finishes or times out first)."""
-    process = subprocess.Popen(command, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env={**os.environ, "SDL_VIDEODRIVER": "offscreen"})
+    process = subprocess.Popen(command, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env={**os.environ, "SDL_VIDEODRIVER": "offscreen"}, cwd=cwd)
     deadline = time.monotonic() + timeout
     try:
         while not ready():
@@ -35,14 +35,6 @@ def kill_when(command: list[str], ready, timeout: float = 120.0) -> None:
         process.send_signal(signal.SIGKILL)
     finally:
         process.wait()
-
-
-def without_timings(value):
-    if isinstance(value, dict):
-        return {k: without_timings(v) for k, v in value.items() if k not in TIMINGS}
-    if isinstance(value, list):
-        return [without_timings(v) for v in value]
-    return value
 
 
 def test_generate_killed_and_rerun_writes_the_same_files(tmp_path):
@@ -57,21 +49,47 @@ def test_generate_killed_and_rerun_writes_the_same_files(tmp_path):
     for name in files:
         assert (killed / name).read_bytes() == (whole / name).read_bytes(), name
     assert not list(killed.glob("*.tmp")), "no half-written file left behind"
-    manifest = [without_timings(json.loads((folder / "manifest.json").read_text())) for folder in (killed, whole)]
-    manifest[0].pop("generated_episodes"), manifest[1].pop("generated_episodes")  # how many this run wrote: fewer after the kill
-    assert manifest[0] == manifest[1]
+    assert (killed / "manifest.json").read_bytes() == (whole / "manifest.json").read_bytes()
+    runs = [json.loads((folder / "generation.json").read_text()) for folder in (killed, whole)]
+    assert runs[1]["generated_episodes"] == 4 and 0 < runs[0]["generated_episodes"] < 4, "the rerun wrote only what was missing"
 
 
-def test_drive_killed_and_rerun_reports_the_same_episodes(tmp_path):
+def test_drive_killed_and_rerun_writes_the_same_report(tmp_path):
+    # The same command in two folders: the report records its command line.
+    args = ["drive", "--scenario", "merge", "--episodes", "3", "--seed", "7", "--predictor", "cv", "--quiet", "--json", "report.json"]
+    killed, whole = tmp_path / "killed", tmp_path / "whole"
+    killed.mkdir(), whole.mkdir()
+    partial = killed / "report.json.partial"
+    kill_when(tnt_plan(*args), lambda: partial.exists() and partial.read_text().count("\n") >= 1, cwd=killed)
+    assert not (killed / "report.json").exists()
+    for folder in (killed, whole):
+        subprocess.run(tnt_plan(*args), check=True, capture_output=True, cwd=folder)
+    report = (killed / "report.json").read_bytes()
+    assert report == (whole / "report.json").read_bytes()
+    assert len(json.loads(report)["episodes"]) == 3 and not partial.exists()
+    timings = json.loads((killed / "report.timings.json").read_text())
+    assert sorted(timings["episodes"]) == ["7", "8", "9"] and all(t["planner_time_median"] > 0 for t in timings["episodes"].values())
+
+
+def test_train_killed_and_rerun_resumes_from_its_last_epoch(tmp_path):
+    data, val = tmp_path / "train", tmp_path / "val"
+    subprocess.run(tnt_plan("generate", "--scenario", "u-turn", "--episodes", "3", "--seed", "11", "--quiet", "--out", data), check=True, capture_output=True)
+    subprocess.run(tnt_plan("generate", "--scenario", "u-turn", "--episodes", "1", "--seed", "12", "--quiet", "--out", val), check=True, capture_output=True)
+
     def args(out: Path) -> list[str]:
-        return ["drive", "--scenario", "merge", "--episodes", "3", "--seed", "7", "--predictor", "cv", "--quiet", "--json", out]
+        return ["train", "--data", data, "--val", val, "--out", out, "--epochs", "3", "--threads", "1", "--batch-size", "16", "--quiet"]
 
-    killed, whole = tmp_path / "killed.json", tmp_path / "whole.json"
-    partial = Path(f"{killed}.partial")
-    kill_when(tnt_plan(*args(killed)), lambda: partial.exists() and partial.read_text().count("\n") >= 1)
-    assert not killed.exists()
-    subprocess.run(tnt_plan(*args(killed)), check=True, capture_output=True)
+    killed, whole = tmp_path / "killed.pt", tmp_path / "whole.pt"
+    state = Path(f"{killed}.state")
+    kill_when(tnt_plan(*args(killed)), state.exists, timeout=300.0)
+    resumed = subprocess.run(tnt_plan(*args(killed)), check=True, capture_output=True, text=True)
+    assert "resuming after epoch 1 " in resumed.stdout or "resuming after epoch 2 " in resumed.stdout, resumed.stdout
     subprocess.run(tnt_plan(*args(whole)), check=True, capture_output=True)
-    reports = [without_timings(json.loads(path.read_text())) for path in (killed, whole)]
-    assert reports[0]["episodes"] == reports[1]["episodes"] and len(reports[0]["episodes"]) == 3
-    assert reports[0]["aggregate"] == reports[1]["aggregate"]
+    histories = [json.loads(Path(f"{out}.history.json").read_text())["history"] for out in (killed, whole)]
+    assert [h["epoch"] for h in histories[0]] == [h["epoch"] for h in histories[1]] == [1, 2, 3]
+    final = [h[-1]["val_min_fde_k6"] for h in histories]
+    assert abs(final[0] - final[1]) <= 0.01 * final[1], final
+
+    from predictor import TNT
+
+    assert TNT.load(killed).config.num_modes == 6

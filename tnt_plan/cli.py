@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import argparse
+import contextlib
+import io
 import json
 import os
 import sys
@@ -210,6 +212,7 @@ def _drive(args: argparse.Namespace) -> int:
     import platform
 
     from tnt_plan.evaluate.closed_loop import EpisodeTask, aggregate, iter_episodes
+    from tnt_plan.evaluate.drive_reports import split_timings, timings_path
     from tnt_plan.evaluate.faults import FaultSettings
 
     if args.episodes < 1:
@@ -224,7 +227,7 @@ def _drive(args: argparse.Namespace) -> int:
         EpisodeTask(
             args.scenario, args.seed + i, args.policy, predictor,
             video=str(args.video / f"{args.scenario}_{args.policy}_{predictor}_{args.seed + i}.{args.video_format}") if args.video else None,
-            faults=faults,
+            faults=faults, tracker=not args.no_tracker,
         )  # fmt: skip
         for i in range(args.episodes)
     ]
@@ -235,8 +238,9 @@ def _drive(args: argparse.Namespace) -> int:
     done = {}
     if args.json and Path(args.json).exists():
         previous = _load_report(Path(args.json))
-        cell = (args.scenario, args.policy, predictor, weights, faults.to_dict())
-        if (previous["scenario"], previous["policy"], previous["predictor"], previous.get("weights"), previous.get("faults", FaultSettings().to_dict())) != cell:
+        cell = (args.scenario, args.policy, predictor, weights, faults.to_dict(), not args.no_tracker)
+        if (previous["scenario"], previous["policy"], previous["predictor"], previous.get("weights"), previous.get("faults", FaultSettings().to_dict()),
+                previous.get("tracker", True)) != cell:  # fmt: skip
             raise ValueError(f"{args.json} holds another cell {previous['scenario']}/{previous['policy']}/"
                              f"{previous['predictor']} (or other weights or faults); choose another --json or delete it")
         done = {record["seed"]: record for record in previous["episodes"]}
@@ -259,10 +263,53 @@ def _drive(args: argparse.Namespace) -> int:
             "command": _command(),
             "machine": f"{platform.processor() or platform.machine()}, {os.cpu_count()} cores",
             "scenario": args.scenario, "policy": args.policy, "predictor": predictor, "weights": weights,
-            "faults": faults.to_dict(), "aggregate": summary, "episodes": results,
+            "faults": faults.to_dict(), "tracker": not args.no_tracker, "aggregate": summary, "episodes": results,
         }  # fmt: skip
-        _write_json(args.json, report)
+        reproducible, timings = split_timings(report)
+        _write_json(timings_path(args.json), timings)  # first: a report is never left without the timings of its episodes
+        _write_json(args.json, reproducible)
         partial.unlink(missing_ok=True)
+    return 0
+
+
+def _fault_sweep(args: argparse.Namespace) -> int:
+    """Every (scenario, predictor, fault level) cell as a `drive --json` report in --work, then the table, goals and figure."""
+    from tnt_plan.evaluate import degradation
+
+    levels = [degradation.level(name) for name in (args.levels or degradation.LEVEL_NAMES)]
+    if args.episodes < 1:
+        raise ValueError(f"--episodes must be >= 1, got {args.episodes}")
+    args.work.mkdir(parents=True, exist_ok=True)
+    cells = [(lv, scenario, predictor) for lv in levels for scenario in args.scenarios for predictor in args.predictors]
+    for number, (lv, scenario, predictor) in enumerate(cells, 1):
+        path = degradation.report_path(args.work, scenario, predictor, lv.name)
+        if path.exists() and len(_load_report(path)["episodes"]) >= args.episodes:
+            continue
+        if not args.quiet:
+            print(f"[{number}/{len(cells)}] {scenario} MPC + {predictor}, {lv.name}", flush=True)
+        f = lv.faults
+        drive = argparse.Namespace(
+            scenario=scenario, episodes=args.episodes, seed=args.seed, predictor=predictor, policy="mpc", weights=args.weights,
+            workers=args.workers, json=path, video=None, video_format="gif", quiet=True, position_noise=f.position_noise,
+            heading_noise=f.heading_noise, velocity_noise=f.velocity_noise, dropout=f.dropout, latency=f.latency,
+            latency_ignored=not f.align_latency, predictor_failure=f.predictor_failure, qp_failure=f.qp_failure, fault_seed=args.fault_seed,
+            no_tracker=args.no_tracker,
+        )  # fmt: skip
+        with contextlib.redirect_stdout(io.StringIO()):  # the sweep prints its own lines
+            _drive(drive)
+    reports = [_load_report(degradation.report_path(args.work, s, p, lv.name)) for lv, s, p in cells]
+    print(degradation.degradation_table(reports))
+    checks = degradation.goals(reports)
+    for check in checks:
+        print(f"{check['scenario']}: {check['goal']}: {100 * check['faulty']:.0f} % against {100 * check['clean']:.0f} %"
+              f" -> {'met' if check['met'] else 'NOT met'}")  # fmt: skip
+    if args.plot:
+        degradation.degradation_figure(reports, args.plot)
+    if args.json:
+        summary = {"command": _command(), "episodes": args.episodes, "seed": args.seed, "fault_seed": args.fault_seed, "goals": checks,
+                   "cells": [{"scenario": r["scenario"], "predictor": r["predictor"], "faults": r["faults"], "aggregate": r["aggregate"]}
+                             for r in reports]}  # fmt: skip
+        _write_json(args.json, summary)
     return 0
 
 
@@ -302,7 +349,22 @@ def _load_report(path: Path) -> dict:
     missing = [key for key in ("scenario", "policy", "predictor", "aggregate", "episodes") if key not in report]
     if missing:
         raise ValueError(f"{path} is not a drive report: no {', '.join(missing)}")
-    return report
+    if not isinstance(report["aggregate"], dict) or not isinstance(report["episodes"], list) or not all(
+        isinstance(e, dict) and "seed" in e for e in report["episodes"]
+    ):
+        raise ValueError(f"{path} is not a drive report: its aggregate must be an object and its episodes objects with a seed")
+    from tnt_plan.evaluate.drive_reports import merge_timings, timings_path
+
+    timings = timings_path(path)
+    if not timings.exists():  # reports from before the timings had a file of their own hold them inline
+        return report
+    try:
+        held = json.loads(timings.read_text())
+        if not isinstance(held, dict) or not isinstance(held.get("aggregate", {}), dict) or not isinstance(held.get("episodes", {}), dict):
+            raise ValueError("not an object of aggregate and episodes timings")
+        return merge_timings(report, held)
+    except (OSError, UnicodeDecodeError, ValueError, AttributeError) as error:  # json's errors are ValueErrors
+        raise ValueError(f"{timings} is not a readable timings file of {path} ({error}); delete it (the timings are then unknown)") from None
 
 
 def _drive_report(args: argparse.Namespace) -> int:
@@ -447,7 +509,25 @@ def build_parser() -> argparse.ArgumentParser:
     faults.add_argument("--predictor-failure", type=float, default=0.0, help="probability that the predictor raises at a step")
     faults.add_argument("--qp-failure", type=float, default=0.0, help="probability that the QP solver stops early at a step")
     faults.add_argument("--fault-seed", type=int, default=0, help="the faults' seed (combined with each episode's)")
+    faults.add_argument("--no-tracker", action="store_true",
+                        help="hand noisy or missed detections to the planner as they are (default: through tnt_plan.tracking.Tracker)")  # fmt: skip
     drive.set_defaults(run=_drive)
+
+    sweep = commands.add_parser("fault-sweep", help="degradation curves: drive every scenario, predictor and fault level (resumable)")
+    sweep.add_argument("--work", type=Path, default=Path("runs/faults"), help="one drive --json report per cell goes here")
+    sweep.add_argument("--scenarios", nargs="+", default=["highway", "intersection", "roundabout"], choices=list(SCENARIOS))
+    sweep.add_argument("--predictors", nargs="+", default=["tnt", "cv"], choices=["tnt", "cv", "oracle", "none"])
+    sweep.add_argument("--levels", nargs="+", help="fault levels to run (default: all, see tnt_plan/evaluate/degradation.py)")
+    sweep.add_argument("--episodes", type=int, default=30)
+    sweep.add_argument("--seed", type=int, default=1000, help="first seed of every cell")
+    sweep.add_argument("--fault-seed", type=int, default=0)
+    sweep.add_argument("--no-tracker", action="store_true", help="as drive --no-tracker")
+    sweep.add_argument("--weights", type=Path, help="TNT weights (default: the shipped ones)")
+    sweep.add_argument("--workers", type=int, default=1)
+    sweep.add_argument("--json", type=Path, help="write the cells' aggregates and the goals here")
+    sweep.add_argument("--plot", type=Path, help="draw the degradation curves as this PNG")
+    sweep.add_argument("--quiet", action="store_true")
+    sweep.set_defaults(run=_fault_sweep)
 
     report = commands.add_parser("drive-report", help="a markdown table of drive --json reports")
     report.add_argument("reports", type=Path, nargs="+")

@@ -20,6 +20,7 @@ from tnt_plan.evaluate.metrics import driving_metrics
 from tnt_plan.evaluate.faults import Faults, FaultSettings
 from tnt_plan.evaluate.video import check_explain, draw_frame, save_frame, save_video, screen_config
 from tnt_plan.highway import DT, EGO_ID, Driver, SceneRecorder, hand_ego_to_idm, make_env
+from tnt_plan.tracking import Tracker
 
 PREDICTORS = ("tnt", "cv", "oracle", "none")
 POLICIES = ("mpc", "idm")
@@ -53,6 +54,7 @@ class EpisodeTask:
     explain: str = "nearest"  # video: whose TNT target selection to draw (see video.draw_frame)
     snapshot: str | None = None  # video: also write the last frame here as a PNG
     faults: FaultSettings = field(default_factory=FaultSettings)  # what goes wrong in the planner's inputs
+    tracker: bool = True  # noisy or missed detections reach the planner through a tracker (tnt_plan.tracking)
 
 
 def make_predictor(name: str, weights: str | None = None):
@@ -122,7 +124,7 @@ def run_episode(task: EpisodeTask, weights: str | None = None) -> dict:
         config = {**screen_config(task.scenario), **config}
     env = make_env(task.scenario, **config)
     env.reset(seed=task.seed)
-    driver, faults = None, Faults(task.faults, task.seed)
+    driver, faults, tracker = None, Faults(task.faults, task.seed), None
     if task.policy == "idm":
         if task.faults.active:
             raise ValueError("faults act on the planner's inputs: the IDM ego has none")
@@ -133,7 +135,13 @@ def run_episode(task: EpisodeTask, weights: str | None = None) -> dict:
             predictor.bind(env)
         if task.faults.latency or task.faults.predictor_failure:
             predictor = faults.predictor(predictor)
-        driver = Driver(Planner(predictor=predictor), perceive=faults.perceive if task.faults.active else None)
+        perceive = faults.perceive if task.faults.active else None
+        f = task.faults
+        if task.tracker and (f.position_noise or f.heading_noise or f.velocity_noise or f.dropout):
+            # The tracker is told perception's error, as a real stack's is calibrated to its sensors.
+            tracker = Tracker(position_sigma=f.position_noise, velocity_sigma=f.velocity_noise, heading_sigma=f.heading_noise)
+            perceive = lambda scene: tracker.update(faults.perceive(scene))  # noqa: E731
+        driver = Driver(Planner(predictor=predictor), perceive=perceive)
         faults.wrap_qp(driver.planner.qp)
     # The driver records what it plans on; the IDM ego has no driver, so the episode records itself.
     recorder = driver.recorder if driver is not None else SceneRecorder()
@@ -194,7 +202,7 @@ def run_episode(task: EpisodeTask, weights: str | None = None) -> dict:
         "fallbacks": fallbacks,
         "fallback_reasons": fallback_reasons,
         "prediction_faults": prediction_faults,
-        "fault_counts": faults.counts,
+        "fault_counts": {**faults.counts, "coasted": tracker.coasted} if tracker else faults.counts,
         "real_time_factor": recorder.step * DT / wall if wall > 0 else None,
         "prediction": _open_loop_errors(forecasts, recorder) if driver is not None else None,
     }
@@ -242,7 +250,7 @@ def aggregate(results: list[dict]) -> dict:
         raise ValueError("no episode results to aggregate")
 
     def mean(key):
-        values = [r[key] for r in results if r[key] is not None and np.isfinite(r[key])]
+        values = [r[key] for r in results if r.get(key) is not None and np.isfinite(r[key])]
         return float(np.mean(values)) if values else None
 
     def minimum(key):
@@ -251,8 +259,9 @@ def aggregate(results: list[dict]) -> dict:
 
     ade = [r["prediction"]["min_ade"] for r in results if r.get("prediction") and r["prediction"]["min_ade"] is not None]
     fde = [r["prediction"]["min_fde"] for r in results if r.get("prediction") and r["prediction"]["min_fde"] is not None]
-    times = [r["planner_time_median"] for r in results if r["planner_time_median"] is not None]
-    p99 = [r["planner_time_p99"] for r in results if r["planner_time_p99"] is not None]
+    # Timings may be unknown (None or absent) for episodes whose timings file was lost.
+    times = [r["planner_time_median"] for r in results if r.get("planner_time_median") is not None]
+    p99 = [r["planner_time_p99"] for r in results if r.get("planner_time_p99") is not None]
     return {
         "episodes": len(results),
         "collision_rate": float(np.mean([r["collision"] for r in results])),
@@ -275,3 +284,4 @@ def aggregate(results: list[dict]) -> dict:
         "prediction_min_ade": float(np.mean(ade)) if ade else None,
         "prediction_min_fde": float(np.mean(fde)) if fde else None,
     }
+

@@ -166,8 +166,11 @@ def generate(
 ) -> dict:
     """Write ``episodes`` episode files and a manifest to ``out``; resume where files exist.
 
+    ``manifest.json`` describes the data (scenario, seed, episodes, windows); ``generation.json``
+    how the last run went (episodes it wrote, seconds, windows per second, workers).
+
     :param ranges: traffic ranges for highway and exit, see ``sample_traffic``
-    :return: the manifest: scenario, seed, episodes, windows and throughput
+    :return: the manifest and the run's figures in one dict
     """
     if scenario not in SCENARIOS:
         raise ValueError(f"unknown scenario {scenario!r}; known scenarios: {', '.join(SCENARIOS)}")
@@ -234,10 +237,15 @@ def generate(
         "history_steps": HISTORY_STEPS,
         "future_steps": FUTURE_STEPS,
         "dt": DT,
+    }
+    # How this run went (the last one, if it resumed another) is not part of the data: its own file,
+    # so the manifest is the same bytes however many runs it took.
+    run = {
         "generated_episodes": len(todo),
         "generation_seconds": round(elapsed, 3),
         "windows_per_second": round(new_windows / elapsed, 1) if todo and elapsed > 0 else None,
         "workers": workers,
     }
+    write_atomic(out / "generation.json", lambda handle: handle.write(json.dumps(run, indent=2).encode()))
     write_atomic(manifest_path, lambda handle: handle.write(json.dumps(manifest, indent=2).encode()))
-    return manifest
+    return {**manifest, **run}

@@ -1,0 +1,70 @@
+"""Degradation curves: cells matched to their fault levels, the table, the goals, the figure, and a real (tiny) sweep."""
+
+import json
+
+import pytest
+
+from tnt_plan.cli import main
+from tnt_plan.evaluate import degradation
+from tnt_plan.evaluate.faults import FaultSettings
+
+
+def _report(scenario, predictor, level_name, collision_rate, episodes=30):
+    faults = degradation.level(level_name).faults.to_dict()
+    aggregate = {"episodes": episodes, "collision_rate": collision_rate, "off_road_rate": 0.0}
+    return {"scenario": scenario, "predictor": predictor, "faults": faults, "aggregate": aggregate}
+
+
+def test_levels_are_unique_and_every_curve_starts_clean():
+    assert len(set(degradation.LEVEL_NAMES)) == len(degradation.LEVELS)
+    assert len({tuple(sorted(lv.faults.to_dict().items())) for lv in degradation.LEVELS}) == len(degradation.LEVELS)
+    for xs, names in degradation.CURVES.values():
+        assert names[0] == "clean" and len(xs) == len(names) and all(degradation.level(n) for n in names)
+    with pytest.raises(ValueError, match="unknown fault level"):
+        degradation.level("noise9")
+
+
+def test_goals_follow_the_measured_rates():
+    reports = [
+        _report("highway", "tnt", "clean", 0.0), _report("highway", "tnt", "noise0.5+drop0.1", 0.0),
+        _report("highway", "tnt", "noise1.0+drop0.3", 0.1), _report("highway", "tnt", "latency3", 0.05),
+        _report("highway", "tnt", "latency3-ignored", 0.1), _report("highway", "cv", "clean", 0.04),
+    ]  # fmt: skip
+    checks = {c["goal"]: c["met"] for c in degradation.goals(reports)}
+    assert checks == {
+        "noise 0.5 m + dropout 0.1: collisions <= clean": True,
+        "noise 1.0 m + dropout 0.3: collisions <= clean + 5 points": False,
+        "latency 3: shifted to now <= used as if fresh": True,
+    }
+    table = degradation.degradation_table(reports)
+    assert "| highway | tnt | 0 / 30 | 0 / 30 | 10 / 30 |" in table and "| highway | cv | 4 / 30 |" in table
+
+
+def test_a_report_of_no_level_or_twice_the_same_cell_is_refused():
+    odd = _report("highway", "tnt", "clean", 0.0)
+    odd["faults"] = FaultSettings(position_noise=0.3).to_dict()
+    with pytest.raises(ValueError, match="no sweep level"):
+        degradation.degradation_table([odd])
+    with pytest.raises(ValueError, match="two reports"):
+        degradation.degradation_table([_report("merge", "cv", "clean", 0.0)] * 2)
+
+
+def test_figure_is_written(tmp_path):
+    reports = [_report("roundabout", p, n, r) for p in ("tnt", "cv") for n, r in (("clean", 0.0), ("noise0.2", 0.03), ("drop0.1", 0.1))]
+    path = degradation.degradation_figure(reports, tmp_path / "curves.png")
+    assert path.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_a_tiny_sweep_runs_its_cells_and_resumes(tmp_path, capsys):
+    args = ["fault-sweep", "--work", str(tmp_path / "cells"), "--scenarios", "merge", "--predictors", "cv", "--levels", "clean", "drop0.1",
+            "--episodes", "1", "--seed", "5", "--json", str(tmp_path / "sweep.json"), "--quiet"]  # fmt: skip
+    assert main(args) == 0
+    summary = json.loads((tmp_path / "sweep.json").read_text())
+    assert [c["faults"]["dropout"] for c in summary["cells"]] == [0.0, 0.1]
+    cell = json.loads((tmp_path / "cells" / "merge_cv_drop0.1.json").read_text())
+    assert cell["faults"]["dropout"] == 0.1 and cell["aggregate"]["fault_counts"]["missed"] > 0 and cell["tracker"]
+    before = (tmp_path / "cells" / "merge_cv_clean.json").stat().st_mtime_ns
+    capsys.readouterr()
+    assert main(args) == 0  # every cell is there: nothing reruns
+    assert (tmp_path / "cells" / "merge_cv_clean.json").stat().st_mtime_ns == before
+    assert main(args[:-1] + ["--levels", "noise7"]) == 2

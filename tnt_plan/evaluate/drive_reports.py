@@ -1,0 +1,42 @@
+"""Drive reports on disk: the reproducible report and, beside it, its wall-clock timings.
+
+Two runs of the same episodes give the same collisions, speeds and forecasts, but not the same
+planner times. So ``tnt-plan drive --json OUT`` writes OUT without them, reproducible byte for
+byte (an interrupted run resumed gives the file an uninterrupted one gives), and the timings to
+``timings_path(OUT)``. Readers put them back together with ``merge_timings``.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+TIMING_KEYS = ("planner_time_median", "planner_time_p99", "real_time_factor")
+
+
+def timings_path(report: Path) -> Path:
+    """Where the wall-clock timings of the drive report ``report`` go."""
+    report = Path(report)
+    return report.with_name(report.name.removesuffix(".json") + ".timings.json")
+
+
+def split_timings(report: dict) -> tuple[dict, dict]:
+    """A drive report without its wall-clock fields, and those fields: {"aggregate": {...}, "episodes": {seed: {...}}}."""
+    timings = {"aggregate": {k: report["aggregate"].get(k) for k in TIMING_KEYS},
+               "episodes": {str(e["seed"]): {k: e.get(k) for k in TIMING_KEYS} for e in report["episodes"]}}  # fmt: skip
+    reproducible = {
+        **report,
+        "aggregate": {k: v for k, v in report["aggregate"].items() if k not in TIMING_KEYS},
+        "episodes": [{k: v for k, v in e.items() if k not in TIMING_KEYS} for e in report["episodes"]],
+    }
+    return reproducible, timings
+
+
+def merge_timings(report: dict, timings: dict | None) -> dict:
+    """The report with its timings put back (None for any it has no timing of, e.g. its timings file is gone)."""
+    timings = timings or {}
+    per_episode = timings.get("episodes", {})
+    return {
+        **report,
+        "aggregate": {**{k: timings.get("aggregate", {}).get(k) for k in TIMING_KEYS}, **report["aggregate"]},
+        "episodes": [{**{k: per_episode.get(str(e["seed"]), {}).get(k) for k in TIMING_KEYS}, **e} for e in report["episodes"]],
+    }
