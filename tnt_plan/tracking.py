@@ -4,7 +4,8 @@ Perception hands over each step's detections as a Scene (noisy, and an agent it 
 ``Tracker.update`` keeps one constant-velocity Kalman filter per agent, per axis (state [p, v],
 measured p and v), and gives the planner the Scene of its tracks: every history column the
 filtered estimate at that step, and an agent missed now carried forward on its track for up to
-``max_coast`` steps instead of vanishing. The ego passes through as measured.
+``max_coast`` steps instead of vanishing. The ego passes through as measured, and so do the others
+when perception reports their positions exactly (only the missed ones are then coasted).
 
 Without it a single missed detection removes an agent, and its collision constraints, for that
 step; and a 1 m position error lands in the predictor's history and the planner's half-planes
@@ -19,8 +20,12 @@ import numpy as np
 
 from tnt_plan.scene import Scene
 
-MIN_SIGMA = 1e-6  # m, m/s: a channel perception reports exactly is taken as measured (a tiny variance keeps the algebra regular)
+MIN_SIGMA = 1e-6  # m: positions perception reports exactly are taken as measured (a tiny variance keeps the algebra regular)
 MOVING = 1.0  # m/s; above this the heading follows the filtered velocity, below it the measured heading
+# m/s: the least error assumed of a measured velocity. A simulator's (and a radar's) velocity points
+# along the body, while a turning car moves at a slip angle to it: taken as exact, it drags a track
+# off the path in every turn (tuned on development seeds 0-2 of intersection, highway and roundabout).
+VELOCITY_MODEL_ERROR = 0.5
 
 
 @dataclass
@@ -37,22 +42,23 @@ class Tracker:
     """Constant-velocity Kalman tracks of the other agents, one ``update(scene)`` per step.
 
     :param position_sigma: perception's position error [m] (per axis)
-    :param velocity_sigma: its velocity error [m/s] (per component)
+    :param velocity_sigma: its velocity error [m/s] (per component); at least ``VELOCITY_MODEL_ERROR`` is assumed
     :param heading_sigma: its heading error [rad]; 0 keeps the measured heading
     :param acceleration_sigma: the process noise, as a white acceleration [m/s^2]: how hard the
-        agents are assumed to brake, speed up or swerve between steps
+        agents are assumed to brake, speed up or turn between steps (a junction's turns reach 6)
     :param max_coast: steps an agent missed by perception is carried on its track before it is dropped
     """
 
     def __init__(self, position_sigma: float, velocity_sigma: float = 0.0, heading_sigma: float = 0.0,
-                 acceleration_sigma: float = 3.0, max_coast: int = 5):  # fmt: skip
+                 acceleration_sigma: float = 6.0, max_coast: int = 5):  # fmt: skip
         for name, value in (("position_sigma", position_sigma), ("velocity_sigma", velocity_sigma),
                             ("heading_sigma", heading_sigma), ("acceleration_sigma", acceleration_sigma)):  # fmt: skip
             if not np.isfinite(value) or value < 0:
                 raise ValueError(f"{name} must be non-negative and finite, got {value}")
         if isinstance(max_coast, bool) or not isinstance(max_coast, int) or max_coast < 0:
             raise ValueError(f"max_coast must be an integer >= 0, got {max_coast!r}")
-        self.measurement_var = np.array([max(position_sigma, MIN_SIGMA), max(velocity_sigma, MIN_SIGMA)]) ** 2
+        self.exact_positions = position_sigma == 0
+        self.measurement_var = np.array([max(position_sigma, MIN_SIGMA), max(velocity_sigma, VELOCITY_MODEL_ERROR)]) ** 2
         self.heading_sigma, self.acceleration_sigma, self.max_coast = heading_sigma, acceleration_sigma, max_coast
         self.coasted = 0  # agent-steps carried on their track while perception missed them
         self.reset()
@@ -107,9 +113,12 @@ class Tracker:
         else:
             for _ in range(step - max(track.states)):
                 self._predict(track, dt)
-            gain = track.cov @ np.linalg.inv(track.cov + np.diag(self.measurement_var))  # H = I
-            track.mean = track.mean + np.einsum("aij,aj->ai", gain, z - track.mean)
-            track.cov = (np.eye(2) - gain) @ track.cov
+            if self.exact_positions:  # nothing to smooth: the detection as it is (a filter would ring on its steps)
+                track.mean, track.cov = z.copy(), np.tile(np.diag(self.measurement_var), (2, 1, 1))
+            else:
+                gain = track.cov @ np.linalg.inv(track.cov + np.diag(self.measurement_var))  # H = I
+                track.mean = track.mean + np.einsum("aij,aj->ai", gain, z - track.mean)
+                track.cov = (np.eye(2) - gain) @ track.cov
             track.heading, track.size = float(measured[4]), np.array(size, float)
         track.last_seen = step
         track.states[step] = self._state(track)
