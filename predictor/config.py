@@ -4,6 +4,8 @@ from __future__ import annotations
 
 from dataclasses import asdict, dataclass, fields
 
+import numpy as np
+
 from tnt_plan.scene import DT, FUTURE_STEPS, HISTORY_STEPS
 
 
@@ -57,6 +59,9 @@ class TNTConfig:
     lr_decay: float = 0.3  # multiply the learning rate by this ...
     lr_patience: int = 1  # ... when validation minFDE_K has not improved for more than this many epochs (the paper gives no schedule)
     early_stop: int = 3  # stop when it has not improved for this many epochs
+    # Robustness (RobustTraj, CoRL 2022): sigma [m] of Gaussian noise on every observed past position of
+    # the training windows (data.perturb_history), drawn once per window; validation stays clean. Off in the paper.
+    history_noise: float = 0.0
 
     def __post_init__(self) -> None:
         if self.encoder not in ("agent", "scene"):
@@ -70,6 +75,8 @@ class TNTConfig:
         for name in ("history_steps", "future_steps", "hidden", "subgraph_layers", "polyline_vectors", "max_candidates", "num_targets", "num_modes"):
             if getattr(self, name) < 1:
                 raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
+        if not np.isfinite(self.history_noise) or self.history_noise < 0:
+            raise ValueError(f"history_noise must be non-negative and finite, got {self.history_noise}")
         for name in ("lr_patience", "reach_acceleration", "reach_margin"):
             if getattr(self, name) < 0:
                 raise ValueError(f"{name} must be >= 0, got {getattr(self, name)}")

@@ -9,7 +9,7 @@ from __future__ import annotations
 import hashlib
 import json
 from collections.abc import Iterable
-from dataclasses import dataclass, fields
+from dataclasses import dataclass, fields, replace
 from pathlib import Path
 
 import numpy as np
@@ -18,6 +18,7 @@ from tqdm import tqdm
 from predictor.config import TNTConfig
 from predictor.features import Samples, SceneFeaturizer, rotation
 from tnt_plan.io import write_atomic
+from tnt_plan.scene import Scene
 
 # The config fields that change features; a cache made with other values is not reused.
 FEATURE_FIELDS = (
@@ -66,6 +67,21 @@ class TrainingSet:
             np.concatenate([p.futures for p in parts]),
             np.concatenate([p.labels for p in parts]),
         )
+
+
+def perturb_history(scene: Scene, sigma: float, rng: np.random.Generator) -> Scene:
+    """``scene`` with N(0, sigma^2) added to every observed past x and y of every agent (now and the future untouched).
+
+    Every agent, the scene's ego too: a training window's ego is the agent it predicts, whose
+    observed past is as noisy in use as the others'. The current positions stay: they set each
+    agent's frame and the lanes a window holds around it (``Scene.lane_region``).
+    """
+    if sigma == 0:
+        return scene
+    noise = rng.normal(scale=sigma, size=(scene.history.shape[0], scene.history.shape[1] - 1, 2))
+    history = scene.history.copy()
+    history[:, :-1, :2] += np.where(scene.valid[:, :-1, None], noise, 0.0)
+    return replace(scene, history=history)
 
 
 def build_training_set(windows: Iterable, config: TNTConfig, label: str = "", total: int | None = None, progress: bool = True) -> TrainingSet:

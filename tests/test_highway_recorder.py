@@ -2,6 +2,7 @@ import numpy as np
 import pytest
 
 from tnt_plan.highway import EGO_ID, SceneRecorder, make_env
+from tnt_plan.highway.recorder import PERCEPTION_MARGIN
 
 
 def run(env, recorder, steps):
@@ -87,8 +88,10 @@ def test_a_scene_covers_the_lanes_around_every_vehicle_in_it():
     centre, radius = scene.lane_region
     np.testing.assert_allclose(centre, scene.current(EGO_ID)[:2])
     farthest = max(np.linalg.norm(scene.current(a)[:2] - centre) for a in scene.agent_ids)
-    assert farthest > 50.0 and radius == pytest.approx(farthest + 100.0)
+    assert farthest > 50.0 and radius == pytest.approx(farthest + 100.0 + PERCEPTION_MARGIN)
     assert all(scene.covers(scene.current(a)[:2], 100.0) for a in scene.agent_ids)
+    # Perception that puts the farthest vehicle a few metres off still finds its lanes covered.
+    assert all(scene.covers(scene.current(a)[:2] + [0.9 * PERCEPTION_MARGIN, 0.0], 100.0) for a in scene.agent_ids)
     # Every map lane point within the region is in the scene (the map's lanes are straight here).
     points = np.concatenate([lane.centerline for lane in scene.lanes])
     for lane in recorder.lane_map.lanes_near(centre, radius + 50.0):

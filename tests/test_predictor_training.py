@@ -5,7 +5,7 @@ import pytest
 import torch
 
 from predictor.config import TNTConfig
-from predictor.data import TrainingSet, build_training_set, cached_training_set
+from predictor.data import TrainingSet, build_training_set, cached_training_set, perturb_history
 from predictor.inference import to_tensors
 from predictor.losses import max_squared_distance, nearest_candidate, score_target, tnt_losses
 from predictor.metrics import prediction_metrics
@@ -148,3 +148,34 @@ def test_training_set_cache_round_trip_and_corruption(tiny_set, tmp_path):
     assert len(rebuilt) == 2
     with pytest.raises(ValueError, match="future"):
         build_training_set([(tiny_set[0][0], tiny_set[0][1], np.zeros((10, 2)))], config, progress=False)
+
+
+def test_history_noise_perturbs_every_observed_position(tiny_set):
+    scene = tiny_set[0][0]
+    noisy = perturb_history(scene, 0.5, np.random.default_rng(0))
+    np.testing.assert_array_equal(noisy.history[..., 2:], scene.history[..., 2:])  # velocities and headings untouched
+    moved = noisy.history[:, :-1, :2] - scene.history[:, :-1, :2]
+    np.testing.assert_array_equal(noisy.history[:, -1], scene.history[:, -1])  # now: the frame and the lanes around it
+    assert np.all(moved[~scene.valid[:, :-1]] == 0), "an unobserved entry carries no numbers to perturb"
+    assert np.all(moved[scene.valid[:, :-1]] != 0), "the predicted agent (a window's ego) is perturbed too"
+    rng = np.random.default_rng(1)
+    spread = np.concatenate([(perturb_history(s, 0.5, rng).history - s.history)[:, :-1, :2][s.valid[:, :-1]].ravel() for s, _, _ in tiny_set])
+    assert len(spread) > 200 and 0.4 < spread.std() < 0.6
+    assert perturb_history(scene, 0.0, np.random.default_rng(0)) is scene
+    again = perturb_history(scene, 0.5, np.random.default_rng(0))
+    np.testing.assert_array_equal(again.history, noisy.history)
+    with pytest.raises(ValueError, match="history_noise"):
+        TNTConfig(history_noise=-1.0)
+
+
+def test_noisy_evaluation_uses_its_own_cache_and_the_same_maneuvering_windows(tmp_path):
+    from tnt_plan.evaluate.prediction import evaluate_folders
+
+    generate("merge", episodes=1, seed=4, out=tmp_path, progress=False, duration=6.0)
+    model = TNT()
+    clean = evaluate_folders(model, [tmp_path], stride=5, progress=False)["scenarios"]["merge"]
+    noisy = evaluate_folders(model, [tmp_path], stride=5, progress=False, noise=1.0)["scenarios"]["merge"]
+    assert len(list(tmp_path.glob("tnt_features_*.npz"))) == 2
+    assert noisy["windows"] == clean["windows"] and noisy["maneuvering_windows"] == clean["maneuvering_windows"]
+    assert noisy["tnt_k6"]["all"]["min_fde"] > clean["tnt_k6"]["all"]["min_fde"], "1 m of history noise hurts TNT"
+    assert noisy["constant_velocity"] == clean["constant_velocity"], "constant velocity reads only the current state"

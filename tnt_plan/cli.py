@@ -85,12 +85,13 @@ def _train(args: argparse.Namespace) -> int:
 
     import torch
 
-    overrides = {k: v for k, v in (("batch_size", args.batch_size), ("learning_rate", args.lr), ("epochs", args.epochs), ("encoder", args.encoder)) if v is not None}
+    overrides = {k: v for k, v in (("batch_size", args.batch_size), ("learning_rate", args.lr), ("epochs", args.epochs), ("encoder", args.encoder),
+                                   ("history_noise", args.history_noise)) if v is not None}  # fmt: skip
     config = TNTConfig(**overrides)
     if args.threads is not None:
         torch.set_num_threads(args.threads)
-    train_set = training_set(args.data, config, args.stride, args.max_windows, progress=not args.quiet)
-    val_set = training_set(args.val, config, args.stride, args.max_windows, progress=not args.quiet)
+    train_set = training_set(args.data, config, args.stride, args.max_windows, progress=not args.quiet, noise=config.history_noise)
+    val_set = training_set(args.val, config, args.stride, args.max_windows, progress=not args.quiet)  # clean: the model is chosen on clean data
     print(f"training on {len(train_set)} windows, validating on {len(val_set)}")
     result = train(train_set, val_set, args.out, config=config, progress=not args.quiet, seed=args.seed, max_minutes=args.max_minutes)
     print(f"best validation minFDE_{config.num_modes}: {result['best_val_min_fde']:.3f} m; weights in {result['weights']}")
@@ -102,7 +103,10 @@ def _eval_pred(args: argparse.Namespace) -> int:
     from tnt_plan.evaluate.prediction import evaluate_folders, format_report
 
     model = TNT() if args.weights is None else TNT.load(args.weights)
-    report = evaluate_folders(model, args.data, stride=args.stride, max_windows=args.max_windows, progress=not args.quiet)
+    if not np.isfinite(args.history_noise) or args.history_noise < 0:
+        raise ValueError(f"--history-noise must be non-negative and finite, got {args.history_noise}")
+    report = evaluate_folders(model, args.data, stride=args.stride, max_windows=args.max_windows, progress=not args.quiet, noise=args.history_noise)
+    report["history_noise"] = args.history_noise
     print(format_report(report))
     if args.json:
         _write_json(args.json, report)
@@ -460,6 +464,7 @@ def build_parser() -> argparse.ArgumentParser:
     train.add_argument("--stride", type=int, default=5, help="use windows whose step is a multiple of this")
     train.add_argument("--max-windows", type=int, help="at most this many windows per folder (a seeded subset)")
     train.add_argument("--seed", type=int, default=0)
+    train.add_argument("--history-noise", type=float, help="sigma [m] of position noise on the training windows' histories (augmentation; off by default)")
     train.add_argument("--quiet", action="store_true")
     train.set_defaults(run=_train)
 
@@ -469,6 +474,7 @@ def build_parser() -> argparse.ArgumentParser:
     evaluate.add_argument("--json", type=Path, help="write the full report here")
     evaluate.add_argument("--stride", type=int, default=10)
     evaluate.add_argument("--max-windows", type=int)
+    evaluate.add_argument("--history-noise", type=float, default=0.0, help="sigma [m] of position noise on every window's history (TNT and baselines alike)")
     evaluate.add_argument("--quiet", action="store_true")
     evaluate.set_defaults(run=_eval_pred)
 

@@ -18,7 +18,7 @@ import numpy as np
 from tqdm import tqdm
 
 from predictor.config import TNTConfig
-from predictor.data import TrainingSet, build_training_set, cache_key, cached_training_set
+from predictor.data import TrainingSet, build_training_set, cache_key, cached_training_set, perturb_history
 from predictor.metrics import prediction_metrics
 from predictor.train import run_inference
 from predictor.tnt import TNT
@@ -29,6 +29,7 @@ from tnt_plan.highway.dataset import WindowDataset
 
 MANEUVER_CV_FDE = 1.0  # m: a window whose constant-velocity FDE exceeds this is "maneuvering"
 FAR = 1e6  # stands in for a padded target, so it never wins a min
+NOISE_SEED = 13  # the history noise of a window is drawn from (this, window index)
 
 
 def selected_windows(dataset: WindowDataset, stride: int, max_windows: int | None, seed: int = 0) -> np.ndarray:
@@ -39,38 +40,53 @@ def selected_windows(dataset: WindowDataset, stride: int, max_windows: int | Non
     return indices
 
 
-def folder_training_set(folder: Path, config: TNTConfig, stride: int, max_windows: int | None = None, progress: bool = True) -> TrainingSet:
-    """The featurised windows of one data folder, cached in that folder."""
+def _windows(dataset: WindowDataset, indices: np.ndarray, noise: float):
+    """The selected windows, their histories perturbed by ``noise`` [m] (the same draw for a window whoever reads it)."""
+    for index in indices:
+        window = dataset[int(index)]
+        yield perturb_history(window.scene, noise, np.random.default_rng([NOISE_SEED, int(index)])), window
+
+
+def folder_training_set(
+    folder: Path, config: TNTConfig, stride: int, max_windows: int | None = None, progress: bool = True, noise: float = 0.0
+) -> TrainingSet:
+    """The featurised windows of one data folder, cached in that folder.
+
+    :param noise: sigma [m] of the position noise on the windows' histories (``perturb_history``):
+        ``config.history_noise`` for training with augmentation, a test level for evaluation
+    """
     folder = Path(folder)
     dataset = WindowDataset(folder, agent_range=config.agent_range, lane_range=config.scene_radius)
     indices = selected_windows(dataset, stride, max_windows)
-    key = cache_key(config, stride=stride, max_windows=max_windows, files=len(dataset.files), windows=len(dataset))
+    extra = {"noise": noise} if noise else {}  # clean sets keep their cache names
+    key = cache_key(config, stride=stride, max_windows=max_windows, files=len(dataset.files), windows=len(dataset), **extra)
     label = str(dataset[int(indices[0])].scenario) if len(indices) else folder.name
 
     def windows():
-        for index in indices:
-            window = dataset[int(index)]
-            yield window.scene, window.agent_id, window.future
+        for scene, window in _windows(dataset, indices, noise):
+            yield scene, window.agent_id, window.future
 
     return cached_training_set(
         folder / f"tnt_features_{key}.npz", lambda: build_training_set(windows(), config, label=label, total=len(indices), progress=progress)
     )
 
 
-def training_set(folders: list[Path], config: TNTConfig, stride: int, max_windows: int | None = None, progress: bool = True) -> TrainingSet:
-    return TrainingSet.concatenate([folder_training_set(f, config, stride, max_windows, progress) for f in folders])
+def training_set(
+    folders: list[Path], config: TNTConfig, stride: int, max_windows: int | None = None, progress: bool = True, noise: float = 0.0
+) -> TrainingSet:
+    return TrainingSet.concatenate([folder_training_set(f, config, stride, max_windows, progress, noise) for f in folders])
 
 
-def _baseline_predictions(folder: Path, config: TNTConfig, stride: int, max_windows: int | None, progress: bool):
-    """Constant-velocity and constant-speed-lane predictions (world frame) and the true futures."""
+def _baseline_predictions(folder: Path, config: TNTConfig, stride: int, max_windows: int | None, progress: bool, noise: float = 0.0):
+    """Constant-velocity and constant-speed-lane predictions (world frame) from the same (noisy) windows, and the true futures."""
     dataset = WindowDataset(folder, agent_range=config.agent_range, lane_range=config.scene_radius)
     cv, lane = ConstantVelocity(config.future_steps, config.dt), ConstantSpeedLane(config.future_steps, config.dt)
     futures, cv_paths, lane_paths = [], [], []
-    for index in tqdm(selected_windows(dataset, stride, max_windows), desc=f"baselines {Path(folder).name}", disable=not progress):
-        window = dataset[int(index)]
+    indices = selected_windows(dataset, stride, max_windows)
+    for scene, window in tqdm(_windows(dataset, indices, noise), total=len(indices), desc=f"baselines {Path(folder).name}", disable=not progress):
         futures.append(window.future)
-        cv_paths.append(cv.predict(window.scene, [window.agent_id])[window.agent_id].trajectories)
-        lane_paths.append(lane.predict(window.scene, [window.agent_id])[window.agent_id].trajectories)
+        cv_paths.append(cv.predict(scene, [window.agent_id])[window.agent_id].trajectories)
+        lane_paths.append(lane.predict(scene, [window.agent_id])[window.agent_id].trajectories)
     return np.array(futures), np.array(cv_paths), np.array(lane_paths)
 
 
@@ -85,18 +101,24 @@ def _metrics(predictions: np.ndarray, truth: np.ndarray, k: int, subset: np.ndar
     return out
 
 
-def evaluate_folders(model: TNT, folders: list[Path], stride: int = 10, max_windows: int | None = None, progress: bool = True) -> dict:
+def evaluate_folders(
+    model: TNT, folders: list[Path], stride: int = 10, max_windows: int | None = None, progress: bool = True, noise: float = 0.0
+) -> dict:
     """The eval-pred report: TNT at K = 1 and K, the per-stage breakdown, both baselines; per scenario and overall.
 
     Each figure is given on all windows and on the maneuvering subset (constant-velocity FDE > 1 m).
+    The maneuvering subset is chosen on clean histories, so it is the same windows at every ``noise``.
+
+    :param noise: sigma [m] of position noise on every window's past positions (``perturb_history``), for TNT and the baselines alike
     """
     config = model.config
     k, m = config.num_modes, config.num_targets
     pieces = []
     for folder in folders:
-        data = folder_training_set(folder, config, stride, max_windows, progress)
-        futures, cv_paths, lane_paths = _baseline_predictions(folder, config, stride, max_windows, progress)
-        pieces.append((data, futures, cv_paths, lane_paths))
+        data = folder_training_set(folder, config, stride, max_windows, progress, noise)
+        futures, cv_paths, lane_paths = _baseline_predictions(folder, config, stride, max_windows, progress, noise)
+        clean_cv = _baseline_predictions(folder, config, stride, max_windows, progress)[1] if noise else cv_paths
+        pieces.append((data, futures, cv_paths, lane_paths, clean_cv))
     report = {"stride": stride, "num_modes": k, "num_targets": m, "scenarios": {}}
     labels = sorted({str(p[0].labels[0]) for p in pieces})
     groups = {label: [p for p in pieces if str(p[0].labels[0]) == label] for label in labels}
@@ -108,7 +130,8 @@ def evaluate_folders(model: TNT, folders: list[Path], stride: int = 10, max_wind
         cv_paths = np.concatenate([p[2] for p in group])
         lane_paths = np.concatenate([p[3] for p in group])
         truth = data.futures.astype(float)
-        cv_fde = np.linalg.norm(cv_paths[:, 0, -1] - futures_world[:, -1], axis=1)
+        clean_cv = np.concatenate([p[4] for p in group])
+        cv_fde = np.linalg.norm(clean_cv[:, 0, -1] - futures_world[:, -1], axis=1)
         subset = cv_fde > MANEUVER_CV_FDE
         inference = run_inference(model, data)
         final, _ = inference.final()

@@ -11,6 +11,9 @@ from tnt_plan.scene import Scene
 
 EGO_ID = 0
 LANE_RANGE = 150.0  # m of lanes around each vehicle: what TNT reads around an agent (TNTConfig().scene_radius)
+# m more: where perception puts a vehicle (noise, a tracker coasting it) can lie off where it is, and
+# a scene must still cover what every vehicle in it can reach (Scene, "Coverage").
+PERCEPTION_MARGIN = 10.0
 
 
 def vehicle_state(vehicle) -> np.ndarray:
@@ -30,7 +33,8 @@ class SceneRecorder:
     :param agent_range: a scene holds the vehicles within this distance of the ego [m]; the default
         covers the planner's ``forecast_range`` (60 m) plus TNT's context of 60 m around each agent
     :param lane_range: a scene holds the lane points within this distance of every vehicle in it
-        [m]: it is cut around the ego, out to the farthest vehicle's distance plus ``lane_range``,
+        [m]: it is cut around the ego, out to the farthest vehicle's distance plus ``lane_range``
+        plus ``PERCEPTION_MARGIN``,
         and says so in ``Scene.lane_region`` (DESIGN.md, "Coverage"); the default is what TNT
         reads around an agent (``TNTConfig().scene_radius``)
     :param lane_spacing: distance between centerline points [m]
@@ -145,7 +149,7 @@ class SceneRecorder:
             nearby.insert(0, EGO_ID)
         ids, states, valid, size = self.tracks(nearby, self.step - self.history_steps, self.step + 1)
         farthest = float(np.max(np.linalg.norm(states[:, -1, :2] - ego_position, axis=1)))
-        radius = farthest + self.lane_range
+        radius = farthest + self.lane_range + PERCEPTION_MARGIN
         return Scene(
             time=self.time,
             dt=DT,
