@@ -68,3 +68,4 @@ def test_a_tiny_sweep_runs_its_cells_and_resumes(tmp_path, capsys):
     assert main(args) == 0  # every cell is there: nothing reruns
     assert (tmp_path / "cells" / "merge_cv_clean.json").stat().st_mtime_ns == before
     assert main(args[:-1] + ["--levels", "noise7"]) == 2
+    assert main(args + ["--no-tracker"]) == 2 and "another --work" in capsys.readouterr().err

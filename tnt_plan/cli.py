@@ -287,8 +287,12 @@ def _fault_sweep(args: argparse.Namespace) -> int:
     cells = [(lv, scenario, predictor) for lv in levels for scenario in args.scenarios for predictor in args.predictors]
     for number, (lv, scenario, predictor) in enumerate(cells, 1):
         path = degradation.report_path(args.work, scenario, predictor, lv.name)
-        if path.exists() and len(_load_report(path)["episodes"]) >= args.episodes:
-            continue
+        if path.exists():
+            held = _load_report(path)
+            if held.get("tracker", True) != (not args.no_tracker):
+                raise ValueError(f"{path} was driven {'with' if held.get('tracker', True) else 'without'} the tracker; give this sweep another --work")
+            if len(held["episodes"]) >= args.episodes:
+                continue
         if not args.quiet:
             print(f"[{number}/{len(cells)}] {scenario} MPC + {predictor}, {lv.name}", flush=True)
         f = lv.faults
@@ -311,6 +315,7 @@ def _fault_sweep(args: argparse.Namespace) -> int:
         degradation.degradation_figure(reports, args.plot)
     if args.json:
         summary = {"command": _command(), "episodes": args.episodes, "seed": args.seed, "fault_seed": args.fault_seed, "goals": checks,
+                   "tracker": not args.no_tracker,
                    "cells": [{"scenario": r["scenario"], "predictor": r["predictor"], "faults": r["faults"], "aggregate": r["aggregate"]}
                              for r in reports]}  # fmt: skip
         _write_json(args.json, summary)
@@ -527,7 +532,7 @@ def build_parser() -> argparse.ArgumentParser:
     sweep.add_argument("--episodes", type=int, default=30)
     sweep.add_argument("--seed", type=int, default=1000, help="first seed of every cell")
     sweep.add_argument("--fault-seed", type=int, default=0)
-    sweep.add_argument("--no-tracker", action="store_true", help="as drive --no-tracker")
+    sweep.add_argument("--no-tracker", action="store_true", help="as drive --no-tracker (in a --work of its own)")
     sweep.add_argument("--weights", type=Path, help="TNT weights (default: the shipped ones)")
     sweep.add_argument("--workers", type=int, default=1)
     sweep.add_argument("--json", type=Path, help="write the cells' aggregates and the goals here")

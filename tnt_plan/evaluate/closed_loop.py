@@ -140,7 +140,10 @@ def run_episode(task: EpisodeTask, weights: str | None = None) -> dict:
         if task.tracker and (f.position_noise or f.heading_noise or f.velocity_noise or f.dropout):
             # The tracker is told perception's error, as a real stack's is calibrated to its sensors.
             tracker = Tracker(position_sigma=f.position_noise, velocity_sigma=f.velocity_noise, heading_sigma=f.heading_noise)
-            perceive = lambda scene: tracker.update(faults.perceive(scene))  # noqa: E731
+
+            def perceive(scene):
+                return tracker.update(faults.perceive(scene))
+
         driver = Driver(Planner(predictor=predictor), perceive=perceive)
         faults.wrap_qp(driver.planner.qp)
     # The driver records what it plans on; the IDM ego has no driver, so the episode records itself.
@@ -284,4 +287,3 @@ def aggregate(results: list[dict]) -> dict:
         "prediction_min_ade": float(np.mean(ade)) if ade else None,
         "prediction_min_fde": float(np.mean(fde)) if fde else None,
     }
-
