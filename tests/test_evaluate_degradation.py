@@ -37,7 +37,10 @@ def test_goals_follow_the_measured_rates():
         "latency 3: shifted to now <= used as if fresh": True,
     }
     table = degradation.degradation_table(reports)
-    assert "| highway | tnt | 0 / 30 | 0 / 30 | 10 / 30 |" in table and "| highway | cv | 4 / 30 |" in table
+    assert "| highway | tnt | 0 % | 0 % | 10 % |" in table and "| highway | cv | 4 % |" in table
+    fewer = degradation.degradation_table(reports + [{**_report("merge", "cv", "clean", 0.1, episodes=10), "aggregate": {
+        "episodes": 10, "collision_rate": 0.1, "off_road_rate": 0.2}}])  # fmt: skip
+    assert "| merge | cv | 10 % / 20 % (10) |" in fewer
 
 
 def test_a_report_of_no_level_or_twice_the_same_cell_is_refused():

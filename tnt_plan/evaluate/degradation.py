@@ -88,10 +88,13 @@ def _cells(reports: Sequence[dict]) -> dict[tuple[str, str, str], dict]:
 
 
 def degradation_table(reports: Sequence[dict]) -> str:
-    """A markdown table: a row per scenario and predictor, a column per level, collisions in % (and off-road where any)."""
+    """A markdown table: a row per scenario and predictor, a column per level; collisions in % of the
+    cell's episodes, off-road after a slash where any, the episode count in brackets where a cell has
+    fewer than the most."""
     cells = _cells(reports)
     rows = sorted({(s, p) for s, p, _ in cells}, key=lambda r: (r[0], r[1] != "tnt", r[1]))
     levels = [name for name in LEVEL_NAMES if any((s, p, name) in cells for s, p in rows)]
+    most = max(a["episodes"] for a in cells.values())
     lines = ["| scenario | MPC + | " + " | ".join(levels) + " |", "|---|---|" + "---|" * len(levels)]
     for scenario, predictor in rows:
         entries = []
@@ -100,10 +103,12 @@ def degradation_table(reports: Sequence[dict]) -> str:
             if a is None:
                 entries.append("-")
                 continue
-            text = f"{100 * a['collision_rate']:.0f}"
+            text = f"{100 * a['collision_rate']:.0f} %"
             if a["off_road_rate"]:
-                text += f" ({100 * a['off_road_rate']:.0f} off)"
-            entries.append(f"{text} / {a['episodes']}")
+                text += f" / {100 * a['off_road_rate']:.0f} %"
+            if a["episodes"] < most:
+                text += f" ({a['episodes']})"
+            entries.append(text)
         lines.append(f"| {scenario} | {predictor} | " + " | ".join(entries) + " |")
     return "\n".join(lines)
 
