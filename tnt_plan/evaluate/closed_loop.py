@@ -137,7 +137,7 @@ def run_episode(task: EpisodeTask, weights: str | None = None) -> dict:
             predictor = faults.predictor(predictor)
         perceive = faults.perceive if task.faults.active else None
         f = task.faults
-        if task.tracker and (f.position_noise or f.heading_noise or f.velocity_noise or f.dropout):
+        if task.tracker and f.perception:
             # The tracker is told perception's error, as a real stack's is calibrated to its sensors.
             tracker = Tracker(position_sigma=f.position_noise, velocity_sigma=f.velocity_noise, heading_sigma=f.heading_noise)
 

@@ -59,6 +59,11 @@ class FaultSettings:
             raise ValueError(f"FaultSettings.latency must be an integer >= 0, got {self.latency!r}")
 
     @property
+    def perception(self) -> bool:
+        """Whether the scene the planner gets is perturbed (noise or missed detections)."""
+        return bool(self.position_noise or self.heading_noise or self.velocity_noise or self.dropout)
+
+    @property
     def active(self) -> bool:
         return any(getattr(self, name) for name in ("position_noise", "heading_noise", "velocity_noise", "dropout", "latency", "predictor_failure", "qp_failure"))
 
@@ -92,7 +97,7 @@ class Faults:
     def perceive(self, scene: Scene) -> Scene:
         """The scene as noisy, incomplete perception gives it: the ego exact, the others perturbed and sometimes missed."""
         s = self.settings
-        if not (s.position_noise or s.heading_noise or s.velocity_noise or s.dropout):
+        if not s.perception:
             return scene
         now = self._step(scene)
         history, valid = scene.history.copy(), scene.valid.copy()
