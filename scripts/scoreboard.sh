@@ -1,7 +1,8 @@
 #!/usr/bin/env bash
 # The closed-loop scoreboard of BENCHMARKS.md: every scenario, every policy, the same seeds.
 # EPISODES per cell (50), and twice that for highway TNT-MPC, whose target is zero collisions in 100.
-# A finished report with enough episodes is kept, a shorter one is extended, an interrupted one resumes.
+# `drive` keeps a finished report with enough episodes, extends a shorter one and resumes an interrupted
+# one; it refuses a report of another cell or other TNT weights (delete it to redrive).
 set -u
 cd "$(dirname "$0")/.."
 export SDL_VIDEODRIVER=offscreen
@@ -9,7 +10,6 @@ EPISODES=${EPISODES:-50}
 mkdir -p runs/drive
 drive() {  # drive EPISODES OUT ARGS...
   local episodes=$1 out=$2; shift 2
-  if [ -f "$out" ] && python3 -c "import json,sys; sys.exit(json.load(open('$out'))['aggregate']['episodes'] < $episodes)"; then return; fi
   .venv/bin/tnt-plan drive --episodes "$episodes" --seed 1000 --workers 2 --quiet --json "$out" "$@"
 }
 for scenario in highway intersection roundabout merge exit; do

@@ -1,3 +1,4 @@
+import hashlib
 import json
 
 import imageio.v3 as iio
@@ -61,16 +62,25 @@ def test_drive_command_writes_json_and_resumes(tmp_path, capsys):
     assert "holds another cell" in capsys.readouterr().err
 
 
-def test_drive_with_a_weights_file_writes_it_into_the_report(tmp_path):
-    from predictor.tnt import SHIPPED_WEIGHTS
+def test_drive_with_a_weights_file_writes_it_into_the_report(tmp_path, capsys):
+    from predictor.tnt import SHIPPED_WEIGHTS, TNT
 
     out = tmp_path / "drive.json"
     done = run_episode(EpisodeTask("u-turn", 5, "mpc", "tnt", config={"duration": 0.3}))
     (tmp_path / "drive.json.partial").write_text(json.dumps(done) + "\n")
     args = ["drive", "--scenario", "u-turn", "--episodes", "1", "--seed", "5", "--weights", str(SHIPPED_WEIGHTS), "--json", str(out), "--quiet"]
     assert main(args) == 0
-    assert json.loads(out.read_text())["weights"] == str(SHIPPED_WEIGHTS)
+    report = json.loads(out.read_text())
+    assert report["weights"] == str(SHIPPED_WEIGHTS)
+    assert report["weights_sha256"] == hashlib.sha256(SHIPPED_WEIGHTS.read_bytes()).hexdigest()[:16]
     assert main(args) == 0, "the same cell again: the report is kept"
+    # Other weights under the same path: the report is not extended with their episodes.
+    other = tmp_path / "other.pt"
+    TNT(weights=None).save(other)
+    report["weights"] = str(other)
+    out.write_text(json.dumps(report))
+    assert main([*args[:-5], "--weights", str(other), "--json", str(out), "--quiet"]) == 2
+    assert "other weights" in capsys.readouterr().err
 
 
 def test_exit_counts_as_completed_only_once_the_ego_took_the_exit():

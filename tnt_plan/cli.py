@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import hashlib
 import io
 import json
 import os
@@ -239,12 +240,13 @@ def _drive(args: argparse.Namespace) -> int:
     # and a finished OUT of the same cell is extended, not rerun (delete OUT after changing the code).
     partial = Path(f"{args.json}.partial") if args.json else None
     weights = None if args.weights is None else str(args.weights)  # as the JSON report keeps it
+    digest = weights_digest(predictor if args.policy == "mpc" else None, args.weights)
     done = {}
     if args.json and Path(args.json).exists():
         previous = _load_report(Path(args.json))
-        cell = (args.scenario, args.policy, predictor, weights, faults.to_dict(), not args.no_tracker)
-        if (previous["scenario"], previous["policy"], previous["predictor"], previous.get("weights"), previous.get("faults", FaultSettings().to_dict()),
-                previous.get("tracker", True)) != cell:  # fmt: skip
+        cell = (args.scenario, args.policy, predictor, weights, digest, faults.to_dict(), not args.no_tracker)
+        if (previous["scenario"], previous["policy"], previous["predictor"], previous.get("weights"), previous.get("weights_sha256"),
+                previous.get("faults", FaultSettings().to_dict()), previous.get("tracker", True)) != cell:  # fmt: skip
             raise ValueError(f"{args.json} holds another cell {previous['scenario']}/{previous['policy']}/"
                              f"{previous['predictor']} (or other weights or faults); choose another --json or delete it")
         done = {record["seed"]: record for record in previous["episodes"]}
@@ -267,13 +269,26 @@ def _drive(args: argparse.Namespace) -> int:
             "command": _command(),
             "machine": f"{platform.processor() or platform.machine()}, {os.cpu_count()} cores",
             "scenario": args.scenario, "policy": args.policy, "predictor": predictor, "weights": weights,
-            "faults": faults.to_dict(), "tracker": not args.no_tracker, "aggregate": summary, "episodes": results,
+            "weights_sha256": digest, "faults": faults.to_dict(), "tracker": not args.no_tracker, "aggregate": summary, "episodes": results,
         }  # fmt: skip
         reproducible, timings = split_timings(report)
         _write_json(timings_path(args.json), timings)  # first: a report is never left without the timings of its episodes
         _write_json(args.json, reproducible)
         partial.unlink(missing_ok=True)
     return 0
+
+
+def weights_digest(predictor: str | None, weights: str | Path | None) -> str | None:
+    """The first 16 hex digits of the sha256 of the TNT weights a run uses (None for other predictors),
+    so that a report says which model drove it and is never extended with another's episodes."""
+    if predictor != "tnt":
+        return None
+    from predictor.tnt import SHIPPED_WEIGHTS
+
+    path = Path(weights) if weights is not None else SHIPPED_WEIGHTS
+    if not path.is_file():
+        raise ValueError(f"--weights {path}: no such file")
+    return hashlib.sha256(path.read_bytes()).hexdigest()[:16]
 
 
 def _fault_sweep(args: argparse.Namespace) -> int:
@@ -291,6 +306,8 @@ def _fault_sweep(args: argparse.Namespace) -> int:
             held = _load_report(path)
             if held.get("tracker", True) != (not args.no_tracker):
                 raise ValueError(f"{path} was driven {'with' if held.get('tracker', True) else 'without'} the tracker; give this sweep another --work")
+            if held.get("weights_sha256") != weights_digest(predictor, args.weights):
+                raise ValueError(f"{path} was driven with other TNT weights; give this sweep another --work")
             if len(held["episodes"]) >= args.episodes:
                 continue
         if not args.quiet:

@@ -225,6 +225,7 @@ def _run(args):
 def iter_episodes(tasks: list[EpisodeTask], workers: int = 1, weights: str | None = None, progress: bool = True):
     """Yield each episode's result as soon as it ends (any order), running ``workers`` processes, with a progress bar."""
     jobs = [(task, weights) for task in tasks]
+    workers = min(workers, len(tasks))
     pool = multiprocessing.get_context("spawn").Pool(workers) if workers > 1 else None
     results = pool.imap_unordered(_run, jobs) if pool else map(_run, jobs)
     try:
