@@ -114,6 +114,5 @@ def cached_training_set(path: Path, build) -> TrainingSet:
             return TrainingSet.load(path)
         except ValueError:
             path.unlink()  # an unreadable cache is rebuilt, never trusted
-    training_set = build()
-    training_set.save(path)
-    return training_set
+    build().save(path)
+    return TrainingSet.load(path)  # as a rerun reads it (float16 polylines): the first run and a rerun score the same

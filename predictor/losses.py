@@ -57,3 +57,14 @@ def tnt_losses(net: TNTNet, batch: dict[str, torch.Tensor], config: TNTConfig) -
     stage1 = classification + offset
     total = w1 * stage1 + w2 * motion + w3 * scoring
     return {"total": total, "s1": stage1, "s1_cls": classification, "s1_offset": offset, "s2": motion, "s3": scoring}
+
+
+class TNTLoss(torch.nn.Module):
+    """``tnt_losses`` as a module's forward, so that ``DistributedDataParallel`` can wrap training."""
+
+    def __init__(self, net: TNTNet, config: TNTConfig):
+        super().__init__()
+        self.net, self.config = net, config
+
+    def forward(self, batch: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
+        return tnt_losses(self.net, batch, self.config)

@@ -29,13 +29,17 @@ _SHIPPED = object()
 RUNTIMES = ("onnx", "torch")
 
 
-def read_weights(path: str | Path) -> tuple[TNTConfig, dict]:
-    """Config and state dict from a weights file; ValueError if it is missing, corrupt or not ours."""
-    path = Path(path)
-    if not path.is_file():
-        raise ValueError(f"weights file {path} does not exist")
+def read_weights(path: str | Path | bytes) -> tuple[TNTConfig, dict]:
+    """Config and state dict from a weights file (or its bytes, as a Ray task gets them from the
+    object store); ValueError if it is missing, corrupt or not ours."""
+    if isinstance(path, bytes):
+        source, path = io.BytesIO(path), "(bytes)"
+    else:
+        path = source = Path(path)
+        if not path.is_file():
+            raise ValueError(f"weights file {path} does not exist")
     try:
-        payload = torch.load(path, map_location="cpu", weights_only=True)
+        payload = torch.load(source, map_location="cpu", weights_only=True)
     except (RuntimeError, pickle.UnpicklingError, zipfile.BadZipFile, EOFError, OSError, ValueError) as error:
         raise ValueError(f"weights file {path} is corrupt or not a torch file ({error})") from error
     if not isinstance(payload, dict) or payload.get("format") != FILE_FORMAT:
@@ -70,7 +74,7 @@ def _version_1_config(config: dict) -> dict:
 class TNT:
     """Target-driveN Trajectory prediction with a VectorNet encoder.
 
-    :param weights: a weights file, None for an untrained model (initialised from seed 0), or (default)
+    :param weights: a weights file (or its bytes), None for an untrained model (initialised from seed 0), or (default)
         the shipped weights
     :param config: the model config; for a weights file it must equal the file's config (or be None)
     :param threads: the intra-op threads while predicting (ONNX Runtime's session, or torch's,
@@ -81,7 +85,7 @@ class TNT:
         the graph is exported on first use) or "torch". Training and ``run_inference`` use torch.
     """
 
-    def __init__(self, weights: str | Path | None = _SHIPPED, config: TNTConfig | None = None, threads: int | None = 1, runtime: str = "onnx"):  # type: ignore[assignment]
+    def __init__(self, weights: str | Path | bytes | None = _SHIPPED, config: TNTConfig | None = None, threads: int | None = 1, runtime: str = "onnx"):  # type: ignore[assignment]
         if threads is not None and (int(threads) != threads or threads < 1):
             raise ValueError(f"threads must be a positive integer or None, got {threads!r}")
         if runtime not in RUNTIMES:
@@ -110,14 +114,19 @@ class TNT:
         self.featurizer = SceneFeaturizer(self.config)
 
     @classmethod
-    def load(cls, path: str | Path, threads: int | None = 1, runtime: str = "onnx") -> TNT:
+    def load(cls, path: str | Path | bytes, threads: int | None = 1, runtime: str = "onnx") -> TNT:
         return cls(weights=path, threads=threads, runtime=runtime)
 
-    def save(self, path: str | Path) -> None:
+    def to_bytes(self) -> bytes:
+        """What ``save`` writes: ``TNT(weights=model.to_bytes())`` is the same model."""
         payload = {"format": FILE_FORMAT, "version": FILE_VERSION, "config": self.config.to_dict(), "state_dict": self.net.state_dict()}
         buffer = io.BytesIO()
         torch.save(payload, buffer)
-        write_atomic(path, lambda handle: handle.write(buffer.getvalue()))
+        return buffer.getvalue()
+
+    def save(self, path: str | Path) -> None:
+        data = self.to_bytes()
+        write_atomic(path, lambda handle: handle.write(data))
 
     def infer(self, scene: Scene, agent_ids: Sequence[int]) -> tuple[Inference, np.ndarray, np.ndarray]:
         """All stage outputs in each agent's frame, plus the frames' origins and headings."""

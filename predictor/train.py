@@ -4,18 +4,22 @@ from __future__ import annotations
 
 import io
 import json
+import os
 import time
 from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
 import torch
+import torch.distributed as dist
+from torch.nn.parallel import DistributedDataParallel
+from torch.utils.data import DistributedSampler
 from tqdm import tqdm
 
 from predictor.config import TNTConfig
 from predictor.data import TrainingSet
 from predictor.inference import Inference, infer, to_tensors
-from predictor.losses import tnt_losses
+from predictor.losses import TNTLoss
 from predictor.metrics import prediction_metrics
 from predictor.tnt import TNT
 from tnt_plan.io import write_atomic
@@ -78,6 +82,7 @@ def train(
     log: Callable[[str], None] = print,
     max_batches: int | None = None,
     max_minutes: float | None = None,
+    device: str = "cpu",
 ) -> dict:
     """Train TNT, keep the best weights (by validation minFDE_K) at ``out``, resume from ``out``.state.
 
@@ -89,16 +94,27 @@ def train(
     The history so far is also written to ``out``.history.json after every epoch (plots read it
     without torch: ``tnt-plan plot learning-curve``).
 
+    **Distributed**: called in every process of an initialised ``torch.distributed`` group (as
+    ``torchrun`` starts them), it trains one ``DistributedDataParallel`` model. Each global batch
+    of ``batch_size`` windows, the same ones a single process would take, is split across the
+    processes by a ``DistributedSampler``; rank 0 validates, logs and writes every file, and the
+    others follow its validation result.
+
     :param seed: the order of the training windows in each epoch (the weights start from seed 0)
     :param max_batches: stop each epoch after this many batches (for quick checks)
+    :param device: "cpu" or "cuda" (one GPU per process: the local rank's)
     :return: the training history: one dict per epoch with losses, validation metrics and seconds
     """
+    distributed = dist.is_available() and dist.is_initialized()
+    rank, world = (dist.get_rank(), dist.get_world_size()) if distributed else (0, 1)
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)
     state_path = out.with_name(out.name + ".state")
     history_path = out.with_name(out.name + ".history.json")
     model = TNT(weights=None, config=config)
     config = model.config
+    if config.batch_size % world:
+        raise ValueError(f"batch size {config.batch_size} does not split over {world} processes")
     epochs = epochs or config.epochs
     optimizer = torch.optim.Adam(model.net.parameters(), lr=config.learning_rate)
     scheduler = torch.optim.lr_scheduler.ReduceLROnPlateau(optimizer, factor=config.lr_decay, patience=config.lr_patience)
@@ -113,7 +129,18 @@ def train(
         optimizer.load_state_dict(state["optimizer"])
         scheduler.load_state_dict(state["scheduler"])
         history, best, start_epoch = state["history"], state["best"], state["epoch"]
-        log(f"resuming after epoch {start_epoch} (best validation minFDE_{config.num_modes} {best:.3f} m)")
+        if rank == 0:
+            log(f"resuming after epoch {start_epoch} (best validation minFDE_{config.num_modes} {best:.3f} m)")
+    device = torch.device(device)
+    if device.type == "cuda" and distributed:
+        device = torch.device("cuda", int(os.environ.get("LOCAL_RANK", 0)))
+    model.net.to(device)
+    _optimizer_to(optimizer, device)
+    losses_of = TNTLoss(model.net, config)
+    if distributed:
+        losses_of = DistributedDataParallel(losses_of, device_ids=[device.index] if device.type == "cuda" else None)
+        if rank == 0:
+            log(f"training on {world} processes ({dist.get_backend()}), {config.batch_size // world} windows each per batch of {config.batch_size}")
 
     k = config.num_modes
 
@@ -127,38 +154,82 @@ def train(
 
     for epoch in range(start_epoch, epochs):
         if (reason := stop_reason()) is not None:
-            log(f"stopping after epoch {epoch}: {reason}")
+            if rank == 0:
+                log(f"stopping after epoch {epoch}: {reason}")
             break
         began = time.perf_counter()
         model.net.train()
+        # One order for every process; the sampler deals each global batch out rank by rank, so that
+        # the batches together are the ones a single process takes.
         order = np.random.default_rng([seed, epoch]).permutation(len(train_set))
-        batches = [order[i : i + config.batch_size] for i in range(0, len(order), config.batch_size)]
+        sampler = DistributedSampler(order, num_replicas=world, rank=rank, shuffle=False)
+        mine = order[np.fromiter(iter(sampler), dtype=np.int64)]
+        local = config.batch_size // world
+        batches = [mine[i : i + local] for i in range(0, len(mine), local)]
         if max_batches is not None:
             batches = batches[:max_batches]
-        sums: dict[str, float] = {}
-        bar = tqdm(batches, desc=f"epoch {epoch + 1}/{epochs}", unit="batch", disable=not progress)
+        sums = torch.zeros(len(LOSS_NAMES), dtype=torch.float64)
+        bar = tqdm(batches, desc=f"epoch {epoch + 1}/{epochs}", unit="batch", disable=not progress or rank != 0)
         for indices in bar:
-            losses = tnt_losses(model.net, to_tensors(train_set.batch(np.sort(indices))), config)
+            batch = {name: tensor.to(device) for name, tensor in to_tensors(train_set.batch(np.sort(indices))).items()}
+            losses = losses_of(batch)
             optimizer.zero_grad()
             losses["total"].backward()
             optimizer.step()
-            for name, value in losses.items():
-                sums[name] = sums.get(name, 0.0) + float(value.detach())
+            sums += torch.tensor([float(losses[name].detach()) for name in LOSS_NAMES], dtype=torch.float64)
             bar.set_postfix(loss=f"{float(losses['total'].detach()):.3f}")
+        if distributed:  # every process's mean loss, averaged
+            dist.all_reduce(sums)
+            sums /= world
+        trained = time.perf_counter() - began
         record = {"epoch": epoch + 1, "lr": optimizer.param_groups[0]["lr"]}
-        record.update({f"loss_{name}": total / len(batches) for name, total in sums.items()})
-        record.update({f"val_{name}": value for name, value in evaluate(model, val_set).items()})
+        record.update({f"loss_{name}": float(total) / len(batches) for name, total in zip(LOSS_NAMES, sums)})
+        if rank == 0:
+            model.net.cpu()  # validation and the files run on the CPU copy
+            record.update({f"val_{name}": value for name, value in evaluate(model, val_set).items()})
+            record["seconds"] = round(time.perf_counter() - began, 1)
+            record["samples_per_second"] = round(sum(len(b) for b in batches) * world / trained, 1)  # the batches alone, no validation
+        if distributed:  # rank 0's validation decides the schedule and the stop for everyone
+            shared = [record]
+            dist.broadcast_object_list(shared, src=0)
+            record = shared[0]
         scheduler.step(record[f"val_min_fde_k{k}"])
-        record["seconds"] = round(time.perf_counter() - began, 1)
         history.append(record)
-        log(json.dumps(record))
-        if record[f"val_min_fde_k{k}"] < best:
-            best = record[f"val_min_fde_k{k}"]
-            model.save(out)
-        _save_state(
-            state_path,
-            {"config": config.to_dict(), "model": model.net.state_dict(), "optimizer": optimizer.state_dict(),
-             "scheduler": scheduler.state_dict(), "history": history, "best": best, "epoch": epoch + 1},
-        )  # fmt: skip
-        write_atomic(history_path, lambda handle: handle.write(json.dumps({"config": config.to_dict(), "history": history}, indent=1).encode()))
-    return {"history": history, "best_val_min_fde": best, "weights": str(out)}
+        if rank == 0:
+            log(json.dumps(record))
+            if record[f"val_min_fde_k{k}"] < best:
+                model.save(out)
+            _save_state(
+                state_path,
+                {"config": config.to_dict(), "model": model.net.state_dict(), "optimizer": _cpu_state(optimizer.state_dict()),
+                 "scheduler": scheduler.state_dict(), "history": history, "best": min(best, record[f"val_min_fde_k{k}"]), "epoch": epoch + 1},
+            )  # fmt: skip
+            write_atomic(history_path, lambda handle: handle.write(json.dumps({"config": config.to_dict(), "history": history}, indent=1).encode()))
+            model.net.to(device)
+        best = min(best, record[f"val_min_fde_k{k}"])
+        if distributed:  # no process reads a file rank 0 is still writing
+            dist.barrier()
+    model.net.cpu()
+    return {"history": history, "best_val_min_fde": best, "weights": str(out), "processes": world}
+
+
+LOSS_NAMES = ("total", "s1", "s1_cls", "s1_offset", "s2", "s3")
+
+
+def _optimizer_to(optimizer: torch.optim.Optimizer, device: torch.device) -> None:
+    """Move a resumed optimizer's state (Adam's moments) to the parameters' device."""
+    for state in optimizer.state.values():
+        for key, value in state.items():
+            if isinstance(value, torch.Tensor) and key != "step":
+                state[key] = value.to(device)
+
+
+def _cpu_state(state):
+    """A state dict with every tensor on the CPU, so a state file resumes on any device."""
+    if isinstance(state, torch.Tensor):
+        return state.cpu()
+    if isinstance(state, dict):
+        return {key: _cpu_state(value) for key, value in state.items()}
+    if isinstance(state, list):
+        return [_cpu_state(value) for value in state]
+    return state

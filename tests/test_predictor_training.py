@@ -141,7 +141,9 @@ def test_training_set_cache_round_trip_and_corruption(tiny_set, tmp_path):
     built = cached_training_set(path, lambda: build_training_set(tiny_set[:3], config, label="merge", progress=False))
     loaded = TrainingSet.load(path)
     np.testing.assert_allclose(loaded.futures, built.futures)
-    np.testing.assert_allclose(loaded.samples.polylines, built.samples.polylines, atol=1e-2)  # float16 on disk
+    # What the first run gets is what a rerun reads (float16 polylines), so the two score the same.
+    np.testing.assert_array_equal(loaded.samples.polylines, built.samples.polylines)
+    assert built.samples.polylines.dtype == np.float16
     assert loaded.labels.tolist() == ["merge"] * 3
     path.write_bytes(b"garbage")
     rebuilt = cached_training_set(path, lambda: build_training_set(tiny_set[:2], config, progress=False))

@@ -14,6 +14,8 @@ from pathlib import Path
 
 import numpy as np
 
+from tnt_plan.engines import ENGINES
+
 
 def _command() -> str:
     """This process's command line, as the JSON reports record it."""
@@ -45,8 +47,9 @@ def _generate(args: argparse.Namespace) -> int:
     from tnt_plan.highway.datagen import generate
 
     manifest = generate(
-        args.scenario, args.episodes, args.seed, args.out, workers=args.workers, progress=not args.quiet, ranges=_traffic_ranges(args)
-    )
+        args.scenario, args.episodes, args.seed, args.out, workers=args.workers, progress=not args.quiet, ranges=_traffic_ranges(args),
+        engine=args.engine, address=args.address,
+    )  # fmt: skip
     print(json.dumps({k: v for k, v in manifest.items() if k != "windows_per_episode"}, indent=2))
     return 0
 
@@ -80,23 +83,74 @@ def _inspect(args: argparse.Namespace) -> int:
 
 
 def _train(args: argparse.Namespace) -> int:
+    if args.nproc is not None:
+        return _launch_torchrun(args)
     from predictor.config import TNTConfig
     from predictor.train import train
     from tnt_plan.evaluate.prediction import training_set
 
     import torch
+    import torch.distributed as dist
 
     overrides = {k: v for k, v in (("batch_size", args.batch_size), ("learning_rate", args.lr), ("epochs", args.epochs), ("encoder", args.encoder),
                                    ("history_noise", args.history_noise)) if v is not None}  # fmt: skip
     config = TNTConfig(**overrides)
+    if args.device == "cuda" and not torch.cuda.is_available():
+        raise ValueError("--device cuda: no CUDA device is visible to torch")
     if args.threads is not None:
         torch.set_num_threads(args.threads)
-    train_set = training_set(args.data, config, args.stride, args.max_windows, progress=not args.quiet, noise=config.history_noise)
-    val_set = training_set(args.val, config, args.stride, args.max_windows, progress=not args.quiet)  # clean: the model is chosen on clean data
-    print(f"training on {len(train_set)} windows, validating on {len(val_set)}")
-    result = train(train_set, val_set, args.out, config=config, progress=not args.quiet, seed=args.seed, max_minutes=args.max_minutes)
-    print(f"best validation minFDE_{config.num_modes}: {result['best_val_min_fde']:.3f} m; weights in {result['weights']}")
+    # Started by torchrun (WORLD_SIZE set): one process of a DistributedDataParallel run.
+    distributed = "WORLD_SIZE" in os.environ
+    if distributed:
+        dist.init_process_group("nccl" if args.device == "cuda" else "gloo")
+    rank = dist.get_rank() if distributed else 0
+    try:
+        quiet = args.quiet or rank != 0
+
+        def featurised():  # rank 0 builds the feature caches, the others then read them
+            return (training_set(args.data, config, args.stride, args.max_windows, progress=not quiet, noise=config.history_noise),
+                    training_set(args.val, config, args.stride, args.max_windows, progress=not quiet))  # clean: the model is chosen on clean data  # fmt: skip
+
+        if rank == 0:
+            train_set, val_set = featurised()
+        if distributed:
+            dist.barrier()
+        if rank != 0:
+            train_set, val_set = featurised()
+        world = dist.get_world_size() if distributed else 1
+        if rank == 0:
+            print(f"training on {len(train_set)} windows in {world} process{'es' if world > 1 else ''} ({args.device}), validating on {len(val_set)}", flush=True)
+        result = train(train_set, val_set, args.out, config=config, progress=not quiet, seed=args.seed, max_minutes=args.max_minutes,
+                       device=args.device, log=print if rank == 0 else (lambda _: None))  # fmt: skip
+        if rank == 0:
+            print(f"best validation minFDE_{config.num_modes}: {result['best_val_min_fde']:.3f} m; weights in {result['weights']}")
+    finally:
+        if distributed:
+            dist.destroy_process_group()
     return 0
+
+
+def _launch_torchrun(args: argparse.Namespace) -> int:
+    """``train --nproc N``: the same command under ``torchrun --standalone --nproc_per_node N``."""
+    import subprocess
+
+    if args.nproc < 1:
+        raise ValueError(f"--nproc must be >= 1, got {args.nproc}")
+    if "WORLD_SIZE" in os.environ:
+        raise ValueError("--nproc launches torchrun; under torchrun already, leave it out")
+    from predictor.config import TNTConfig
+
+    batch = args.batch_size or TNTConfig().batch_size
+    if batch % args.nproc:
+        raise ValueError(f"the batch size {batch} does not split over {args.nproc} processes; give a --batch-size that does")
+    argv, rest = [], iter(args.argv)
+    for item in rest:
+        if item == "--nproc":
+            next(rest, None)
+        elif not item.startswith("--nproc="):
+            argv.append(item)
+    command = [sys.executable, "-m", "torch.distributed.run", "--standalone", f"--nproc_per_node={args.nproc}", "-m", "tnt_plan.cli", *argv]
+    return subprocess.run(command).returncode
 
 
 def _eval_pred(args: argparse.Namespace) -> int:
@@ -106,7 +160,10 @@ def _eval_pred(args: argparse.Namespace) -> int:
     model = TNT() if args.weights is None else TNT.load(args.weights)
     if not np.isfinite(args.history_noise) or args.history_noise < 0:
         raise ValueError(f"--history-noise must be non-negative and finite, got {args.history_noise}")
-    report = evaluate_folders(model, args.data, stride=args.stride, max_windows=args.max_windows, progress=not args.quiet, noise=args.history_noise)
+    report = evaluate_folders(
+        model, args.data, stride=args.stride, max_windows=args.max_windows, progress=not args.quiet, noise=args.history_noise,
+        engine=args.engine, workers=args.workers, address=args.address,
+    )  # fmt: skip
     report["history_noise"] = args.history_noise
     print(format_report(report))
     if args.json:
@@ -253,8 +310,10 @@ def _drive(args: argparse.Namespace) -> int:
     if partial and partial.exists():
         done.update(_resume_partial(partial))
     todo = [t for t in tasks if t.seed not in done]
+    if len(todo) < len(tasks):
+        print(f"resuming: {len(tasks) - len(todo)} of {len(tasks)} episodes already driven, {len(todo)} to go", flush=True)
     with open(partial, "a") if partial else open(os.devnull, "w") as sink:
-        for result in iter_episodes(todo, workers=args.workers, weights=args.weights, progress=not args.quiet):
+        for result in iter_episodes(todo, workers=args.workers, weights=args.weights, progress=not args.quiet, engine=args.engine, address=args.address):
             done[result["seed"]] = result
             sink.write(json.dumps(result) + "\n")
             sink.flush()
@@ -318,7 +377,7 @@ def _fault_sweep(args: argparse.Namespace) -> int:
             workers=args.workers, json=path, video=None, video_format="gif", quiet=True, position_noise=f.position_noise,
             heading_noise=f.heading_noise, velocity_noise=f.velocity_noise, dropout=f.dropout, latency=f.latency,
             latency_ignored=not f.align_latency, predictor_failure=f.predictor_failure, qp_failure=f.qp_failure, fault_seed=args.fault_seed,
-            no_tracker=args.no_tracker,
+            no_tracker=args.no_tracker, engine=args.engine, address=args.address,
         )  # fmt: skip
         with contextlib.redirect_stdout(io.StringIO()):  # the sweep prints its own lines
             _drive(drive)
@@ -456,6 +515,13 @@ def _plot(args: argparse.Namespace) -> int:
     return 0
 
 
+def _add_engine_arguments(parser: argparse.ArgumentParser, unit: str = "episodes") -> None:
+    parser.add_argument("--workers", type=int, default=1, help=f"{unit} at once: local processes, or the CPUs of a local Ray")
+    parser.add_argument("--engine", choices=ENGINES, default="local",
+                        help=f"local: a process pool; ray: one Ray task per {unit[:-1]} (pip install 'tnt-plan[ray]')")  # fmt: skip
+    parser.add_argument("--address", help="with --engine ray: the Ray cluster to join (default: RAY_ADDRESS, else a new local Ray)")
+
+
 def build_parser() -> argparse.ArgumentParser:
     from tnt_plan.highway.envs import SCENARIOS
 
@@ -466,7 +532,7 @@ def build_parser() -> argparse.ArgumentParser:
     gen.add_argument("--scenario", required=True, choices=list(SCENARIOS))
     gen.add_argument("--episodes", type=int, required=True)
     gen.add_argument("--seed", type=int, default=0)
-    gen.add_argument("--workers", type=int, default=1)
+    _add_engine_arguments(gen)
     gen.add_argument("--out", type=Path, required=True)
     gen.add_argument("--lanes", help="highway/exit: lane counts to draw from, e.g. 2,3,5")
     gen.add_argument("--density", help="highway/exit: vehicles_density range LOW,HIGH, e.g. 0.7,1.5")
@@ -487,6 +553,8 @@ def build_parser() -> argparse.ArgumentParser:
     train.add_argument("--max-windows", type=int, help="at most this many windows per folder (a seeded subset)")
     train.add_argument("--seed", type=int, default=0)
     train.add_argument("--history-noise", type=float, help="sigma [m] of position noise on the training windows' histories (augmentation; off by default)")
+    train.add_argument("--device", choices=["cpu", "cuda"], default="cpu", help="cuda: one GPU per process (never needed)")
+    train.add_argument("--nproc", type=int, help="train in N DistributedDataParallel processes on this machine (runs torchrun)")
     train.add_argument("--quiet", action="store_true")
     train.set_defaults(run=_train)
 
@@ -497,6 +565,7 @@ def build_parser() -> argparse.ArgumentParser:
     evaluate.add_argument("--stride", type=int, default=10)
     evaluate.add_argument("--max-windows", type=int)
     evaluate.add_argument("--history-noise", type=float, default=0.0, help="sigma [m] of position noise on every window's history (TNT and baselines alike)")
+    _add_engine_arguments(evaluate, unit="data folders")
     evaluate.add_argument("--quiet", action="store_true")
     evaluate.set_defaults(run=_eval_pred)
 
@@ -522,7 +591,7 @@ def build_parser() -> argparse.ArgumentParser:
     drive.add_argument("--predictor", choices=["tnt", "cv", "oracle", "none"], default="tnt")
     drive.add_argument("--policy", choices=["mpc", "idm"], default="mpc", help="idm: highway-env's own IDM/MOBIL ego")
     drive.add_argument("--weights", type=Path, help="TNT weights (default: the shipped ones)")
-    drive.add_argument("--workers", type=int, default=1)
+    _add_engine_arguments(drive)
     drive.add_argument("--json", type=Path, help="write per-episode and aggregate metrics here")
     drive.add_argument("--video", type=Path, help="write one video per episode into this folder")
     drive.add_argument("--video-format", choices=["gif", "mp4"], default="gif")
@@ -551,7 +620,7 @@ def build_parser() -> argparse.ArgumentParser:
     sweep.add_argument("--fault-seed", type=int, default=0)
     sweep.add_argument("--no-tracker", action="store_true", help="as drive --no-tracker (in a --work of its own)")
     sweep.add_argument("--weights", type=Path, help="TNT weights (default: the shipped ones)")
-    sweep.add_argument("--workers", type=int, default=1)
+    _add_engine_arguments(sweep)
     sweep.add_argument("--json", type=Path, help="write the cells' aggregates and the goals here")
     sweep.add_argument("--plot", type=Path, help="draw the degradation curves as this PNG")
     sweep.add_argument("--quiet", action="store_true")
@@ -602,7 +671,9 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
+    argv = sys.argv[1:] if argv is None else list(argv)
     args = build_parser().parse_args(argv)
+    args.argv = [str(item) for item in argv]
     try:
         return args.run(args)
     except ValueError as error:

@@ -6,7 +6,6 @@ processes. The same (scenario, seed) gives the same initial traffic for every po
 
 from __future__ import annotations
 
-import multiprocessing
 import os
 import time
 from dataclasses import asdict, dataclass, field
@@ -16,6 +15,7 @@ import numpy as np
 from highway_env.envs.exit_env import ExitEnv
 from tqdm import tqdm
 
+from tnt_plan.engines import run_jobs
 from tnt_plan.evaluate.metrics import driving_metrics
 from tnt_plan.evaluate.faults import Faults, FaultSettings
 from tnt_plan.evaluate.video import check_explain, draw_frame, save_frame, save_video, screen_config
@@ -57,7 +57,7 @@ class EpisodeTask:
     tracker: bool = True  # noisy or missed detections reach the planner through a tracker (tnt_plan.tracking)
 
 
-def make_predictor(name: str, weights: str | None = None):
+def make_predictor(name: str, weights: str | bytes | None = None):
     from tnt_plan.evaluate.baselines import ConstantVelocity, Oracle, Static
 
     if name == "tnt":
@@ -111,7 +111,7 @@ def _open_loop_errors(forecasts: list[tuple[int, dict]], recorder: SceneRecorder
     return {"forecasts_scored": metrics["count"], "min_ade": metrics["min_ade"], "min_fde": metrics["min_fde"]}
 
 
-def run_episode(task: EpisodeTask, weights: str | None = None) -> dict:
+def run_episode(task: EpisodeTask, weights: str | bytes | None = None) -> dict:
     """Drive one episode; never raises for a planner failure (the planner falls back and says so)."""
     from planner import Planner
 
@@ -217,26 +217,23 @@ def run_episode(task: EpisodeTask, weights: str | None = None) -> dict:
     return result
 
 
-def _run(args):
-    task, weights = args
-    return run_episode(task, weights)
+def iter_episodes(
+    tasks: list[EpisodeTask], workers: int = 1, weights: str | None = None, progress: bool = True, engine: str = "local", address: str | None = None
+):
+    """Yield each episode's result as soon as it ends (any order), with a progress bar.
 
+    The episodes run in ``workers`` local processes, or as Ray tasks (``engine="ray"``, see
+    ``tnt_plan.engines``), which get the TNT weights' bytes from Ray's object store.
+    """
+    shared = weights
+    if engine == "ray" and any(t.policy == "mpc" and t.predictor == "tnt" for t in tasks):
+        from predictor.tnt import SHIPPED_WEIGHTS
 
-def iter_episodes(tasks: list[EpisodeTask], workers: int = 1, weights: str | None = None, progress: bool = True):
-    """Yield each episode's result as soon as it ends (any order), running ``workers`` processes, with a progress bar."""
-    jobs = [(task, weights) for task in tasks]
-    workers = min(workers, len(tasks))
-    pool = multiprocessing.get_context("spawn").Pool(workers) if workers > 1 else None
-    results = pool.imap_unordered(_run, jobs) if pool else map(_run, jobs)
-    try:
-        with tqdm(total=len(tasks), desc="episodes", unit="episode", disable=not progress) as bar:
-            for result in results:
-                bar.update(1)
-                yield result
-    finally:
-        if pool:
-            pool.terminate()
-            pool.join()
+        shared = Path(weights or SHIPPED_WEIGHTS).read_bytes()  # the same model on every node
+    with tqdm(total=len(tasks), desc="episodes", unit="episode", disable=not progress) as bar:
+        for result in run_jobs(run_episode, tasks, shared, engine=engine, workers=workers, address=address):
+            bar.update(1)
+            yield result
 
 
 def _summed(counts) -> dict[str, int]:

@@ -12,6 +12,7 @@ cut (DESIGN.md, "Coverage").
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -19,9 +20,10 @@ from tqdm import tqdm
 
 from predictor.config import TNTConfig
 from predictor.data import TrainingSet, build_training_set, cache_key, cached_training_set, perturb_history
-from predictor.metrics import prediction_metrics
+from predictor.metrics import MISS_THRESHOLD, prediction_metrics
 from predictor.train import run_inference
 from predictor.tnt import TNT
+from tnt_plan.engines import run_jobs
 from tnt_plan.evaluate.baselines import ConstantSpeedLane, ConstantVelocity
 from tnt_plan.highway import DT, EGO_ID, SceneRecorder
 from tnt_plan.highway.datagen import start_episode
@@ -90,67 +92,120 @@ def _baseline_predictions(folder: Path, config: TNTConfig, stride: int, max_wind
     return np.array(futures), np.array(cv_paths), np.array(lane_paths)
 
 
-def _metrics(predictions: np.ndarray, truth: np.ndarray, k: int, subset: np.ndarray) -> dict:
+def _errors(predictions: np.ndarray, truth: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray]:
+    """Each window's minADE_k and minFDE_k."""
+    m = prediction_metrics(predictions, truth, k=k)
+    return m["per_ade"], m["per_fde"]
+
+
+def _summary(errors: tuple[np.ndarray, np.ndarray], subset: np.ndarray) -> dict:
+    """minADE, minFDE and miss rate over all windows and over the maneuvering subset."""
+    ade, fde = errors
     out = {}
-    for name, mask in (("all", np.ones(len(truth), dtype=bool)), ("maneuvering", subset)):
+    for name, mask in (("all", np.ones(len(ade), dtype=bool)), ("maneuvering", subset)):
         if not mask.any():
             out[name] = {"min_ade": None, "min_fde": None, "miss_rate": None, "count": 0}
             continue
-        m = prediction_metrics(predictions[mask], truth[mask], k=k)
-        out[name] = {key: m[key] for key in ("min_ade", "min_fde", "miss_rate", "count")}
+        out[name] = {"min_ade": float(ade[mask].mean()), "min_fde": float(fde[mask].mean()),
+                     "miss_rate": float((fde[mask] > MISS_THRESHOLD).mean()), "count": int(mask.sum())}  # fmt: skip
     return out
 
 
+def _metrics(predictions: np.ndarray, truth: np.ndarray, k: int, subset: np.ndarray) -> dict:
+    return _summary(_errors(predictions, truth, k), subset)
+
+
+@dataclass(frozen=True)
+class _Shard:
+    """One data folder of an eval-pred run: the unit a worker process or Ray task evaluates."""
+
+    index: int
+    folder: Path
+    stride: int
+    max_windows: int | None
+    noise: float
+    progress: bool
+
+
+def _shard_errors(shard: _Shard, weights: bytes) -> dict:
+    """Every window's errors in one folder, for TNT (K = 1 and K, and per stage) and both baselines.
+
+    Per-window errors, not means, so that folders of one scenario are pooled exactly, whatever ran them.
+    """
+    model = TNT(weights=weights)
+    config = model.config
+    k, m = config.num_modes, config.num_targets
+    folder, stride, max_windows, noise, progress = shard.folder, shard.stride, shard.max_windows, shard.noise, shard.progress
+    data = folder_training_set(folder, config, stride, max_windows, progress, noise)
+    futures_world, cv_paths, lane_paths = _baseline_predictions(folder, config, stride, max_windows, progress, noise)
+    clean_cv = _baseline_predictions(folder, config, stride, max_windows, progress)[1] if noise else cv_paths
+    truth = data.futures.astype(float)
+    cv_fde = np.linalg.norm(clean_cv[:, 0, -1] - futures_world[:, -1], axis=1)
+    inference = run_inference(model, data)
+    final, _ = inference.final()
+    targets = np.where(inference.valid[..., None], inference.targets, FAR)[:, :, None]  # endpoints as 1-step paths
+    stage2 = np.where(inference.valid[..., None, None], inference.trajectories, FAR)
+    errors = {
+        "tnt_k1": _errors(final, truth, 1),
+        f"tnt_k{k}": _errors(final, truth, k),
+        f"s1_m{m}": _errors(targets, truth[:, -1:], m),
+        f"s1_k{k}": _errors(targets, truth[:, -1:], k),
+        f"s1s2_m{m}": _errors(stage2, truth, m),
+        f"s1s2_k{k}": _errors(stage2, truth, k),
+        f"s1s2s3_k{k}": _errors(final, truth, k),
+        "constant_velocity": _errors(cv_paths, futures_world, 1),
+        "constant_speed_lane": _errors(lane_paths, futures_world, 1),
+    }
+    return {"index": shard.index, "label": str(data.labels[0]), "maneuvering": cv_fde > MANEUVER_CV_FDE, "errors": errors}
+
+
 def evaluate_folders(
-    model: TNT, folders: list[Path], stride: int = 10, max_windows: int | None = None, progress: bool = True, noise: float = 0.0
+    model: TNT,
+    folders: list[Path],
+    stride: int = 10,
+    max_windows: int | None = None,
+    progress: bool = True,
+    noise: float = 0.0,
+    engine: str = "local",
+    workers: int = 1,
+    address: str | None = None,
 ) -> dict:
     """The eval-pred report: TNT at K = 1 and K, the per-stage breakdown, both baselines; per scenario and overall.
 
     Each figure is given on all windows and on the maneuvering subset (constant-velocity FDE > 1 m).
     The maneuvering subset is chosen on clean histories, so it is the same windows at every ``noise``.
+    Each folder is one shard, evaluated in ``workers`` processes or as a Ray task (``tnt_plan.engines``).
 
     :param noise: sigma [m] of position noise on every window's past positions (``perturb_history``), for TNT and the baselines alike
     """
     config = model.config
     k, m = config.num_modes, config.num_targets
-    pieces = []
-    for folder in folders:
-        data = folder_training_set(folder, config, stride, max_windows, progress, noise)
-        futures, cv_paths, lane_paths = _baseline_predictions(folder, config, stride, max_windows, progress, noise)
-        clean_cv = _baseline_predictions(folder, config, stride, max_windows, progress)[1] if noise else cv_paths
-        pieces.append((data, futures, cv_paths, lane_paths, clean_cv))
+    inline = engine == "local" and min(workers, len(folders)) == 1  # the shards' own progress bars show
+    shards = [_Shard(i, Path(f), stride, max_windows, noise, progress and inline) for i, f in enumerate(folders)]
+    held = {}
+    jobs = run_jobs(_shard_errors, shards, model.to_bytes(), engine=engine, workers=workers, address=address)
+    for piece in tqdm(jobs, total=len(shards), desc="eval-pred shards", unit="folder", disable=not progress or inline):
+        held[piece["index"]] = piece
+    pieces = [held[shard.index] for shard in shards]  # the folders' order, whichever finished first
     report = {"stride": stride, "num_modes": k, "num_targets": m, "scenarios": {}}
-    labels = sorted({str(p[0].labels[0]) for p in pieces})
-    groups = {label: [p for p in pieces if str(p[0].labels[0]) == label] for label in labels}
+    labels = sorted({p["label"] for p in pieces})
+    groups = {label: [p for p in pieces if p["label"] == label] for label in labels}
     if len(labels) > 1:
         groups["all"] = pieces
     for label, group in groups.items():
-        data = TrainingSet.concatenate([p[0] for p in group])
-        futures_world = np.concatenate([p[1] for p in group])
-        cv_paths = np.concatenate([p[2] for p in group])
-        lane_paths = np.concatenate([p[3] for p in group])
-        truth = data.futures.astype(float)
-        clean_cv = np.concatenate([p[4] for p in group])
-        cv_fde = np.linalg.norm(clean_cv[:, 0, -1] - futures_world[:, -1], axis=1)
-        subset = cv_fde > MANEUVER_CV_FDE
-        inference = run_inference(model, data)
-        final, _ = inference.final()
-        targets = np.where(inference.valid[..., None], inference.targets, FAR)[:, :, None]  # endpoints as 1-step paths
-        stage2 = np.where(inference.valid[..., None, None], inference.trajectories, FAR)
+        subset = np.concatenate([p["maneuvering"] for p in group])
+
+        def pooled(name: str) -> dict:
+            return _summary(tuple(np.concatenate([p["errors"][name][i] for p in group]) for i in (0, 1)), subset)
+
         report["scenarios"][label] = {
-            "windows": len(truth),
+            "windows": len(subset),
             "maneuvering_windows": int(subset.sum()),
-            "tnt_k1": _metrics(final, truth, 1, subset),
-            f"tnt_k{k}": _metrics(final, truth, k, subset),
-            "breakdown": {
-                f"s1_m{m}": _metrics(targets, truth[:, -1:], m, subset),
-                f"s1_k{k}": _metrics(targets, truth[:, -1:], k, subset),
-                f"s1s2_m{m}": _metrics(stage2, truth, m, subset),
-                f"s1s2_k{k}": _metrics(stage2, truth, k, subset),
-                f"s1s2s3_k{k}": _metrics(final, truth, k, subset),
-            },
-            "constant_velocity": _metrics(cv_paths, futures_world, 1, subset),
-            "constant_speed_lane": _metrics(lane_paths, futures_world, 1, subset),
+            "tnt_k1": pooled("tnt_k1"),
+            f"tnt_k{k}": pooled(f"tnt_k{k}"),
+            "breakdown": {name: pooled(name) for name in (f"s1_m{m}", f"s1_k{k}", f"s1s2_m{m}", f"s1s2_k{k}", f"s1s2s3_k{k}")},
+            "constant_velocity": pooled("constant_velocity"),
+            "constant_speed_lane": pooled("constant_speed_lane"),
         }
     return report
 

@@ -8,7 +8,6 @@ workers, and episode files already on disk are skipped: a rerun resumes.
 from __future__ import annotations
 
 import json
-import multiprocessing
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -16,8 +15,9 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
+from tnt_plan.engines import check_engine, run_jobs
 from tnt_plan.highway.dataset import (
-    FORMAT_VERSION, FUTURE_STEPS, HISTORY_STEPS, episode_path, full_future_windows, load_episode, save_episode,
+    FORMAT_VERSION, FUTURE_STEPS, HISTORY_STEPS, episode_bytes, episode_path, full_future_windows, load_episode,
 )  # fmt: skip
 from tnt_plan.highway.envs import DT, SCENARIOS, hand_ego_to_idm, make_env
 from tnt_plan.highway.recorder import EGO_ID, LANE_RANGE, SceneRecorder
@@ -135,11 +135,11 @@ class _Job:
     ranges: dict | None
 
 
-def _run_job(job: _Job) -> tuple[int, int, float]:
-    start = time.perf_counter()
+def _run_job(job: _Job, _shared=None) -> tuple[int, int, bytes]:
+    """One episode file's contents: the process that asked for it writes it (a Ray task may run on
+    a node that does not see ``out``)."""
     episode = simulate_episode(job.scenario, job.seed, job.episode, job.duration, job.ranges)
-    save_episode(episode_path(job.out, job.episode), **episode)
-    return job.episode, len(episode["windows"]), time.perf_counter() - start
+    return job.episode, len(episode["windows"]), episode_bytes(**episode)
 
 
 def _existing_windows(path: Path) -> int | None:
@@ -163,8 +163,13 @@ def generate(
     progress: bool = True,
     duration: float | None = None,
     ranges: dict | None = None,
+    engine: str = "local",
+    address: str | None = None,
 ) -> dict:
     """Write ``episodes`` episode files and a manifest to ``out``; resume where files exist.
+
+    The episodes are simulated in ``workers`` processes or as Ray tasks (``tnt_plan.engines``);
+    this process writes every file.
 
     ``manifest.json`` describes the data (scenario, seed, episodes, windows); ``generation.json``
     how the last run went (episodes it wrote, seconds, windows per second, workers).
@@ -178,6 +183,7 @@ def generate(
         raise ValueError(f"episodes must be >= 1, got {episodes}")
     if workers < 1:
         raise ValueError(f"workers must be >= 1, got {workers}")
+    check_engine(engine, address)
     sample_traffic(scenario, np.random.default_rng(0), ranges)  # reject bad ranges before any work
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
@@ -207,23 +213,15 @@ def generate(
     start = time.perf_counter()
     bar = tqdm(total=episodes, initial=len(windows), desc=f"generate {scenario}", unit="episode", disable=not progress)
     new_windows = 0
-    if workers == 1:
-        results = map(_run_job, todo)
-        pool = None
-    else:
-        pool = multiprocessing.get_context("spawn").Pool(workers)
-        results = pool.imap_unordered(_run_job, todo)
     try:
-        for episode, count, _seconds in results:
+        for episode, count, data in run_jobs(_run_job, todo, engine=engine, workers=workers, address=address):
+            write_atomic(episode_path(out, episode), lambda handle: handle.write(data))
             windows[episode] = count
             new_windows += count
             bar.update(1)
             bar.set_postfix(windows=sum(windows.values()))
     finally:
         bar.close()
-        if pool is not None:
-            pool.close()
-            pool.join()
     elapsed = time.perf_counter() - start
     manifest = {
         "format_version": FORMAT_VERSION,
@@ -245,6 +243,7 @@ def generate(
         "generation_seconds": round(elapsed, 3),
         "windows_per_second": round(new_windows / elapsed, 1) if todo and elapsed > 0 else None,
         "workers": workers,
+        "engine": engine,
     }
     write_atomic(out / "generation.json", lambda handle: handle.write(json.dumps(run, indent=2).encode()))
     write_atomic(manifest_path, lambda handle: handle.write(json.dumps(manifest, indent=2).encode()))

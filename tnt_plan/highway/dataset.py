@@ -9,6 +9,7 @@ centred on that agent plus its true future, loading one episode file at a time.
 
 from __future__ import annotations
 
+import io
 import json
 import zipfile
 from dataclasses import dataclass
@@ -19,7 +20,6 @@ import numpy as np
 
 from tnt_plan.highway.envs import DT
 from tnt_plan.highway.recorder import LANE_RANGE
-from tnt_plan.io import write_atomic
 from tnt_plan.scene import FUTURE_STEPS, HISTORY_STEPS, Lane, Scene
 
 FORMAT_VERSION = 3  # 2: lane_starts; 3: lane_coverage
@@ -34,8 +34,8 @@ def episode_path(folder: Path, episode: int) -> Path:
     return Path(folder) / f"episode_{episode:05d}.npz"
 
 
-def save_episode(path: Path, *, scenario, episode, seed, traffic, agent_ids, ego_id, states, valid, size, lanes, lane_coverage, windows) -> None:
-    """Write one episode file atomically.
+def episode_bytes(*, scenario, episode, seed, traffic, agent_ids, ego_id, states, valid, size, lanes, lane_coverage, windows) -> bytes:
+    """An episode file's contents.
 
     :param lane_coverage: ``lanes`` hold every lane point within this distance of every vehicle at every step [m]
     """
@@ -60,7 +60,9 @@ def save_episode(path: Path, *, scenario, episode, seed, traffic, agent_ids, ego
         lane_points=points.astype(np.float32),
         windows=np.asarray(windows, dtype=np.int32).reshape(-1, 2),
     )
-    write_atomic(path, lambda handle: np.savez(handle, **arrays))
+    buffer = io.BytesIO()
+    np.savez(buffer, **arrays)
+    return buffer.getvalue()
 
 
 def _read(path: Path, keys: tuple[str, ...]) -> dict:
