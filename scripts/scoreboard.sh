@@ -7,10 +7,13 @@ set -u
 cd "$(dirname "$0")/.."
 export SDL_VIDEODRIVER=offscreen
 EPISODES=${EPISODES:-50}
+# ENGINE=ray runs each cell's episodes as Ray tasks (RAY_ADDRESS: a cluster; else a local Ray of WORKERS CPUs).
+ENGINE=${ENGINE:-local}
+WORKERS=${WORKERS:-2}
 mkdir -p runs/drive
 drive() {  # drive EPISODES OUT ARGS...
   local episodes=$1 out=$2; shift 2
-  .venv/bin/tnt-plan drive --episodes "$episodes" --seed 1000 --workers 2 --quiet --json "$out" "$@"
+  .venv/bin/tnt-plan drive --episodes "$episodes" --seed 1000 --engine "$ENGINE" --workers "$WORKERS" --quiet --json "$out" "$@"
 }
 for scenario in highway intersection roundabout merge exit; do
   for predictor in tnt cv oracle none; do

@@ -57,6 +57,20 @@ def test_ray_engine_runs_every_job_once_with_the_shared_value():
 
 
 @needs_ray
+def test_a_session_keeps_one_ray_for_several_runs():
+    import ray
+
+    from tnt_plan.engines import session
+
+    with session("ray", workers=1):
+        assert ray.is_initialized()
+        assert list(run_jobs(operator.add, [1], 1, engine="ray")) == [2]
+        assert ray.is_initialized(), "run_jobs leaves a Ray it did not start running"
+        assert list(run_jobs(operator.add, [2], 1, engine="ray")) == [3]
+    assert not ray.is_initialized()
+
+
+@needs_ray
 def test_ray_task_raises_the_original_error():
     with pytest.raises(ZeroDivisionError) as raised:
         list(run_jobs(operator.truediv, [1.0, 2.0], 0.0, engine="ray", workers=1))

@@ -14,7 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
-from tnt_plan.engines import ENGINES
+from tnt_plan import engines
 
 
 def _command() -> str:
@@ -350,15 +350,10 @@ def weights_digest(predictor: str | None, weights: str | Path | None) -> str | N
     return hashlib.sha256(path.read_bytes()).hexdigest()[:16]
 
 
-def _fault_sweep(args: argparse.Namespace) -> int:
-    """Every (scenario, predictor, fault level) cell as a `drive --json` report in --work, then the table, goals and figure."""
+def _drive_cells(args: argparse.Namespace, cells: list) -> None:
+    """fault-sweep: drive each cell whose report is missing or short (one `drive` each)."""
     from tnt_plan.evaluate import degradation
 
-    levels = [degradation.level(name) for name in (args.levels or degradation.LEVEL_NAMES)]
-    if args.episodes < 1:
-        raise ValueError(f"--episodes must be >= 1, got {args.episodes}")
-    args.work.mkdir(parents=True, exist_ok=True)
-    cells = [(lv, scenario, predictor) for lv in levels for scenario in args.scenarios for predictor in args.predictors]
     for number, (lv, scenario, predictor) in enumerate(cells, 1):
         path = degradation.report_path(args.work, scenario, predictor, lv.name)
         if path.exists():
@@ -381,6 +376,19 @@ def _fault_sweep(args: argparse.Namespace) -> int:
         )  # fmt: skip
         with contextlib.redirect_stdout(io.StringIO()):  # the sweep prints its own lines
             _drive(drive)
+
+
+def _fault_sweep(args: argparse.Namespace) -> int:
+    """Every (scenario, predictor, fault level) cell as a `drive --json` report in --work, then the table, goals and figure."""
+    from tnt_plan.evaluate import degradation
+
+    levels = [degradation.level(name) for name in (args.levels or degradation.LEVEL_NAMES)]
+    if args.episodes < 1:
+        raise ValueError(f"--episodes must be >= 1, got {args.episodes}")
+    args.work.mkdir(parents=True, exist_ok=True)
+    cells = [(lv, scenario, predictor) for lv in levels for scenario in args.scenarios for predictor in args.predictors]
+    with engines.session(args.engine, args.workers, args.address):  # one Ray for every cell
+        _drive_cells(args, cells)
     reports = [_load_report(degradation.report_path(args.work, s, p, lv.name)) for lv, s, p in cells]
     print(degradation.degradation_table(reports))
     checks = degradation.goals(reports)
@@ -517,7 +525,7 @@ def _plot(args: argparse.Namespace) -> int:
 
 def _add_engine_arguments(parser: argparse.ArgumentParser, unit: str = "episodes") -> None:
     parser.add_argument("--workers", type=int, default=1, help=f"{unit} at once: local processes, or the CPUs of a local Ray")
-    parser.add_argument("--engine", choices=ENGINES, default="local",
+    parser.add_argument("--engine", choices=engines.ENGINES, default="local",
                         help=f"local: a process pool; ray: one Ray task per {unit[:-1]} (pip install 'tnt-plan[ray]')")  # fmt: skip
     parser.add_argument("--address", help="with --engine ray: the Ray cluster to join (default: RAY_ADDRESS, else a new local Ray)")
 

@@ -16,6 +16,7 @@ from __future__ import annotations
 import multiprocessing
 import os
 from collections.abc import Callable, Iterable, Iterator
+from contextlib import contextmanager
 from typing import Any
 
 ENGINES = ("local", "ray")
@@ -90,22 +91,44 @@ def _local_jobs(fn, jobs, shared, workers):
         pool.join()
 
 
+@contextmanager
+def session(engine: str = "local", workers: int = 1, address: str | None = None):
+    """Keep one Ray up for several ``run_jobs`` calls (a sweep of many cells); nothing for the local pool."""
+    check_engine(engine, address)
+    started = engine == "ray" and _start_ray(workers, address)
+    try:
+        yield
+    finally:
+        if started:
+            import ray
+
+            ray.shutdown()
+
+
+def _start_ray(workers: int, address: str | None) -> bool:
+    """Join the cluster at ``address`` (or ``RAY_ADDRESS``), or start a local Ray; False if Ray is up already."""
+    import ray
+
+    if ray.is_initialized():
+        return False
+    address = address or os.environ.get("RAY_ADDRESS") or None
+    options = {"runtime_env": {"env_vars": TASK_ENV}, "log_to_driver": False, "include_dashboard": False}
+    try:
+        if address:
+            ray.init(address=address, **options)
+        else:  # "local": a new instance, even where `ray start` left one running
+            # Ray runs its workers at niceness 15; here they are the work, and a busy machine would starve them.
+            os.environ.setdefault("RAY_worker_niceness", "0")
+            ray.init(address="local", num_cpus=workers, **options)
+    except ConnectionError as error:
+        raise EngineUnavailable(f"no Ray cluster at {address}: {error}") from None
+    return True
+
+
 def _ray_jobs(fn, jobs, shared, workers, address):
     import ray
 
-    address = address or os.environ.get("RAY_ADDRESS") or None
-    started = not ray.is_initialized()
-    if started:
-        options = {"runtime_env": {"env_vars": TASK_ENV}, "log_to_driver": False, "include_dashboard": False}
-        try:
-            if address:
-                ray.init(address=address, **options)
-            else:  # "local": a new instance, even where `ray start` left one running
-                # Ray runs its workers at niceness 15; here they are the work, and a busy machine would starve them.
-                os.environ.setdefault("RAY_worker_niceness", "0")
-                ray.init(address="local", num_cpus=workers, **options)
-        except ConnectionError as error:
-            raise EngineUnavailable(f"no Ray cluster at {address}: {error}") from None
+    started = _start_ray(workers, address)
     try:
         task = ray.remote(num_cpus=1, max_retries=0)(_apply)
         function, shared_ref = ray.put(fn), ray.put(shared)  # once, for every task
