@@ -8,7 +8,7 @@ export SDL_VIDEODRIVER := offscreen
 # Extra arguments of the demo, e.g. make demo DEMO_ARGS="--steps 30"
 DEMO_ARGS ?=
 
-.PHONY: setup demo test clean data weights weights-clean weights-reference eval-pred scoreboard
+.PHONY: setup demo test clean data weights weights-noise weights-reference eval-pred scoreboard
 
 $(BIN)/activate:
 	$(PYTHON) -m venv $(VENV)
@@ -50,21 +50,19 @@ data: setup
 
 SCENES := highway merge roundabout intersection exit
 # Training stops when validation minFDE_6 has not improved for 3 epochs, or after the epoch that
-# passes 55 min. `make weights-clean` and `make weights-reference` were run side by side, one thread
-# each; the clean run stopped after 13 epochs on the budget, and the shipped model trains those 13.
-TRAIN_ARGS = train --data $(addprefix data/train/,$(SCENES)) --val $(addprefix data/val/,$(SCENES)) \
-	--stride 5 --max-windows 20000 --threads 1
-TRAIN = $(T) $(TRAIN_ARGS) --epochs 40 --max-minutes 55
-
-# The shipped weights: 0.5 m of noise on every past position in training (validation stays clean).
+# passes 55 min. `make weights` and `make weights-reference` were run side by side, one thread each.
+TRAIN = $(T) train --data $(addprefix data/train/,$(SCENES)) --val $(addprefix data/val/,$(SCENES)) \
+	--epochs 40 --max-minutes 55 --stride 5 --max-windows 20000 --threads 1
 weights: data
-	$(T) $(TRAIN_ARGS) --epochs 13 --encoder scene --history-noise 0.5 --out runs/tnt_scene_noise0.5.pt
-	cp runs/tnt_scene_noise0.5.pt predictor/weights/tnt_highway.pt
-
-# The same model without history noise (the shipped weights until issue 13).
-weights-clean: data
 	$(TRAIN) --encoder scene --out runs/tnt_scene.pt
-	cp runs/tnt_scene.pt predictor/weights/tnt_highway_clean.pt
+	cp runs/tnt_scene.pt predictor/weights/tnt_highway.pt
+
+# The history-noise model of issue 13 (predictor/weights/tnt_highway_noise0.5.pt): the shipped recipe for the
+# 13 epochs its run took, with 0.5 m of noise on every past position in training. Not the default: see BENCHMARKS.md.
+weights-noise: data
+	$(T) train --data $(addprefix data/train/,$(SCENES)) --val $(addprefix data/val/,$(SCENES)) --epochs 13 --stride 5 \
+		--max-windows 20000 --threads 1 --encoder scene --history-noise 0.5 --out runs/tnt_scene_noise0.5.pt
+	cp runs/tnt_scene_noise0.5.pt predictor/weights/tnt_highway_noise0.5.pt
 
 # The paper's agent-centric encoder, the same recipe: the reference the shipped weights are measured against.
 weights-reference: data

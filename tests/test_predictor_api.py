@@ -140,11 +140,9 @@ def test_a_forecast_does_not_depend_on_where_the_scene_was_cut():
 
 @pytest.mark.parametrize("speed", [20.0, 35.0])
 def test_a_fast_agent_far_ahead_keeps_its_speed(speed):
-    """An agent 60 m ahead of the ego, cruising on a straight 3-lane road: a mode ends within 1 m of
-    constant velocity, and the forecast's expected endpoint within 2 m of it, even at 35 m/s, where
-    its 3 s of travel (105 m) pass the 100 m of lanes and candidates the earlier weights read.
-    (The expected endpoint, not the top mode: at 35 m/s the history-noise weights rank a mode 2.7 m
-    short first, p = 0.48, with the constant-velocity one second.)"""
+    """An agent 60 m ahead of the ego, cruising on a straight 3-lane road: the top mode stays within
+    2 m of constant velocity, even at 35 m/s, where its 3 s of travel (105 m) pass the 100 m of
+    lanes and candidates the earlier weights read."""
     lanes = [Lane(f"a:b:{i}", np.stack([np.arange(-200.0, 800.0), np.full(1000, 4.0 * i)], axis=1), 4.0, 30.0) for i in range(3)]
     t = (np.arange(11) - 10) * 0.1
     history = np.zeros((3, 11, 5))
@@ -153,11 +151,8 @@ def test_a_fast_agent_far_ahead_keeps_its_speed(speed):
     scene = Scene(0.0, 0.1, np.arange(3), 0, history, np.ones((3, 11), dtype=bool), np.tile([5.0, 2.0], (3, 1)), lanes)
     forecast = TNT().predict(scene, [1])[1]
     constant_velocity = np.stack([60.0 + speed * 0.1 * np.arange(1, 31), np.full(30, 4.0)], axis=1)
-    closest = np.linalg.norm(forecast.trajectories[:, -1] - constant_velocity[-1], axis=1).min()
-    assert closest <= 1.0, f"no mode ends within 1 m of constant velocity (closest {closest:.2f} m)"
-    expected = forecast.probabilities @ forecast.trajectories[:, -1]
-    error = np.linalg.norm(expected - constant_velocity[-1])
-    assert error <= 2.0, f"the expected endpoint is {error:.2f} m from constant velocity"
+    error = np.linalg.norm(forecast.trajectories[0] - constant_velocity, axis=1)
+    assert error.max() <= 2.0, f"top mode (p = {forecast.probabilities[0]:.2f}) is {error.max():.2f} m from constant velocity"
 
 
 def test_an_agent_the_scene_does_not_cover_is_refused(highway_scene):
