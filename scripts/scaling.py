@@ -46,6 +46,7 @@ def main() -> int:
     parser.add_argument("--json", type=Path, required=True)
     parser.add_argument("--work", type=Path, default=Path("runs/scaling"))
     parser.add_argument("--repeats", type=int, default=3, help="runs of each drive setting, interleaved")
+    parser.add_argument("--settings", nargs="+", default=["local:1", "ray:1", "local:2", "ray:2"], help="drive settings ENGINE:WORKERS")
     args = parser.parse_args()
     work = args.work.resolve()
     work.mkdir(parents=True, exist_ok=True)
@@ -55,7 +56,7 @@ def main() -> int:
     def save():
         write_atomic(args.json, lambda handle: handle.write(json.dumps(results, indent=1).encode()))
 
-    settings = [(engine, workers) for workers in (1, 2) for engine in ("local", "ray")]
+    settings = [(engine, int(workers)) for engine, workers in (setting.split(":") for setting in args.settings)]
     for repeat in range(args.repeats):
         for engine, workers in settings:
             name = f"{engine}, {workers} worker{'s' if workers > 1 else ''}"

@@ -112,14 +112,25 @@ def _start_ray(workers: int, address: str | None) -> bool:
     if ray.is_initialized():
         return False
     address = address or os.environ.get("RAY_ADDRESS") or None
-    options = {"runtime_env": {"env_vars": TASK_ENV}, "log_to_driver": False, "include_dashboard": False}
+    options = {"log_to_driver": False, "include_dashboard": False}
     try:
-        if address:
-            ray.init(address=address, **options)
+        if address:  # the cluster's workers get the task environment through the job's runtime environment
+            ray.init(address=address, runtime_env={"env_vars": TASK_ENV}, **options)
         else:  # "local": a new instance, even where `ray start` left one running
-            # Ray runs its workers at niceness 15; here they are the work, and a busy machine would starve them.
-            os.environ.setdefault("RAY_worker_niceness", "0")
-            ray.init(address="local", num_cpus=workers, **options)
+            # A local Ray's workers inherit this process's environment, so the workers it starts with
+            # it serve the tasks at once (a runtime environment would start others). Ray runs them at
+            # niceness 15; here they are the work, and a busy machine would starve them.
+            task_env = {**TASK_ENV, "RAY_worker_niceness": os.environ.get("RAY_worker_niceness", "0")}
+            before = {name: os.environ.get(name) for name in task_env}
+            os.environ.update(task_env)
+            try:
+                ray.init(address="local", num_cpus=workers, **options)
+            finally:  # this process keeps its own settings
+                for name, value in before.items():
+                    if value is None:
+                        os.environ.pop(name, None)
+                    else:
+                        os.environ[name] = value
     except ConnectionError as error:
         raise EngineUnavailable(f"no Ray cluster at {address}: {error}") from None
     return True
