@@ -184,9 +184,10 @@ def train(
         trained = time.perf_counter() - began
         record = {"epoch": epoch + 1, "lr": optimizer.param_groups[0]["lr"]}
         record.update({f"loss_{name}": float(total) / len(batches) for name, total in zip(LOSS_NAMES, sums)})
+        # Validation and the files use a CPU copy on a GPU, so DDP's parameters never change device.
+        snapshot = model if device.type == "cpu" else _cpu_copy(model)
         if rank == 0:
-            model.net.cpu()  # validation and the files run on the CPU copy
-            record.update({f"val_{name}": value for name, value in evaluate(model, val_set).items()})
+            record.update({f"val_{name}": value for name, value in evaluate(snapshot, val_set).items()})
             record["seconds"] = round(time.perf_counter() - began, 1)
             record["samples_per_second"] = round(sum(len(b) for b in batches) * world / trained, 1)  # the batches alone, no validation
         if distributed:  # rank 0's validation decides the schedule and the stop for everyone
@@ -198,14 +199,13 @@ def train(
         if rank == 0:
             log(json.dumps(record))
             if record[f"val_min_fde_k{k}"] < best:
-                model.save(out)
+                snapshot.save(out)
             _save_state(
                 state_path,
-                {"config": config.to_dict(), "model": model.net.state_dict(), "optimizer": _cpu_state(optimizer.state_dict()),
+                {"config": config.to_dict(), "model": snapshot.net.state_dict(), "optimizer": _cpu_state(optimizer.state_dict()),
                  "scheduler": scheduler.state_dict(), "history": history, "best": min(best, record[f"val_min_fde_k{k}"]), "epoch": epoch + 1},
             )  # fmt: skip
             write_atomic(history_path, lambda handle: handle.write(json.dumps({"config": config.to_dict(), "history": history}, indent=1).encode()))
-            model.net.to(device)
         best = min(best, record[f"val_min_fde_k{k}"])
         if distributed:  # no process reads a file rank 0 is still writing
             dist.barrier()
@@ -214,6 +214,13 @@ def train(
 
 
 LOSS_NAMES = ("total", "s1", "s1_cls", "s1_offset", "s2", "s3")
+
+
+def _cpu_copy(model: TNT) -> TNT:
+    """The model with its weights copied to the CPU (the training model stays where it is)."""
+    snapshot = TNT(weights=None, config=model.config)
+    snapshot.net.load_state_dict({name: value.cpu() for name, value in model.net.state_dict().items()})
+    return snapshot
 
 
 def _optimizer_to(optimizer: torch.optim.Optimizer, device: torch.device) -> None:
