@@ -30,12 +30,15 @@ def prediction_metrics(predictions: np.ndarray, truth: np.ndarray, k: int | None
         predictions = predictions[:, :k]
     ade, fde = displacement_errors(predictions, truth)
     best_ade, best_fde = ade.min(axis=1), fde.min(axis=1)
+    return {**summarize(best_ade, best_fde, miss_threshold), "per_ade": best_ade, "per_fde": best_fde}
+
+
+def summarize(best_ade: np.ndarray, best_fde: np.ndarray, miss_threshold: float = MISS_THRESHOLD) -> dict:
+    """minADE, minFDE, miss rate and count from each sample's best ADE and FDE (pooled samples alike)."""
     count = len(best_ade)
     return {
         "min_ade": float(best_ade.mean()) if count else float("nan"),
         "min_fde": float(best_fde.mean()) if count else float("nan"),
         "miss_rate": float((best_fde > miss_threshold).mean()) if count else float("nan"),
         "count": count,
-        "per_ade": best_ade,
-        "per_fde": best_fde,
     }

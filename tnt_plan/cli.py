@@ -342,12 +342,9 @@ def weights_digest(predictor: str | None, weights: str | Path | None) -> str | N
     so that a report says which model drove it and is never extended with another's episodes."""
     if predictor != "tnt":
         return None
-    from predictor.tnt import SHIPPED_WEIGHTS
+    from tnt_plan.evaluate.closed_loop import tnt_weights_file
 
-    path = Path(weights) if weights is not None else SHIPPED_WEIGHTS
-    if not path.is_file():
-        raise ValueError(f"--weights {path}: no such file")
-    return hashlib.sha256(path.read_bytes()).hexdigest()[:16]
+    return hashlib.sha256(tnt_weights_file(weights).read_bytes()).hexdigest()[:16]
 
 
 def _drive_cells(args: argparse.Namespace, cells: list) -> None:

@@ -139,8 +139,7 @@ def _start_ray(workers: int, address: str | None) -> bool:
 def _ray_jobs(fn, jobs, shared, workers, address):
     import ray
 
-    started = _start_ray(workers, address)
-    try:
+    with session("ray", workers, address):
         task = ray.remote(num_cpus=1, max_retries=0)(_apply)
         function, shared_ref = ray.put(fn), ray.put(shared)  # once, for every task
         pending = [task.remote(function, job, shared_ref) for job in jobs]
@@ -157,6 +156,3 @@ def _ray_jobs(fn, jobs, shared, workers, address):
         finally:
             for ref in pending:
                 ray.cancel(ref, force=True)
-    finally:
-        if started:
-            ray.shutdown()

@@ -57,6 +57,16 @@ class EpisodeTask:
     tracker: bool = True  # noisy or missed detections reach the planner through a tracker (tnt_plan.tracking)
 
 
+def tnt_weights_file(weights: str | Path | None) -> Path:
+    """The TNT weights a run uses: ``weights``, or the shipped file."""
+    from predictor.tnt import SHIPPED_WEIGHTS
+
+    path = Path(weights) if weights is not None else SHIPPED_WEIGHTS
+    if not path.is_file():
+        raise ValueError(f"weights file {path} does not exist")
+    return path
+
+
 def make_predictor(name: str, weights: str | bytes | None = None):
     from tnt_plan.evaluate.baselines import ConstantVelocity, Oracle, Static
 
@@ -227,9 +237,7 @@ def iter_episodes(
     """
     shared = weights
     if engine == "ray" and any(t.policy == "mpc" and t.predictor == "tnt" for t in tasks):
-        from predictor.tnt import SHIPPED_WEIGHTS
-
-        shared = Path(weights or SHIPPED_WEIGHTS).read_bytes()  # the same model on every node
+        shared = tnt_weights_file(weights).read_bytes()  # the same model on every node
     with tqdm(total=len(tasks), desc="episodes", unit="episode", disable=not progress) as bar:
         for result in run_jobs(run_episode, tasks, shared, engine=engine, workers=workers, address=address):
             bar.update(1)

@@ -20,7 +20,7 @@ from tqdm import tqdm
 
 from predictor.config import TNTConfig
 from predictor.data import TrainingSet, build_training_set, cache_key, cached_training_set, perturb_history
-from predictor.metrics import MISS_THRESHOLD, prediction_metrics
+from predictor.metrics import prediction_metrics, summarize
 from predictor.train import run_inference
 from predictor.tnt import TNT
 from tnt_plan.engines import run_jobs
@@ -106,8 +106,7 @@ def _summary(errors: tuple[np.ndarray, np.ndarray], subset: np.ndarray) -> dict:
         if not mask.any():
             out[name] = {"min_ade": None, "min_fde": None, "miss_rate": None, "count": 0}
             continue
-        out[name] = {"min_ade": float(ade[mask].mean()), "min_fde": float(fde[mask].mean()),
-                     "miss_rate": float((fde[mask] > MISS_THRESHOLD).mean()), "count": int(mask.sum())}  # fmt: skip
+        out[name] = summarize(ade[mask], fde[mask])
     return out
 
 

@@ -130,14 +130,13 @@ class _Job:
     scenario: str
     seed: int
     episode: int
-    out: Path
     duration: float | None
     ranges: dict | None
 
 
 def _run_job(job: _Job, _shared=None) -> tuple[int, int, bytes]:
     """One episode file's contents: the process that asked for it writes it (a Ray task may run on
-    a node that does not see ``out``)."""
+    a node that does not see the output folder)."""
     episode = simulate_episode(job.scenario, job.seed, job.episode, job.duration, job.ranges)
     return job.episode, len(episode["windows"]), episode_bytes(**episode)
 
@@ -207,7 +206,7 @@ def generate(
     for episode in range(episodes):
         count = _existing_windows(episode_path(out, episode))
         if count is None:
-            todo.append(_Job(scenario, seed, episode, out, duration, ranges))
+            todo.append(_Job(scenario, seed, episode, duration, ranges))
         else:
             windows[episode] = count
     start = time.perf_counter()
