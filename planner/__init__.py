@@ -1,7 +1,7 @@
 """Receding-horizon MPC planner with probability-weighted collision constraints."""
 
-from planner.config import CollisionSettings, CostWeights, LaneChoiceSettings, PlannerConfig, SolverSettings
+from planner.config import CollisionSettings, CostWeights, LaneChoiceSettings, PlannerConfig, SolverSettings, TreeSettings
 from planner.errors import PlanningError
 from planner.planner import Plan, Planner
 
-__all__ = ["CollisionSettings", "CostWeights", "LaneChoiceSettings", "Plan", "Planner", "PlannerConfig", "PlanningError", "SolverSettings"]
+__all__ = ["CollisionSettings", "CostWeights", "LaneChoiceSettings", "Plan", "Planner", "PlannerConfig", "PlanningError", "SolverSettings", "TreeSettings"]

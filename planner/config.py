@@ -141,6 +141,34 @@ class LaneChoiceSettings:
 
 
 @dataclass(frozen=True)
+class TreeSettings:
+    """How the scenario tree (``PlannerConfig.max_branches`` > 1) is built; see ``planner.tree``.
+
+    :param conflict_distance: a mode is in the ego's way when it comes closer than this to the
+        linearisation point (rectangle distance) [m]; the collision margin plus a metre, so a
+        mode the last plan only just clears still counts
+    :param split_distance: two modes are told apart once their positions are this far apart [m]:
+        a quarter of a lane, three times the position noise the tracker sees in the fault sweep's
+        moderate cell (0.3 m), so the ego can observe which future it is in
+    :param min_shared_steps: the branches share at least this many controls (0.3 s), however early
+        the futures part: the ego needs a few steps of observation to tell them apart
+    :param risk: CVaR level alpha of the branch costs in [0, 1): 0 weighs the branches by their
+        probabilities (the expected cost); larger values shift the weight to the costliest
+        branches, up to alpha -> 1, the worst branch alone
+    """
+
+    conflict_distance: float = 1.3
+    split_distance: float = 1.0
+    min_shared_steps: int = 3
+    risk: float = 0.0
+
+    def __post_init__(self) -> None:
+        _check(self, positive=("split_distance",), non_negative=("conflict_distance",), integer=[("min_shared_steps", 1)])
+        if not (isinstance(self.risk, (int, float)) and 0 <= self.risk < 1):
+            raise ValueError(f"TreeSettings.risk must be in [0, 1), got {self.risk!r}")
+
+
+@dataclass(frozen=True)
 class SolverSettings:
     """The QP solver and its stopping rule.
 
@@ -193,6 +221,10 @@ class PlannerConfig:
     :param collision: which modes become collision rows and how hard they are
     :param lanes: the lane choice's costs, times and gaps
     :param solver: the QP solver and its tolerances
+    :param max_branches: the most branches of the scenario tree (``planner.tree``): 1 plans one
+        trajectory against every kept mode at once; N > 1 shares the first controls and branches
+        on the modes of the agents that disagree most about the ego's way
+    :param tree: how the tree is built
     """
 
     horizon: int = FUTURE_STEPS
@@ -213,15 +245,18 @@ class PlannerConfig:
     collision: CollisionSettings = field(default_factory=CollisionSettings)
     lanes: LaneChoiceSettings = field(default_factory=LaneChoiceSettings)
     solver: SolverSettings = field(default_factory=SolverSettings)
+    max_branches: int = 1
+    tree: TreeSettings = field(default_factory=TreeSettings)
 
     def __post_init__(self) -> None:
         _check(self, positive=("dt", "forecast_range", "desired_speed", "max_speed", "max_acceleration", "max_steering",
                                "max_lateral_acceleration", "curve_acceleration", "comfort_acceleration", "max_heading_error"),
-               integer=[("horizon", 1), ("substeps", 1)])  # fmt: skip
+               integer=[("horizon", 1), ("substeps", 1), ("max_branches", 1)])  # fmt: skip
         if self.prediction_budget is not None:
             _check(self, positive=("prediction_budget",))
         if not (np.isfinite(self.min_acceleration) and self.min_acceleration < 0):
             raise ValueError(f"PlannerConfig.min_acceleration must be negative, got {self.min_acceleration}")
-        for name, kind in (("weights", CostWeights), ("collision", CollisionSettings), ("lanes", LaneChoiceSettings), ("solver", SolverSettings)):
+        for name, kind in (("weights", CostWeights), ("collision", CollisionSettings), ("lanes", LaneChoiceSettings), ("solver", SolverSettings),
+                           ("tree", TreeSettings)):
             if not isinstance(getattr(self, name), kind):
                 raise ValueError(f"PlannerConfig.{name} must be a {kind.__name__}, got {type(getattr(self, name)).__name__}")

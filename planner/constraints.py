@@ -48,6 +48,10 @@ class CollisionConstraints:
     :param active: (C,) whether the row binds at the solution (filled by the planner)
     :param slack: (C,) violation at the solution [m] (filled by the planner)
     :param overflow: rows that passed the gate but did not fit in the QP's rows for their step
+    :param branch: (C,) the scenario tree's branch whose plan the row constrains (all 0 for one plan)
+    :param mode_clearance: (M,) each kept mode's least clearance over the horizon at the
+        linearisation point (inf beyond the gate), in the order of the ``ForecastModes`` the rows
+        were built from; None for a subset or a union of rows
     """
 
     agent_id: np.ndarray
@@ -62,6 +66,12 @@ class CollisionConstraints:
     active: np.ndarray
     slack: np.ndarray
     overflow: int = 0
+    branch: np.ndarray | None = None
+    mode_clearance: np.ndarray | None = None
+
+    def __post_init__(self) -> None:
+        if self.branch is None:
+            self.branch = np.zeros(len(self.agent_id), dtype=np.int64)
 
     @property
     def count(self) -> int:
@@ -82,13 +92,18 @@ class CollisionConstraints:
 
     def subset(self, keep: np.ndarray) -> CollisionConstraints:
         """The rows selected by the boolean or index array ``keep``."""
-        return CollisionConstraints(
-            *(getattr(self, name)[keep] for name in _ROW_FIELDS), overflow=self.overflow
-        )
+        return CollisionConstraints(**{name: getattr(self, name)[keep] for name in _ROW_FIELDS}, overflow=self.overflow)
+
+    @classmethod
+    def union(cls, parts: list[CollisionConstraints]) -> CollisionConstraints:
+        """The rows of several sets (a scenario tree's branches) in one, in the given order."""
+        if not parts:
+            return cls.empty()
+        return cls(**{name: np.concatenate([getattr(p, name) for p in parts]) for name in _ROW_FIELDS},
+                   overflow=sum(p.overflow for p in parts))  # fmt: skip
 
 
-_ROW_FIELDS = ("agent_id", "mode", "step", "probability", "normal", "offset", "clearance", "weight", "hard", "active", "slack")
-
+_ROW_FIELDS = ("agent_id", "mode", "step", "probability", "normal", "offset", "clearance", "weight", "hard", "active", "slack", "branch")
 
 
 
@@ -221,6 +236,8 @@ def collision_constraints(
     )
     within = clearance <= gate
     near_mode, near_step, normal, clearance = near_mode[within], near_step[within], normal[within], clearance[within]
+    mode_clearance = np.full(modes.count, np.inf)
+    np.minimum.at(mode_clearance, near_mode, clearance)
     probability = modes.probability[near_mode]
     agent_row = np.unique(modes.agent_id, return_inverse=True)[1][near_mode]
     merge_angle = settings.merge_angle
@@ -245,10 +262,7 @@ def collision_constraints(
     )
     # Traffic closing in from behind is its driver's to avoid: its rows stay soft and weak, so the
     # ego never swerves off the road or floors it for a car that would run into its back.
-    ego_direction = np.array([np.cos(ego_headings[0]), np.sin(ego_headings[0])])
-    behind = (modes.start - ego_positions[0]) @ ego_direction < -0.5 * ego_size[0]
-    same_way = np.cos(modes.headings[:, 0] - ego_headings[0]) > np.cos(np.pi / 4)
-    follower = (behind & same_way)[near_mode]
+    follower = followers(modes, ego_positions[0], float(ego_headings[0]), float(ego_size[0]))[near_mode]
     hard = (probability >= settings.hard_probability) & ~follower
     soft = settings.soft_weight * probability * np.where(follower, settings.follower_factor, 1.0)
     weight = np.where(hard, settings.hard_weight, soft)
@@ -267,7 +281,17 @@ def collision_constraints(
         hard=hard,
         active=np.zeros(count, dtype=bool),
         slack=np.zeros(count),
+        mode_clearance=mode_clearance,
     )
+
+
+def followers(modes: ForecastModes, ego_position: np.ndarray, ego_heading: float, ego_length: float) -> np.ndarray:
+    """(M,) whether each mode's agent follows the ego: its centre starts behind the ego's rear,
+    heading the ego's way within 45 degrees."""
+    ego_direction = np.array([np.cos(ego_heading), np.sin(ego_heading)])
+    behind = (modes.start - ego_position) @ ego_direction < -0.5 * ego_length
+    same_way = np.cos(modes.headings[:, 0] - ego_heading) > np.cos(np.pi / 4)
+    return behind & same_way
 
 
 def rank_within_step(step: np.ndarray) -> np.ndarray:

@@ -26,6 +26,9 @@ class LaneChoice:
     :param costs: {candidate lane id: cost in m/s-equivalent; inf where changing there is unsafe}
     :param speed: the speed the chosen lane allows now (desired speed capped by the traffic ahead) [m/s]
     :param changed: whether the choice moved to another lane this step
+    :param speed_terms: what ``speed`` is made of, for ``speed_given``: per lane that limits it, the
+        allowance of each kept mode (M,), the lane's desired speed and a floor
+    :param modes: the modes the allowances were read from
     """
 
     path: ReferencePath
@@ -33,6 +36,25 @@ class LaneChoice:
     costs: dict[str, float]
     speed: float
     changed: bool
+    speed_terms: tuple[tuple[np.ndarray, float, float], ...] = ()
+    modes: ForecastModes | None = None
+
+    def limiting_modes(self) -> np.ndarray:
+        """(M,) the modes that take more than ``LIMITING`` off the speed of a lane that limits the ego's."""
+        if self.modes is None:
+            return np.zeros(0, dtype=bool)
+        limiting = np.zeros(self.modes.count, dtype=bool)
+        for allowance, desired, _ in self.speed_terms:
+            limiting |= allowance < desired - LIMITING
+        return limiting
+
+    def speed_given(self, keep: np.ndarray) -> float:
+        """The speed the chosen lane allows if only the modes ``keep`` (M,) bool can happen (a
+        scenario-tree branch): each agent's allowance is then the expectation over its kept modes."""
+        speed = np.inf
+        for allowance, desired, floor in self.speed_terms:
+            speed = min(speed, max(_expected_allowance(allowance, self.modes, desired, keep), floor))
+        return float(speed) if self.speed_terms else self.speed
 
 
 # Fixed choices of the lane choice (the tunable ones are in LaneChoiceSettings).
@@ -44,6 +66,7 @@ SAMPLE_EVERY = 0.2  # s between forecast samples: a car crossing at 8 m/s spends
 CROSSING_SPEED = 1.0  # m/s; a mode moving faster than this ...
 CROSSING_ANGLE = np.pi / 4  # ... more than this off the path's direction crosses it
 ROUTE_SPEED_FLOOR = 0.5  # waiting for a gap the route needs, the ego keeps at least this share of the lane's speed
+LIMITING = 0.5  # m/s; a mode that takes more than this off a lane's speed changes the ego's plan (planner.tree)
 
 
 class LaneSelector:
@@ -110,7 +133,7 @@ class LaneSelector:
         candidates = {target: 0.0, **{lane: float(offset) for lane, offset in zip(others, lateral_all[1 : 1 + len(others)])}}
         s_items, e_items = s_all[1 + len(others) :].reshape(points.shape[:2]), lateral_all[1 + len(others) :].reshape(points.shape[:2])
         crossing = self._crossing(points, s_items, every)
-        costs, allowed, changes, blocked = {}, {}, {}, {}
+        costs, allowed, changes, blocked, mode_allowed, desired = {}, {}, {}, {}, {}, {}
         for lane, offset in candidates.items():
             limit = graph.lanes[lane].speed_limit or np.inf
             lane_desired = min(self.desired_speed, limit)
@@ -120,7 +143,9 @@ class LaneSelector:
             # modes drift a metre towards the line would hold the ego beside it.
             in_lane = lateral < 0.5 * graph.width[lane] + 0.5 * modes.size[:, 1, None] - 0.5
             occupied = lateral < 0.5 * graph.width[lane]
-            allowed[lane] = self._speed_allowed(s_items, occupied, crossing, times, s_ego=s_ego[0], speed=speed, lane_desired=lane_desired, modes=modes)
+            mode_allowed[lane] = self._speed_allowed(s_items, occupied, crossing, times, s_ego=s_ego[0], speed=speed, lane_desired=lane_desired, modes=modes)
+            desired[lane] = lane_desired
+            allowed[lane] = _expected_allowance(mode_allowed[lane], modes, lane_desired)
             changes[lane] = self._route_changes(graph, lane, route)
             needs_gap = lane != target or lane != physical
             blocked[lane] = needs_gap and not self._gap_is_safe(s_items, in_lane, times, s_ego=s_ego[0], speed=speed, modes=modes)
@@ -133,14 +158,17 @@ class LaneSelector:
         if changed:
             self.last_change = time
         speed_wanted = allowed[chosen]
+        terms = [(mode_allowed[chosen], desired[chosen], -np.inf)]
         if chosen != physical:  # until it has left its lane, the ego keeps behind that lane's traffic too
             speed_wanted = min(speed_wanted, allowed[physical])
+            terms.append((mode_allowed[physical], desired[physical], -np.inf))
         # The route needs a lane change that traffic blocks: adapt to that lane's traffic so a gap
         # opens beside the ego (but do not crawl for it).
         for lane in candidates:
             if changes[lane] < changes[chosen] and blocked[lane]:
                 floor = ROUTE_SPEED_FLOOR * min(self.desired_speed, graph.lanes[chosen].speed_limit or np.inf)
                 speed_wanted = min(speed_wanted, max(allowed[lane], floor))
+                terms.append((mode_allowed[lane], desired[lane], floor))
         if chosen not in paths:
             paths[chosen] = graph.path(chosen, position, ahead, PATH_BEHIND, route)
         self.remember(paths[chosen], time)
@@ -150,6 +178,8 @@ class LaneSelector:
             costs={graph.lanes[lane].id: float(c) for lane, c in costs.items()},
             speed=float(speed_wanted),
             changed=changed,
+            speed_terms=tuple(terms),
+            modes=modes,
         )
 
     def _target(self, graph: LaneGraph, position, heading: float, on_route: set[int], route, time: float) -> tuple[int, int, int]:
@@ -260,8 +290,8 @@ class LaneSelector:
         travel = np.linalg.norm(np.gradient(points, axis=1), axis=2)
         return (travel > CROSSING_SPEED * every * self.dt) & (np.gradient(s, axis=1) < np.cos(CROSSING_ANGLE) * travel)
 
-    def _speed_allowed(self, s_items, in_lane, crossing, times, *, s_ego: float, speed: float, lane_desired: float, modes: ForecastModes) -> float:
-        """The speed the traffic in a lane allows, probability-weighted per agent.
+    def _speed_allowed(self, s_items, in_lane, crossing, times, *, s_ego: float, speed: float, lane_desired: float, modes: ForecastModes) -> np.ndarray:
+        """The speed each kept mode allows in a lane (M,); ``_expected_allowance`` weighs them per agent.
 
         A mode of an agent ahead of the ego now that is in the lane ahead of the ego's current
         position at forecast time t (0.2 s, 0.4 s, ...) allows the
@@ -272,7 +302,7 @@ class LaneSelector:
         never in the lane allow the lane's desired speed); the lane's is the smallest over agents.
         """
         if modes.count == 0 or len(times) < 2:
-            return lane_desired
+            return np.full(modes.count, lane_desired)
         later = slice(1, None)  # t = 0 is the collision constraints' business
         # Only agents ahead now lead: a follower's future positions pass the ego's current one too.
         ahead = in_lane[:, later] & (s_items[:, later] > s_ego) & (s_items[:, :1] > s_ego)
@@ -281,11 +311,7 @@ class LaneSelector:
         # past that point, stopping would leave it in the crossing car's way: it commits.
         ahead &= ~crossing[:, later] | (room >= speed**2 / (2.0 * self.settings.yield_deceleration))
         reach = room / (times[later] + self.settings.headway)
-        allowed = np.clip(np.where(ahead, reach, lane_desired).min(axis=1), 0.0, lane_desired)
-        _, agent = np.unique(modes.agent_id, return_inverse=True)
-        mass = np.bincount(agent, weights=modes.probability)
-        expected = np.bincount(agent, weights=modes.probability * allowed) / np.maximum(mass, 1e-12)
-        return float(min(lane_desired, expected.min()))
+        return np.clip(np.where(ahead, reach, lane_desired).min(axis=1), 0.0, lane_desired)
 
     def _gap_is_safe(self, s_items, in_lane, times, *, s_ego: float, speed: float, modes: ForecastModes) -> bool:
         """Whether no likely mode in the lane comes within the required gap of the ego.
@@ -308,3 +334,15 @@ class LaneSelector:
         close = np.where(leads, braked < bumpers, (gap < bumpers) & (gap > -rear[:, None]))
         likely = modes.probability >= s.check_probability
         return not np.any(close & in_lane & likely[:, None])
+
+
+def _expected_allowance(allowed: np.ndarray, modes: ForecastModes, lane_desired: float, keep: np.ndarray | None = None) -> float:
+    """A lane's speed from its modes' allowances (M,): per agent the expectation over its modes
+    (those in ``keep``, when given), then the least over agents, at most ``lane_desired``."""
+    if modes.count == 0:
+        return lane_desired
+    keep = np.ones(modes.count, dtype=bool) if keep is None else keep
+    _, agent = np.unique(modes.agent_id, return_inverse=True)
+    mass = np.bincount(agent, weights=modes.probability * keep, minlength=agent.max() + 1)
+    expected = np.bincount(agent, weights=modes.probability * allowed * keep, minlength=agent.max() + 1) / np.maximum(mass, 1e-12)
+    return float(min(lane_desired, expected[mass > 0].min(initial=lane_desired)))

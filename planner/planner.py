@@ -28,16 +28,18 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from planner.config import PlannerConfig
-from planner.constraints import CollisionConstraints, collision_constraints, rank_within_step
+from planner.constraints import CollisionConstraints, collision_constraints, followers, rank_within_step
 from planner.errors import PlanningError
 from planner.lane_choice import PATH_AHEAD, PATH_BEHIND, LaneChoice, LaneSelector
 from planner.lanes import LaneGraph, ReferencePath
 from planner.model import CONTROL_SIZE, BicycleModel
 from planner.modes import ForecastModes, stack_modes, validate_forecasts
 from planner.qp import CollisionRows, MpcQP
+from planner.solvers import QPSolution
 from planner.route import RouteEdge, admissible_lanes
 from planner.step_data import step_data
 from planner.tracker import track
+from planner.tree import ScenarioTree, build_tree, risk_weights, row_shares, violation_cost
 from tnt_plan.forecast import AgentForecast, ConstantVelocity
 from tnt_plan.scene import Scene
 
@@ -50,10 +52,11 @@ ACTIVE_MULTIPLIER = 1e-6  # a collision row is active when its multiplier exceed
 ACTIVE_RESIDUAL = 1e-3  # m; ... or it holds with less room than this
 
 
-def build_qp(config: PlannerConfig, backend: str | None = None) -> MpcQP:
-    """The QP a ``Planner(config=config)`` solves, on ``backend`` (default ``config.solver.backend``)."""
+def build_qp(config: PlannerConfig, backend: str | None = None, branches: int = 1) -> MpcQP:
+    """The QP a ``Planner(config=config)`` solves for ``branches`` plans, on ``backend`` (default ``config.solver.backend``)."""
     solver = config.solver if backend is None else replace(config.solver, backend=backend)
-    return MpcQP(horizon=config.horizon, rows_per_step=config.collision.rows_per_step, weights=config.weights, solver=solver)
+    return MpcQP(horizon=config.horizon, rows_per_step=config.collision.rows_per_step, weights=config.weights, solver=solver,
+                 branches=branches)  # fmt: skip
 
 
 @dataclass
@@ -79,6 +82,11 @@ class Plan:
         step ("" when it was not): "<exception type>: <message>" when it raised or returned forecasts
         that do not fit, "missing: ..." when agents went unforecast, "late: ..." past the budget
     :param dropped_mass: {agent id: forecast probability mass pruned}
+    :param tree: the scenario tree this step (``PlannerConfig.max_branches`` > 1 and an agent
+        branched): every branch's plan and probability. ``trajectory`` and ``controls`` are then the
+        likeliest branch's, and every branch shares their first ``tree.shared_steps`` controls;
+        ``constraints.branch`` tells each row's branch, whose weight in the QP is the row's
+        ``weight`` times the branch's ``tree.weight``
     """
 
     trajectory: np.ndarray
@@ -96,6 +104,7 @@ class Plan:
     path: ReferencePath | None = None
     prediction_fault: str = ""
     dropped_mass: dict[int, float] = field(default_factory=dict)
+    tree: ScenarioTree | None = None
 
     @property
     def reference(self) -> np.ndarray | None:
@@ -131,6 +140,7 @@ class Planner:
         self.fallback_predictor = fallback_predictor or ConstantVelocity(config.horizon, config.dt)
         self.model = BicycleModel(dt=config.dt, substeps=config.substeps, horizon=config.horizon)
         self.qp = build_qp(config)
+        self.qps = {1: self.qp}  # the QP per number of branches (planner.tree)
         self.lanes = LaneSelector(
             config.lanes, desired_speed=config.desired_speed, horizon=config.horizon, dt=config.dt, vehicle_length=self.model.length
         )
@@ -138,7 +148,9 @@ class Planner:
 
     def reset(self) -> None:
         """Start a new episode: forget the warm start and the lane memory."""
-        self.qp.reset()
+        for qp in self.qps.values():
+            qp.reset()
+        self._last_branches = 1
         self.lanes.reset()
         self._previous: tuple[float, np.ndarray] | None = None  # (time, controls) of the last plan
         self._last_control = np.zeros(CONTROL_SIZE)
@@ -242,32 +254,65 @@ class Planner:
         return self._graph
 
     def _solve(self, scene: Scene, state, ego_size, modes: ForecastModes, graph: LaneGraph, choice: LaneChoice, forecasts) -> Plan:
-        """One QP around the linearisation point; raises ``PlanningError`` when it gives no usable plan."""
+        """One QP around the linearisation point (one plan, or every branch of the scenario tree);
+        raises ``PlanningError`` when it gives no usable plan."""
+        config = self.config
         controls, nominal, rows = self._linearisation_point(scene.time, state, ego_size, modes, choice)
-        data = step_data(self.model, self.config, graph, choice.path, choice.speed, state, ego_size, controls, nominal, self._last_control)
-        rows, slot = self._place_rows(rows)
+        tree = None
+        if config.max_branches > 1:
+            follower = followers(modes, nominal[0, :2], float(nominal[0, 2]), float(ego_size[0]))
+            tree = build_tree(modes, rows.mode_clearance, follower, max_branches=config.max_branches, settings=config.tree,
+                              limiting=choice.limiting_modes())  # fmt: skip
+        # Each branch follows the speed its own futures allow.
+        speed = choice.speed if tree is None else np.array([choice.speed_given(keep) for keep in tree.keep])
+        data = step_data(self.model, config, graph, choice.path, speed, state, ego_size, controls, nominal, self._last_control)
+        if tree is None:
+            qp = self._qp_for(1)
+            rows, slot = self._place_rows(rows)
+            weight, branch_weights = rows.weight, None
+        else:
+            qp = self._qp_for(tree.count)
+            branch_rows = [self._collision_rows(nominal, ego_size, branch_modes) for branch_modes in tree.branch_modes]
+            tree.weight = risk_weights(tree.probability, [violation_cost(r, config.collision.margin) for r in branch_rows], config.tree.risk)
+            placed = [self._place_rows(r) for r in branch_rows]
+            for branch, (r, _) in enumerate(placed):
+                r.branch[:] = branch
+            rows = CollisionConstraints.union([r for r, _ in placed])
+            block = config.horizon * config.collision.rows_per_step
+            slot = np.concatenate([s + branch * block for branch, (_, s) in enumerate(placed)])
+            weight, branch_weights = rows.weight * row_shares(tree, rows), tree.weight
         points = nominal[rows.step, :2]
         rhs = rows.offset - np.einsum("ci,ci->c", rows.normal, points)
-        problem = self.qp.assemble(data, CollisionRows(slot, rows.normal, rhs, rows.weight, rows.agent_id * ROW_KEY_MODES + rows.mode))
-        solution = self.qp.solve(problem)
+        problem = qp.assemble(
+            data, CollisionRows(slot, rows.normal, rhs, weight, rows.agent_id * ROW_KEY_MODES + rows.mode),
+            branch_weights=branch_weights, shared_steps=None if tree is None else tree.shared_steps,
+        )  # fmt: skip
+        solution = self.solve_qp(qp, problem)
         if not solution.ok:
             raise PlanningError(f"QP {solution.status}", solution)
 
-        config, dz = self.config, solution.dz
-        new_controls = controls + dz[self.qp.control_index]
-        new_controls[:, 0] = np.clip(new_controls[:, 0], config.min_acceleration, config.max_acceleration)
-        new_controls[:, 1] = np.clip(new_controls[:, 1], -config.max_steering, config.max_steering)
-        trajectory = self.model.rollout(state, new_controls)
-        if not np.all(np.isfinite(trajectory)):
+        dz = solution.dz
+        new_controls = controls[None] + dz[qp.branch_control_index]  # (B, N, 2)
+        new_controls[..., 0] = np.clip(new_controls[..., 0], config.min_acceleration, config.max_acceleration)
+        new_controls[..., 1] = np.clip(new_controls[..., 1], -config.max_steering, config.max_steering)
+        chosen = 0
+        if tree is not None:
+            # OSQP meets the shared rows to its tolerance; the prefix is then made one to the bit.
+            chosen = tree.likeliest
+            new_controls[:, : tree.shared_steps] = new_controls[chosen, : tree.shared_steps]
+        trajectories = np.stack([self.model.rollout(state, c) for c in new_controls])
+        if not np.all(np.isfinite(trajectories)):
             raise PlanningError("non-finite trajectory", solution)
-        qp_positions = nominal[:, :2] + dz[self.qp.state_index[:, :2]]
-        rows.slack = self.qp.collision_slack(dz, problem)[slot]
-        residual = np.einsum("ci,ci->c", rows.normal, qp_positions[rows.step]) + rows.slack - rows.offset
-        multiplier = solution.y[self.qp.row_collision + slot]
+        if tree is not None:
+            tree.trajectories, tree.controls = trajectories, new_controls
+        qp_positions = nominal[None, :, :2] + dz[qp.branch_state_index[..., :2]]  # (B, N+1, 2)
+        rows.slack = qp.collision_slack(dz, problem)[slot]
+        residual = np.einsum("ci,ci->c", rows.normal, qp_positions[rows.branch, rows.step]) + rows.slack - rows.offset
+        multiplier = solution.y[qp.row_collision + slot]
         rows.active = (np.abs(multiplier) > ACTIVE_MULTIPLIER) | (residual < ACTIVE_RESIDUAL)
         return Plan(
-            trajectory=trajectory,
-            controls=new_controls,
+            trajectory=trajectories[chosen],
+            controls=new_controls[chosen],
             forecasts=dict(forecasts),
             constraints=rows,
             fallback=False,
@@ -278,7 +323,26 @@ class Planner:
             lane_id=choice.lane_id,
             lane_costs=choice.costs,
             path=choice.path,
+            tree=tree,
         )
+
+    def solve_qp(self, qp: MpcQP, problem) -> QPSolution:
+        """Solve one step's QP: the one place the planner calls a solver (a fault injector wraps it)."""
+        return qp.solve(problem)
+
+    def _qp_for(self, branches: int) -> MpcQP:
+        """The QP of a tree of ``branches`` plans (1: ``self.qp``), built on first use.
+
+        Each size keeps its own solver and warm start; a QP not used at the last step forgets its
+        warm start, since its multipliers belong to an older step.
+        """
+        qp = self.qps.get(branches)
+        if qp is None:
+            qp = self.qps[branches] = build_qp(self.config, branches=branches)
+        if branches != self._last_branches:
+            qp.reset()
+        self._last_branches = branches
+        return qp
 
     def _linearisation_point(self, time_now: float, state, ego_size, modes: ForecastModes, choice: LaneChoice):
         """Controls, their rollout and the collision rows built there.
@@ -341,7 +405,8 @@ class Planner:
             self.lanes.remember(path, time_now)  # keep this lane next step
         controls = self._track(state, path, 0.0, braking=True)
         trajectory = self.model.rollout(state, controls)
-        self.qp.reset()
+        for qp in self.qps.values():
+            qp.reset()
         return Plan(
             trajectory=trajectory,
             controls=controls,

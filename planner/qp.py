@@ -59,7 +59,7 @@ class StepData:
     :param normal: (N, 2) left normal of the reference path at step t's projection
     :param lateral: (N,) e_bar_t: lateral offset of x_bar_t from the lane centre
     :param heading_error: (N,) psi_bar_t - psi_ref_t
-    :param speed_error: (N,) v_bar_t - v_ref_t
+    :param speed_error: (N,) v_bar_t - v_ref_t, or (B, N): each tree branch's own reference
     :param speed: (N,) v_bar_t
     :param control_bounds: (2, 2) [[a_min, delta_min], [a_max, delta_max]], or (2, N, 2) per step
     :param speed_bounds: (2, N) [v_min_t, v_max_t]
@@ -108,42 +108,64 @@ class CollisionRows:
 
 
 class MpcQP:
-    """The planner's QP for a horizon N with R collision rows per step.
+    """The planner's QP for a horizon N with R collision rows per step, for one plan or a scenario tree.
+
+    With ``branches`` B > 1 every block above repeats per branch (branch b's plan dX_b, dU_b, its
+    own collision rows and slacks), and the rows
+
+        dU_{b,t} - dU_{0,t} = 0     for t < N_s, free after                 2 N (B - 1)
+
+    follow the collision rows: the branches share their first N_s controls and, from one initial
+    state through the same linearised dynamics, their first N_s + 1 states. N_s changes from step
+    to step through these rows' bounds alone, so the sparsity stays fixed and OSQP stays warm.
+    Each branch's cost terms are multiplied by its weight (its probability, or a CVaR weight; the
+    planner folds the weight into its collision rows' weights). Variables and rows are laid out
+    kind by kind and, within a kind, branch by branch: with B = 1 the layout is the single plan's.
 
     :param horizon: N
     :param rows_per_step: R, collision rows available at each step (the closest rows are kept)
     :param weights: cost weights
     :param solver: the backend and its tolerances
+    :param branches: B, plans in the tree (1: one plan)
     """
 
-    def __init__(self, *, horizon: int, rows_per_step: int, weights: CostWeights, solver: SolverSettings):
+    def __init__(self, *, horizon: int, rows_per_step: int, weights: CostWeights, solver: SolverSettings, branches: int = 1):
         check_backend(solver.backend)
-        if horizon < 1 or rows_per_step < 0:
-            raise ValueError(f"horizon must be >= 1 and rows_per_step >= 0, got {horizon} and {rows_per_step}")
+        if horizon < 1 or rows_per_step < 0 or branches < 1:
+            raise ValueError(
+                f"horizon and branches must be >= 1 and rows_per_step >= 0, got {horizon}, {branches} and {rows_per_step}"
+            )
         self.horizon = n = horizon
         self.rows_per_step = r = rows_per_step
+        self.branches = b = branches
         self.weights = weights
         self.backend = solver.backend
         self.settings = dict(eps_abs=solver.eps_abs, eps_rel=solver.eps_rel, max_iter=solver.max_iter)
 
         # Variable offsets.
         self.x0 = 0
-        self.u0 = STATE_SIZE * (n + 1)
-        self.sc0 = self.u0 + CONTROL_SIZE * n
-        self.num_variables = self.sc0 + n * r
+        self.u0 = STATE_SIZE * (n + 1) * b
+        self.sc0 = self.u0 + CONTROL_SIZE * n * b
+        self.num_variables = self.sc0 + n * r * b
         steps = np.arange(1, n + 1)
-        self.state_index = np.arange(self.u0).reshape(n + 1, STATE_SIZE)
-        self.control_index = (self.u0 + np.arange(CONTROL_SIZE * n)).reshape(n, CONTROL_SIZE)
-        self.collision_slack_index = (self.sc0 + np.arange(n * r)).reshape(n, r)
+        #: (B, N+1, 4), (B, N, 2), (B, N, R): each branch's variables
+        self.branch_state_index = np.arange(self.u0).reshape(b, n + 1, STATE_SIZE)
+        self.branch_control_index = (self.u0 + np.arange(CONTROL_SIZE * n * b)).reshape(b, n, CONTROL_SIZE)
+        self.branch_slack_index = (self.sc0 + np.arange(n * r * b)).reshape(b, n, r)
+        # Branch 0's: the single plan's (B = 1) and the shared prefix's.
+        self.state_index = self.branch_state_index[0]
+        self.control_index = self.branch_control_index[0]
+        self.collision_slack_index = self.branch_slack_index[0]
 
         # Constraint row offsets.
-        self.row_dynamics = STATE_SIZE
-        self.row_controls = self.row_dynamics + STATE_SIZE * n
-        self.row_speed = self.row_controls + CONTROL_SIZE * n
-        self.row_heading = self.row_speed + n
-        self.row_road = self.row_heading + n
-        self.row_collision = self.row_road + n
-        self.num_rows = self.row_collision + n * r
+        self.row_dynamics = STATE_SIZE * b
+        self.row_controls = self.row_dynamics + STATE_SIZE * n * b
+        self.row_speed = self.row_controls + CONTROL_SIZE * n * b
+        self.row_heading = self.row_speed + n * b
+        self.row_road = self.row_heading + n * b
+        self.row_collision = self.row_road + n * b
+        self.row_shared = self.row_collision + n * r * b
+        self.num_rows = self.row_shared + CONTROL_SIZE * n * (b - 1)
 
         self._build_patterns(steps)
         self._solver = None
@@ -153,9 +175,9 @@ class MpcQP:
     # -- structure ------------------------------------------------------------------------------
 
     def _build_patterns(self, steps: np.ndarray) -> None:
-        n, r = self.horizon, self.rows_per_step
-        xi, ui = self.state_index, self.control_index
-        x, y, psi, v = xi[steps, 0], xi[steps, 1], xi[steps, 2], xi[steps, 3]
+        n, r, b = self.horizon, self.rows_per_step, self.branches
+        xi, ui = self.branch_state_index, self.branch_control_index
+        x, y, psi, v = xi[:, steps, 0], xi[:, steps, 1], xi[:, steps, 2], xi[:, steps, 3]  # (B, N) each
 
         hessian = Pattern((self.num_variables, self.num_variables))
         self.p_xx = hessian.add(x, x)
@@ -164,26 +186,30 @@ class MpcQP:
         self.p_psi = hessian.add(psi, psi)
         self.p_v = hessian.add(v, v)
         self.p_uu = hessian.add(ui.ravel(), ui.ravel())
-        self.p_rate = hessian.add(ui[:-1].ravel(), ui[1:].ravel())  # (u_{t-1}, u_t), upper triangle
-        self.p_col = hessian.add(self.collision_slack_index.ravel(), self.collision_slack_index.ravel())
+        self.p_rate = hessian.add(ui[:, :-1].ravel(), ui[:, 1:].ravel())  # (u_{t-1}, u_t), upper triangle
+        self.p_col = hessian.add(self.branch_slack_index.ravel(), self.branch_slack_index.ravel())
         hessian.finish()
         self.hessian = hessian
 
         rows = Pattern((self.num_rows, self.num_variables))
-        self.a_init = rows.add(np.arange(STATE_SIZE), xi[0])
-        dyn_rows = self.row_dynamics + np.arange(STATE_SIZE * n).reshape(n, STATE_SIZE)
-        self.a_next = rows.add(dyn_rows, xi[1:])
-        self.a_jac_x = rows.add(dyn_rows[:, :, None], xi[:-1, None, :])
-        self.a_jac_u = rows.add(dyn_rows[:, :, None], ui[:, None, :])
-        self.a_controls = rows.add(self.row_controls + np.arange(CONTROL_SIZE * n), ui.ravel())
-        self.a_speed = rows.add(self.row_speed + np.arange(n), v)
-        self.a_heading = rows.add(self.row_heading + np.arange(n), psi)
-        road_rows = self.row_road + np.arange(n)
-        self.a_road = rows.add(np.stack([road_rows, road_rows], 1), np.stack([x, y], 1))
-        col_rows = self.row_collision + np.arange(n * r).reshape(n, r)
+        self.a_init = rows.add(np.arange(STATE_SIZE * b), xi[:, 0].ravel())
+        dyn_rows = self.row_dynamics + np.arange(STATE_SIZE * n * b).reshape(b, n, STATE_SIZE)
+        self.a_next = rows.add(dyn_rows, xi[:, 1:])
+        self.a_jac_x = rows.add(dyn_rows[..., None], xi[:, :-1, None, :])
+        self.a_jac_u = rows.add(dyn_rows[..., None], ui[:, :, None, :])
+        self.a_controls = rows.add(self.row_controls + np.arange(CONTROL_SIZE * n * b), ui.ravel())
+        self.a_speed = rows.add(self.row_speed + np.arange(n * b).reshape(b, n), v)
+        self.a_heading = rows.add(self.row_heading + np.arange(n * b).reshape(b, n), psi)
+        road_rows = self.row_road + np.arange(n * b).reshape(b, n)
+        self.a_road = rows.add(np.stack([road_rows, road_rows], -1), np.stack([x, y], -1))
+        col_rows = self.row_collision + np.arange(n * r * b).reshape(b, n, r)
         self.a_col = rows.add(
-            np.stack([col_rows, col_rows, col_rows], 2),
-            np.stack([np.repeat(x[:, None], r, 1), np.repeat(y[:, None], r, 1), self.collision_slack_index], 2),
+            np.stack([col_rows, col_rows, col_rows], -1),
+            np.stack([np.repeat(x[..., None], r, -1), np.repeat(y[..., None], r, -1), self.branch_slack_index], -1),
+        )
+        shared_rows = self.row_shared + np.arange(CONTROL_SIZE * n * (b - 1)).reshape(b - 1, n, CONTROL_SIZE)
+        self.a_shared = rows.add(
+            np.stack([shared_rows, shared_rows], -1), np.stack([ui[1:], np.broadcast_to(ui[:1], ui[1:].shape)], -1)
         )
         rows.finish()
         self.constraints = rows
@@ -195,17 +221,31 @@ class MpcQP:
         self._a_values[self.a_controls] = 1.0
         self._a_values[self.a_speed] = 1.0
         self._a_values[self.a_heading] = 1.0
+        self._a_values[self.a_shared] = np.tile([1.0, -1.0], CONTROL_SIZE * n * (b - 1))
 
     # -- values ---------------------------------------------------------------------------------
 
-    def assemble(self, data: StepData, rows: CollisionRows) -> QPProblem:
+    def assemble(self, data: StepData, rows: CollisionRows, *, branch_weights=None, shared_steps: int | None = None) -> QPProblem:
         """Fill the QP's values for one step.
 
-        :param data: the step's linearisation, references and bounds
-        :param rows: the collision rows
+        :param data: the step's linearisation, references and bounds (the same for every branch)
+        :param rows: the collision rows (slots over all branches: branch b's start at b N R; their
+            weights already include the branch's weight)
+        :param branch_weights: (B,) each branch's cost weight (default: 1 for a single plan)
+        :param shared_steps: N_s, the controls the branches share (needed when B > 1)
         :return: the problem in the fixed layout
         """
-        n, r, w = self.horizon, self.rows_per_step, self.weights
+        n, r, b, w = self.horizon, self.rows_per_step, self.branches, self.weights
+        if branch_weights is None:
+            if b > 1:
+                raise ValueError(f"a QP of {b} branches needs branch_weights and shared_steps")
+            branch_weights = np.ones(1)
+        branch_weights = np.asarray(branch_weights, dtype=float)
+        if branch_weights.shape != (b,) or not np.all(np.isfinite(branch_weights)) or np.any(branch_weights <= 0):
+            raise ValueError(f"branch_weights must be {b} positive numbers, got {branch_weights}")
+        if b > 1 and (shared_steps is None or not 1 <= shared_steps <= n):
+            raise ValueError(f"shared_steps must be in 1..{n} for a tree, got {shared_steps}")
+        bw = branch_weights[:, None]  # each branch's factor on its per-step terms
         terminal = np.ones(n)
         terminal[-1] = w.terminal
         normal = data.normal
@@ -213,11 +253,11 @@ class MpcQP:
         # Hessian (OSQP's 1/2 z'Pz) and gradient.
         p_values = np.empty(self.hessian.size)
         lateral = 2.0 * w.lateral * terminal
-        p_values[self.p_xx] = lateral * normal[:, 0] ** 2
-        p_values[self.p_xy] = lateral * normal[:, 0] * normal[:, 1]
-        p_values[self.p_yy] = lateral * normal[:, 1] ** 2
-        p_values[self.p_psi] = 2.0 * w.heading * terminal
-        p_values[self.p_v] = 2.0 * w.speed * terminal
+        p_values[self.p_xx] = (bw * (lateral * normal[:, 0] ** 2)).ravel()
+        p_values[self.p_xy] = (bw * (lateral * normal[:, 0] * normal[:, 1])).ravel()
+        p_values[self.p_yy] = (bw * (lateral * normal[:, 1] ** 2)).ravel()
+        p_values[self.p_psi] = (bw * (2.0 * w.heading * terminal)).ravel()
+        p_values[self.p_v] = (bw * (2.0 * w.speed * terminal)).ravel()
         effort = np.tile([w.acceleration, w.steering], (n, 1))
         curve = w.lateral_acceleration * data.steering_gain**2  # on (delta - delta_path)^2
         effort[:, 1] += curve
@@ -225,63 +265,71 @@ class MpcQP:
         # Each u_t appears in the rate terms with u_{t-1} and u_{t+1} (u_{-1}: last applied control).
         rate_count = np.full((n, 1), 2.0)
         rate_count[-1] = 1.0
-        p_values[self.p_uu] = (2.0 * effort + 2.0 * rate * rate_count).ravel()
-        p_values[self.p_rate] = np.tile(-2.0 * rate, n - 1)
+        p_values[self.p_uu] = (bw * (2.0 * effort + 2.0 * rate * rate_count).ravel()).ravel()
+        p_values[self.p_rate] = (bw * np.tile(-2.0 * rate, n - 1)).ravel()
         # Slacks enter in units of 1/sqrt(weight) (s = s_scaled / sqrt(w), cost s_scaled^2).
         slot, col_normal, col_rhs, col_weight = rows.slot, rows.normal, rows.rhs, rows.weight
         self._keys = (rows.slot, rows.key)
-        slack_weight = np.ones(n * r)  # unused rows: unit penalty keeps their free slack at zero
+        slack_weight = np.ones(n * r * b)  # unused rows: unit penalty keeps their free slack at zero
         slack_weight[slot] = col_weight
         slack_scale = 1.0 / np.sqrt(slack_weight)
         p_values[self.p_col] = 2.0
 
         q = np.zeros(self.num_variables)
-        xi, ui = self.state_index[1:], self.control_index
-        q[xi[:, 0]] = lateral * data.lateral * normal[:, 0]
-        q[xi[:, 1]] = lateral * data.lateral * normal[:, 1]
-        q[xi[:, 2]] = 2.0 * w.heading * terminal * data.heading_error
-        q[xi[:, 3]] = 2.0 * w.speed * terminal * data.speed_error
+        xi, ui = self.branch_state_index[:, 1:], self.branch_control_index
+        q[xi[..., 0]] = bw * (lateral * data.lateral * normal[:, 0])
+        q[xi[..., 1]] = bw * (lateral * data.lateral * normal[:, 1])
+        q[xi[..., 2]] = bw * (2.0 * w.heading * terminal * data.heading_error)
+        q[xi[..., 3]] = bw * (2.0 * w.speed * terminal * data.speed_error)
         previous = np.vstack([data.previous_control[None], data.controls[:-1]])
         change = data.controls - previous  # u_bar_t - u_bar_{t-1}
         grad_u = 2.0 * effort * data.controls + 2.0 * rate * change
         grad_u[:, 1] -= 2.0 * curve * data.steering_reference
         grad_u[:-1] -= 2.0 * rate * change[1:]
-        q[ui.ravel()] = grad_u.ravel()
+        q[ui] = bw[..., None] * grad_u
 
         # Constraint matrix.
         a_values = self._a_values.copy()
-        a_values[self.a_jac_x] = -data.jac_state.ravel()
-        a_values[self.a_jac_u] = -data.jac_control.ravel()
-        a_values[self.a_road] = normal.ravel()
-        col = np.zeros((n * r, 3))
+        a_values[self.a_jac_x] = -np.tile(data.jac_state.ravel(), b)
+        a_values[self.a_jac_u] = -np.tile(data.jac_control.ravel(), b)
+        a_values[self.a_road] = np.tile(normal.ravel(), b)
+        col = np.zeros((n * r * b, 3))
         col[:, 2] = slack_scale
         col[slot, :2] = col_normal
         a_values[self.a_col] = col.ravel()
 
+        def per_branch(values) -> np.ndarray:
+            return np.tile(np.ravel(values), b)
+
         lower = np.empty(self.num_rows)
         upper = np.empty(self.num_rows)
         lower[: self.row_dynamics] = upper[: self.row_dynamics] = 0.0
-        lower[self.row_dynamics : self.row_controls] = upper[self.row_dynamics : self.row_controls] = data.defect.ravel()
-        lower[self.row_controls : self.row_speed] = (data.control_bounds[0] - data.controls).ravel()
-        upper[self.row_controls : self.row_speed] = (data.control_bounds[1] - data.controls).ravel()
-        lower[self.row_speed : self.row_heading] = data.speed_bounds[0] - data.speed
-        upper[self.row_speed : self.row_heading] = data.speed_bounds[1] - data.speed
-        lower[self.row_heading : self.row_road] = -data.heading_bound - data.heading_error
-        upper[self.row_heading : self.row_road] = data.heading_bound - data.heading_error
-        lower[self.row_road : self.row_collision] = data.road_bounds[0] - data.lateral
-        upper[self.row_road : self.row_collision] = data.road_bounds[1] - data.lateral
-        col_lower = np.full(n * r, -INFINITY)
+        lower[self.row_dynamics : self.row_controls] = upper[self.row_dynamics : self.row_controls] = per_branch(data.defect)
+        lower[self.row_controls : self.row_speed] = per_branch(data.control_bounds[0] - data.controls)
+        upper[self.row_controls : self.row_speed] = per_branch(data.control_bounds[1] - data.controls)
+        lower[self.row_speed : self.row_heading] = per_branch(data.speed_bounds[0] - data.speed)
+        upper[self.row_speed : self.row_heading] = per_branch(data.speed_bounds[1] - data.speed)
+        lower[self.row_heading : self.row_road] = per_branch(-data.heading_bound - data.heading_error)
+        upper[self.row_heading : self.row_road] = per_branch(data.heading_bound - data.heading_error)
+        lower[self.row_road : self.row_collision] = per_branch(data.road_bounds[0] - data.lateral)
+        upper[self.row_road : self.row_collision] = per_branch(data.road_bounds[1] - data.lateral)
+        col_lower = np.full(n * r * b, -INFINITY)
         col_lower[slot] = col_rhs
-        lower[self.row_collision :] = col_lower
-        upper[self.row_collision :] = INFINITY
+        lower[self.row_collision : self.row_shared] = col_lower
+        upper[self.row_collision : self.row_shared] = INFINITY
+        if b > 1:
+            shared = np.zeros((b - 1, n, CONTROL_SIZE))
+            free = np.arange(n) >= shared_steps
+            lower[self.row_shared :] = np.where(free[None, :, None], -INFINITY, shared).ravel()
+            upper[self.row_shared :] = np.where(free[None, :, None], INFINITY, shared).ravel()
 
         return QPProblem(
             P=p_values[self.hessian.order], q=q, A=a_values[self.constraints.order], l=lower, u=upper, slack_scale=slack_scale
         )
 
     def collision_slack(self, dz: np.ndarray, problem: QPProblem) -> np.ndarray:
-        """Physical slack [m] of every collision row (N R,) in a solution ``dz`` of ``problem``."""
-        return dz[self.collision_slack_index.ravel()] * problem.slack_scale
+        """Physical slack [m] of every collision row (B N R,) in a solution ``dz`` of ``problem``."""
+        return dz[self.branch_slack_index.ravel()] * problem.slack_scale
 
     # -- solving --------------------------------------------------------------------------------
 
@@ -312,32 +360,36 @@ class MpcQP:
     def _shift_duals(self, y: np.ndarray, keys: tuple[np.ndarray, np.ndarray]) -> np.ndarray:
         """The last solution's multipliers moved one step earlier, to warm-start this step's QP.
 
-        Per-step blocks shift by one step (the last step repeats); a collision row takes the
-        multiplier of the row that had the same key one step later.
+        Per-step blocks shift by one step within each branch (the last step repeats); a collision
+        row takes the multiplier of the row of its branch that had the same key one step later.
         """
-        n, r = self.horizon, self.rows_per_step
+        n, r, b = self.horizon, self.rows_per_step, self.branches
         shifted = np.zeros(self.num_rows)
 
-        def shift(start: int, width: int) -> None:
-            block = y[start : start + n * width].reshape(n, width)
-            shifted[start : start + n * width] = np.vstack([block[1:], block[-1:]]).ravel()
+        def shift(start: int, width: int, count: int = b) -> None:
+            block = y[start : start + count * n * width].reshape(count, n, width)
+            shifted[start : start + count * n * width] = np.concatenate([block[:, 1:], block[:, -1:]], axis=1).ravel()
 
-        shifted[: STATE_SIZE] = y[self.row_dynamics : self.row_dynamics + STATE_SIZE]
+        shifted[: self.row_dynamics] = y[self.row_dynamics : self.row_controls].reshape(b, n, STATE_SIZE)[:, 0].ravel()
         shift(self.row_dynamics, STATE_SIZE)
         shift(self.row_controls, CONTROL_SIZE)
         shift(self.row_speed, 1)
         shift(self.row_heading, 1)
         shift(self.row_road, 1)
+        shift(self.row_shared, CONTROL_SIZE, b - 1)
         old_slot, old_key = keys
         new_slot, new_key = self._keys
         if len(old_slot) and len(new_slot):
-            # Identify rows by (key, step); the old row at step t + 1 becomes the new one at step t.
-            old_id = old_key * (n + 2) + old_slot // r - 1
-            new_id = new_key * (n + 2) + new_slot // r
+            # Identify rows by (key, branch, step); the old row at step t + 1 becomes the new one at step t.
+            def identity(key, slot, step_shift):
+                branch, within = np.divmod(slot, n * r)
+                return (key * b + branch) * (n + 2) + within // r + step_shift
+
+            old_id = identity(old_key, old_slot, -1)
+            new_id = identity(new_key, new_slot, 0)
             order = np.argsort(old_id)
             position = np.clip(np.searchsorted(old_id[order], new_id), 0, len(order) - 1)
             match = old_id[order][position] == new_id
             values = y[self.row_collision + old_slot[order][position]]
             shifted[self.row_collision + new_slot[match]] = values[match]
         return shifted
-

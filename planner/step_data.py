@@ -33,7 +33,8 @@ def step_data(
 ) -> StepData:
     """The QP's numbers for one step, linearised at ``controls`` and their rollout ``nominal``.
 
-    :param speed_wanted: the speed the lane choice allows [m/s]
+    :param speed_wanted: the speed the lane choice allows [m/s]; (B,) one per scenario-tree branch,
+        which makes ``speed_error`` (B, N)
     :param state: the ego's state now [x, y, heading, speed]
     :param ego_size: [length, width]
     :param previous_control: the control applied last step (for the rate terms)
@@ -54,7 +55,7 @@ def step_data(
     # collision constraints, when a forecast demands it.
     times = np.arange(1, n + 1) * config.dt
     change = config.comfort_acceleration * times
-    ramp = np.clip(speed_wanted, state[3] - change, state[3] + change)
+    ramp = np.clip(np.asarray(speed_wanted, dtype=float)[..., None], state[3] - change, state[3] + change)
     speed_ref = np.minimum(np.minimum(ramp, path.value_at(path.speed_limit, s)), curve)
 
     coarse = np.unique(np.append(np.arange(0, n, ROAD_BOUND_EVERY), n - 1))

@@ -84,7 +84,7 @@ def test_the_predictor_fails_in_the_fraction_asked_for(scenes):
 def test_an_injected_qp_failure_makes_the_planner_fall_back(scenes):
     planner = Planner(ConstantVelocity())
     faults = Faults(FaultSettings(qp_failure=0.5), 1000)
-    faults.wrap_qp(planner.qp)
+    faults.wrap_qp(planner)
     plans = [planner.plan(s) for s in scenes]
     fell_back = [p for p in plans if p.fallback]
     assert len(fell_back) == faults.counts["qp_failures"] > 0

@@ -279,6 +279,9 @@ def _drive(args: argparse.Namespace) -> int:
 
     if args.episodes < 1:
         raise ValueError(f"--episodes must be >= 1, got {args.episodes}")
+    from planner import PlannerConfig, TreeSettings
+
+    PlannerConfig(max_branches=args.max_branches, tree=TreeSettings(risk=args.risk))  # a bad --max-branches or --risk fails here, not in a worker
     predictor = "none" if args.policy == "idm" else args.predictor
     faults = FaultSettings(
         position_noise=args.position_noise, heading_noise=args.heading_noise, velocity_noise=args.velocity_noise, dropout=args.dropout,
@@ -289,7 +292,7 @@ def _drive(args: argparse.Namespace) -> int:
         EpisodeTask(
             args.scenario, args.seed + i, args.policy, predictor,
             video=str(args.video / f"{args.scenario}_{args.policy}_{predictor}_{args.seed + i}.{args.video_format}") if args.video else None,
-            faults=faults, tracker=not args.no_tracker,
+            faults=faults, tracker=not args.no_tracker, max_branches=args.max_branches, risk=args.risk,
         )  # fmt: skip
         for i in range(args.episodes)
     ]
@@ -301,11 +304,12 @@ def _drive(args: argparse.Namespace) -> int:
     done = {}
     if args.json and Path(args.json).exists():
         previous = _load_report(Path(args.json))
-        cell = (args.scenario, args.policy, predictor, weights, digest, faults.to_dict(), not args.no_tracker)
+        cell = (args.scenario, args.policy, predictor, weights, digest, faults.to_dict(), not args.no_tracker, args.max_branches, args.risk)
         if (previous["scenario"], previous["policy"], previous["predictor"], previous.get("weights"), previous.get("weights_sha256"),
-                previous.get("faults", FaultSettings().to_dict()), previous.get("tracker", True)) != cell:  # fmt: skip
+                previous.get("faults", FaultSettings().to_dict()), previous.get("tracker", True), previous.get("max_branches", 1),
+                previous.get("risk", 0.0)) != cell:  # fmt: skip
             raise ValueError(f"{args.json} holds another cell {previous['scenario']}/{previous['policy']}/"
-                             f"{previous['predictor']} (or other weights or faults); choose another --json or delete it")
+                             f"{previous['predictor']} (or other weights, faults or tree); choose another --json or delete it")
         done = {record["seed"]: record for record in previous["episodes"]}
     if partial and partial.exists():
         done.update(_resume_partial(partial))
@@ -328,7 +332,8 @@ def _drive(args: argparse.Namespace) -> int:
             "command": _command(),
             "machine": f"{platform.processor() or platform.machine()}, {os.cpu_count()} cores",
             "scenario": args.scenario, "policy": args.policy, "predictor": predictor, "weights": weights,
-            "weights_sha256": digest, "faults": faults.to_dict(), "tracker": not args.no_tracker, "aggregate": summary, "episodes": results,
+            "weights_sha256": digest, "faults": faults.to_dict(), "tracker": not args.no_tracker, "max_branches": args.max_branches,
+            "risk": args.risk, "aggregate": summary, "episodes": results,
         }  # fmt: skip
         reproducible, timings = split_timings(report)
         _write_json(timings_path(args.json), timings)  # first: a report is never left without the timings of its episodes
@@ -369,7 +374,7 @@ def _drive_cells(args: argparse.Namespace, cells: list) -> None:
             workers=args.workers, json=path, video=None, video_format="gif", quiet=True, position_noise=f.position_noise,
             heading_noise=f.heading_noise, velocity_noise=f.velocity_noise, dropout=f.dropout, latency=f.latency,
             latency_ignored=not f.align_latency, predictor_failure=f.predictor_failure, qp_failure=f.qp_failure, fault_seed=args.fault_seed,
-            no_tracker=args.no_tracker, engine=args.engine, address=args.address,
+            no_tracker=args.no_tracker, engine=args.engine, address=args.address, max_branches=1, risk=0.0,
         )  # fmt: skip
         with contextlib.redirect_stdout(io.StringIO()):  # the sweep prints its own lines
             _drive(drive)
@@ -600,6 +605,8 @@ def build_parser() -> argparse.ArgumentParser:
     drive.add_argument("--json", type=Path, help="write per-episode and aggregate metrics here")
     drive.add_argument("--video", type=Path, help="write one video per episode into this folder")
     drive.add_argument("--video-format", choices=["gif", "mp4"], default="gif")
+    drive.add_argument("--max-branches", type=int, default=1, help="the MPC's scenario tree: at most this many branches (1: one plan)")
+    drive.add_argument("--risk", type=float, default=0.0, help="the tree's CVaR level in [0, 1) (0: expected cost over the branches)")
     drive.add_argument("--quiet", action="store_true")
     faults = drive.add_argument_group("faults", "injected into what the planner receives (the simulator is untouched); seeded per episode")
     faults.add_argument("--position-noise", type=float, default=0.0, help="sigma of the other agents' observed positions [m]")

@@ -55,6 +55,8 @@ class EpisodeTask:
     snapshot: str | None = None  # video: also write the last frame here as a PNG
     faults: FaultSettings = field(default_factory=FaultSettings)  # what goes wrong in the planner's inputs
     tracker: bool = True  # noisy or missed detections reach the planner through a tracker (tnt_plan.tracking)
+    max_branches: int = 1  # the MPC's scenario tree (PlannerConfig.max_branches; 1: one plan)
+    risk: float = 0.0  # the tree's CVaR level (TreeSettings.risk; 0: expected cost)
 
 
 def tnt_weights_file(weights: str | Path | None) -> Path:
@@ -123,7 +125,7 @@ def _open_loop_errors(forecasts: list[tuple[int, dict]], recorder: SceneRecorder
 
 def run_episode(task: EpisodeTask, weights: str | bytes | None = None) -> dict:
     """Drive one episode; never raises for a planner failure (the planner falls back and says so)."""
-    from planner import Planner
+    from planner import Planner, PlannerConfig, TreeSettings
 
     if task.policy not in POLICIES:
         raise ValueError(f"unknown policy {task.policy!r}; known: {', '.join(POLICIES)}")
@@ -154,8 +156,9 @@ def run_episode(task: EpisodeTask, weights: str | bytes | None = None) -> dict:
             def perceive(scene):
                 return tracker.update(faults.perceive(scene))
 
-        driver = Driver(Planner(predictor=predictor), perceive=perceive)
-        faults.wrap_qp(driver.planner.qp)
+        planner_config = PlannerConfig(max_branches=task.max_branches, tree=TreeSettings(risk=task.risk))
+        driver = Driver(Planner(predictor=predictor, config=planner_config), perceive=perceive)
+        faults.wrap_qp(driver.planner)
     # The driver records what it plans on; the IDM ego has no driver, so the episode records itself.
     recorder = driver.recorder if driver is not None else SceneRecorder()
     if driver is None:

@@ -130,23 +130,23 @@ class Faults:
     def predictor(self, predictor) -> FaultyPredictor:
         return FaultyPredictor(predictor, self)
 
-    def wrap_qp(self, qp) -> None:
-        """Make ``qp.solve`` stop early (fail) in a ``qp_failure`` fraction of steps (this instance only)."""
+    def wrap_qp(self, planner) -> None:
+        """Make ``planner.solve_qp`` stop early (fail) in a ``qp_failure`` fraction of steps (this instance only)."""
         if not self.settings.qp_failure:
             return
-        solve = qp.solve
+        solve = planner.solve_qp
         calls = [0]
 
-        def failing(problem):
+        def failing(qp, problem):
             calls[0] += 1
             if self._rng(_QP, calls[0]).random() < self.settings.qp_failure:
                 self.counts["qp_failures"] += 1
-                solution = solve(problem)
+                solution = solve(qp, problem)
                 solution.ok, solution.status = False, "stopped early (injected)"
                 return solution
-            return solve(problem)
+            return solve(qp, problem)
 
-        qp.solve = failing
+        planner.solve_qp = failing
 
 
 class FaultyPredictor:
