@@ -148,8 +148,8 @@ class TreeSettings:
         linearisation point (rectangle distance) [m]; the collision margin plus a metre, so a
         mode the last plan only just clears still counts
     :param split_distance: two modes are told apart once their positions are this far apart [m]:
-        a quarter of a lane, three times the position noise the tracker sees in the fault sweep's
-        moderate cell (0.3 m), so the ego can observe which future it is in
+        an eighth of a lane and 2.5 times the smallest position noise of the fault sweep (0.2 m);
+        highway-env's exact perception shows a car's half-metre drift within a step or two
     :param min_shared_steps: the branches share at least this many controls (0.3 s), however early
         the futures part: the ego needs a few steps of observation to tell them apart
     :param risk: CVaR level alpha of the branch costs in [0, 1): 0 weighs the branches by their
@@ -158,7 +158,7 @@ class TreeSettings:
     """
 
     conflict_distance: float = 1.3
-    split_distance: float = 1.0
+    split_distance: float = 0.5
     min_shared_steps: int = 3
     risk: float = 0.0
 

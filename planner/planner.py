@@ -299,6 +299,7 @@ class Planner:
         if tree is not None:
             # OSQP meets the shared rows to its tolerance; the prefix is then made one to the bit.
             chosen = tree.likeliest
+            tree.prefix_gap = float(np.abs(new_controls[:, : tree.shared_steps] - new_controls[chosen, : tree.shared_steps]).max())
             new_controls[:, : tree.shared_steps] = new_controls[chosen, : tree.shared_steps]
         trajectories = np.stack([self.model.rollout(state, c) for c in new_controls])
         if not np.all(np.isfinite(trajectories)):

@@ -54,6 +54,8 @@ class ScenarioTree:
     :param branch_modes: per branch, those modes, with their forecast probabilities
     :param trajectories: (B, N+1, 4) each branch's plan (filled by the planner)
     :param controls: (B, N, 2) each branch's controls (filled by the planner)
+    :param prefix_gap: the largest difference between two branches' shared controls in the QP's
+        solution, before the planner made them one (the solver's tolerance; filled by the planner)
     """
 
     probability: np.ndarray
@@ -65,6 +67,7 @@ class ScenarioTree:
     branch_modes: tuple[ForecastModes, ...]
     trajectories: np.ndarray | None = None
     controls: np.ndarray | None = None
+    prefix_gap: float = 0.0
 
     @property
     def count(self) -> int:
@@ -85,15 +88,9 @@ class _Candidate:
     split_step: int  # first step at which the two groups are told apart
 
 
-def _split_step(a: np.ndarray, b: np.ndarray, pa: np.ndarray, pb: np.ndarray, split_distance: float) -> int | None:
+def _split_step(a: np.ndarray, b: np.ndarray, split_distance: float) -> int | None:
     """First step (1..N) at which every position of modes ``a`` (Ma, N, 2) is ``split_distance`` from every one of ``b``."""
-    import os
-    if os.environ.get("SPLIT_RULE") == "mean":
-        ma = np.einsum("m,mni->ni", pa / pa.sum(), a)
-        mb = np.einsum("m,mni->ni", pb / pb.sum(), b)
-        distance = np.linalg.norm(ma - mb, axis=-1)
-    else:
-        distance = np.linalg.norm(a[:, None] - b[None], axis=-1).min(axis=(0, 1))  # (N,)
+    distance = np.linalg.norm(a[:, None] - b[None], axis=-1).min(axis=(0, 1))  # (N,)
     apart = np.flatnonzero(distance >= split_distance)
     return int(apart[0]) + 1 if len(apart) else None
 
@@ -108,9 +105,6 @@ def candidates(modes: ForecastModes, mode_clearance: np.ndarray, follower: np.nd
     :param settings: the tree's distances
     """
     horizon = modes.positions.shape[1]
-    import os
-    if os.environ.get("SPLIT_D"):
-        settings = replace(settings, split_distance=float(os.environ["SPLIT_D"]))
     found = []
     for agent in np.unique(modes.agent_id[~follower]):
         rows = np.flatnonzero(modes.agent_id == agent)
@@ -120,7 +114,7 @@ def candidates(modes: ForecastModes, mode_clearance: np.ndarray, follower: np.nd
         if in_way.all() or not in_way.any():
             continue
         p = modes.probability[rows]
-        split = _split_step(modes.positions[rows[in_way]], modes.positions[rows[~in_way]], p[in_way], p[~in_way], settings.split_distance)
+        split = _split_step(modes.positions[rows[in_way]], modes.positions[rows[~in_way]], settings.split_distance)
         if split is None or split > horizon - MIN_BRANCH_STEPS:
             continue
         found.append(_Candidate(int(agent), tuple(modes.mode[rows[in_way]].tolist()), tuple(modes.mode[rows[~in_way]].tolist()),
@@ -165,9 +159,6 @@ def build_tree(
     probability = np.array([p for p, _ in branches])
     probability = probability / probability.sum()
     shared = int(np.clip(max(c.split_step for c in chosen), settings.min_shared_steps, horizon))
-    import os
-    if os.environ.get("SPLIT_FIXED"):
-        shared = int(os.environ["SPLIT_FIXED"])
     groups = tuple(groups for _, groups in branches)
     keep = np.stack([branch_keep(modes, g) for g in groups])
     return ScenarioTree(

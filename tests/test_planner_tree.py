@@ -90,7 +90,8 @@ def test_the_shared_prefix_is_shared_exactly():
     tree = plan.tree
     shared = tree.shared_steps
     assert 1 <= shared < N
-    assert np.array_equal(tree.controls[0, :shared], tree.controls[1, :shared])
+    assert tree.prefix_gap < 1e-4  # the QP's own solution shares it, to the solver's tolerance ...
+    assert np.array_equal(tree.controls[0, :shared], tree.controls[1, :shared])  # ... and the plan to the bit
     assert np.array_equal(tree.trajectories[0, : shared + 1], tree.trajectories[1, : shared + 1])
     assert np.array_equal(plan.controls[0], tree.controls[1, 0])  # the control applied is every branch's
     # After the prefix the branches part (else the tree would be pointless here).
@@ -179,7 +180,7 @@ def _step_data(n=N):
 
 
 def _rows(branches=1, steps=(12, 13, 14), rhs=-0.8, r=12):
-    """A car ahead: n . dp_t >= rhs with n = (-1, 0) (the ego must lose |rhs| m) at ``steps``, in each branch given."""
+    """A car ahead: n . dp_t >= rhs with n = (-1, 0), so dx_t <= -rhs, at ``steps``, in each branch given."""
     slots, keys = [], []
     for b in branches if isinstance(branches, (list, tuple)) else range(branches):
         slots += [b * N * r + (t - 1) * r for t in steps]
@@ -207,15 +208,14 @@ def test_identical_branches_solve_to_the_single_plan():
 
 def test_the_shared_rows_tie_the_prefix_and_free_the_rest():
     tree_qp = _qp(2)
-    rows = _rows([1], rhs=-3.0)  # only branch 1 sees the car ahead
+    rows = _rows([1], rhs=1.0)  # only branch 1 sees the car ahead: it must be 1 m behind the nominal at steps 12-14
     solution = tree_qp.solve(tree_qp.assemble(_step_data(), rows, branch_weights=np.array([0.7, 0.3]), shared_steps=5))
     assert solution.ok
     u = solution.dz[tree_qp.branch_control_index]
     np.testing.assert_allclose(u[0, :5], u[1, :5], atol=1e-4)  # to the solver's tolerance
     x = solution.dz[tree_qp.branch_state_index]
     np.testing.assert_allclose(x[0, :6], x[1, :6], atol=1e-4)
-    assert x[1, -1, 3] < x[0, -1, 3] - 1.0  # branch 1 slows for the car after the prefix; branch 0 need not
-    assert x[1, 13, 0] < x[0, 13, 0] - 2.0
+    assert x[1, 13, 0] < x[0, 13, 0] - 2.0  # branch 1 stays behind the car after the prefix; branch 0 need not
     # Bad calls are errors.
     with pytest.raises(ValueError, match="branch_weights"):
         tree_qp.assemble(_step_data(), rows)

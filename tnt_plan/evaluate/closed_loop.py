@@ -163,7 +163,8 @@ def run_episode(task: EpisodeTask, weights: str | bytes | None = None) -> dict:
     recorder = driver.recorder if driver is not None else SceneRecorder()
     if driver is None:
         recorder.reset(env)
-    frames, plan_times, forecasts, fallbacks, fallback_reasons, prediction_faults = [], [], [], 0, {}, {}
+    frames, plan_times, solve_times, forecasts, fallbacks, fallback_reasons, prediction_faults = [], [], [], [], 0, {}, {}
+    tree_steps = 0
     crashed = off_road = terminated = truncated = exited = False
     steps = int(round(config.get("duration", env.unwrapped.config["duration"]) / DT))
     if task.steps is not None:
@@ -179,6 +180,8 @@ def run_episode(task: EpisodeTask, weights: str | bytes | None = None) -> dict:
             action = driver.act(env)
             plan_times.append(time.perf_counter() - tick)
             plan = driver.last_plan
+            solve_times.append(plan.solve_time)
+            tree_steps += plan.tree is not None
             fallbacks += int(plan.fallback)
             if plan.fallback:
                 fallback_reasons[plan.status] = fallback_reasons.get(plan.status, 0) + 1
@@ -215,6 +218,9 @@ def run_episode(task: EpisodeTask, weights: str | bytes | None = None) -> dict:
         **driving_metrics(states[~others][0], states[others], valid[others], DT, lengths=(float(size[~others][0, 0]), size[others, 0])),
         "planner_time_median": float(np.median(plan_times)) if plan_times else None,
         "planner_time_p99": float(np.percentile(plan_times, 99)) if plan_times else None,
+        "plan_time_median": float(np.median(solve_times)) if solve_times else None,
+        "plan_time_p99": float(np.percentile(solve_times, 99)) if solve_times else None,
+        "tree_steps": tree_steps,
         "fallbacks": fallbacks,
         "fallback_reasons": fallback_reasons,
         "prediction_faults": prediction_faults,
@@ -274,6 +280,8 @@ def aggregate(results: list[dict]) -> dict:
     # Timings may be unknown (None or absent) for episodes whose timings file was lost.
     times = [r["planner_time_median"] for r in results if r.get("planner_time_median") is not None]
     p99 = [r["planner_time_p99"] for r in results if r.get("planner_time_p99") is not None]
+    solve = [r["plan_time_median"] for r in results if r.get("plan_time_median") is not None]
+    solve_p99 = [r["plan_time_p99"] for r in results if r.get("plan_time_p99") is not None]
     return {
         "episodes": len(results),
         "collision_rate": float(np.mean([r["collision"] for r in results])),
@@ -288,6 +296,9 @@ def aggregate(results: list[dict]) -> dict:
         "min_gap": minimum("min_gap"),
         "planner_time_median": float(np.median(times)) if times else None,
         "planner_time_p99": float(np.max(p99)) if p99 else None,
+        "plan_time_median": float(np.median(solve)) if solve else None,
+        "plan_time_p99": float(np.max(solve_p99)) if solve_p99 else None,
+        "tree_steps": int(sum(r.get("tree_steps", 0) for r in results)),
         "fallbacks": int(sum(r["fallbacks"] for r in results)),
         "fallback_reasons": _summed(r.get("fallback_reasons", {}) for r in results),
         "prediction_faults": _summed(r.get("prediction_faults", {}) for r in results),

@@ -10,7 +10,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-TIMING_KEYS = ("planner_time_median", "planner_time_p99", "real_time_factor")
+TIMING_KEYS = ("planner_time_median", "planner_time_p99", "plan_time_median", "plan_time_p99", "real_time_factor")
 
 
 def timings_path(report: Path) -> Path:

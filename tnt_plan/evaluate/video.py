@@ -16,6 +16,8 @@ from pathlib import Path
 
 import numpy as np
 
+from tnt_plan.scene import DT
+
 # Screens (widths divisible by 16, as H.264 wants; the bands pad the height): straight roads wide and zoomed
 # in to 10 px/m (128 m across, 4 lanes 160 px tall), junctions square at highway-env's own scale.
 SCREEN = {
@@ -29,6 +31,8 @@ CANDIDATE_DECADES = 3.0  # candidate shading spans scores from the best one down
 VIDEO_FORMATS = (".gif", ".mp4")
 
 EGO_PLAN = (30, 90, 255)
+# A scenario tree's branches after the shared prefix, likeliest first, each with the modes it answers.
+BRANCH_COLOURS = [(30, 90, 255), (0, 200, 190), (170, 90, 255), (255, 70, 170), (120, 220, 60), (255, 210, 0)]
 FORECAST = (255, 140, 0)
 EXPLAINED = (220, 20, 90)
 TARGET = (20, 20, 20)
@@ -40,7 +44,8 @@ ITEM_GAP = 22  # px between items
 LINE_HEIGHT = 22
 BAND_PADDING = 10
 LEGEND = [
-    ("line", EGO_PLAN, "ego plan"),
+    ("line", EGO_PLAN, "ego plan (a tree: shared prefix thick)"),
+    ("line", BRANCH_COLOURS[1], "tree branches, p, with the modes each answers"),
     ("line", FORECAST, "forecasts (opacity = probability)"),
     ("line", EXPLAINED, "explained agent: K trajectories, p"),
     ("dots", None, "stage-1 candidates (log score)"),
@@ -131,7 +136,10 @@ def draw_frame(env, plan=None, *, predictor: str = "", fallbacks: int = 0, expla
             _draw_labels(draw, labels, small, width)
             x, y = pixels(forecast.trajectories[:1, 0])[0]
             draw.ellipse((x - 9, y - 9, x + 9, y + 9), outline=(*EXPLAINED, 255), width=2)
-        draw.line(pixels(plan.trajectory[:, :2]), fill=(*EGO_PLAN, 255), width=4)
+        if plan.tree is None:
+            draw.line(pixels(plan.trajectory[:, :2]), fill=(*EGO_PLAN, 255), width=4)
+        else:
+            _draw_tree(draw, plan, pixels, small, width)
     road = Image.alpha_composite(rendering, overlay).convert("RGB")
 
     font = _font(16)
@@ -140,6 +148,9 @@ def draw_frame(env, plan=None, *, predictor: str = "", fallbacks: int = 0, expla
                 f"plan: {status}", f"fallbacks {fallbacks}"]  # fmt: skip
     if explained:
         heads_up.append(f"targets of agent {', '.join(map(str, explained))}")
+    if plan is not None and plan.tree is not None:
+        heads_up.append(f"tree: {plan.tree.count} branches on agent {', '.join(map(str, plan.tree.agents))}, "
+                        f"prefix {plan.tree.shared_steps * DT:.1f} s")  # fmt: skip
     top = _layout(draw, [(None, None, text) for text in heads_up], width, font)
     bottom = _layout(draw, LEGEND, width, font)
     top_height = BAND_PADDING + LINE_HEIGHT * len(top)
@@ -151,6 +162,24 @@ def draw_frame(env, plan=None, *, predictor: str = "", fallbacks: int = 0, expla
     _draw_band(draw, top, BAND_PADDING // 2, font)
     _draw_band(draw, bottom, top_height + height + BAND_PADDING // 2, font)
     return np.asarray(frame)
+
+
+def _draw_tree(draw, plan, pixels, font, width: int) -> None:
+    """The tree: each branch after the prefix and the branching agents' modes it answers, in one
+    colour per branch, with its probability; then the shared prefix, thick, on top."""
+    tree = plan.tree
+    labels = []
+    for branch in reversed(range(tree.count)):  # the likeliest drawn last, on top
+        colour = BRANCH_COLOURS[branch % len(BRANCH_COLOURS)]
+        for agent, members in tree.groups[branch].items():
+            forecast = plan.forecasts[agent]
+            for mode in members:
+                draw.line(pixels(forecast.trajectories[mode]), fill=(*colour, 170), width=2)
+        points = pixels(tree.trajectories[branch][tree.shared_steps :, :2])
+        draw.line(points, fill=(*colour, 255), width=3)
+        labels.append((points[-1], f"{tree.probability[branch]:.2f}"))
+    draw.line(pixels(tree.trajectories[tree.likeliest][: tree.shared_steps + 1, :2]), fill=(*EGO_PLAN, 255), width=6)
+    _draw_labels(draw, labels, font, width)
 
 
 def candidate_colours(scores: np.ndarray) -> list[tuple[int, int, int]]:
@@ -228,6 +257,9 @@ def save_video(frames: list[np.ndarray], path: str | Path, fps: int = 10) -> Non
     if not frames:
         raise ValueError(f"video {path}: no frames to write")
     path.parent.mkdir(parents=True, exist_ok=True)
+    # A heads-up band that wraps onto another line makes a frame taller: pad the others below, in the band colour.
+    height = max(frame.shape[0] for frame in frames)
+    frames = [np.concatenate([f, np.broadcast_to(np.array(BAND_COLOUR, f.dtype), (height - f.shape[0], *f.shape[1:]))]) for f in frames]
     # The temporary file keeps the suffix: imageio picks the format by it.
     tmp = path.with_name(f"{path.stem}.tmp{suffix}")
     if suffix == ".gif":
