@@ -21,8 +21,9 @@ def timings_path(report: Path) -> Path:
 
 def split_timings(report: dict) -> tuple[dict, dict]:
     """A drive report without its wall-clock fields, and those fields: {"aggregate": {...}, "episodes": {seed: {...}}}."""
-    timings = {"aggregate": {k: report["aggregate"].get(k) for k in TIMING_KEYS},
-               "episodes": {str(e["seed"]): {k: e.get(k) for k in TIMING_KEYS} for e in report["episodes"]}}  # fmt: skip
+    # Only the keys a report has: one written before a timing key existed keeps its shape.
+    timings = {"aggregate": {k: report["aggregate"][k] for k in TIMING_KEYS if k in report["aggregate"]},
+               "episodes": {str(e["seed"]): {k: e[k] for k in TIMING_KEYS if k in e} for e in report["episodes"]}}  # fmt: skip
     reproducible = {
         **report,
         "aggregate": {k: v for k, v in report["aggregate"].items() if k not in TIMING_KEYS},
@@ -33,10 +34,15 @@ def split_timings(report: dict) -> tuple[dict, dict]:
 
 def merge_timings(report: dict, timings: dict | None) -> dict:
     """The report with its timings put back (None for any it has no timing of, e.g. its timings file is gone)."""
-    timings = timings or {}
+    if not timings:
+        return {
+            **report,
+            "aggregate": {**dict.fromkeys(TIMING_KEYS), **report["aggregate"]},
+            "episodes": [{**dict.fromkeys(TIMING_KEYS), **e} for e in report["episodes"]],
+        }
     per_episode = timings.get("episodes", {})
     return {
         **report,
-        "aggregate": {**{k: timings.get("aggregate", {}).get(k) for k in TIMING_KEYS}, **report["aggregate"]},
-        "episodes": [{**{k: per_episode.get(str(e["seed"]), {}).get(k) for k in TIMING_KEYS}, **e} for e in report["episodes"]],
+        "aggregate": {**timings.get("aggregate", {}), **report["aggregate"]},
+        "episodes": [{**per_episode.get(str(e["seed"]), dict.fromkeys(TIMING_KEYS)), **e} for e in report["episodes"]],
     }
