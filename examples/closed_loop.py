@@ -3,6 +3,7 @@
     python examples/closed_loop.py                      # highway, shipped TNT weights, runs/closed_loop.gif
     python examples/closed_loop.py --scenario roundabout --seed 3 --out runs/roundabout.mp4
     python examples/closed_loop.py --steps 30 --explain all --snapshot runs/last_frame.png
+    python examples/closed_loop.py --scenario intersection --seed 2 --max-branches 4 --explain none --out runs/tree.gif
 
 The episode is ``tnt_plan.evaluate.closed_loop.run_episode``, the loop ``tnt-plan drive`` runs:
 each step, ``tnt_plan.highway.Driver(Planner(predictor=TNT())).act(env)`` records the scene,
@@ -10,7 +11,9 @@ forecasts with TNT and solves one QP. The video shows the env's rendering, the e
 (blue), the K forecasts of nearby vehicles (orange, more opaque = more likely) and, for one
 vehicle (the nearest by default), TNT's stage-1 target candidates shaded by score, the M targets it
 kept and its K trajectories with their probabilities. A heads-up line gives the time, ego speed,
-predictor, plan status and fallbacks.
+predictor, plan status and fallbacks. With ``--max-branches`` above 1 the planner is the scenario
+tree (``planner.tree``): the shared prefix is drawn thick, each branch in its own colour with a dot
+each second, its probability, and the modes it answers.
 """
 
 from __future__ import annotations
@@ -34,11 +37,14 @@ def main() -> None:
     parser.add_argument("--out", type=Path, default=Path("runs/closed_loop.gif"), help="video file, .gif or .mp4")
     parser.add_argument("--explain", default="nearest", help="whose TNT targets to draw: nearest, all, none or an agent id")
     parser.add_argument("--snapshot", type=Path, help="also write the last frame here as a PNG")
+    parser.add_argument("--max-branches", type=int, default=1, help="the MPC's scenario tree: at most this many branches (1: one plan)")
     args = parser.parse_args()
     if args.out.suffix.lower() not in VIDEO_FORMATS:
         parser.error(f"--out must end in {' or '.join(VIDEO_FORMATS)}, got {args.out}")
     if args.steps is not None and args.steps < 1:
         parser.error(f"--steps must be >= 1, got {args.steps}")
+    if args.max_branches < 1:
+        parser.error(f"--max-branches must be >= 1, got {args.max_branches}")
     try:
         check_explain(args.explain)
     except ValueError as error:
@@ -46,7 +52,7 @@ def main() -> None:
 
     task = EpisodeTask(
         args.scenario, args.seed, policy="mpc", predictor="tnt", video=str(args.out), steps=args.steps,
-        explain=args.explain, snapshot=None if args.snapshot is None else str(args.snapshot),
+        explain=args.explain, snapshot=None if args.snapshot is None else str(args.snapshot), max_branches=args.max_branches,
     )  # fmt: skip
     result = run_episode(task)
     simulated = result["steps"] * DT

@@ -39,7 +39,7 @@ from planner.solvers import QPSolution
 from planner.route import RouteEdge, admissible_lanes
 from planner.step_data import step_data
 from planner.tracker import track
-from planner.tree import ScenarioTree, build_tree, risk_weights, row_shares, violation_cost
+from planner.tree import ScenarioTree, build_tree, eligible_modes, risk_weights, row_shares, violation_cost
 from tnt_plan.forecast import AgentForecast, ConstantVelocity
 from tnt_plan.scene import Scene
 
@@ -216,7 +216,9 @@ class Planner:
         plan.prediction_time = prediction_time
         plan.prediction_fault = fault
         plan.dropped_mass = modes.dropped_mass
-        self._previous = (scene.time, plan.controls)
+        # The next step is linearised at this plan shifted; after a tree, at its most cautious branch,
+        # the one nearest to a single plan that answers every mode (the likeliest may be the boldest).
+        self._previous = (scene.time, plan.controls if plan.tree is None else plan.tree.controls[plan.tree.cautious])
         self._last_control = plan.controls[0].copy()
         self.last_plan = plan
         return plan
@@ -261,7 +263,8 @@ class Planner:
         tree = None
         if config.max_branches > 1:
             follower = followers(modes, nominal[0, :2], float(nominal[0, 2]), float(ego_size[0]))
-            tree = build_tree(modes, rows.mode_clearance, follower, max_branches=config.max_branches, settings=config.tree,
+            eligible = eligible_modes(modes, follower, nominal[1:, 2])
+            tree = build_tree(modes, rows.mode_clearance, eligible, max_branches=config.max_branches, settings=config.tree,
                               limiting=choice.limiting_modes())  # fmt: skip
         # Each branch follows the speed its own futures allow.
         speed = choice.speed if tree is None else np.array([choice.speed_given(keep) for keep in tree.keep])

@@ -8,8 +8,14 @@ The rules, with their reasons (docs/planner.md, "The scenario tree"):
 - **In the way.** A mode is in the ego's way when it comes within ``conflict_distance`` of the
   linearisation point (the last plan shifted by one step) at the same step. An agent's modes split
   into the group in the way and the group clear of it; modes within a group change the ego's plan
-  alike, so each group is one future. Agents following the ego are never branched on (the ego
-  does not answer them; their rows stay weak).
+  alike, so each group is one future. A mode is also in the way when it takes speed off the lane
+  the ego follows (``LaneChoice.limiting_modes``).
+- **Who may branch.** Traffic heading the ego's way (within 45 degrees in every mode and step) and
+  not following it. A branch's contingency is to brake, and braking keeps clear of a car that
+  cuts in, merges or slows ahead; it does not keep clear of a crossing or oncoming car, whose
+  path the ego may be standing in when it stops (in the first closed-loop runs, branching on
+  crossing traffic at the intersection tripled the collisions: BENCHMARKS.md). Followers are left
+  out because the ego does not answer them (their rows stay weak).
 - **Branching agents.** Those whose modes disagree most about the ego's way: the variance
   P(in) (1 - P(in)) of "in the way" under the agent's kept modes, largest first. An agent whose
   two groups stay within ``split_distance`` of each other until less than ``MIN_BRANCH_STEPS``
@@ -38,6 +44,7 @@ from planner.constraints import CollisionConstraints
 from planner.modes import ForecastModes
 
 MIN_BRANCH_STEPS = 10  # steps a branch must have to itself (1 s): a later split cannot change the plan
+SAME_WAY = np.pi / 4  # rad; only traffic heading the ego's way within this branches the plan (see the module docstring)
 
 
 @dataclass
@@ -75,8 +82,13 @@ class ScenarioTree:
 
     @property
     def likeliest(self) -> int:
-        """The branch whose plan the planner reports and warm-starts from."""
+        """The branch whose plan the planner reports."""
         return int(np.argmax(self.probability))
+
+    @property
+    def cautious(self) -> int:
+        """The branch that travels least (the planner linearises the next step at it)."""
+        return int(np.argmin(self.trajectories[:, :, 3].sum(axis=1)))
 
 
 @dataclass(frozen=True)
@@ -95,18 +107,34 @@ def _split_step(a: np.ndarray, b: np.ndarray, split_distance: float) -> int | No
     return int(apart[0]) + 1 if len(apart) else None
 
 
-def candidates(modes: ForecastModes, mode_clearance: np.ndarray, follower: np.ndarray, settings: TreeSettings,
+def eligible_modes(modes: ForecastModes, follower: np.ndarray, ego_headings: np.ndarray) -> np.ndarray:
+    """(M,) the modes of agents the tree may branch on: not following the ego, and every mode of the
+    agent heading within ``SAME_WAY`` of the ego (the linearisation point) at each step.
+
+    :param modes: the kept modes
+    :param follower: (M,) whether the mode's agent follows the ego (``planner.constraints.followers``)
+    :param ego_headings: (N,) the ego's headings at steps 1..N
+    """
+    off = np.abs(np.angle(np.exp(1j * (modes.headings - ego_headings[None]))))  # (M, N)
+    same_way = (off <= SAME_WAY).all(axis=1) & ~follower
+    _, agent = np.unique(modes.agent_id, return_inverse=True)
+    every = np.bincount(agent, weights=~same_way) == 0 if modes.count else np.zeros(0, bool)
+    return every[agent] if modes.count else same_way
+
+
+def candidates(modes: ForecastModes, mode_clearance: np.ndarray, eligible: np.ndarray, settings: TreeSettings,
                limiting: np.ndarray | None = None) -> list[_Candidate]:
     """The agents whose kept modes disagree about the ego's way and part in time, most disagreeing first.
 
     :param modes: the kept modes
     :param mode_clearance: (M,) each mode's least clearance to the linearisation point [m]
-    :param follower: (M,) whether the mode's agent follows the ego
+    :param eligible: (M,) the modes of agents the tree may branch on (``eligible_modes``)
     :param settings: the tree's distances
+    :param limiting: (M,) the modes that take speed off the ego's lane (``LaneChoice.limiting_modes``)
     """
     horizon = modes.positions.shape[1]
     found = []
-    for agent in np.unique(modes.agent_id[~follower]):
+    for agent in np.unique(modes.agent_id[eligible]):
         rows = np.flatnonzero(modes.agent_id == agent)
         in_way = mode_clearance[rows] < settings.conflict_distance
         if limiting is not None:
@@ -123,14 +151,15 @@ def candidates(modes: ForecastModes, mode_clearance: np.ndarray, follower: np.nd
 
 
 def build_tree(
-    modes: ForecastModes, mode_clearance: np.ndarray, follower: np.ndarray, *, max_branches: int, settings: TreeSettings,
+    modes: ForecastModes, mode_clearance: np.ndarray, eligible: np.ndarray, *, max_branches: int, settings: TreeSettings,
     limiting: np.ndarray | None = None,
 ) -> ScenarioTree | None:
     """The scenario tree for this step, or None when no agent branches (one plan, as without a tree).
 
     :param modes: the kept modes of every forecast agent
     :param mode_clearance: (M,) each mode's least clearance to the linearisation point (``CollisionConstraints.mode_clearance``)
-    :param follower: (M,) whether the mode's agent follows the ego (``planner.constraints.followers``)
+    :param eligible: (M,) the modes of agents the tree may branch on (``eligible_modes``)
+    :param limiting: (M,) the modes that take speed off the ego's lane (``LaneChoice.limiting_modes``)
     :param max_branches: the most branches
     :param settings: the tree's distances, prefix and risk level
     """
@@ -138,7 +167,7 @@ def build_tree(
     if max_branches < 2 or modes.count == 0:
         return None
     chosen: list[_Candidate] = []
-    for candidate in candidates(modes, mode_clearance, follower, settings, limiting):
+    for candidate in candidates(modes, mode_clearance, eligible, settings, limiting):
         chosen.append(candidate)
         if 2 ** len(chosen) >= max_branches:
             break

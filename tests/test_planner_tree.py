@@ -8,7 +8,7 @@ from planner.config import CostWeights, SolverSettings
 from planner.constraints import collision_constraints, followers
 from planner.modes import stack_modes
 from planner.qp import CollisionRows, MpcQP, StepData
-from planner.tree import build_tree, risk_weights, row_shares
+from planner.tree import build_tree, eligible_modes, risk_weights, row_shares
 from tnt_plan.forecast import AgentForecast
 from tnt_plan.scene import Lane, Scene
 
@@ -103,7 +103,7 @@ def test_the_prefix_rule_is_when_the_modes_can_be_told_apart():
     lateral = np.abs(stay()[:, 1] - cut_in()[:, 1])
     told_apart = int(np.flatnonzero(lateral >= 1.0)[0]) + 1  # same x, so the distance is the lateral one
     for minimum, expected in ((1, told_apart), (told_apart + 4, told_apart + 4)):
-        tree = build_tree(modes, np.zeros(modes.count) + np.array([5.0, 0.0]), np.zeros(modes.count, bool), max_branches=2,
+        tree = build_tree(modes, np.zeros(modes.count) + np.array([5.0, 0.0]), np.ones(modes.count, bool), max_branches=2,
                           settings=TreeSettings(split_distance=1.0, min_shared_steps=minimum))  # fmt: skip
         assert tree.shared_steps == expected
 
@@ -261,8 +261,8 @@ def test_followers_and_agreeing_agents_do_not_branch():
     forecasts = {1: forecast(1, [stay(-15.0, 30.0), cut_in(-15.0, 30.0)], [0.6, 0.4])}
     modes = stack_modes(behind, forecasts, N, epsilon=0.0)
     follower = followers(modes, np.zeros(2), 0.0, SIZE[0])
-    assert follower.all()
-    assert build_tree(modes, np.zeros(modes.count), follower, max_branches=4, settings=TreeSettings()) is None
+    assert follower.all() and not eligible_modes(modes, follower, np.zeros(N)).any()
+    assert build_tree(modes, np.zeros(modes.count), eligible_modes(modes, follower, np.zeros(N)), max_branches=4, settings=TreeSettings()) is None
     agreeing = {1: forecast(1, [stay(), stay(10.0, 21.0)], [0.6, 0.4])}  # both stay in their lane
     plan = Planner(Fixed(agreeing), PlannerConfig(max_branches=4), strict=True).plan(CUT_IN_SCENE, agreeing)
     assert plan.tree is None
@@ -277,3 +277,15 @@ def test_followers_and_agreeing_agents_do_not_branch():
 def test_bad_tree_settings_raise(make, match):
     with pytest.raises(ValueError, match=match):
         make()
+
+
+def test_crossing_traffic_does_not_branch_the_plan():
+    # A car that may cross the ego's lane ahead (modes: cross now, or wait) heads 90 degrees off the ego's way.
+    scene = scene_with({1: (20.0, 12.0, 0.0, -8.0, -np.pi / 2)})
+    cross = np.stack([np.full(N, 20.0), 12.0 - 8.0 * TIMES], axis=1)
+    wait = np.stack([np.full(N, 20.0), 12.0 - 8.0 * np.minimum(TIMES, 0.5)], axis=1)
+    forecasts = {1: forecast(1, [cross, wait], [0.6, 0.4])}
+    modes = stack_modes(scene, forecasts, N, epsilon=0.0)
+    assert not eligible_modes(modes, np.zeros(modes.count, bool), np.zeros(N)).any()
+    plan = Planner(Fixed(forecasts), PlannerConfig(max_branches=4), strict=True).plan(scene, forecasts)
+    assert plan.tree is None

@@ -4,9 +4,10 @@ import imageio.v3 as iio
 import numpy as np
 import pytest
 
-from planner import Planner
+from planner import Planner, PlannerConfig
 from predictor import TNT
 from tnt_plan.evaluate.video import (
+    BRANCH_COLOURS,
     EGO_PLAN,
     EXPLAINED,
     blank_frames,
@@ -87,3 +88,28 @@ def test_save_video_refuses_bad_paths_and_no_frames(tmp_path):
         save_video([np.zeros((16, 16, 3), np.uint8)], tmp_path / "clip.avi")
     with pytest.raises(ValueError, match="no frames"):
         save_video([], tmp_path / "clip.gif")
+
+
+def test_a_tree_is_drawn_branch_by_branch_with_its_prefix():
+    env = make_env("intersection", seed=2, **screen_config("intersection"))
+    env.reset(seed=2)
+    driver = Driver(Planner(predictor=TNT(), config=PlannerConfig(max_branches=4)))
+    for _ in range(30):
+        action = driver.act(env)
+        if driver.last_plan.tree is not None:
+            break
+        env.step(action)
+    plan = driver.last_plan
+    assert plan.tree is not None, "the tree branches within the first 3 s of this seed"
+    frame = draw_frame(env, plan, predictor="tnt", explain="none")
+    env.close()
+    assert colour_pixels(frame, EGO_PLAN) > 0, "the shared prefix"
+    for branch in range(1, plan.tree.count):
+        assert colour_pixels(frame, BRANCH_COLOURS[branch], tolerance=8) > 0, f"branch {branch}"
+
+
+def test_frames_of_different_heights_are_padded_to_one(tmp_path):
+    frames = [np.full((64, 32, 3), 200, np.uint8), np.full((80, 32, 3), 100, np.uint8)]
+    save_video(frames, tmp_path / "clip.gif")
+    back = iio.imread(tmp_path / "clip.gif", index=None)
+    assert back.shape[:3] == (2, 80, 32)

@@ -32,6 +32,7 @@ VIDEO_FORMATS = (".gif", ".mp4")
 
 EGO_PLAN = (30, 90, 255)
 # A scenario tree's branches after the shared prefix, likeliest first, each with the modes it answers.
+SECOND = int(round(1.0 / DT))  # steps between a branch's dots
 BRANCH_COLOURS = [(30, 90, 255), (0, 200, 190), (170, 90, 255), (255, 70, 170), (120, 220, 60), (255, 210, 0)]
 FORECAST = (255, 140, 0)
 EXPLAINED = (220, 20, 90)
@@ -45,7 +46,7 @@ LINE_HEIGHT = 22
 BAND_PADDING = 10
 LEGEND = [
     ("line", EGO_PLAN, "ego plan (a tree: shared prefix thick)"),
-    ("line", BRANCH_COLOURS[1], "tree branches, p, with the modes each answers"),
+    ("line", BRANCH_COLOURS[1], "tree branches (dots 1 s apart), p, with the modes each answers"),
     ("line", FORECAST, "forecasts (opacity = probability)"),
     ("line", EXPLAINED, "explained agent: K trajectories, p"),
     ("dots", None, "stage-1 candidates (log score)"),
@@ -165,8 +166,8 @@ def draw_frame(env, plan=None, *, predictor: str = "", fallbacks: int = 0, expla
 
 
 def _draw_tree(draw, plan, pixels, font, width: int) -> None:
-    """The tree: each branch after the prefix and the branching agents' modes it answers, in one
-    colour per branch, with its probability; then the shared prefix, thick, on top."""
+    """The tree: each branch after the prefix, a dot at each second of it, and the branching agents'
+    modes it answers, in one colour per branch, with its probability; then the shared prefix, thick, on top."""
     tree = plan.tree
     labels = []
     for branch in reversed(range(tree.count)):  # the likeliest drawn last, on top
@@ -177,6 +178,9 @@ def _draw_tree(draw, plan, pixels, font, width: int) -> None:
                 draw.line(pixels(forecast.trajectories[mode]), fill=(*colour, 170), width=2)
         points = pixels(tree.trajectories[branch][tree.shared_steps :, :2])
         draw.line(points, fill=(*colour, 255), width=3)
+        # Branches on one lane differ in speed, not in path: a dot each second shows where each gets to.
+        for x, y in pixels(tree.trajectories[branch][SECOND :: SECOND, :2]):
+            draw.ellipse((x - 5, y - 5, x + 5, y + 5), fill=(*colour, 255))
         labels.append((points[-1], f"{tree.probability[branch]:.2f}"))
     draw.line(pixels(tree.trajectories[tree.likeliest][: tree.shared_steps + 1, :2]), fill=(*EGO_PLAN, 255), width=6)
     _draw_labels(draw, labels, font, width)
