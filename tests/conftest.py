@@ -47,3 +47,24 @@ def recorded_scenes(seed: int, steps: int, lanes: int = 3, vehicles: int = 15) -
         recorder.record(env)
         scenes.append(recorder.scene())
     return scenes
+
+
+def two_lane_scene(agents: dict, ego_speed=25.0):
+    """Lanes a:b:0 (y = 0) and a:b:1 (y = 4) along +x; the ego (id 0) at the origin in lane 0, every
+    vehicle 5 x 2 m, with 1 s of constant-velocity history.
+
+    :param agents: {id: (x, y, vx, vy, heading)}
+    """
+    import numpy as np
+
+    from tnt_plan.scene import DT, Lane, Scene
+
+    ids = [0, *agents]
+    states = [(0.0, 0.0, ego_speed, 0.0, 0.0), *agents.values()]
+    history = np.zeros((len(ids), 11, 5))
+    for row, (x, y, vx, vy, heading) in enumerate(states):
+        back = (np.arange(11) - 10)[:, None] * DT
+        history[row] = np.hstack([np.array([x, y]) + back * np.array([vx, vy]), np.tile([vx, vy, heading], (11, 1))])
+    x = np.arange(-50.0, 300.0)
+    lanes = [Lane(f"a:b:{i}", np.stack([x, np.full_like(x, 4.0 * i)], axis=1), 4.0, 30.0) for i in range(2)]
+    return Scene(0.0, DT, np.array(ids), 0, history, np.ones(history.shape[:2], bool), np.tile([5.0, 2.0], (len(ids), 1)), lanes)

@@ -104,7 +104,7 @@ def test_exit_counts_as_completed_only_once_the_ego_took_the_exit():
     env.close()
 
 
-def test_an_intersection_episode_with_the_scenario_tree():
-    result = run_episode(EpisodeTask("intersection", 2, "mpc", "tnt", steps=20, max_branches=4))
+def test_a_dense_highway_episode_with_the_scenario_tree():
+    result = run_episode(EpisodeTask("highway", 2, "mpc", "tnt", steps=20, max_branches=4))
     assert result["max_branches"] == 4 and result["tree_steps"] > 0
     assert result["fallbacks"] == 0 and not result["collision"] and result["plan_time_median"] > 0

@@ -10,6 +10,8 @@ from planner import CollisionSettings, LaneChoiceSettings, Plan, Planner, Planne
 from tnt_plan.forecast import AgentForecast, ConstantVelocity  # each agent keeps its current velocity: one mode, p = 1
 from tnt_plan.scene import Lane, Scene
 
+from conftest import two_lane_scene
+
 N, DT = 30, 0.1
 SIZE = np.array([5.0, 2.0])
 
@@ -22,19 +24,6 @@ class Fixed:
 
     def predict(self, scene, agent_ids=None):
         return self.forecasts
-
-
-def two_lane_scene(agents: dict, ego_speed=25.0):
-    """Lanes a:b:0 (y = 0) and a:b:1 (y = 4) along +x; the ego at the origin in lane 0."""
-    ids = [0, *agents]
-    states = [(0.0, 0.0, ego_speed, 0.0, 0.0), *agents.values()]
-    history = np.zeros((len(ids), 11, 5))
-    for row, (x, y, vx, vy, heading) in enumerate(states):
-        back = (np.arange(11) - 10)[:, None] * DT
-        history[row] = np.hstack([np.array([x, y]) + back * np.array([vx, vy]), np.tile([vx, vy, heading], (11, 1))])
-    x = np.arange(-50.0, 300.0)
-    lanes = [Lane(f"a:b:{i}", np.stack([x, np.full_like(x, 4.0 * i)], axis=1), 4.0, 30.0) for i in range(2)]
-    return Scene(0.0, DT, np.array(ids), 0, history, np.ones(history.shape[:2], bool), np.tile(SIZE, (len(ids), 1)), lanes)
 
 
 def corners(centre, heading):

@@ -12,22 +12,11 @@ from planner.tree import build_tree, eligible_modes, risk_weights, row_shares
 from tnt_plan.forecast import AgentForecast
 from tnt_plan.scene import Lane, Scene
 
+from conftest import two_lane_scene
+
 N, DT = 30, 0.1
 SIZE = np.array([5.0, 2.0])
 TIMES = np.arange(1, N + 1) * DT
-
-
-def scene_with(agents: dict, ego_speed=25.0) -> Scene:
-    """Lanes a:b:0 (y = 0) and a:b:1 (y = 4) along +x; the ego at the origin in lane 0."""
-    ids = [0, *agents]
-    states = [(0.0, 0.0, ego_speed, 0.0, 0.0), *agents.values()]
-    history = np.zeros((len(ids), 11, 5))
-    for row, (x, y, vx, vy, heading) in enumerate(states):
-        back = (np.arange(11) - 10)[:, None] * DT
-        history[row] = np.hstack([np.array([x, y]) + back * np.array([vx, vy]), np.tile([vx, vy, heading], (11, 1))])
-    x = np.arange(-50.0, 300.0)
-    lanes = [Lane(f"a:b:{i}", np.stack([x, np.full_like(x, 4.0 * i)], axis=1), 4.0, 30.0) for i in range(2)]
-    return Scene(0.0, DT, np.array(ids), 0, history, np.ones(history.shape[:2], bool), np.tile(SIZE, (len(ids), 1)), lanes)
 
 
 def cut_in(start_x=10.0, speed=20.0, duration=1.0, lane_y=4.0):
@@ -52,7 +41,7 @@ class Fixed:
         return self.forecasts
 
 
-CUT_IN_SCENE = scene_with({1: (10.0, 4.0, 20.0, 0.0, 0.0)})
+CUT_IN_SCENE = two_lane_scene({1: (10.0, 4.0, 20.0, 0.0, 0.0)})
 CUT_IN = {1: forecast(1, [stay(), cut_in()], [0.7, 0.3])}
 
 
@@ -110,7 +99,7 @@ def test_the_prefix_rule_is_when_the_modes_can_be_told_apart():
 
 def test_a_branch_is_not_constrained_by_another_branchs_mode():
     agents = {1: (10.0, 4.0, 20.0, 0.0, 0.0), 2: (8.0, -4.0, 18.0, 0.0, 0.0)}
-    scene = scene_with(agents)
+    scene = two_lane_scene(agents)
     scene = Scene(scene.time, DT, scene.agent_ids, 0, scene.history, scene.valid, scene.size,
                   scene.lanes + [Lane("a:b:2", np.stack([np.arange(-50.0, 300.0), np.full(350, -4.0)], 1), 4.0, 30.0)])  # fmt: skip
     forecasts = {
@@ -137,7 +126,7 @@ def test_the_tree_keeps_to_max_branches_and_covers_every_mode():
     agents = {a: (2.0 + 8.0 * a, 4.0, 15.0, 0.0, 0.0) for a in (1, 2, 3)}
     forecasts = {a: forecast(a, [stay(x, 15.0), cut_in(x, 15.0, duration=0.6 + 0.4 * a)], [0.5 + 0.05 * a, 0.5 - 0.05 * a])
                  for a, (x, *_) in agents.items()}  # fmt: skip
-    scene = scene_with(agents)
+    scene = two_lane_scene(agents)
     for budget in (2, 3, 5):
         plan = Planner(Fixed(forecasts), PlannerConfig(max_branches=budget), strict=True).plan(scene, forecasts)
         tree = plan.tree
@@ -149,7 +138,7 @@ def test_the_tree_keeps_to_max_branches_and_covers_every_mode():
 
 
 def test_with_one_mode_the_tree_is_todays_planner():
-    scene = scene_with({1: (30.0, 0.0, 20.0, 0.0, 0.0), 2: (5.0, 4.0, 24.0, 0.0, 0.0)})
+    scene = two_lane_scene({1: (30.0, 0.0, 20.0, 0.0, 0.0), 2: (5.0, 4.0, 24.0, 0.0, 0.0)})
     forecasts = {1: forecast(1, [stay(30.0, lane_y=0.0)], [1.0]), 2: forecast(2, [cut_in(5.0, 24.0, 2.0)], [1.0])}
     one = Planner(Fixed(forecasts), PlannerConfig(), strict=True)
     tree = Planner(Fixed(forecasts), PlannerConfig(max_branches=4), strict=True)
@@ -257,7 +246,7 @@ def test_a_modes_rows_weigh_in_total_what_they_weigh_in_one_plan():
 
 
 def test_followers_and_agreeing_agents_do_not_branch():
-    behind = scene_with({1: (-15.0, 4.0, 30.0, 0.0, 0.0)})
+    behind = two_lane_scene({1: (-15.0, 4.0, 30.0, 0.0, 0.0)})
     forecasts = {1: forecast(1, [stay(-15.0, 30.0), cut_in(-15.0, 30.0)], [0.6, 0.4])}
     modes = stack_modes(behind, forecasts, N, epsilon=0.0)
     follower = followers(modes, np.zeros(2), 0.0, SIZE[0])
@@ -281,7 +270,7 @@ def test_bad_tree_settings_raise(make, match):
 
 def test_crossing_traffic_does_not_branch_the_plan():
     # A car that may cross the ego's lane ahead (modes: cross now, or wait) heads 90 degrees off the ego's way.
-    scene = scene_with({1: (20.0, 12.0, 0.0, -8.0, -np.pi / 2)})
+    scene = two_lane_scene({1: (20.0, 12.0, 0.0, -8.0, -np.pi / 2)})
     cross = np.stack([np.full(N, 20.0), 12.0 - 8.0 * TIMES], axis=1)
     wait = np.stack([np.full(N, 20.0), 12.0 - 8.0 * np.minimum(TIMES, 0.5)], axis=1)
     forecasts = {1: forecast(1, [cross, wait], [0.6, 0.4])}

@@ -16,6 +16,7 @@ from tnt_plan.evaluate.video import (
     save_video,
     screen_config,
 )
+from tnt_plan.evaluate.closed_loop import SCENARIO_CONFIG
 from tnt_plan.highway import Driver, make_env
 
 
@@ -91,16 +92,16 @@ def test_save_video_refuses_bad_paths_and_no_frames(tmp_path):
 
 
 def test_a_tree_is_drawn_branch_by_branch_with_its_prefix():
-    env = make_env("intersection", seed=2, **screen_config("intersection"))
+    env = make_env("highway", seed=2, **SCENARIO_CONFIG["highway"], **screen_config("highway"))
     env.reset(seed=2)
     driver = Driver(Planner(predictor=TNT(), config=PlannerConfig(max_branches=4)))
-    for _ in range(30):
+    for _ in range(10):
         action = driver.act(env)
         if driver.last_plan.tree is not None:
             break
         env.step(action)
     plan = driver.last_plan
-    assert plan.tree is not None, "the tree branches within the first 3 s of this seed"
+    assert plan.tree is not None, "the tree branches within the first second of this dense highway"
     frame = draw_frame(env, plan, predictor="tnt", explain="none")
     env.close()
     assert colour_pixels(frame, EGO_PLAN) > 0, "the shared prefix"

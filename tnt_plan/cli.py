@@ -249,7 +249,7 @@ def _bench(args: argparse.Namespace) -> int:
     if args.what == "plan":
         from tnt_plan.evaluate.plan_bench import plan_latency
 
-        result = plan_latency(args.scene_agents, args.modes, steps=args.repeats, closed_loop_steps=args.steps)
+        result = plan_latency(args.scene_agents, args.modes, steps=args.repeats, closed_loop_steps=args.steps, branches=tuple(args.branches))
         scene, loop = result["scene"], result["closed_loop"]
         print(f"plan() on {result['machine']} (load {result['load_average_before'][0]:.2f}):")
         print(f"  {scene['agents']} agents x {scene['modes']} modes, {scene['collision_rows_median']:.0f} collision rows: plan median "
@@ -258,6 +258,9 @@ def _bench(args: argparse.Namespace) -> int:
         print(f"  closed loop (highway, cv forecasts, {loop['plan_without_prediction']['count']} steps): plan without prediction median "
               f"{loop['plan_without_prediction']['median_ms']:.2f} ms (p95 {loop['plan_without_prediction']['p95_ms']:.2f});"
               f" raw OSQP solve {loop['raw_osqp_solve']['median_ms']:.2f} ms")
+        for b, tree in result.get("tree", {}).items():
+            print(f"  the same scene with PlannerConfig(max_branches={b}): plan median {tree['plan']['median_ms']:.2f} ms "
+                  f"(p95 {tree['plan']['p95_ms']:.2f}), a tree at {tree['tree_steps']} of {tree['plan']['count']} steps")
     if args.what == "qp":
         from tnt_plan.evaluate.qp_bench import format_qp_table, qp_benchmark
 
@@ -645,6 +648,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     bench = commands.add_parser("bench", help="benchmarks")
     bench.add_argument("what", choices=["latency", "plan", "eth-ucy", "av2", "qp"])
+    bench.add_argument("--branches", type=int, nargs="+", default=[], help="plan: also time the scenario tree with these max_branches")
     bench.add_argument("--steps", type=int, default=300, help="qp: closed-loop steps (seeds 1 and 2) whose QPs every solver replays; plan: closed-loop steps timed")
     bench.add_argument("--data", type=Path, help="eth-ucy: the folder of ETH/UCY .txt files; av2: the folder of scenario folders")
     bench.add_argument("--eval-only", action="store_true", help="eth-ucy: evaluate the shipped weights, no training")

@@ -77,8 +77,8 @@ def _recording(planner: Planner) -> list:
     problems = []
     assemble = planner.qp.assemble
 
-    def recorded(data, rows):
-        problem = assemble(data, rows)
+    def recorded(data, rows, **tree):  # the single plan's QP: tree is its empty branch_weights, shared_steps
+        problem = assemble(data, rows, **tree)
         problems.append(problem)
         return problem
 
@@ -107,21 +107,42 @@ def _summary(seconds) -> dict:
     return {"median_ms": float(np.median(ms)), "p95_ms": float(np.percentile(ms, 95)), "count": int(len(ms))}
 
 
-def plan_latency(agents: int = 10, modes: int = 6, steps: int = 200, warmup: int = 5, closed_loop_steps: int = 200) -> dict:
-    """Both measurements of the module docstring; times in ms."""
+def plan_latency(
+    agents: int = 10, modes: int = 6, steps: int = 200, warmup: int = 5, closed_loop_steps: int = 200, branches: tuple[int, ...] = ()
+) -> dict:
+    """Both measurements of the module docstring; times in ms.
+
+    :param branches: also time the scenario tree with these ``max_branches`` on the same scenes, each
+        step's calls in turns with the single plan's (``result["tree"]``)
+    """
     planner = Planner(_Given(), strict=True)
+    trees = {b: Planner(_Given(), PlannerConfig(max_branches=b), strict=True) for b in branches if b > 1}
     scenes = hand_built_scenes(agents, modes, steps + warmup)
     for scene, forecasts in scenes[:warmup]:
-        planner.plan(scene, forecasts)
-    planner.reset()
+        for each in (planner, *trees.values()):
+            each.plan(scene, forecasts)
+    for each in (planner, *trees.values()):
+        each.reset()
     problems = _recording(planner)
     wall, qp_time, rows = [], [], []
-    for scene, forecasts in scenes:
+    tree_wall = {b: [] for b in trees}
+    tree_steps = dict.fromkeys(trees, 0)
+    for step, (scene, forecasts) in enumerate(scenes):
+        if trees and step % 2:  # take turns going first: neither always runs on a warmer cache
+            for b, tree in trees.items():
+                start = time.perf_counter()
+                tree_steps[b] += tree.plan(scene, forecasts).tree is not None and step >= warmup
+                tree_wall[b].append(time.perf_counter() - start)
         start = time.perf_counter()
         plan = planner.plan(scene, forecasts)
         wall.append(time.perf_counter() - start)
         qp_time.append(plan.qp_time)
         rows.append(plan.constraints.count)
+        if trees and not step % 2:
+            for b, tree in trees.items():
+                start = time.perf_counter()
+                tree_steps[b] += tree.plan(scene, forecasts).tree is not None and step >= warmup
+                tree_wall[b].append(time.perf_counter() - start)
     keep = slice(warmup, None)
     result = {
         "machine": f"{platform.processor() or platform.machine()}, {os.cpu_count()} cores",
@@ -132,6 +153,8 @@ def plan_latency(agents: int = 10, modes: int = 6, steps: int = 200, warmup: int
             "raw_osqp_solve": _summary(raw_osqp_times(planner, problems)[keep]),
         },  # fmt: skip
     }
+    if trees:
+        result["tree"] = {str(b): {"plan": _summary(tree_wall[b][keep]), "tree_steps": tree_steps[b]} for b in trees}
     if closed_loop_steps:
         result["closed_loop"] = closed_loop_latency(closed_loop_steps)
     result["load_average_after"] = list(os.getloadavg())

@@ -117,9 +117,9 @@ def record_qps(steps: int, seeds, config: PlannerConfig, progress: bool = True) 
     inputs, plans, episode_steps, step_inputs = [], [], [0] * len(seeds), []
     assemble = planner.qp.assemble
 
-    def recording(data, rows):
+    def recording(data, rows, **tree):  # the single plan's QP: tree is its empty branch_weights, shared_steps
         step_inputs.append((data, rows))
-        return assemble(data, rows)
+        return assemble(data, rows, **tree)
 
     planner.qp.assemble = recording  # this instance only: one entry per QP the planner builds
     with tqdm(total=steps, desc="closed loop", disable=not progress) as bar:
