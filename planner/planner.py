@@ -85,8 +85,8 @@ class Plan:
     :param tree: the scenario tree this step (``PlannerConfig.max_branches`` > 1 and an agent
         branched): every branch's plan and probability. ``trajectory`` and ``controls`` are then the
         likeliest branch's, and every branch shares their first ``tree.shared_steps`` controls;
-        ``constraints.branch`` tells each row's branch, whose weight in the QP is the row's
-        ``weight`` times the branch's ``tree.weight``
+        ``constraints.branch`` tells each row's branch; a row's weight in the QP is its ``weight``
+        times its share (``planner.tree.row_shares``)
     """
 
     trajectory: np.ndarray
@@ -272,23 +272,15 @@ class Planner:
         if tree is None:
             qp = self._qp_for(1)
             rows, slot = self._place_rows(rows)
-            weight, branch_weights = rows.weight, None
+            weight = rows.weight
         else:
             qp = self._qp_for(tree.count)
-            branch_rows = [self._collision_rows(nominal, ego_size, branch_modes) for branch_modes in tree.branch_modes]
-            tree.weight = risk_weights(tree.probability, [violation_cost(r, config.collision.margin) for r in branch_rows], config.tree.risk)
-            placed = [self._place_rows(r) for r in branch_rows]
-            for branch, (r, _) in enumerate(placed):
-                r.branch[:] = branch
-            rows = CollisionConstraints.union([r for r, _ in placed])
-            block = config.horizon * config.collision.rows_per_step
-            slot = np.concatenate([s + branch * block for branch, (_, s) in enumerate(placed)])
-            weight, branch_weights = rows.weight * row_shares(tree, rows), tree.weight
+            rows, slot, weight = self._branch_rows(tree, nominal, ego_size)
         points = nominal[rows.step, :2]
         rhs = rows.offset - np.einsum("ci,ci->c", rows.normal, points)
         problem = qp.assemble(
             data, CollisionRows(slot, rows.normal, rhs, weight, rows.agent_id * ROW_KEY_MODES + rows.mode),
-            branch_weights=branch_weights, shared_steps=None if tree is None else tree.shared_steps,
+            branch_weights=None if tree is None else tree.weight, shared_steps=None if tree is None else tree.shared_steps,
         )  # fmt: skip
         solution = self.solve_qp(qp, problem)
         if not solution.ok:
@@ -329,6 +321,20 @@ class Planner:
             path=choice.path,
             tree=tree,
         )
+
+    def _branch_rows(self, tree: ScenarioTree, nominal: np.ndarray, ego_size) -> tuple[CollisionConstraints, np.ndarray, np.ndarray]:
+        """Every branch's collision rows as one set, their slots (branch b's from b N R) and their
+        weights in the QP; sets the branches' cost weights (``tree.weight``) on the way."""
+        config = self.config
+        per_branch = [self._collision_rows(nominal, ego_size, modes) for modes in tree.branch_modes]
+        tree.weight = risk_weights(tree.probability, [violation_cost(r, config.collision.margin) for r in per_branch], config.tree.risk)
+        placed = [self._place_rows(r) for r in per_branch]
+        for branch, (r, _) in enumerate(placed):
+            r.branch[:] = branch
+        rows = CollisionConstraints.union([r for r, _ in placed])
+        block = config.horizon * config.collision.rows_per_step
+        slot = np.concatenate([s + branch * block for branch, (_, s) in enumerate(placed)])
+        return rows, slot, rows.weight * row_shares(tree, rows)
 
     def solve_qp(self, qp: MpcQP, problem) -> QPSolution:
         """Solve one step's QP: the one place the planner calls a solver (a fault injector wraps it)."""
