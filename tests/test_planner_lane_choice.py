@@ -130,3 +130,12 @@ def test_one_lane_change_at_a_time():
     choice = lanes.choose(graph, EGO, modes, None, 0.1)
     assert set(choice.costs) == {"a:b:0", "a:b:1"}, "lane 2 is not a candidate before the ego has left lane 0"
     assert choice.lane_id == "a:b:0" and choice.costs["a:b:1"] == np.inf
+
+
+def test_the_speed_given_some_modes_is_the_expectation_over_them():
+    """A branch of the scenario tree that only answers some modes gets the speed they allow."""
+    graph, modes = road(SLOW_AHEAD)
+    choice = selector().choose(graph, EGO, modes, None, 0.0)
+    assert choice.speed_given(np.ones(modes.count, bool)) == choice.speed  # every mode: the lane choice's own
+    assert choice.limiting_modes().tolist() == [True]  # the slow car takes speed off lane 0, which limits the ego
+    assert choice.speed_given(np.zeros(modes.count, bool)) == pytest.approx(30.0)  # without it: the desired speed
