@@ -64,7 +64,7 @@ def test_a_cut_in_with_p_0_3_shapes_its_branch_and_not_the_p_0_7_branch():
     stay_branch, cut_in_branch = tree.trajectories
     assert cut_in_branch[-1, 3] < stay_branch[-1, 3] - 3.0
     assert abs(stay_branch[-1, 3] - alone.trajectory[-1, 3]) < 1.0
-    assert plan.trajectory is tree.trajectories[0] or np.array_equal(plan.trajectory, stay_branch)
+    assert tree.likeliest == 0 and np.array_equal(plan.trajectory, stay_branch)  # the plan reported is the likeliest branch
     lane_0 = cut_in()[:, 1] < 2.0  # the cut-in car is in the ego's lane
     gap = {name: (cut_in()[:, 0] - branch[1:, 0])[lane_0].min() for name, branch in (("cut-in", cut_in_branch), ("stay", stay_branch))}
     assert gap["cut-in"] > SIZE[0] - 1.0 and gap["cut-in"] > gap["stay"] + 2.0  # one QP: the soft rows (p = 0.3) give a little
