@@ -115,11 +115,12 @@ def eligible_modes(modes: ForecastModes, follower: np.ndarray, ego_headings: np.
     :param follower: (M,) whether the mode's agent follows the ego (``planner.constraints.followers``)
     :param ego_headings: (N,) the ego's headings at steps 1..N
     """
+    if modes.count == 0:
+        return np.zeros(0, dtype=bool)
     off = np.abs(np.angle(np.exp(1j * (modes.headings - ego_headings[None]))))  # (M, N)
     same_way = (off <= SAME_WAY).all(axis=1) & ~follower
     _, agent = np.unique(modes.agent_id, return_inverse=True)
-    every = np.bincount(agent, weights=~same_way) == 0 if modes.count else np.zeros(0, bool)
-    return every[agent] if modes.count else same_way
+    return (np.bincount(agent, weights=~same_way) == 0)[agent]  # every mode of the agent
 
 
 def candidates(modes: ForecastModes, mode_clearance: np.ndarray, eligible: np.ndarray, settings: TreeSettings,

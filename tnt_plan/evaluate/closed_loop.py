@@ -277,11 +277,10 @@ def aggregate(results: list[dict]) -> dict:
 
     ade = [r["prediction"]["min_ade"] for r in results if r.get("prediction") and r["prediction"]["min_ade"] is not None]
     fde = [r["prediction"]["min_fde"] for r in results if r.get("prediction") and r["prediction"]["min_fde"] is not None]
-    # Timings may be unknown (None or absent) for episodes whose timings file was lost.
-    times = [r["planner_time_median"] for r in results if r.get("planner_time_median") is not None]
-    p99 = [r["planner_time_p99"] for r in results if r.get("planner_time_p99") is not None]
-    solve = [r["plan_time_median"] for r in results if r.get("plan_time_median") is not None]
-    solve_p99 = [r["plan_time_p99"] for r in results if r.get("plan_time_p99") is not None]
+    def known(key):  # timings may be unknown (None or absent) for episodes whose timings file was lost
+        return [r[key] for r in results if r.get(key) is not None]
+
+    times, p99, solve, solve_p99 = (known(k) for k in ("planner_time_median", "planner_time_p99", "plan_time_median", "plan_time_p99"))
     return {
         "episodes": len(results),
         "collision_rate": float(np.mean([r["collision"] for r in results])),

@@ -127,22 +127,23 @@ def plan_latency(
     wall, qp_time, rows = [], [], []
     tree_wall = {b: [] for b in trees}
     tree_steps = dict.fromkeys(trees, 0)
+
+    def plan_trees(step: int, scene, forecasts) -> None:
+        for b, tree in trees.items():
+            start = time.perf_counter()
+            tree_steps[b] += tree.plan(scene, forecasts).tree is not None and step >= warmup
+            tree_wall[b].append(time.perf_counter() - start)
+
     for step, (scene, forecasts) in enumerate(scenes):
-        if trees and step % 2:  # take turns going first: neither always runs on a warmer cache
-            for b, tree in trees.items():
-                start = time.perf_counter()
-                tree_steps[b] += tree.plan(scene, forecasts).tree is not None and step >= warmup
-                tree_wall[b].append(time.perf_counter() - start)
+        if step % 2:  # take turns going first: neither always runs on a warmer cache
+            plan_trees(step, scene, forecasts)
         start = time.perf_counter()
         plan = planner.plan(scene, forecasts)
         wall.append(time.perf_counter() - start)
         qp_time.append(plan.qp_time)
         rows.append(plan.constraints.count)
-        if trees and not step % 2:
-            for b, tree in trees.items():
-                start = time.perf_counter()
-                tree_steps[b] += tree.plan(scene, forecasts).tree is not None and step >= warmup
-                tree_wall[b].append(time.perf_counter() - start)
+        if not step % 2:
+            plan_trees(step, scene, forecasts)
     keep = slice(warmup, None)
     result = {
         "machine": f"{platform.processor() or platform.machine()}, {os.cpu_count()} cores",

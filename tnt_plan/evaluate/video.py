@@ -263,7 +263,8 @@ def save_video(frames: list[np.ndarray], path: str | Path, fps: int = 10) -> Non
     path.parent.mkdir(parents=True, exist_ok=True)
     # A heads-up band that wraps onto another line makes a frame taller: pad the others below, in the band colour.
     height = max(frame.shape[0] for frame in frames)
-    frames = [np.concatenate([f, np.broadcast_to(np.array(BAND_COLOUR, f.dtype), (height - f.shape[0], *f.shape[1:]))]) for f in frames]
+    frames = [f if len(f) == height else np.concatenate([f, np.broadcast_to(np.array(BAND_COLOUR, f.dtype), (height - len(f), *f.shape[1:]))])
+              for f in frames]  # fmt: skip
     # The temporary file keeps the suffix: imageio picks the format by it.
     tmp = path.with_name(f"{path.stem}.tmp{suffix}")
     if suffix == ".gif":
