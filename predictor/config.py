@@ -56,9 +56,16 @@ class TNTConfig:
     learning_rate: float = 1e-3
     batch_size: int = 128
     epochs: int = 50
-    lr_decay: float = 0.3  # multiply the learning rate by this ...
-    lr_patience: int = 1  # ... when validation minFDE_K has not improved for more than this many epochs (the paper gives no schedule)
-    early_stop: int = 3  # stop when it has not improved for this many epochs
+    # The paper gives no schedule. "cosine": the rate falls along half a cosine from learning_rate to
+    # lr_min_factor times it over the run's epochs, batch by batch; validation at 1e-3 jumps by 0.1-0.2 m
+    # between epochs, and a plateau rule keyed on it kept the rate high for most of a 55 min budget
+    # (BENCHMARKS.md). "plateau": multiply the rate by lr_decay when validation minFDE_K has not
+    # improved for more than lr_patience epochs (the weights before issue 11's second training).
+    lr_schedule: str = "cosine"
+    lr_min_factor: float = 0.01
+    lr_decay: float = 0.3
+    lr_patience: int = 1
+    early_stop: int = 3  # stop when validation minFDE_K has not improved for this many epochs
     # Robustness (RobustTraj, CoRL 2022): sigma [m] of Gaussian noise on every observed past position of
     # the training windows (data.perturb_history), drawn once per window; validation stays clean. Off in the paper.
     history_noise: float = 0.0
@@ -68,6 +75,10 @@ class TNTConfig:
             raise ValueError(f"encoder must be 'agent' or 'scene', got {self.encoder!r}")
         if self.target_head not in ("shared", "separate"):
             raise ValueError(f"target_head must be 'shared' or 'separate', got {self.target_head!r}")
+        if self.lr_schedule not in ("cosine", "plateau"):
+            raise ValueError(f"lr_schedule must be 'cosine' or 'plateau', got {self.lr_schedule!r}")
+        if not 0.0 <= self.lr_min_factor <= 1.0:
+            raise ValueError(f"lr_min_factor must be in [0, 1], got {self.lr_min_factor}")
         if self.target_mode not in ("lane", "grid"):
             raise ValueError(f"target_mode must be 'lane' or 'grid', got {self.target_mode!r}")
         if self.grid_centre not in ("agent", "constant_velocity"):

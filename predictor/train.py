@@ -86,10 +86,12 @@ def train(
 ) -> dict:
     """Train TNT, keep the best weights (by validation minFDE_K) at ``out``, resume from ``out``.state.
 
-    Schedule: the learning rate is multiplied by ``lr_decay`` when validation minFDE_K has not
-    improved for more than ``lr_patience`` epochs, and training stops when it has not improved for
-    ``early_stop`` epochs, after ``epochs`` epochs, or once an epoch ends past ``max_minutes`` of
-    training (this run's and the resumed runs' together).
+    Schedule (``config.lr_schedule``): "cosine" lowers the learning rate batch by batch along half a
+    cosine to ``lr_min_factor`` times it at the end of epoch ``epochs``; "plateau" multiplies it by
+    ``lr_decay`` when validation minFDE_K has not improved for more than ``lr_patience`` epochs.
+    Training stops when validation has not improved for ``early_stop`` epochs, after ``epochs``
+    epochs, or once an epoch ends past ``max_minutes`` of training (this run's and the resumed
+    runs' together). A resumed cosine run keeps the length it started with.
 
     The history so far is also written to ``out``.history.json after every epoch (plots read it
     without torch: ``tnt-plan plot learning-curve``).
@@ -117,7 +119,13 @@ def train(
         raise ValueError(f"batch size {config.batch_size} does not split over {world} processes")
     epochs = epochs or config.epochs
     optimizer = torch.optim.Adam(model.net.parameters(), lr=config.learning_rate)
-    scheduler = torch.optim.lr_scheduler.ReduceLROnPlateau(optimizer, factor=config.lr_decay, patience=config.lr_patience)
+    batches_per_epoch = -(-len(train_set) // config.batch_size)
+    if max_batches is not None:
+        batches_per_epoch = min(batches_per_epoch, max_batches)
+    if config.lr_schedule == "cosine":
+        scheduler = torch.optim.lr_scheduler.CosineAnnealingLR(optimizer, T_max=epochs * batches_per_epoch, eta_min=config.lr_min_factor * config.learning_rate)
+    else:
+        scheduler = torch.optim.lr_scheduler.ReduceLROnPlateau(optimizer, factor=config.lr_decay, patience=config.lr_patience)
     history: list[dict] = []
     best = float("inf")
     start_epoch = 0
@@ -176,6 +184,8 @@ def train(
             optimizer.zero_grad()
             losses["total"].backward()
             optimizer.step()
+            if config.lr_schedule == "cosine":
+                scheduler.step()
             sums += torch.tensor([float(losses[name].detach()) for name in LOSS_NAMES], dtype=torch.float64)
             bar.set_postfix(loss=f"{float(losses['total'].detach()):.3f}")
         if distributed:  # every process's mean loss, averaged
@@ -194,7 +204,8 @@ def train(
             shared = [record]
             dist.broadcast_object_list(shared, src=0)
             record = shared[0]
-        scheduler.step(record[f"val_min_fde_k{k}"])
+        if config.lr_schedule == "plateau":
+            scheduler.step(record[f"val_min_fde_k{k}"])
         history.append(record)
         if rank == 0:
             log(json.dumps(record))

@@ -97,7 +97,7 @@ def test_teacher_forcing_uses_the_true_endpoint(tiny_set):
 
 
 def test_overfitting_a_tiny_set_lowers_loss_and_min_fde(tiny_set, tmp_path):
-    config = TNTConfig(batch_size=8, learning_rate=3e-3, lr_patience=1000, early_stop=1000)
+    config = TNTConfig(batch_size=8, learning_rate=3e-3, lr_schedule="plateau", lr_patience=1000, early_stop=1000)  # a constant rate
     data = build_training_set(tiny_set[:16], config, progress=False)
     torch.manual_seed(0)
     before = evaluate(TNT(weights=None, config=config), data)
@@ -181,3 +181,15 @@ def test_noisy_evaluation_uses_its_own_cache_and_the_same_maneuvering_windows(tm
     assert noisy["windows"] == clean["windows"] and noisy["maneuvering_windows"] == clean["maneuvering_windows"]
     assert noisy["tnt_k6"]["all"]["min_fde"] > clean["tnt_k6"]["all"]["min_fde"], "1 m of history noise hurts TNT"
     assert noisy["constant_velocity"] == clean["constant_velocity"], "constant velocity reads only the current state"
+
+
+def test_cosine_schedule_ends_at_its_floor_and_plateau_holds_the_rate(tiny_set, tmp_path):
+    config = TNTConfig(hidden=16, batch_size=4, learning_rate=1e-3, lr_min_factor=0.1, early_stop=10)
+    data = build_training_set(tiny_set[:8], config, progress=False)
+    rates = [h["lr"] for h in train(data, data, tmp_path / "cos.pt", config=config, epochs=3, progress=False, log=lambda _: None)["history"]]
+    assert rates[0] < 1e-3 and rates[0] > rates[1] > rates[2] and rates[2] == pytest.approx(1e-4), rates
+    plateau = TNTConfig(hidden=16, batch_size=4, learning_rate=1e-3, lr_schedule="plateau", lr_patience=10, early_stop=10)
+    rates = [h["lr"] for h in train(data, data, tmp_path / "flat.pt", config=plateau, epochs=3, progress=False, log=lambda _: None)["history"]]
+    assert rates == [1e-3] * 3
+    with pytest.raises(ValueError, match="lr_schedule"):
+        TNTConfig(lr_schedule="step")
