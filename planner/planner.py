@@ -142,7 +142,8 @@ class Planner:
         self.qp = build_qp(config)
         self.qps = {1: self.qp}  # the QP per number of branches (planner.tree)
         self.lanes = LaneSelector(
-            config.lanes, desired_speed=config.desired_speed, horizon=config.horizon, dt=config.dt, vehicle_length=self.model.length
+            config.lanes, desired_speed=config.desired_speed, horizon=config.horizon, dt=config.dt, vehicle_length=self.model.length,
+            allowance_rise=config.comfort_acceleration,
         )
         self.reset()
 
