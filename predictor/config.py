@@ -49,7 +49,10 @@ class TNTConfig:
     # Stage 3: scoring and selection (paper: alpha = 0.01, K = 6).
     num_modes: int = 6  # K
     score_temperature: float = 0.01  # alpha, with D in m^2
-    nms_threshold: float = 4.0  # m^2 of D: a trajectory is kept if D > 4 m^2 (2 m apart at some step) from all kept
+    # m^2 of D: a trajectory is kept if D > 9 m^2 (3 m apart at some step) from all kept. The paper gives
+    # no value; 9 was chosen on the validation split among 0-25 (BENCHMARKS.md): at 4 the six modes
+    # crowd round the likeliest lane and miss the roundabout's other exits.
+    nms_threshold: float = 9.0
 
     # Training (paper: 0.1 / 1.0 / 0.1, Adam, lr 1e-3, batch 128, ~50 epochs).
     loss_weights: tuple[float, float, float] = (0.1, 1.0, 0.1)
