@@ -214,8 +214,7 @@ class PlannerConfig:
         0.8 g, the tyre-road friction limit on dry asphalt (highway-env itself has none) [m/s^2]
     :param curve_acceleration: lateral acceleration allowed in curves; lowers the speed reference [m/s^2]
     :param comfort_acceleration: rate at which the speed reference and the tracking guess move
-        towards the speed the lane allows [m/s^2]; harder braking comes from the collision rows.
-        Also the fastest the lane's speed allowance may rise from one step to the next
+        towards the speed the lane allows [m/s^2]; harder braking comes from the collision rows
     :param max_heading_error: bound on the heading error against the lane direction (relaxed to
         the current error when that is larger) [rad]
     :param weights: the QP's cost weights

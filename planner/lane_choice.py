@@ -29,8 +29,6 @@ class LaneChoice:
     :param speed_terms: what ``speed`` is made of, for ``speed_given``: per lane that limits it, the
         allowance of each kept mode (M,), the lane's desired speed and a floor
     :param modes: the modes the allowances were read from
-    :param cap: the most the allowance may be this step: the last step's plus ``allowance_rise``
-        times the time since (inf on a first step), so ``speed_given`` holds to it too
     """
 
     path: ReferencePath
@@ -40,7 +38,6 @@ class LaneChoice:
     changed: bool
     speed_terms: tuple[tuple[np.ndarray, float, float], ...] = ()
     modes: ForecastModes | None = None
-    cap: float = np.inf
 
     def limiting_modes(self) -> np.ndarray:
         """(M,) the modes that take more than ``LIMITING`` off the speed of a lane that limits the ego's."""
@@ -57,7 +54,7 @@ class LaneChoice:
         speed = np.inf
         for allowance, desired, floor in self.speed_terms:
             speed = min(speed, max(_expected_allowance(allowance, self.modes, desired, keep), floor))
-        return float(min(speed, self.cap)) if self.speed_terms else self.speed
+        return float(speed) if self.speed_terms else self.speed
 
 
 # Fixed choices of the lane choice (the tunable ones are in LaneChoiceSettings).
@@ -88,24 +85,14 @@ class LaneSelector:
     blocked lane's traffic allows (at least ``ROUTE_SPEED_FLOOR`` of the lane's speed), so that a
     gap opens beside the ego.
 
-    The speed allowed falls at once but rises by at most ``allowance_rise`` per second from step
-    to step: a forecast that flips for a step (the car it yields to will stop after all) cannot
-    undo a yield the ego has begun and leave it stopping in the car's path (roundabout seed 1046,
-    BENCHMARKS.md).
-
     :param settings: the costs, times and gaps above
     :param desired_speed: speed wanted where the lanes and traffic allow [m/s]
     :param horizon: planning steps; forecasts are read over them
     :param dt: step [s]
     :param vehicle_length: ego length [m]
-    :param allowance_rise: the fastest the speed allowed may rise between steps [m/s^2]; inf: at once
     """
 
-    def __init__(self, settings: LaneChoiceSettings, *, desired_speed: float, horizon: int, dt: float, vehicle_length: float,
-                 allowance_rise: float = np.inf):  # fmt: skip
-        if not allowance_rise > 0:
-            raise ValueError(f"allowance_rise must be positive, got {allowance_rise}")
-        self.allowance_rise = allowance_rise
+    def __init__(self, settings: LaneChoiceSettings, *, desired_speed: float, horizon: int, dt: float, vehicle_length: float):
         self.settings = settings
         self.desired_speed, self.horizon, self.dt = desired_speed, horizon, dt
         self.horizon_time = horizon * dt
@@ -116,7 +103,6 @@ class LaneSelector:
         self.previous: ReferencePath | None = None
         self.previous_time = -np.inf
         self.last_change = -np.inf
-        self.previous_speed, self.previous_speed_time = np.inf, -np.inf
 
     def remember(self, path: ReferencePath, time: float) -> None:
         """Keep ``path``'s lane as the target from ``time`` on (the planner's fallback follows its own lane)."""
@@ -183,10 +169,6 @@ class LaneSelector:
                 floor = ROUTE_SPEED_FLOOR * min(self.desired_speed, graph.lanes[chosen].speed_limit or np.inf)
                 speed_wanted = min(speed_wanted, max(allowed[lane], floor))
                 terms.append((mode_allowed[lane], desired[lane], floor))
-        elapsed = time - self.previous_speed_time
-        cap = self.previous_speed + self.allowance_rise * elapsed if 0.0 < elapsed <= CONSECUTIVE else np.inf
-        speed_wanted = min(speed_wanted, cap)
-        self.previous_speed, self.previous_speed_time = speed_wanted, time
         if chosen not in paths:
             paths[chosen] = graph.path(chosen, position, ahead, PATH_BEHIND, route)
         self.remember(paths[chosen], time)
@@ -198,7 +180,6 @@ class LaneSelector:
             changed=changed,
             speed_terms=tuple(terms),
             modes=modes,
-            cap=float(cap),
         )
 
     def _target(self, graph: LaneGraph, position, heading: float, on_route: set[int], route, time: float) -> tuple[int, int, int]:

@@ -142,8 +142,7 @@ class Planner:
         self.qp = build_qp(config)
         self.qps = {1: self.qp}  # the QP per number of branches (planner.tree)
         self.lanes = LaneSelector(
-            config.lanes, desired_speed=config.desired_speed, horizon=config.horizon, dt=config.dt, vehicle_length=self.model.length,
-            allowance_rise=config.comfort_acceleration,
+            config.lanes, desired_speed=config.desired_speed, horizon=config.horizon, dt=config.dt, vehicle_length=self.model.length
         )
         self.reset()
 

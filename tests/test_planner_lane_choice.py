@@ -139,21 +139,3 @@ def test_the_speed_given_some_modes_is_the_expectation_over_them():
     assert choice.speed_given(np.ones(modes.count, bool)) == choice.speed  # every mode: the lane choice's own
     assert choice.limiting_modes().tolist() == [True]  # the slow car takes speed off lane 0, which limits the ego
     assert choice.speed_given(np.zeros(modes.count, bool)) == pytest.approx(30.0)  # without it: the desired speed
-
-
-def test_the_speed_allowed_falls_at_once_and_rises_at_allowance_rise():
-    """Both lanes behind 12 m/s cars, then free: the allowance climbs 2 m/s^2 from step to step
-    (also for a tree branch's speed_given), jumps after a pause and falls at once."""
-    blocked = {1: (30.0, 0.0, 12.0, 0.0, 0.0), 2: (30.0, 4.0, 12.0, 0.0, 0.0)}
-    free, held = road({}), road(blocked)
-    lanes, rate_limited = selector(), LaneSelector(LaneChoiceSettings(), desired_speed=30.0, horizon=N, dt=DT, vehicle_length=5.0, allowance_rise=2.0)
-    slow = rate_limited.choose(held[0], EGO, held[1], None, 0.0).speed
-    assert slow == pytest.approx(lanes.choose(held[0], EGO, held[1], None, 0.0).speed) and slow < 20.0
-    rising = rate_limited.choose(free[0], EGO, free[1], None, 0.1)
-    assert rising.speed == pytest.approx(slow + 0.2) and lanes.choose(free[0], EGO, free[1], None, 0.1).speed == 30.0
-    assert rising.speed_given(np.ones(0, dtype=bool)) == pytest.approx(slow + 0.2)
-    assert rate_limited.choose(free[0], EGO, free[1], None, 0.3).speed == pytest.approx(slow + 0.6)
-    assert rate_limited.choose(held[0], EGO, held[1], None, 0.4).speed == pytest.approx(slow)  # falls at once
-    assert rate_limited.choose(free[0], EGO, free[1], None, 2.0).speed == 30.0  # not consecutive: no memory
-    with pytest.raises(ValueError, match="allowance_rise"):
-        LaneSelector(LaneChoiceSettings(), desired_speed=30.0, horizon=N, dt=DT, vehicle_length=5.0, allowance_rise=0.0)
