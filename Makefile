@@ -49,10 +49,10 @@ data: setup
 	$(T) generate --scenario exit --episodes 8 --seed 2 --workers 2 --lanes 4 --density 1.6,2.2 --out data/test/exit
 
 SCENES := highway merge roundabout intersection exit
-# Training stops when validation minFDE_6 has not improved for 3 epochs, or after the epoch that
-# passes 55 min. `make weights` and `make weights-reference` were run side by side, one thread each.
+# The learning rate falls along half a cosine over 10 epochs (about 50 min on one core); training also
+# stops when validation minFDE_6 has not improved for 3 epochs, or after the epoch that passes 55 min.
 TRAIN = $(T) train --data $(addprefix data/train/,$(SCENES)) --val $(addprefix data/val/,$(SCENES)) \
-	--epochs 40 --max-minutes 55 --stride 5 --max-windows 20000 --threads 1
+	--epochs 10 --max-minutes 55 --stride 5 --max-windows 20000 --threads 1
 weights: data
 	$(TRAIN) --encoder scene --out runs/tnt_scene.pt
 	cp runs/tnt_scene.pt predictor/weights/tnt_highway.pt
