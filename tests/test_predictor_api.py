@@ -194,3 +194,13 @@ def test_latency_benchmark_times_both_thread_settings_under_load():
     assert result["runtime"] == "onnx"
     for series in ("tnt", "tnt_torch", "tnt_torch_threads", "constant_velocity"):
         assert set(result[series]) == {1, 4} and all(entry["median_ms"] > 0 for entry in result[series].values())
+
+
+def test_a_file_from_before_the_cosine_schedule_reads_as_trained_on_the_plateau_rule(tmp_path):
+    path = tmp_path / "w.pt"
+    TNT(weights=None, config=TNTConfig(hidden=16)).save(path)
+    payload = torch.load(path, weights_only=True)
+    assert payload["config"]["lr_schedule"] == "cosine"
+    del payload["config"]["lr_schedule"]
+    torch.save(payload, path)
+    assert TNT.load(path).config == TNTConfig(hidden=16, lr_schedule="plateau")
