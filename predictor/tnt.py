@@ -48,10 +48,10 @@ def read_weights(path: str | Path | bytes) -> tuple[TNTConfig, dict]:
     config = payload.get("config")
     if payload.get("version") == 1 and isinstance(config, dict):
         config = _version_1_config(config)
-    if isinstance(config, dict):
-        config = {"lr_schedule": "plateau", **config}  # files from before the cosine schedule were trained on the plateau rule
     elif payload.get("version") != FILE_VERSION:
         raise ValueError(f"weights file {path} has version {payload.get('version')}, expected {FILE_VERSION}")
+    if isinstance(config, dict):
+        config = {"lr_schedule": "plateau", **config}  # files from before the cosine schedule were trained on the plateau rule
     if "state_dict" not in payload:
         raise ValueError(f"weights file {path} holds no state_dict")
     try:

@@ -204,3 +204,7 @@ def test_a_file_from_before_the_cosine_schedule_reads_as_trained_on_the_plateau_
     del payload["config"]["lr_schedule"]
     torch.save(payload, path)
     assert TNT.load(path).config == TNTConfig(hidden=16, lr_schedule="plateau")
+    payload["version"] = 99
+    torch.save(payload, path)
+    with pytest.raises(ValueError, match="has version 99"):
+        TNT.load(path)
