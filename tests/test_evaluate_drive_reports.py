@@ -25,3 +25,12 @@ def test_lost_timings_read_as_unknown():
 def test_the_timings_file_sits_beside_its_report():
     assert timings_path(Path("runs/cell.json")) == Path("runs/cell.timings.json")
     assert timings_path(Path("cell")) == Path("cell.timings.json")
+
+
+def test_report_paths_leave_out_the_timings_files_of_reports_given_beside_them():
+    from pathlib import Path
+
+    from tnt_plan.evaluate.drive_reports import report_paths
+
+    given = ["d/a.json", "d/a.timings.json", "d/b.timings.json", "d/c.json"]
+    assert report_paths(given) == [Path("d/a.json"), Path("d/b.timings.json"), Path("d/c.json")]  # b's report is not given: read, and refused

@@ -7,9 +7,11 @@ import numpy as np
 import pytest
 from PIL import Image
 
+from tnt_plan.cli import _load_report
 from tnt_plan.evaluate import plots
+from tnt_plan.evaluate.drive_reports import report_paths
 
-DRIVE_REPORTS = sorted((Path(__file__).resolve().parents[1] / "docs" / "results" / "drive").glob("*.json"))
+DRIVE_REPORTS = report_paths(sorted((Path(__file__).resolve().parents[1] / "docs" / "results" / "drive").glob("*.json")))
 LATENCY = Path(__file__).resolve().parents[1] / "docs" / "results" / "latency.json"
 
 
@@ -66,7 +68,7 @@ def small_reports() -> list[dict]:
 def drive_reports() -> list[dict]:
     if not DRIVE_REPORTS:
         pytest.skip("no docs/results/drive reports")
-    return [json.loads(path.read_text()) for path in DRIVE_REPORTS]
+    return [_load_report(path) for path in DRIVE_REPORTS]  # with the timings of those that keep them beside
 
 
 def latency_result() -> dict:

@@ -468,7 +468,9 @@ def _load_report(path: Path) -> dict:
 
 def _drive_report(args: argparse.Namespace) -> int:
     """A markdown table of `drive --json` reports (one row per scenario and policy), and optionally a figure."""
-    reports = [_load_report(path) for path in args.reports]
+    from tnt_plan.evaluate.drive_reports import report_paths
+
+    reports = [_load_report(path) for path in report_paths(args.reports)]
     if args.plot is not None:
         from tnt_plan.evaluate.plots import scoreboard_figure  # matplotlib only when a figure is asked for
 
@@ -522,7 +524,9 @@ def _plot(args: argparse.Namespace) -> int:
     elif args.what == "latency":
         plots.latency_figure(one_json("JSON file"), args.out)
     elif args.what == "planner-time":
-        plots.planner_time_figure([_load_report(path) for path in args.inputs], args.out)
+        from tnt_plan.evaluate.drive_reports import report_paths
+
+        plots.planner_time_figure([_load_report(path) for path in report_paths(args.inputs)], args.out)
     elif args.what == "qp":
         plots.qp_solver_figure(one_json("JSON file"), args.out)
     print(f"figure: {args.out}")

@@ -19,6 +19,14 @@ def timings_path(report: Path) -> Path:
     return report.with_name(report.name.removesuffix(".json") + ".timings.json")
 
 
+def report_paths(paths) -> list[Path]:
+    """The drive reports among ``paths``, as a shell glob such as ``runs/drive/*.json`` names them:
+    a timings file is read with its report, so one whose report is also given is left out."""
+    paths = [Path(p) for p in paths]
+    given = set(paths)
+    return [p for p in paths if not (p.name.endswith(".timings.json") and p.with_name(p.name.removesuffix(".timings.json") + ".json") in given)]
+
+
 def split_timings(report: dict) -> tuple[dict, dict]:
     """A drive report without its wall-clock fields, and those fields: {"aggregate": {...}, "episodes": {seed: {...}}}."""
     # Only the keys a report has: one written before a timing key existed keeps its shape.
