@@ -23,8 +23,8 @@ def report_paths(paths) -> list[Path]:
     """The drive reports among ``paths``, as a shell glob such as ``runs/drive/*.json`` names them:
     a timings file is read with its report, so one whose report is also given is left out."""
     paths = [Path(p) for p in paths]
-    given = set(paths)
-    return [p for p in paths if not (p.name.endswith(".timings.json") and p.with_name(p.name.removesuffix(".timings.json") + ".json") in given)]
+    companions = {timings_path(p) for p in paths}
+    return [p for p in paths if p not in companions]
 
 
 def split_timings(report: dict) -> tuple[dict, dict]:
