@@ -119,7 +119,8 @@ class LaneChoiceSettings:
     :param dwell_time: minimum time between lane changes [s]
     :param headway: time gap kept to the car ahead and needed behind for a lane change [s]
     :param min_gap: bumper gap kept at standstill [m]
-    :param check_probability: modes at least this likely must leave the gap for a lane change free
+    :param check_probability: modes at least this likely must leave the gap for a lane change free, and
+        hold the ego at a junction's entry while they may cross beyond it
     :param yield_deceleration: the ego yields to crossing traffic only if it can stop at this
         rate, and a car ahead in a target lane must stay ahead of the ego braking at it: a firm
         but not an emergency stop [m/s^2]

@@ -27,7 +27,8 @@ class LaneChoice:
     :param speed: the speed the chosen lane allows now (desired speed capped by the traffic ahead) [m/s]
     :param changed: whether the choice moved to another lane this step
     :param speed_terms: what ``speed`` is made of, for ``speed_given``: per lane that limits it, the
-        allowance of each kept mode (M,), the lane's desired speed and a floor
+        allowance of each kept mode (M,), which modes hold the ego at a junction's entry (M,), the
+        lane's desired speed and a floor
     :param modes: the modes the allowances were read from
     """
 
@@ -36,7 +37,7 @@ class LaneChoice:
     costs: dict[str, float]
     speed: float
     changed: bool
-    speed_terms: tuple[tuple[np.ndarray, float, float], ...] = ()
+    speed_terms: tuple[tuple[np.ndarray, np.ndarray, float, float], ...] = ()
     modes: ForecastModes | None = None
 
     def limiting_modes(self) -> np.ndarray:
@@ -44,16 +45,16 @@ class LaneChoice:
         if self.modes is None:
             return np.zeros(0, dtype=bool)
         limiting = np.zeros(self.modes.count, dtype=bool)
-        for allowance, desired, _ in self.speed_terms:
+        for allowance, _, desired, _ in self.speed_terms:
             limiting |= allowance < desired - LIMITING
         return limiting
 
     def speed_given(self, keep: np.ndarray) -> float:
         """The speed the chosen lane allows if only the modes ``keep`` (M,) bool can happen (a
-        scenario-tree branch): each agent's allowance is then the expectation over its kept modes."""
+        scenario-tree branch): each agent's allowance is then read from its kept modes alone."""
         speed = np.inf
-        for allowance, desired, floor in self.speed_terms:
-            speed = min(speed, max(_expected_allowance(allowance, self.modes, desired, keep), floor))
+        for allowance, held, desired, floor in self.speed_terms:
+            speed = min(speed, max(_expected_allowance(allowance, self.modes, desired, keep, held), floor))
         return float(speed) if self.speed_terms else self.speed
 
 
@@ -133,7 +134,8 @@ class LaneSelector:
         candidates = {target: 0.0, **{lane: float(offset) for lane, offset in zip(others, lateral_all[1 : 1 + len(others)])}}
         s_items, e_items = s_all[1 + len(others) :].reshape(points.shape[:2]), lateral_all[1 + len(others) :].reshape(points.shape[:2])
         crossing = self._crossing(points, s_items, every)
-        costs, allowed, changes, blocked, mode_allowed, desired = {}, {}, {}, {}, {}, {}
+        hold = paths[target].lane_end(float(s_ego[0])) - 0.5 * self.vehicle_length
+        costs, allowed, changes, blocked, mode_allowed, mode_held, desired = {}, {}, {}, {}, {}, {}, {}
         for lane, offset in candidates.items():
             limit = graph.lanes[lane].speed_limit or np.inf
             lane_desired = min(self.desired_speed, limit)
@@ -143,9 +145,11 @@ class LaneSelector:
             # modes drift a metre towards the line would hold the ego beside it.
             in_lane = lateral < 0.5 * graph.width[lane] + 0.5 * modes.size[:, 1, None] - 0.5
             occupied = lateral < 0.5 * graph.width[lane]
-            mode_allowed[lane] = self._speed_allowed(s_items, occupied, crossing, times, s_ego=s_ego[0], speed=speed, lane_desired=lane_desired, modes=modes)
+            mode_allowed[lane], mode_held[lane] = self._speed_allowed(
+                s_items, occupied, crossing, times, s_ego=s_ego[0], speed=speed, lane_desired=lane_desired, modes=modes, hold=hold
+            )
             desired[lane] = lane_desired
-            allowed[lane] = _expected_allowance(mode_allowed[lane], modes, lane_desired)
+            allowed[lane] = _expected_allowance(mode_allowed[lane], modes, lane_desired, held=mode_held[lane])
             changes[lane] = self._route_changes(graph, lane, route)
             needs_gap = lane != target or lane != physical
             blocked[lane] = needs_gap and not self._gap_is_safe(s_items, in_lane, times, s_ego=s_ego[0], speed=speed, modes=modes)
@@ -158,17 +162,17 @@ class LaneSelector:
         if changed:
             self.last_change = time
         speed_wanted = allowed[chosen]
-        terms = [(mode_allowed[chosen], desired[chosen], -np.inf)]
+        terms = [(mode_allowed[chosen], mode_held[chosen], desired[chosen], -np.inf)]
         if chosen != physical:  # until it has left its lane, the ego keeps behind that lane's traffic too
             speed_wanted = min(speed_wanted, allowed[physical])
-            terms.append((mode_allowed[physical], desired[physical], -np.inf))
+            terms.append((mode_allowed[physical], mode_held[physical], desired[physical], -np.inf))
         # The route needs a lane change that traffic blocks: adapt to that lane's traffic so a gap
         # opens beside the ego (but do not crawl for it).
         for lane in candidates:
             if changes[lane] < changes[chosen] and blocked[lane]:
                 floor = ROUTE_SPEED_FLOOR * min(self.desired_speed, graph.lanes[chosen].speed_limit or np.inf)
                 speed_wanted = min(speed_wanted, max(allowed[lane], floor))
-                terms.append((mode_allowed[lane], desired[lane], floor))
+                terms.append((mode_allowed[lane], mode_held[lane], desired[lane], floor))
         if chosen not in paths:
             paths[chosen] = graph.path(chosen, position, ahead, PATH_BEHIND, route)
         self.remember(paths[chosen], time)
@@ -290,8 +294,10 @@ class LaneSelector:
         travel = np.linalg.norm(np.gradient(points, axis=1), axis=2)
         return (travel > CROSSING_SPEED * every * self.dt) & (np.gradient(s, axis=1) < np.cos(CROSSING_ANGLE) * travel)
 
-    def _speed_allowed(self, s_items, in_lane, crossing, times, *, s_ego: float, speed: float, lane_desired: float, modes: ForecastModes) -> np.ndarray:
-        """The speed each kept mode allows in a lane (M,); ``_expected_allowance`` weighs them per agent.
+    def _speed_allowed(self, s_items, in_lane, crossing, times, *, s_ego: float, speed: float, lane_desired: float, modes: ForecastModes,
+                       hold: float = np.inf) -> tuple[np.ndarray, np.ndarray]:  # fmt: skip
+        """The speed each kept mode allows in a lane (M,), and which modes hold the ego at a junction's
+        entry (M,) bool; ``_expected_allowance`` combines them per agent.
 
         A mode of an agent ahead of the ego now that is in the lane ahead of the ego's current
         position at forecast time t (0.2 s, 0.4 s, ...) allows the
@@ -300,18 +306,28 @@ class LaneSelector:
         a gap ``min_gap + headway * v_l``; a car crossing the path only limits the ego at the
         times it is on it. The agent's allowance is the expectation over its kept modes (modes
         never in the lane allow the lane's desired speed); the lane's is the smallest over agents.
+
+        ``hold`` is where the ego waits for a car that crosses beyond the lane it is in: its front at
+        that lane's end (a junction's entry), not inside the junction, where traffic turning out
+        of the other lanes sweeps and a follower on another branch does not see it. A mode of at
+        least ``check_probability`` that slows the ego there holds it.
         """
         if modes.count == 0 or len(times) < 2:
-            return np.full(modes.count, lane_desired)
+            return np.full(modes.count, lane_desired), np.zeros(modes.count, dtype=bool)
         later = slice(1, None)  # t = 0 is the collision constraints' business
         # Only agents ahead now lead: a follower's future positions pass the ego's current one too.
         ahead = in_lane[:, later] & (s_items[:, later] > s_ego) & (s_items[:, :1] > s_ego)
         room = s_items[:, later] - s_ego - self.vehicle_length - self.settings.min_gap
+        stopping = speed**2 / (2.0 * self.settings.yield_deceleration)
+        # A car crossing beyond the ego's lane is waited for at the lane's end, while the ego can still stop there.
+        at_entry = crossing[:, later] & (s_items[:, later] > hold + 0.5 * self.vehicle_length) & (hold - s_ego >= stopping)
+        room = np.where(at_entry, np.minimum(room, hold - s_ego), room)
         # Yield to a crossing car only while the ego can still stop before it at a firm rate;
         # past that point, stopping would leave it in the crossing car's way: it commits.
-        ahead &= ~crossing[:, later] | (room >= speed**2 / (2.0 * self.settings.yield_deceleration))
+        ahead &= ~crossing[:, later] | (room >= stopping)
         reach = room / (times[later] + self.settings.headway)
-        return np.clip(np.where(ahead, reach, lane_desired).min(axis=1), 0.0, lane_desired)
+        held = (np.where(at_entry & ahead, reach, np.inf).min(axis=1) < lane_desired) & (modes.probability >= self.settings.check_probability)
+        return np.clip(np.where(ahead, reach, lane_desired).min(axis=1), 0.0, lane_desired), held
 
     def _gap_is_safe(self, s_items, in_lane, times, *, s_ego: float, speed: float, modes: ForecastModes) -> bool:
         """Whether no likely mode in the lane comes within the required gap of the ego.
@@ -336,13 +352,25 @@ class LaneSelector:
         return not np.any(close & in_lane & likely[:, None])
 
 
-def _expected_allowance(allowed: np.ndarray, modes: ForecastModes, lane_desired: float, keep: np.ndarray | None = None) -> float:
+def _expected_allowance(
+    allowed: np.ndarray, modes: ForecastModes, lane_desired: float, keep: np.ndarray | None = None, held: np.ndarray | None = None
+) -> float:
     """A lane's speed from its modes' allowances (M,): per agent the expectation over its modes
-    (those in ``keep``, when given), then the least over agents, at most ``lane_desired``."""
+    (those in ``keep``, when given), then the least over agents, at most ``lane_desired``.
+
+    Entering a junction is all or nothing: an agent with a kept mode in ``held`` allows what its
+    slowest kept mode does. On the expectation the ego would creep into the junction while the car
+    may still cross, and then stop inside it for the next one.
+    """
     if modes.count == 0:
         return lane_desired
     keep = np.ones(modes.count, dtype=bool) if keep is None else keep
     _, agent = np.unique(modes.agent_id, return_inverse=True)
     mass = np.bincount(agent, weights=modes.probability * keep, minlength=agent.max() + 1)
     expected = np.bincount(agent, weights=modes.probability * allowed * keep, minlength=agent.max() + 1) / np.maximum(mass, 1e-12)
+    if held is not None and np.any(held & keep):
+        slowest = np.full(len(mass), np.inf)
+        np.minimum.at(slowest, agent[keep], allowed[keep])
+        entering = np.bincount(agent, weights=held & keep, minlength=len(mass)) > 0
+        expected = np.where(entering, slowest, expected)
     return float(min(lane_desired, expected[mass > 0].min(initial=lane_desired)))

@@ -84,6 +84,12 @@ class ReferencePath:
         """Id of the lane the path follows at arc length ``s``."""
         return self.lane_ids[int(self.value_at(self.lane_of_point, np.array([s]))[0])]
 
+    def lane_end(self, s: float) -> float:
+        """Arc length where the lane the path follows at ``s`` hands over to the next (inf if it never does)."""
+        index = int(np.clip(np.searchsorted(self.arc, s, side="right") - 1, 0, len(self.arc) - 1))
+        later = np.flatnonzero(self.lane_of_point[index:] != self.lane_of_point[index])
+        return float(self.arc[index + later[0]]) if len(later) else np.inf
+
     def project(self, queries: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Arc length and signed lateral offset (along the left normal (-t_y, t_x)) of each query.
 

@@ -139,3 +139,57 @@ def test_the_speed_given_some_modes_is_the_expectation_over_them():
     assert choice.speed_given(np.ones(modes.count, bool)) == choice.speed  # every mode: the lane choice's own
     assert choice.limiting_modes().tolist() == [True]  # the slow car takes speed off lane 0, which limits the ego
     assert choice.speed_given(np.zeros(modes.count, bool)) == pytest.approx(30.0)  # without it: the desired speed
+
+
+# A junction on a straight road: the approach lane a:b:0 ends at x = -1, the junction's lane b:c:0 runs
+# from x = 0 to 30, then c:d:0; 10 m/s everywhere. Agent 1 stands 12 m to the side of x = 15.
+CROSSING = np.array([0.0, 8.0])  # crosses the junction's lane at 8 m/s: on it (|y| < 2 m) from 1.25 s to 1.75 s
+TURNING_AWAY = np.array([0.0, -8.0])
+
+
+def junction_speed(ego_x: float, ego_speed: float, modes: dict, split: bool = True) -> float:
+    """The speed the lane choice allows with agent 1's modes {velocity: probability} (``split=False``: one lane, no junction)."""
+    x = np.arange(-60.0, 200.0)
+    if split:
+        pieces = [("a:b:0", x <= -1), ("b:c:0", (x >= 0) & (x <= 30)), ("c:d:0", x > 30)]
+    else:
+        pieces = [("a:d:0", x == x)]
+    lanes = [Lane(name, np.stack([x[part], np.zeros(part.sum())], axis=1), 4.0, 10.0) for name, part in pieces]
+    history = np.zeros((2, 11, 5))
+    history[0, :, :4] = [ego_x, 0.0, ego_speed, 0.0]
+    history[1, :, :2] = [15.0, -12.0]
+    scene = Scene(0.0, DT, np.array([0, 1]), 0, history, np.ones((2, 11), bool), np.tile(SIZE, (2, 1)), lanes)
+    t = np.arange(1, N + 1)[:, None] * DT
+    velocities, probabilities = zip(*sorted(modes.items(), key=lambda item: -item[1]))
+    trajectories = np.stack([np.array([15.0, -12.0]) + t * np.asarray(v) for v in velocities])
+    forecast = AgentForecast(1, trajectories, np.array(probabilities), DT)
+    ego = np.array([ego_x, 0.0, 0.0, ego_speed])
+    return selector().choose(LaneGraph(lanes), ego, stack_modes(scene, {1: forecast}, N, epsilon=0.0), None, 0.0).speed
+
+
+def test_it_waits_for_crossing_traffic_at_the_end_of_its_lane_not_inside_the_junction():
+    # The car is on the path at the 1.4 s and 1.6 s samples; the ego may arrive 1 s (headway) after that.
+    # In the junction's lane it waits with its front at the approach lane's end: 10 - 2.5 = 7.5 m of room ...
+    assert junction_speed(-10.0, 2.0, {tuple(CROSSING): 1.0}) == pytest.approx(7.5 / 2.6)
+    # ... on a road without a junction, 7 m (a length and min_gap) before the car: 25 - 7 = 18 m.
+    assert junction_speed(-10.0, 2.0, {tuple(CROSSING): 1.0}, split=False) == pytest.approx(18.0 / 2.6)
+
+
+def test_inside_the_junction_it_yields_before_the_crossing_car_as_on_any_road():
+    # Past the approach lane's end there is no line to wait at: 10 - 7 = 3 m of room.
+    assert junction_speed(5.0, 2.0, {tuple(CROSSING): 1.0}) == pytest.approx(3.0 / 2.6)
+    assert junction_speed(5.0, 2.0, {tuple(CROSSING): 1.0}, split=False) == pytest.approx(3.0 / 2.6)
+
+
+def test_too_close_to_stop_at_the_line_it_yields_as_without_one():
+    # At 8 m/s it needs 64 / 6 = 10.7 m to stop at 3 m/s^2: 1.5 m to the line is too short, the 12 m to the car is not.
+    assert junction_speed(-4.0, 8.0, {tuple(CROSSING): 1.0}) == pytest.approx(12.0 / 2.6)
+
+
+def test_entering_is_all_or_nothing_for_a_mode_of_at_least_check_probability():
+    # A 30 % crossing mode holds the ego at the line as a certain one does, not 30 % of the way ...
+    assert junction_speed(-10.0, 2.0, {tuple(CROSSING): 0.3, tuple(TURNING_AWAY): 0.7}) == pytest.approx(7.5 / 2.6)
+    # ... while a 5 % one (below check_probability, 0.1) only takes its share off the lane's 10 m/s.
+    assert junction_speed(-10.0, 2.0, {tuple(CROSSING): 0.05, tuple(TURNING_AWAY): 0.95}) == pytest.approx(0.05 * 7.5 / 2.6 + 0.95 * 10.0)
+    # Without a junction the expectation holds at any probability.
+    assert junction_speed(-10.0, 2.0, {tuple(CROSSING): 0.3, tuple(TURNING_AWAY): 0.7}, split=False) == pytest.approx(0.3 * 18.0 / 2.6 + 0.7 * 10.0)

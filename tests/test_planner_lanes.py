@@ -237,3 +237,12 @@ def test_path_behind_follows_the_lane_and_extends_straight_before_its_start():
 @pytest.mark.parametrize("lane_id", ["a:b:--1", "a:b:\u00b2", "a:b:+1"])
 def test_parse_lane_id_rejects_what_int_would_not_read(lane_id):
     assert parse_lane_id(lane_id) is None
+
+
+def test_lane_end_is_where_the_path_hands_over_to_the_next_lane():
+    points = np.stack([np.arange(0.0, 20.0), np.zeros(20)], axis=1)
+    path = ReferencePath(points, np.full(20, np.inf), np.full(20, 4.0), ("a:b:0", "b:c:0"), lane_of_point=(np.arange(20) >= 12).astype(int))
+    assert path.lane_end(3.0) == pytest.approx(12.0)
+    assert path.lane_end(11.5) == pytest.approx(12.0)
+    assert path.lane_end(12.0) == np.inf  # the last lane: the path never leaves it
+    assert path.lane_end(15.0) == np.inf
