@@ -147,8 +147,8 @@ CROSSING = np.array([0.0, 8.0])  # crosses the junction's lane at 8 m/s: on it (
 TURNING_AWAY = np.array([0.0, -8.0])
 
 
-def junction_speed(ego_x: float, ego_speed: float, modes: dict, split: bool = True) -> float:
-    """The speed the lane choice allows with agent 1's modes {velocity: probability} (``split=False``: one lane, no junction)."""
+def junction_choice(ego_x: float, ego_speed: float, modes: dict, split: bool = True):
+    """The lane choice with agent 1's modes {velocity: probability}, likeliest first (``split=False``: one lane, no junction)."""
     x = np.arange(-60.0, 200.0)
     if split:
         pieces = [("a:b:0", x <= -1), ("b:c:0", (x >= 0) & (x <= 30)), ("c:d:0", x > 30)]
@@ -164,7 +164,11 @@ def junction_speed(ego_x: float, ego_speed: float, modes: dict, split: bool = Tr
     trajectories = np.stack([np.array([15.0, -12.0]) + t * np.asarray(v) for v in velocities])
     forecast = AgentForecast(1, trajectories, np.array(probabilities), DT)
     ego = np.array([ego_x, 0.0, 0.0, ego_speed])
-    return selector().choose(LaneGraph(lanes), ego, stack_modes(scene, {1: forecast}, N, epsilon=0.0), None, 0.0).speed
+    return selector().choose(LaneGraph(lanes), ego, stack_modes(scene, {1: forecast}, N, epsilon=0.0), None, 0.0)
+
+
+def junction_speed(ego_x: float, ego_speed: float, modes: dict, split: bool = True) -> float:
+    return junction_choice(ego_x, ego_speed, modes, split).speed
 
 
 def test_it_waits_for_crossing_traffic_at_the_end_of_its_lane_not_inside_the_junction():
@@ -193,3 +197,10 @@ def test_entering_is_all_or_nothing_for_a_mode_of_at_least_check_probability():
     assert junction_speed(-10.0, 2.0, {tuple(CROSSING): 0.05, tuple(TURNING_AWAY): 0.95}) == pytest.approx(0.05 * 7.5 / 2.6 + 0.95 * 10.0)
     # Without a junction the expectation holds at any probability.
     assert junction_speed(-10.0, 2.0, {tuple(CROSSING): 0.3, tuple(TURNING_AWAY): 0.7}, split=False) == pytest.approx(0.3 * 18.0 / 2.6 + 0.7 * 10.0)
+
+
+def test_a_tree_branch_without_the_crossing_mode_is_not_held():
+    choice = junction_choice(-10.0, 2.0, {tuple(CROSSING): 0.3, tuple(TURNING_AWAY): 0.7})  # modes: turning away, crossing
+    assert choice.speed_given(np.array([True, True])) == pytest.approx(7.5 / 2.6)
+    assert choice.speed_given(np.array([True, False])) == pytest.approx(10.0)
+    assert choice.speed_given(np.array([False, True])) == pytest.approx(7.5 / 2.6)
