@@ -134,7 +134,7 @@ class LaneSelector:
         candidates = {target: 0.0, **{lane: float(offset) for lane, offset in zip(others, lateral_all[1 : 1 + len(others)])}}
         s_items, e_items = s_all[1 + len(others) :].reshape(points.shape[:2]), lateral_all[1 + len(others) :].reshape(points.shape[:2])
         crossing = self._crossing(points, s_items, every)
-        hold = paths[target].lane_end(float(s_ego[0])) - 0.5 * self.vehicle_length
+        entry = paths[target].lane_end(float(s_ego[0]))
         costs, allowed, changes, blocked, mode_allowed, mode_held, desired = {}, {}, {}, {}, {}, {}, {}
         for lane, offset in candidates.items():
             limit = graph.lanes[lane].speed_limit or np.inf
@@ -146,7 +146,7 @@ class LaneSelector:
             in_lane = lateral < 0.5 * graph.width[lane] + 0.5 * modes.size[:, 1, None] - 0.5
             occupied = lateral < 0.5 * graph.width[lane]
             mode_allowed[lane], mode_held[lane] = self._speed_allowed(
-                s_items, occupied, crossing, times, s_ego=s_ego[0], speed=speed, lane_desired=lane_desired, modes=modes, hold=hold
+                s_items, occupied, crossing, times, s_ego=s_ego[0], speed=speed, lane_desired=lane_desired, modes=modes, entry=entry
             )
             desired[lane] = lane_desired
             allowed[lane] = _expected_allowance(mode_allowed[lane], modes, lane_desired, held=mode_held[lane])
@@ -295,7 +295,7 @@ class LaneSelector:
         return (travel > CROSSING_SPEED * every * self.dt) & (np.gradient(s, axis=1) < np.cos(CROSSING_ANGLE) * travel)
 
     def _speed_allowed(self, s_items, in_lane, crossing, times, *, s_ego: float, speed: float, lane_desired: float, modes: ForecastModes,
-                       hold: float = np.inf) -> tuple[np.ndarray, np.ndarray]:  # fmt: skip
+                       entry: float = np.inf) -> tuple[np.ndarray, np.ndarray]:  # fmt: skip
         """The speed each kept mode allows in a lane (M,), and which modes hold the ego at a junction's
         entry (M,) bool; ``_expected_allowance`` combines them per agent.
 
@@ -307,10 +307,10 @@ class LaneSelector:
         times it is on it. The agent's allowance is the expectation over its kept modes (modes
         never in the lane allow the lane's desired speed); the lane's is the smallest over agents.
 
-        ``hold`` is where the ego waits for a car that crosses beyond the lane it is in: its front at
-        that lane's end (a junction's entry), not inside the junction, where traffic turning out
-        of the other lanes sweeps and a follower on another branch does not see it. A mode of at
-        least ``check_probability`` that slows the ego there holds it.
+        ``entry`` is where the lane the ego is in ends along the path (a junction's entry): for a
+        car that crosses beyond it the ego waits with its front there, not inside the junction,
+        where traffic turning out of the other lanes sweeps and a follower on another branch does
+        not see it. A mode of at least ``check_probability`` that slows the ego there holds it.
         """
         if modes.count == 0 or len(times) < 2:
             return np.full(modes.count, lane_desired), np.zeros(modes.count, dtype=bool)
@@ -320,7 +320,8 @@ class LaneSelector:
         room = s_items[:, later] - s_ego - self.vehicle_length - self.settings.min_gap
         stopping = speed**2 / (2.0 * self.settings.yield_deceleration)
         # A car crossing beyond the ego's lane is waited for at the lane's end, while the ego can still stop there.
-        at_entry = crossing[:, later] & (s_items[:, later] > hold + 0.5 * self.vehicle_length) & (hold - s_ego >= stopping)
+        hold = entry - 0.5 * self.vehicle_length
+        at_entry = crossing[:, later] & (s_items[:, later] > entry) & (hold - s_ego >= stopping)
         room = np.where(at_entry, np.minimum(room, hold - s_ego), room)
         # Yield to a crossing car only while the ego can still stop before it at a firm rate;
         # past that point, stopping would leave it in the crossing car's way: it commits.

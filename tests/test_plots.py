@@ -7,11 +7,10 @@ import numpy as np
 import pytest
 from PIL import Image
 
-from tnt_plan.cli import _load_report
+from tnt_plan.cli import _load_reports
 from tnt_plan.evaluate import plots
-from tnt_plan.evaluate.drive_reports import report_paths
 
-DRIVE_REPORTS = report_paths(sorted((Path(__file__).resolve().parents[1] / "docs" / "results" / "drive").glob("*.json")))
+DRIVE_REPORTS = sorted((Path(__file__).resolve().parents[1] / "docs" / "results" / "drive").glob("*.json"))  # reports and their timings files
 LATENCY = Path(__file__).resolve().parents[1] / "docs" / "results" / "latency.json"
 
 
@@ -68,7 +67,7 @@ def small_reports() -> list[dict]:
 def drive_reports() -> list[dict]:
     if not DRIVE_REPORTS:
         pytest.skip("no docs/results/drive reports")
-    return [_load_report(path) for path in DRIVE_REPORTS]  # with the timings of those that keep them beside
+    return _load_reports(DRIVE_REPORTS)  # each report with its timings
 
 
 def latency_result() -> dict:

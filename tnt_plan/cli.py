@@ -466,11 +466,16 @@ def _load_report(path: Path) -> dict:
         raise ValueError(f"{timings} is not a readable timings file of {path} ({error}); delete it (the timings are then unknown)") from None
 
 
-def _drive_report(args: argparse.Namespace) -> int:
-    """A markdown table of `drive --json` reports (one row per scenario and policy), and optionally a figure."""
+def _load_reports(paths) -> list[dict]:
+    """The drive reports a shell glob names (``runs/drive/*.json``), each with its timings; the timings files themselves are not reports."""
     from tnt_plan.evaluate.drive_reports import report_paths
 
-    reports = [_load_report(path) for path in report_paths(args.reports)]
+    return [_load_report(path) for path in report_paths(paths)]
+
+
+def _drive_report(args: argparse.Namespace) -> int:
+    """A markdown table of `drive --json` reports (one row per scenario and policy), and optionally a figure."""
+    reports = _load_reports(args.reports)
     if args.plot is not None:
         from tnt_plan.evaluate.plots import scoreboard_figure  # matplotlib only when a figure is asked for
 
@@ -524,9 +529,7 @@ def _plot(args: argparse.Namespace) -> int:
     elif args.what == "latency":
         plots.latency_figure(one_json("JSON file"), args.out)
     elif args.what == "planner-time":
-        from tnt_plan.evaluate.drive_reports import report_paths
-
-        plots.planner_time_figure([_load_report(path) for path in report_paths(args.inputs)], args.out)
+        plots.planner_time_figure(_load_reports(args.inputs), args.out)
     elif args.what == "qp":
         plots.qp_solver_figure(one_json("JSON file"), args.out)
     print(f"figure: {args.out}")
