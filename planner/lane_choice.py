@@ -64,6 +64,7 @@ PATH_BEHIND = 10.0  # m of reference path behind the ego: a chord into the targe
 PATH_AHEAD = 30.0  # m of path beyond what the horizon covers at the current speed ...
 MIN_PATH_AHEAD = 50.0  # ... and at least this much
 SAMPLE_EVERY = 0.2  # s between forecast samples: a car crossing at 8 m/s spends about half a second on the path
+ENTRY_LOOKAHEAD = 2.0  # s past the forecasts, each mode at its last velocity, that a junction's entry waits for: a left turn from standstill takes about 5 s
 CROSSING_SPEED = 1.0  # m/s; a mode moving faster than this ...
 CROSSING_ANGLE = np.pi / 4  # ... more than this off the path's direction crosses it
 ROUTE_SPEED_FLOOR = 0.5  # waiting for a gap the route needs, the ego keeps at least this share of the lane's speed
@@ -127,6 +128,7 @@ class LaneSelector:
         paths = {target: graph.path(start, position, ahead, PATH_BEHIND, route)}
         others = self._other_lanes(graph, physical, target, position, route, on_route)
         points, times, every = self._mode_samples(modes)
+        forecast = int(np.sum(times <= self.horizon_time + 1e-9))  # the samples after these extend the modes (ENTRY_LOOKAHEAD)
         # One projection onto the target's path: the ego, the other candidates' nearest points, the mode samples.
         queries = np.vstack([position[None], graph.points[[graph.nearest_point(lane, position) for lane in others]], points.reshape(-1, 2)])
         s_all, lateral_all = paths[target].project(queries)
@@ -146,13 +148,14 @@ class LaneSelector:
             in_lane = lateral < 0.5 * graph.width[lane] + 0.5 * modes.size[:, 1, None] - 0.5
             occupied = lateral < 0.5 * graph.width[lane]
             mode_allowed[lane], mode_held[lane] = self._speed_allowed(
-                s_items, occupied, crossing, times, s_ego=s_ego[0], speed=speed, lane_desired=lane_desired, modes=modes, entry=entry
+                s_items, occupied, crossing, times, s_ego=s_ego[0], speed=speed, lane_desired=lane_desired, modes=modes, entry=entry,
+                forecast=forecast,
             )
             desired[lane] = lane_desired
             allowed[lane] = _expected_allowance(mode_allowed[lane], modes, lane_desired, held=mode_held[lane])
             changes[lane] = self._route_changes(graph, lane, route)
             needs_gap = lane != target or lane != physical
-            blocked[lane] = needs_gap and not self._gap_is_safe(s_items, in_lane, times, s_ego=s_ego[0], speed=speed, modes=modes)
+            blocked[lane] = needs_gap and not self._gap_is_safe(s_items[:, :forecast], in_lane[:, :forecast], times[:forecast], s_ego=s_ego[0], speed=speed, modes=modes)
             costs[lane] = self._cost(graph, lane, lane_desired - allowed[lane], changes[lane], blocked[lane], position, route,
                                      is_target=lane == target, time=time, target_cost=costs.get(target, 0.0))  # fmt: skip
         # The target only loses its place to a finite alternative; if everything is unsafe stay put.
@@ -280,12 +283,19 @@ class LaneSelector:
         return left
 
     def _mode_samples(self, modes: ForecastModes) -> tuple[np.ndarray, np.ndarray, int]:
-        """Every mode's position now and every ``SAMPLE_EVERY`` of the forecast: (M, S, 2), the times (S,), steps between samples."""
+        """Every mode's position now and every ``SAMPLE_EVERY`` of the forecast, then on for
+        ``ENTRY_LOOKAHEAD`` at the mode's last velocity: (M, S, 2), the times (S,), steps between samples."""
         every = max(1, int(round(SAMPLE_EVERY / self.dt)))
         steps = np.arange(0, self.horizon + 1, every)
         steps = steps[steps <= modes.positions.shape[1]]
         points = np.concatenate([modes.start[:, None], modes.positions[:, steps[1:] - 1]], axis=1)
-        return points, steps * self.dt, every
+        times = steps * self.dt
+        if len(times) < 2:
+            return points, times, every
+        extra = np.arange(1, int(round(ENTRY_LOOKAHEAD / (every * self.dt))) + 1) * every * self.dt
+        velocity = (points[:, -1] - points[:, -2]) / (times[-1] - times[-2])
+        points = np.concatenate([points, points[:, -1:] + velocity[:, None] * extra[None, :, None]], axis=1)
+        return points, np.concatenate([times, times[-1] + extra]), every
 
     def _crossing(self, points: np.ndarray, s: np.ndarray, every: int) -> np.ndarray:
         """(M, S) whether a mode sample moves across the path: faster than ``CROSSING_SPEED``, more than ``CROSSING_ANGLE`` off it."""
@@ -295,7 +305,7 @@ class LaneSelector:
         return (travel > CROSSING_SPEED * every * self.dt) & (np.gradient(s, axis=1) < np.cos(CROSSING_ANGLE) * travel)
 
     def _speed_allowed(self, s_items, in_lane, crossing, times, *, s_ego: float, speed: float, lane_desired: float, modes: ForecastModes,
-                       entry: float = np.inf) -> tuple[np.ndarray, np.ndarray]:  # fmt: skip
+                       entry: float = np.inf, forecast: int | None = None) -> tuple[np.ndarray, np.ndarray]:  # fmt: skip
         """The speed each kept mode allows in a lane (M,), and which modes hold the ego at a junction's
         entry (M,) bool; ``_expected_allowance`` combines them per agent.
 
@@ -311,18 +321,22 @@ class LaneSelector:
         car that crosses beyond it the ego waits with its front there, not inside the junction,
         where traffic turning out of the other lanes sweeps and a follower on another branch does
         not see it. A mode of at least ``check_probability`` that slows the ego there holds it.
+        Only this wait reads the samples after the first ``forecast`` (the modes extended at their
+        last velocity): a car that reaches the path in 4 s crosses it while the ego turns.
         """
         if modes.count == 0 or len(times) < 2:
             return np.full(modes.count, lane_desired), np.zeros(modes.count, dtype=bool)
         later = slice(1, None)  # t = 0 is the collision constraints' business
         # Only agents ahead now lead: a follower's future positions pass the ego's current one too.
         ahead = in_lane[:, later] & (s_items[:, later] > s_ego) & (s_items[:, :1] > s_ego)
+        extended = np.arange(1, len(times)) >= (len(times) if forecast is None else forecast)
         room = s_items[:, later] - s_ego - self.vehicle_length - self.settings.min_gap
         stopping = speed**2 / (2.0 * self.settings.yield_deceleration)
         # A car crossing beyond the ego's lane is waited for at the lane's end, while the ego can still stop there.
         hold = entry - 0.5 * self.vehicle_length
         at_entry = crossing[:, later] & (s_items[:, later] > entry) & (hold - s_ego >= stopping)
         room = np.where(at_entry, np.minimum(room, hold - s_ego), room)
+        ahead &= ~extended | at_entry
         # Yield to a crossing car only while the ego can still stop before it at a firm rate;
         # past that point, stopping would leave it in the crossing car's way: it commits.
         ahead &= ~crossing[:, later] | (room >= stopping)

@@ -204,3 +204,13 @@ def test_a_tree_branch_without_the_crossing_mode_is_not_held():
     assert choice.speed_given(np.array([True, True])) == pytest.approx(7.5 / 2.6)
     assert choice.speed_given(np.array([True, False])) == pytest.approx(10.0)
     assert choice.speed_given(np.array([False, True])) == pytest.approx(7.5 / 2.6)
+
+
+def test_at_the_entry_it_waits_for_a_car_that_reaches_the_path_after_the_forecast():
+    # At 3 m/s the car is on the path from 3.33 s to 4.67 s, after the 3 s forecast: the forecast
+    # extended at its last velocity has it there at the 3.4-4.6 s samples, and the ego waits at the line.
+    assert junction_speed(-10.0, 2.0, {(0.0, 3.0): 1.0}) == pytest.approx(7.5 / 5.6)
+    # Only the wait at the entry reads the extension: on a road without a junction the car is not seen ...
+    assert junction_speed(-10.0, 2.0, {(0.0, 3.0): 1.0}, split=False) == pytest.approx(10.0)
+    # ... nor after ENTRY_LOOKAHEAD (3 s) more: at 1.5 m/s it reaches the path at 6.7 s.
+    assert junction_speed(-10.0, 2.0, {(0.0, 1.5): 1.0}) == pytest.approx(10.0)
