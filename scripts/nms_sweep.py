@@ -5,7 +5,9 @@
 
 For choosing ``TNTConfig.nms_threshold`` on the validation split (BENCHMARKS.md cites it); never
 run it on the test split to choose anything. Windows as training reads them (stride 5, at most
-20,000 per folder), so the feature caches of ``make weights`` are reused.
+20,000 per folder), so the feature caches of ``make weights`` are reused. ``--target-weights a``
+ranks by log phi + a log p_target instead: stage 3's score times stage 1's target probability to
+the power a (0, the default: the paper's phi alone).
 """
 
 from __future__ import annotations
@@ -31,6 +33,7 @@ def main() -> None:
     parser.add_argument("--weights", required=True)
     parser.add_argument("--data", nargs="+", required=True, help="episode folders (the validation split)")
     parser.add_argument("--thresholds", nargs="+", type=float, default=list(THRESHOLDS))
+    parser.add_argument("--target-weights", nargs="+", type=float, default=[0.0], help="a of log phi + a log p_target (0: phi alone)")
     parser.add_argument("--json")
     args = parser.parse_args()
     if any(not np.isfinite(t) or t < 0 for t in args.thresholds):
@@ -42,14 +45,17 @@ def main() -> None:
     for folder in args.data:
         data = folder_training_set(Path(folder), model.config, stride=5, max_windows=20000, progress=False)
         stages = run_inference(model, data)
-        scores = np.where(stages.valid, stages.scores, -np.inf)
         rows = {}
-        for threshold in args.thresholds:
-            selected = select_trajectories(stages.trajectories, scores, k, threshold)
-            kept = stages.trajectories[np.arange(len(selected))[:, None], selected]
-            metrics = prediction_metrics(kept, data.futures, k=k)
-            rows[str(threshold)] = {"min_fde": metrics["min_fde"], "min_ade": metrics["min_ade"], "miss_rate": metrics["miss_rate"]}
-            print(f"{folder} D > {threshold:g} m^2: minFDE_{k} {metrics['min_fde']:.3f} m, MR {100 * metrics['miss_rate']:.2f} %", flush=True)
+        for weight in args.target_weights:
+            ranking = np.log(np.maximum(stages.scores, 1e-12)) + weight * np.log(np.maximum(stages.target_probabilities, 1e-12))
+            scores = np.where(stages.valid, ranking, -np.inf)
+            for threshold in args.thresholds:
+                selected = select_trajectories(stages.trajectories, scores, k, threshold)
+                kept = stages.trajectories[np.arange(len(selected))[:, None], selected]
+                metrics = prediction_metrics(kept, data.futures, k=k)
+                key = str(threshold) if weight == 0 else f"{threshold}, target weight {weight}"
+                rows[key] = {"min_fde": metrics["min_fde"], "min_ade": metrics["min_ade"], "miss_rate": metrics["miss_rate"]}
+                print(f"{folder} a = {weight:g}, D > {threshold:g} m^2: minFDE_{k} {metrics['min_fde']:.3f} m, MR {100 * metrics['miss_rate']:.2f} %", flush=True)
         report["folders"][folder] = {"windows": len(data), "thresholds": rows}
     if args.json:
         write_atomic(Path(args.json), lambda handle: handle.write(json.dumps(report, indent=1).encode()))
