@@ -322,7 +322,9 @@ class LaneSelector:
         where traffic turning out of the other lanes sweeps and a follower on another branch does
         not see it. A mode of at least ``check_probability`` that slows the ego there holds it.
         Only this wait reads the samples after the first ``forecast`` (the modes extended at their
-        last velocity): a car that reaches the path in 4 s crosses it while the ego turns.
+        last velocity): a car that reaches the path in 4 s crosses it while the ego turns. Such a
+        sample holds the ego only if the ego, keeping its speed, would not be a length and
+        ``min_gap`` past it by then (an ego under way through a roundabout is; one waiting is not).
         """
         if modes.count == 0 or len(times) < 2:
             return np.full(modes.count, lane_desired), np.zeros(modes.count, dtype=bool)
@@ -336,7 +338,9 @@ class LaneSelector:
         hold = entry - 0.5 * self.vehicle_length
         at_entry = crossing[:, later] & (s_items[:, later] > entry) & (hold - s_ego >= stopping)
         room = np.where(at_entry, np.minimum(room, hold - s_ego), room)
-        ahead &= ~extended | at_entry
+        # The lookahead holds the ego only if, keeping its speed, it would not yet be past the crossing.
+        clears = speed * times[later] >= s_items[:, later] - s_ego + self.vehicle_length + self.settings.min_gap
+        ahead &= ~extended | (at_entry & ~clears)
         # Yield to a crossing car only while the ego can still stop before it at a firm rate;
         # past that point, stopping would leave it in the crossing car's way: it commits.
         ahead &= ~crossing[:, later] | (room >= stopping)

@@ -214,3 +214,11 @@ def test_at_the_entry_it_waits_for_a_car_that_reaches_the_path_after_the_forecas
     assert junction_speed(-10.0, 2.0, {(0.0, 3.0): 1.0}, split=False) == pytest.approx(10.0)
     # ... nor after ENTRY_LOOKAHEAD (3 s) more: at 1.5 m/s it reaches the path at 6.7 s.
     assert junction_speed(-10.0, 2.0, {(0.0, 1.5): 1.0}) == pytest.approx(10.0)
+
+
+def test_the_lookahead_holds_the_ego_only_if_it_would_not_be_past_the_crossing_by_then():
+    # At 2.2 m/s the car is on the path from 4.55 s (the 4.6-5.0 s samples of the lookahead), 35 m
+    # ahead of the ego. At 10 m/s the ego is 46 m on at 4.6 s, past it by more than a length and
+    # min_gap: not held; at 2 m/s it is 9 m on, and waits at the line.
+    assert junction_speed(-20.0, 10.0, {(0.0, 2.2): 1.0}) == pytest.approx(10.0)
+    assert junction_speed(-20.0, 2.0, {(0.0, 2.2): 1.0}) == pytest.approx(17.5 / 6.0)
