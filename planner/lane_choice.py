@@ -128,7 +128,6 @@ class LaneSelector:
         paths = {target: graph.path(start, position, ahead, PATH_BEHIND, route)}
         others = self._other_lanes(graph, physical, target, position, route, on_route)
         points, times, every = self._mode_samples(modes)
-        forecast = int(np.sum(times <= self.horizon_time + 1e-9))  # the samples after these extend the modes (ENTRY_LOOKAHEAD)
         # One projection onto the target's path: the ego, the other candidates' nearest points, the mode samples.
         queries = np.vstack([position[None], graph.points[[graph.nearest_point(lane, position) for lane in others]], points.reshape(-1, 2)])
         s_all, lateral_all = paths[target].project(queries)
@@ -137,6 +136,14 @@ class LaneSelector:
         s_items, e_items = s_all[1 + len(others) :].reshape(points.shape[:2]), lateral_all[1 + len(others) :].reshape(points.shape[:2])
         crossing = self._crossing(points, s_items, every)
         entry = paths[target].lane_end(float(s_ego[0]))
+        forecast = len(times)  # samples after these carry the modes on (ENTRY_LOOKAHEAD), for the wait at an entry only
+        if np.isfinite(entry) and forecast >= 2 and modes.count:
+            extra, extra_times = self._lookahead(points, times, every)
+            s_extra, e_extra = (x.reshape(extra.shape[:2]) for x in paths[target].project(extra.reshape(-1, 2)))
+            extra_crossing = self._crossing(np.concatenate([points[:, -1:], extra], axis=1), np.concatenate([s_items[:, -1:], s_extra], axis=1), every)
+            points, times = np.concatenate([points, extra], axis=1), np.concatenate([times, extra_times])
+            s_items, e_items = np.concatenate([s_items, s_extra], axis=1), np.concatenate([e_items, e_extra], axis=1)
+            crossing = np.concatenate([crossing, extra_crossing[:, 1:]], axis=1)
         costs, allowed, changes, blocked, mode_allowed, mode_held, desired = {}, {}, {}, {}, {}, {}, {}
         for lane, offset in candidates.items():
             limit = graph.lanes[lane].speed_limit or np.inf
@@ -283,19 +290,18 @@ class LaneSelector:
         return left
 
     def _mode_samples(self, modes: ForecastModes) -> tuple[np.ndarray, np.ndarray, int]:
-        """Every mode's position now and every ``SAMPLE_EVERY`` of the forecast, then on for
-        ``ENTRY_LOOKAHEAD`` at the mode's last velocity: (M, S, 2), the times (S,), steps between samples."""
+        """Every mode's position now and every ``SAMPLE_EVERY`` of the forecast: (M, S, 2), the times (S,), steps between samples."""
         every = max(1, int(round(SAMPLE_EVERY / self.dt)))
         steps = np.arange(0, self.horizon + 1, every)
         steps = steps[steps <= modes.positions.shape[1]]
         points = np.concatenate([modes.start[:, None], modes.positions[:, steps[1:] - 1]], axis=1)
-        times = steps * self.dt
-        if len(times) < 2:
-            return points, times, every
+        return points, steps * self.dt, every
+
+    def _lookahead(self, points: np.ndarray, times: np.ndarray, every: int) -> tuple[np.ndarray, np.ndarray]:
+        """The mode samples (M, S, 2) carried on at their last velocity for ``ENTRY_LOOKAHEAD``: (M, E, 2) and the times (E,)."""
         extra = np.arange(1, int(round(ENTRY_LOOKAHEAD / (every * self.dt))) + 1) * every * self.dt
         velocity = (points[:, -1] - points[:, -2]) / (times[-1] - times[-2])
-        points = np.concatenate([points, points[:, -1:] + velocity[:, None] * extra[None, :, None]], axis=1)
-        return points, np.concatenate([times, times[-1] + extra]), every
+        return points[:, -1:] + velocity[:, None] * extra[None, :, None], times[-1] + extra
 
     def _crossing(self, points: np.ndarray, s: np.ndarray, every: int) -> np.ndarray:
         """(M, S) whether a mode sample moves across the path: faster than ``CROSSING_SPEED``, more than ``CROSSING_ANGLE`` off it."""
