@@ -18,11 +18,9 @@ from pathlib import Path
 import numpy as np
 
 from predictor.inference import infer, to_tensors
+from predictor.metrics import MISS_THRESHOLD, displacement_errors
 from predictor.tnt import TNT
 from tnt_plan.evaluate.prediction import folder_training_set
-
-MISS = 2.0  # m
-
 
 def nearest(points: np.ndarray, valid: np.ndarray, truth: np.ndarray) -> np.ndarray:
     """(S,) distance from each truth (S, 2) to the nearest valid point (S, P, 2)."""
@@ -45,14 +43,14 @@ def main() -> None:
             rows = np.arange(start, min(start + 256, len(data)))
             out = infer(model.net, to_tensors(data.samples.pad(rows)), model.config)
             kept = out.trajectories[np.arange(len(rows))[:, None], out.selected]
-            error = np.linalg.norm(kept[:, :, -1] - truth[rows, None], axis=2)
+            error = displacement_errors(kept, data.futures[rows])[1]
             ends = out.trajectories[:, :, -1]
             stages.append(np.stack([nearest(out.candidates, out.candidate_mask, truth[rows]), nearest(out.targets, out.valid, truth[rows]),
                                     nearest(ends, out.valid, truth[rows]), error.min(axis=1)], axis=1))  # fmt: skip
             offsets.append(kept[np.arange(len(rows)), error.argmin(axis=1), -1] - truth[rows])
         stages, offsets = np.concatenate(stages), np.concatenate(offsets)
-        missed = stages > MISS
-        print(f"{folder}: {len(data)} windows; endpoint > {MISS:g} m from every candidate {100 * missed[:, 0].mean():.1f} %, "
+        missed = stages > MISS_THRESHOLD
+        print(f"{folder}: {len(data)} windows; endpoint > {MISS_THRESHOLD:g} m from every candidate {100 * missed[:, 0].mean():.1f} %, "
               f"stage-1 target {100 * missed[:, 1].mean():.1f} %, stage-2 trajectory {100 * missed[:, 2].mean():.1f} %, "
               f"selected K={model.config.num_modes} {100 * missed[:, 3].mean():.1f} % (of which the M trajectories cover "
               f"{100 * (missed[:, 3] & ~missed[:, 2]).mean():.1f} points)")  # fmt: skip
