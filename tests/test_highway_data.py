@@ -158,3 +158,12 @@ def test_a_format_2_file_says_its_lanes_cover_100_m_and_tnt_refuses_it(merge_dat
     assert window.scene.lane_region[1] == 100.0 and WindowDataset(out)[0].scene.lane_region[1] == 150.0
     with pytest.raises(ValueError, match="complete within 100 m"):
         TNT().predict(window.scene, [window.agent_id])
+
+
+def test_a_resumed_folder_of_another_format_is_refused(merge_data, tmp_path):
+    out, _ = merge_data
+    manifest = json.loads((out / "manifest.json").read_text())
+    (tmp_path / "manifest.json").write_text(json.dumps(manifest | {"format_version": 3}))
+    with pytest.raises(ValueError, match="format 3, not 4; regenerate"):
+        generate("merge", episodes=2, seed=7, out=tmp_path, workers=1, progress=False, duration=5.0)
+    assert not list(tmp_path.glob("episode_*")), "nothing is written next to the older files"

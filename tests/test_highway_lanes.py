@@ -64,3 +64,23 @@ def test_lanes_near_without_crop_gives_the_same_lanes_while_the_query_moves():
     cropped = lane_map.lanes_near(np.array([5030.0, 1.0]), 150.0)[0]
     assert first[0].start <= cropped.start and first[0].start + len(first[0].centerline) >= cropped.start + len(cropped.centerline)
     assert lane_map.lanes_near(np.array([5030.0, 400.0]), 150.0, crop=False) == []
+
+
+def test_a_straight_lane_at_the_maps_edge_goes_on_where_the_simulator_drives():
+    network = RoadNetwork()
+    network.add_lane("a", "b", StraightLane([0.0, 0.0], [100.0, 0.0]))  # hands over to b -> c
+    network.add_lane("b", "c", StraightLane([100.0, 0.0], [150.0, 0.0]))  # open end: nothing leaves c
+    network.add_lane("b", "d", CircularLane([100.0, 20.0], 20.0, -np.pi / 2, 0.0, clockwise=True))  # curved, ends at the edge
+    lane_map = LaneMap(network)
+    far = {lane.id: lane for lane in lane_map.lanes_near(np.array([400.0, 0.5]), 60.0)}
+    assert list(far) == ["b:c:0"], "only the open straight lane reaches 250 m past its end"
+    points = far["b:c:0"].centerline
+    np.testing.assert_allclose(points[:, 1], 0.0, atol=1e-9)
+    assert points[:, 0].min() <= 341.0 and points[:, 0].max() >= 459.0
+    np.testing.assert_allclose(np.diff(points[:, 0]), 1.0, atol=1e-6)
+    assert far["b:c:0"].start == pytest.approx(points[0, 0] - 100.0), "s keeps counting from the lane's start"
+    near = {lane.id: lane for lane in lane_map.lanes_near(np.array([100.0, 0.0]), 200.0)}
+    assert near["a:b:0"].centerline[-1] == pytest.approx([100.0, 0.0]), "a lane that hands over ends where it ends"
+    assert np.linalg.norm(near["b:d:0"].centerline[-1] - network.get_lane(("b", "d", 0)).position(network.get_lane(("b", "d", 0)).length, 0)) < 1e-6
+    # The simulator's own vehicle on the open lane drives on along it.
+    assert network.get_lane(("b", "c", 0)).position(300.0, 0.0) == pytest.approx([400.0, 0.0])

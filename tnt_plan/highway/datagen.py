@@ -198,6 +198,8 @@ def generate(
         held = {key: previous.get(key) for key in wanted}
         if held != wanted:
             raise ValueError(f"{out} holds data for {held}; use another folder for {wanted}")
+        if previous.get("format_version") != FORMAT_VERSION:  # a resumed folder never mixes two formats
+            raise ValueError(f"{out} holds episode files of format {previous.get('format_version')}, not {FORMAT_VERSION}; regenerate it in another folder")
     for stale in out.glob("*.tmp"):
         stale.unlink()  # left by an interrupted write; never trusted
 

@@ -22,7 +22,7 @@ from tnt_plan.highway.envs import DT
 from tnt_plan.highway.recorder import LANE_RANGE
 from tnt_plan.scene import FUTURE_STEPS, HISTORY_STEPS, Lane, Scene
 
-FORMAT_VERSION = 3  # 2: lane_starts; 3: lane_coverage
+FORMAT_VERSION = 4  # 2: lane_starts; 3: lane_coverage; 4: open lane ends sampled on (tnt_plan.highway.lanes)
 FORMAT_2_LANE_COVERAGE = 100.0  # m: what format-2 files' lanes cover (their generator's LANE_RANGE)
 EPISODE_KEYS = (
     "scenario", "episode", "seed", "traffic", "agent_ids", "ego_id", "states", "valid", "size",

@@ -3,12 +3,19 @@
 Any highway-env lane (StraightLane, SineLane, CircularLane, PolyLane) is sampled through
 ``lane.position(s, 0)``. Long lanes (a highway's 10 km) are sampled lazily in fixed chunks and
 cached, so an episode only ever samples the stretch its vehicles drive past.
+
+**Open ends.** A straight lane that ends at the map's edge (no lane leaves its end node: the
+roundabout's four exits, the merge's and the exit's main roads) does not end for the simulator:
+highway-env keeps a vehicle on its last lane, and a ``StraightLane``'s ``position`` goes on past
+its length. Such a lane is sampled on without end, so the map shows where those vehicles drive.
+(Without it, 7 % of the roundabout's 3 s endpoints lay beyond the last lane point, and TNT
+forecast those agents braking to the map's edge.) A curved lane that ends there is kept as it is.
 """
 
 from __future__ import annotations
 
 import numpy as np
-from highway_env.road.lane import AbstractLane
+from highway_env.road.lane import AbstractLane, StraightLane
 from highway_env.road.road import RoadNetwork
 
 from tnt_plan.scene import Lane
@@ -21,11 +28,15 @@ def lane_id(index: tuple) -> str:
     return ":".join(str(part) for part in index)
 
 
-def sample_lane(lane: AbstractLane, spacing: float = 1.0, start: float = 0.0, end: float | None = None) -> np.ndarray:
-    """Centerline points of ``lane`` every ``spacing`` metres of s in [start, end], both ends kept."""
+def sample_lane(lane: AbstractLane, spacing: float = 1.0, start: float = 0.0, end: float | None = None, length: float | None = None) -> np.ndarray:
+    """Centerline points of ``lane`` every ``spacing`` metres of s in [start, end], both ends kept.
+
+    :param length: where the lane ends (default ``lane.length``; longer for an open end)
+    """
     if spacing <= 0:
         raise ValueError(f"spacing must be positive, got {spacing}")
-    end = lane.length if end is None else min(end, lane.length)
+    length = lane.length if length is None else length
+    end = length if end is None else min(end, length)
     start = max(0.0, start)
     if end <= start:
         return np.zeros((0, 2))
@@ -43,32 +54,32 @@ class LaneMap:
             raise ValueError(f"spacing must be positive, got {spacing}")
         self.network = network
         self.spacing = spacing
-        self._lanes: list[tuple[str, AbstractLane]] = [
-            (lane_id((a, b, i)), lane)
-            for a, targets in network.graph.items()
-            for b, lanes in targets.items()
-            for i, lane in enumerate(lanes)
-        ]
+        edges = [((a, b, i), lane) for a, targets in network.graph.items() for b, lanes in targets.items() for i, lane in enumerate(lanes)]
+        self._lanes: list[tuple[str, AbstractLane]] = [(lane_id(index), lane) for index, lane in edges]
+        # The s where sampling stops: the lane's length, or no end for a straight lane at the map's edge.
+        self._lengths = [np.inf if isinstance(lane, StraightLane) and not network.graph.get(index[1]) else lane.length for index, lane in edges]
         self._chunks: dict[tuple[int, int], np.ndarray] = {}
 
     def _chunk(self, lane_number: int, k: int) -> np.ndarray:
         key = (lane_number, k)
         if key not in self._chunks:
-            lane = self._lanes[lane_number][1]
+            lane, length = self._lanes[lane_number][1], self._lengths[lane_number]
             # Each chunk ends one spacing short of the next chunk's start, so chunks join seamlessly.
             start = k * CHUNK_LENGTH
-            end = min((k + 1) * CHUNK_LENGTH, lane.length)
-            points = sample_lane(lane, self.spacing, start, end)
-            if end < lane.length:
+            end = min((k + 1) * CHUNK_LENGTH, length)
+            points = sample_lane(lane, self.spacing, start, end, length)
+            if end < length:
                 points = points[:-1]
             self._chunks[key] = points
         return self._chunks[key]
 
     def _points_between(self, lane_number: int, s_start: float, s_end: float) -> tuple[np.ndarray, float]:
         """The chunks' points covering s in [s_start, s_end], and the s of the first one."""
-        lane = self._lanes[lane_number][1]
+        length = self._lengths[lane_number]
         first = max(0, int(np.floor(s_start / CHUNK_LENGTH)))
-        last = min(int(np.ceil(lane.length / CHUNK_LENGTH)) - 1, int(np.floor(s_end / CHUNK_LENGTH)))
+        last = int(np.floor(s_end / CHUNK_LENGTH))
+        if np.isfinite(length):
+            last = min(last, int(np.ceil(length / CHUNK_LENGTH)) - 1)
         if last < first:
             return np.zeros((0, 2)), 0.0
         return np.concatenate([self._chunk(lane_number, k) for k in range(first, last + 1)]), first * CHUNK_LENGTH
@@ -88,7 +99,7 @@ class LaneMap:
         center = np.asarray(center, dtype=float)
         result = []
         for number, (identifier, lane) in enumerate(self._lanes):
-            if lane.length <= 2 * CHUNK_LENGTH:
+            if self._lengths[number] <= 2 * CHUNK_LENGTH:
                 points, start = self._points_between(number, 0.0, lane.length)
             else:
                 s, r = lane.local_coordinates(center)
