@@ -108,3 +108,18 @@ def test_future_is_where_an_agent_went_or_none():
     future = recorder.future(EGO_ID, 1, 5)
     np.testing.assert_allclose(future, states[0, 2:7, :2])
     assert recorder.future(EGO_ID, 2, 5) is None, "step 7 is not recorded yet"
+
+
+def test_a_vehicle_past_the_roundabouts_exit_still_has_its_lane_ahead():
+    """The exit lanes end 170 m from the centre, but highway-env's vehicles drive on along them."""
+    env = make_env("roundabout", seed=0)
+    env.reset(seed=0)
+    ego = env.unwrapped.vehicle
+    exit_lane = env.unwrapped.road.network.get_lane(("nxs", "nxr", 0))
+    ego.position = exit_lane.position(exit_lane.length + 60.0, 0.0)  # 230 m north of the centre
+    recorder = SceneRecorder(history_steps=10)
+    recorder.reset(env)
+    points = np.concatenate([lane.centerline for lane in recorder.scene().lanes if lane.id == "nxs:nxr:0"])
+    ahead = exit_lane.position(exit_lane.length + 120.0, 0.0)
+    assert np.min(np.linalg.norm(points - ego.position, axis=1)) < 1.0
+    assert np.min(np.linalg.norm(points - ahead, axis=1)) < 1.0, "the lane goes on where the vehicle will be in 3 s at 20 m/s"
