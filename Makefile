@@ -29,7 +29,7 @@ test: setup
 	$(BIN)/python -m pytest -n 2 -q
 
 # The shipped TNT weights' recipe: train/validation/test data from disjoint seeds (test traffic also
-# has other lane counts and densities), then training. About 11 min of data and 55 min of training on 2 cores.
+# has other lane counts and densities), then training. About 15 min of data and 55-60 min of training on 2 cores.
 T := $(BIN)/tnt-plan
 data: setup
 	$(T) generate --scenario highway --episodes 40 --seed 0 --workers 2 --lanes 2,3,5 --density 0.7,1.6 --out data/train/highway
@@ -53,8 +53,9 @@ SCENES := highway merge roundabout intersection exit
 # stops when validation minFDE_6 has not improved for 3 epochs, or after the epoch that passes 55 min.
 TRAIN = $(T) train --data $(addprefix data/train/,$(SCENES)) --val $(addprefix data/val/,$(SCENES)) \
 	--epochs 10 --max-minutes 55 --stride 5 --max-windows 20000 --threads 1
+# The shipped weights score with alpha = 1 m^2 instead of the paper's 0.01 (chosen on validation: BENCHMARKS.md).
 weights: data
-	$(TRAIN) --encoder scene --out runs/tnt_scene.pt
+	$(TRAIN) --encoder scene --score-temperature 1 --out runs/tnt_scene.pt
 	cp runs/tnt_scene.pt predictor/weights/tnt_highway.pt
 
 # The history-noise model of issue 13 (predictor/weights/tnt_highway_noise0.5.pt): the shipped recipe for the

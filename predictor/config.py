@@ -48,7 +48,9 @@ class TNTConfig:
 
     # Stage 3: scoring and selection (paper: alpha = 0.01, K = 6).
     num_modes: int = 6  # K
-    score_temperature: float = 0.01  # alpha, with D in m^2
+    # alpha, with D in m^2. The shipped highway-env weights train with 1 m^2 (`make weights`): at 0.01 the
+    # score target is one-hot among trajectories 1 m apart; validation minFDE_6 0.881 against 0.935 m, same data and 10 epochs (BENCHMARKS.md).
+    score_temperature: float = 0.01
     # m^2 of D: a trajectory is kept if D > 9 m^2 (3 m apart at some step) from all kept. The paper gives
     # no value; 9 was chosen on the validation split among 0-25 (BENCHMARKS.md): at 4 the six modes
     # crowd round the likeliest lane and miss the roundabout's other exits.
