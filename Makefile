@@ -53,9 +53,8 @@ SCENES := highway merge roundabout intersection exit
 # stops when validation minFDE_6 has not improved for 3 epochs, or after the epoch that passes 55 min.
 TRAIN = $(T) train --data $(addprefix data/train/,$(SCENES)) --val $(addprefix data/val/,$(SCENES)) \
 	--epochs 10 --max-minutes 55 --stride 5 --max-windows 20000 --threads 1
-# The shipped weights score with alpha = 1 m^2 instead of the paper's 0.01 (chosen on validation: BENCHMARKS.md).
 weights: data
-	$(TRAIN) --encoder scene --score-temperature 1 --out runs/tnt_scene.pt
+	$(TRAIN) --encoder scene --out runs/tnt_scene.pt
 	cp runs/tnt_scene.pt predictor/weights/tnt_highway.pt
 
 # The history-noise model of issue 13 (predictor/weights/tnt_highway_noise0.5.pt): the shipped recipe for the
