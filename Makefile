@@ -29,7 +29,7 @@ test: setup
 	$(BIN)/python -m pytest -n 2 -q
 
 # The shipped TNT weights' recipe: train/validation/test data from disjoint seeds (test traffic also
-# has other lane counts and densities), then training. About 15 min of data and 55-60 min of training on 2 cores.
+# has other lane counts and densities), then training. About 15 min of data and 45-60 min of training on 2 cores.
 T := $(BIN)/tnt-plan
 data: setup
 	$(T) generate --scenario highway --episodes 40 --seed 0 --workers 2 --lanes 2,3,5 --density 0.7,1.6 --out data/train/highway
