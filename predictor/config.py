@@ -48,7 +48,8 @@ class TNTConfig:
 
     # Stage 3: scoring and selection (paper: alpha = 0.01, K = 6).
     num_modes: int = 6  # K
-    # alpha, with D in m^2. 1 m^2 validated better (0.881 against 0.935 m) but drove worse on the highway, so 0.01 stays (BENCHMARKS.md).
+    # alpha, with D in m^2. 1 m^2 validated better (0.881 against 0.935 m) but drove worse on the
+    # highway, so the paper's 0.01 stays (BENCHMARKS.md).
     score_temperature: float = 0.01
     # m^2 of D: a trajectory is kept if D > 9 m^2 (3 m apart at some step) from all kept. The paper gives
     # no value; 9 was chosen on the validation split among 0-25 (BENCHMARKS.md): at 4 the six modes
