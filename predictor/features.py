@@ -94,6 +94,7 @@ class Samples:
     context_offsets: np.ndarray  # (S + 1,)
     poses: np.ndarray  # (E, 4) each context polyline's frame in the sample agent's frame: x, y / position_scale, cos, sin; zero for "agent"
     candidates: np.ndarray  # (Nc, 2) agent frame, metres
+    candidate_directions: np.ndarray  # (Nc, 2) agent frame unit vector of the candidate's lane there; zero for a grid cell
     candidate_offsets: np.ndarray  # (S + 1,)
     origins: np.ndarray  # (S, 2) world position of each predicted agent
     headings: np.ndarray  # (S,)
@@ -119,6 +120,7 @@ class Samples:
             context_offsets=offsets("context_offsets"),
             poses=np.concatenate([p.poses for p in parts]),
             candidates=np.concatenate([p.candidates for p in parts]),
+            candidate_directions=np.concatenate([p.candidate_directions for p in parts]),
             candidate_offsets=offsets("candidate_offsets"),
             origins=np.concatenate([p.origins for p in parts]),
             headings=np.concatenate([p.headings for p in parts]),
@@ -142,8 +144,11 @@ class Samples:
         poses[~e_valid] = 0.0
         c_index = c_lo[:, None] + np.arange(num_c)[None, :]
         c_valid = c_index < c_hi[:, None]
-        candidates = self.candidates[np.where(c_valid, c_index, 0)].astype(np.float32)
+        c_rows = np.where(c_valid, c_index, 0)
+        candidates = self.candidates[c_rows].astype(np.float32)
         candidates[~c_valid] = 0.0
+        directions = self.candidate_directions[c_rows].astype(np.float32)
+        directions[~c_valid] = 0.0
         return dict(
             polylines=self.polylines[rows].astype(np.float32),
             vector_mask=self.vector_mask[rows],
@@ -151,6 +156,7 @@ class Samples:
             context_mask=e_valid,
             poses=poses,
             candidates=candidates,
+            candidate_directions=directions,
             candidate_mask=c_valid,
         )
 
@@ -168,6 +174,20 @@ def anchored_samples(lane: Lane, spacing: float) -> tuple[np.ndarray, np.ndarray
     return points, ks
 
 
+def lane_directions(lane: Lane, ks: np.ndarray, spacing: float) -> np.ndarray:
+    """Unit direction (K, 2) of ``lane``'s centerline at its ``anchored_samples`` ``ks``: that of the segment each lies on
+    (zero where the lane has no segment of non-zero length)."""
+    arc = lane.start + arc_length(lane.centerline)
+    steps = np.diff(lane.centerline, axis=0)
+    lengths = np.linalg.norm(steps, axis=1)
+    if not len(steps) or lengths.max() <= 0:
+        return np.zeros((len(ks), 2))
+    keep = lengths > 0  # a repeated point has no direction; the segments either side of it do
+    arc_start, steps, lengths = arc[:-1][keep], steps[keep], lengths[keep]
+    segment = np.clip(np.searchsorted(arc_start, ks * spacing, side="right") - 1, 0, len(steps) - 1)
+    return steps[segment] / lengths[segment, None]
+
+
 @dataclass
 class _Road:
     """What a scene's lanes give, in the world frame; the same for every agent, so computed once."""
@@ -176,6 +196,7 @@ class _Road:
     mask: np.ndarray  # (L, n+1)
     widths: np.ndarray  # (L,)
     candidates: np.ndarray  # (Nc, 2) lane points target_spacing apart
+    candidate_directions: np.ndarray  # (Nc, 2) the lane's unit direction at each
 
 
 class SceneFeaturizer:
@@ -196,8 +217,8 @@ class SceneFeaturizer:
         if cached is not None and cached[0] == key:
             return cached[1]
         points, mask, widths = self.lane_segments(scene)
-        candidates = self.lane_points(scene) if self.config.target_mode == "lane" else np.zeros((0, 2))
-        road = _Road(points, mask, widths, candidates)
+        candidates, directions = self.lane_points(scene) if self.config.target_mode == "lane" else (np.zeros((0, 2)), np.zeros((0, 2)))
+        road = _Road(points, mask, widths, candidates, directions)
         self._road = (key, road)
         return road
 
@@ -230,11 +251,17 @@ class SceneFeaturizer:
             return np.zeros((0, n + 1, 2)), np.zeros((0, n + 1), dtype=bool), np.zeros(0)
         return np.concatenate(points), np.concatenate(masks), np.concatenate(widths)
 
-    def lane_points(self, scene: Scene) -> np.ndarray:
-        """World-frame target candidate points on every lane, ``target_spacing`` apart along the map's lane."""
+    def lane_points(self, scene: Scene) -> tuple[np.ndarray, np.ndarray]:
+        """World-frame target candidate points on every lane, ``target_spacing`` apart along the map's lane, and the
+        lane's unit direction at each."""
         if not scene.lanes:
-            return np.zeros((0, 2))
-        return np.concatenate([anchored_samples(lane, self.config.target_spacing)[0] for lane in scene.lanes])
+            return np.zeros((0, 2)), np.zeros((0, 2))
+        points, directions = [], []
+        for lane in scene.lanes:
+            samples, ks = anchored_samples(lane, self.config.target_spacing)
+            points.append(samples)
+            directions.append(lane_directions(lane, ks, self.config.target_spacing))
+        return np.concatenate(points), np.concatenate(directions)
 
     def grid(self, velocity: np.ndarray) -> np.ndarray:
         """Agent-frame grid cell centres, around the agent or its constant-velocity endpoint."""
@@ -288,7 +315,7 @@ class SceneFeaturizer:
         else:
             polylines, vector_mask, context, poses = self._per_agent(scene, road, contexts, origins, headings, rot)
         sizes = [len(a) + len(lanes) for a, lanes in contexts]
-        candidates = self._candidates(road.candidates, origins, rot, velocities)
+        candidates, directions = self._candidates(road.candidates, road.candidate_directions, origins, rot, velocities)
         return Samples(
             polylines=polylines.astype(np.float32),
             vector_mask=vector_mask,
@@ -296,6 +323,7 @@ class SceneFeaturizer:
             context_offsets=np.concatenate([[0], np.cumsum(sizes)]).astype(np.int64),
             poses=poses.astype(np.float32),
             candidates=np.concatenate(candidates).astype(np.float32),
+            candidate_directions=np.concatenate(directions).astype(np.float32),
             candidate_offsets=np.concatenate([[0], np.cumsum([len(x) for x in candidates])]).astype(np.int64),
             origins=origins.copy(),
             headings=headings.copy(),
@@ -392,18 +420,24 @@ class SceneFeaturizer:
         features[~full_mask] = 0.0
         return features, full_mask
 
-    def _candidates(self, world_points, origins, rot, velocities) -> list[np.ndarray]:
-        """Each agent's lane points within its reach (``TNTConfig.reach``), at most ``max_candidates``; else the grid."""
+    def _candidates(self, world_points, world_directions, origins, rot, velocities) -> tuple[list[np.ndarray], list[np.ndarray]]:
+        """Each agent's lane points within its reach (``TNTConfig.reach``), at most ``max_candidates``, and their lane
+        directions, agent frame; else the grid, whose cells have no direction (zero)."""
         c = self.config
-        world_points = world_points.reshape(-1, 2)
+        world_points, world_directions = world_points.reshape(-1, 2), world_directions.reshape(-1, 2)
         squared, ahead = _offsets(world_points, origins, rot)
         reach = np.array([c.reach(float(speed)) for speed in np.linalg.norm(velocities, axis=1)])
         keep = (squared <= reach[:, None] ** 2) & (ahead >= -c.candidate_behind)
-        result = []
+        points_out, directions_out = [], []
         for s in range(len(origins)):
             points = _local(world_points[keep[s]], origins[s], rot[s])  # only the kept points in full
+            directions = world_directions[keep[s]] @ rot[s].T
             if len(points) > c.max_candidates:
-                points = points[:: int(np.ceil(len(points) / c.max_candidates))]
-            # No lane near (or fewer points than K): the documented fallback.
-            result.append(points if len(points) >= c.num_modes else self.grid(velocities[s]))
-        return result
+                step = int(np.ceil(len(points) / c.max_candidates))
+                points, directions = points[::step], directions[::step]
+            if len(points) < c.num_modes:  # no lane near (or fewer points than K): the documented fallback
+                points = self.grid(velocities[s])
+                directions = np.zeros_like(points)
+            points_out.append(points)
+            directions_out.append(directions)
+        return points_out, directions_out

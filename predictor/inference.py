@@ -41,7 +41,7 @@ def to_tensors(arrays: dict[str, np.ndarray]) -> dict[str, torch.Tensor]:
     return {name: torch.from_numpy(np.ascontiguousarray(value)) for name, value in arrays.items()}
 
 
-NETWORK_INPUTS = ("polylines", "vector_mask", "context", "context_mask", "poses", "candidates", "candidate_mask")
+NETWORK_INPUTS = ("polylines", "vector_mask", "context", "context_mask", "poses", "candidates", "candidate_directions", "candidate_mask")
 NETWORK_OUTPUTS = ("candidate_probabilities", "targets", "valid", "target_probabilities", "trajectories", "scores")
 
 
@@ -51,7 +51,7 @@ def network_outputs(net: TNTNet, batch: dict[str, torch.Tensor], num_targets: in
     One function for both runtimes: torch calls it, and ``predictor.runtime`` exports it to ONNX.
     """
     context = net.encode(batch)
-    logits, offsets = net.targets(context, batch["candidates"], batch["candidate_mask"])
+    logits, offsets = net.targets(context, batch["candidates"], batch["candidate_mask"], batch["candidate_directions"])
     targets, valid, target_probabilities = net.top_targets(logits, offsets, batch["candidates"], num_targets)
     trajectories = net.trajectories(context, targets)
     scores = torch.softmax(net.score(context, trajectories, valid), dim=1)

@@ -47,6 +47,7 @@ def _dummy_batch(net: TNTNet, num_targets: int) -> tuple[torch.Tensor, ...]:
         torch.ones(samples, context, dtype=torch.bool),
         torch.zeros(samples, context, 4),
         torch.randn(samples, candidates, 2, generator=torch.Generator().manual_seed(0)),
+        torch.zeros(samples, candidates, 2),
         torch.ones(samples, candidates, dtype=torch.bool),
     )
 
@@ -67,7 +68,8 @@ class OnnxNetwork:
         dynamic = {
             "polylines": {0: "polylines", 1: "vectors"}, "vector_mask": {0: "polylines", 1: "vectors"},
             "context": {0: "samples", 1: "context"}, "context_mask": {0: "samples", 1: "context"}, "poses": {0: "samples", 1: "context"},
-            "candidates": {0: "samples", 1: "candidates"}, "candidate_mask": {0: "samples", 1: "candidates"},
+            "candidates": {0: "samples", 1: "candidates"}, "candidate_directions": {0: "samples", 1: "candidates"},
+            "candidate_mask": {0: "samples", 1: "candidates"},
         }  # fmt: skip
         with torch.no_grad(), warnings.catch_warnings():
             # Tracing fixes top-M's M = min(M, candidates) at M; ``run`` pads the candidates to M.
@@ -91,6 +93,7 @@ class OnnxNetwork:
         if short > 0:  # the graph's top-M needs M candidates; padding ones are masked out
             batch = dict(batch)
             batch["candidates"] = np.pad(batch["candidates"], ((0, 0), (0, short), (0, 0)))
+            batch["candidate_directions"] = np.pad(batch["candidate_directions"], ((0, 0), (0, short), (0, 0)))
             batch["candidate_mask"] = np.pad(batch["candidate_mask"], ((0, 0), (0, short)))
         outputs = self.session.run(list(NETWORK_OUTPUTS), {name: batch[name] for name in self.inputs})
         return dict(zip(NETWORK_OUTPUTS, outputs))

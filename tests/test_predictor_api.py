@@ -208,3 +208,16 @@ def test_a_file_from_before_the_cosine_schedule_reads_as_trained_on_the_plateau_
     torch.save(payload, path)
     with pytest.raises(ValueError, match="has version 99"):
         TNT.load(path)
+
+
+def test_a_file_from_before_candidate_headings_reads_without_them(tmp_path, highway_scene):
+    """Its stage-1 head has 2 inputs (x, y): read with the 4 of the default it would not fit."""
+    path = tmp_path / "w.pt"
+    TNT(weights=None, config=TNTConfig(hidden=16, candidate_heading=False)).save(path)
+    payload = torch.load(path, weights_only=True)
+    del payload["config"]["candidate_heading"]
+    torch.save(payload, path)
+    model = TNT.load(path)
+    assert model.config == TNTConfig(hidden=16, candidate_heading=False)
+    agent = int(highway_scene.agent_ids[1])
+    assert model.predict(highway_scene, [agent])[agent].trajectories.shape == (6, 30, 2)

@@ -103,6 +103,36 @@ def test_short_history_and_grid_fallback():
     assert len(samples.candidates) == int(config.grid_size / config.grid_cell) ** 2, "no lanes: the grid"
     # The grid is centred on the constant-velocity endpoint (20 m/s for 3 s = 60 m ahead).
     np.testing.assert_allclose(samples.candidates.mean(axis=0), [60.0, 0.0], atol=1e-6)
+    assert np.all(samples.candidate_directions == 0.0), "a grid cell has no lane direction"
+
+
+def test_candidate_directions_follow_a_curved_lane_in_the_agent_frame():
+    """On a ring each candidate carries its lane's tangent there, turned into the agent's frame."""
+    radius, angle = 20.0, np.linspace(0.0, 2.0 * np.pi, 400)
+    ring = Lane("ring:ring:0", radius * np.stack([np.cos(angle), np.sin(angle)], axis=1), 4.0)
+    history = np.zeros((1, 11, 5))
+    history[0, :, :2] = [radius, 0.0]  # at angle 0, heading along the ring (+y), standing
+    history[0, :, 4] = np.pi / 2
+    scene = Scene(0.0, 0.1, np.array([0]), 0, history, np.ones((1, 11), dtype=bool), np.array([[5.0, 2.0]]), [ring])
+    samples = SceneFeaturizer(TNTConfig())(scene, [0])
+    local = samples.candidates.astype(float)
+    world = np.stack([radius - local[:, 1], local[:, 0]], axis=1)  # agent frame -> world: x_w = r - y_l, y_w = x_l
+    tangent_world = np.stack([-world[:, 1], world[:, 0]], axis=1) / radius  # counter-clockwise, as the lane runs
+    tangent_local = np.stack([tangent_world[:, 1], -tangent_world[:, 0]], axis=1)  # world -> agent frame (heading +y)
+    assert len(local) > 20
+    np.testing.assert_allclose(np.linalg.norm(samples.candidate_directions, axis=1), 1.0, atol=1e-5)
+    np.testing.assert_allclose(samples.candidate_directions, tangent_local, atol=0.02)  # the 400-point polygon's chords
+
+
+@pytest.mark.parametrize("candidate_heading", [True, False])
+def test_stage_one_reads_the_candidate_directions_only_when_configured(candidate_heading):
+    config = TNTConfig(hidden=16, candidate_heading=candidate_heading)
+    net = TNTNet(config).eval()
+    tensors = {k: torch.from_numpy(v) for k, v in SceneFeaturizer(config)(straight_scene(), [1]).pad(np.arange(1)).items()}
+    context = net.encode(tensors)
+    logits, _ = net.targets(context, tensors["candidates"], tensors["candidate_mask"], tensors["candidate_directions"])
+    turned, _ = net.targets(context, tensors["candidates"], tensors["candidate_mask"], -tensors["candidate_directions"])
+    assert torch.equal(logits, turned) != candidate_heading
 
 
 def test_featurizer_rejects_bad_input():
@@ -150,7 +180,7 @@ def test_encoder_and_heads_shapes(encoder):
     tensors = {k: torch.from_numpy(v) for k, v in batch.items()}
     context = net.encode(tensors)
     assert context.shape == (2, 16)
-    logits, offsets = net.targets(context, tensors["candidates"], tensors["candidate_mask"])
+    logits, offsets = net.targets(context, tensors["candidates"], tensors["candidate_mask"], tensors["candidate_directions"])
     assert logits.shape == tensors["candidate_mask"].shape and offsets.shape == (*logits.shape, 2)
     assert torch.all(torch.isinf(logits[~tensors["candidate_mask"]]))
     targets, valid, probs = net.top_targets(logits, offsets, tensors["candidates"], config.num_targets)

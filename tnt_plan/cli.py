@@ -94,7 +94,7 @@ def _train(args: argparse.Namespace) -> int:
 
     overrides = {k: v for k, v in (("batch_size", args.batch_size), ("learning_rate", args.lr), ("epochs", args.epochs), ("encoder", args.encoder),
                                    ("history_noise", args.history_noise), ("lr_schedule", args.lr_schedule),
-                                   ("score_temperature", args.score_temperature)) if v is not None}  # fmt: skip
+                                   ("score_temperature", args.score_temperature), ("candidate_heading", args.candidate_heading)) if v is not None}  # fmt: skip
     config = TNTConfig(**overrides)
     if args.device == "cuda" and not torch.cuda.is_available():
         raise ValueError("--device cuda: no CUDA device is visible to torch")
@@ -572,6 +572,8 @@ def build_parser() -> argparse.ArgumentParser:
     train.add_argument("--lr", type=float)
     train.add_argument("--lr-schedule", choices=["cosine", "plateau"], help="cosine (default): to 1 %% of --lr over --epochs; plateau: x0.3 when validation stalls")
     train.add_argument("--score-temperature", type=float, help="alpha [m^2] of the stage-3 score targets softmax(-D / alpha) (paper and default: 0.01)")
+    train.add_argument("--candidate-heading", action=argparse.BooleanOptionalAction,
+                       help="stage 1 reads each lane candidate's direction beside its position (default); --no-candidate-heading: the paper's position alone")
     train.add_argument("--stride", type=int, default=5, help="use windows whose step is a multiple of this")
     train.add_argument("--max-windows", type=int, help="at most this many windows per folder (a seeded subset)")
     train.add_argument("--seed", type=int, default=0)

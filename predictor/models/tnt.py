@@ -42,13 +42,14 @@ class TNTNet(nn.Module):
         super().__init__()
         self.config = config
         h, t = config.hidden, config.future_steps
+        c = 4 if config.candidate_heading else 2  # a candidate's x, y (and its lane direction)
         encoder = SceneEncoder if config.encoder == "scene" else VectorNet
         self.encoder = encoder(NUM_FEATURES, h, config.subgraph_layers)
         if config.target_head == "shared":
-            self.target = ConditionedMLP(h, 2, h, 3)  # [f(tau, x), nu(tau, x)]
+            self.target = ConditionedMLP(h, c, h, 3)  # [f(tau, x), nu(tau, x)]
         else:
-            self.target_score = ConditionedMLP(h, 2, h, 1)  # f(tau, x)
-            self.target_offset = ConditionedMLP(h, 2, h, 2)  # nu(tau, x), metres
+            self.target_score = ConditionedMLP(h, c, h, 1)  # f(tau, x)
+            self.target_offset = ConditionedMLP(h, c, h, 2)  # nu(tau, x), metres
         self.motion = ConditionedMLP(h, 2, h, 2 * t)  # stage 2
         self.trajectory_score = ConditionedMLP(h, 2 * t, h, 1)  # g(s_F, x)
 
@@ -56,9 +57,12 @@ class TNTNet(nn.Module):
         """Context x (B, hidden) of each sample's predicted agent, from ``Samples.pad``'s arrays."""
         return self.encoder(batch)
 
-    def targets(self, context: torch.Tensor, candidates: torch.Tensor, candidate_mask: torch.Tensor):
-        """Stage 1. :return: logits (B, C) with -inf on padding, offsets (B, C, 2) in metres"""
+    def targets(self, context: torch.Tensor, candidates: torch.Tensor, candidate_mask: torch.Tensor, directions: torch.Tensor):
+        """Stage 1. :param directions: (B, C, 2) the candidates' lane directions, read where ``candidate_heading``
+        :return: logits (B, C) with -inf on padding, offsets (B, C, 2) in metres"""
         scaled = candidates / self.config.position_scale
+        if self.config.candidate_heading:
+            scaled = torch.cat([scaled, directions], dim=-1)
         if self.config.target_head == "shared":
             out = self.target(context, scaled)
             logits, offsets = out[..., 0], out[..., 1:] * self.config.position_scale
