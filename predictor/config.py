@@ -45,10 +45,11 @@ class TNTConfig:
     grid_centre: str = "constant_velocity"  # "agent" (paper, pedestrians) or "constant_velocity" endpoint
     num_targets: int = 50  # M
     target_head: str = "shared"  # "separate": the paper's two MLPs for score and offset; "shared": one MLP for both (models/tnt.py)
-    # Stage 1 reads each lane candidate's direction (cos, sin of the lane's heading in the agent frame; zero for a
-    # grid cell) beside its position; the paper reads the position alone. On a ring the heading tells how far round
-    # a candidate lies, which an MLP of x and y resolves poorly (BENCHMARKS.md, the roundabout's misses).
-    candidate_heading: bool = True
+    # True: stage 1 also reads each lane candidate's direction (cos, sin of the lane's heading in the agent frame;
+    # zero for a grid cell). On a ring the heading tells how far round a candidate lies, which an MLP of x and y
+    # resolves poorly: trained so, the roundabout's test minFDE_6 halved, but the highway's rose by 15 % (BENCHMARKS.md),
+    # so the paper's position alone stays the default.
+    candidate_heading: bool = False
 
     # Stage 3: scoring and selection (paper: alpha = 0.01, K = 6).
     num_modes: int = 6  # K

@@ -573,7 +573,7 @@ def build_parser() -> argparse.ArgumentParser:
     train.add_argument("--lr-schedule", choices=["cosine", "plateau"], help="cosine (default): to 1 %% of --lr over --epochs; plateau: x0.3 when validation stalls")
     train.add_argument("--score-temperature", type=float, help="alpha [m^2] of the stage-3 score targets softmax(-D / alpha) (paper and default: 0.01)")
     train.add_argument("--candidate-heading", action=argparse.BooleanOptionalAction,
-                       help="stage 1 reads each lane candidate's direction beside its position (default); --no-candidate-heading: the paper's position alone")
+                       help="stage 1 also reads each lane candidate's direction (off by default: the paper's position alone)")
     train.add_argument("--stride", type=int, default=5, help="use windows whose step is a multiple of this")
     train.add_argument("--max-windows", type=int, help="at most this many windows per folder (a seeded subset)")
     train.add_argument("--seed", type=int, default=0)
