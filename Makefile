@@ -8,7 +8,7 @@ export SDL_VIDEODRIVER := offscreen
 # Extra arguments of the demo, e.g. make demo DEMO_ARGS="--steps 30"
 DEMO_ARGS ?=
 
-.PHONY: setup demo test clean data weights weights-noise weights-reference eval-pred scoreboard
+.PHONY: setup demo test clean data weights weights-noise weights-reference weights-heading eval-pred scoreboard
 
 $(BIN)/activate:
 	$(PYTHON) -m venv $(VENV)
@@ -63,6 +63,12 @@ weights-noise: data
 	$(T) train --data $(addprefix data/train/,$(SCENES)) --val $(addprefix data/val/,$(SCENES)) --epochs 13 --stride 5 \
 		--max-windows 20000 --threads 1 --encoder scene --history-noise 0.5 --out runs/tnt_scene_noise0.5.pt
 	cp runs/tnt_scene_noise0.5.pt predictor/weights/tnt_highway_noise0.5.pt
+
+# Stage 1 also reads the candidates' lane directions (predictor/weights/tnt_highway_heading.pt, not the default:
+# better at the roundabout, worse on the highway; BENCHMARKS.md). Its file was trained with --threads 2, nothing beside it.
+weights-heading: data
+	$(TRAIN) --encoder scene --candidate-heading --out runs/tnt_scene_heading.pt
+	cp runs/tnt_scene_heading.pt predictor/weights/tnt_highway_heading.pt
 
 # The paper's agent-centric encoder, the same recipe: the reference the shipped weights are measured against.
 weights-reference: data

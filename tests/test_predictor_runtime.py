@@ -16,11 +16,13 @@ def assert_same_forecasts(a: dict, b: dict, atol: float = 1e-3) -> None:
         np.testing.assert_allclose(a[agent].target_selection.targets, b[agent].target_selection.targets, atol=atol)
 
 
-@pytest.mark.parametrize("weights", ["shipped", "reference"])
+@pytest.mark.parametrize("weights", ["shipped", "reference", "heading"])
 def test_onnx_runtime_gives_the_torch_forecasts(highway_scene, weights):
-    from predictor.tnt import REFERENCE_WEIGHTS, SHIPPED_WEIGHTS
+    from predictor.tnt import HEADING_WEIGHTS, REFERENCE_WEIGHTS, SHIPPED_WEIGHTS
 
-    path = SHIPPED_WEIGHTS if weights == "shipped" else REFERENCE_WEIGHTS  # scene- and agent-centric encoders
+    # scene- and agent-centric encoders, and stage 1 with the candidates' lane directions
+    path = {"shipped": SHIPPED_WEIGHTS, "reference": REFERENCE_WEIGHTS, "heading": HEADING_WEIGHTS}[weights]
+    assert TNT(path).config.candidate_heading == (weights == "heading")
     onnx, torch_ = TNT(path), TNT(path, runtime="torch")
     assert onnx.runtime == "onnx", "the default"
     assert_same_forecasts(onnx.predict(highway_scene), torch_.predict(highway_scene))
