@@ -27,7 +27,8 @@ FEATURE_FIELDS = (
     "reach_acceleration", "reach_margin",
     "grid_size", "grid_cell", "grid_centre",
 )  # fmt: skip
-CACHE_VERSION = 4  # 2: lanes anchored to Lane.start; 3: shared polylines (context, poses), whole segments, reach; 4: candidate directions
+# 2: lanes anchored to Lane.start; 3: shared polylines (context, poses), whole segments, reach; 4: candidate directions
+CACHE_VERSION = 4
 
 
 @dataclass

@@ -217,7 +217,10 @@ class SceneFeaturizer:
         if cached is not None and cached[0] == key:
             return cached[1]
         points, mask, widths = self.lane_segments(scene)
-        candidates, directions = self.lane_points(scene) if self.config.target_mode == "lane" else (np.zeros((0, 2)), np.zeros((0, 2)))
+        if self.config.target_mode == "lane":
+            candidates, directions = self.lane_points(scene)
+        else:
+            candidates, directions = np.zeros((0, 2)), np.zeros((0, 2))
         road = _Road(points, mask, widths, candidates, directions)
         self._road = (key, road)
         return road

@@ -41,7 +41,9 @@ def to_tensors(arrays: dict[str, np.ndarray]) -> dict[str, torch.Tensor]:
     return {name: torch.from_numpy(np.ascontiguousarray(value)) for name, value in arrays.items()}
 
 
-NETWORK_INPUTS = ("polylines", "vector_mask", "context", "context_mask", "poses", "candidates", "candidate_directions", "candidate_mask")
+NETWORK_INPUTS = (
+    "polylines", "vector_mask", "context", "context_mask", "poses", "candidates", "candidate_directions", "candidate_mask",
+)  # fmt: skip
 NETWORK_OUTPUTS = ("candidate_probabilities", "targets", "valid", "target_probabilities", "trajectories", "scores")
 
 

@@ -34,7 +34,7 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--weights", required=True)
     parser.add_argument("--data", nargs="+", required=True, help="episode folders (the validation split)")
-    parser.add_argument("--centre", nargs=2, type=float, help="world x y to break the misses down by distance from (a roundabout's centre)")
+    parser.add_argument("--centre", nargs=2, type=float, help="x y (a roundabout's centre): misses by distance from it")
     args = parser.parse_args()
     model = TNT.load(args.weights)
     model.net.eval()
@@ -79,12 +79,15 @@ def by_place(data, missed: np.ndarray, error: np.ndarray, mass: np.ndarray, cent
     steps = np.diff(data.futures, axis=1, prepend=np.zeros_like(data.futures[:, :1]))
     speed_end = np.linalg.norm(steps[:, -3:], axis=2).mean(axis=1) / dt  # over the future's last 3 steps
     steady = np.abs(speed_end - speed_now) < 2.0
-    for name, rows in (("within 30 m of the centre", start < 30), ("30-60 m", (start >= 30) & (start < 60)), ("beyond 60 m", start >= 60)):
+    places = (("within 30 m of the centre", start < 30), ("30-60 m", (start >= 30) & (start < 60)), ("beyond 60 m", start >= 60))
+    for name, rows in places:
         print(f"  start {name}: {100 * rows.mean():.1f} % of windows, MR {100 * missed[rows].mean():.1f} %, "
               f"{100 * (missed & rows).sum() / max(missed.sum(), 1):.1f} % of the misses")  # fmt: skip
-    print(f"  speed kept within 2 m/s over the horizon: {100 * steady.mean():.1f} % of windows, {100 * (missed & steady).sum() / max(missed.sum(), 1):.1f} % of the misses")
+    share = 100 * (missed & steady).sum() / max(missed.sum(), 1)
+    print(f"  speed kept within 2 m/s over the horizon: {100 * steady.mean():.1f} % of windows, {share:.1f} % of the misses")
     for name, rows in (("hits", ~missed), ("misses by 2-5 m", missed & (error <= 5)), ("misses by > 5 m", error > 5)):
-        print(f"  stage-1 probability within 3 m of the true endpoint, {name}: median {np.median(mass[rows]) if rows.any() else np.nan:.3f}")
+        median = np.median(mass[rows]) if rows.any() else np.nan
+        print(f"  stage-1 probability within 3 m of the true endpoint, {name}: median {median:.3f}")
 
 
 if __name__ == "__main__":

@@ -94,7 +94,8 @@ def _train(args: argparse.Namespace) -> int:
 
     overrides = {k: v for k, v in (("batch_size", args.batch_size), ("learning_rate", args.lr), ("epochs", args.epochs), ("encoder", args.encoder),
                                    ("history_noise", args.history_noise), ("lr_schedule", args.lr_schedule),
-                                   ("score_temperature", args.score_temperature), ("candidate_heading", args.candidate_heading)) if v is not None}  # fmt: skip
+                                   ("score_temperature", args.score_temperature), ("candidate_heading", args.candidate_heading))
+                 if v is not None}  # fmt: skip
     config = TNTConfig(**overrides)
     if args.device == "cuda" and not torch.cuda.is_available():
         raise ValueError("--device cuda: no CUDA device is visible to torch")
