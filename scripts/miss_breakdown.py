@@ -69,7 +69,7 @@ def main() -> None:
                   f"across {np.percentile(across, [10, 50, 90]).round(1)} m; more across than along in {100 * np.mean(across > np.abs(along)):.0f} %")
 
         if args.centre is not None:
-            by_place(data, stages[:, 3] > MISS_THRESHOLD, stages[:, 3], mass, np.array(args.centre), model.config.dt)
+            by_place(data, missed[:, 3], stages[:, 3], mass, np.array(args.centre), model.config.dt)
 
 
 def by_place(data, missed: np.ndarray, error: np.ndarray, mass: np.ndarray, centre: np.ndarray, dt: float) -> None:

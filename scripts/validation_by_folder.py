@@ -17,6 +17,7 @@ from predictor.data import TrainingSet
 from predictor.tnt import TNT
 from predictor.train import evaluate
 from tnt_plan.evaluate.prediction import folder_training_set
+from tnt_plan.io import write_atomic
 
 
 def main() -> None:
@@ -36,7 +37,7 @@ def main() -> None:
             print(f"{weights}  {folder:28s} minFDE_6 {row['min_fde_k6']:.3f}  MR_6 {100 * row['miss_rate_k6']:5.2f} %  "
                   f"minFDE_1 {row['min_fde_k1']:.3f}  MR_1 {100 * row['miss_rate_k1']:4.1f} %")
     if args.json:
-        args.json.write_text(json.dumps(report, indent=1))
+        write_atomic(args.json, lambda handle: handle.write(json.dumps(report, indent=1).encode()))
 
 
 if __name__ == "__main__":
