@@ -1,0 +1,71 @@
+"""The validation-split diagnostics in scripts/, run as BENCHMARKS.md runs them, on a tiny model and one episode."""
+
+import json
+import re
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from predictor import TNTConfig
+from predictor.tnt import TNT
+from predictor.train import evaluate
+from test_kill_resume import tnt_plan
+from tnt_plan.evaluate.prediction import folder_training_set
+
+SCRIPTS = Path(__file__).resolve().parents[1] / "scripts"
+
+
+@pytest.fixture(scope="module")
+def folder_and_weights(tmp_path_factory):
+    root = tmp_path_factory.mktemp("scripts")
+    generate = tnt_plan("generate", "--scenario", "u-turn", "--episodes", "1", "--seed", "3", "--quiet", "--out", root / "val")
+    subprocess.run(generate, check=True, capture_output=True)
+    weights = root / "tiny.pt"
+    TNT(weights=None, config=TNTConfig(hidden=16, candidate_heading=True)).save(weights)
+    return root / "val", weights
+
+
+def script(name: str, *args) -> str:
+    run = subprocess.run([sys.executable, str(SCRIPTS / name), *map(str, args)], check=True, capture_output=True, text=True)
+    return run.stdout
+
+
+def test_validation_by_folder_reports_trainings_own_figures(folder_and_weights, tmp_path):
+    folder, weights = folder_and_weights
+    out = tmp_path / "by_folder.json"
+    script("validation_by_folder.py", "--weights", weights, "--data", folder, "--json", out)
+    rows = json.loads(out.read_text())[str(weights)]
+    model = TNT(weights)
+    expected = evaluate(model, folder_training_set(folder, model.config, stride=5, max_windows=20000, progress=False))
+    assert set(rows) == {str(folder), "all"}
+    for key in ("min_fde_k6", "miss_rate_k6", "min_fde_k1"):
+        assert rows[str(folder)][key] == pytest.approx(expected[key]) and rows["all"][key] == pytest.approx(expected[key])
+
+
+def test_nms_sweep_at_the_models_own_threshold_gives_trainings_figures(folder_and_weights, tmp_path):
+    folder, weights = folder_and_weights
+    out = tmp_path / "sweep.json"
+    model = TNT(weights)
+    own = model.config.nms_threshold
+    script("nms_sweep.py", "--weights", weights, "--data", folder, "--thresholds", "0", own, "--json", out)
+    rows = json.loads(out.read_text())["folders"][str(folder)]["thresholds"]
+    assert set(rows) == {"0.0", str(float(own))}
+    expected = evaluate(model, folder_training_set(folder, model.config, stride=5, max_windows=20000, progress=False))
+    assert rows[str(float(own))]["min_fde"] == pytest.approx(expected["min_fde_k6"])
+    assert rows[str(float(own))]["miss_rate"] == pytest.approx(expected["miss_rate_k6"])
+    command = [sys.executable, str(SCRIPTS / "nms_sweep.py"), "--weights", weights, "--data", folder, "--thresholds", "-1"]
+    bad = subprocess.run(list(map(str, command)), capture_output=True, text=True)
+    assert bad.returncode != 0 and "thresholds must be finite and >= 0" in bad.stderr
+
+
+def test_miss_breakdown_never_has_the_six_closer_than_all_m(folder_and_weights):
+    folder, weights = folder_and_weights
+    text = script("miss_breakdown.py", "--weights", weights, "--data", folder, "--centre", "0", "0")
+    pattern = r"candidate ([\d.]+) %, stage-1 target ([\d.]+) %, stage-2 trajectory ([\d.]+) %, selected K=6 ([\d.]+) %"
+    shares = re.search(pattern, text)
+    assert shares, text
+    _, _, trajectory, selected = map(float, shares.groups())
+    assert selected >= trajectory  # the six are a subset of the M trajectories
+    assert "start within 30 m of the centre" in text and "stage-1 probability within 3 m" in text
