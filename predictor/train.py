@@ -91,7 +91,8 @@ def train(
     ``lr_decay`` when validation minFDE_K has not improved for more than ``lr_patience`` epochs.
     Training stops when validation has not improved for ``early_stop`` epochs, after ``epochs``
     epochs, or once an epoch ends past ``max_minutes`` of training (this run's and the resumed
-    runs' together). A resumed cosine run keeps the length it started with.
+    runs' together). A resumed cosine run keeps the length it started with; a run stopped early can be
+    resumed with a larger ``early_stop``.
 
     The history so far is also written to ``out``.history.json after every epoch (plots read it
     without torch: ``tnt-plan plot learning-curve``).
@@ -131,7 +132,8 @@ def train(
     start_epoch = 0
     if state_path.exists():
         state = torch.load(state_path, map_location="cpu", weights_only=False)
-        if state["config"] != config.to_dict():
+        # early_stop may differ: it changes no step, so the resumed run is the one that patience would have given.
+        if {**state["config"], "early_stop": config.early_stop} != config.to_dict():
             raise ValueError(f"{state_path} was written with another config; remove it or train with the same config")
         model.net.load_state_dict(state["model"])
         optimizer.load_state_dict(state["optimizer"])

@@ -130,6 +130,15 @@ def test_training_stops_early_and_on_its_time_budget(tiny_set, tmp_path):
     assert [h["epoch"] for h in result["history"]] == [1, 2, 3], "no step changes the weights: epochs 2 and 3 do not improve"
     assert "has not improved for 2 epochs" in messages[-1]
     messages.clear()
+    # A larger patience resumes the stopped run; nothing else about the config may change.
+    patient = TNTConfig(hidden=16, batch_size=8, learning_rate=0.0, early_stop=4)
+    resumed = train(data, data, tmp_path / "flat.pt", config=patient, epochs=10, progress=False, log=messages.append)
+    assert "resuming after epoch 3" in messages[0] and [h["epoch"] for h in resumed["history"]] == [1, 2, 3, 4, 5]
+    assert "has not improved for 4 epochs" in messages[-1]
+    with pytest.raises(ValueError, match="another config"):
+        train(data, data, tmp_path / "flat.pt", config=TNTConfig(hidden=16, batch_size=8, learning_rate=1e-3, early_stop=4), epochs=10,
+              progress=False, log=lambda _: None)  # fmt: skip
+    messages.clear()
     result = train(data, data, tmp_path / "budget.pt", config=TNTConfig(hidden=16, batch_size=8), epochs=10, progress=False,
                    log=messages.append, max_minutes=0.0)  # fmt: skip
     assert len(result["history"]) == 1 and "time budget" in messages[-1]

@@ -94,7 +94,8 @@ def _train(args: argparse.Namespace) -> int:
 
     overrides = {k: v for k, v in (("batch_size", args.batch_size), ("learning_rate", args.lr), ("epochs", args.epochs), ("encoder", args.encoder),
                                    ("history_noise", args.history_noise), ("lr_schedule", args.lr_schedule),
-                                   ("score_temperature", args.score_temperature), ("candidate_heading", args.candidate_heading))
+                                   ("score_temperature", args.score_temperature), ("candidate_heading", args.candidate_heading),
+                                   ("early_stop", args.early_stop))
                  if v is not None}  # fmt: skip
     config = TNTConfig(**overrides)
     if args.device == "cuda" and not torch.cuda.is_available():
@@ -572,6 +573,8 @@ def build_parser() -> argparse.ArgumentParser:
     train.add_argument("--batch-size", type=int)
     train.add_argument("--lr", type=float)
     train.add_argument("--lr-schedule", choices=["cosine", "plateau"], help="cosine (default): to 1 %% of --lr over --epochs; plateau: x0.3 when validation stalls")
+    train.add_argument("--early-stop", type=int, help="stop when validation minFDE_6 has not improved for this many epochs (default 3; "
+                       "a larger one resumes a run that stopped)")
     train.add_argument("--score-temperature", type=float, help="alpha [m^2] of the stage-3 score targets softmax(-D / alpha) (paper and default: 0.01)")
     train.add_argument("--candidate-heading", action=argparse.BooleanOptionalAction,
                        help="stage 1 also reads each lane candidate's direction (off by default: the paper's position alone)")
