@@ -50,6 +50,11 @@ class TNTConfig:
     # resolves poorly: trained so, the roundabout's test minFDE_6 halved, but the highway's rose by 15 % (BENCHMARKS.md),
     # so the paper's position alone stays the default.
     candidate_heading: bool = False
+    # True (needs candidate_heading): stage 1 also reads how far along its path each lane candidate lies beyond what
+    # the agent covers at its current speed: the length of the circular arc from the agent, tangent to its heading, to
+    # the candidate, tangent to the lane there (models/tnt.py, path_residual), minus speed x horizon. On a ring that
+    # arc is exact; an MLP of x, y and the heading would have to learn it.
+    candidate_path: bool = False
 
     # Stage 3: scoring and selection (paper: alpha = 0.01, K = 6).
     num_modes: int = 6  # K
@@ -101,6 +106,8 @@ class TNTConfig:
         for name in ("lr_patience", "reach_acceleration", "reach_margin"):
             if getattr(self, name) < 0:
                 raise ValueError(f"{name} must be >= 0, got {getattr(self, name)}")
+        if self.candidate_path and not self.candidate_heading:
+            raise ValueError("candidate_path needs candidate_heading: the arc to a candidate is set by its lane direction")
         if self.early_stop < 1:
             raise ValueError(f"early_stop must be >= 1, got {self.early_stop}")
         for name in ("dt", "agent_range", "lane_range", "lane_vector_length", "target_spacing", "grid_size", "grid_cell", "score_temperature"):

@@ -158,6 +158,7 @@ class Samples:
             candidates=candidates,
             candidate_directions=directions,
             candidate_mask=c_valid,
+            speeds=np.linalg.norm(self.velocities[indices], axis=1).astype(np.float32),
         )
 
 

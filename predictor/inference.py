@@ -43,6 +43,7 @@ def to_tensors(arrays: dict[str, np.ndarray]) -> dict[str, torch.Tensor]:
 
 NETWORK_INPUTS = (
     "polylines", "vector_mask", "context", "context_mask", "poses", "candidates", "candidate_directions", "candidate_mask",
+    "speeds",
 )  # fmt: skip
 NETWORK_OUTPUTS = ("candidate_probabilities", "targets", "valid", "target_probabilities", "trajectories", "scores")
 
@@ -53,8 +54,9 @@ def network_outputs(net: TNTNet, batch: dict[str, torch.Tensor], num_targets: in
     One function for both runtimes: torch calls it, and ``predictor.runtime`` exports it to ONNX.
     """
     context = net.encode(batch)
-    logits, offsets = net.targets(context, batch["candidates"], batch["candidate_mask"], batch["candidate_directions"])
-    targets, valid, target_probabilities = net.top_targets(logits, offsets, batch["candidates"], num_targets)
+    candidates = batch["candidates"]
+    logits, offsets = net.targets(context, candidates, batch["candidate_mask"], batch["candidate_directions"], batch["speeds"])
+    targets, valid, target_probabilities = net.top_targets(logits, offsets, candidates, num_targets)
     trajectories = net.trajectories(context, targets)
     scores = torch.softmax(net.score(context, trajectories, valid), dim=1)
     return torch.softmax(logits, dim=1), targets, valid, target_probabilities, trajectories, scores

@@ -34,7 +34,7 @@ def tnt_losses(net: TNTNet, batch: dict[str, torch.Tensor], config: TNTConfig) -
     candidates, candidate_mask = batch["candidates"], batch["candidate_mask"]
 
     # Stage 1: cross-entropy on u, Huber on u's offset to the true endpoint.
-    logits, offsets = net.targets(context, candidates, candidate_mask, batch["candidate_directions"])
+    logits, offsets = net.targets(context, candidates, candidate_mask, batch["candidate_directions"], batch["speeds"])
     u = nearest_candidate(candidates, candidate_mask, endpoint)
     rows = torch.arange(len(u))
     classification = F.cross_entropy(logits.masked_fill(~candidate_mask, -1e9), u)

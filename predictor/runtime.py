@@ -49,6 +49,7 @@ def _dummy_batch(net: TNTNet, num_targets: int) -> tuple[torch.Tensor, ...]:
         torch.randn(samples, candidates, 2, generator=torch.Generator().manual_seed(0)),
         torch.zeros(samples, candidates, 2),
         torch.ones(samples, candidates, dtype=torch.bool),
+        torch.ones(samples),
     )
 
 
@@ -69,7 +70,7 @@ class OnnxNetwork:
             "polylines": {0: "polylines", 1: "vectors"}, "vector_mask": {0: "polylines", 1: "vectors"},
             "context": {0: "samples", 1: "context"}, "context_mask": {0: "samples", 1: "context"}, "poses": {0: "samples", 1: "context"},
             "candidates": {0: "samples", 1: "candidates"}, "candidate_directions": {0: "samples", 1: "candidates"},
-            "candidate_mask": {0: "samples", 1: "candidates"},
+            "candidate_mask": {0: "samples", 1: "candidates"}, "speeds": {0: "samples"},
         }  # fmt: skip
         with torch.no_grad(), warnings.catch_warnings():
             # Tracing fixes top-M's M = min(M, candidates) at M; ``run`` pads the candidates to M.

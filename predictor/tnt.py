@@ -53,7 +53,7 @@ def read_weights(path: str | Path | bytes) -> tuple[TNTConfig, dict]:
         raise ValueError(f"weights file {path} has version {payload.get('version')}, expected {FILE_VERSION}")
     if isinstance(config, dict):
         # Files from before the cosine schedule were trained on the plateau rule, and from before candidate headings without them.
-        config = {"lr_schedule": "plateau", "candidate_heading": False, **config}
+        config = {"lr_schedule": "plateau", "candidate_heading": False, "candidate_path": False, **config}
     if "state_dict" not in payload:
         raise ValueError(f"weights file {path} holds no state_dict")
     try:

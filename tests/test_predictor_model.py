@@ -4,7 +4,7 @@ import torch
 
 from predictor.config import TNTConfig
 from predictor.features import NUM_FEATURES, SceneFeaturizer, rotation, to_agent_frame, to_world_frame
-from predictor.models.tnt import TNTNet
+from predictor.models.tnt import TNTNet, path_residual
 from predictor.models.scene_encoder import SceneEncoder
 from predictor.models.vectornet import GlobalGraph, SubGraph, VectorNet
 from tnt_plan import Lane, Scene
@@ -133,6 +133,38 @@ def test_stage_one_reads_the_candidate_directions_only_when_configured(candidate
     logits, _ = net.targets(context, tensors["candidates"], tensors["candidate_mask"], tensors["candidate_directions"])
     turned, _ = net.targets(context, tensors["candidates"], tensors["candidate_mask"], -tensors["candidate_directions"])
     assert torch.equal(logits, turned) != candidate_heading
+
+
+def test_path_residual_is_the_distance_round_a_ring_beyond_speed_times_horizon():
+    """An agent at the origin heading +x on a ring of radius R turning left: the candidate phi round lies at
+    R (sin phi, 1 - cos phi), its lane direction (cos phi, sin phi), and R phi along the path."""
+    radius, speed, horizon = 20.0, 8.0, 3.0
+    phi = torch.linspace(0.0, 3.0, 31, dtype=torch.float64)
+    candidates = radius * torch.stack([torch.sin(phi), 1 - torch.cos(phi)], dim=-1)[None]
+    directions = torch.stack([torch.cos(phi), torch.sin(phi)], dim=-1)[None]
+    residual = path_residual(candidates, directions, torch.tensor([speed], dtype=torch.float64), horizon)[0, :, 0]
+    torch.testing.assert_close(residual, radius * phi - speed * horizon, atol=1e-4, rtol=0)
+    # Turning right is the same distance; a straight road gives the distance ahead; a grid cell (no direction) gives 0.
+    mirrored = path_residual(candidates * torch.tensor([1.0, -1.0], dtype=torch.float64), directions * torch.tensor([1.0, -1.0],
+                             dtype=torch.float64), torch.tensor([speed], dtype=torch.float64), horizon)[0, :, 0]  # fmt: skip
+    torch.testing.assert_close(mirrored, residual)
+    ahead = path_residual(torch.tensor([[[30.0, 0.0]]]), torch.tensor([[[1.0, 0.0]]]), torch.tensor([speed]), horizon)
+    grid = path_residual(torch.tensor([[[30.0, 0.0]]]), torch.zeros(1, 1, 2), torch.tensor([speed]), horizon)
+    assert ahead.item() == pytest.approx(30.0 - speed * horizon) and grid.item() == 0.0
+
+
+@pytest.mark.parametrize("candidate_path", [True, False])
+def test_stage_one_reads_the_speed_only_with_candidate_path(candidate_path):
+    config = TNTConfig(hidden=16, candidate_heading=True, candidate_path=candidate_path)
+    net = TNTNet(config).eval()
+    tensors = {k: torch.from_numpy(v) for k, v in SceneFeaturizer(config)(straight_scene(), [1]).pad(np.arange(1)).items()}
+    context = net.encode(tensors)
+    args = tensors["candidates"], tensors["candidate_mask"], tensors["candidate_directions"]
+    logits, _ = net.targets(context, *args, tensors["speeds"])
+    faster, _ = net.targets(context, *args, tensors["speeds"] + 5.0)
+    assert torch.equal(logits, faster) != candidate_path
+    with pytest.raises(ValueError, match="candidate_path needs candidate_heading"):
+        TNTConfig(candidate_path=True)
 
 
 def test_featurizer_rejects_bad_input():

@@ -28,13 +28,16 @@ def test_onnx_runtime_gives_the_torch_forecasts(highway_scene, weights):
     assert_same_forecasts(onnx.predict(highway_scene), torch_.predict(highway_scene))
 
 
-def test_candidate_headings_reach_the_onnx_graph(highway_scene):
-    """With ``candidate_heading`` the graph has the directions as an input, and gives torch's forecasts."""
-    config = TNTConfig(hidden=32, candidate_heading=True)
+@pytest.mark.parametrize("candidate_path", [False, True])
+def test_candidate_headings_reach_the_onnx_graph(highway_scene, candidate_path):
+    """With ``candidate_heading`` the graph has the directions as an input (and with ``candidate_path`` the speeds),
+    and gives torch's forecasts."""
+    config = TNTConfig(hidden=32, candidate_heading=True, candidate_path=candidate_path)
     onnx, torch_ = TNT(weights=None, config=config), TNT(weights=None, config=config, runtime="torch")
     assert_same_forecasts(onnx.predict(highway_scene), torch_.predict(highway_scene))
-    assert "candidate_directions" in onnx._onnx().inputs
-    assert "candidate_directions" not in TNT(weights=None, config=TNTConfig(hidden=32))._onnx().inputs
+    assert "candidate_directions" in onnx._onnx().inputs and ("speeds" in onnx._onnx().inputs) == candidate_path
+    plain = TNT(weights=None, config=TNTConfig(hidden=32))._onnx().inputs
+    assert "candidate_directions" not in plain and "speeds" not in plain
 
 
 def test_the_session_follows_the_weights(highway_scene):

@@ -95,6 +95,7 @@ def _train(args: argparse.Namespace) -> int:
     overrides = {k: v for k, v in (("batch_size", args.batch_size), ("learning_rate", args.lr), ("epochs", args.epochs), ("encoder", args.encoder),
                                    ("history_noise", args.history_noise), ("lr_schedule", args.lr_schedule),
                                    ("score_temperature", args.score_temperature), ("candidate_heading", args.candidate_heading),
+                                   ("candidate_path", args.candidate_path),
                                    ("early_stop", args.early_stop))
                  if v is not None}  # fmt: skip
     config = TNTConfig(**overrides)
@@ -578,6 +579,8 @@ def build_parser() -> argparse.ArgumentParser:
     train.add_argument("--score-temperature", type=float, help="alpha [m^2] of the stage-3 score targets softmax(-D / alpha) (paper and default: 0.01)")
     train.add_argument("--candidate-heading", action=argparse.BooleanOptionalAction,
                        help="stage 1 also reads each lane candidate's direction (off by default: the paper's position alone)")
+    train.add_argument("--candidate-path", action=argparse.BooleanOptionalAction,
+                       help="with --candidate-heading: stage 1 also reads each candidate's arc length beyond speed x horizon")
     train.add_argument("--stride", type=int, default=5, help="use windows whose step is a multiple of this")
     train.add_argument("--max-windows", type=int, help="at most this many windows per folder (a seeded subset)")
     train.add_argument("--seed", type=int, default=0)

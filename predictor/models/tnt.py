@@ -35,6 +35,23 @@ class ConditionedMLP(nn.Module):
         return self.body(self.context(context).unsqueeze(1) + self.inputs(inputs))
 
 
+def path_residual(candidates: torch.Tensor, directions: torch.Tensor, speeds: torch.Tensor, horizon: float) -> torch.Tensor:
+    """(B, C, 1) metres: the length of the circular arc from the agent (the origin, heading +x) to each candidate
+    (B, C, 2), arriving along its lane direction (B, C, 2), minus ``speeds`` (B,) x ``horizon``; zero for a candidate
+    without a direction (a grid cell).
+
+    An arc that turns by theta has length chord * (theta / 2) / sin(theta / 2): the chord on a straight road, the
+    distance round on a ring.
+    """
+    chord = torch.sqrt((candidates * candidates).sum(dim=-1))
+    half = torch.acos(directions[..., 0].clamp(-1.0, 1.0)) / 2  # half the turn, in [0, pi/2]
+    sine = torch.sin(half)
+    ratio = torch.where(sine > 1e-3, half / sine.clamp_min(1e-3), torch.ones_like(half))
+    residual = chord * ratio - speeds.unsqueeze(1) * horizon
+    has_direction = (directions * directions).sum(dim=-1) > 0.25
+    return torch.where(has_direction, residual, torch.zeros_like(residual)).unsqueeze(-1)
+
+
 class TNTNet(nn.Module):
     """All positions in and out are agent-frame metres; the scaling to network units happens here."""
 
@@ -42,7 +59,7 @@ class TNTNet(nn.Module):
         super().__init__()
         self.config = config
         h, t = config.hidden, config.future_steps
-        c = 4 if config.candidate_heading else 2  # a candidate's x, y (and its lane direction)
+        c = 2 + 2 * config.candidate_heading + config.candidate_path  # a candidate's x, y (its lane direction, its path residual)
         encoder = SceneEncoder if config.encoder == "scene" else VectorNet
         self.encoder = encoder(NUM_FEATURES, h, config.subgraph_layers)
         if config.target_head == "shared":
@@ -57,12 +74,17 @@ class TNTNet(nn.Module):
         """Context x (B, hidden) of each sample's predicted agent, from ``Samples.pad``'s arrays."""
         return self.encoder(batch)
 
-    def targets(self, context: torch.Tensor, candidates: torch.Tensor, candidate_mask: torch.Tensor, directions: torch.Tensor):
+    def targets(self, context: torch.Tensor, candidates: torch.Tensor, candidate_mask: torch.Tensor, directions: torch.Tensor,
+                speeds: torch.Tensor | None = None):
         """Stage 1. :param directions: (B, C, 2) the candidates' lane directions, read where ``candidate_heading``
+        :param speeds: (B,) the agents' speeds [m/s], read where ``candidate_path``
         :return: logits (B, C) with -inf on padding, offsets (B, C, 2) in metres"""
-        scaled = candidates / self.config.position_scale
+        scale = self.config.position_scale
+        scaled = candidates / scale
         if self.config.candidate_heading:
             scaled = torch.cat([scaled, directions], dim=-1)
+        if self.config.candidate_path:
+            scaled = torch.cat([scaled, path_residual(candidates, directions, speeds, self.config.horizon) / scale], dim=-1)
         if self.config.target_head == "shared":
             out = self.target(context, scaled)
             logits, offsets = out[..., 0], out[..., 1:] * self.config.position_scale
