@@ -53,7 +53,8 @@ class TNTConfig:
     # True (needs candidate_heading): stage 1 also reads how far along its path each lane candidate lies beyond what
     # the agent covers at its current speed: the length of the circular arc from the agent, tangent to its heading, to
     # the candidate, tangent to the lane there (models/tnt.py, path_residual), minus speed x horizon. On a ring that
-    # arc is exact; an MLP of x, y and the heading would have to learn it.
+    # arc is exact; an MLP of x, y and the heading would have to learn it. Trained so, minFDE_6 fell, but the merge
+    # (a lane change is no single arc) and the highway's miss rate got worse (BENCHMARKS.md), so it is off.
     candidate_path: bool = False
 
     # Stage 3: scoring and selection (paper: alpha = 0.01, K = 6).
