@@ -8,7 +8,7 @@ export SDL_VIDEODRIVER := offscreen
 # Extra arguments of the demo, e.g. make demo DEMO_ARGS="--steps 30"
 DEMO_ARGS ?=
 
-.PHONY: setup demo test clean data weights weights-noise weights-reference weights-heading eval-pred scoreboard
+.PHONY: setup demo test clean data weights weights-noise weights-reference weights-heading weights-path eval-pred scoreboard
 
 $(BIN)/activate:
 	$(PYTHON) -m venv $(VENV)
@@ -69,6 +69,13 @@ weights-noise: data
 weights-heading: data
 	$(TRAIN) --encoder scene --candidate-heading --out runs/tnt_scene_heading.pt
 	cp runs/tnt_scene_heading.pt predictor/weights/tnt_highway_heading.pt
+
+# Stage 1 also reads each candidate's path residual, and stage 3 ranks by phi x p_target (predictor/weights/tnt_highway_path.pt,
+# not the default yet: BENCHMARKS.md). Its file: 2 threads, --early-stop 5, nothing beside it; then target_weight 1, chosen on validation.
+weights-path: data
+	$(TRAIN) --encoder scene --candidate-heading --candidate-path --early-stop 5 --out runs/tnt_scene_path.pt
+	$(BIN)/python -c "from dataclasses import replace; from predictor.tnt import TNT; m = TNT.load('runs/tnt_scene_path.pt'); \
+		m.config = replace(m.config, target_weight=1.0); m.save('predictor/weights/tnt_highway_path.pt')"
 
 # The paper's agent-centric encoder, the same recipe: the reference the shipped weights are measured against.
 weights-reference: data

@@ -66,6 +66,10 @@ class TNTConfig:
     # no value; 9 was chosen on the validation split among 0-25 (BENCHMARKS.md): at 4 the six modes
     # crowd round the likeliest lane and miss the roundabout's other exits.
     nms_threshold: float = 9.0
+    # a: stage 3 ranks and weighs the M trajectories by phi x p_target^a, renormalised (p_target: stage 1's
+    # probability of the target each ends at). The paper's phi alone is a = 0. With sharp stage-1 heatmaps
+    # (candidate_path) a = 1 validated far better at the roundabout and the intersection (BENCHMARKS.md).
+    target_weight: float = 0.0
 
     # Training (paper: 0.1 / 1.0 / 0.1, Adam, lr 1e-3, batch 128, ~50 epochs).
     loss_weights: tuple[float, float, float] = (0.1, 1.0, 0.1)
@@ -107,6 +111,8 @@ class TNTConfig:
         for name in ("lr_patience", "reach_acceleration", "reach_margin"):
             if getattr(self, name) < 0:
                 raise ValueError(f"{name} must be >= 0, got {getattr(self, name)}")
+        if not np.isfinite(self.target_weight) or self.target_weight < 0:
+            raise ValueError(f"target_weight must be non-negative and finite, got {self.target_weight}")
         if self.candidate_path and not self.candidate_heading:
             raise ValueError("candidate_path needs candidate_heading: the arc to a candidate is set by its lane direction")
         if self.early_stop < 1:

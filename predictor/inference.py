@@ -20,7 +20,7 @@ class Inference:
     target_probabilities: np.ndarray  # (S, M)
     valid: np.ndarray  # (S, M) False where a sample had fewer than M candidates
     trajectories: np.ndarray  # (S, M, T, 2) stage 2, one per target
-    scores: np.ndarray  # (S, M) stage 3 phi, softmax over the valid M
+    scores: np.ndarray  # (S, M) stage 3 phi, softmax over the valid M (times p_target^a, renormalised: selection_distribution)
     selected: np.ndarray  # (S, K) indices into M, stage 3 selection, best first
     # Stage 1 over all candidates, padded to the batch's most (None where not kept: evaluation
     # over many batches would hold every window's ~1000 candidates).
@@ -62,6 +62,17 @@ def network_outputs(net: TNTNet, batch: dict[str, torch.Tensor], num_targets: in
     return torch.softmax(logits, dim=1), targets, valid, target_probabilities, trajectories, scores
 
 
+def selection_distribution(phi: np.ndarray, target_probabilities: np.ndarray, valid: np.ndarray, target_weight: float) -> np.ndarray:
+    """(S, M) what stage 3 ranks and weighs the M trajectories by: phi itself where ``target_weight`` a is 0 (the
+    paper), else phi x p_target^a renormalised over the valid ones (``TNTConfig.target_weight``)."""
+    if not target_weight:
+        return phi
+    log = np.log(np.maximum(phi, 1e-12)) + target_weight * np.log(np.maximum(target_probabilities, 1e-12))
+    log = np.where(valid, log, -np.inf)
+    weights = np.exp(log - log.max(axis=1, keepdims=True))
+    return weights / weights.sum(axis=1, keepdims=True)
+
+
 def infer(net: TNTNet, batch: dict[str, torch.Tensor], config: TNTConfig, session=None) -> Inference:
     """Run all three stages on a padded batch: the network on torch, or on ``session``
     (a ``predictor.runtime.OnnxNetwork`` of ``net``), then the selection."""
@@ -70,7 +81,8 @@ def infer(net: TNTNet, batch: dict[str, torch.Tensor], config: TNTConfig, sessio
             outputs = dict(zip(NETWORK_OUTPUTS, (x.numpy() for x in network_outputs(net, batch, config.num_targets))))
     else:
         outputs = session.run({name: batch[name].numpy() for name in NETWORK_INPUTS})
-    trajectories, scores, valid = outputs["trajectories"], outputs["scores"].astype(float), outputs["valid"]
+    trajectories, valid = outputs["trajectories"], outputs["valid"]
+    scores = selection_distribution(outputs["scores"].astype(float), outputs["target_probabilities"].astype(float), valid, config.target_weight)
     k = min(config.num_modes, trajectories.shape[1])
     selected = select_trajectories(trajectories, np.where(valid, scores, -np.inf), k, config.nms_threshold)
     candidate_mask = batch["candidate_mask"].numpy()

@@ -25,6 +25,7 @@ SHIPPED_WEIGHTS = WEIGHTS_DIR / "tnt_highway.pt"
 REFERENCE_WEIGHTS = WEIGHTS_DIR / "tnt_highway_agent.pt"  # the paper's agent-centric encoder, same recipe (make weights-reference)
 NOISE_WEIGHTS = WEIGHTS_DIR / "tnt_highway_noise0.5.pt"  # trained with 0.5 m of history noise (make weights-noise)
 HEADING_WEIGHTS = WEIGHTS_DIR / "tnt_highway_heading.pt"  # stage 1 reads the candidates' lane directions (make weights-heading)
+PATH_WEIGHTS = WEIGHTS_DIR / "tnt_highway_path.pt"  # directions and path residuals, ranked by phi x p_target (make weights-path)
 FILE_FORMAT = "tnt-plan/tnt-weights"
 FILE_VERSION = 2  # 2: TNTConfig.encoder, reach, plateau schedule
 _SHIPPED = object()

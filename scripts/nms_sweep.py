@@ -6,18 +6,20 @@
 For choosing ``TNTConfig.nms_threshold`` on the validation split (BENCHMARKS.md cites it); never
 run it on the test split to choose anything. Windows as training reads them (stride 5, at most
 20,000 per folder), so the feature caches of ``make weights`` are reused. ``--target-weights a``
-ranks by log phi + a log p_target instead: stage 3's score times stage 1's target probability to
-the power a (0, the default: the paper's phi alone).
+ranks by phi x p_target^a instead (``TNTConfig.target_weight``): stage 3's score times stage 1's
+target probability to the power a (0, the default: the paper's phi alone).
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
 
+from predictor.inference import selection_distribution
 from predictor.metrics import prediction_metrics
 from predictor.selection import select_trajectories
 from predictor.tnt import TNT
@@ -39,6 +41,7 @@ def main() -> None:
     if any(not np.isfinite(t) or t < 0 for t in args.thresholds):
         raise ValueError(f"thresholds must be finite and >= 0, got {args.thresholds}")
     model = TNT.load(args.weights)
+    model.config = replace(model.config, target_weight=0.0)  # stages.scores is then phi itself
     model.net.eval()
     k = model.config.num_modes
     report = {"weights": args.weights, "num_modes": k, "folders": {}}
@@ -47,7 +50,7 @@ def main() -> None:
         stages = run_inference(model, data)
         rows = {}
         for weight in args.target_weights:
-            ranking = np.log(np.maximum(stages.scores, 1e-12)) + weight * np.log(np.maximum(stages.target_probabilities, 1e-12))
+            ranking = selection_distribution(stages.scores, stages.target_probabilities, stages.valid, weight)
             scores = np.where(stages.valid, ranking, -np.inf)
             for threshold in args.thresholds:
                 selected = select_trajectories(stages.trajectories, scores, k, threshold)

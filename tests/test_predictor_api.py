@@ -3,6 +3,7 @@ import pytest
 import torch
 
 from predictor.config import TNTConfig
+from predictor.inference import selection_distribution
 from predictor.tnt import SHIPPED_WEIGHTS, TNT
 from tnt_plan import AgentForecast, Lane, Scene
 from tnt_plan.highway import SceneRecorder, make_env
@@ -221,3 +222,18 @@ def test_a_file_from_before_candidate_headings_reads_without_them(tmp_path, high
     assert model.config == TNTConfig(hidden=16, candidate_heading=False)
     agent = int(highway_scene.agent_ids[1])
     assert model.predict(highway_scene, [agent])[agent].trajectories.shape == (6, 30, 2)
+
+
+def test_target_weight_ranks_by_phi_times_the_target_probability(highway_scene):
+    phi, p_target = np.array([[0.7, 0.2, 0.1, 0.0]]), np.array([[0.1, 0.1, 0.8, 0.0]])
+    valid = np.array([[True, True, True, False]])
+    assert selection_distribution(phi, p_target, valid, 0.0) is phi, "a = 0 is the paper's phi, untouched"
+    np.testing.assert_allclose(selection_distribution(phi, p_target, valid, 1.0), [[0.07, 0.02, 0.08, 0.0]] / np.float64(0.17))
+    np.testing.assert_allclose(selection_distribution(phi, p_target, valid, 2.0)[0, :3], np.array([0.007, 0.002, 0.064]) / 0.073)
+    # Through predict: the K probabilities still sum to one, best first.
+    config = TNTConfig(hidden=16, target_weight=1.0)
+    weighted = TNT(weights=None, config=config).predict(highway_scene)
+    for forecast in weighted.values():
+        assert forecast.probabilities.sum() == pytest.approx(1.0) and np.all(np.diff(forecast.probabilities) <= 1e-12)
+    with pytest.raises(ValueError, match="target_weight"):
+        TNTConfig(target_weight=-1.0)

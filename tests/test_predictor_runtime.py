@@ -16,13 +16,14 @@ def assert_same_forecasts(a: dict, b: dict, atol: float = 1e-3) -> None:
         np.testing.assert_allclose(a[agent].target_selection.targets, b[agent].target_selection.targets, atol=atol)
 
 
-@pytest.mark.parametrize("weights", ["shipped", "reference", "heading"])
+@pytest.mark.parametrize("weights", ["shipped", "reference", "heading", "path"])
 def test_onnx_runtime_gives_the_torch_forecasts(highway_scene, weights):
-    from predictor.tnt import HEADING_WEIGHTS, REFERENCE_WEIGHTS, SHIPPED_WEIGHTS
+    from predictor.tnt import HEADING_WEIGHTS, PATH_WEIGHTS, REFERENCE_WEIGHTS, SHIPPED_WEIGHTS
 
-    # scene- and agent-centric encoders, and stage 1 with the candidates' lane directions
-    path = {"shipped": SHIPPED_WEIGHTS, "reference": REFERENCE_WEIGHTS, "heading": HEADING_WEIGHTS}[weights]
-    assert TNT(path).config.candidate_heading == (weights == "heading")
+    # scene- and agent-centric encoders, and stage 1 with the candidates' lane directions (and path residuals)
+    path = {"shipped": SHIPPED_WEIGHTS, "reference": REFERENCE_WEIGHTS, "heading": HEADING_WEIGHTS, "path": PATH_WEIGHTS}[weights]
+    assert TNT(path).config.candidate_heading == (weights in ("heading", "path"))
+    assert TNT(path).config.candidate_path == (weights == "path") and (TNT(path).config.target_weight > 0) == (weights == "path")
     onnx, torch_ = TNT(path), TNT(path, runtime="torch")
     assert onnx.runtime == "onnx", "the default"
     assert_same_forecasts(onnx.predict(highway_scene), torch_.predict(highway_scene))
