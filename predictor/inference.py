@@ -62,7 +62,9 @@ def network_outputs(net: TNTNet, batch: dict[str, torch.Tensor], num_targets: in
     return torch.softmax(logits, dim=1), targets, valid, target_probabilities, trajectories, scores
 
 
-def selection_distribution(phi: np.ndarray, target_probabilities: np.ndarray, valid: np.ndarray, target_weight: float) -> np.ndarray:
+def selection_distribution(
+    phi: np.ndarray, target_probabilities: np.ndarray, valid: np.ndarray, target_weight: float
+) -> np.ndarray:
     """(S, M) what stage 3 ranks and weighs the M trajectories by: phi itself where ``target_weight`` a is 0 (the
     paper), else phi x p_target^a renormalised over the valid ones (``TNTConfig.target_weight``)."""
     if not target_weight:
@@ -82,7 +84,8 @@ def infer(net: TNTNet, batch: dict[str, torch.Tensor], config: TNTConfig, sessio
     else:
         outputs = session.run({name: batch[name].numpy() for name in NETWORK_INPUTS})
     trajectories, valid = outputs["trajectories"], outputs["valid"]
-    scores = selection_distribution(outputs["scores"].astype(float), outputs["target_probabilities"].astype(float), valid, config.target_weight)
+    phi, target_probabilities = outputs["scores"].astype(float), outputs["target_probabilities"].astype(float)
+    scores = selection_distribution(phi, target_probabilities, valid, config.target_weight)
     k = min(config.num_modes, trajectories.shape[1])
     selected = select_trajectories(trajectories, np.where(valid, scores, -np.inf), k, config.nms_threshold)
     candidate_mask = batch["candidate_mask"].numpy()

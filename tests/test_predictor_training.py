@@ -136,8 +136,8 @@ def test_training_stops_early_and_on_its_time_budget(tiny_set, tmp_path):
     assert "resuming after epoch 3" in messages[0] and [h["epoch"] for h in resumed["history"]] == [1, 2, 3, 4, 5]
     assert "has not improved for 4 epochs" in messages[-1]
     with pytest.raises(ValueError, match="another config"):
-        train(data, data, tmp_path / "flat.pt", config=TNTConfig(hidden=16, batch_size=8, learning_rate=1e-3, early_stop=4), epochs=10,
-              progress=False, log=lambda _: None)  # fmt: skip
+        changed = TNTConfig(hidden=16, batch_size=8, learning_rate=1e-3, early_stop=4)
+        train(data, data, tmp_path / "flat.pt", config=changed, epochs=10, progress=False, log=lambda _: None)
     messages.clear()
     result = train(data, data, tmp_path / "budget.pt", config=TNTConfig(hidden=16, batch_size=8), epochs=10, progress=False,
                    log=messages.append, max_minutes=0.0)  # fmt: skip

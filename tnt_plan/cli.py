@@ -574,8 +574,8 @@ def build_parser() -> argparse.ArgumentParser:
     train.add_argument("--batch-size", type=int)
     train.add_argument("--lr", type=float)
     train.add_argument("--lr-schedule", choices=["cosine", "plateau"], help="cosine (default): to 1 %% of --lr over --epochs; plateau: x0.3 when validation stalls")
-    train.add_argument("--early-stop", type=int, help="stop when validation minFDE_6 has not improved for this many epochs (default 3; "
-                       "a larger one resumes a run that stopped)")
+    train.add_argument("--early-stop", type=int,
+                       help="epochs without a better validation minFDE_6 before stopping (default 3; more resumes a stopped run)")
     train.add_argument("--score-temperature", type=float, help="alpha [m^2] of the stage-3 score targets softmax(-D / alpha) (paper and default: 0.01)")
     train.add_argument("--candidate-heading", action=argparse.BooleanOptionalAction,
                        help="stage 1 also reads each lane candidate's direction (off by default: the paper's position alone)")
