@@ -22,9 +22,10 @@ def test_onnx_runtime_gives_the_torch_forecasts(highway_scene, weights):
 
     # scene- and agent-centric encoders, and stage 1 with the candidates' lane directions (and path residuals)
     path = {"shipped": SHIPPED_WEIGHTS, "reference": REFERENCE_WEIGHTS, "heading": HEADING_WEIGHTS, "path": PATH_WEIGHTS}[weights]
-    assert TNT(path).config.candidate_heading == (weights in ("heading", "path"))
-    assert TNT(path).config.candidate_path == (weights == "path") and (TNT(path).config.target_weight > 0) == (weights == "path")
     onnx, torch_ = TNT(path), TNT(path, runtime="torch")
+    config = onnx.config
+    assert config.candidate_heading == (weights in ("heading", "path"))
+    assert config.candidate_path == (weights == "path") and (config.target_weight > 0) == (weights == "path")
     assert onnx.runtime == "onnx", "the default"
     assert_same_forecasts(onnx.predict(highway_scene), torch_.predict(highway_scene))
 
