@@ -70,6 +70,10 @@ class TNTConfig:
     # probability of the target each ends at). The paper's phi alone is a = 0. With sharp stage-1 heatmaps
     # (candidate_path) a = 1 validated far better at the roundabout and the intersection (BENCHMARKS.md).
     target_weight: float = 0.0
+    # True: stage 3 also reads log p_target of each trajectory's target (stage 1's probability, no gradient), so
+    # the scorer learns how far to trust stage 1 instead of a fixed a. The paper's g(s_F, x) reads the trajectory
+    # and the context alone, which is the default.
+    score_target_probability: bool = False
 
     # Training (paper: 0.1 / 1.0 / 0.1, Adam, lr 1e-3, batch 128, ~50 epochs).
     loss_weights: tuple[float, float, float] = (0.1, 1.0, 0.1)

@@ -58,7 +58,7 @@ def network_outputs(net: TNTNet, batch: dict[str, torch.Tensor], num_targets: in
     logits, offsets = net.targets(context, candidates, batch["candidate_mask"], batch["candidate_directions"], batch["speeds"])
     targets, valid, target_probabilities = net.top_targets(logits, offsets, candidates, num_targets)
     trajectories = net.trajectories(context, targets)
-    scores = torch.softmax(net.score(context, trajectories, valid), dim=1)
+    scores = torch.softmax(net.score(context, trajectories, valid, target_probabilities), dim=1)
     return torch.softmax(logits, dim=1), targets, valid, target_probabilities, trajectories, scores
 
 

@@ -2,6 +2,7 @@
 
     python scripts/trace_episode.py roundabout 1046 --from 6.0           # TNT-MPC, the scoreboard's traffic
     python scripts/trace_episode.py highway 1070 --predictor cv --from 0
+    python scripts/trace_episode.py highway 1041 --weights predictor/weights/tnt_highway_path.pt
 
 For finding out why an episode of the scoreboard ends the way it does (BENCHMARKS.md cites it).
 """
@@ -25,11 +26,12 @@ def main() -> None:
     parser.add_argument("scenario", choices=list(SCENARIOS))
     parser.add_argument("seed", type=int)
     parser.add_argument("--predictor", default="tnt", choices=["tnt", "cv", "oracle", "none"])
+    parser.add_argument("--weights", help="TNT weights file (default: the shipped weights)")
     parser.add_argument("--from", dest="start", type=float, default=0.0, help="print from this time on [s]")
     args = parser.parse_args()
     env = make_env(args.scenario, observation=OBSERVATION, **SCENARIO_CONFIG[args.scenario])
     env.reset(seed=args.seed)
-    predictor = make_predictor(args.predictor)
+    predictor = make_predictor(args.predictor, args.weights)
     if hasattr(predictor, "bind"):
         predictor.bind(env)
     driver = Driver(Planner(predictor=predictor))

@@ -167,6 +167,24 @@ def test_stage_one_reads_the_speed_only_with_candidate_path(candidate_path):
         TNTConfig(candidate_path=True)
 
 
+@pytest.mark.parametrize("score_target_probability", [True, False])
+def test_stage_three_reads_the_target_probability_only_when_asked(score_target_probability):
+    config = TNTConfig(hidden=16, score_target_probability=score_target_probability)
+    net = TNTNet(config).eval()
+    tensors = {k: torch.from_numpy(v) for k, v in SceneFeaturizer(config)(straight_scene(), [1]).pad(np.arange(1)).items()}
+    context = net.encode(tensors)
+    trajectories = torch.randn(1, 4, config.future_steps, 2)
+    likely, unlikely = torch.full((1, 4), 0.5), torch.tensor([[0.5, 1e-3, 0.5, 0.5]])
+    scores, changed = net.score(context, trajectories, None, likely), net.score(context, trajectories, None, unlikely)
+    assert torch.equal(scores[:, [0, 2, 3]], changed[:, [0, 2, 3]]), "each trajectory's score reads its own target only"
+    assert torch.equal(scores, changed) != score_target_probability
+    if score_target_probability:
+        with pytest.raises(ValueError, match="target_probabilities must be"):
+            net.score(context, trajectories)
+        with pytest.raises(ValueError, match="target_probabilities must be"):
+            net.score(context, trajectories, None, likely[:, :3])
+
+
 def test_featurizer_rejects_bad_input():
     featurizer = SceneFeaturizer(TNTConfig())
     with pytest.raises(ValueError, match="not in the scene"):

@@ -42,6 +42,12 @@ def test_candidate_headings_reach_the_onnx_graph(highway_scene, candidate_path):
     assert "candidate_directions" not in plain and "speeds" not in plain
 
 
+def test_target_probability_scoring_reaches_the_onnx_graph(highway_scene):
+    config = TNTConfig(hidden=32, score_target_probability=True)
+    onnx, torch_ = TNT(weights=None, config=config), TNT(weights=None, config=config, runtime="torch")
+    assert_same_forecasts(onnx.predict(highway_scene), torch_.predict(highway_scene))
+
+
 def test_the_session_follows_the_weights(highway_scene):
     model = TNT(weights=None, config=TNTConfig(hidden=32))
     before = model.predict(highway_scene)

@@ -96,6 +96,19 @@ def test_teacher_forcing_uses_the_true_endpoint(tiny_set):
     torch.testing.assert_close(s2, expected)
 
 
+@pytest.mark.parametrize("score_target_probability", [False, True])
+def test_stage_three_sends_no_gradient_into_stage_one(tiny_set, score_target_probability):
+    """Stage 3 learns to judge stage 1 and 2's output, also where it reads p_target, not to reshape it."""
+    config = TNTConfig(hidden=16, score_target_probability=score_target_probability)
+    data = build_training_set(tiny_set[:4], config, progress=False)
+    torch.manual_seed(0)
+    net = TNT(weights=None, config=config).net
+    tnt_losses(net, to_tensors(data.batch(np.arange(4))), config)["s3"].backward()
+    assert all(p.grad is None or not p.grad.any() for p in net.target.parameters())
+    assert all(p.grad is None or not p.grad.any() for p in net.motion.parameters())
+    assert any(p.grad is not None and p.grad.any() for p in net.trajectory_score.parameters())
+
+
 def test_overfitting_a_tiny_set_lowers_loss_and_min_fde(tiny_set, tmp_path):
     config = TNTConfig(batch_size=8, learning_rate=3e-3, lr_schedule="plateau", lr_patience=1000, early_stop=1000)  # a constant rate
     data = build_training_set(tiny_set[:16], config, progress=False)

@@ -96,6 +96,7 @@ def _train(args: argparse.Namespace) -> int:
                                    ("history_noise", args.history_noise), ("lr_schedule", args.lr_schedule),
                                    ("score_temperature", args.score_temperature), ("candidate_heading", args.candidate_heading),
                                    ("candidate_path", args.candidate_path),
+                                   ("score_target_probability", args.score_target_probability),
                                    ("early_stop", args.early_stop))
                  if v is not None}  # fmt: skip
     config = TNTConfig(**overrides)
@@ -581,6 +582,8 @@ def build_parser() -> argparse.ArgumentParser:
                        help="stage 1 also reads each lane candidate's direction (off by default: the paper's position alone)")
     train.add_argument("--candidate-path", action=argparse.BooleanOptionalAction,
                        help="with --candidate-heading: stage 1 also reads each candidate's arc length beyond speed x horizon")
+    train.add_argument("--score-target-probability", action=argparse.BooleanOptionalAction,
+                       help="stage 3 also reads stage 1's log probability of each trajectory's target")
     train.add_argument("--stride", type=int, default=5, help="use windows whose step is a multiple of this")
     train.add_argument("--max-windows", type=int, help="at most this many windows per folder (a seeded subset)")
     train.add_argument("--seed", type=int, default=0)

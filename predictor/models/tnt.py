@@ -68,7 +68,7 @@ class TNTNet(nn.Module):
             self.target_score = ConditionedMLP(h, c, h, 1)  # f(tau, x)
             self.target_offset = ConditionedMLP(h, c, h, 2)  # nu(tau, x), metres
         self.motion = ConditionedMLP(h, 2, h, 2 * t)  # stage 2
-        self.trajectory_score = ConditionedMLP(h, 2 * t, h, 1)  # g(s_F, x)
+        self.trajectory_score = ConditionedMLP(h, 2 * t + config.score_target_probability, h, 1)  # g(s_F, x) (and log p_target)
 
     def encode(self, batch: dict[str, torch.Tensor]) -> torch.Tensor:
         """Context x (B, hidden) of each sample's predicted agent, from ``Samples.pad``'s arrays."""
@@ -98,9 +98,22 @@ class TNTNet(nn.Module):
         out = self.motion(context, targets / scale)
         return out.view(*targets.shape[:2], self.config.future_steps, 2) * scale
 
-    def score(self, context: torch.Tensor, trajectories: torch.Tensor, mask: torch.Tensor | None = None) -> torch.Tensor:
-        """Stage 3 logits g (B, M); softmax over M gives phi."""
+    def score(self, context: torch.Tensor, trajectories: torch.Tensor, mask: torch.Tensor | None = None,
+              target_probabilities: torch.Tensor | None = None) -> torch.Tensor:
+        """Stage 3 logits g (B, M); softmax over M gives phi.
+
+        :param target_probabilities: (B, M) stage 1's probability of each trajectory's target, read where
+            ``score_target_probability``
+        """
         flat = trajectories.flatten(2) / self.config.position_scale
+        if self.config.score_target_probability:
+            if target_probabilities is None or target_probabilities.shape != trajectories.shape[:2]:
+                shape = None if target_probabilities is None else tuple(target_probabilities.shape)
+                expected = tuple(trajectories.shape[:2])
+                raise ValueError(f"score_target_probability: target_probabilities must be (B, M) = {expected}, got {shape}")
+            # log p / 10: about [-2, 0] for p down to 1e-9, the scale of the other inputs
+            log_p = torch.log(target_probabilities.clamp_min(1e-9)) / 10.0
+            flat = torch.cat([flat, log_p.unsqueeze(-1).to(flat.dtype)], dim=-1)
         logits = self.trajectory_score(context, flat).squeeze(-1)
         return logits if mask is None else logits.masked_fill(~mask, float("-inf"))
 
