@@ -163,6 +163,9 @@ def test_stage_one_reads_the_speed_only_with_candidate_path(candidate_path):
     logits, _ = net.targets(context, *args, tensors["speeds"])
     faster, _ = net.targets(context, *args, tensors["speeds"] + 5.0)
     assert torch.equal(logits, faster) != candidate_path
+    if candidate_path:
+        with pytest.raises(ValueError, match="speeds must be"):
+            net.targets(context, *args)
     with pytest.raises(ValueError, match="candidate_path needs candidate_heading"):
         TNTConfig(candidate_path=True)
 

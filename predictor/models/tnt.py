@@ -84,6 +84,9 @@ class TNTNet(nn.Module):
         if self.config.candidate_heading:
             scaled = torch.cat([scaled, directions], dim=-1)
         if self.config.candidate_path:
+            if speeds is None or speeds.shape != candidates.shape[:1]:
+                shape = None if speeds is None else tuple(speeds.shape)
+                raise ValueError(f"candidate_path: speeds must be (B,) = ({candidates.shape[0]},), got {shape}")
             scaled = torch.cat([scaled, path_residual(candidates, directions, speeds, self.config.horizon) / scale], dim=-1)
         if self.config.target_head == "shared":
             out = self.target(context, scaled)
