@@ -71,8 +71,9 @@ class TNTConfig:
     # (candidate_path) a = 1 validated far better at the roundabout and the intersection (BENCHMARKS.md).
     target_weight: float = 0.0
     # True: stage 3 also reads log p_target of each trajectory's target (stage 1's probability, no gradient), so
-    # the scorer learns how far to trust stage 1 instead of a fixed a. The paper's g(s_F, x) reads the trajectory
-    # and the context alone, which is the default.
+    # the scorer learns how far to trust stage 1 instead of a fixed a. Trained so with candidate_path, the merge
+    # came back but the highway got worse (BENCHMARKS.md), so the paper's g(s_F, x) of the trajectory and the
+    # context alone stays the default.
     score_target_probability: bool = False
 
     # Training (paper: 0.1 / 1.0 / 0.1, Adam, lr 1e-3, batch 128, ~50 epochs).

@@ -124,12 +124,17 @@ def test_candidate_directions_follow_a_curved_lane_in_the_agent_frame():
     np.testing.assert_allclose(samples.candidate_directions, tangent_local, atol=0.02)  # the 400-point polygon's chords
 
 
+def one_agent_context(config: TNTConfig):
+    """A fresh network for ``config``, the padded tensors of agent 1 on the straight road, and its context."""
+    net = TNTNet(config).eval()
+    tensors = {k: torch.from_numpy(v) for k, v in SceneFeaturizer(config)(straight_scene(), [1]).pad(np.arange(1)).items()}
+    return net, tensors, net.encode(tensors)
+
+
 @pytest.mark.parametrize("candidate_heading", [True, False])
 def test_stage_one_reads_the_candidate_directions_only_when_configured(candidate_heading):
     config = TNTConfig(hidden=16, candidate_heading=candidate_heading)
-    net = TNTNet(config).eval()
-    tensors = {k: torch.from_numpy(v) for k, v in SceneFeaturizer(config)(straight_scene(), [1]).pad(np.arange(1)).items()}
-    context = net.encode(tensors)
+    net, tensors, context = one_agent_context(config)
     logits, _ = net.targets(context, tensors["candidates"], tensors["candidate_mask"], tensors["candidate_directions"])
     turned, _ = net.targets(context, tensors["candidates"], tensors["candidate_mask"], -tensors["candidate_directions"])
     assert torch.equal(logits, turned) != candidate_heading
@@ -156,9 +161,7 @@ def test_path_residual_is_the_distance_round_a_ring_beyond_speed_times_horizon()
 @pytest.mark.parametrize("candidate_path", [True, False])
 def test_stage_one_reads_the_speed_only_with_candidate_path(candidate_path):
     config = TNTConfig(hidden=16, candidate_heading=True, candidate_path=candidate_path)
-    net = TNTNet(config).eval()
-    tensors = {k: torch.from_numpy(v) for k, v in SceneFeaturizer(config)(straight_scene(), [1]).pad(np.arange(1)).items()}
-    context = net.encode(tensors)
+    net, tensors, context = one_agent_context(config)
     args = tensors["candidates"], tensors["candidate_mask"], tensors["candidate_directions"]
     logits, _ = net.targets(context, *args, tensors["speeds"])
     faster, _ = net.targets(context, *args, tensors["speeds"] + 5.0)
@@ -173,9 +176,7 @@ def test_stage_one_reads_the_speed_only_with_candidate_path(candidate_path):
 @pytest.mark.parametrize("score_target_probability", [True, False])
 def test_stage_three_reads_the_target_probability_only_when_asked(score_target_probability):
     config = TNTConfig(hidden=16, score_target_probability=score_target_probability)
-    net = TNTNet(config).eval()
-    tensors = {k: torch.from_numpy(v) for k, v in SceneFeaturizer(config)(straight_scene(), [1]).pad(np.arange(1)).items()}
-    context = net.encode(tensors)
+    net, _, context = one_agent_context(config)
     trajectories = torch.randn(1, 4, config.future_steps, 2)
     likely, unlikely = torch.full((1, 4), 0.5), torch.tensor([[0.5, 1e-3, 0.5, 0.5]])
     scores, changed = net.score(context, trajectories, None, likely), net.score(context, trajectories, None, unlikely)
