@@ -102,4 +102,7 @@ class OnnxNetwork:
 
 def parameters_version(net: nn.Module) -> tuple:
     """Changes whenever a parameter or buffer is modified in place (an optimiser step) or replaced (``load_state_dict``)."""
-    return tuple((id(t), t._version) for t in [*net.parameters(), *net.buffers()])
+    # One walk over the modules' own tensors: net.parameters() and net.buffers() would walk them twice, each
+    # call (this runs before every predict).
+    tensors = (t for module in net.modules() for t in (*module._parameters.values(), *module._buffers.values()))
+    return tuple((id(t), t._version) for t in tensors if t is not None)

@@ -138,7 +138,8 @@ class TNT:
     def infer(self, scene: Scene, agent_ids: Sequence[int]) -> tuple[Inference, np.ndarray, np.ndarray]:
         """All stage outputs in each agent's frame, plus the frames' origins and headings."""
         samples = self.featurizer(scene, agent_ids)
-        self.net.eval()
+        if self.net.training:  # a caller trained it; eval() walks every module, so only when needed
+            self.net.eval()
         batch = to_tensors(samples.pad(np.arange(len(samples))))
         if self.runtime == "onnx":
             return infer(self.net, batch, self.config, session=self._onnx()), samples.origins, samples.headings

@@ -49,7 +49,7 @@ class TargetSelection:
             p = _frozen(getattr(self, scores))
             if xy.ndim != 2 or xy.shape[1] != 2 or p.shape != (len(xy),):
                 raise ValueError(f"TargetSelection: {points} must be (N, 2) and {scores} (N,), got {xy.shape} and {p.shape}")
-            if not (np.all(np.isfinite(xy)) and np.all(np.isfinite(p))):
+            if not (np.isfinite(xy).all() and np.isfinite(p).all()):
                 raise ValueError(f"TargetSelection: {points} or {scores} contain NaN or infinite values")
             object.__setattr__(self, points, xy)
             object.__setattr__(self, scores, p)
@@ -73,18 +73,18 @@ class AgentForecast:
         trajectories = _frozen(self.trajectories)
         if trajectories.ndim != 3 or trajectories.shape[2] != 2 or 0 in trajectories.shape[:2]:
             raise ValueError(f"agent {self.agent_id}: trajectories must have shape (K, T, 2) with K, T >= 1, got {trajectories.shape}")
-        if not np.all(np.isfinite(trajectories)):
+        if not np.isfinite(trajectories).all():
             raise ValueError(f"agent {self.agent_id}: trajectories contain NaN or infinite values")
         probabilities = _frozen(self.probabilities)
         if probabilities.shape != (trajectories.shape[0],):
             raise ValueError(f"agent {self.agent_id}: probabilities must have shape ({trajectories.shape[0]},), got {probabilities.shape}")
-        if not np.all(np.isfinite(probabilities)):
+        if not np.isfinite(probabilities).all():
             raise ValueError(f"agent {self.agent_id}: probabilities contain NaN or infinite values")
-        if np.any(probabilities < 0):
+        if (probabilities < 0).any():
             raise ValueError(f"agent {self.agent_id}: probabilities must be non-negative, got {probabilities}")
         if abs(probabilities.sum() - 1.0) > PROBABILITY_TOLERANCE:
             raise ValueError(f"agent {self.agent_id}: probabilities must sum to 1, got sum {probabilities.sum():.6f}")
-        if np.any(np.diff(probabilities) > PROBABILITY_TOLERANCE):
+        if (probabilities[1:] - probabilities[:-1] > PROBABILITY_TOLERANCE).any():
             raise ValueError(f"agent {self.agent_id}: probabilities must be sorted descending, got {probabilities}")
         if not np.isfinite(self.dt) or self.dt <= 0:
             raise ValueError(f"agent {self.agent_id}: dt must be positive, got {self.dt}")
