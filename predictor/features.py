@@ -66,12 +66,28 @@ def to_world_frames(points: np.ndarray, origins: np.ndarray, headings: np.ndarra
     return np.stack([c * x - s * y + origins[:, 0].reshape(shape), s * x + c * y + origins[:, 1].reshape(shape)], axis=-1)
 
 
+# Float64 elements per (agents x points) block of the range tests: 64 KiB, so the temporaries stay in cache and
+# below malloc's mmap threshold (128 KiB). Whole (S, P) arrays of ~1 MB were fresh pages each call, 5x slower.
+BLOCK_ELEMENTS = 8192
+
+
+def agent_blocks(agents: int, points: int) -> list[slice]:
+    """Slices of the S agents, each block's (agents x points) floats within ``BLOCK_ELEMENTS``."""
+    size = max(1, BLOCK_ELEMENTS // max(points, 1))
+    return [slice(start, min(start + size, agents)) for start in range(0, agents, size)]
+
+
 def _offsets(points: np.ndarray, origins: np.ndarray, rot: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Squared distance and agent-frame x of world points (P, 2) from each frame (origins (S, 2), rot (S, 2, 2)): (S, P) each;
-    cheaper than ``_local`` where most points are only tested and dropped."""
-    d = points.T[:, None, :] - origins.T[:, :, None]
-    ahead = rot[:, 0, 0, None] * d[0] + rot[:, 0, 1, None] * d[1]
-    return d[0] * d[0] + d[1] * d[1], ahead
+    cheaper than ``_local`` where most points are only tested and dropped. Call it per ``agent_blocks``."""
+    dx = points[:, 0].copy()[None, :] - origins[:, 0, None]
+    dy = points[:, 1].copy()[None, :] - origins[:, 1, None]
+    ahead = rot[:, 0, 0, None] * dx
+    ahead += rot[:, 0, 1, None] * dy
+    dx *= dx
+    dy *= dy
+    dx += dy
+    return dx, ahead
 
 
 def _local(points: np.ndarray, origin: np.ndarray, rot: np.ndarray) -> np.ndarray:
@@ -304,11 +320,13 @@ class SceneFeaturizer:
         # Context: the predicted agent, other agents within agent_range (nearest first), lane segments.
         distance = np.linalg.norm(current[None, :, :2] - origins[:, None], axis=2)  # (S, A)
         agent_near = distance <= c.agent_range
-        squared, ahead = _offsets(road.points.reshape(-1, 2), origins, rot)
-        squared, ahead = squared.reshape(len(rows), *road.mask.shape), ahead.reshape(len(rows), *road.mask.shape)  # (S, L, n+1)
-        lane_near = (road.mask[None] & (squared <= c.lane_range**2)).any(axis=2)
-        lane_ahead = np.where(road.mask[None], ahead, -np.inf).max(axis=2)
-        lane_near &= lane_ahead >= -c.lane_behind
+        lane_near = np.zeros((len(rows), len(road.mask)), dtype=bool)  # (S, L): a point within lane_range, one ahead enough
+        lane_points = road.points.reshape(-1, 2)
+        for block in agent_blocks(len(rows), len(lane_points)):
+            squared, ahead = _offsets(lane_points, origins[block], rot[block])
+            squared, ahead = squared.reshape(len(squared), *road.mask.shape), ahead.reshape(len(ahead), *road.mask.shape)
+            near = (road.mask[None] & (squared <= c.lane_range**2)).any(axis=2)
+            lane_near[block] = near & (np.where(road.mask[None], ahead, -np.inf).max(axis=2) >= -c.lane_behind)
         contexts = []
         for s, row in enumerate(rows):
             others = [r for r in np.argsort(distance[s], kind="stable") if agent_near[s, r] and r != row]
@@ -429,9 +447,11 @@ class SceneFeaturizer:
         directions, agent frame; else the grid, whose cells have no direction (zero)."""
         c = self.config
         world_points, world_directions = world_points.reshape(-1, 2), world_directions.reshape(-1, 2)
-        squared, ahead = _offsets(world_points, origins, rot)
         reach = np.array([c.reach(float(speed)) for speed in np.linalg.norm(velocities, axis=1)])
-        keep = (squared <= reach[:, None] ** 2) & (ahead >= -c.candidate_behind)
+        keep = np.zeros((len(origins), len(world_points)), dtype=bool)
+        for block in agent_blocks(len(origins), len(world_points)):
+            squared, ahead = _offsets(world_points, origins[block], rot[block])
+            keep[block] = (squared <= reach[block, None] ** 2) & (ahead >= -c.candidate_behind)
         points_out, directions_out = [], []
         for s in range(len(origins)):
             points = _local(world_points[keep[s]], origins[s], rot[s])  # only the kept points in full
