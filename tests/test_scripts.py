@@ -6,6 +6,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from predictor import TNTConfig
@@ -69,3 +70,29 @@ def test_miss_breakdown_never_has_the_six_closer_than_all_m(folder_and_weights):
     _, _, trajectory, selected = map(float, shares.groups())
     assert selected >= trajectory  # the six are a subset of the M trajectories
     assert "start within 30 m of the centre" in text and "stage-1 probability within 3 m" in text
+
+
+def test_episode_bootstrap_of_a_file_against_itself_is_zero(folder_and_weights, tmp_path):
+    folder, weights = folder_and_weights
+    out = tmp_path / "bootstrap.json"
+    script("episode_bootstrap.py", "--weights", weights, weights, "--data", folder, "--samples", "50", "--json", out)
+    report = json.loads(out.read_text())
+    model = TNT(weights)
+    assert report["windows"] == len(folder_training_set(folder, model.config, stride=10, progress=False))
+    assert report["min_fde_difference"] == 0 and report["min_fde_interval"] == [0, 0]
+    assert report["miss_rate_difference_points"] == 0 and report["miss_rate_interval_points"] == [0, 0]
+
+
+def test_episode_bootstrap_resamples_whole_episodes():
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location("episode_bootstrap", SCRIPTS / "episode_bootstrap.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    episode = np.repeat([0, 1], [30, 10])
+    first, second = np.zeros(40), np.where(episode == 1, 3.0, 0.0)  # the second misses every window of episode 1
+    result = module.bootstrap(first, second, episode, samples=400)
+    assert result["miss_rate_difference_points"] == pytest.approx(25.0)
+    low, high = result["miss_rate_interval_points"]
+    # A resample is episodes {0, 0} (MR 0), {0, 1} (25 %) or {1, 1} (100 %, one time in four), never single windows.
+    assert low == 0.0 and high == 100.0
