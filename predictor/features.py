@@ -67,7 +67,7 @@ def to_world_frames(points: np.ndarray, origins: np.ndarray, headings: np.ndarra
 
 
 # Float64 elements per (agents x points) block of the range tests: 64 KiB, so the temporaries stay in cache and
-# below malloc's mmap threshold (128 KiB). Whole (S, P) arrays of ~1 MB were fresh pages each call, 5x slower.
+# below malloc's mmap threshold (128 KiB). Whole (S, P) arrays of ~1 MB were fresh pages each call, several times slower.
 BLOCK_ELEMENTS = 8192
 
 

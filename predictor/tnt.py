@@ -53,7 +53,7 @@ def read_weights(path: str | Path | bytes) -> tuple[TNTConfig, dict]:
     elif payload.get("version") != FILE_VERSION:
         raise ValueError(f"weights file {path} has version {payload.get('version')}, expected {FILE_VERSION}")
     if isinstance(config, dict):
-        # Files from before the cosine schedule were trained on the plateau rule, and from before candidate headings without them.
+        # Files from before the cosine schedule were trained on the plateau rule, and from before each optional input without it.
         old = {"lr_schedule": "plateau", "candidate_heading": False, "candidate_path": False, "score_target_probability": False}
         config = {**old, **config}
     if "state_dict" not in payload:
