@@ -22,7 +22,7 @@ from predictor.inference import Inference, infer, to_tensors
 from predictor.losses import TNTLoss
 from predictor.metrics import prediction_metrics
 from predictor.tnt import TNT
-from tnt_plan.io import write_atomic
+from tnt_plan.io import write_atomic, write_json
 
 
 def run_inference(model: TNT, data: TrainingSet, batch_size: int = 256) -> Inference:
@@ -218,7 +218,7 @@ def train(
                 {"config": config.to_dict(), "model": snapshot.net.state_dict(), "optimizer": _cpu_state(optimizer.state_dict()),
                  "scheduler": scheduler.state_dict(), "history": history, "best": min(best, record[f"val_min_fde_k{k}"]), "epoch": epoch + 1},
             )  # fmt: skip
-            write_atomic(history_path, lambda handle: handle.write(json.dumps({"config": config.to_dict(), "history": history}, indent=1).encode()))
+            write_json(history_path, {"config": config.to_dict(), "history": history}, indent=1)
         best = min(best, record[f"val_min_fde_k{k}"])
         if distributed:  # no process reads a file rank 0 is still writing
             dist.barrier()

@@ -12,7 +12,6 @@ weights on the test split.
 from __future__ import annotations
 
 import argparse
-import json
 from pathlib import Path
 
 import numpy as np
@@ -22,7 +21,7 @@ from predictor.tnt import TNT
 from predictor.train import run_inference
 from tnt_plan.evaluate.prediction import folder_training_set, selected_windows
 from tnt_plan.highway.dataset import WindowDataset
-from tnt_plan.io import write_atomic
+from tnt_plan.io import write_json
 
 
 def per_window(weights: str, folder: Path, stride: int) -> tuple[np.ndarray, np.ndarray]:
@@ -77,7 +76,7 @@ def main() -> None:
     print(f"MR {100 * (first > MISS_THRESHOLD).mean():.2f} -> {100 * (second > MISS_THRESHOLD).mean():.2f} %, difference "
           f"{report['miss_rate_difference_points']:+.2f} points, interval {np.round(report['miss_rate_interval_points'], 2).tolist()}")
     if args.json:
-        write_atomic(args.json, lambda handle: handle.write(json.dumps(report, indent=1).encode()))
+        write_json(args.json, report, indent=1)
 
 
 if __name__ == "__main__":

@@ -13,7 +13,6 @@ target probability to the power a (0, the default: the paper's phi alone).
 from __future__ import annotations
 
 import argparse
-import json
 from dataclasses import replace
 from pathlib import Path
 
@@ -25,7 +24,7 @@ from predictor.selection import select_trajectories
 from predictor.tnt import TNT
 from predictor.train import run_inference
 from tnt_plan.evaluate.prediction import folder_training_set
-from tnt_plan.io import write_atomic
+from tnt_plan.io import write_json
 
 THRESHOLDS = (0.0, 1.0, 2.0, 4.0, 6.0, 9.0, 12.0, 16.0, 25.0)  # m^2 of D
 
@@ -61,7 +60,7 @@ def main() -> None:
                 print(f"{folder} a = {weight:g}, D > {threshold:g} m^2: minFDE_{k} {metrics['min_fde']:.3f} m, MR {100 * metrics['miss_rate']:.2f} %", flush=True)
         report["folders"][folder] = {"windows": len(data), "thresholds": rows}
     if args.json:
-        write_atomic(Path(args.json), lambda handle: handle.write(json.dumps(report, indent=1).encode()))
+        write_json(Path(args.json), report, indent=1)
 
 
 if __name__ == "__main__":

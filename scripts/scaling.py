@@ -24,7 +24,7 @@ from pathlib import Path
 
 import numpy as np
 
-from tnt_plan.io import write_atomic
+from tnt_plan.io import write_json
 
 DRIVE = ["drive", "--scenario", "highway", "--episodes", "20", "--seed", "1000", "--predictor", "tnt", "--quiet"]
 TRAIN_DATA = ["generate", "--scenario", "highway", "--workers", "2", "--quiet"]
@@ -54,7 +54,7 @@ def main() -> int:
     results["machine"] = f"{platform.processor() or platform.machine()}, {os.cpu_count()} cores"
 
     def save():
-        write_atomic(args.json, lambda handle: handle.write(json.dumps(results, indent=1).encode()))
+        write_json(args.json, results, indent=1)
 
     settings = [(engine, int(workers)) for engine, workers in (setting.split(":") for setting in args.settings)]
     for repeat in range(args.repeats):

@@ -10,14 +10,13 @@ features). For choosing between trained weights on the validation split; never o
 from __future__ import annotations
 
 import argparse
-import json
 from pathlib import Path
 
 from predictor.data import TrainingSet
 from predictor.tnt import TNT
 from predictor.train import evaluate
 from tnt_plan.evaluate.prediction import folder_training_set
-from tnt_plan.io import write_atomic
+from tnt_plan.io import write_json
 
 
 def main() -> None:
@@ -37,7 +36,7 @@ def main() -> None:
             print(f"{weights}  {folder:28s} minFDE_6 {row['min_fde_k6']:.3f}  MR_6 {100 * row['miss_rate_k6']:5.2f} %  "
                   f"minFDE_1 {row['min_fde_k1']:.3f}  MR_1 {100 * row['miss_rate_k1']:4.1f} %")
     if args.json:
-        write_atomic(args.json, lambda handle: handle.write(json.dumps(report, indent=1).encode()))
+        write_json(args.json, report, indent=1)
 
 
 if __name__ == "__main__":

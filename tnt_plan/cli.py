@@ -15,17 +15,12 @@ from pathlib import Path
 import numpy as np
 
 from tnt_plan import engines
+from tnt_plan.io import write_json
 
 
 def _command() -> str:
     """This process's command line, as the JSON reports record it."""
     return "tnt-plan " + " ".join(sys.argv[1:])
-
-
-def _write_json(path: Path, payload: dict) -> None:
-    from tnt_plan.io import write_atomic
-
-    write_atomic(path, lambda handle: handle.write(json.dumps(payload, indent=2).encode()))
 
 
 def _traffic_ranges(args: argparse.Namespace) -> dict | None:
@@ -172,7 +167,7 @@ def _eval_pred(args: argparse.Namespace) -> int:
     report["history_noise"] = args.history_noise
     print(format_report(report))
     if args.json:
-        _write_json(args.json, report)
+        write_json(args.json, report)
     return 0
 
 
@@ -187,7 +182,7 @@ def _eval_live(args: argparse.Namespace) -> int:
     )  # fmt: skip
     print(format_report(report))
     if args.json:
-        _write_json(args.json, {"command": _command(), **report})
+        write_json(args.json, {"command": _command(), **report})
     return 0
 
 
@@ -274,7 +269,7 @@ def _bench(args: argparse.Namespace) -> int:
         result = qp_benchmark(steps=args.steps, progress=not args.quiet, command=_command())
         print(format_qp_table(result))
     if args.json:
-        _write_json(args.json, {"command": _command(), **result})
+        write_json(args.json, {"command": _command(), **result})
     return 0
 
 
@@ -344,8 +339,8 @@ def _drive(args: argparse.Namespace) -> int:
             "risk": args.risk, "aggregate": summary, "episodes": results,
         }  # fmt: skip
         reproducible, timings = split_timings(report)
-        _write_json(timings_path(args.json), timings)  # first: a report is never left without the timings of its episodes
-        _write_json(args.json, reproducible)
+        write_json(timings_path(args.json), timings)  # first: a report is never left without the timings of its episodes
+        write_json(args.json, reproducible)
         partial.unlink(missing_ok=True)
     return 0
 
@@ -412,7 +407,7 @@ def _fault_sweep(args: argparse.Namespace) -> int:
                    "tracker": not args.no_tracker,
                    "cells": [{"scenario": r["scenario"], "predictor": r["predictor"], "faults": r["faults"], "aggregate": r["aggregate"]}
                              for r in reports]}  # fmt: skip
-        _write_json(args.json, summary)
+        write_json(args.json, summary)
     return 0
 
 

@@ -5,6 +5,7 @@ Standard library only, so any package may use it.
 
 from __future__ import annotations
 
+import json
 import os
 from collections.abc import Callable
 from pathlib import Path
@@ -20,3 +21,9 @@ def write_atomic(path: str | Path, write: Callable[[BinaryIO], object]) -> None:
         handle.flush()
         os.fsync(handle.fileno())
     os.replace(tmp, path)
+
+
+def write_json(path: str | Path, payload, indent: int = 2) -> None:
+    """``payload`` as JSON, written atomically (``write_atomic``)."""
+    data = json.dumps(payload, indent=indent).encode()
+    write_atomic(path, lambda handle: handle.write(data))

@@ -20,7 +20,7 @@ from predictor.train import run_inference, train
 from predictor.tnt import TNT, WEIGHTS_DIR
 from tnt_plan.datasets.eth_ucy import DT, FUTURE_STEPS, HISTORY_STEPS, SPLITS, Windows, test_windows, train_val_windows
 from tnt_plan.evaluate.baselines import ConstantVelocity
-from tnt_plan.io import write_atomic
+from tnt_plan.io import write_atomic, write_json
 
 ETH_UCY_CONFIG = TNTConfig(
     history_steps=HISTORY_STEPS,
@@ -126,4 +126,4 @@ def bench_eth_ucy(
 
 
 def write_report(report: dict, path: str | Path) -> None:
-    write_atomic(path, lambda handle: handle.write(json.dumps(report, indent=2).encode()))
+    write_json(path, report)

@@ -21,7 +21,7 @@ from tnt_plan.highway.dataset import (
 )  # fmt: skip
 from tnt_plan.highway.envs import DT, SCENARIOS, hand_ego_to_idm, make_env
 from tnt_plan.highway.recorder import EGO_ID, LANE_RANGE, SceneRecorder
-from tnt_plan.io import write_atomic
+from tnt_plan.io import write_atomic, write_json
 
 DRIVER_TYPES = {
     "highway_env.vehicle.behavior.IDMVehicle": 0.6,
@@ -246,6 +246,6 @@ def generate(
         "workers": workers,
         "engine": engine,
     }
-    write_atomic(out / "generation.json", lambda handle: handle.write(json.dumps(run, indent=2).encode()))
-    write_atomic(manifest_path, lambda handle: handle.write(json.dumps(manifest, indent=2).encode()))
+    write_json(out / "generation.json", run)
+    write_json(manifest_path, manifest)
     return {**manifest, **run}
