@@ -52,6 +52,13 @@ def path_residual(candidates: torch.Tensor, directions: torch.Tensor, speeds: to
     return torch.where(has_direction, residual, torch.zeros_like(residual)).unsqueeze(-1)
 
 
+def require_input(flag: str, name: str, tensor: torch.Tensor | None, axes: str, expected: tuple) -> None:
+    """A ValueError naming ``flag`` where the input it needs is missing or not of shape ``expected`` (``axes`` names them)."""
+    if tensor is None or tuple(tensor.shape) != expected:
+        shape = None if tensor is None else tuple(tensor.shape)
+        raise ValueError(f"{flag}: {name} must be ({axes}) = {expected}, got {shape}")
+
+
 class TNTNet(nn.Module):
     """All positions in and out are agent-frame metres; the scaling to network units happens here."""
 
@@ -84,13 +91,11 @@ class TNTNet(nn.Module):
         if self.config.candidate_heading:
             scaled = torch.cat([scaled, directions], dim=-1)
         if self.config.candidate_path:
-            if speeds is None or speeds.shape != candidates.shape[:1]:
-                shape = None if speeds is None else tuple(speeds.shape)
-                raise ValueError(f"candidate_path: speeds must be (B,) = ({candidates.shape[0]},), got {shape}")
+            require_input("candidate_path", "speeds", speeds, "B,", tuple(candidates.shape[:1]))
             scaled = torch.cat([scaled, path_residual(candidates, directions, speeds, self.config.horizon) / scale], dim=-1)
         if self.config.target_head == "shared":
             out = self.target(context, scaled)
-            logits, offsets = out[..., 0], out[..., 1:] * self.config.position_scale
+            logits, offsets = out[..., 0], out[..., 1:] * scale
         else:
             logits, offsets = self.target_score(context, scaled).squeeze(-1), self.target_offset(context, scaled)
         return logits.masked_fill(~candidate_mask, float("-inf")), offsets
@@ -110,10 +115,8 @@ class TNTNet(nn.Module):
         """
         flat = trajectories.flatten(2) / self.config.position_scale
         if self.config.score_target_probability:
-            if target_probabilities is None or target_probabilities.shape != trajectories.shape[:2]:
-                shape = None if target_probabilities is None else tuple(target_probabilities.shape)
-                expected = tuple(trajectories.shape[:2])
-                raise ValueError(f"score_target_probability: target_probabilities must be (B, M) = {expected}, got {shape}")
+            expected = tuple(trajectories.shape[:2])
+            require_input("score_target_probability", "target_probabilities", target_probabilities, "B, M", expected)
             # log p / 10: about [-2, 0] for p down to 1e-9, the scale of the other inputs
             log_p = torch.log(target_probabilities.clamp_min(1e-9)) / 10.0
             flat = torch.cat([flat, log_p.unsqueeze(-1).to(flat.dtype)], dim=-1)
