@@ -75,6 +75,16 @@ class TNTConfig:
     # came back but the highway got worse (BENCHMARKS.md), so the paper's g(s_F, x) of the trajectory and the
     # context alone stays the default.
     score_target_probability: bool = False
+    # "branch": before a second mode goes to one branch of the lane graph, every branch holding at least
+    # branch_mass of stage 1's probability gets one (selection.py); "nms": the paper's greedy NMS alone. NMS keeps
+    # modes 3 m apart, which six speeds along one roundabout exit also are, so a planner was sure of one exit of three.
+    selection: str = "branch"
+    # The stage-1 mass a branch needs to be covered. 0.05 (chosen on the validation seeds among 0.02-0.2,
+    # BENCHMARKS.md): a way out that stage 1 gives one chance in twenty is one a planner must see.
+    branch_mass: float = 0.05
+    # T: the K mode probabilities are p^(1/T), renormalised (temperature scaling, Guo et al. 2017); fitted on the
+    # validation seeds by the likelihood of the closest mode (``tnt-plan calibrate``). 1: the scores as trained.
+    mode_temperature: float = 1.0
 
     # Training (paper: 0.1 / 1.0 / 0.1, Adam, lr 1e-3, batch 128, ~50 epochs).
     loss_weights: tuple[float, float, float] = (0.1, 1.0, 0.1)
@@ -104,6 +114,12 @@ class TNTConfig:
             raise ValueError(f"lr_schedule must be 'cosine' or 'plateau', got {self.lr_schedule!r}")
         if not 0.0 <= self.lr_min_factor <= 1.0:
             raise ValueError(f"lr_min_factor must be in [0, 1], got {self.lr_min_factor}")
+        if self.selection not in ("branch", "nms"):
+            raise ValueError(f"selection must be 'branch' or 'nms', got {self.selection!r}")
+        if not 0.0 < self.branch_mass <= 1.0:
+            raise ValueError(f"branch_mass must be in (0, 1], got {self.branch_mass}")
+        if not np.isfinite(self.mode_temperature) or self.mode_temperature <= 0:
+            raise ValueError(f"mode_temperature must be positive and finite, got {self.mode_temperature}")
         if self.target_mode not in ("lane", "grid"):
             raise ValueError(f"target_mode must be 'lane' or 'grid', got {self.target_mode!r}")
         if self.grid_centre not in ("agent", "constant_velocity"):

@@ -27,8 +27,9 @@ FEATURE_FIELDS = (
     "reach_acceleration", "reach_margin",
     "grid_size", "grid_cell", "grid_centre",
 )  # fmt: skip
-# 2: lanes anchored to Lane.start; 3: shared polylines (context, poses), whole segments, reach; 4: candidate directions
-CACHE_VERSION = 4
+# 2: lanes anchored to Lane.start; 3: shared polylines (context, poses), whole segments, reach; 4: candidate directions;
+# 5: candidate paths (predictor.branches)
+CACHE_VERSION = 5
 
 
 @dataclass

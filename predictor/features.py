@@ -32,6 +32,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from predictor.branches import NO_PATH, RoadGraph, candidate_paths
 from predictor.config import TNTConfig
 from tnt_plan.scene import Lane, Scene, arc_length
 
@@ -111,6 +112,7 @@ class Samples:
     poses: np.ndarray  # (E, 4) each context polyline's frame in the sample agent's frame: x, y / position_scale, cos, sin; zero for "agent"
     candidates: np.ndarray  # (Nc, 2) agent frame, metres
     candidate_directions: np.ndarray  # (Nc, 2) agent frame unit vector of the candidate's lane there; zero for a grid cell
+    candidate_paths: np.ndarray  # (Nc,) int64, the candidate's path in the agent's road tree (predictor.branches), 0 for none
     candidate_offsets: np.ndarray  # (S + 1,)
     origins: np.ndarray  # (S, 2) world position of each predicted agent
     headings: np.ndarray  # (S,)
@@ -137,6 +139,7 @@ class Samples:
             poses=np.concatenate([p.poses for p in parts]),
             candidates=np.concatenate([p.candidates for p in parts]),
             candidate_directions=np.concatenate([p.candidate_directions for p in parts]),
+            candidate_paths=np.concatenate([p.candidate_paths for p in parts]),
             candidate_offsets=offsets("candidate_offsets"),
             origins=np.concatenate([p.origins for p in parts]),
             headings=np.concatenate([p.headings for p in parts]),
@@ -165,6 +168,7 @@ class Samples:
         candidates[~c_valid] = 0.0
         directions = self.candidate_directions[c_rows].astype(np.float32)
         directions[~c_valid] = 0.0
+        paths = np.where(c_valid, self.candidate_paths[c_rows], NO_PATH)
         return dict(
             polylines=self.polylines[rows].astype(np.float32),
             vector_mask=self.vector_mask[rows],
@@ -174,6 +178,7 @@ class Samples:
             candidates=candidates,
             candidate_directions=directions,
             candidate_mask=c_valid,
+            candidate_paths=paths,
             speeds=np.linalg.norm(self.velocities[indices], axis=1).astype(np.float32),
         )
 
@@ -214,6 +219,8 @@ class _Road:
     widths: np.ndarray  # (L,)
     candidates: np.ndarray  # (Nc, 2) lane points target_spacing apart
     candidate_directions: np.ndarray  # (Nc, 2) the lane's unit direction at each
+    candidate_lanes: np.ndarray  # (Nc,) the scene lane of each
+    graph: RoadGraph | None  # the roads of the scene's lanes (None: their ids name no nodes)
 
 
 class SceneFeaturizer:
@@ -235,10 +242,11 @@ class SceneFeaturizer:
             return cached[1]
         points, mask, widths = self.lane_segments(scene)
         if self.config.target_mode == "lane":
-            candidates, directions = self.lane_points(scene)
+            candidates, directions, lanes = self.lane_points(scene)
         else:
-            candidates, directions = np.zeros((0, 2)), np.zeros((0, 2))
-        road = _Road(points, mask, widths, candidates, directions)
+            candidates, directions, lanes = np.zeros((0, 2)), np.zeros((0, 2)), np.zeros(0, dtype=np.int64)
+        graph = RoadGraph.from_lane_ids([lane.id for lane in scene.lanes])
+        road = _Road(points, mask, widths, candidates, directions, lanes, graph)
         self._road = (key, road)
         return road
 
@@ -271,17 +279,18 @@ class SceneFeaturizer:
             return np.zeros((0, n + 1, 2)), np.zeros((0, n + 1), dtype=bool), np.zeros(0)
         return np.concatenate(points), np.concatenate(masks), np.concatenate(widths)
 
-    def lane_points(self, scene: Scene) -> tuple[np.ndarray, np.ndarray]:
-        """World-frame target candidate points on every lane, ``target_spacing`` apart along the map's lane, and the
-        lane's unit direction at each."""
+    def lane_points(self, scene: Scene) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """World-frame target candidate points on every lane, ``target_spacing`` apart along the map's lane, the
+        lane's unit direction at each, and the number of its lane in ``scene.lanes``."""
         if not scene.lanes:
-            return np.zeros((0, 2)), np.zeros((0, 2))
-        points, directions = [], []
-        for lane in scene.lanes:
+            return np.zeros((0, 2)), np.zeros((0, 2)), np.zeros(0, dtype=np.int64)
+        points, directions, numbers = [], [], []
+        for number, lane in enumerate(scene.lanes):
             samples, ks = anchored_samples(lane, self.config.target_spacing)
             points.append(samples)
             directions.append(lane_directions(lane, ks, self.config.target_spacing))
-        return np.concatenate(points), np.concatenate(directions)
+            numbers.append(np.full(len(samples), number, dtype=np.int64))
+        return np.concatenate(points), np.concatenate(directions), np.concatenate(numbers)
 
     def grid(self, velocity: np.ndarray) -> np.ndarray:
         """Agent-frame grid cell centres, around the agent or its constant-velocity endpoint."""
@@ -337,7 +346,7 @@ class SceneFeaturizer:
         else:
             polylines, vector_mask, context, poses = self._per_agent(scene, road, contexts, origins, headings, rot)
         sizes = [len(a) + len(lanes) for a, lanes in contexts]
-        candidates, directions = self._candidates(road.candidates, road.candidate_directions, origins, rot, velocities)
+        candidates, directions, paths = self._candidates(road, origins, rot, velocities)
         return Samples(
             polylines=polylines.astype(np.float32),
             vector_mask=vector_mask,
@@ -346,6 +355,7 @@ class SceneFeaturizer:
             poses=poses.astype(np.float32),
             candidates=np.concatenate(candidates).astype(np.float32),
             candidate_directions=np.concatenate(directions).astype(np.float32),
+            candidate_paths=np.concatenate(paths).astype(np.int64),
             candidate_offsets=np.concatenate([[0], np.cumsum([len(x) for x in candidates])]).astype(np.int64),
             origins=origins.copy(),
             headings=headings.copy(),
@@ -442,26 +452,31 @@ class SceneFeaturizer:
         features[~full_mask] = 0.0
         return features, full_mask
 
-    def _candidates(self, world_points, world_directions, origins, rot, velocities) -> tuple[list[np.ndarray], list[np.ndarray]]:
-        """Each agent's lane points within its reach (``TNTConfig.reach``), at most ``max_candidates``, and their lane
-        directions, agent frame; else the grid, whose cells have no direction (zero)."""
+    def _candidates(self, road: _Road, origins, rot, velocities) -> tuple[list[np.ndarray], list[np.ndarray], list[np.ndarray]]:
+        """Each agent's lane points within its reach (``TNTConfig.reach``), at most ``max_candidates``, their lane
+        directions (agent frame) and paths in its road tree; else the grid, whose cells have no direction (zero) and no path."""
         c = self.config
-        world_points, world_directions = world_points.reshape(-1, 2), world_directions.reshape(-1, 2)
+        world_points, world_directions = road.candidates.reshape(-1, 2), road.candidate_directions.reshape(-1, 2)
         reach = np.array([c.reach(float(speed)) for speed in np.linalg.norm(velocities, axis=1)])
         keep = np.zeros((len(origins), len(world_points)), dtype=bool)
         for block in agent_blocks(len(origins), len(world_points)):
             squared, ahead = _offsets(world_points, origins[block], rot[block])
             keep[block] = (squared <= reach[block, None] ** 2) & (ahead >= -c.candidate_behind)
-        points_out, directions_out = [], []
+        points_out, directions_out, paths_out = [], [], []
         for s in range(len(origins)):
             points = _local(world_points[keep[s]], origins[s], rot[s])  # only the kept points in full
             directions = world_directions[keep[s]] @ rot[s].T
+            lanes = road.candidate_lanes[keep[s]]
             if len(points) > c.max_candidates:
                 step = int(np.ceil(len(points) / c.max_candidates))
-                points, directions = points[::step], directions[::step]
+                points, directions, lanes = points[::step], directions[::step], lanes[::step]
             if len(points) < c.num_modes:  # no lane near (or fewer points than K): the documented fallback
                 points = self.grid(velocities[s])
                 directions = np.zeros_like(points)
+                paths = np.full(len(points), NO_PATH, dtype=np.int64)
+            else:
+                paths = candidate_paths(road.graph, lanes, points, directions)
             points_out.append(points)
             directions_out.append(directions)
-        return points_out, directions_out
+            paths_out.append(paths)
+        return points_out, directions_out, paths_out

@@ -9,7 +9,7 @@ import torch
 
 from predictor.config import TNTConfig
 from predictor.models.tnt import TNTNet
-from predictor.selection import select_trajectories
+from predictor.selection import cover_branches, select_trajectories
 
 
 @dataclass
@@ -22,6 +22,7 @@ class Inference:
     trajectories: np.ndarray  # (S, M, T, 2) stage 2, one per target
     scores: np.ndarray  # (S, M) stage 3 phi, softmax over the valid M (times p_target^a, renormalised: selection_distribution)
     selected: np.ndarray  # (S, K) indices into M, stage 3 selection, best first
+    temperature: float = 1.0  # TNTConfig.mode_temperature, applied in final()
     # Stage 1 over all candidates, padded to the batch's most (None where not kept: evaluation
     # over many batches would hold every window's ~1000 candidates).
     candidates: np.ndarray | None = None  # (S, C, 2)
@@ -29,9 +30,11 @@ class Inference:
     candidate_mask: np.ndarray | None = None  # (S, C) bool, False on padding
 
     def final(self) -> tuple[np.ndarray, np.ndarray]:
-        """K trajectories (S, K, T, 2) and probabilities (S, K), renormalised over the kept ones and sorted."""
+        """K trajectories (S, K, T, 2) and probabilities (S, K), renormalised over the kept ones (at the temperature) and sorted."""
         rows = np.arange(len(self.selected))[:, None]
         probabilities = self.scores[rows, self.selected]
+        if self.temperature != 1.0:
+            probabilities = np.maximum(probabilities, 1e-300) ** (1.0 / self.temperature)
         probabilities = probabilities / probabilities.sum(axis=1, keepdims=True)
         order = np.argsort(-probabilities, axis=1, kind="stable")
         return self.trajectories[rows, self.selected[rows, order]], probabilities[rows, order]
@@ -87,11 +90,18 @@ def infer(net: TNTNet, batch: dict[str, torch.Tensor], config: TNTConfig, sessio
     phi, target_probabilities = outputs["scores"].astype(float), outputs["target_probabilities"].astype(float)
     scores = selection_distribution(phi, target_probabilities, valid, config.target_weight)
     k = min(config.num_modes, trajectories.shape[1])
-    selected = select_trajectories(trajectories, np.where(valid, scores, -np.inf), k, config.nms_threshold)
+    ranked = np.where(valid, scores, -np.inf)
     candidate_mask = batch["candidate_mask"].numpy()
+    candidates = batch["candidates"].numpy().astype(float)
+    candidate_probabilities = outputs["candidate_probabilities"][:, : candidate_mask.shape[1]].astype(float)
+    selected = select_trajectories(trajectories, ranked, k, config.nms_threshold)
+    if config.selection == "branch":
+        paths = batch["candidate_paths"].numpy()
+        selected = cover_branches(selected, ranked, outputs["targets"], candidates, candidate_mask, candidate_probabilities, paths, config.branch_mass)
     return Inference(
-        candidates=batch["candidates"].numpy().astype(float),
-        candidate_probabilities=outputs["candidate_probabilities"][:, : candidate_mask.shape[1]].astype(float),
+        temperature=config.mode_temperature,
+        candidates=candidates,
+        candidate_probabilities=candidate_probabilities,
         candidate_mask=candidate_mask,
         targets=outputs["targets"].astype(float),
         target_probabilities=outputs["target_probabilities"].astype(float),

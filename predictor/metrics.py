@@ -42,3 +42,133 @@ def summarize(best_ade: np.ndarray, best_fde: np.ndarray, miss_threshold: float 
         "miss_rate": float((best_fde > miss_threshold).mean()) if count else float("nan"),
         "count": count,
     }
+
+
+# Calibration: how far a planner can trust the mode probabilities and the modes' spread.
+RELIABILITY_BINS = 10  # equal-width bins of a mode's probability for the reliability curve and its ECE
+QUANTILES = (0.5, 0.9)
+ERROR_BINS = (0.0, 0.2, 0.5, 1.0)  # bins of the closest mode's probability for the error quantiles
+GAUSSIAN_90 = 1.6448536  # the 90 % quantile of |e| is 1.645 sigma for a zero-mean Gaussian
+MIN_STD = 0.1  # m: a floor on a mode's sigma in the likelihood, so that a forecast sure to the millimetre is not infinitely wrong
+DEFAULT_STD = 1.0  # m: the sigma of a mode whose predictor gives none
+
+
+def closest_modes(predictions: np.ndarray, truth: np.ndarray) -> np.ndarray:
+    """(N,) the mode whose endpoint is nearest the truth's: the one the miss rate and minFDE score."""
+    _, fde = displacement_errors(predictions, truth)
+    return fde.argmin(axis=1)
+
+
+def mode_frame_errors(modes: np.ndarray, truth: np.ndarray) -> np.ndarray:
+    """(N, T, 2) the truth minus each mode, along the mode's direction of travel at that step and across it (left positive).
+
+    :param modes: (N, T, 2) one mode per sample; its direction is its own velocity (central differences), and where it
+        stands still, its overall direction, else x
+    """
+    modes, truth = np.asarray(modes, dtype=float), np.asarray(truth, dtype=float)
+    direction = np.gradient(modes, axis=1) if modes.shape[1] > 1 else np.zeros_like(modes)
+    overall = modes[:, -1:] - modes[:, :1]
+    norm = np.linalg.norm(direction, axis=-1, keepdims=True)
+    direction = np.where(norm > 1e-3, direction, overall)
+    norm = np.linalg.norm(direction, axis=-1, keepdims=True)
+    direction = np.where(norm > 1e-3, direction / np.maximum(norm, 1e-12), np.array([1.0, 0.0]))
+    error = truth - modes
+    along = error[..., 0] * direction[..., 0] + error[..., 1] * direction[..., 1]
+    across = error[..., 1] * direction[..., 0] - error[..., 0] * direction[..., 1]
+    return np.stack([along, across], axis=-1)
+
+
+def endpoint_nll(predictions: np.ndarray, probabilities: np.ndarray, truth: np.ndarray, std: np.ndarray | None = None) -> np.ndarray:
+    """(N,) -log of the truth's endpoint density [log 1/m^2] under the mixture of the K modes: a Gaussian per mode at its
+    endpoint, with sigma along and across it from ``std`` (N, K, T, 2) at the last step (floored at ``MIN_STD``), or
+    ``DEFAULT_STD`` where ``std`` is None."""
+    predictions, probabilities = np.asarray(predictions, dtype=float), np.asarray(probabilities, dtype=float)
+    n, k = probabilities.shape
+    sigma = np.full((n, k, 2), DEFAULT_STD) if std is None else np.maximum(np.asarray(std, dtype=float)[:, :, -1], MIN_STD)
+    t = predictions.shape[2]
+    truth = np.broadcast_to(np.asarray(truth, dtype=float)[:, None], predictions.shape)
+    errors = mode_frame_errors(predictions.reshape(n * k, t, 2), truth.reshape(n * k, t, 2))[:, -1].reshape(n, k, 2)
+    log_density = -0.5 * ((errors / sigma) ** 2).sum(axis=-1) - np.log(2 * np.pi * sigma[..., 0] * sigma[..., 1])
+    log_density += np.log(np.maximum(probabilities, 1e-300))
+    top = log_density.max(axis=1)
+    return -(top + np.log(np.exp(log_density - top[:, None]).sum(axis=1)))
+
+
+def calibration_samples(predictions: np.ndarray, probabilities: np.ndarray, truth: np.ndarray, std: np.ndarray | None = None) -> dict:
+    """Per-sample arrays for ``calibration_summary``, so that samples scored apart can be pooled exactly.
+
+    :param predictions: (N, K, T, 2); :param probabilities: (N, K); :param truth: (N, T, 2); :param std: (N, K, T, 2) or None
+    """
+    predictions, probabilities = np.asarray(predictions, dtype=float), np.asarray(probabilities, dtype=float)
+    if probabilities.shape != predictions.shape[:2]:
+        raise ValueError(f"probabilities {probabilities.shape} do not match predictions {predictions.shape}")
+    closest = closest_modes(predictions, truth)
+    rows = np.arange(len(closest))
+    return {
+        "probabilities": probabilities,
+        "closest": closest,
+        "errors": mode_frame_errors(predictions[rows, closest], truth),
+        "nll": endpoint_nll(predictions, probabilities, truth, std),
+        "std_source": "forecast" if std is not None else f"{DEFAULT_STD} m",
+    }
+
+
+def pool_calibration(parts: list[dict]) -> dict:
+    """``calibration_samples`` of several parts as one."""
+    if not parts:
+        raise ValueError("no calibration samples to pool")
+    pooled = {name: np.concatenate([p[name] for p in parts]) for name in ("probabilities", "closest", "errors", "nll")}
+    pooled["std_source"] = "/".join(sorted({p["std_source"] for p in parts}))
+    return pooled
+
+
+def reliability(probabilities: np.ndarray, closest: np.ndarray, bins: int = RELIABILITY_BINS) -> dict:
+    """How often the mode given probability p is the closest one, in equal-width bins of p, and the expected calibration
+    error (ECE: the count-weighted mean gap between a bin's mean p and its frequency), over every mode of every sample."""
+    probabilities = np.asarray(probabilities, dtype=float)
+    hit = np.zeros(probabilities.shape, dtype=bool)
+    hit[np.arange(len(closest)), closest] = True
+    p, h = probabilities.ravel(), hit.ravel()
+    index = np.clip((p * bins).astype(int), 0, bins - 1)
+    counts = np.bincount(index, minlength=bins)
+    confidence = np.bincount(index, weights=p, minlength=bins) / np.maximum(counts, 1)
+    frequency = np.bincount(index, weights=h, minlength=bins) / np.maximum(counts, 1)
+    ece = float((counts * np.abs(confidence - frequency)).sum() / max(counts.sum(), 1))
+    return {
+        "edges": np.linspace(0, 1, bins + 1).tolist(),
+        "counts": counts.tolist(),
+        "confidence": confidence.tolist(),
+        "frequency": frequency.tolist(),
+        "ece": ece,
+    }
+
+
+def error_quantiles(errors: np.ndarray, probabilities: np.ndarray, edges=ERROR_BINS, quantiles=QUANTILES) -> dict:
+    """Quantiles of |along| and |across| error per horizon step, in bins of the closest mode's probability.
+
+    :param errors: (N, T, 2) ``mode_frame_errors`` of the closest mode; :param probabilities: (N,) its probability
+    :return: {"edges", "quantiles", "counts": (B,), "along", "across": (B, Q, T) lists, None for an empty bin}
+    """
+    errors, probabilities = np.abs(np.asarray(errors, dtype=float)), np.asarray(probabilities, dtype=float)
+    index = np.clip(np.searchsorted(edges, probabilities, side="right") - 1, 0, len(edges) - 2)
+    out = {"edges": list(edges), "quantiles": list(quantiles), "counts": [], "along": [], "across": []}
+    for b in range(len(edges) - 1):
+        chosen = errors[index == b]
+        out["counts"].append(int(len(chosen)))
+        for axis, name in enumerate(("along", "across")):
+            out[name].append(np.quantile(chosen[..., axis], quantiles, axis=0).tolist() if len(chosen) else None)
+    return out
+
+
+def calibration_summary(samples: dict) -> dict:
+    """The calibration report of pooled ``calibration_samples``: reliability and ECE, the mixture's endpoint NLL, and the
+    closest mode's along/across error quantiles per step by its probability."""
+    probabilities, closest = samples["probabilities"], samples["closest"]
+    rows = np.arange(len(closest))
+    return {
+        "count": int(len(closest)),
+        "reliability": reliability(probabilities, closest),
+        "nll": float(samples["nll"].mean()) if len(closest) else None,
+        "nll_std": samples["std_source"],
+        "errors": error_quantiles(samples["errors"], probabilities[rows, closest]),
+    }

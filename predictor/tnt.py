@@ -6,6 +6,7 @@ import io
 import pickle
 import zipfile
 from collections.abc import Sequence
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -21,20 +22,22 @@ from tnt_plan.io import write_atomic
 from tnt_plan.scene import Scene
 
 WEIGHTS_DIR = Path(__file__).parent / "weights"
-SHIPPED_WEIGHTS = WEIGHTS_DIR / "tnt_highway.pt"
+PATH_WEIGHTS = WEIGHTS_DIR / "tnt_highway_path.pt"  # directions and path residuals, ranked by phi x p_target (make weights-path)
+# The default since issue 30: the path weights, branch coverage, calibrated probabilities and position errors.
+SHIPPED_WEIGHTS = PATH_WEIGHTS
+PREVIOUS_WEIGHTS = WEIGHTS_DIR / "tnt_highway.pt"  # the default before: positions only, the paper's phi ranking, plain NMS
 REFERENCE_WEIGHTS = WEIGHTS_DIR / "tnt_highway_agent.pt"  # the paper's agent-centric encoder, same recipe (make weights-reference)
 NOISE_WEIGHTS = WEIGHTS_DIR / "tnt_highway_noise0.5.pt"  # trained with 0.5 m of history noise (make weights-noise)
 HEADING_WEIGHTS = WEIGHTS_DIR / "tnt_highway_heading.pt"  # stage 1 reads the candidates' lane directions (make weights-heading)
-PATH_WEIGHTS = WEIGHTS_DIR / "tnt_highway_path.pt"  # directions and path residuals, ranked by phi x p_target (make weights-path)
 FILE_FORMAT = "tnt-plan/tnt-weights"
 FILE_VERSION = 2  # 2: TNTConfig.encoder, reach, plateau schedule
 _SHIPPED = object()
 RUNTIMES = ("onnx", "torch")
 
 
-def read_weights(path: str | Path | bytes) -> tuple[TNTConfig, dict]:
-    """Config and state dict from a weights file (or its bytes, as a Ray task gets them from the
-    object store); ValueError if it is missing, corrupt or not ours."""
+def read_weights(path: str | Path | bytes) -> tuple[TNTConfig, dict, PositionErrors | None]:
+    """Config, state dict and position errors (if the file has them) from a weights file (or its bytes, as a Ray task
+    gets them from the object store); ValueError if it is missing, corrupt or not ours."""
     if isinstance(path, bytes):
         source, path = io.BytesIO(path), "(bytes)"
     else:
@@ -54,14 +57,60 @@ def read_weights(path: str | Path | bytes) -> tuple[TNTConfig, dict]:
         raise ValueError(f"weights file {path} has version {payload.get('version')}, expected {FILE_VERSION}")
     if isinstance(config, dict):
         # Files from before the cosine schedule were trained on the plateau rule, and from before each optional input without it.
-        old = {"lr_schedule": "plateau", "candidate_heading": False, "candidate_path": False, "score_target_probability": False}
+        old = {
+            "lr_schedule": "plateau", "candidate_heading": False, "candidate_path": False, "score_target_probability": False,
+            "selection": "nms", "mode_temperature": 1.0,
+        }  # fmt: skip
         config = {**old, **config}
     if "state_dict" not in payload:
         raise ValueError(f"weights file {path} holds no state_dict")
     try:
-        return TNTConfig.from_dict(config), payload["state_dict"]
+        config = TNTConfig.from_dict(config)
     except (TypeError, ValueError) as error:
         raise ValueError(f"weights file {path} has an invalid config ({error})") from error
+    errors = payload.get("position_errors")
+    try:
+        errors = None if errors is None else PositionErrors.from_dict(errors, config.future_steps)
+    except (TypeError, KeyError, ValueError) as error:
+        raise ValueError(f"weights file {path} has invalid position errors ({error})") from error
+    return config, payload["state_dict"], errors
+
+
+@dataclass(frozen=True)
+class PositionErrors:
+    """How far the truth lay from the mode it took, by that mode's probability: what ``AgentForecast.position_std`` says.
+
+    Measured on validation scenes (``tnt-plan calibrate``): per bin of the closest mode's probability and per horizon
+    step, the 90 % quantile of its |along| and |across| error over 1.645, the sigma of a Gaussian with that quantile.
+    """
+
+    edges: np.ndarray  # (B + 1,) probability bin edges, 0 to 1
+    std: np.ndarray  # (B, T, 2) [along, across] sigma, m
+    command: str = ""  # what measured it
+
+    def __post_init__(self) -> None:
+        edges, std = np.asarray(self.edges, dtype=float), np.asarray(self.std, dtype=float)
+        if edges.ndim != 1 or len(edges) < 2 or edges[0] != 0 or edges[-1] != 1 or (np.diff(edges) <= 0).any():
+            raise ValueError(f"edges must rise from 0 to 1, got {edges}")
+        if std.ndim != 3 or std.shape[0] != len(edges) - 1 or std.shape[2] != 2 or not np.isfinite(std).all() or (std < 0).any():
+            raise ValueError(f"std must be ({len(edges) - 1}, T, 2), finite and non-negative, got shape {std.shape}")
+        object.__setattr__(self, "edges", edges)
+        object.__setattr__(self, "std", std)
+
+    def of(self, probabilities: np.ndarray) -> np.ndarray:
+        """(..., T, 2) the sigma of modes with ``probabilities`` (...)."""
+        index = np.clip(np.searchsorted(self.edges, probabilities, side="right") - 1, 0, len(self.std) - 1)
+        return self.std[index]
+
+    def to_dict(self) -> dict:
+        return {"edges": self.edges.tolist(), "std": self.std.tolist(), "command": self.command}
+
+    @classmethod
+    def from_dict(cls, data: dict, steps: int) -> PositionErrors:
+        errors = cls(np.asarray(data["edges"]), np.asarray(data["std"]), str(data.get("command", "")))
+        if errors.std.shape[1] != steps:
+            raise ValueError(f"std has {errors.std.shape[1]} steps, the model forecasts {steps}")
+        return errors
 
 
 def _version_1_config(config: dict) -> dict:
@@ -99,6 +148,7 @@ class TNT:
             raise ValueError(f"unknown runtime {runtime!r}; known: {', '.join(RUNTIMES)}")
         self.threads, self.runtime = threads, runtime
         self._session = None
+        self.position_errors: PositionErrors | None = None  # fills AgentForecast.position_std where set
         if weights is _SHIPPED:
             weights = SHIPPED_WEIGHTS
         if weights is None:
@@ -107,7 +157,7 @@ class TNT:
                 torch.manual_seed(0)
                 self.net = TNTNet(self.config)
         else:
-            file_config, state = read_weights(weights)
+            file_config, state, self.position_errors = read_weights(weights)
             if config is not None and config != file_config:
                 differences = {k: (v, file_config.to_dict()[k]) for k, v in config.to_dict().items() if file_config.to_dict()[k] != v}
                 raise ValueError(f"weights file {weights} was trained with another config; differences (given, file): {differences}")
@@ -127,6 +177,8 @@ class TNT:
     def to_bytes(self) -> bytes:
         """What ``save`` writes: ``TNT(weights=model.to_bytes())`` is the same model."""
         payload = {"format": FILE_FORMAT, "version": FILE_VERSION, "config": self.config.to_dict(), "state_dict": self.net.state_dict()}
+        if self.position_errors is not None:
+            payload["position_errors"] = self.position_errors.to_dict()
         buffer = io.BytesIO()
         torch.save(payload, buffer)
         return buffer.getvalue()
@@ -171,6 +223,7 @@ class TNT:
             return {}
         result, origins, headings = self.infer(scene, agent_ids)
         trajectories, probabilities = result.final()
+        std = None if self.position_errors is None else self.position_errors.of(probabilities)
         # All samples' frames at once: per agent, these small transforms cost more than the network.
         trajectories = to_world_frames(trajectories, origins, headings)
         candidates = to_world_frames(result.candidates, origins, headings)
@@ -190,5 +243,6 @@ class TNT:
                 probabilities=probabilities[i],
                 dt=self.config.dt,
                 target_selection=selection,
+                position_std=None if std is None else std[i],
             )
         return forecasts

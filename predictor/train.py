@@ -50,6 +50,7 @@ def run_inference(model: TNT, data: TrainingSet, batch_size: int = 256) -> Infer
         trajectories=stack("trajectories", 0.0),
         scores=stack("scores", 0.0),
         selected=stack("selected", 0),
+        temperature=model.config.mode_temperature,
     )
 
 

@@ -178,9 +178,22 @@ def _eval_live(args: argparse.Namespace) -> int:
     model = TNT() if args.weights is None else TNT.load(args.weights)
     report = evaluate_live(
         model, args.scenario, args.episodes, args.seed, ranges=_traffic_ranges(args), every=args.every,
-        forecast_range=args.forecast_range, progress=not args.quiet,
+        forecast_range=args.forecast_range, progress=not args.quiet, default_traffic=args.traffic == "default",
     )  # fmt: skip
     print(format_report(report))
+    if args.json:
+        write_json(args.json, {"command": _command(), **report})
+    return 0
+
+
+def _calibrate(args: argparse.Namespace) -> int:
+    from predictor.tnt import TNT
+    from tnt_plan.evaluate.prediction import calibrate, format_calibration
+
+    model = TNT() if args.weights is None else TNT.load(args.weights)
+    calibrated, report = calibrate(model, seed=args.seed, progress=not args.quiet, command=_command())
+    print(format_calibration(report))
+    calibrated.save(args.out)
     if args.json:
         write_json(args.json, {"command": _command(), **report})
     return 0
@@ -609,10 +622,24 @@ def build_parser() -> argparse.ArgumentParser:
     live.add_argument("--density", help="highway/exit: vehicles_density range LOW,HIGH")
     live.add_argument("--every", type=int, default=10, help="steps between scored instants")
     live.add_argument("--forecast-range", type=float, help="agents this close to the ego are forecast [m] (default: the planner's)")
+    live.add_argument(
+        "--traffic", choices=["drawn", "default"], default="drawn",
+        help="drawn: traffic drawn as generate draws it (default); default: highway-env's own config and drivers",
+    )  # fmt: skip
     live.add_argument("--weights", type=Path, help="weights file (default: the shipped weights)")
     live.add_argument("--json", type=Path, help="write the full report here")
     live.add_argument("--quiet", action="store_true")
     live.set_defaults(run=_eval_live)
+
+    calibration = commands.add_parser(
+        "calibrate", help="fit TNT's mode temperature and position errors on live validation scenes, write the weights with them"
+    )
+    calibration.add_argument("--weights", type=Path, help="weights file (default: the shipped weights)")
+    calibration.add_argument("--out", type=Path, required=True, help="the calibrated weights file to write")
+    calibration.add_argument("--seed", type=int, default=1, help="traffic seed (default 1, the validation split's; never the test's 2)")
+    calibration.add_argument("--json", type=Path, help="write the calibration report here")
+    calibration.add_argument("--quiet", action="store_true")
+    calibration.set_defaults(run=_calibrate)
 
     drive = commands.add_parser("drive", help="closed-loop episodes: the MPC with a predictor, or the IDM ego")
     drive.add_argument("--scenario", required=True, choices=list(SCENARIOS))

@@ -60,6 +60,9 @@ class AgentForecast:
     """K world-frame trajectories at dt, 2 dt, ..., T dt, with probabilities sorted descending.
 
     ``target_selection`` is optional: a target-driven predictor may say which targets it chose from.
+    ``position_std`` is optional too: how far the agent may lie from each mode at each step, should it take that mode,
+    as a standard deviation along the mode's direction of travel and across it [m] (TNT's comes from its validation
+    errors, ``tnt-plan calibrate``). Any predictor may give one; a planner reads it without knowing which.
     The arrays are read-only copies, checked here once: whoever receives a forecast can rely on them.
     """
 
@@ -68,6 +71,7 @@ class AgentForecast:
     probabilities: np.ndarray  # (K,)
     dt: float = DT
     target_selection: TargetSelection | None = None
+    position_std: np.ndarray | None = None  # (K, T, 2) [along, across], m
 
     def __post_init__(self) -> None:
         trajectories = _frozen(self.trajectories)
@@ -90,6 +94,13 @@ class AgentForecast:
             raise ValueError(f"agent {self.agent_id}: dt must be positive, got {self.dt}")
         if self.target_selection is not None and not isinstance(self.target_selection, TargetSelection):
             raise ValueError(f"agent {self.agent_id}: target_selection must be a TargetSelection, got {type(self.target_selection).__name__}")
+        if self.position_std is not None:
+            std = _frozen(self.position_std)
+            if std.shape != trajectories.shape:
+                raise ValueError(f"agent {self.agent_id}: position_std must have the trajectories' shape {trajectories.shape}, got {std.shape}")
+            if not np.isfinite(std).all() or (std < 0).any():
+                raise ValueError(f"agent {self.agent_id}: position_std must be finite and non-negative")
+            object.__setattr__(self, "position_std", std)
         object.__setattr__(self, "agent_id", int(self.agent_id))
         object.__setattr__(self, "trajectories", trajectories)
         object.__setattr__(self, "probabilities", probabilities)

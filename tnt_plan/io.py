@@ -13,8 +13,10 @@ from typing import BinaryIO
 
 
 def write_atomic(path: str | Path, write: Callable[[BinaryIO], object]) -> None:
-    """Write through ``write(file)`` to a temporary name, then rename: readers never see half a file."""
+    """Write through ``write(file)`` to a temporary name, then rename: readers never see half a file.
+    The folder is made if missing, so that a long job's result is not lost at its end for want of one."""
     path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(path.name + ".tmp")
     with open(tmp, "wb") as handle:
         write(handle)

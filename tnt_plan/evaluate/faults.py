@@ -184,4 +184,7 @@ def _shifted(forecast: AgentForecast, steps: int) -> AgentForecast:
     velocity = trajectories[:, -1] - trajectories[:, -2] if trajectories.shape[1] > 1 else np.zeros_like(trajectories[:, -1])
     extension = trajectories[:, -1:] + velocity[:, None] * np.arange(1, steps + 1)[None, :, None]
     shifted = np.concatenate([trajectories[:, steps:], extension], axis=1)[:, : trajectories.shape[1]]
-    return AgentForecast(forecast.agent_id, shifted, forecast.probabilities, forecast.dt)
+    std = forecast.position_std
+    if std is not None:  # the extension is as uncertain as the last step, at least
+        std = np.concatenate([std[:, steps:], np.repeat(std[:, -1:], steps, axis=1)], axis=1)[:, : std.shape[1]]
+    return AgentForecast(forecast.agent_id, shifted, forecast.probabilities, forecast.dt, position_std=std)

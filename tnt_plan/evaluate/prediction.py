@@ -12,7 +12,7 @@ cut (DESIGN.md, "Coverage").
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -20,9 +20,11 @@ from tqdm import tqdm
 
 from predictor.config import TNTConfig
 from predictor.data import TrainingSet, build_training_set, cache_key, cached_training_set, perturb_history
-from predictor.metrics import prediction_metrics, summarize
+from predictor.metrics import (
+    ERROR_BINS, GAUSSIAN_90, calibration_samples, calibration_summary, pool_calibration, prediction_metrics, summarize,
+)  # fmt: skip
 from predictor.train import run_inference
-from predictor.tnt import TNT
+from predictor.tnt import TNT, PositionErrors
 from tnt_plan.engines import run_jobs
 from tnt_plan.evaluate.baselines import ConstantSpeedLane, ConstantVelocity
 from tnt_plan.highway import DT, EGO_ID, SceneRecorder
@@ -141,7 +143,8 @@ def _shard_errors(shard: _Shard, weights: bytes) -> dict:
     truth = data.futures.astype(float)
     cv_fde = np.linalg.norm(clean_cv[:, 0, -1] - futures_world[:, -1], axis=1)
     inference = run_inference(model, data)
-    final, _ = inference.final()
+    final, probabilities = inference.final()
+    std = None if model.position_errors is None else model.position_errors.of(probabilities)
     targets = np.where(inference.valid[..., None], inference.targets, FAR)[:, :, None]  # endpoints as 1-step paths
     stage2 = np.where(inference.valid[..., None, None], inference.trajectories, FAR)
     errors = {
@@ -155,7 +158,8 @@ def _shard_errors(shard: _Shard, weights: bytes) -> dict:
         "constant_velocity": _errors(cv_paths, futures_world, 1),
         "constant_speed_lane": _errors(lane_paths, futures_world, 1),
     }
-    return {"index": shard.index, "label": str(data.labels[0]), "maneuvering": cv_fde > MANEUVER_CV_FDE, "errors": errors}
+    calibration = calibration_samples(final, probabilities, truth, std)
+    return {"index": shard.index, "label": str(data.labels[0]), "maneuvering": cv_fde > MANEUVER_CV_FDE, "errors": errors, "calibration": calibration}
 
 
 def evaluate_folders(
@@ -205,21 +209,22 @@ def evaluate_folders(
             "breakdown": {name: pooled(name) for name in (f"s1_m{m}", f"s1_k{k}", f"s1s2_m{m}", f"s1s2_k{k}", f"s1s2s3_k{k}")},
             "constant_velocity": pooled("constant_velocity"),
             "constant_speed_lane": pooled("constant_speed_lane"),
+            "calibration": calibration_summary(pool_calibration([p["calibration"] for p in group])),
         }
     return report
 
 
-def _live_episode(predictors: dict, scenario: str, seed: int, episode: int, ranges, every: int, forecast_range: float):
+def _live_episode(predictors: dict, scenario: str, seed: int, episode: int, ranges, every: int, forecast_range: float, default: bool):
     """One IDM-ego episode: every ``every`` steps, each predictor forecasts the agents near the ego
     from the recorder's scene; afterwards, the forecasts of agents with a full future are scored.
 
-    :return: {predictor name: (K, T, 2) arrays}, the (T, 2) futures, in the same order
+    :return: {predictor name: AgentForecasts}, the (T, 2) futures, in the same order
     """
-    env, traffic = start_episode(scenario, seed, episode, ranges=ranges)
+    env, traffic = start_episode(scenario, seed, episode, ranges=ranges, default=default)
     recorder = SceneRecorder()  # the planner's own recorder and defaults
     recorder.reset(env)
     steps = int(round(traffic["duration"] / DT))
-    made = []  # (step, agent, {name: trajectories})
+    made = []  # (step, agent, {name: forecast})
     for step in range(steps):
         if step % every == 0:
             scene = recorder.scene()
@@ -227,7 +232,7 @@ def _live_episode(predictors: dict, scenario: str, seed: int, episode: int, rang
             near = [int(a) for a in scene.agent_ids if a != EGO_ID and np.linalg.norm(scene.current(a)[:2] - ego) <= forecast_range]
             if near:
                 by_name = {name: predictor.predict(scene, near) for name, predictor in predictors.items()}
-                made.extend((recorder.step, agent, {name: f[agent].trajectories for name, f in by_name.items()}) for agent in near)
+                made.extend((recorder.step, agent, {name: f[agent] for name, f in by_name.items()}) for agent in near)
         env.step(np.zeros(2, dtype=np.float32))  # the IDM ego ignores the action
         recorder.record(env)
         if env.unwrapped.vehicle.crashed:
@@ -235,14 +240,53 @@ def _live_episode(predictors: dict, scenario: str, seed: int, episode: int, rang
     env.close()
     predictions = {name: [] for name in predictors}
     futures = []
-    for step, agent, paths in made:
-        future = recorder.future(agent, step, next(iter(paths.values())).shape[1])
+    for step, agent, forecasts in made:
+        future = recorder.future(agent, step, next(iter(forecasts.values())).horizon)
         if future is None:
             continue
         futures.append(future)
-        for name, trajectories in paths.items():
-            predictions[name].append(trajectories)
+        for name, forecast in forecasts.items():
+            predictions[name].append(forecast)
     return predictions, futures
+
+
+def live_forecasts(
+    predictors: dict, scenario: str, episodes: int, seed: int, ranges: dict | None = None, every: int = 10,
+    forecast_range: float | None = None, progress: bool = True, default_traffic: bool = False,
+) -> tuple[dict[str, list], np.ndarray]:  # fmt: skip
+    """Each predictor's forecasts on scenes recorded as the planner records them, and the true futures.
+
+    :param predictors: {name: predictor}, all asked about the same agents of the same scenes
+    :param scenario: a highway-env scenario of ``tnt_plan.highway.SCENARIOS``
+    :param episodes: episodes ``seed`` [0 .. episodes), traffic drawn as ``tnt-plan generate`` draws it
+    :param ranges: traffic ranges (``sample_traffic``), e.g. {"lanes_count": [4]}
+    :param every: steps between scored instants (10: once a second)
+    :param forecast_range: agents this close to the ego are forecast [m]; default the planner's
+    :param default_traffic: highway-env's own traffic (``sample_traffic``'s ``default``) rather than generate's draws
+    :return: {name: [AgentForecast]}, the (N, T, 2) futures
+    """
+    from planner import PlannerConfig
+
+    if episodes < 1 or every < 1:
+        raise ValueError(f"episodes and every must be >= 1, got {episodes} and {every}")
+    forecast_range = PlannerConfig().forecast_range if forecast_range is None else forecast_range
+    predictions = {name: [] for name in predictors}
+    futures = []
+    for episode in tqdm(range(episodes), desc=f"live {scenario}", unit="episode", disable=not progress):
+        forecasts, truth = _live_episode(predictors, scenario, seed, episode, ranges, every, forecast_range, default_traffic)
+        futures.extend(truth)
+        for name in predictors:
+            predictions[name].extend(forecasts[name])
+    if not futures:
+        raise ValueError(f"no {scenario} agent within {forecast_range} m of the ego had a full future to score")
+    return predictions, np.array(futures)
+
+
+def forecast_calibration(forecasts: list, truth: np.ndarray) -> dict:
+    """``calibration_samples`` of AgentForecasts against their (N, T, 2) futures (with their ``position_std`` where all have one)."""
+    stds = [f.position_std for f in forecasts]
+    std = np.array(stds) if all(s is not None for s in stds) else None
+    return calibration_samples(np.array([f.trajectories for f in forecasts]), np.array([f.probabilities for f in forecasts]), truth, std)
 
 
 def evaluate_live(
@@ -254,20 +298,15 @@ def evaluate_live(
     every: int = 10,
     forecast_range: float | None = None,
     progress: bool = True,
+    default_traffic: bool = False,
 ) -> dict:
-    """The live view: TNT at K = 1 and K and both baselines on scenes recorded as the planner records them.
+    """The live view: TNT at K = 1 and K and both baselines on scenes recorded as the planner records them, and the
+    calibration of TNT's probabilities (``live_forecasts``' parameters).
 
-    :param scenario: a highway-env scenario of ``tnt_plan.highway.SCENARIOS``
-    :param episodes: episodes ``seed`` [0 .. episodes), traffic drawn as ``tnt-plan generate`` draws it
-    :param ranges: traffic ranges (``sample_traffic``), e.g. {"lanes_count": [4]}
-    :param every: steps between scored instants (10: once a second)
-    :param forecast_range: agents this close to the ego are forecast [m]; default the planner's
     :return: a report in ``evaluate_folders``' format (no per-stage breakdown), with the view's settings
     """
     from planner import PlannerConfig
 
-    if episodes < 1 or every < 1:
-        raise ValueError(f"episodes and every must be >= 1, got {episodes} and {every}")
     forecast_range = PlannerConfig().forecast_range if forecast_range is None else forecast_range
     config = model.config
     predictors = {
@@ -275,18 +314,9 @@ def evaluate_live(
         "constant_velocity": ConstantVelocity(config.future_steps, config.dt),
         "constant_speed_lane": ConstantSpeedLane(config.future_steps, config.dt),
     }
-    predictions = {name: [] for name in predictors}
-    futures = []
-    for episode in tqdm(range(episodes), desc=f"live {scenario}", unit="episode", disable=not progress):
-        paths, truth = _live_episode(predictors, scenario, seed, episode, ranges, every, forecast_range)
-        futures.extend(truth)
-        for name in predictors:
-            predictions[name].extend(paths[name])
-    if not futures:
-        raise ValueError(f"no {scenario} agent within {forecast_range} m of the ego had a full future to score")
-    truth = np.array(futures)
-    stacked = {name: np.array(paths) for name, paths in predictions.items()}
-    k = config.num_modes
+    predictions, truth = live_forecasts(predictors, scenario, episodes, seed, ranges, every, forecast_range, progress, default_traffic)
+    stacked = {name: np.array([f.trajectories for f in forecasts]) for name, forecasts in predictions.items()}
+    k = model.config.num_modes
     cv_fde = np.linalg.norm(stacked["constant_velocity"][:, 0, -1] - truth[:, -1], axis=1)
     subset = cv_fde > MANEUVER_CV_FDE
     entry = {
@@ -296,9 +326,25 @@ def evaluate_live(
         f"tnt_k{k}": _metrics(stacked["tnt"], truth, k, subset),
         "constant_velocity": _metrics(stacked["constant_velocity"], truth, 1, subset),
         "constant_speed_lane": _metrics(stacked["constant_speed_lane"], truth, 1, subset),
+        "calibration": calibration_summary(forecast_calibration(predictions["tnt"], truth)),
     }
-    view = {"episodes": episodes, "seed": seed, "ranges": ranges, "every": every, "forecast_range": forecast_range}
-    return {"view": "live", "settings": view, "num_modes": k, "num_targets": config.num_targets, "scenarios": {scenario: entry}}
+    view = {"episodes": episodes, "seed": seed, "ranges": ranges, "every": every, "forecast_range": forecast_range,
+            "traffic": "default" if default_traffic else "drawn"}  # fmt: skip
+    return {"view": "live", "settings": view, "num_modes": k, "num_targets": model.config.num_targets, "scenarios": {scenario: entry}}
+
+
+def calibration_line(calibration: dict) -> str:
+    """ECE, NLL and the closest mode's 90 % errors at 1, 2 and 3 s, on one line."""
+    errors, steps = calibration["errors"], []
+    for t in (9, 19, 29):
+        along = [b[1][t] for b in errors["along"] if b is not None and t < len(b[1])]
+        across = [b[1][t] for b in errors["across"] if b is not None and t < len(b[1])]
+        if along:
+            steps.append(f"{(t + 1) / 10:.0f} s {max(along):.2f}/{max(across):.2f}")
+    return (
+        f"  calibration: ECE {calibration['reliability']['ece']:.3f}, endpoint NLL {calibration['nll']:.2f} (sigma: {calibration['nll_std']}); "
+        f"closest mode's 90 % error along/across, worst probability bin [m]: {', '.join(steps)}"
+    )
 
 
 def format_report(report: dict) -> str:
@@ -321,6 +367,8 @@ def format_report(report: dict) -> str:
         lines.append(row(f"TNT K={k}", result[f"tnt_k{k}"]))
         lines.append(row("constant velocity", result["constant_velocity"]))
         lines.append(row("const. speed on lane", result["constant_speed_lane"]))
+        if "calibration" in result:
+            lines.append(calibration_line(result["calibration"]))
         if "breakdown" not in result:  # the live view has none
             continue
         b = result["breakdown"]
@@ -330,4 +378,105 @@ def format_report(report: dict) -> str:
         lines.append(row(f"S1+S2 M={m}", b[f"s1s2_m{m}"]))
         lines.append(row(f"S1+S2 K={k}", b[f"s1s2_k{k}"]))
         lines.append(row(f"S1+S2+S3 K={k}", b[f"s1s2s3_k{k}"]))
+    return "\n".join(lines)
+
+
+# The validation split's traffic (the Makefile's seed-1 generate lines), as ``calibrate`` replays it live.
+VALIDATION_SEED = 1
+VALIDATION_TRAFFIC = {
+    "highway": (4, {"lanes_count": [2, 3, 5], "vehicles_density": [0.7, 1.6]}),
+    "merge": (15, None),
+    "roundabout": (15, None),
+    "intersection": (8, None),
+    "exit": (5, {"lanes_count": [2, 3], "vehicles_density": [1.0, 1.6]}),
+}
+TEMPERATURES = np.exp(np.linspace(np.log(0.25), np.log(4.0), 49))  # the grid T is chosen on
+
+
+def fit_temperature(probabilities: np.ndarray, closest: np.ndarray, temperatures=TEMPERATURES) -> tuple[float, np.ndarray]:
+    """The T of ``TNTConfig.mode_temperature`` that minimises the mean -log p_T of the closest mode, and that loss on
+    the grid. p_T = p^(1/T), renormalised: T > 1 flattens over-confident probabilities, T < 1 sharpens."""
+    log_p = np.log(np.maximum(np.asarray(probabilities, dtype=float), 1e-300))
+    rows = np.arange(len(closest))
+    losses = []
+    for t in temperatures:
+        scaled = log_p / t
+        top = scaled.max(axis=1, keepdims=True)
+        log_norm = top[:, 0] + np.log(np.exp(scaled - top).sum(axis=1))
+        losses.append(float(np.mean(log_norm - scaled[rows, closest])))
+    return float(temperatures[int(np.argmin(losses))]), np.array(losses)
+
+
+def position_errors_table(samples: dict, edges=ERROR_BINS, command: str = "") -> PositionErrors:
+    """``PositionErrors`` from pooled ``calibration_samples``: per bin of the closest mode's probability, the 90 % quantile
+    of its |along| and |across| error over 1.645; a bin with fewer than ``MIN_BIN`` samples takes all samples' figure."""
+    errors, closest = np.abs(samples["errors"]), samples["closest"]
+    p = samples["probabilities"][np.arange(len(closest)), closest]
+    index = np.clip(np.searchsorted(edges, p, side="right") - 1, 0, len(edges) - 2)
+    overall = np.quantile(errors, 0.9, axis=0) / GAUSSIAN_90
+    std = np.array([np.quantile(errors[index == b], 0.9, axis=0) / GAUSSIAN_90 if (index == b).sum() >= MIN_BIN else overall for b in range(len(edges) - 1)])
+    return PositionErrors(np.asarray(edges, dtype=float), std, command)
+
+
+MIN_BIN = 100  # samples a probability bin needs for its own error quantiles
+
+
+def calibrate(model: TNT, seed: int = VALIDATION_SEED, traffic: dict | None = None, progress: bool = True, command: str = "") -> tuple[TNT, dict]:
+    """Fit ``model``'s mode temperature and position errors on live validation scenes (``live_forecasts``).
+
+    The scenes are the validation split's traffic (``VALIDATION_TRAFFIC``, seed 1), never the test's. T is fitted
+    on all scenarios' windows pooled (``fit_temperature``), then the errors of the closest mode are binned by its
+    calibrated probability (``position_errors_table``).
+
+    :return: the calibrated model (a new ``TNT`` of the same weights) and a report: T, and per scenario the ECE and
+        NLL before and after
+    """
+    traffic = VALIDATION_TRAFFIC if traffic is None else traffic
+    raw = TNT(weights=model.to_bytes(), threads=model.threads, runtime=model.runtime)
+    raw.config = replace(raw.config, mode_temperature=1.0)
+    raw.position_errors = None
+    collected = {}
+    for scenario, (episodes, ranges) in traffic.items():
+        forecasts, truth = live_forecasts({"tnt": raw}, scenario, episodes, seed, ranges, progress=progress)
+        collected[scenario] = (np.array([f.trajectories for f in forecasts["tnt"]]), np.array([f.probabilities for f in forecasts["tnt"]]), truth)
+    before = {name: calibration_samples(*data) for name, data in collected.items()}
+    pooled = pool_calibration(list(before.values()))
+    temperature, losses = fit_temperature(pooled["probabilities"], pooled["closest"])
+    calibrated = TNT(weights=raw.to_bytes(), threads=model.threads, runtime=model.runtime)
+    calibrated.config = replace(raw.config, mode_temperature=temperature)
+
+    def scaled(p: np.ndarray) -> np.ndarray:
+        p = np.maximum(p, 1e-300) ** (1.0 / temperature)
+        return p / p.sum(axis=1, keepdims=True)
+
+    after = {name: calibration_samples(paths, scaled(p), truth) for name, (paths, p, truth) in collected.items()}
+    calibrated.position_errors = position_errors_table(pool_calibration(list(after.values())), command=command)
+    final = {
+        name: calibration_samples(paths, scaled(p), truth, calibrated.position_errors.of(scaled(p)))
+        for name, (paths, p, truth) in collected.items()
+    }
+    report = {
+        "seed": seed,
+        "traffic": {name: {"episodes": e, "ranges": r} for name, (e, r) in traffic.items()},
+        "temperature": temperature,
+        "temperature_grid": TEMPERATURES.tolist(),
+        "closest_mode_nll": losses.tolist(),
+        "position_errors": calibrated.position_errors.to_dict(),
+        "scenarios": {
+            name: {"windows": len(collected[name][2]), "before": calibration_summary(before[name]), "after": calibration_summary(final[name])}
+            for name in collected
+        },
+    }
+    return calibrated, report
+
+
+def format_calibration(report: dict) -> str:
+    """``calibrate``'s report as text: T, and per scenario the ECE and the NLL before and after."""
+    lines = [f"temperature T = {report['temperature']:.3f} (validation seed {report['seed']})"]
+    lines.append(f"  {'scenario':<13} {'windows':>7} {'ECE before':>10} {'after':>6} {'NLL before':>10} {'after':>6}")
+    for name, entry in report["scenarios"].items():
+        b, a = entry["before"], entry["after"]
+        lines.append(
+            f"  {name:<13} {entry['windows']:>7} {b['reliability']['ece']:>10.3f} {a['reliability']['ece']:>6.3f} {b['nll']:>10.2f} {a['nll']:>6.2f}"
+        )
     return "\n".join(lines)

@@ -43,12 +43,21 @@ DEFAULT_RANGES = {
 }
 
 
-def sample_traffic(scenario: str, rng: np.random.Generator, ranges: dict | None = None) -> dict:
+def sample_traffic(scenario: str, rng: np.random.Generator, ranges: dict | None = None, default: bool = False) -> dict:
     """highway-env config overrides for one episode, plus the speed spread of its drivers.
 
     :param ranges: for highway and exit, overrides of ``DEFAULT_RANGES``: ``lanes_count`` (choices),
         ``vehicles_count`` and ``vehicles_density`` ([low, high])
+    :param default: highway-env's own traffic instead (its config and driver, no speed spread, no fast drivers),
+        with only the ``ranges`` given drawn on top: traffic that no training or validation episode drew
     """
+    if default:
+        traffic = {"duration": DURATION[scenario], "speed_spread": 0.0}
+        if ranges and scenario not in DEFAULT_RANGES:
+            raise ValueError(f"traffic ranges apply to {', '.join(DEFAULT_RANGES)} only, not {scenario!r}")
+        for name, bounds in (ranges or {}).items():
+            traffic[name] = int(rng.choice(bounds)) if name == "lanes_count" else type(bounds[0])(rng.uniform(*bounds))
+        return traffic
     types = list(DRIVER_TYPES)
     traffic = {
         "other_vehicles_type": str(rng.choice(types, p=list(DRIVER_TYPES.values()))),
@@ -71,15 +80,15 @@ def sample_traffic(scenario: str, rng: np.random.Generator, ranges: dict | None 
     return traffic
 
 
-def start_episode(scenario: str, seed: int, episode: int, duration: float | None = None, ranges: dict | None = None):
+def start_episode(scenario: str, seed: int, episode: int, duration: float | None = None, ranges: dict | None = None, default: bool = False):
     """The env of one IDM/MOBIL episode (ego included), reset, with its traffic drawn from ``[seed, episode]``.
 
     :param duration: seconds to simulate; default ``DURATION[scenario]``
-    :param ranges: traffic ranges, see ``sample_traffic``
+    :param ranges, default: traffic ranges and highway-env's own traffic, see ``sample_traffic``
     :return: the env and its traffic (``sample_traffic``'s dict, ``duration`` set)
     """
     rng = np.random.default_rng([seed, episode])
-    traffic = sample_traffic(scenario, rng, ranges)
+    traffic = sample_traffic(scenario, rng, ranges, default)
     if duration is not None:
         traffic["duration"] = duration
     config = {k: v for k, v in traffic.items() if k not in ("speed_spread", "speed_limit", "fast_share")}
