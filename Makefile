@@ -8,7 +8,7 @@ export SDL_VIDEODRIVER := offscreen
 # Extra arguments of the demo, e.g. make demo DEMO_ARGS="--steps 30"
 DEMO_ARGS ?=
 
-.PHONY: setup demo test clean data weights weights-noise weights-reference weights-heading weights-path eval-pred scoreboard
+.PHONY: setup demo test clean data weights weights-noise weights-reference weights-heading weights-path eval-pred eval-live scoreboard
 
 $(BIN)/activate:
 	$(PYTHON) -m venv $(VENV)
@@ -51,6 +51,7 @@ data: setup
 SCENES := highway merge roundabout intersection exit
 # The learning rate falls along half a cosine over 10 epochs (about 50 min on one core); training also
 # stops when validation minFDE_6 has not improved for 3 epochs, or after the epoch that passes 55 min.
+# `make weights` is the default before issue 30 (predictor/weights/tnt_highway.pt, predictor.tnt.PREVIOUS_WEIGHTS).
 TRAIN = $(T) train --data $(addprefix data/train/,$(SCENES)) --val $(addprefix data/val/,$(SCENES)) \
 	--epochs 10 --max-minutes 55 --stride 5 --max-windows 20000 --threads 1
 weights: data
@@ -70,12 +71,15 @@ weights-heading: data
 	$(TRAIN) --encoder scene --candidate-heading --out runs/tnt_scene_heading.pt
 	cp runs/tnt_scene_heading.pt predictor/weights/tnt_highway_heading.pt
 
-# Stage 1 also reads each candidate's path residual, and stage 3 ranks by phi x p_target (predictor/weights/tnt_highway_path.pt,
-# not the default yet: BENCHMARKS.md). Its file: 2 threads, --early-stop 5, nothing beside it; then target_weight 1, chosen on validation.
+# The shipped weights (predictor/weights/tnt_highway_path.pt, TNT()'s default since issue 30): stage 1 also reads each
+# candidate's lane direction and path residual; stage 3 ranks by phi x p_target (target_weight 1) and covers the lane
+# graph's branches (branch_mass 0.05), both chosen on validation; then the mode temperature and position errors are
+# fitted on live validation scenes (tnt-plan calibrate, seed 1). Its network: 2 threads, --early-stop 5, nothing beside it.
 weights-path: data
 	$(TRAIN) --encoder scene --candidate-heading --candidate-path --early-stop 5 --out runs/tnt_scene_path.pt
 	$(BIN)/python -c "from dataclasses import replace; from predictor.tnt import TNT; m = TNT.load('runs/tnt_scene_path.pt'); \
-		m.config = replace(m.config, target_weight=1.0); m.save('predictor/weights/tnt_highway_path.pt')"
+		m.config = replace(m.config, target_weight=1.0, selection='branch', branch_mass=0.05); m.save('runs/tnt_scene_path_branch.pt')"
+	$(T) calibrate --weights runs/tnt_scene_path_branch.pt --out predictor/weights/tnt_highway_path.pt --json docs/results/calibration_val.json
 
 # The paper's agent-centric encoder, the same recipe: the reference the shipped weights are measured against.
 weights-reference: data
@@ -84,6 +88,15 @@ weights-reference: data
 
 eval-pred: setup
 	$(T) eval-pred --data $(addprefix data/test/,$(SCENES)) --json runs/eval_pred.json
+
+# The live view of the held-out test traffic (seed 2), as BENCHMARKS.md reports it, and its reliability plot.
+eval-live: setup
+	$(T) eval-live --scenario highway --episodes 6 --seed 2 --lanes 4 --density 1.6,2.2 --json runs/eval_live/highway.json
+	$(T) eval-live --scenario merge --episodes 30 --seed 2 --json runs/eval_live/merge.json
+	$(T) eval-live --scenario roundabout --episodes 40 --seed 2 --json runs/eval_live/roundabout.json
+	$(T) eval-live --scenario intersection --episodes 15 --seed 2 --json runs/eval_live/intersection.json
+	$(T) eval-live --scenario exit --episodes 8 --seed 2 --lanes 4 --density 1.6,2.2 --json runs/eval_live/exit.json
+	$(T) plot reliability runs/eval_live/*.json --out runs/eval_live/reliability.png
 
 # The closed-loop table of BENCHMARKS.md (EPISODES per scenario and policy; resumable).
 scoreboard: setup

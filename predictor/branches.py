@@ -64,7 +64,10 @@ class RoadGraph:
 
         :param candidate_roads: (C,) the road of each of the agent's candidates
         """
-        holding = set(np.unique(candidate_roads).tolist())
+        holding = np.unique(candidate_roads)
+        if len(holding) == 1 and holding[0] == start:  # one road (a highway): every candidate's path is that road
+            return np.ones(len(candidate_roads), dtype=np.int64)
+        holding = set(holding.tolist())
         parent = {start: -1}
         order = [start]
         for road in order:  # breadth first over the roads that hold candidates

@@ -76,6 +76,9 @@ def cover_branches(
     selected = selected.copy()
     for s in np.flatnonzero((candidate_mask & (candidate_paths != NO_PATH)).any(axis=1)):
         kept = candidate_mask[s]
+        ways = np.unique(candidate_paths[s][kept])
+        if not ((ways & (ways + 1)) != 0).any():  # paths 1, 11, 111, ...: one road after another, no fork
+            continue
         branch, masses = branches(candidate_paths[s][kept], candidate_probabilities[s][kept], mass)
         heavy = np.flatnonzero(masses)
         if len(heavy) < 2:

@@ -18,6 +18,38 @@ def test_live_view_scores_the_agents_near_the_ego_against_what_they_did():
     assert "TNT K=6" in format_report(report) and "per stage" not in format_report(report)
     narrower = evaluate_live(TNT(), "merge", episodes=1, seed=3, every=10, forecast_range=20.0, progress=False)
     assert 0 < narrower["scenarios"]["merge"]["windows"] < entry["windows"]
+    # The calibration of the same forecasts: every mode of every window in the reliability bins, the position errors
+    # of the shipped weights in the likelihood, quantiles that grow with the horizon.
+    calibration = entry["calibration"]
+    assert sum(calibration["reliability"]["counts"]) == 6 * entry["windows"] and 0 <= calibration["reliability"]["ece"] <= 1
+    assert calibration["nll_std"] == "forecast" and calibration["count"] == entry["windows"]
+    top = calibration["errors"]["along"][2]
+    assert top is not None and top[1][-1] > top[1][0] and top[1][-1] >= top[0][-1]
+    assert "ECE" in format_report(report)
+
+
+def test_reliability_plot_of_live_reports(tmp_path):
+    import json
+
+    report = evaluate_live(TNT(), "merge", episodes=1, seed=3, every=10, progress=False)
+    (tmp_path / "merge.json").write_text(json.dumps(report))
+    assert main(["plot", "reliability", str(tmp_path / "merge.json"), "--out", str(tmp_path / "r.png")]) == 0
+    assert (tmp_path / "r.png").stat().st_size > 10_000
+    del report["scenarios"]["merge"]["calibration"]
+    (tmp_path / "old.json").write_text(json.dumps(report))
+    assert main(["plot", "reliability", str(tmp_path / "old.json"), "--out", str(tmp_path / "o.png")]) == 2
+
+
+def test_default_traffic_is_highway_envs_own():
+    import numpy as np
+
+    from tnt_plan.highway.datagen import sample_traffic
+
+    assert sample_traffic("roundabout", np.random.default_rng(0), default=True) == {"duration": 15, "speed_spread": 0.0}
+    drawn = sample_traffic("highway", np.random.default_rng(0), {"lanes_count": [4], "vehicles_density": [2.0, 2.0]}, default=True)
+    assert drawn["lanes_count"] == 4 and drawn["vehicles_density"] == 2.0 and "other_vehicles_type" not in drawn
+    with pytest.raises(ValueError, match="ranges"):
+        sample_traffic("merge", np.random.default_rng(0), {"lanes_count": [2]}, default=True)
 
 
 def test_live_view_refuses_bad_settings(capsys):

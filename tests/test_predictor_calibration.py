@@ -99,3 +99,17 @@ def test_position_std_in_the_contract_and_in_the_weights_file(tmp_path, highway_
         TNT.load(tmp_path / "bad.pt")
     with pytest.raises(ValueError, match="edges"):
         PositionErrors(np.array([0.0, 0.5]), np.ones((1, 30, 2)))
+
+
+def test_calibrate_fits_on_live_scenes_and_the_weights_file_keeps_it(tmp_path):
+    from tnt_plan.evaluate.prediction import TEMPERATURES, calibrate
+
+    calibrated, report = calibrate(TNT(), traffic={"merge": (1, None)}, progress=False)
+    assert report["seed"] == 1 and report["scenarios"]["merge"]["windows"] > 10
+    assert report["temperature"] in TEMPERATURES and calibrated.config.mode_temperature == report["temperature"]
+    after = report["scenarios"]["merge"]["after"]["reliability"]["ece"]
+    assert after <= min(report["ece_by_scenario"]["merge"]) + 1e-9  # one scenario: T is its ECE's best
+    calibrated.save(tmp_path / "c.pt")
+    loaded = TNT.load(tmp_path / "c.pt")
+    np.testing.assert_array_equal(loaded.position_errors.std, calibrated.position_errors.std)
+    assert loaded.config == calibrated.config

@@ -16,12 +16,13 @@ def assert_same_forecasts(a: dict, b: dict, atol: float = 1e-3) -> None:
         np.testing.assert_allclose(a[agent].target_selection.targets, b[agent].target_selection.targets, atol=atol)
 
 
-@pytest.mark.parametrize("weights", ["shipped", "reference", "heading", "path"])
+@pytest.mark.parametrize("weights", ["previous", "reference", "heading", "path"])
 def test_onnx_runtime_gives_the_torch_forecasts(highway_scene, weights):
-    from predictor.tnt import HEADING_WEIGHTS, PATH_WEIGHTS, REFERENCE_WEIGHTS, SHIPPED_WEIGHTS
+    from predictor.tnt import HEADING_WEIGHTS, PATH_WEIGHTS, PREVIOUS_WEIGHTS, REFERENCE_WEIGHTS, SHIPPED_WEIGHTS
 
+    assert SHIPPED_WEIGHTS == PATH_WEIGHTS, "the path weights are TNT()'s default"
     # scene- and agent-centric encoders, and stage 1 with the candidates' lane directions (and path residuals)
-    path = {"shipped": SHIPPED_WEIGHTS, "reference": REFERENCE_WEIGHTS, "heading": HEADING_WEIGHTS, "path": PATH_WEIGHTS}[weights]
+    path = {"previous": PREVIOUS_WEIGHTS, "reference": REFERENCE_WEIGHTS, "heading": HEADING_WEIGHTS, "path": PATH_WEIGHTS}[weights]
     onnx, torch_ = TNT(path), TNT(path, runtime="torch")
     config = onnx.config
     assert config.candidate_heading == (weights in ("heading", "path"))

@@ -520,6 +520,13 @@ def _drive_report(args: argparse.Namespace) -> int:
     return 0
 
 
+def _read_json(path: Path) -> dict:
+    try:
+        return json.loads(path.read_text())
+    except (OSError, json.JSONDecodeError) as error:
+        raise ValueError(f"{path} is not a readable JSON file ({error})") from error
+
+
 def _plot(args: argparse.Namespace) -> int:
     """Figures from the files that training and the benchmarks write."""
     from tnt_plan.evaluate import plots
@@ -530,11 +537,7 @@ def _plot(args: argparse.Namespace) -> int:
         return args.inputs[0]
 
     def one_json(what: str) -> dict:
-        path = one_input(what)
-        try:
-            return json.loads(path.read_text())
-        except (OSError, json.JSONDecodeError) as error:
-            raise ValueError(f"{path} is not a readable JSON file ({error})") from error
+        return _read_json(one_input(what))
 
     if args.what == "learning-curve":
         plots.learning_curve_figure(plots.load_history(one_input("history file")), args.out, title=args.title)
@@ -544,6 +547,8 @@ def _plot(args: argparse.Namespace) -> int:
         plots.planner_time_figure(_load_reports(args.inputs), args.out)
     elif args.what == "qp":
         plots.qp_solver_figure(one_json("JSON file"), args.out)
+    elif args.what == "reliability":
+        plots.reliability_figure([_read_json(path) for path in args.inputs], args.out)
     print(f"figure: {args.out}")
     return 0
 
@@ -713,11 +718,11 @@ def build_parser() -> argparse.ArgumentParser:
     bench.set_defaults(run=_bench)
 
     plot = commands.add_parser("plot", help="figures from training histories and benchmark reports")
-    plot.add_argument("what", choices=["learning-curve", "latency", "planner-time", "qp"])
+    plot.add_argument("what", choices=["learning-curve", "latency", "planner-time", "qp", "reliability"])
     plot.add_argument(
         "inputs", type=Path, nargs="+",
         help="learning-curve: OUT.history.json or OUT.state of train; latency: bench latency --json; "
-        "planner-time: drive --json reports of the MPC; qp: bench qp --json",
+        "planner-time: drive --json reports of the MPC; qp: bench qp --json; reliability: eval-live or eval-pred --json reports",
     )  # fmt: skip
     plot.add_argument("--out", type=Path, required=True, help="the PNG to write")
     plot.add_argument("--title", help="learning-curve: the figure's title")

@@ -1,4 +1,5 @@
-"""Figures for the docs: the closed-loop scoreboard, planner and QP solve times, ``predict`` latency, learning curves.
+"""Figures for the docs: the closed-loop scoreboard, planner and QP solve times, ``predict`` latency, learning curves,
+the calibration of the mode probabilities.
 
 Every figure is drawn on a ``matplotlib.figure.Figure`` with its own Agg canvas, so importing this module selects
 no backend and touches no pyplot state; PNGs are written with :func:`tnt_plan.io.write_atomic`.
@@ -350,6 +351,52 @@ def latency_figure(result: dict, path: str | Path) -> Path:
                str(result.get("machine", "machine not recorded"))]  # fmt: skip
     ax.set_title("predict() latency", loc="left", fontsize=11)
     _caption(ax, ", ".join(d for d in details if d))
+    return _save(figure, path)
+
+
+def reliability_figure(reports: list[dict], path: str | Path) -> Path:
+    """The calibration of eval-live / eval-pred reports: per scenario, how often the mode given probability p was the
+    closest one, against p (left), and the closest mode's 90 % error along and across it per horizon step (right).
+
+    :param reports: eval-live or eval-pred ``--json`` reports (each scenario must have a "calibration" entry)
+    """
+    entries = {}
+    for report in reports:
+        _require(report, ("scenarios",), "an eval-live or eval-pred report")
+        view = report.get("view", "windows")
+        for scenario, entry in report["scenarios"].items():
+            if scenario == "all":
+                continue
+            if "calibration" not in entry:
+                raise ValueError(f"the {view} report of {scenario} has no calibration (made before it was measured?)")
+            entries[f"{scenario} ({view})" if len({r.get('view', 'windows') for r in reports}) > 1 else scenario] = entry["calibration"]
+    if not entries:
+        raise ValueError("no scenario with a calibration in the reports")
+    figure, axes = _figure(1, 2, (11, 4.5))
+    left, right = axes[0]
+    left.plot([0, 1], [0, 1], color="0.6", linestyle=":", linewidth=1, label="calibrated")
+    for i, (name, calibration) in enumerate(entries.items()):
+        r = calibration["reliability"]
+        counts = np.array(r["counts"])
+        used = counts >= 20  # a bin of a few modes says little
+        color = f"C{i}"
+        left.plot(np.array(r["confidence"])[used], np.array(r["frequency"])[used], marker="o", color=color,
+                  label=f"{name}: ECE {r['ece']:.3f}")  # fmt: skip
+        errors = calibration["errors"]
+        top = max(range(len(errors["counts"])), key=lambda b: errors["counts"][b])
+        steps = np.arange(1, len(errors["along"][top][1]) + 1) * 0.1
+        right.plot(steps, errors["along"][top][1], color=color, label=f"{name}: along")
+        right.plot(steps, errors["across"][top][1], color=color, linestyle="--", label=f"{name}: across")
+    left.set_xlim(0, 1)
+    left.set_ylim(0, 1)
+    left.set_xlabel("mode probability p (bin mean)")
+    left.set_ylabel("how often that mode was the closest")
+    left.set_title("reliability of the mode probabilities (bins of 20+ modes)", loc="left", fontsize=11)
+    left.legend(frameon=False, fontsize=8)
+    right.set_xlabel("horizon (s)")
+    right.set_ylabel("90 % quantile of |error| (m)")
+    right.set_title("the closest mode's error, its most common probability bin", loc="left", fontsize=11)
+    right.legend(frameon=False, fontsize=7, ncol=2)
     return _save(figure, path)
 
 

@@ -21,7 +21,7 @@ from tqdm import tqdm
 from predictor.config import TNTConfig
 from predictor.data import TrainingSet, build_training_set, cache_key, cached_training_set, perturb_history
 from predictor.metrics import (
-    ERROR_BINS, GAUSSIAN_90, calibration_samples, calibration_summary, pool_calibration, prediction_metrics, summarize,
+    ERROR_BINS, GAUSSIAN_90, calibration_samples, calibration_summary, pool_calibration, prediction_metrics, reliability, summarize,
 )  # fmt: skip
 from predictor.train import run_inference
 from predictor.tnt import TNT, PositionErrors
@@ -424,9 +424,9 @@ MIN_BIN = 100  # samples a probability bin needs for its own error quantiles
 def calibrate(model: TNT, seed: int = VALIDATION_SEED, traffic: dict | None = None, progress: bool = True, command: str = "") -> tuple[TNT, dict]:
     """Fit ``model``'s mode temperature and position errors on live validation scenes (``live_forecasts``).
 
-    The scenes are the validation split's traffic (``VALIDATION_TRAFFIC``, seed 1), never the test's. T is fitted
-    on all scenarios' windows pooled (``fit_temperature``), then the errors of the closest mode are binned by its
-    calibrated probability (``position_errors_table``).
+    The scenes are the validation split's traffic (``VALIDATION_TRAFFIC``, seed 1), never the test's. T is the one of
+    ``TEMPERATURES`` with the least worst-scenario ECE (the pooled NLL's optimum, ``fit_temperature``, is reported
+    beside it); then the errors of the closest mode are binned by its calibrated probability (``position_errors_table``).
 
     :return: the calibrated model (a new ``TNT`` of the same weights) and a report: T, and per scenario the ECE and
         NLL before and after
@@ -441,26 +441,34 @@ def calibrate(model: TNT, seed: int = VALIDATION_SEED, traffic: dict | None = No
         collected[scenario] = (np.array([f.trajectories for f in forecasts["tnt"]]), np.array([f.probabilities for f in forecasts["tnt"]]), truth)
     before = {name: calibration_samples(*data) for name, data in collected.items()}
     pooled = pool_calibration(list(before.values()))
-    temperature, losses = fit_temperature(pooled["probabilities"], pooled["closest"])
+    nll_temperature, losses = fit_temperature(pooled["probabilities"], pooled["closest"])
+
+    def scaled(p: np.ndarray, t: float) -> np.ndarray:
+        p = np.maximum(p, 1e-300) ** (1.0 / t)
+        return p / p.sum(axis=1, keepdims=True)
+
+    # The planner weighs every mode by its probability in every scenario, so T is the one whose worst scenario's ECE
+    # is least (ties: the lower pooled NLL); the pooled-NLL optimum is reported beside it.
+    eces = np.array([[reliability(scaled(b["probabilities"], t), b["closest"])["ece"] for t in TEMPERATURES] for b in before.values()])
+    worst = eces.max(axis=0)
+    temperature = float(TEMPERATURES[np.lexsort((losses, np.round(worst, 4)))[0]])
     calibrated = TNT(weights=raw.to_bytes(), threads=model.threads, runtime=model.runtime)
     calibrated.config = replace(raw.config, mode_temperature=temperature)
 
-    def scaled(p: np.ndarray) -> np.ndarray:
-        p = np.maximum(p, 1e-300) ** (1.0 / temperature)
-        return p / p.sum(axis=1, keepdims=True)
-
-    after = {name: calibration_samples(paths, scaled(p), truth) for name, (paths, p, truth) in collected.items()}
+    after = {name: calibration_samples(paths, scaled(p, temperature), truth) for name, (paths, p, truth) in collected.items()}
     calibrated.position_errors = position_errors_table(pool_calibration(list(after.values())), command=command)
     final = {
-        name: calibration_samples(paths, scaled(p), truth, calibrated.position_errors.of(scaled(p)))
+        name: calibration_samples(paths, scaled(p, temperature), truth, calibrated.position_errors.of(scaled(p, temperature)))
         for name, (paths, p, truth) in collected.items()
     }
     report = {
         "seed": seed,
         "traffic": {name: {"episodes": e, "ranges": r} for name, (e, r) in traffic.items()},
         "temperature": temperature,
+        "nll_temperature": nll_temperature,
         "temperature_grid": TEMPERATURES.tolist(),
         "closest_mode_nll": losses.tolist(),
+        "ece_by_scenario": {name: row.tolist() for name, row in zip(before, eces)},
         "position_errors": calibrated.position_errors.to_dict(),
         "scenarios": {
             name: {"windows": len(collected[name][2]), "before": calibration_summary(before[name]), "after": calibration_summary(final[name])}
@@ -472,8 +480,12 @@ def calibrate(model: TNT, seed: int = VALIDATION_SEED, traffic: dict | None = No
 
 def format_calibration(report: dict) -> str:
     """``calibrate``'s report as text: T, and per scenario the ECE and the NLL before and after."""
-    lines = [f"temperature T = {report['temperature']:.3f} (validation seed {report['seed']})"]
-    lines.append(f"  {'scenario':<13} {'windows':>7} {'ECE before':>10} {'after':>6} {'NLL before':>10} {'after':>6}")
+    lines = [
+        f"temperature T = {report['temperature']:.3f}: the least worst-scenario ECE (pooled NLL's optimum {report['nll_temperature']:.3f}), "
+        f"validation seed {report['seed']}",
+        "  NLL: of the endpoint, before with sigma 1 m, after with the fitted position errors",
+        f"  {'scenario':<13} {'windows':>7} {'ECE before':>10} {'after':>6} {'NLL before':>10} {'after':>6}",
+    ]  # fmt: skip
     for name, entry in report["scenarios"].items():
         b, a = entry["before"], entry["after"]
         lines.append(
