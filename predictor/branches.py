@@ -3,7 +3,7 @@
 Numpy only. A **road** is the set of parallel lanes between two nodes of the road network: highway-env's
 lane index ``(from, to, i)``, which ``Lane.id`` spells ``"from:to:i"`` (``tnt_plan.highway.lanes.lane_id``).
 Road ``(a, b)`` leads to every road ``(b, c)`` but the one straight back to ``a``. From the road an agent drives
-on, the roads that hold its target candidates form a tree (breadth first, each road once). A candidate's
+on, the roads form a tree (breadth first, each road once). A candidate's
 **path** is the set of tree roads from the agent's road to its own, as a bit mask (bit j: the j-th road
 reached), so that whoever holds stage 1's probabilities can weigh the tree without the graph.
 
@@ -17,7 +17,7 @@ whose ids do not name their nodes (Argoverse 2's) give no graph, and then no can
 from __future__ import annotations
 
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -36,6 +36,7 @@ class RoadGraph:
     starts: tuple[str, ...]  # per road, its from-node
     ends: tuple[str, ...]  # per road, its to-node
     successors: tuple[tuple[int, ...], ...]  # per road, the roads leaving its to-node
+    _trees: dict = field(default_factory=dict, compare=False, repr=False)  # tree() per start road
 
     @staticmethod
     def from_lane_ids(ids: Sequence[str]) -> RoadGraph | None:
@@ -64,21 +65,29 @@ class RoadGraph:
 
         :param candidate_roads: (C,) the road of each of the agent's candidates
         """
-        holding = np.unique(candidate_roads)
-        if len(holding) == 1 and holding[0] == start:  # one road (a highway): every candidate's path is that road
-            return np.ones(len(candidate_roads), dtype=np.int64)
-        holding = set(holding.tolist())
+        return self.tree(start)[candidate_roads]
+
+    def tree(self, start: int) -> np.ndarray:
+        """(roads,) each road's path from road ``start``: breadth first over the whole graph, cached per start.
+
+        Roads without candidates take part (they hold no mass, so they never make a branch), which lets every agent
+        on one road share the tree.
+        """
+        cached = self._trees.get(start)
+        if cached is not None:
+            return cached
         parent = {start: -1}
         order = [start]
-        for road in order:  # breadth first over the roads that hold candidates
+        for road in order:
             for child in self.successors[road]:
-                if child not in parent and child in holding:
+                if child not in parent:
                     parent[child] = road
                     order.append(child)
         mask = np.zeros(len(self.starts), dtype=np.int64)
         for bit, road in enumerate(order[:MAX_ROADS]):  # parents come before their children
             mask[road] = (int(mask[parent[road]]) if parent[road] >= 0 else 0) | (1 << bit)
-        return mask[candidate_roads]
+        self._trees[start] = mask
+        return mask
 
 
 def candidate_paths(graph: RoadGraph | None, candidate_lanes: np.ndarray, local_points: np.ndarray, local_directions: np.ndarray) -> np.ndarray:
@@ -90,47 +99,45 @@ def candidate_paths(graph: RoadGraph | None, candidate_lanes: np.ndarray, local_
     """
     if graph is None or not len(candidate_lanes):
         return np.full(len(candidate_lanes), NO_PATH, dtype=np.int64)
+    if len(graph.starts) == 1:  # one road (highway-env's highway): every candidate is on it
+        return np.ones(len(candidate_lanes), dtype=np.int64)
+    roads = graph.lane_roads[candidate_lanes]
     squared = np.einsum("ij,ij->i", local_points, local_points)
     squared = np.where(local_directions[:, 0] >= ALIGNED, squared, np.inf)
     nearest = int(np.argmin(squared))
     if not squared[nearest] <= ON_ROAD**2:
         return np.full(len(candidate_lanes), NO_PATH, dtype=np.int64)
-    roads = graph.lane_roads[candidate_lanes]
     return graph.paths(int(roads[nearest]), roads)
-
-
-_BITS = np.arange(MAX_ROADS, dtype=np.int64)
 
 
 def branches(paths: np.ndarray, probabilities: np.ndarray, mass: float) -> tuple[np.ndarray, np.ndarray]:
     """One sample's branches: the leaves of its road tree pruned to the roads whose subtree holds at least ``mass``.
 
+    Worked per road (the candidates of one road share its path), so a sample costs a pass over its candidates.
+
     :param paths: (C,) the candidates' paths (``NO_PATH`` for none)
     :param probabilities: (C,) their stage-1 probabilities
-    :return: each candidate's branch (the bit of its leaf; ``NO_BRANCH`` on a road that several branches share, or
-        on a light side road off a heavy one), and the branches' masses (63,; all the mass past where the branch
-        splits off), zero where no branch
+    :return: each candidate's branch (a number; ``NO_BRANCH`` on a road that several branches share, or on a light
+        side road off a heavy one), and each branch number's mass (all the mass past where the branch splits off;
+        zero for a number that is no branch)
     """
-    has = ((paths[:, None] >> _BITS[None]) & 1).astype(bool)  # (C, 63): candidate's path holds road j
-    subtree = probabilities @ has  # (63,) mass of each road and all below it
-    own = np.where(has.any(axis=1), MAX_ROADS - 1 - has[:, ::-1].argmax(axis=1), -1)  # the candidate's own road: its last bit
-    heavy = subtree >= mass
-    # A road's path: that of any candidate on it (all candidates on one road share it).
-    road_path = np.zeros(MAX_ROADS, dtype=np.int64)
-    road_path[own[own >= 0]] = paths[own >= 0]
-    below = ((road_path[:, None] >> _BITS[None]) & 1).astype(bool)  # below[i, j]: road i is j or under j
-    np.fill_diagonal(below, False)
-    leaf = heavy & ~(below & heavy[:, None]).any(axis=0)  # heavy, with no heavy road under it
-    # Each candidate's branch: the one leaf at or under its own road, or above it (a road past the leaf, lighter
-    # than the mass, is where that branch goes on); none where several leaves lie under its road.
+    ways, inverse = np.unique(paths, return_inverse=True)
+    if not ((ways & (ways + 1)) != 0).any():  # paths 0, 1, 11, 111, ...: one road after another, no fork
+        return np.full(len(paths), NO_BRANCH, dtype=np.int64), np.zeros(len(ways))
+    road_mass = np.bincount(inverse, weights=probabilities, minlength=len(ways))
+    valid = ways != NO_PATH
+    under = ((ways[None, :] & ways[:, None]) == ways[:, None]) & valid[:, None] & valid[None, :]  # [i, j]: j at or under i
+    subtree = under.astype(float) @ road_mass
+    heavy = valid & (subtree >= mass)
+    below = under & ~np.eye(len(ways), dtype=bool)
+    leaf = heavy & ~(below & heavy[None, :]).any(axis=1)
     leaves = np.flatnonzero(leaf)
-    under = ((road_path[leaves][None, :] >> np.maximum(own, 0)[:, None]) & 1).astype(bool) & (own >= 0)[:, None]  # (C, B)
-    related = under | has[:, leaves]
-    branch = np.where(related.sum(axis=1) == 1, leaves[related.argmax(axis=1)] if len(leaves) else NO_BRANCH, NO_BRANCH)
-    # A branch's mass: that of the subtree where the way splits off, the topmost road with no other leaf under it.
-    on_way = ((road_path[leaves][:, None] >> _BITS[None]) & 1).astype(bool)  # (B, 63): road j is on leaf b's way
-    alone = on_way & (on_way.sum(axis=0) == 1)[None]
-    masses = np.zeros(MAX_ROADS)
-    masses[leaves] = np.where(alone, subtree[None], 0.0).max(axis=1) if len(leaves) else 0.0
-    return branch.astype(np.int64), masses
-
+    # A road's branch: the one leaf at or under it, or above it (a road past the leaf, lighter than the mass, is where
+    # that branch goes on); none where several leaves lie under it.
+    related = (under | under.T)[:, leaves]
+    road_branch = np.where(valid & (related.sum(axis=1) == 1), leaves[related.argmax(axis=1)] if len(leaves) else NO_BRANCH, NO_BRANCH)
+    # A branch's mass: that of the subtree where its way splits off, the topmost road with no other leaf under it.
+    alone = under[:, leaves] & (under[:, leaves].sum(axis=1) == 1)[:, None]  # (roads, B)
+    masses = np.zeros(len(ways))
+    masses[leaves] = np.where(alone, subtree[:, None], 0.0).max(axis=0) if len(leaves) else 0.0
+    return road_branch[inverse].astype(np.int64), masses

@@ -63,7 +63,8 @@ class OnnxNetwork:
 
     def __init__(self, net: TNTNet, num_targets: int, threads: int | None = 1):
         self.num_targets = num_targets
-        self.weights_version = parameters_version(net)
+        self.modules = list(net.modules())  # walked once: parameters_version runs before every predict
+        self.weights_version = parameters_version(self.modules)
         buffer = io.BytesIO()
         module = _Network(net, num_targets).eval()
         dynamic = {
@@ -100,9 +101,8 @@ class OnnxNetwork:
         return dict(zip(NETWORK_OUTPUTS, outputs))
 
 
-def parameters_version(net: nn.Module) -> tuple:
-    """Changes whenever a parameter or buffer is modified in place (an optimiser step) or replaced (``load_state_dict``)."""
-    # One walk over the modules' own tensors: net.parameters() and net.buffers() would walk them twice, each
-    # call (this runs before every predict).
-    tensors = (t for module in net.modules() for t in (*module._parameters.values(), *module._buffers.values()))
+def parameters_version(modules) -> tuple:
+    """Changes whenever a parameter or buffer of ``modules`` (a network's ``modules()``) is modified in place (an optimiser
+    step, ``load_state_dict``) or replaced. A submodule replaced whole is not seen: pass the new ``modules()`` then."""
+    tensors = (t for module in modules for t in (*module._parameters.values(), *module._buffers.values()))
     return tuple((id(t), t._version) for t in tensors if t is not None)

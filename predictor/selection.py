@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from predictor.branches import NO_BRANCH, NO_PATH, branches
+from predictor.branches import NO_BRANCH, branches
 
 
 def max_squared_distance(a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -74,17 +74,22 @@ def cover_branches(
     :return: (S, K), best first
     """
     selected = selected.copy()
-    for s in np.flatnonzero((candidate_mask & (candidate_paths != NO_PATH)).any(axis=1)):
+    forks = candidate_mask & ((candidate_paths & (candidate_paths + 1)) != 0)  # a path past a first road: a tree to branch
+    for s in np.flatnonzero(forks.any(axis=1)):
         kept = candidate_mask[s]
-        ways = np.unique(candidate_paths[s][kept])
-        if not ((ways & (ways + 1)) != 0).any():  # paths 1, 11, 111, ...: one road after another, no fork
-            continue
         branch, masses = branches(candidate_paths[s][kept], candidate_probabilities[s][kept], mass)
         heavy = np.flatnonzero(masses)
         if len(heavy) < 2:
             continue
-        d = targets[s][:, None, :] - candidates[s][kept][None, :, :]  # (M, C)
-        target_branch = branch[(d[..., 0] ** 2 + d[..., 1] ** 2).argmin(axis=1)]
+        points = candidates[s][kept]
+
+        def branch_of(indices: np.ndarray) -> np.ndarray:
+            d = targets[s][indices][:, None, :] - points[None, :, :]
+            return branch[(d[..., 0] ** 2 + d[..., 1] ** 2).argmin(axis=1)]
+
+        if np.isin(heavy, branch_of(selected[s])).all():  # NMS covers every branch: its choice stands
+            continue
+        target_branch = branch_of(np.arange(targets.shape[1]))
         changed = False
         for key in heavy[np.argsort(-masses[heavy], kind="stable")]:
             labels = target_branch[selected[s]]

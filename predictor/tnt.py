@@ -206,7 +206,8 @@ class TNT:
 
     def _onnx(self) -> OnnxNetwork:
         """The ONNX Runtime session of the current weights (exported again if they changed)."""
-        if self._session is None or self._session.weights_version != parameters_version(self.net):
+        session = self._session
+        if session is None or session.modules[0] is not self.net or session.weights_version != parameters_version(session.modules):
             self._session = OnnxNetwork(self.net, self.config.num_targets, self.threads)
         return self._session
 

@@ -108,7 +108,8 @@ def test_calibrate_fits_on_live_scenes_and_the_weights_file_keeps_it(tmp_path):
     assert report["seed"] == 1 and report["scenarios"]["merge"]["windows"] > 10
     assert report["temperature"] in TEMPERATURES and calibrated.config.mode_temperature == report["temperature"]
     after = report["scenarios"]["merge"]["after"]["reliability"]["ece"]
-    assert after <= min(report["ece_by_scenario"]["merge"]) + 1e-9  # one scenario: T is its ECE's best
+    assert after == pytest.approx(min(report["ece_by_scenario"]["merge"]))  # one scenario: T is its ECE's best
+    assert after <= report["scenarios"]["merge"]["before"]["reliability"]["ece"] + 1e-9  # T = 1 is on the grid
     calibrated.save(tmp_path / "c.pt")
     loaded = TNT.load(tmp_path / "c.pt")
     np.testing.assert_array_equal(loaded.position_errors.std, calibrated.position_errors.std)
