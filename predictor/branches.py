@@ -113,7 +113,7 @@ def candidate_paths(graph: RoadGraph | None, candidate_lanes: np.ndarray, local_
 def branches(paths: np.ndarray, probabilities: np.ndarray, mass: float) -> tuple[np.ndarray, np.ndarray]:
     """One sample's branches: the leaves of its road tree pruned to the roads whose subtree holds at least ``mass``.
 
-    Worked per road (the candidates of one road share its path), so a sample costs a pass over its candidates.
+    Worked per run of candidates with one path, then per road, so a sample costs a pass over its candidates.
 
     :param paths: (C,) the candidates' paths (``NO_PATH`` for none)
     :param probabilities: (C,) their stage-1 probabilities
@@ -121,10 +121,13 @@ def branches(paths: np.ndarray, probabilities: np.ndarray, mass: float) -> tuple
         side road off a heavy one), and each branch number's mass (all the mass past where the branch splits off;
         zero for a number that is no branch)
     """
-    ways, inverse = np.unique(paths, return_inverse=True)
+    # Candidates come lane by lane, so their paths come in runs: work on the runs, then on the roads.
+    starts = np.flatnonzero(np.concatenate([[True], paths[1:] != paths[:-1]]))
+    ways, inverse = np.unique(paths[starts], return_inverse=True)
+    runs = np.diff(np.append(starts, len(paths)))
     if not ((ways & (ways + 1)) != 0).any():  # paths 0, 1, 11, 111, ...: one road after another, no fork
         return np.full(len(paths), NO_BRANCH, dtype=np.int64), np.zeros(len(ways))
-    road_mass = np.bincount(inverse, weights=probabilities, minlength=len(ways))
+    road_mass = np.bincount(inverse, weights=np.add.reduceat(probabilities, starts), minlength=len(ways))
     valid = ways != NO_PATH
     under = ((ways[None, :] & ways[:, None]) == ways[:, None]) & valid[:, None] & valid[None, :]  # [i, j]: j at or under i
     subtree = under.astype(float) @ road_mass
@@ -140,4 +143,4 @@ def branches(paths: np.ndarray, probabilities: np.ndarray, mass: float) -> tuple
     alone = under[:, leaves] & (under[:, leaves].sum(axis=1) == 1)[:, None]  # (roads, B)
     masses = np.zeros(len(ways))
     masses[leaves] = np.where(alone, subtree[:, None], 0.0).max(axis=0) if len(leaves) else 0.0
-    return road_branch[inverse].astype(np.int64), masses
+    return np.repeat(road_branch[inverse], runs).astype(np.int64), masses

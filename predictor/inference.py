@@ -48,7 +48,7 @@ NETWORK_INPUTS = (
     "polylines", "vector_mask", "context", "context_mask", "poses", "candidates", "candidate_directions", "candidate_mask",
     "speeds",
 )  # fmt: skip
-NETWORK_OUTPUTS = ("candidate_probabilities", "targets", "valid", "target_probabilities", "trajectories", "scores")
+NETWORK_OUTPUTS = ("candidate_probabilities", "targets", "valid", "target_probabilities", "target_candidates", "trajectories", "scores")
 
 
 def network_outputs(net: TNTNet, batch: dict[str, torch.Tensor], num_targets: int) -> tuple[torch.Tensor, ...]:
@@ -59,10 +59,10 @@ def network_outputs(net: TNTNet, batch: dict[str, torch.Tensor], num_targets: in
     context = net.encode(batch)
     candidates = batch["candidates"]
     logits, offsets = net.targets(context, candidates, batch["candidate_mask"], batch["candidate_directions"], batch["speeds"])
-    targets, valid, target_probabilities = net.top_targets(logits, offsets, candidates, num_targets)
+    targets, valid, target_probabilities, target_candidates = net.top_targets(logits, offsets, candidates, num_targets)
     trajectories = net.trajectories(context, targets)
     scores = torch.softmax(net.score(context, trajectories, valid, target_probabilities), dim=1)
-    return torch.softmax(logits, dim=1), targets, valid, target_probabilities, trajectories, scores
+    return torch.softmax(logits, dim=1), targets, valid, target_probabilities, target_candidates, trajectories, scores
 
 
 def selection_distribution(
@@ -97,7 +97,7 @@ def infer(net: TNTNet, batch: dict[str, torch.Tensor], config: TNTConfig, sessio
     selected = select_trajectories(trajectories, ranked, k, config.nms_threshold)
     if config.selection == "branch":
         paths = batch["candidate_paths"].numpy()
-        selected = cover_branches(selected, ranked, outputs["targets"], candidates, candidate_mask, candidate_probabilities, paths, config.branch_mass)
+        selected = cover_branches(selected, ranked, outputs["target_candidates"], candidate_mask, candidate_probabilities, paths, config.branch_mass)
     return Inference(
         temperature=config.mode_temperature,
         candidates=candidates,

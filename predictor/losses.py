@@ -47,7 +47,7 @@ def tnt_losses(net: TNTNet, batch: dict[str, torch.Tensor], config: TNTConfig) -
     # Stage 3: score the M trajectories of the predicted targets against psi. The trajectories are
     # inputs here (no gradient): stage 3 learns to judge stage 2's output, not to reshape it.
     with torch.no_grad():
-        targets, valid, target_probabilities = net.top_targets(logits, offsets, candidates, config.num_targets)
+        targets, valid, target_probabilities, _ = net.top_targets(logits, offsets, candidates, config.num_targets)
         proposals = net.trajectories(context, targets)
         psi = score_target(proposals, future, valid, config.score_temperature)
     log_phi = torch.log_softmax(net.score(context, proposals, valid, target_probabilities), dim=1).masked_fill(~valid, 0.0)

@@ -5,9 +5,9 @@ at six speeds are apart too, and a roundabout agent that can take three exits th
 branch of the lane graph (``predictor.branches``) keeps a second mode while a branch whose stage-1 mass is at least
 ``TNTConfig.branch_mass`` has none: NMS selects, then each such branch without a mode, heaviest first, gets its
 best-scored trajectory in place of the lowest-scored mode of a branch that has two or more. Where NMS covers the
-branches already, its selection stands. A trajectory's branch is that of the lane candidate nearest its target
-(stage 1's candidate plus offset, which stage 2 regresses the trajectory to); a target nearest a road that several
-branches share has none, and such a mode is never replaced.
+branches already, its selection stands. A trajectory's branch is that of the lane candidate its target came from
+(stage 1 adds an offset to the candidate, and stage 2 regresses the trajectory to that target); a target on a road
+that several branches share has none, and such a mode is never replaced.
 """
 
 from __future__ import annotations
@@ -15,12 +15,6 @@ from __future__ import annotations
 import numpy as np
 
 from predictor.branches import NO_BRANCH, branches
-
-
-def max_squared_distance(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """D(a, b) = max over t of ||a_t - b_t||^2 (paper, eq. for psi), broadcasting over leading axes."""
-    d = np.asarray(a) - np.asarray(b)
-    return (d[..., 0] ** 2 + d[..., 1] ** 2).max(axis=-1)  # not .sum(axis=-1): a reduction over 2 is numpy's slow path
 
 
 def select_trajectories(trajectories: np.ndarray, scores: np.ndarray, k: int, threshold: float) -> np.ndarray:
@@ -42,6 +36,10 @@ def select_trajectories(trajectories: np.ndarray, scores: np.ndarray, k: int, th
     selected = np.zeros((len(scores), k), dtype=np.int64)
     chosen = np.zeros_like(valid)
     candidates = valid.copy()  # neither chosen nor suppressed
+    # D(a, b) = max over t of ||a_t - b_t||^2 (the paper's distance), on time-major x and y: numpy reduces over a
+    # leading axis elementwise, three times faster than over the last.
+    x, y = (np.ascontiguousarray(np.moveaxis(trajectories[..., i], -1, 0)) for i in (0, 1))  # (T, S, M)
+    dx, dy = np.empty_like(x), np.empty_like(y)
     for slot in range(k):
         best = np.where(candidates, scores, -np.inf).argmax(axis=1)
         survivor = candidates[rows, best]
@@ -49,7 +47,11 @@ def select_trajectories(trajectories: np.ndarray, scores: np.ndarray, k: int, th
         pick = np.where(survivor, best, refill)
         selected[:, slot] = pick
         chosen[rows, pick] = True
-        near = max_squared_distance(trajectories, trajectories[rows, pick][:, None]) <= threshold
+        np.subtract(x, x[:, rows, pick][:, :, None], out=dx)
+        np.subtract(y, y[:, rows, pick][:, :, None], out=dy)
+        np.multiply(dx, dx, out=dx)
+        np.multiply(dy, dy, out=dy)
+        near = np.add(dx, dy, out=dx).max(axis=0) <= threshold
         candidates &= ~chosen & ~(survivor[:, None] & near)
     return selected
 
@@ -57,8 +59,7 @@ def select_trajectories(trajectories: np.ndarray, scores: np.ndarray, k: int, th
 def cover_branches(
     selected: np.ndarray,
     scores: np.ndarray,
-    targets: np.ndarray,
-    candidates: np.ndarray,
+    target_candidates: np.ndarray,
     candidate_mask: np.ndarray,
     candidate_probabilities: np.ndarray,
     candidate_paths: np.ndarray,
@@ -68,42 +69,34 @@ def cover_branches(
 
     :param selected: (S, K) ``select_trajectories``' choice, best first
     :param scores: (S, M) what stage 3 ranks by, -inf on padding
-    :param targets: (S, M, 2) each trajectory's target
-    :param candidates, candidate_mask, candidate_probabilities, candidate_paths: (S, C, 2), (S, C) bool (False on
-        padding), (S, C), (S, C) (``predictor.branches``; 0: none)
+    :param target_candidates: (S, M) the candidate each trajectory's target came from (an index into C)
+    :param candidate_mask, candidate_probabilities, candidate_paths: (S, C) each: False on padding; stage 1's
+        probabilities; the candidates' paths (``predictor.branches``; 0: none)
     :return: (S, K), best first
     """
     selected = selected.copy()
     forks = candidate_mask & ((candidate_paths & (candidate_paths + 1)) != 0)  # a path past a first road: a tree to branch
     for s in np.flatnonzero(forks.any(axis=1)):
-        kept = candidate_mask[s]
-        branch, masses = branches(candidate_paths[s][kept], candidate_probabilities[s][kept], mass)
+        branch, masses = branches(candidate_paths[s], np.where(candidate_mask[s], candidate_probabilities[s], 0.0), mass)
         heavy = np.flatnonzero(masses)
         if len(heavy) < 2:
             continue
-        points = candidates[s][kept]
-
-        def branch_of(indices: np.ndarray) -> np.ndarray:
-            d = targets[s][indices][:, None, :] - points[None, :, :]
-            return branch[(d[..., 0] ** 2 + d[..., 1] ** 2).argmin(axis=1)]
-
-        if np.isin(heavy, branch_of(selected[s])).all():  # NMS covers every branch: its choice stands
+        index = np.minimum(target_candidates[s], len(branch) - 1)  # a padded target (never selected) may point past C
+        target_branch = np.where(np.isfinite(scores[s]), branch[index], NO_BRANCH)
+        labels = target_branch[selected[s]]
+        if np.isin(heavy, labels).all():  # NMS covers every branch: its choice stands
             continue
-        target_branch = branch_of(np.arange(targets.shape[1]))
-        changed = False
         for key in heavy[np.argsort(-masses[heavy], kind="stable")]:
-            labels = target_branch[selected[s]]
             if (labels == key).any():
                 continue
-            on = (target_branch == key) & np.isfinite(scores[s])
+            on = target_branch == key
             on[selected[s]] = False
-            counts = np.array([(labels == label).sum() for label in labels])
+            counts = (labels[:, None] == labels[None, :]).sum(axis=1)
             victims = np.flatnonzero((counts >= 2) & (labels != NO_BRANCH))
             if not on.any() or not len(victims):
                 continue
             victim = victims[np.argmin(scores[s][selected[s][victims]])]
             selected[s, victim] = int(np.argmax(np.where(on, scores[s], -np.inf)))
-            changed = True
-        if changed:
-            selected[s] = selected[s][np.argsort(-scores[s][selected[s]], kind="stable")]
+            labels = target_branch[selected[s]]
+        selected[s] = selected[s][np.argsort(-scores[s][selected[s]], kind="stable")]
     return selected

@@ -12,6 +12,7 @@ from __future__ import annotations
 import argparse
 import platform
 import time
+from dataclasses import replace
 
 import numpy as np
 
@@ -45,9 +46,13 @@ def main() -> None:
     parser.add_argument("--scenario", nargs="+", default=["roundabout", "intersection"])
     parser.add_argument("--scenes", type=int, default=60)
     parser.add_argument("--agents", type=int, default=16)
+    parser.add_argument("--weights", help="a weights file (default: the shipped weights)")
+    parser.add_argument("--selection", choices=["branch", "nms"], help="override the file's stage-3 selection")
     parser.add_argument("--json")
     args = parser.parse_args()
-    model = TNT()
+    model = TNT() if args.weights is None else TNT.load(args.weights)
+    if args.selection:
+        model.config = replace(model.config, selection=args.selection)
     result = {"machine": f"{platform.machine()}, {platform.node()}", "scenarios": {}}
     for scenario in args.scenario:
         recorded = [s for s in scenes(scenario, args.scenes) if len(s.agent_ids) > 1]

@@ -5,7 +5,7 @@ import pytest
 from dataclasses import replace
 
 from predictor.branches import NO_BRANCH, NO_PATH, RoadGraph, branches
-from predictor.selection import cover_branches, select_trajectories
+from predictor.selection import cover_branches
 
 
 def test_road_graph_reads_highway_env_lane_ids_and_nothing_else():
@@ -54,24 +54,21 @@ def test_branches_are_the_leaves_that_hold_the_mass():
 
 def test_cover_branches_gives_a_heavy_branch_without_a_mode_one_in_place_of_a_duplicate():
     graph, roads = fork()
-    # Candidates: 3 on b:c (x = 10, 11, 12 along y = 0) and 2 on b:d (y = 10); one sample.
-    points = np.array([[10.0, 0.0], [11.0, 0.0], [12.0, 0.0], [10.0, 10.0], [11.0, 10.0]])
-    paths = graph.paths(roads["a:b"], np.array([roads["b:c"]] * 3 + [roads["b:d"]] * 2))
-    probabilities = np.array([0.3, 0.3, 0.25, 0.1, 0.05])
-    # Eight trajectories: six to b:c (better scored), two to b:d.
-    targets = np.array([[10 + 0.4 * i, 0.0] for i in range(6)] + [[10.0, 10.0], [11.0, 10.0]])
-    scores = np.array([0.3, 0.2, 0.15, 0.1, 0.08, 0.07, 0.06, 0.04])
-    trajectories = np.repeat(targets[:, None, :], 3, axis=1)[None]
-    nms = select_trajectories(trajectories, scores[None], k=3, threshold=0.0)
-    assert nms[0].tolist() == [0, 1, 2]  # all on b:c
-    covered = cover_branches(nms, scores[None], targets[None], points[None], np.ones((1, 5), bool), probabilities[None], paths[None], 0.1)
-    assert sorted(covered[0].tolist()) == [0, 1, 6]  # the weakest b:c mode gave way to the best b:d one
-    assert covered[0].tolist() == [0, 1, 6]  # best first
+    # Five candidates, three on b:c and two on b:d; one sample.
+    paths = graph.paths(roads["a:b"], np.array([roads["b:c"]] * 3 + [roads["b:d"]] * 2))[None]
+    probabilities = np.array([[0.3, 0.3, 0.25, 0.1, 0.05]])
+    mask = np.ones((1, 5), bool)
+    # Eight trajectories: six to targets from b:c's candidates (better scored), two from b:d's.
+    origins = np.array([[0, 1, 2, 0, 1, 2, 3, 4]])
+    scores = np.array([[0.3, 0.2, 0.15, 0.1, 0.08, 0.07, 0.06, 0.04]])
+    nms = np.array([[0, 1, 2]])  # all on b:c
+    covered = cover_branches(nms, scores, origins, mask, probabilities, paths, 0.1)
+    assert covered[0].tolist() == [0, 1, 6]  # the weakest b:c mode gave way to the best b:d one, best first
     # b:d below the mass: NMS's choice stands; and without paths (no graph) too.
-    light = cover_branches(nms, scores[None], targets[None], points[None], np.ones((1, 5), bool), probabilities[None], paths[None], 0.2)
-    assert light.tolist() == nms.tolist()
-    none = cover_branches(nms, scores[None], targets[None], points[None], np.ones((1, 5), bool), probabilities[None], np.zeros((1, 5), np.int64), 0.1)
-    assert none.tolist() == nms.tolist()
+    assert cover_branches(nms, scores, origins, mask, probabilities, paths, 0.2).tolist() == nms.tolist()
+    assert cover_branches(nms, scores, origins, mask, probabilities, np.zeros((1, 5), np.int64), 0.1).tolist() == nms.tolist()
+    # A padded candidate does not count, whatever its path says.
+    assert cover_branches(nms, scores, origins, np.array([[1, 1, 1, 0, 0]], bool), probabilities, paths, 0.1).tolist() == nms.tolist()
 
 
 def _model(selection: str):
@@ -88,8 +85,9 @@ def _leaf_names(model, scene, agent):
     result, _, _ = model.infer(scene, [agent])
     mask = result.candidate_mask[0]
     branch, masses = branches(samples.candidate_paths, result.candidate_probabilities[0][mask], model.config.branch_mass)
-    d = result.targets[0][:, None] - result.candidates[0][mask][None]
-    target_branch = branch[(d**2).sum(-1).argmin(1)]
+    # the candidate each target came from: stage 1's top M, likeliest first
+    origins = np.argsort(-result.candidate_probabilities[0][mask], kind="stable")[: len(result.targets[0])]
+    target_branch = branch[origins]
     return {int(b): float(masses[b]) for b in np.flatnonzero(masses)}, target_branch[result.selected[0]].tolist()
 
 

@@ -114,3 +114,10 @@ def test_calibrate_fits_on_live_scenes_and_the_weights_file_keeps_it(tmp_path):
     loaded = TNT.load(tmp_path / "c.pt")
     np.testing.assert_array_equal(loaded.position_errors.std, calibrated.position_errors.std)
     assert loaded.config == calibrated.config
+
+
+def test_calibrate_command_refuses_a_missing_weights_file(tmp_path, capsys):
+    from tnt_plan.cli import main
+
+    assert main(["calibrate", "--weights", str(tmp_path / "none.pt"), "--out", str(tmp_path / "out.pt"), "--quiet"]) == 2
+    assert "does not exist" in capsys.readouterr().err and not (tmp_path / "out.pt").exists()

@@ -124,10 +124,13 @@ class TNTNet(nn.Module):
         return logits if mask is None else logits.masked_fill(~mask, float("-inf"))
 
     def top_targets(self, logits: torch.Tensor, offsets: torch.Tensor, candidates: torch.Tensor, m: int):
-        """The M likeliest candidates plus their offsets. :return: targets (B, M, 2), valid (B, M), probs (B, M)"""
+        """The M likeliest candidates plus their offsets.
+
+        :return: targets (B, M, 2), valid (B, M), probs (B, M), and the candidate each came from (B, M)
+        """
         m = min(m, logits.shape[1])
         top_logits, index = logits.topk(m, dim=1)
         gather = index.unsqueeze(-1).expand(-1, -1, 2)
         targets = candidates.gather(1, gather) + offsets.gather(1, gather)
         probabilities = torch.softmax(logits, dim=1).gather(1, index)
-        return targets, torch.isfinite(top_logits), probabilities
+        return targets, torch.isfinite(top_logits), probabilities, index

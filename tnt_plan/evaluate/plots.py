@@ -385,8 +385,9 @@ def reliability_figure(reports: list[dict], path: str | Path) -> Path:
         errors = calibration["errors"]
         top = max(range(len(errors["counts"])), key=lambda b: errors["counts"][b])
         steps = np.arange(1, len(errors["along"][top][1]) + 1) * 0.1
-        right.plot(steps, errors["along"][top][1], color=color, label=f"{name}: along")
-        right.plot(steps, errors["across"][top][1], color=color, linestyle="--", label=f"{name}: across")
+        within = f"p {errors['edges'][top]:g}-{errors['edges'][top + 1]:g}"
+        right.plot(steps, errors["along"][top][1], color=color, label=f"{name} ({within}): along")
+        right.plot(steps, errors["across"][top][1], color=color, linestyle="--", label=f"{name} ({within}): across")
     left.set_xlim(0, 1)
     left.set_ylim(0, 1)
     left.set_xlabel("mode probability p (bin mean)")
@@ -395,7 +396,7 @@ def reliability_figure(reports: list[dict], path: str | Path) -> Path:
     left.legend(frameon=False, fontsize=8)
     right.set_xlabel("horizon (s)")
     right.set_ylabel("90 % quantile of |error| (m)")
-    right.set_title("the closest mode's error, its most common probability bin", loc="left", fontsize=11)
+    right.set_title("the closest mode's error (its most common probability bin)", loc="left", fontsize=11)
     right.legend(frameon=False, fontsize=7, ncol=2)
     return _save(figure, path)
 
