@@ -92,8 +92,9 @@ def _leaf_names(model, scene, agent):
 
 
 def test_a_roundabout_agent_gets_a_mode_on_every_way_that_holds_its_mass():
-    """Seed 2, 3 s in: vehicle 3, entering, can take the first exit (61 % of stage 1's mass), the next (17 %) or stay
-    on the ring (6 %). Plain NMS puts no mode on the last; branch coverage does, and keeps one on each."""
+    """Seed 2, 3 s in: vehicle 3, on the ring before the north exit, can take it (61 % of stage 1's mass), stay on the
+    ring past the west exit (17 %) or take that (6 %). Plain NMS puts no mode on the west exit; branch coverage does,
+    and keeps one on each way."""
     from tnt_plan.highway import SceneRecorder, make_env
 
     env = make_env("roundabout", seed=2)
