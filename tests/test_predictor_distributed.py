@@ -36,8 +36,14 @@ def test_two_processes_follow_the_loss_curve_of_one_with_the_same_global_batch(t
     curves = [history(out) for out in (one, two)]
     assert [h["epoch"] for h in curves[1]] == [1, 2]
     for key in ("loss_total", "loss_s1", "loss_s2", "loss_s3", "val_min_fde_k6"):
-        # The same batches, their gradients averaged across processes: equal up to float rounding.
-        np.testing.assert_allclose([h[key] for h in curves[1]], [h[key] for h in curves[0]], rtol=1e-4, err_msg=key)
+        # The same batches, their gradients averaged across processes: equal up to float rounding. After the first
+        # epoch, stage 3's loss and the validation minFDE also hang on discrete choices (the top M targets, the
+        # selection) that rounding can tip for a target on the edge: 2e-4 and 9e-4 seen on the development machine
+        # (2026-12-18, at this commit and the one before), so those two get 5e-3 there.
+        loose = key in ("loss_s3", "val_min_fde_k6")
+        for epoch, (two_processes, one_process) in enumerate(zip(curves[1], curves[0])):
+            rtol = 5e-3 if loose and epoch else 1e-4
+            assert two_processes[key] == pytest.approx(one_process[key], rel=rtol), (key, epoch)
     assert curves[1][1]["loss_total"] < curves[1][0]["loss_total"], "it learns"
 
     from predictor import TNT
