@@ -82,8 +82,10 @@ class TNTConfig:
     # The stage-1 mass a branch needs to be covered. 0.05 (chosen on the validation seeds among 0.02-0.2,
     # BENCHMARKS.md): a way out that stage 1 gives one chance in twenty is one a planner must see.
     branch_mass: float = 0.05
-    # T: the K mode probabilities are p^(1/T), renormalised (temperature scaling, Guo et al. 2017); fitted on the
-    # validation seeds by the likelihood of the closest mode (``tnt-plan calibrate``). 1: the scores as trained.
+    # T: the K mode probabilities are p^(1/T), renormalised (temperature scaling, Guo et al. 2017); fitted on live
+    # validation scenes so that the worst scenario's calibration error is least (``tnt-plan calibrate``): the planner
+    # weighs every mode by its probability in every scenario. 1: the scores as trained (over-confident but on the
+    # highway, BENCHMARKS.md).
     mode_temperature: float = 1.0
 
     # Training (paper: 0.1 / 1.0 / 0.1, Adam, lr 1e-3, batch 128, ~50 epochs).
