@@ -3,9 +3,9 @@
 Numpy only. A **road** is the set of parallel lanes between two nodes of the road network: highway-env's
 lane index ``(from, to, i)``, which ``Lane.id`` spells ``"from:to:i"`` (``tnt_plan.highway.lanes.lane_id``).
 Road ``(a, b)`` leads to every road ``(b, c)`` but the one straight back to ``a``. From the road an agent drives
-on, the roads form a tree (breadth first, each road once). A candidate's
-**path** is the set of tree roads from the agent's road to its own, as a bit mask (bit j: the j-th road
-reached), so that whoever holds stage 1's probabilities can weigh the tree without the graph.
+on, the roads form a tree (breadth first, each road once). A candidate's **path** is the set of tree roads from
+the agent's road to its own, as a bit mask (bit j: the j-th road reached), so that whoever holds stage 1's
+probabilities can weigh the tree without the graph.
 
 A **branch** is where the agent can be at the horizon with at least a given probability: a leaf of the tree
 pruned to the roads whose subtree holds that much stage-1 mass (``branches``). A roundabout agent thus gets the
