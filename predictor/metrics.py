@@ -143,6 +143,11 @@ def reliability(probabilities: np.ndarray, closest: np.ndarray, bins: int = RELI
     }
 
 
+def probability_bins(probabilities: np.ndarray, edges=ERROR_BINS) -> np.ndarray:
+    """The bin of ``edges`` (0 to 1) each probability falls in; 1 itself in the last."""
+    return np.clip(np.searchsorted(edges, probabilities, side="right") - 1, 0, len(edges) - 2)
+
+
 def error_quantiles(errors: np.ndarray, probabilities: np.ndarray, edges=ERROR_BINS, quantiles=QUANTILES) -> dict:
     """Quantiles of |along| and |across| error per horizon step, in bins of the closest mode's probability.
 
@@ -150,7 +155,7 @@ def error_quantiles(errors: np.ndarray, probabilities: np.ndarray, edges=ERROR_B
     :return: {"edges", "quantiles", "counts": (B,), "along", "across": (B, Q, T) lists, None for an empty bin}
     """
     errors, probabilities = np.abs(np.asarray(errors, dtype=float)), np.asarray(probabilities, dtype=float)
-    index = np.clip(np.searchsorted(edges, probabilities, side="right") - 1, 0, len(edges) - 2)
+    index = probability_bins(probabilities, edges)
     out = {"edges": list(edges), "quantiles": list(quantiles), "counts": [], "along": [], "across": []}
     for b in range(len(edges) - 1):
         chosen = errors[index == b]

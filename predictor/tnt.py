@@ -15,6 +15,7 @@ import torch
 from predictor.config import TNTConfig
 from predictor.features import SceneFeaturizer, to_world_frames
 from predictor.inference import Inference, infer, to_tensors
+from predictor.metrics import probability_bins
 from predictor.runtime import OnnxNetwork, parameters_version
 from predictor.models.tnt import TNTNet
 from tnt_plan.forecast import AgentForecast, TargetSelection
@@ -99,8 +100,7 @@ class PositionErrors:
 
     def of(self, probabilities: np.ndarray) -> np.ndarray:
         """(..., T, 2) the sigma of modes with ``probabilities`` (...)."""
-        index = np.clip(np.searchsorted(self.edges, probabilities, side="right") - 1, 0, len(self.std) - 1)
-        return self.std[index]
+        return self.std[probability_bins(probabilities, self.edges)]
 
     def to_dict(self) -> dict:
         return {"edges": self.edges.tolist(), "std": self.std.tolist(), "command": self.command}

@@ -21,7 +21,8 @@ from tqdm import tqdm
 from predictor.config import TNTConfig
 from predictor.data import TrainingSet, build_training_set, cache_key, cached_training_set, perturb_history
 from predictor.metrics import (
-    ERROR_BINS, GAUSSIAN_90, calibration_samples, calibration_summary, pool_calibration, prediction_metrics, reliability, summarize,
+    ERROR_BINS, GAUSSIAN_90, calibration_samples, calibration_summary, error_quantiles, pool_calibration, prediction_metrics,
+    reliability, summarize,
 )  # fmt: skip
 from predictor.train import run_inference
 from predictor.tnt import TNT, PositionErrors
@@ -410,11 +411,15 @@ def fit_temperature(probabilities: np.ndarray, closest: np.ndarray, temperatures
 def position_errors_table(samples: dict, edges=ERROR_BINS, command: str = "") -> PositionErrors:
     """``PositionErrors`` from pooled ``calibration_samples``: per bin of the closest mode's probability, the 90 % quantile
     of its |along| and |across| error over 1.645; a bin with fewer than ``MIN_BIN`` samples takes all samples' figure."""
-    errors, closest = np.abs(samples["errors"]), samples["closest"]
+    closest = samples["closest"]
     p = samples["probabilities"][np.arange(len(closest)), closest]
-    index = np.clip(np.searchsorted(edges, p, side="right") - 1, 0, len(edges) - 2)
-    overall = np.quantile(errors, 0.9, axis=0) / GAUSSIAN_90
-    std = np.array([np.quantile(errors[index == b], 0.9, axis=0) / GAUSSIAN_90 if (index == b).sum() >= MIN_BIN else overall for b in range(len(edges) - 1)])
+    binned = error_quantiles(samples["errors"], p, edges, quantiles=(0.9,))
+    pooled = error_quantiles(samples["errors"], p, (0.0, 1.0), quantiles=(0.9,))
+
+    def q90(quantiles: dict, b: int) -> np.ndarray:
+        return np.stack([quantiles["along"][b][0], quantiles["across"][b][0]], axis=-1)  # (T, 2)
+
+    std = np.array([q90(binned, b) if n >= MIN_BIN else q90(pooled, 0) for b, n in enumerate(binned["counts"])]) / GAUSSIAN_90
     return PositionErrors(np.asarray(edges, dtype=float), std, command)
 
 
