@@ -32,12 +32,16 @@ class Inference:
     def final(self) -> tuple[np.ndarray, np.ndarray]:
         """K trajectories (S, K, T, 2) and probabilities (S, K), renormalised over the kept ones (at the temperature) and sorted."""
         rows = np.arange(len(self.selected))[:, None]
-        probabilities = self.scores[rows, self.selected]
-        if self.temperature != 1.0:
-            probabilities = np.maximum(probabilities, 1e-300) ** (1.0 / self.temperature)
-        probabilities = probabilities / probabilities.sum(axis=1, keepdims=True)
+        probabilities = tempered(self.scores[rows, self.selected], self.temperature)
         order = np.argsort(-probabilities, axis=1, kind="stable")
         return self.trajectories[rows, self.selected[rows, order]], probabilities[rows, order]
+
+
+def tempered(probabilities: np.ndarray, temperature: float) -> np.ndarray:
+    """(S, K) p^(1/T), renormalised over each row (``TNTConfig.mode_temperature``; T = 1: renormalised only)."""
+    if temperature != 1.0:
+        probabilities = np.maximum(probabilities, 1e-300) ** (1.0 / temperature)
+    return probabilities / probabilities.sum(axis=1, keepdims=True)
 
 
 def to_tensors(arrays: dict[str, np.ndarray]) -> dict[str, torch.Tensor]:

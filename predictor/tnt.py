@@ -211,6 +211,10 @@ class TNT:
             self._session = OnnxNetwork(self.net, self.config.num_targets, self.threads)
         return self._session
 
+    def position_std(self, probabilities: np.ndarray) -> np.ndarray | None:
+        """(..., T, 2) ``AgentForecast.position_std`` of modes with ``probabilities`` (...), None without position errors."""
+        return None if self.position_errors is None else self.position_errors.of(probabilities)
+
     def predict(self, scene: Scene, agent_ids: Sequence[int] | None = None) -> dict[int, AgentForecast]:
         """K world-frame trajectories per agent (default: every agent but the ego), in one batched pass."""
         if not isinstance(scene, Scene):
@@ -224,7 +228,7 @@ class TNT:
             return {}
         result, origins, headings = self.infer(scene, agent_ids)
         trajectories, probabilities = result.final()
-        std = None if self.position_errors is None else self.position_errors.of(probabilities)
+        std = self.position_std(probabilities)
         # All samples' frames at once: per agent, these small transforms cost more than the network.
         trajectories = to_world_frames(trajectories, origins, headings)
         candidates = to_world_frames(result.candidates, origins, headings)

@@ -188,7 +188,7 @@ def _eval_live(args: argparse.Namespace) -> int:
 
 def _calibrate(args: argparse.Namespace) -> int:
     from predictor.tnt import TNT
-    from tnt_plan.evaluate.prediction import calibrate, format_calibration
+    from tnt_plan.evaluate.calibration import calibrate, format_calibration
 
     model = TNT() if args.weights is None else TNT.load(args.weights)
     calibrated, report = calibrate(model, seed=args.seed, progress=not args.quiet, command=_command())
