@@ -19,6 +19,7 @@ from matplotlib.figure import Figure
 from matplotlib.ticker import FuncFormatter, MaxNLocator, NullLocator, PercentFormatter
 
 from tnt_plan.io import write_atomic
+from tnt_plan.scene import DT
 
 DPI = 150
 PLANNER_BUDGET_MS = 100.0  # one plan per 0.1 s control step keeps the 10 Hz loop real time
@@ -363,13 +364,15 @@ def reliability_figure(reports: list[dict], path: str | Path) -> Path:
     entries = {}
     for report in reports:
         _require(report, ("scenarios",), "an eval-live or eval-pred report")
+    several_views = len({r.get("view", "windows") for r in reports}) > 1
+    for report in reports:
         view = report.get("view", "windows")
         for scenario, entry in report["scenarios"].items():
             if scenario == "all":
                 continue
             if "calibration" not in entry:
                 raise ValueError(f"the {view} report of {scenario} has no calibration (made before it was measured?)")
-            entries[f"{scenario} ({view})" if len({r.get('view', 'windows') for r in reports}) > 1 else scenario] = entry["calibration"]
+            entries[f"{scenario} ({view})" if several_views else scenario] = entry["calibration"]
     if not entries:
         raise ValueError("no scenario with a calibration in the reports")
     figure, axes = _figure(1, 2, (11, 4.5))
@@ -384,10 +387,11 @@ def reliability_figure(reports: list[dict], path: str | Path) -> Path:
                   label=f"{name}: ECE {r['ece']:.3f}")  # fmt: skip
         errors = calibration["errors"]
         top = max(range(len(errors["counts"])), key=lambda b: errors["counts"][b])
-        steps = np.arange(1, len(errors["along"][top][1]) + 1) * 0.1
+        q90 = errors["quantiles"].index(0.9)
+        steps = np.arange(1, len(errors["along"][top][q90]) + 1) * DT
         within = f"p {errors['edges'][top]:g}-{errors['edges'][top + 1]:g}"
-        right.plot(steps, errors["along"][top][1], color=color, label=f"{name} ({within}): along")
-        right.plot(steps, errors["across"][top][1], color=color, linestyle="--", label=f"{name} ({within}): across")
+        right.plot(steps, errors["along"][top][q90], color=color, label=f"{name} ({within}): along")
+        right.plot(steps, errors["across"][top][q90], color=color, linestyle="--", label=f"{name} ({within}): across")
     left.set_xlim(0, 1)
     left.set_ylim(0, 1)
     left.set_xlabel("mode probability p (bin mean)")

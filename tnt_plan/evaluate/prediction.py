@@ -334,9 +334,10 @@ def evaluate_live(
 def calibration_line(calibration: dict) -> str:
     """ECE, NLL and the closest mode's 90 % errors at 1, 2 and 3 s, on one line."""
     errors, steps = calibration["errors"], []
+    q90 = errors["quantiles"].index(0.9)
     for t in (9, 19, 29):
-        along = [b[1][t] for b in errors["along"] if b is not None and t < len(b[1])]
-        across = [b[1][t] for b in errors["across"] if b is not None and t < len(b[1])]
+        along = [b[q90][t] for b in errors["along"] if b is not None and t < len(b[q90])]
+        across = [b[q90][t] for b in errors["across"] if b is not None and t < len(b[q90])]
         if along:
             steps.append(f"{(t + 1) / 10:.0f} s {max(along):.2f}/{max(across):.2f}")
     return (
