@@ -8,6 +8,7 @@ and ``SolverSettings``, the collision rows their ``CollisionSettings``, the lane
 from __future__ import annotations
 
 from dataclasses import dataclass, field, fields
+from statistics import NormalDist
 
 import numpy as np
 
@@ -75,7 +76,14 @@ class CostWeights:
 class CollisionSettings:
     """Which forecast modes become collision rows, and how hard each row is.
 
-    :param margin: clearance kept between the ego's and an agent's rectangles [m]
+    :param margin: clearance kept between the ego's and an agent's rectangles, exact positions [m]
+    :param risk_level: the chance a row may leave that the agent, taking its mode, lies within the base
+        margin of the ego: each row's margin grows by kappa sigma, sigma the mode's position uncertainty
+        along the row's normal at that step (``ForecastModes.covariance``) and kappa the standard normal's
+        (1 - risk_level) quantile, 1.64 at 5 % as in Nair et al.'s multimodal SMPC; 0.5 (kappa 0) ignores it
+    :param max_uncertainty_margin: the most kappa sigma adds to a row [m]: cars centred in adjacent 4 m lanes are
+        2 m apart, and a wider margin would put every car beside the ego inside its rows (an unlikely mode's 3 s
+        error reaches 3 m)
     :param gate: rows are built only where the rectangles are closer than this at the
         linearisation point [m]; farther ones cannot bind within one step's correction
     :param rows_per_step: R, the most collision rows per step (closest first)
@@ -91,6 +99,8 @@ class CollisionSettings:
     """
 
     margin: float = 0.3
+    risk_level: float = 0.05
+    max_uncertainty_margin: float = 1.0
     gate: float = 8.0
     rows_per_step: int = 12
     merge_angle: float = float(np.deg2rad(15.0))
@@ -102,10 +112,17 @@ class CollisionSettings:
     hard_weight: float = 1.0e3
 
     def __post_init__(self) -> None:
-        _check(self, positive=("gate", "soft_weight", "hard_weight"), non_negative=("margin", "merge_angle", "follower_factor"),
+        _check(self, positive=("gate", "soft_weight", "hard_weight"), non_negative=("margin", "max_uncertainty_margin", "merge_angle", "follower_factor"),
                probability=("min_probability", "hard_probability"), integer=[("rows_per_step", 0)])  # fmt: skip
         if not 0 <= self.mode_epsilon < 1:
             raise ValueError(f"CollisionSettings.mode_epsilon must be in [0, 1), got {self.mode_epsilon}")
+        if not (isinstance(self.risk_level, (int, float)) and 0 < self.risk_level <= 0.5):
+            raise ValueError(f"CollisionSettings.risk_level must be in (0, 0.5], got {self.risk_level!r}")
+
+    @property
+    def kappa(self) -> float:
+        """Standard deviations of position uncertainty added to each row's margin (0 at ``risk_level`` 0.5)."""
+        return float(NormalDist().inv_cdf(1.0 - self.risk_level))
 
 
 @dataclass(frozen=True)
@@ -139,6 +156,31 @@ class LaneChoiceSettings:
     def __post_init__(self) -> None:
         _check(self, positive=("headway", "yield_deceleration"), probability=("check_probability",),
                non_negative=("change_cost", "route_cost", "dead_end_cost", "dead_end_distance", "dwell_time", "min_gap"))  # fmt: skip
+
+
+@dataclass(frozen=True)
+class JunctionSettings:
+    """The go / yield decision at a junction (``planner.junction``).
+
+    :param time_margin: the ego goes first only if it clears a crossing mode's path this long before the mode
+        arrives, and lets a mode go first only if it leaves this long before the ego arrives [s]: about the
+        forecast's 1 s position error of 0.4 m at junction speeds, plus a human driver's reaction time
+    :param hysteresis: a yielding ego needs this much more margin to go [s], so that the decision does not flip
+        while the forecast's arrival times move by a step or two
+    :param go_acceleration: the acceleration the ego is assumed to clear a junction at: the comfort rate its
+        speed reference ramps at (``PlannerConfig.comfort_acceleration``) [m/s^2]
+    :param gap: clearance kept between the ego and a crossing car along the ego's path [m]
+    :param release: a decision outlives a conflict the forecasts drop for this long [s]
+    """
+
+    time_margin: float = 1.0
+    hysteresis: float = 0.5
+    go_acceleration: float = 2.0
+    gap: float = 1.0
+    release: float = 0.5
+
+    def __post_init__(self) -> None:
+        _check(self, positive=("go_acceleration", "release"), non_negative=("time_margin", "hysteresis", "gap"))
 
 
 @dataclass(frozen=True)
@@ -221,6 +263,7 @@ class PlannerConfig:
     :param weights: the QP's cost weights
     :param collision: which modes become collision rows and how hard they are
     :param lanes: the lane choice's costs, times and gaps
+    :param junction: the go / yield decision at junctions
     :param solver: the QP solver and its tolerances
     :param max_branches: the most branches of the scenario tree (``planner.tree``): 1 plans one
         trajectory against every kept mode at once; N > 1 shares the first controls and branches
@@ -245,6 +288,7 @@ class PlannerConfig:
     weights: CostWeights = field(default_factory=CostWeights)
     collision: CollisionSettings = field(default_factory=CollisionSettings)
     lanes: LaneChoiceSettings = field(default_factory=LaneChoiceSettings)
+    junction: JunctionSettings = field(default_factory=JunctionSettings)
     solver: SolverSettings = field(default_factory=SolverSettings)
     max_branches: int = 1
     tree: TreeSettings = field(default_factory=TreeSettings)
@@ -257,7 +301,7 @@ class PlannerConfig:
             _check(self, positive=("prediction_budget",))
         if not (np.isfinite(self.min_acceleration) and self.min_acceleration < 0):
             raise ValueError(f"PlannerConfig.min_acceleration must be negative, got {self.min_acceleration}")
-        for name, kind in (("weights", CostWeights), ("collision", CollisionSettings), ("lanes", LaneChoiceSettings), ("solver", SolverSettings),
+        for name, kind in (("weights", CostWeights), ("collision", CollisionSettings), ("lanes", LaneChoiceSettings), ("junction", JunctionSettings), ("solver", SolverSettings),
                            ("tree", TreeSettings)):
             if not isinstance(getattr(self, name), kind):
                 raise ValueError(f"PlannerConfig.{name} must be a {kind.__name__}, got {type(getattr(self, name)).__name__}")

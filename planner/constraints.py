@@ -33,7 +33,7 @@ class CollisionConstraints:
     """Half-planes ``normal . p_t >= offset - slack`` on the ego centre p_t at step t (1..N).
 
     One row per (agent, mode, step) that passed the distance gate, sorted by step and then by
-    clearance (closest first). ``active`` and ``slack`` are filled in after the QP is solved.
+    clearance less the row's uncertainty margin (tightest first). ``active`` and ``slack`` are filled in after the QP is solved.
 
     :param agent_id: (C,) agent of the row
     :param mode: (C,) mode index within that agent's forecast (the tightest of those merged)
@@ -42,6 +42,8 @@ class CollisionConstraints:
     :param normal: (C, 2) unit normal n pointing from the agent to the ego
     :param offset: (C,) right-hand side b
     :param clearance: (C,) ``n . p_bar - b + margin``: signed rectangle distance at the linearisation point
+    :param margin: (C,) the row's margin: the base margin plus kappa times the mode's position uncertainty along
+        ``normal`` at that step (``CollisionSettings.risk_level``)
     :param weight: (C,) slack penalty: ``soft_weight * p`` below ``hard_probability``, else
         ``hard_weight``; rows of agents following the ego: ``follower_factor * soft_weight * p``
     :param hard: (C,) whether the row is "hard": its slack penalty is the stiff ``hard_weight``
@@ -61,6 +63,7 @@ class CollisionConstraints:
     normal: np.ndarray
     offset: np.ndarray
     clearance: np.ndarray
+    margin: np.ndarray
     weight: np.ndarray
     hard: np.ndarray
     active: np.ndarray
@@ -82,7 +85,7 @@ class CollisionConstraints:
         """No rows (a fallback plan, or nothing near)."""
         return cls(
             np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros(0), np.zeros((0, 2)), np.zeros(0),
-            np.zeros(0), np.zeros(0), np.zeros(0, bool), np.zeros(0, bool), np.zeros(0),
+            np.zeros(0), np.zeros(0), np.zeros(0), np.zeros(0, bool), np.zeros(0, bool), np.zeros(0),
         )  # fmt: skip
 
     def satisfied(self, positions: np.ndarray, tolerance: float = 1e-6) -> np.ndarray:
@@ -103,7 +106,7 @@ class CollisionConstraints:
                    overflow=sum(p.overflow for p in parts))  # fmt: skip
 
 
-_ROW_FIELDS = ("agent_id", "mode", "step", "probability", "normal", "offset", "clearance", "weight", "hard", "active", "slack", "branch")
+_ROW_FIELDS = ("agent_id", "mode", "step", "probability", "normal", "offset", "clearance", "margin", "weight", "hard", "active", "slack", "branch")
 
 
 
@@ -210,7 +213,7 @@ def collision_constraints(
         rear) heading its way within 45 degrees, and their rows are never hard
     :return: the rows, sorted by step then clearance
     """
-    margin, gate = settings.margin, settings.gate
+    margin, gate, kappa = settings.margin, settings.gate, settings.kappa
     ego_positions = np.asarray(ego_positions, dtype=float)
     ego_headings = np.asarray(ego_headings, dtype=float)
     horizon = len(ego_positions) - 1
@@ -225,17 +228,24 @@ def collision_constraints(
     # Cheap gate on centre distance first: only nearby (mode, step) pairs get the full geometry.
     offsets = ego_positions[None, 1:] - modes.positions  # (M, N, 2)
     reach = 0.5 * (np.hypot(*ego_size) + np.hypot(modes.size[:, 0], modes.size[:, 1]))  # (M,) circumscribed radii
-    near_mode, near_step = np.nonzero(np.linalg.norm(offsets, axis=2) <= gate + margin + reach[:, None])
+    # A row's uncertainty margin kappa sqrt(n' S n) is at most kappa sqrt(trace S): the gate widens by that bound.
+    cap = settings.max_uncertainty_margin
+    widest = 0.0 if modes.covariance is None or kappa == 0 or cap == 0 else np.minimum(kappa * np.sqrt(np.trace(modes.covariance, axis1=2, axis2=3)), cap)
+    near_mode, near_step = np.nonzero(np.linalg.norm(offsets, axis=2) <= gate + margin + reach[:, None] + widest)
     normal, clearance = separating_half_planes(
         offsets[near_mode, near_step],
         ego_headings[near_step + 1],
         ego_size,
         modes.headings[near_mode, near_step],
         modes.size[near_mode],
-        limit=gate,
+        limit=gate + (np.max(widest, initial=0.0) if np.ndim(widest) else 0.0),
     )
-    within = clearance <= gate
-    near_mode, near_step, normal, clearance = near_mode[within], near_step[within], normal[within], clearance[within]
+    extra = np.zeros(len(near_mode))
+    if np.ndim(widest):
+        covariance = modes.covariance[near_mode, near_step]
+        extra = np.minimum(kappa * np.sqrt(np.maximum(np.einsum("ci,cij,cj->c", normal, covariance, normal), 0.0)), cap)
+    within = clearance - extra <= gate
+    near_mode, near_step, normal, clearance, extra = near_mode[within], near_step[within], normal[within], clearance[within], extra[within]
     mode_clearance = np.full(modes.count, np.inf)
     np.minimum.at(mode_clearance, near_mode, clearance)
     probability = modes.probability[near_mode]
@@ -249,16 +259,16 @@ def collision_constraints(
         bins = int(np.ceil(2 * np.pi / merge_angle))
         direction = np.floor((np.arctan2(normal[:, 1], normal[:, 0]) + np.pi) / merge_angle).astype(np.int64) % bins
         key = (agent_row * (horizon + 1) + near_step) * bins + direction
-        order = np.lexsort((clearance, key))
+        order = np.lexsort((clearance - extra, key))  # tightest: the least room once its own margin is kept
         key_sorted = key[order]
         first = np.flatnonzero(np.concatenate([[True], key_sorted[1:] != key_sorted[:-1]]))
         group = np.cumsum(np.concatenate([[True], key_sorted[1:] != key_sorted[:-1]])) - 1
         probability = np.bincount(group, weights=probability[order])
         keep = order[first]
-        near_mode, near_step, normal, clearance = near_mode[keep], near_step[keep], normal[keep], clearance[keep]
-    order = np.lexsort((clearance, near_step))
-    near_mode, near_step, normal, clearance, probability = (
-        near_mode[order], near_step[order], normal[order], clearance[order], probability[order]
+        near_mode, near_step, normal, clearance, extra = near_mode[keep], near_step[keep], normal[keep], clearance[keep], extra[keep]
+    order = np.lexsort((clearance - extra, near_step))
+    near_mode, near_step, normal, clearance, probability, extra = (
+        near_mode[order], near_step[order], normal[order], clearance[order], probability[order], extra[order]
     )
     # Traffic closing in from behind is its driver's to avoid: its rows stay soft and weak, so the
     # ego never swerves off the road or floors it for a car that would run into its back.
@@ -267,7 +277,8 @@ def collision_constraints(
     soft = settings.soft_weight * probability * np.where(follower, settings.follower_factor, 1.0)
     weight = np.where(hard, settings.hard_weight, soft)
     # n . (p - c) >= h_A(n) + h_E(n) + margin, and n . (p_bar - c) - h_A - h_E = clearance.
-    offset = np.einsum("ci,ci->c", normal, ego_positions[near_step + 1]) - clearance + margin
+    row_margin = margin + extra
+    offset = np.einsum("ci,ci->c", normal, ego_positions[near_step + 1]) - clearance + row_margin
     count = len(near_mode)
     return CollisionConstraints(
         agent_id=modes.agent_id[near_mode],
@@ -277,6 +288,7 @@ def collision_constraints(
         normal=normal,
         offset=offset,
         clearance=clearance,
+        margin=row_margin,
         weight=weight,
         hard=hard,
         active=np.zeros(count, dtype=bool),

@@ -10,8 +10,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from planner.config import LaneChoiceSettings
+from planner.config import JunctionSettings, LaneChoiceSettings
 from planner.errors import PlanningError
+from planner.junction import GO, YIELD, Conflicts, Decision, JunctionDecision
 from planner.lanes import LaneGraph, ReferencePath
 from planner.modes import ForecastModes
 from planner.route import RouteEdge
@@ -27,9 +28,12 @@ class LaneChoice:
     :param speed: the speed the chosen lane allows now (desired speed capped by the traffic ahead) [m/s]
     :param changed: whether the choice moved to another lane this step
     :param speed_terms: what ``speed`` is made of, for ``speed_given``: per lane that limits it, the
-        allowance of each kept mode (M,), which modes hold the ego at a junction's entry (M,), the
-        lane's desired speed and a floor
+        allowance of each kept mode (M,), the lane's desired speed and a floor
     :param modes: the modes the allowances were read from
+    :param junction: the go / yield decision at the junction ahead (``planner.junction``)
+    :param stop: arc length along ``path`` where a yielding ego's centre stops (inf: no stop) [m]
+    :param stop_for: ``stop_given``'s inputs: (the decision's keeper, conflicts, s_ego, speed, top speed, entry), None
+        without conflicts
     """
 
     path: ReferencePath
@@ -37,25 +41,43 @@ class LaneChoice:
     costs: dict[str, float]
     speed: float
     changed: bool
-    speed_terms: tuple[tuple[np.ndarray, np.ndarray, float, float], ...] = ()
+    speed_terms: tuple[tuple[np.ndarray, float, float], ...] = ()
     modes: ForecastModes | None = None
+    junction: Decision | None = None
+    stop: float = np.inf
+    stop_for: tuple | None = None
 
     def limiting_modes(self) -> np.ndarray:
-        """(M,) the modes that take more than ``LIMITING`` off the speed of a lane that limits the ego's."""
+        """(M,) the modes that take more than ``LIMITING`` off the speed of a lane that limits the ego's, or would make
+        it yield at the junction ahead (the scenario tree branches on the agents they belong to)."""
         if self.modes is None:
             return np.zeros(0, dtype=bool)
         limiting = np.zeros(self.modes.count, dtype=bool)
-        for allowance, _, desired, _ in self.speed_terms:
+        for allowance, desired, _ in self.speed_terms:
             limiting |= allowance < desired - LIMITING
+        if self.junction is not None:
+            limiting |= self.junction.blocking
         return limiting
 
     def speed_given(self, keep: np.ndarray) -> float:
         """The speed the chosen lane allows if only the modes ``keep`` (M,) bool can happen (a
         scenario-tree branch): each agent's allowance is then read from its kept modes alone."""
         speed = np.inf
-        for allowance, held, desired, floor in self.speed_terms:
-            speed = min(speed, max(_expected_allowance(allowance, self.modes, desired, keep, held), floor))
+        for allowance, desired, floor in self.speed_terms:
+            speed = min(speed, max(_expected_allowance(allowance, self.modes, desired, keep), floor))
         return float(speed) if self.speed_terms else self.speed
+
+    def stop_given(self, keep: np.ndarray) -> float:
+        """Where the ego stops if only the modes ``keep`` (M,) can happen (a tree branch): the yield branch stops
+        before the junction, the go branch crosses; a commitment past the point of no return holds in every branch."""
+        if self.stop_for is None:
+            return self.stop
+        decider, conflicts, s_ego, speed, top_speed, entry = self.stop_for
+        if self.junction.action == GO and not decider.can_stop(s_ego, speed, entry):
+            return np.inf
+        action = decider.evaluate(conflicts.only(keep), s_ego=s_ego, speed=speed, top_speed=top_speed, entry=entry,
+                                  margin=decider.settings.time_margin)  # fmt: skip
+        return entry - 0.5 * decider.ego_length if action == YIELD else np.inf
 
 
 # Fixed choices of the lane choice (the tunable ones are in LaneChoiceSettings).
@@ -68,6 +90,7 @@ ENTRY_LOOKAHEAD = 2.0  # s past the forecasts, each mode at its last velocity, t
 CROSSING_SPEED = 1.0  # m/s; a mode moving faster than this ...
 CROSSING_ANGLE = np.pi / 4  # ... more than this off the path's direction crosses it
 ROUTE_SPEED_FLOOR = 0.5  # waiting for a gap the route needs, the ego keeps at least this share of the lane's speed
+JUNCTION_LENGTH = 60.0  # m past the entry in which a crossing mode conflicts: the junction, not the next one
 LIMITING = 0.5  # m/s; a mode that takes more than this off a lane's speed changes the ego's plan (planner.tree)
 
 
@@ -94,17 +117,20 @@ class LaneSelector:
     :param vehicle_length: ego length [m]
     """
 
-    def __init__(self, settings: LaneChoiceSettings, *, desired_speed: float, horizon: int, dt: float, vehicle_length: float):
+    def __init__(self, settings: LaneChoiceSettings, *, desired_speed: float, horizon: int, dt: float, vehicle_length: float,
+                 junction: JunctionSettings | None = None):  # fmt: skip
         self.settings = settings
         self.desired_speed, self.horizon, self.dt = desired_speed, horizon, dt
         self.horizon_time = horizon * dt
         self.vehicle_length = vehicle_length
+        self.junction = JunctionDecision(junction or JunctionSettings(), yield_deceleration=settings.yield_deceleration, ego_length=vehicle_length)
         self.reset()
 
     def reset(self) -> None:
         self.previous: ReferencePath | None = None
         self.previous_time = -np.inf
         self.last_change = -np.inf
+        self.junction.reset()
 
     def remember(self, path: ReferencePath, time: float) -> None:
         """Keep ``path``'s lane as the target from ``time`` on (the planner's fallback follows its own lane)."""
@@ -144,7 +170,7 @@ class LaneSelector:
             points, times = np.concatenate([points, extra], axis=1), np.concatenate([times, extra_times])
             s_items, e_items = np.concatenate([s_items, s_extra], axis=1), np.concatenate([e_items, e_extra], axis=1)
             crossing = np.concatenate([crossing, extra_crossing[:, 1:]], axis=1)
-        costs, allowed, changes, blocked, mode_allowed, mode_held, desired = {}, {}, {}, {}, {}, {}, {}
+        costs, allowed, changes, blocked, mode_allowed, desired = {}, {}, {}, {}, {}, {}
         for lane, offset in candidates.items():
             limit = graph.lanes[lane].speed_limit or np.inf
             lane_desired = min(self.desired_speed, limit)
@@ -154,12 +180,10 @@ class LaneSelector:
             # modes drift a metre towards the line would hold the ego beside it.
             in_lane = lateral < 0.5 * graph.width[lane] + 0.5 * modes.size[:, 1, None] - 0.5
             occupied = lateral < 0.5 * graph.width[lane]
-            mode_allowed[lane], mode_held[lane] = self._speed_allowed(
-                s_items, occupied, crossing, times, s_ego=s_ego[0], speed=speed, lane_desired=lane_desired, modes=modes, entry=entry,
-                forecast=forecast,
-            )
+            mode_allowed[lane] = self._speed_allowed(s_items, occupied, crossing, times, s_ego=s_ego[0], speed=speed, lane_desired=lane_desired,
+                                                     modes=modes, entry=entry, forecast=forecast)  # fmt: skip
             desired[lane] = lane_desired
-            allowed[lane] = _expected_allowance(mode_allowed[lane], modes, lane_desired, held=mode_held[lane])
+            allowed[lane] = _expected_allowance(mode_allowed[lane], modes, lane_desired)
             changes[lane] = self._route_changes(graph, lane, route)
             needs_gap = lane != target or lane != physical
             blocked[lane] = needs_gap and not self._gap_is_safe(s_items[:, :forecast], in_lane[:, :forecast], times[:forecast], s_ego=s_ego[0], speed=speed, modes=modes)
@@ -172,20 +196,31 @@ class LaneSelector:
         if changed:
             self.last_change = time
         speed_wanted = allowed[chosen]
-        terms = [(mode_allowed[chosen], mode_held[chosen], desired[chosen], -np.inf)]
+        terms = [(mode_allowed[chosen], desired[chosen], -np.inf)]
         if chosen != physical:  # until it has left its lane, the ego keeps behind that lane's traffic too
             speed_wanted = min(speed_wanted, allowed[physical])
-            terms.append((mode_allowed[physical], mode_held[physical], desired[physical], -np.inf))
+            terms.append((mode_allowed[physical], desired[physical], -np.inf))
         # The route needs a lane change that traffic blocks: adapt to that lane's traffic so a gap
         # opens beside the ego (but do not crawl for it).
         for lane in candidates:
             if changes[lane] < changes[chosen] and blocked[lane]:
                 floor = ROUTE_SPEED_FLOOR * min(self.desired_speed, graph.lanes[chosen].speed_limit or np.inf)
                 speed_wanted = min(speed_wanted, max(allowed[lane], floor))
-                terms.append((mode_allowed[lane], mode_held[lane], desired[lane], floor))
+                terms.append((mode_allowed[lane], desired[lane], floor))
         if chosen not in paths:
             paths[chosen] = graph.path(chosen, position, ahead, PATH_BEHIND, route)
         self.remember(paths[chosen], time)
+        # The junction ahead: go or yield, on the target's path (the one whose entry and samples were read).
+        decision, stop, stop_for = None, np.inf, None
+        if np.isfinite(entry) and chosen == target:
+            conflicts = self._conflicts(s_items, e_items, crossing, times, graph.width[target], entry, modes)
+            top_speed = max(desired[chosen], 1.0)
+            decision = self.junction.decide(conflicts, modes.count, s_ego=float(s_ego[0]), speed=speed, top_speed=top_speed, entry=entry, time=time)
+            stop = decision.stop
+            if conflicts.count:
+                stop_for = (self.junction, conflicts, float(s_ego[0]), speed, top_speed, entry)
+        if np.isfinite(stop):  # the speed that stops the ego at the entry from here
+            speed_wanted = min(speed_wanted, float(np.sqrt(2.0 * self.settings.yield_deceleration * max(stop - s_ego[0], 0.0))))
         return LaneChoice(
             path=paths[chosen],
             lane_id=graph.lanes[chosen].id,
@@ -194,7 +229,26 @@ class LaneSelector:
             changed=changed,
             speed_terms=tuple(terms),
             modes=modes,
+            junction=decision,
+            stop=stop,
+            stop_for=stop_for,
         )
+
+    def _conflicts(self, s_items, e_items, crossing, times, lane_width: float, entry: float, modes: ForecastModes) -> Conflicts:
+        """The likely modes (``check_probability``) that cross the path beyond ``entry`` (within ``JUNCTION_LENGTH``):
+        when each first and last overlaps the path there, and where."""
+        overlap = np.abs(e_items) < 0.5 * lane_width + 0.5 * modes.size[:, 1, None]
+        beyond = (s_items > entry) & (s_items < entry + JUNCTION_LENGTH)
+        on_path = overlap & beyond
+        entering = on_path & crossing
+        likely = modes.probability >= self.settings.check_probability
+        chosen = np.flatnonzero(likely & entering.any(axis=1) & ~on_path[:, 0])  # already on it now: a leader, not a crossing
+        first = entering[chosen].argmax(axis=1)
+        # The mode leaves the path at the first sample after it entered that is off it again.
+        gone = ~on_path[chosen] & (np.arange(len(times)) > first[:, None])
+        stays = ~gone.any(axis=1)
+        last = np.where(stays, len(times) - 1, gone.argmax(axis=1) - 1)
+        return Conflicts(chosen, times[first], times[last], s_items[chosen, first], modes.size[chosen, 1], stays)
 
     def _target(self, graph: LaneGraph, position, heading: float, on_route: set[int], route, time: float) -> tuple[int, int, int]:
         """The lane the ego is in, the lane kept from the last step, and the lane its path starts in."""
@@ -311,48 +365,36 @@ class LaneSelector:
         return (travel > CROSSING_SPEED * every * self.dt) & (np.gradient(s, axis=1) < np.cos(CROSSING_ANGLE) * travel)
 
     def _speed_allowed(self, s_items, in_lane, crossing, times, *, s_ego: float, speed: float, lane_desired: float, modes: ForecastModes,
-                       entry: float = np.inf, forecast: int | None = None) -> tuple[np.ndarray, np.ndarray]:  # fmt: skip
-        """The speed each kept mode allows in a lane (M,), and which modes hold the ego at a junction's
-        entry (M,) bool; ``_expected_allowance`` combines them per agent.
+                       entry: float = np.inf, forecast: int | None = None) -> np.ndarray:  # fmt: skip
+        """The speed each kept mode allows in a lane (M,); ``_expected_allowance`` combines them per agent.
 
         A mode of an agent ahead of the ego now that is in the lane ahead of the ego's current
         position at forecast time t (0.2 s, 0.4 s, ...) allows the
         constant speed that brings the ego to ``min_gap + headway * v`` behind it at t:
         ``v = (s_item(t) - s_ego - L - min_gap) / (t + headway)``. A leader at speed v_l settles at
         a gap ``min_gap + headway * v_l``; a car crossing the path only limits the ego at the
-        times it is on it. The agent's allowance is the expectation over its kept modes (modes
-        never in the lane allow the lane's desired speed); the lane's is the smallest over agents.
+        times it is on it, and only while the ego can still stop before it at ``yield_deceleration``.
+        The agent's allowance is the expectation over its kept modes (modes never in the lane allow the
+        lane's desired speed); the lane's is the smallest over agents.
 
-        ``entry`` is where the lane the ego is in ends along the path (a junction's entry): for a
-        car that crosses beyond it the ego waits with its front there, not inside the junction,
-        where traffic turning out of the other lanes sweeps and a follower on another branch does
-        not see it. A mode of at least ``check_probability`` that slows the ego there holds it.
-        Only this wait reads the samples after the first ``forecast`` (the modes extended at their
-        last velocity): a car that reaches the path in 4 s crosses it while the ego turns. Such a
-        sample holds the ego only if the ego, keeping its speed, would not be a length and
-        ``min_gap`` past it by then (an ego under way through a roundabout is; one waiting is not).
+        A car crossing beyond ``entry``, where the lane the ego is in ends (a junction), is the go / yield
+        decision's (``planner.junction``), not the allowance's; nor are the samples after the first
+        ``forecast`` (the modes carried on past the forecast, which only that decision reads).
         """
         if modes.count == 0 or len(times) < 2:
-            return np.full(modes.count, lane_desired), np.zeros(modes.count, dtype=bool)
+            return np.full(modes.count, lane_desired)
         later = slice(1, None)  # t = 0 is the collision constraints' business
         # Only agents ahead now lead: a follower's future positions pass the ego's current one too.
         ahead = in_lane[:, later] & (s_items[:, later] > s_ego) & (s_items[:, :1] > s_ego)
-        extended = np.arange(1, len(times)) >= (len(times) if forecast is None else forecast)
+        ahead &= np.arange(1, len(times)) < (len(times) if forecast is None else forecast)
+        ahead &= ~(crossing[:, later] & (s_items[:, later] > entry))
         room = s_items[:, later] - s_ego - self.vehicle_length - self.settings.min_gap
         stopping = speed**2 / (2.0 * self.settings.yield_deceleration)
-        # A car crossing beyond the ego's lane is waited for at the lane's end, while the ego can still stop there.
-        hold = entry - 0.5 * self.vehicle_length
-        at_entry = crossing[:, later] & (s_items[:, later] > entry) & (hold - s_ego >= stopping)
-        room = np.where(at_entry, np.minimum(room, hold - s_ego), room)
-        # The lookahead holds the ego only if, keeping its speed, it would not yet be past the crossing.
-        clears = speed * times[later] >= s_items[:, later] - s_ego + self.vehicle_length + self.settings.min_gap
-        ahead &= ~extended | (at_entry & ~clears)
         # Yield to a crossing car only while the ego can still stop before it at a firm rate;
         # past that point, stopping would leave it in the crossing car's way: it commits.
         ahead &= ~crossing[:, later] | (room >= stopping)
         reach = room / (times[later] + self.settings.headway)
-        held = (np.where(at_entry & ahead, reach, np.inf).min(axis=1) < lane_desired) & (modes.probability >= self.settings.check_probability)
-        return np.clip(np.where(ahead, reach, lane_desired).min(axis=1), 0.0, lane_desired), held
+        return np.clip(np.where(ahead, reach, lane_desired).min(axis=1), 0.0, lane_desired)
 
     def _gap_is_safe(self, s_items, in_lane, times, *, s_ego: float, speed: float, modes: ForecastModes) -> bool:
         """Whether no likely mode in the lane comes within the required gap of the ego.
@@ -377,25 +419,13 @@ class LaneSelector:
         return not np.any(close & in_lane & likely[:, None])
 
 
-def _expected_allowance(
-    allowed: np.ndarray, modes: ForecastModes, lane_desired: float, keep: np.ndarray | None = None, held: np.ndarray | None = None
-) -> float:
+def _expected_allowance(allowed: np.ndarray, modes: ForecastModes, lane_desired: float, keep: np.ndarray | None = None) -> float:
     """A lane's speed from its modes' allowances (M,): per agent the expectation over its modes
-    (those in ``keep``, when given), then the least over agents, at most ``lane_desired``.
-
-    Entering a junction is all or nothing: an agent with a kept mode in ``held`` allows what its
-    slowest kept mode does. On the expectation the ego would creep into the junction while the car
-    may still cross, and then stop inside it for the next one.
-    """
+    (those in ``keep``, when given), then the least over agents, at most ``lane_desired``."""
     if modes.count == 0:
         return lane_desired
     keep = np.ones(modes.count, dtype=bool) if keep is None else keep
     _, agent = np.unique(modes.agent_id, return_inverse=True)
     mass = np.bincount(agent, weights=modes.probability * keep, minlength=agent.max() + 1)
     expected = np.bincount(agent, weights=modes.probability * allowed * keep, minlength=agent.max() + 1) / np.maximum(mass, 1e-12)
-    if held is not None and np.any(held & keep):
-        slowest = np.full(len(mass), np.inf)
-        np.minimum.at(slowest, agent[keep], allowed[keep])
-        entering = np.bincount(agent, weights=held & keep, minlength=len(mass)) > 0
-        expected = np.where(entering, slowest, expected)
     return float(min(lane_desired, expected[mass > 0].min(initial=lane_desired)))

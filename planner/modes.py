@@ -28,6 +28,9 @@ class ForecastModes:
     :param size: (M, 2) [length, width] of the agent
     :param start: (M, 2) the agent's position now (step 0)
     :param dropped_mass: {agent_id: probability mass pruned away}
+    :param covariance: (M, N, 2, 2) world-frame covariance of the agent's position about the mode at each step,
+        should it take that mode: the forecast's own ``position_std`` (along and across the mode) plus the
+        tracker's state covariance carried forward at constant velocity; None where both are absent (exact)
     """
 
     agent_id: np.ndarray
@@ -38,10 +41,45 @@ class ForecastModes:
     size: np.ndarray
     start: np.ndarray
     dropped_mass: dict[int, float] = field(default_factory=dict)
+    covariance: np.ndarray | None = None
 
     @property
     def count(self) -> int:
         return len(self.agent_id)
+
+    def subset(self, keep: np.ndarray) -> ForecastModes:
+        """The modes selected by the boolean or index array ``keep`` (the dropped mass stays the whole forecast's)."""
+        covariance = None if self.covariance is None else self.covariance[keep]
+        return ForecastModes(self.agent_id[keep], self.mode[keep], self.probability[keep], self.positions[keep], self.headings[keep],
+                             self.size[keep], self.start[keep], self.dropped_mass, covariance)  # fmt: skip
+
+
+def position_covariance(headings: np.ndarray, std: np.ndarray | None, state_cov: np.ndarray | None, dt: float) -> np.ndarray | None:
+    """(M, N, 2, 2) world-frame position covariance about each mode at steps 1..N, or None if both sources are None.
+
+    The forecast's error is independent of the tracker's: their covariances add. A tracker's covariance of
+    [x, y, vx, vy] now is carried to step t as constant velocity carries it: P_pp + t (P_pv + P_vp) + t^2 P_vv.
+
+    :param headings: (M, N) each mode's direction of travel (``headings_along``)
+    :param std: (M, N, 2) [along, across] standard deviation of the forecast's error, or None
+    :param state_cov: (M, 4, 4) the tracker's covariance of the mode's agent now, or None
+    :param dt: step [s]
+    """
+    if std is None and state_cov is None:
+        return None
+    count, steps = headings.shape
+    covariance = np.zeros((count, steps, 2, 2))
+    if std is not None:
+        cos, sin = np.cos(headings), np.sin(headings)
+        along, across = std[..., 0] ** 2, std[..., 1] ** 2
+        covariance[..., 0, 0] = along * cos**2 + across * sin**2
+        covariance[..., 1, 1] = along * sin**2 + across * cos**2
+        covariance[..., 0, 1] = covariance[..., 1, 0] = (along - across) * cos * sin
+    if state_cov is not None:
+        t = (np.arange(1, steps + 1) * dt)[None, :, None, None]
+        pp, pv, vv = state_cov[:, None, :2, :2], state_cov[:, None, :2, 2:], state_cov[:, None, 2:, 2:]
+        covariance += pp + t * (pv + np.swapaxes(pv, 2, 3)) + t**2 * vv
+    return covariance
 
 
 
@@ -163,13 +201,20 @@ def stack_modes(
     rows = np.array([row_of[a] for a in ids])[group[keep]]
     positions = np.concatenate([forecasts[a].trajectories[:, :horizon] for a in ids])[keep]
     start = scene.history[rows, -1, :2]
+    headings = headings_along(start, scene.history[rows, -1, 4], positions)
+    std = None
+    if any(forecasts[a].position_std is not None for a in ids):  # a forecast without one is taken as exact
+        std = np.concatenate([np.zeros((forecasts[a].num_modes, horizon, 2)) if forecasts[a].position_std is None
+                              else forecasts[a].position_std[:, :horizon] for a in ids])[keep]  # fmt: skip
+    state_cov = None if scene.state_cov is None else scene.state_cov[rows]
     return ForecastModes(
         agent_id=agent_of_mode[keep],
         mode=mode[keep],
         probability=probability[keep],
         positions=positions,
-        headings=headings_along(start, scene.history[rows, -1, 4], positions),
+        headings=headings,
         size=scene.size[rows],
         start=start,
         dropped_mass={agent: float(mass) for agent, mass in zip(ids, dropped)},
+        covariance=position_covariance(headings, std, state_cov, scene.dt),
     )

@@ -87,6 +87,7 @@ class Plan:
         likeliest branch's, and every branch shares their first ``tree.shared_steps`` controls;
         ``constraints.branch`` tells each row's branch; a row's weight in the QP is its ``weight``
         times its share (``planner.tree.row_shares``)
+    :param junction: the go / yield decision at the junction ahead ("go", "yield"; "" where nothing crosses)
     """
 
     trajectory: np.ndarray
@@ -105,6 +106,7 @@ class Plan:
     prediction_fault: str = ""
     dropped_mass: dict[int, float] = field(default_factory=dict)
     tree: ScenarioTree | None = None
+    junction: str = ""
 
     @property
     def reference(self) -> np.ndarray | None:
@@ -141,9 +143,8 @@ class Planner:
         self.model = BicycleModel(dt=config.dt, substeps=config.substeps, horizon=config.horizon)
         self.qp = build_qp(config)
         self.qps = {1: self.qp}  # the QP per number of branches (planner.tree)
-        self.lanes = LaneSelector(
-            config.lanes, desired_speed=config.desired_speed, horizon=config.horizon, dt=config.dt, vehicle_length=self.model.length
-        )
+        self.lanes = LaneSelector(config.lanes, desired_speed=config.desired_speed, horizon=config.horizon, dt=config.dt,
+                                  vehicle_length=self.model.length, junction=config.junction)  # fmt: skip
         self.reset()
 
     def reset(self) -> None:
@@ -268,7 +269,10 @@ class Planner:
                               limiting=choice.limiting_modes())  # fmt: skip
         # Each branch follows the speed its own futures allow.
         speed = choice.speed if tree is None else np.array([choice.speed_given(keep) for keep in tree.keep])
-        data = step_data(self.model, config, graph, choice.path, speed, state, ego_size, controls, nominal, self._last_control)
+        stop = choice.stop if tree is None else np.array([choice.stop_given(keep) for keep in tree.keep])
+        if tree is not None:  # a branch that stops before the junction approaches its stop from the speed it allows
+            speed = np.where(np.isfinite(stop), np.minimum(speed, choice.speed), speed)
+        data = step_data(self.model, config, graph, choice.path, speed, state, ego_size, controls, nominal, self._last_control, stop)
         if tree is None:
             qp = self._qp_for(1)
             rows, slot = self._place_rows(rows)
@@ -320,6 +324,7 @@ class Planner:
             lane_costs=choice.costs,
             path=choice.path,
             tree=tree,
+            junction=choice.junction.action if choice.junction is not None else "",
         )
 
     def _branch_rows(self, tree: ScenarioTree, nominal: np.ndarray, ego_size) -> tuple[CollisionConstraints, np.ndarray, np.ndarray]:

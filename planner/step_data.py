@@ -30,6 +30,7 @@ def step_data(
     controls: np.ndarray,
     nominal: np.ndarray,
     previous_control: np.ndarray,
+    stop: float | np.ndarray = np.inf,
 ) -> StepData:
     """The QP's numbers for one step, linearised at ``controls`` and their rollout ``nominal``.
 
@@ -38,6 +39,8 @@ def step_data(
     :param state: the ego's state now [x, y, heading, speed]
     :param ego_size: [length, width]
     :param previous_control: the control applied last step (for the rate terms)
+    :param stop: arc length along ``path`` where a yielding ego stops (inf: none); (B,) one per branch. The speed
+        reference is capped by the speed that stops there at ``LaneChoiceSettings.yield_deceleration``
     """
     n = config.horizon
     jac_state, jac_control, next_states = model.linearise(nominal, controls)
@@ -57,6 +60,10 @@ def step_data(
     change = config.comfort_acceleration * times
     ramp = np.clip(np.asarray(speed_wanted, dtype=float)[..., None], state[3] - change, state[3] + change)
     speed_ref = np.minimum(np.minimum(ramp, path.value_at(path.speed_limit, s)), curve)
+    stop = np.asarray(stop, dtype=float)
+    if np.isfinite(stop).any():
+        to_stop = np.maximum(stop[..., None] - s, 0.0)
+        speed_ref = np.minimum(speed_ref, np.sqrt(2.0 * config.lanes.yield_deceleration * to_stop))
 
     coarse = np.unique(np.append(np.arange(0, n, ROAD_BOUND_EVERY), n - 1))
     centre, coarse_tangent, _ = path.sample(s[coarse])

@@ -35,7 +35,7 @@ Pure numpy on ``ForecastModes``; the planner builds each branch's collision rows
 
 from __future__ import annotations
 
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -198,7 +198,7 @@ def build_tree(
         agents=tuple(c.agent for c in chosen),
         groups=groups,
         keep=keep,
-        branch_modes=tuple(_subset(modes, k) for k in keep),
+        branch_modes=tuple(modes.subset(k) for k in keep),
     )
 
 
@@ -209,13 +209,6 @@ def branch_keep(modes: ForecastModes, groups: dict[int, tuple[int, ...]]) -> np.
         mine = modes.agent_id == agent
         keep &= ~mine | np.isin(modes.mode, members)
     return keep
-
-
-def _subset(modes: ForecastModes, keep: np.ndarray) -> ForecastModes:
-    return replace(
-        modes, agent_id=modes.agent_id[keep], mode=modes.mode[keep], probability=modes.probability[keep], positions=modes.positions[keep],
-        headings=modes.headings[keep], size=modes.size[keep], start=modes.start[keep],
-    )  # fmt: skip
 
 
 def risk_weights(probability: np.ndarray, cost: np.ndarray, risk: float) -> np.ndarray:

@@ -1,4 +1,5 @@
 import numpy as np
+import pytest
 
 from tnt_plan import Lane, Scene
 from tnt_plan.evaluate.baselines import ConstantSpeedLane, ConstantVelocity
@@ -18,6 +19,15 @@ def test_constant_velocity_is_exact():
     forecast = ConstantVelocity().predict(scene_on_arc())[1]
     np.testing.assert_allclose(forecast.trajectories[0, -1], [30.0, 0.0])
     np.testing.assert_allclose(forecast.probabilities, [1.0])
+
+
+def test_constant_velocity_says_its_error_grows_as_an_unknown_acceleration():
+    forecast = ConstantVelocity(acceleration_std=2.0).predict(scene_on_arc())[1]
+    t = np.arange(1, 31) * 0.1
+    np.testing.assert_allclose(forecast.position_std[0], np.stack([t**2, t**2], axis=1))
+    assert ConstantVelocity(acceleration_std=0.0).predict(scene_on_arc())[1].position_std.max() == 0.0
+    with pytest.raises(ValueError, match="acceleration_std"):
+        ConstantVelocity(acceleration_std=-1.0)
 
 
 def test_constant_speed_lane_follows_the_curve_and_its_successor():
@@ -59,3 +69,4 @@ def test_oracle_matches_the_real_future_when_the_ego_repeats_its_action():
         if np.linalg.norm(scene.current(agent)[:2] - ego) <= 60.0:  # the planner's forecast range
             # Leaving out vehicles beyond 200 m of the ego changes the IDM decisions of those near it by millimetres.
             np.testing.assert_allclose(forecast.trajectories[0, -1], recorder.vehicle(agent).position, atol=0.05)
+        assert forecast.position_std is not None and forecast.position_std.max() == 0.0  # the true future: no error

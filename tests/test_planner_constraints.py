@@ -357,3 +357,79 @@ def test_the_egos_own_forecast_is_ignored():
     scene = make_scene({1: (10.0, 0.0, 10.0, 0.0, 0.0)})
     result = validate_forecasts({0: good_forecast(agent_id=0), 1: good_forecast()}, scene, horizon=N, dt=DT)
     assert list(result) == [1]
+
+
+# -- margins from the forecast's error and the tracker's covariance ---------------------------
+
+
+def _ahead_forecast(std=None):
+    """An agent 12 m ahead in the ego's lane at the ego's speed, one mode, with ``std`` (N, 2) or none."""
+    path = constant_velocity((12.0, 0.0, 20.0, 0.0))
+    return {1: AgentForecast(1, path[None], np.ones(1), position_std=None if std is None else std[None])}
+
+
+def _rows(scene, forecasts, settings=DEFAULTS):
+    modes = stack_modes(scene, forecasts, N, epsilon=0.0)
+    positions, headings = ego_straight()
+    return collision_constraints(positions, headings, SIZE, modes, settings=settings)
+
+
+def test_zero_uncertainty_gives_the_rows_of_exact_forecasts():
+    scene = make_scene({1: (12.0, 0.0, 20.0, 0.0, 0.0)})
+    exact, zero = _rows(scene, _ahead_forecast()), _rows(scene, _ahead_forecast(np.zeros((N, 2))))
+    assert exact.count == zero.count > 0
+    np.testing.assert_array_equal(exact.offset, zero.offset)
+    np.testing.assert_array_equal(exact.margin, np.full(exact.count, DEFAULTS.margin))
+
+
+def test_margin_grows_with_the_horizon_step_along_the_row_normal():
+    scene = make_scene({1: (12.0, 0.0, 20.0, 0.0, 0.0)})
+    t = np.arange(1, N + 1) * DT
+    std = np.stack([0.2 * t, 0.0 * t], axis=1)  # error along the mode only: the rows ahead have normal -x
+    rows = _rows(scene, _ahead_forecast(std), replace(DEFAULTS, max_uncertainty_margin=10.0))
+    order = np.argsort(rows.step)
+    extra = rows.margin[order] - DEFAULTS.margin
+    assert np.all(np.diff(extra) > 0)
+    # kappa sigma along the normal: the normal points along -x, straight along the mode.
+    np.testing.assert_allclose(extra, DEFAULTS.kappa * 0.2 * t[rows.step[order] - 1], rtol=1e-9)
+    across_only = _rows(scene, _ahead_forecast(std[:, ::-1]), replace(DEFAULTS, max_uncertainty_margin=10.0))
+    np.testing.assert_allclose(across_only.margin, DEFAULTS.margin, atol=1e-9)  # no error along this normal
+
+
+def test_margin_grows_with_the_tracker_covariance_and_is_capped():
+    base = make_scene({1: (12.0, 0.0, 20.0, 0.0, 0.0)})
+    widths = []
+    for sigma in (0.0, 0.3, 1.0):
+        cov = np.zeros((2, 4, 4))
+        cov[1, :2, :2] = sigma**2 * np.eye(2)
+        scene = replace(base, state_cov=cov)
+        widths.append(_rows(scene, _ahead_forecast(), replace(DEFAULTS, max_uncertainty_margin=10.0)).margin.min())
+    assert widths[0] == pytest.approx(DEFAULTS.margin)
+    assert widths[1] == pytest.approx(DEFAULTS.margin + DEFAULTS.kappa * 0.3)
+    assert widths[2] == pytest.approx(DEFAULTS.margin + DEFAULTS.kappa * 1.0)
+    capped = _rows(replace(base, state_cov=cov), _ahead_forecast(), replace(DEFAULTS, max_uncertainty_margin=0.5))
+    assert capped.margin.max() == pytest.approx(DEFAULTS.margin + 0.5)
+    # A velocity covariance widens later steps more (carried forward at constant velocity).
+    cov = np.zeros((2, 4, 4))
+    cov[1, 2:, 2:] = 0.5**2 * np.eye(2)
+    moving = _rows(replace(base, state_cov=cov), _ahead_forecast(), replace(DEFAULTS, max_uncertainty_margin=10.0))
+    order = np.argsort(moving.step)
+    np.testing.assert_allclose(moving.margin[order], DEFAULTS.margin + DEFAULTS.kappa * 0.5 * moving.step[order] * DT, rtol=1e-9)
+
+
+def test_risk_level_sets_kappa_and_is_checked():
+    assert CollisionSettings(risk_level=0.05).kappa == pytest.approx(1.6449, abs=1e-4)
+    assert CollisionSettings(risk_level=0.5).kappa == pytest.approx(0.0, abs=1e-12)
+    for bad in (0.0, 0.6, -0.1, float("nan")):
+        with pytest.raises(ValueError, match="risk_level"):
+            CollisionSettings(risk_level=bad)
+
+
+def test_state_cov_is_checked_by_the_scene():
+    base = make_scene({1: (12.0, 0.0, 20.0, 0.0, 0.0)})
+    with pytest.raises(ValueError, match="state_cov must have shape"):
+        replace(base, state_cov=np.zeros((1, 4, 4)))
+    bad = np.zeros((2, 4, 4))
+    bad[1, 0, 0] = np.nan
+    with pytest.raises(ValueError, match="state_cov"):
+        replace(base, state_cov=bad)

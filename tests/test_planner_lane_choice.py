@@ -142,83 +142,84 @@ def test_the_speed_given_some_modes_is_the_expectation_over_them():
 
 
 # A junction on a straight road: the approach lane a:b:0 ends at x = -1, the junction's lane b:c:0 runs
-# from x = 0 to 30, then c:d:0; 10 m/s everywhere. Agent 1 stands 12 m to the side of x = 15.
-CROSSING = np.array([0.0, 8.0])  # crosses the junction's lane at 8 m/s: on it (|y| < 2 m) from 1.25 s to 1.75 s
+# from x = 0 to 30, then c:d:0; 10 m/s everywhere. Agent 1 stands 12 m to the side of x = 15 and crosses
+# northwards: its modes overlap the path (|y| < 2 m + 1 m) from 9 / v to 15 / v seconds.
+CROSSING = np.array([0.0, 8.0])  # on the path from 1.1 s to 1.9 s
 TURNING_AWAY = np.array([0.0, -8.0])
+HOLD = 0.0 - 2.5  # a yielding ego's centre stops with its front where the junction's lane starts
 
 
-def junction_choice(ego_x: float, ego_speed: float, modes: dict, split: bool = True):
+def stop_x(choice, stop=None) -> float:
+    """x of the point where the choice's path says the ego stops."""
+    return float(choice.path.sample(np.array([choice.stop if stop is None else stop]))[0][0, 0])
+
+
+def junction_choice(ego_x: float, ego_speed: float, modes: dict, split: bool = True, lanes=None, time: float = 0.0):
     """The lane choice with agent 1's modes {velocity: probability}, likeliest first (``split=False``: one lane, no junction)."""
     x = np.arange(-60.0, 200.0)
     if split:
         pieces = [("a:b:0", x <= -1), ("b:c:0", (x >= 0) & (x <= 30)), ("c:d:0", x > 30)]
     else:
         pieces = [("a:d:0", x == x)]
-    lanes = [Lane(name, np.stack([x[part], np.zeros(part.sum())], axis=1), 4.0, 10.0) for name, part in pieces]
+    road = [Lane(name, np.stack([x[part], np.zeros(part.sum())], axis=1), 4.0, 10.0) for name, part in pieces]
     history = np.zeros((2, 11, 5))
     history[0, :, :4] = [ego_x, 0.0, ego_speed, 0.0]
     history[1, :, :2] = [15.0, -12.0]
-    scene = Scene(0.0, DT, np.array([0, 1]), 0, history, np.ones((2, 11), bool), np.tile(SIZE, (2, 1)), lanes)
+    scene = Scene(time, DT, np.array([0, 1]), 0, history, np.ones((2, 11), bool), np.tile(SIZE, (2, 1)), road)
     t = np.arange(1, N + 1)[:, None] * DT
     velocities, probabilities = zip(*sorted(modes.items(), key=lambda item: -item[1]))
     trajectories = np.stack([np.array([15.0, -12.0]) + t * np.asarray(v) for v in velocities])
     forecast = AgentForecast(1, trajectories, np.array(probabilities), DT)
     ego = np.array([ego_x, 0.0, 0.0, ego_speed])
-    return selector().choose(LaneGraph(lanes), ego, stack_modes(scene, {1: forecast}, N, epsilon=0.0), None, 0.0)
+    return (lanes or selector()).choose(LaneGraph(road), ego, stack_modes(scene, {1: forecast}, N, epsilon=0.0), None, time)
 
 
-def junction_speed(ego_x: float, ego_speed: float, modes: dict, split: bool = True) -> float:
-    return junction_choice(ego_x, ego_speed, modes, split).speed
+def test_a_car_that_crosses_before_the_ego_arrives_lets_it_go_at_the_lanes_speed():
+    # From -10 at 2 m/s the ego's front reaches the car's path at about 3.6 s, 1.7 s after the car has left it.
+    choice = junction_choice(-10.0, 2.0, {tuple(CROSSING): 1.0})
+    assert choice.junction.action == "go" and choice.stop == np.inf and choice.speed == pytest.approx(10.0)
 
 
-def test_it_waits_for_crossing_traffic_at_the_end_of_its_lane_not_inside_the_junction():
-    # The car is on the path at the 1.4 s and 1.6 s samples; the ego may arrive 1 s (headway) after that.
-    # In the junction's lane it waits with its front at the approach lane's end: 10 - 2.5 = 7.5 m of room ...
-    assert junction_speed(-10.0, 2.0, {tuple(CROSSING): 1.0}) == pytest.approx(7.5 / 2.6)
-    # ... on a road without a junction, 7 m (a length and min_gap) before the car: 25 - 7 = 18 m.
-    assert junction_speed(-10.0, 2.0, {tuple(CROSSING): 1.0}, split=False) == pytest.approx(18.0 / 2.6)
+def test_a_car_that_arrives_with_the_ego_makes_it_yield_at_the_line():
+    # At 2.5 m/s the car is on the path from 3.6 s on (the forecast carried on past 3 s), when the ego gets there.
+    choice = junction_choice(-30.0, 8.0, {(0.0, 2.5): 1.0})
+    assert choice.junction.action == "yield" and stop_x(choice) == pytest.approx(HOLD)
+    assert choice.speed == pytest.approx(min(10.0, np.sqrt(2 * 3.0 * (HOLD + 30.0))))
+    # Nearer the line the speed is the one that stops it there at yield_deceleration (3 m/s^2).
+    near = junction_choice(-8.0, 2.0, {(0.0, 2.5): 1.0})
+    assert near.junction.action == "yield" and near.speed == pytest.approx(np.sqrt(2 * 3.0 * (HOLD + 8.0)))
+    # Without a junction there is no line to wait at and no decision: the crossing only limits the speed while on the lane.
+    assert junction_choice(-30.0, 8.0, {(0.0, 2.5): 1.0}, split=False).junction is None
 
 
-def test_inside_the_junction_it_yields_before_the_crossing_car_as_on_any_road():
-    # Past the approach lane's end there is no line to wait at: 10 - 7 = 3 m of room.
-    assert junction_speed(5.0, 2.0, {tuple(CROSSING): 1.0}) == pytest.approx(3.0 / 2.6)
-    assert junction_speed(5.0, 2.0, {tuple(CROSSING): 1.0}, split=False) == pytest.approx(3.0 / 2.6)
+def test_too_close_to_stop_before_the_line_it_commits():
+    # At 8 m/s it needs 64 / 6 = 10.7 m to stop at 3 m/s^2; from -10 there are 6.5 m to the hold line.
+    choice = junction_choice(-10.0, 8.0, {(0.0, 2.5): 1.0})
+    assert choice.junction.action == "go" and choice.stop == np.inf
 
 
-def test_too_close_to_stop_at_the_line_it_yields_as_without_one():
-    # At 8 m/s it needs 64 / 6 = 10.7 m to stop at 3 m/s^2: 1.5 m to the line is too short, the 12 m to the car is not.
-    assert junction_speed(-4.0, 8.0, {tuple(CROSSING): 1.0}) == pytest.approx(12.0 / 2.6)
+def test_a_mode_below_check_probability_does_not_hold_the_ego():
+    assert junction_choice(-30.0, 8.0, {(0.0, 2.5): 0.05, tuple(TURNING_AWAY): 0.95}).junction.action == ""
+    held = junction_choice(-30.0, 8.0, {(0.0, 2.5): 0.3, tuple(TURNING_AWAY): 0.7})
+    assert held.junction.action == "yield"
+    # The tree: the branch without the crossing mode goes, the one with it stops; the crossing mode is contested.
+    assert held.stop_given(np.array([True, False])) == np.inf  # modes: turning away (0.7), crossing (0.3)
+    assert stop_x(held, held.stop_given(np.array([False, True]))) == pytest.approx(HOLD)
+    assert held.limiting_modes().tolist() == [False, True]
 
 
-def test_entering_is_all_or_nothing_for_a_mode_of_at_least_check_probability():
-    # A 30 % crossing mode holds the ego at the line as a certain one does, not 30 % of the way ...
-    assert junction_speed(-10.0, 2.0, {tuple(CROSSING): 0.3, tuple(TURNING_AWAY): 0.7}) == pytest.approx(7.5 / 2.6)
-    # ... while a 5 % one (below check_probability, 0.1) only takes its share off the lane's 10 m/s.
-    assert junction_speed(-10.0, 2.0, {tuple(CROSSING): 0.05, tuple(TURNING_AWAY): 0.95}) == pytest.approx(0.05 * 7.5 / 2.6 + 0.95 * 10.0)
-    # Without a junction the expectation holds at any probability.
-    assert junction_speed(-10.0, 2.0, {tuple(CROSSING): 0.3, tuple(TURNING_AWAY): 0.7}, split=False) == pytest.approx(0.3 * 18.0 / 2.6 + 0.7 * 10.0)
-
-
-def test_a_tree_branch_without_the_crossing_mode_is_not_held():
-    choice = junction_choice(-10.0, 2.0, {tuple(CROSSING): 0.3, tuple(TURNING_AWAY): 0.7})  # modes: turning away, crossing
-    assert choice.speed_given(np.array([True, True])) == pytest.approx(7.5 / 2.6)
-    assert choice.speed_given(np.array([True, False])) == pytest.approx(10.0)
-    assert choice.speed_given(np.array([False, True])) == pytest.approx(7.5 / 2.6)
-
-
-def test_at_the_entry_it_waits_for_a_car_that_reaches_the_path_after_the_forecast():
-    # At 3 m/s the car is on the path from 3.33 s to 4.67 s, after the 3 s forecast: the forecast
-    # extended at its last velocity has it there at the 3.4-4.6 s samples, and the ego waits at the line.
-    assert junction_speed(-10.0, 2.0, {(0.0, 3.0): 1.0}) == pytest.approx(7.5 / 5.6)
-    # Only the wait at the entry reads the extension: on a road without a junction the car is not seen ...
-    assert junction_speed(-10.0, 2.0, {(0.0, 3.0): 1.0}, split=False) == pytest.approx(10.0)
-    # ... nor after ENTRY_LOOKAHEAD (3 s) more: at 1.5 m/s it reaches the path at 6.7 s.
-    assert junction_speed(-10.0, 2.0, {(0.0, 1.5): 1.0}) == pytest.approx(10.0)
-
-
-def test_the_lookahead_holds_the_ego_only_if_it_would_not_be_past_the_crossing_by_then():
-    # At 2.2 m/s the car is on the path from 4.55 s (the 4.6-5.0 s samples of the lookahead), 35 m
-    # ahead of the ego. At 10 m/s the ego is 46 m on at 4.6 s, past it by more than a length and
-    # min_gap: not held; at 2 m/s it is 9 m on, and waits at the line.
-    assert junction_speed(-20.0, 10.0, {(0.0, 2.2): 1.0}) == pytest.approx(10.0)
-    assert junction_speed(-20.0, 2.0, {(0.0, 2.2): 1.0}) == pytest.approx(17.5 / 6.0)
+def test_the_decision_holds_with_hysteresis():
+    lanes = selector()
+    assert junction_choice(-30.0, 2.0, {(0.0, 2.5): 1.0}, lanes=lanes).junction.action == "yield"
+    # From -20 at 10 m/s the ego clears the path at 3.95 s; a car on it from 5.0 s leaves a fresh decision 1.05 s: go ...
+    assert junction_choice(-20.0, 10.0, {(0.0, 1.85): 1.0}).junction.action == "go"
+    # ... but a yielding ego needs the hysteresis (0.5 s) on top of the 1 s margin.
+    assert junction_choice(-20.0, 10.0, {(0.0, 1.85): 1.0}, lanes=lanes, time=0.1).junction.action == "yield"
+    # A car there from 4.2 s leaves 0.25 s: a fresh decision yields, a committed ego still able to stop keeps going,
+    # since it clears the car's path before the car arrives (it yields again only with no margin at all).
+    assert junction_choice(-20.0, 10.0, {(0.0, 2.2): 1.0}).junction.action == "yield"
+    going = selector()
+    assert junction_choice(-10.0, 2.0, {tuple(CROSSING): 1.0}, lanes=going).junction.action == "go"
+    assert junction_choice(-20.0, 10.0, {(0.0, 2.2): 1.0}, lanes=going, time=0.1).junction.action == "go"
+    # A decision is forgotten between episodes (time going back) and after a gap longer than ``release``.
+    assert junction_choice(-20.0, 10.0, {(0.0, 2.2): 1.0}, lanes=going, time=5.0).junction.action == "yield"

@@ -85,3 +85,28 @@ def test_bad_input_is_refused():
         Tracker(position_sigma=0.5, max_coast=-1)
     with pytest.raises(ValueError, match="Scene"):
         Tracker(position_sigma=0.5).update("not a scene")
+
+
+def test_the_tracked_scene_carries_each_tracks_covariance(scenes):
+    noisy, faults = Tracker(position_sigma=1.0), Faults(FaultSettings(position_noise=1.0), 1000)
+    for scene in scenes[:20]:
+        tracked = noisy.update(faults.perceive(scene))
+    cov = tracked.state_cov
+    ego = tracked.index_of(tracked.ego_id)
+    np.testing.assert_array_equal(cov[ego], 0.0)
+    others = np.delete(np.arange(tracked.num_agents), ego)
+    position_var = cov[others][:, [0, 1], [0, 1]]
+    # Filtered: less than the detections' 1 m^2, far from none; x and y tracked alike.
+    assert np.all((position_var > 0.05) & (position_var < 1.0)), position_var
+    # Exact detections: zero for an agent seen now, growing for one coasted.
+    exact = Tracker(position_sigma=0.0)
+    for scene in scenes[:10]:
+        exact.update(scene)
+    truth = scenes[10]
+    agent = int(next(a for a in truth.agent_ids if a != truth.ego_id))
+    keep = truth.agent_ids != agent
+    tracked = exact.update(type(truth)(truth.time, truth.dt, truth.agent_ids[keep], truth.ego_id, truth.history[keep], truth.valid[keep],
+                                       truth.size[keep], truth.lanes, truth.lane_region))  # fmt: skip
+    seen = [tracked.index_of(a) for a in tracked.agent_ids if a not in (agent, tracked.ego_id)]
+    np.testing.assert_array_equal(tracked.state_cov[seen], 0.0)
+    assert tracked.state_cov[tracked.index_of(agent), 0, 0] > 0.0

@@ -17,6 +17,7 @@ if TYPE_CHECKING:
     from tnt_plan.scene import Scene
 
 PROBABILITY_TOLERANCE = 1e-4
+CV_ACCELERATION_STD = 2.2  # m/s^2; see ConstantVelocity
 
 
 def _frozen(values, dtype=float) -> np.ndarray:
@@ -126,17 +127,26 @@ class Predictor(Protocol):
 
 class ConstantVelocity:
     """One mode: the current velocity held for the whole horizon. The simplest ``Predictor``: the
-    baseline every other is measured against, and the planner's fallback when its predictor fails."""
+    baseline every other is measured against, and the planner's fallback when its predictor fails.
 
-    def __init__(self, horizon: int = FUTURE_STEPS, dt: float = DT):
-        self.horizon, self.dt = horizon, dt
+    Its ``position_std`` is that of an unknown constant acceleration, ``acceleration_std * t^2 / 2`` along
+    and across the mode. The default 2.2 m/s^2 is the least-squares fit of that curve to the 90 % |error| / 1.645
+    of its forecasts on live validation scenes of all five scenarios, pooled (seed 1; 1.3 m at 1 s, 5.1 m at 2 s,
+    9.1 m at 3 s along).
+    """
+
+    def __init__(self, horizon: int = FUTURE_STEPS, dt: float = DT, acceleration_std: float = CV_ACCELERATION_STD):
+        if not np.isfinite(acceleration_std) or acceleration_std < 0:
+            raise ValueError(f"acceleration_std must be non-negative and finite, got {acceleration_std}")
+        self.horizon, self.dt, self.acceleration_std = horizon, dt, acceleration_std
 
     def predict(self, scene: Scene, agent_ids: Sequence[int] | None = None) -> dict[int, AgentForecast]:
         if agent_ids is None:
             agent_ids = [a for a in scene.agent_ids.tolist() if a != scene.ego_id]
         steps = np.arange(1, self.horizon + 1)[:, None] * self.dt
+        std = np.repeat(0.5 * self.acceleration_std * steps**2, 2, axis=1)[None]  # (1, T, 2)
         result = {}
         for agent in agent_ids:
             state = scene.current(int(agent))
-            result[int(agent)] = AgentForecast(int(agent), (state[:2] + steps * state[2:4])[None], np.ones(1), self.dt)
+            result[int(agent)] = AgentForecast(int(agent), (state[:2] + steps * state[2:4])[None], np.ones(1), self.dt, position_std=std)
         return result

@@ -107,6 +107,10 @@ class Scene:
     agent in them, a training window covers its centre agent. TNT needs the 150 m around each agent
     it forecasts (``TNTConfig.scene_radius``: the 130 m it reaches in 3 s at 40 m/s, plus one 20 m
     lane segment, since it reads segments whole).
+
+    **Uncertainty.** ``state_cov`` is optional: a tracker's covariance of each agent's current
+    position and velocity (``tnt_plan.tracking.Tracker`` fills it). The planner widens its collision
+    margins by it (``planner.modes.stack_modes``); None means the states are exact.
     """
 
     time: float
@@ -118,6 +122,8 @@ class Scene:
     size: np.ndarray  # (A, 2) [length, width]
     lanes: list[Lane] = field(default_factory=list)
     lane_region: tuple[np.ndarray, float] | None = None  # (centre (2,), radius) where lanes are complete
+    # (A, 4, 4) covariance of each agent's current [x, y, vx, vy] as a tracker estimates it; None: exact
+    state_cov: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         agent_ids = np.asarray(self.agent_ids)
@@ -166,6 +172,14 @@ class Scene:
             if centre.shape != (2,) or not np.all(np.isfinite(centre)) or not np.isfinite(radius) or radius < 0:
                 raise ValueError(f"lane_region must be (centre (2,), radius >= 0), finite, got {self.lane_region!r}")
             object.__setattr__(self, "lane_region", (centre, radius))
+        if self.state_cov is not None:
+            cov = np.asarray(self.state_cov, dtype=float)
+            if cov.shape != (num_agents, 4, 4):
+                raise ValueError(f"state_cov must have shape ({num_agents}, 4, 4), got {cov.shape}")
+            _finite("state_cov", cov)
+            if np.any(np.diagonal(cov, axis1=1, axis2=2) < 0) or not np.allclose(cov, np.swapaxes(cov, 1, 2)):
+                raise ValueError("state_cov must be symmetric with a non-negative diagonal")
+            object.__setattr__(self, "state_cov", cov)
         object.__setattr__(self, "agent_ids", agent_ids.astype(np.int64))
         object.__setattr__(self, "ego_id", int(self.ego_id))
         object.__setattr__(self, "history", history)

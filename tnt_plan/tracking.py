@@ -4,7 +4,9 @@ Perception hands over each step's detections as a Scene (noisy, and an agent it 
 ``Tracker.update`` keeps one constant-velocity Kalman filter per agent, per axis (state [p, v],
 measured p and v), and gives the planner the Scene of its tracks: every history column the
 filtered estimate at that step, and an agent missed now carried forward on its track for up to
-``max_coast`` steps instead of vanishing. The ego passes through as measured, and so do the others
+``max_coast`` steps instead of vanishing. The scene's ``state_cov`` is each track's covariance now
+(zero where perception reports exact positions and the agent was seen; growing while it coasts),
+so that the planner's margins widen with it. The ego passes through as measured, and so do the others
 when perception reports their positions exactly (only the missed ones are then coasted).
 
 Without it a single missed detection removes an agent, and its collision constraints, for that
@@ -108,13 +110,14 @@ class Tracker:
         """One predict + update of ``agent``'s track with the detection at ``step`` (a new track starts at it)."""
         z = np.array([[measured[0], measured[2]], [measured[1], measured[3]]])  # per axis [p, v]
         if track is None:
-            track = _Track(z.copy(), np.tile(np.diag(self.measurement_var), (2, 1, 1)), float(measured[4]), np.array(size, float), step, {})
+            start_cov = np.zeros((2, 2, 2)) if self.exact_positions else np.tile(np.diag(self.measurement_var), (2, 1, 1))
+            track = _Track(z.copy(), start_cov, float(measured[4]), np.array(size, float), step, {})
             self._tracks[agent] = track
         else:
             for _ in range(step - max(track.states)):
                 self._predict(track, dt)
             if self.exact_positions:  # nothing to smooth: the detection as it is (a filter would ring on its steps)
-                track.mean, track.cov = z.copy(), np.tile(np.diag(self.measurement_var), (2, 1, 1))
+                track.mean, track.cov = z.copy(), np.zeros((2, 2, 2))
             else:
                 gain = track.cov @ np.linalg.inv(track.cov + np.diag(self.measurement_var))  # H = I
                 track.mean = track.mean + np.einsum("aij,aj->ai", gain, z - track.mean)
@@ -143,6 +146,7 @@ class Tracker:
     def _scene(self, scene: Scene, columns: np.ndarray) -> Scene:
         ego_row = scene.index_of(scene.ego_id)
         ids, histories, valids, sizes = [scene.ego_id], [scene.history[ego_row]], [scene.valid[ego_row]], [scene.size[ego_row]]
+        covariances = [np.zeros((4, 4))]
         for agent, track in self._tracks.items():
             history = np.zeros((len(columns), 5))
             valid = np.array([step in track.states for step in columns.tolist()])
@@ -152,5 +156,9 @@ class Tracker:
             histories.append(history)
             valids.append(valid)
             sizes.append(track.size)
+            covariance = np.zeros((4, 4))
+            for axis in range(2):  # per axis [p, v] -> [x, y, vx, vy]
+                covariance[np.ix_([axis, axis + 2], [axis, axis + 2])] = 0.5 * (track.cov[axis] + track.cov[axis].T)
+            covariances.append(covariance)
         return Scene(scene.time, scene.dt, np.array(ids), scene.ego_id, np.array(histories), np.array(valids), np.array(sizes),
-                     scene.lanes, scene.lane_region)  # fmt: skip
+                     scene.lanes, scene.lane_region, np.array(covariances))  # fmt: skip

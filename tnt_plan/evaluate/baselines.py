@@ -141,4 +141,6 @@ class Oracle:
                 road.act()
                 road.step(1.0 / frequency)
             paths[:, t] = [road.vehicles[row].position for row in rows]
-        return {agent: AgentForecast(agent, paths[i][None], np.ones(1), self.dt) for i, agent in enumerate(agents)}
+        # The true future: no position error (the copy's ego repeats its last action, the only approximation).
+        exact = np.zeros((1, self.horizon, 2))
+        return {agent: AgentForecast(agent, paths[i][None], np.ones(1), self.dt, position_std=exact) for i, agent in enumerate(agents)}
