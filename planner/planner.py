@@ -88,6 +88,7 @@ class Plan:
         ``constraints.branch`` tells each row's branch; a row's weight in the QP is its ``weight``
         times its share (``planner.tree.row_shares``)
     :param junction: the go / yield decision at the junction ahead ("go", "yield"; "" where nothing crosses)
+    :param speed_allowed: the speed the lane choice allowed this step [m/s] (NaN in a fallback)
     """
 
     trajectory: np.ndarray
@@ -107,6 +108,7 @@ class Plan:
     dropped_mass: dict[int, float] = field(default_factory=dict)
     tree: ScenarioTree | None = None
     junction: str = ""
+    speed_allowed: float = np.nan
 
     @property
     def reference(self) -> np.ndarray | None:
@@ -325,6 +327,7 @@ class Planner:
             path=choice.path,
             tree=tree,
             junction=choice.junction.action if choice.junction is not None else "",
+            speed_allowed=choice.speed,
         )
 
     def _branch_rows(self, tree: ScenarioTree, nominal: np.ndarray, ego_size) -> tuple[CollisionConstraints, np.ndarray, np.ndarray]:

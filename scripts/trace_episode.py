@@ -1,4 +1,5 @@
-"""Print one closed-loop episode step by step: the ego, its two nearest vehicles, the plan's first control and lane.
+"""Print one closed-loop episode step by step: the ego, its two nearest vehicles, the plan's first control and lane,
+the speed the lane choice allowed, the junction decision and the widest collision margin.
 
     python scripts/trace_episode.py roundabout 1046 --from 6.0           # TNT-MPC, the scoreboard's traffic
     python scripts/trace_episode.py highway 1070 --predictor cv --from 0
@@ -42,8 +43,11 @@ def main() -> None:
         if step * DT >= args.start - 1e-9:
             others = sorted((v for v in env.unwrapped.road.vehicles if v is not ego), key=lambda v: np.linalg.norm(v.position - ego.position))[:2]
             near = " ".join(f"[d={np.linalg.norm(v.position - ego.position):.1f} at {v.position.round(1)} v={v.speed:.1f} h={v.heading:.2f} {v.lane_index[:2]}]" for v in others)
+            rows = plan.constraints
+            margin = f"{rows.margin.max():.2f}" if rows.count else "-"
             print(f"t={step * DT:.1f} ego {ego.position.round(1)} v={ego.speed:.2f} h={ego.heading:.2f} {ego.lane_index} "
-                  f"u={plan.controls[0].round(2)} {plan.status} follows {plan.lane_id} | {near}")  # fmt: skip
+                  f"u={plan.controls[0].round(2)} {plan.status} follows {plan.lane_id} allowed={plan.speed_allowed:.1f} "
+                  f"junction={plan.junction or '-'} rows={rows.count} max_margin={margin} | {near}")  # fmt: skip
         _, _, terminated, truncated, _ = env.step(action)
         if ego.crashed:
             print(f"collision at {step * DT:.1f} s")

@@ -96,3 +96,16 @@ def test_the_intersection_tunes_its_own_drivers_not_every_later_envs():
     assert (IDMVehicle.DISTANCE_WANTED, IDMVehicle.COMFORT_ACC_MAX, IDMVehicle.COMFORT_ACC_MIN) == before
     assert hand_ego_to_idm(env).DISTANCE_WANTED == 7, "the IDM ego drives like the intersection's traffic"
     env.close()
+
+
+@pytest.mark.parametrize("scenario", list(SCENARIOS))
+def test_the_connected_lanes_neighbour_search_is_on_by_default_and_can_be_switched_off(scenario):
+    env = make_env(scenario, seed=0)
+    assert env.unwrapped.config["neighbour_vehicles_connected_lanes"] is True
+    assert env.unwrapped.road.neighbour_vehicles_connected_lanes is True, "highway-env's reset sets it on the road"
+    env.close()
+    env = make_env(scenario, seed=0, neighbour_vehicles_connected_lanes=False)
+    assert env.unwrapped.road.neighbour_vehicles_connected_lanes is False
+    env.reset(seed=1)
+    assert env.unwrapped.road.neighbour_vehicles_connected_lanes is False, "a new episode keeps the caller's choice"
+    env.close()

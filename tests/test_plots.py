@@ -104,6 +104,17 @@ def test_scoreboard_from_hand_made_reports(small_reports, tmp_path):
     assert rgb.shape[1] > rgb.shape[0]  # landscape, like the README's other figures
 
 
+def test_scoreboard_hatches_the_at_fault_collisions(small_reports, tmp_path):
+    unknown = pixels(plots.scoreboard_figure(small_reports, tmp_path / "unknown.png"))  # reports from before the split: "?"
+    for r in small_reports:
+        r["aggregate"]["at_fault_collision_rate"] = r["aggregate"]["collision_rate"] / 2
+    hatched = pixels(plots.scoreboard_figure(small_reports, tmp_path / "hatched.png"))
+    assert unknown.shape == hatched.shape and (unknown != hatched).any(axis=2).mean() > 0.002
+    small_reports[1]["aggregate"]["at_fault_collision_rate"] = "half"
+    with pytest.raises(ValueError, match="at_fault_collision_rate of report 1"):
+        plots.scoreboard_figure(small_reports, tmp_path / "bad.png")
+
+
 @pytest.mark.parametrize("n", [1, 50, 100, 1000])
 def test_wilson_intervals_hold_the_rate_at_0_and_100_percent(n):
     for rate in (0.0, 1.0, 0.5):

@@ -503,17 +503,21 @@ def _drive_report(args: argparse.Namespace) -> int:
         def num(value, digits=2):
             return "-" if value is None else f"{value:.{digits}f}"
 
+        def percent(key):  # a report from before the at-fault split lacks the key: n/a
+            return "n/a" if a.get(key) is None else f"{100 * a[key]:.0f} %"
+
         rows.append(
-            f"| {report['scenario']} | {label} | {a['episodes']} | {100 * a['collision_rate']:.0f} % | {100 * a['off_road_rate']:.0f} % |"
+            f"| {report['scenario']} | {label} | {a['episodes']} | {percent('at_fault_collision_rate')} / {100 * a['collision_rate']:.0f} % |"
+            f" {percent('background_collision_rate')} | {100 * a['off_road_rate']:.0f} % |"
             f" {100 * a['completion_rate']:.0f} % | {num(a['mean_speed'], 1)} | {num(a['mean_distance'], 0)} | {num(a['mean_rms_jerk'])} |"
             f" {num(a['max_lateral_acceleration'])} | {num(a['min_ttc'])} | {num(a['min_gap'], 1)} | {ms(a['planner_time_median'])} |"
             f" {ms(a['planner_time_p99'])} | {a['fallbacks']} | {num(a['real_time_factor'], 1)} | {num(a['prediction_min_ade'])} / {num(a['prediction_min_fde'])} |"
         )
     print(
-        "| scenario | policy | episodes | collisions | off-road | completed | mean speed (m/s) | distance (m) | RMS jerk | "
+        "| scenario | policy | episodes | collisions: at fault / all | background crashes | off-road | completed | mean speed (m/s) | distance (m) | RMS jerk | "
         "max lat. acc. | min TTC (s) | min gap (m) | plan median (ms) | plan p99 (ms) | fallbacks | x real time | minADE / minFDE |"
     )
-    print("|" + "---|" * 17)
+    print("|" + "---|" * 18)
     print("\n".join(rows))
     if args.plot is not None:
         print(f"figure: {args.plot}", file=sys.stderr)
@@ -690,9 +694,12 @@ def build_parser() -> argparse.ArgumentParser:
     sweep.add_argument("--quiet", action="store_true")
     sweep.set_defaults(run=_fault_sweep)
 
-    report = commands.add_parser("drive-report", help="a markdown table of drive --json reports")
+    report = commands.add_parser(
+        "drive-report", help="a markdown table of drive --json reports (collisions: the ego at fault / all, docs/collisions.md; "
+        "background crashes: episodes where other vehicles crashed into each other; n/a for reports from before these existed)",
+    )  # fmt: skip
     report.add_argument("reports", type=Path, nargs="+")
-    report.add_argument("--plot", type=Path, help="also draw the scoreboard (collision, off-road, completion, speed) as this PNG")
+    report.add_argument("--plot", type=Path, help="also draw the scoreboard (collisions, at fault hatched; off-road, completion, speed) as this PNG")
     report.set_defaults(run=_drive_report)
 
     bench = commands.add_parser("bench", help="benchmarks")

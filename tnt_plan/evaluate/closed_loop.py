@@ -16,6 +16,7 @@ from highway_env.envs.exit_env import ExitEnv
 from tqdm import tqdm
 
 from tnt_plan.engines import run_jobs
+from tnt_plan.evaluate.collisions import CollisionMonitor
 from tnt_plan.evaluate.metrics import driving_metrics
 from tnt_plan.evaluate.faults import Faults, FaultSettings
 from tnt_plan.evaluate.video import check_explain, draw_frame, save_frame, save_video, screen_config
@@ -163,6 +164,7 @@ def run_episode(task: EpisodeTask, weights: str | bytes | None = None) -> dict:
     recorder = driver.recorder if driver is not None else SceneRecorder()
     if driver is None:
         recorder.reset(env)
+    monitor = CollisionMonitor(env)  # after the IDM hand-over: it follows the ego in place now
     frames, plan_times, solve_times, forecasts, fallbacks, fallback_reasons, prediction_faults = [], [], [], [], 0, {}, {}
     tree_steps = 0
     crashed = off_road = terminated = truncated = exited = False
@@ -198,6 +200,7 @@ def run_episode(task: EpisodeTask, weights: str | bytes | None = None) -> dict:
         _, _, terminated, truncated, _ = env.step(action)
         if driver is None:
             recorder.record(env)
+        monitor.update(env)
         vehicle = env.unwrapped.vehicle
         crashed = crashed or bool(vehicle.crashed)
         off_road = off_road or not bool(vehicle.on_road)
@@ -209,10 +212,18 @@ def run_episode(task: EpisodeTask, weights: str | bytes | None = None) -> dict:
         recorder.record(env)
     ids, states, valid, size = recorder.tracks()
     others = ids != EGO_ID
+    # The loop stops at the first crash, so the env still holds that step: classify it, with the recorder's ids.
+    agent_of = {id(recorder.vehicle(int(agent))): int(agent) for agent in ids}
+    collision = monitor.classify(env, lambda v: agent_of.get(id(v))) if crashed else None
     result = {
         **asdict(task),
         "steps": recorder.step,
         "collision": crashed,
+        "collision_at_fault": bool(collision and collision.at_fault),
+        "collision_kind": collision.kind if collision else None,
+        "collision_with": list(collision.others) if collision else None,
+        "background_collision": monitor.background_collision,
+        "background_crashed_vehicles": monitor.background_crashed_vehicles,
         "off_road": off_road,
         "completed": completed(env, crashed, off_road, truncated or recorder.step >= steps, terminated, exited),
         **driving_metrics(states[~others][0], states[others], valid[others], DT, lengths=(float(size[~others][0, 0]), size[others, 0])),
@@ -281,9 +292,18 @@ def aggregate(results: list[dict]) -> dict:
         return [r[key] for r in results if r.get(key) is not None]
 
     times, p99, solve, solve_p99 = (known(k) for k in ("planner_time_median", "planner_time_p99", "plan_time_median", "plan_time_p99"))
+
+    def rate(key, value=None):  # None if an episode predates the key (a report extended after the change)
+        if not all(key in r for r in results):
+            return None
+        return float(np.mean([bool(value(r) if value else r[key]) for r in results]))
+
     return {
         "episodes": len(results),
         "collision_rate": float(np.mean([r["collision"] for r in results])),
+        "at_fault_collision_rate": rate("collision_at_fault"),
+        "not_at_fault_collision_rate": rate("collision_at_fault", lambda r: r["collision"] and not r["collision_at_fault"]),
+        "background_collision_rate": rate("background_collision"),
         "off_road_rate": float(np.mean([r["off_road"] for r in results])),
         "completion_rate": float(np.mean([r["completed"] for r in results])),
         "mean_speed": mean("mean_speed"),

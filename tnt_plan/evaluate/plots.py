@@ -162,6 +162,8 @@ def _index_reports(reports: list[dict]) -> dict[tuple[str, str], dict]:
         for field in AGGREGATE_KEYS:
             # mean_speed is None for a report of zero-length episodes; the rates and counts always exist.
             _number(aggregate[field], f"{field} of {_name(report, index)}", optional=field == "mean_speed")
+        # Absent or None in reports driven before collisions were classified (drawn as "?").
+        _number(aggregate.get("at_fault_collision_rate"), f"at_fault_collision_rate of {_name(report, index)}", optional=True)
         key = (str(report["scenario"]), policy_label(report))
         if key in cells:
             raise ValueError(f"two reports for scenario {key[0]!r} and policy {key[1]!r}")
@@ -196,8 +198,29 @@ def _wilson(rate: float, n: int, z: float = 1.96) -> tuple[float, float]:
 # closed loop
 
 
+def _at_fault_part(axes, groups: Sequence[str], series: Sequence[str], value: Callable, total: Callable, error: Callable) -> bool:
+    """Hatch the at-fault part of each collision bar that ``_grouped_bars`` drew; a "?" above the
+    whisker of a non-zero bar whose report has no at-fault rate (driven before the split). True if any "?"."""
+    unknown = False
+    width = 0.8 / len(series)
+    for i, name in enumerate(series):
+        offsets = np.arange(len(groups)) + (i - (len(series) - 1) / 2) * width
+        for x, group in zip(offsets, groups):
+            if not total(group, name):  # no bar, or no collision to split
+                continue
+            part = value(group, name)
+            if part is None:
+                unknown = True
+                axes.annotate("?", (x, error(group, name)[1]), xytext=(0, 1), textcoords="offset points", ha="center", va="bottom",
+                              fontsize=8, color="0.3", zorder=4)  # fmt: skip
+            elif part > 0:
+                axes.bar(x, part, width * 0.92, fill=False, hatch="////", edgecolor="white", linewidth=0, zorder=2.5)
+    return unknown
+
+
 def scoreboard_figure(reports: list[dict], path: str | Path) -> Path:
-    """The closed-loop scoreboard: collision, off-road and completion rate and mean speed, per scenario and policy.
+    """The closed-loop scoreboard: collision (the ego at fault hatched), off-road and completion rate and mean speed,
+    per scenario and policy.
 
     :param reports: the JSON reports written by ``tnt-plan drive --json``, one per scenario and policy
     :param path: the PNG to write
@@ -212,6 +235,9 @@ def scoreboard_figure(reports: list[dict], path: str | Path) -> Path:
     def rate(key: str) -> Callable:
         return lambda s, p: None if (s, p) not in cells else cells[s, p]["aggregate"][key]
 
+    def at_fault(s: str, p: str) -> float | None:
+        return cells[s, p]["aggregate"].get("at_fault_collision_rate")
+
     def interval(key: str) -> Callable:
         return lambda s, p: _wilson(cells[s, p]["aggregate"][key], int(cells[s, p]["aggregate"]["episodes"]))
 
@@ -223,12 +249,17 @@ def scoreboard_figure(reports: list[dict], path: str | Path) -> Path:
     ]
     for ax, (key, label, is_rate) in zip(axes.flat, panels):
         _grouped_bars(ax, scenarios, policies, rate(key), colors, error=interval(key) if is_rate else None)
+        if key == "collision_rate":
+            unknown = _at_fault_part(ax, scenarios, policies, at_fault, rate(key), interval(key))
         ax.set_ylabel(label)
         if is_rate:
             # Room for the whiskers, but never above 100 %: rare events keep a readable scale.
             ax.set_ylim(0, min(1.04, ax.get_ylim()[1] * 1.05))
             ax.yaxis.set_major_formatter(PercentFormatter(1.0, decimals=0))
         ax.set_title(label.split(" (")[0], loc="left", fontsize=10)
+    # Above the panel, where it never covers a bar (as the machine caption does).
+    _caption(axes[0, 0], "whole bar: all collisions; hatched: the ego at fault (docs/collisions.md)"
+             + ("\n?: a report from before collisions were classified" if unknown else ""))  # fmt: skip
     _caption(axes[0, 1], _machines(cells.values()))
     handles, labels = axes[0, 0].get_legend_handles_labels()
     # Below the panels: a legend above them would fight the title for the same strip.

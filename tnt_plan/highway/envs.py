@@ -144,6 +144,11 @@ _BASE_CONFIG = {
     "policy_frequency": POLICY_FREQUENCY,
     "simulation_frequency": POLICY_FREQUENCY,
     "offscreen_rendering": True,
+    # highway-env 1.12's fixed neighbour search: a driver also sees the vehicles on the connected
+    # lane segments ahead and behind, not only on its own segment, so it no longer drives into a car
+    # just past a segment boundary (HighwayEnv PR 667; on in its newest ids, intersection-v2,
+    # roundabout-v1, ...). AbstractEnv.reset sets it on the road of every scenario here.
+    "neighbour_vehicles_connected_lanes": True,
 }
 
 for _name, _cls in SCENARIOS.items():
