@@ -81,9 +81,10 @@ class CollisionSettings:
         margin of the ego: each row's margin grows by kappa sigma, sigma the mode's position uncertainty
         along the row's normal at that step (``ForecastModes.covariance``) and kappa the standard normal's
         (1 - risk_level) quantile, 1.64 at 5 % as in Nair et al.'s multimodal SMPC; 0.5 (kappa 0) ignores it
-    :param max_uncertainty_margin: the most kappa sigma adds to a row [m]: cars centred in adjacent 4 m lanes are
-        2 m apart, and a wider margin would put every car beside the ego inside its rows (an unlikely mode's 3 s
-        error reaches 3 m)
+    :param max_uncertainty_margin: the most kappa sigma adds to a row [m]. An unlikely mode's 3 s error reaches 3 m,
+        and cars centred in adjacent 4 m lanes are 2 m apart. On development seeds 0-29 of the roundabout, 1 m
+        had the ego speed into the ring to clear a ring car's widened rows and leave the road in 2 of 30
+        episodes; 0.5 m in none
     :param gate: rows are built only where the rectangles are closer than this at the
         linearisation point [m]; farther ones cannot bind within one step's correction
     :param rows_per_step: R, the most collision rows per step (closest first)
@@ -100,7 +101,7 @@ class CollisionSettings:
 
     margin: float = 0.3
     risk_level: float = 0.05
-    max_uncertainty_margin: float = 1.0
+    max_uncertainty_margin: float = 0.5
     gate: float = 8.0
     rows_per_step: int = 12
     merge_angle: float = float(np.deg2rad(15.0))
@@ -163,19 +164,21 @@ class JunctionSettings:
     """The go / yield decision at a junction (``planner.junction``).
 
     :param time_margin: the ego goes first only if it clears a crossing mode's path this long before the mode
-        arrives, and lets a mode go first only if it leaves this long before the ego arrives [s]: about the
-        forecast's 1 s position error of 0.4 m at junction speeds, plus a human driver's reaction time
+        arrives, and lets a mode go first only if it leaves this long before the ego arrives [s]; the collision rows
+        keep the distance itself. On intersection development seeds 0-39, 1 s gave 5.2 m/s and 0.5 s 5.35 m/s,
+        with no more collisions
     :param hysteresis: a yielding ego needs this much more margin to go [s], so that the decision does not flip
         while the forecast's arrival times move by a step or two
-    :param go_acceleration: the acceleration the ego is assumed to clear a junction at: the comfort rate its
-        speed reference ramps at (``PlannerConfig.comfort_acceleration``) [m/s^2]
+    :param go_acceleration: the acceleration the ego is assumed to clear a junction at [m/s^2]: the firm rate
+        it yields at (``LaneChoiceSettings.yield_deceleration``), between the speed reference's comfortable 2
+        and the ego's 5 (2 gave 5.2 m/s on the same seeds, 3 gave 5.3, no more collisions)
     :param gap: clearance kept between the ego and a crossing car along the ego's path [m]
     :param release: a decision outlives a conflict the forecasts drop for this long [s]
     """
 
-    time_margin: float = 1.0
+    time_margin: float = 0.5
     hysteresis: float = 0.5
-    go_acceleration: float = 2.0
+    go_acceleration: float = 3.0
     gap: float = 1.0
     release: float = 0.5
 

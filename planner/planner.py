@@ -267,6 +267,8 @@ class Planner:
         if config.max_branches > 1:
             follower = followers(modes, nominal[0, :2], float(nominal[0, 2]), float(ego_size[0]))
             eligible = eligible_modes(modes, follower, nominal[1:, 2])
+            if choice.junction is not None:  # and crossing traffic whose modes disagree on who goes first at the junction
+                eligible |= np.isin(modes.agent_id, modes.agent_id[choice.junction.blocking])
             tree = build_tree(modes, rows.mode_clearance, eligible, max_branches=config.max_branches, settings=config.tree,
                               limiting=choice.limiting_modes())  # fmt: skip
         # Each branch follows the speed its own futures allow.

@@ -14,8 +14,11 @@ The rules, with their reasons (docs/planner.md, "The scenario tree"):
   not following it. A branch's contingency is to brake, and braking keeps clear of a car that
   cuts in, merges or slows ahead; it does not keep clear of a crossing or oncoming car, whose
   path the ego may be standing in when it stops (in the first closed-loop runs, branching on
-  crossing traffic at the intersection tripled the collisions: BENCHMARKS.md). Followers are left
-  out because the ego does not answer them (their rows stay weak).
+  crossing traffic at the intersection tripled the collisions: BENCHMARKS.md). The exception is
+  crossing traffic whose modes disagree on who goes first at the junction ahead (``planner.junction``,
+  ``Decision.blocking``): there the yield branch stops before the junction (``LaneChoice.stop_given``),
+  out of the crossing car's path, and the go branch crosses. Followers are left out because the ego
+  does not answer them (their rows stay weak).
 - **Branching agents.** Those whose modes disagree most about the ego's way: the variance
   P(in) (1 - P(in)) of "in the way" under the agent's kept modes, largest first. An agent whose
   two groups stay within ``split_distance`` of each other until less than ``MIN_BRANCH_STEPS``

@@ -1,6 +1,7 @@
 #!/usr/bin/env bash
 # The closed-loop scoreboard of BENCHMARKS.md: every scenario, every policy, the same seeds.
-# EPISODES per cell (50), and twice that for highway TNT-MPC, whose target is zero collisions in 100.
+# EPISODES per cell (50), and twice that for TNT-MPC on the highway, the intersection and the roundabout, whose
+# targets are counted in 100 episodes (issue 31).
 # `drive` keeps a finished report with enough episodes, extends a shorter one and resumes an interrupted
 # one; it refuses a report of another cell or other TNT weights (delete it to redrive).
 set -u
@@ -18,7 +19,7 @@ drive() {  # drive EPISODES OUT ARGS...
 for scenario in highway intersection roundabout merge exit; do
   for predictor in tnt cv oracle none; do
     episodes=$EPISODES
-    if [ "$scenario$predictor" = highwaytnt ]; then episodes=$((2 * EPISODES)); fi
+    case "$scenario$predictor" in highwaytnt | intersectiontnt | roundabouttnt) episodes=$((2 * EPISODES)) ;; esac
     drive "$episodes" runs/drive/${scenario}_mpc_${predictor}.json --scenario $scenario --predictor $predictor
   done
   drive "$EPISODES" runs/drive/${scenario}_idm.json --scenario $scenario --policy idm

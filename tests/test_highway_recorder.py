@@ -40,7 +40,7 @@ def test_merge_first_frame_masks_and_stable_ids():
 
 
 def test_intersection_vehicles_appear_and_disappear():
-    env = make_env("intersection", seed=3, spawn_probability=1.0, duration=30)
+    env = make_env("intersection", seed=3, spawn_probability=1.0, duration=30, neighbour_vehicles_connected_lanes=False)  # the traffic it was written for
     recorder = SceneRecorder(history_steps=10, agent_range=1000.0)
     recorder.reset(env)
     seen = {}

@@ -89,3 +89,21 @@ def test_junction_settings_are_checked():
         JunctionSettings(time_margin=-1.0)
     with pytest.raises(ValueError, match="junction"):
         PlannerConfig(junction="fast")
+
+
+def test_the_tree_branches_on_who_goes_first():
+    """Two futures of the crossing car, one on the path when the ego arrives (0.3), one turning away (0.7): the
+    yield branch stops before the junction, the go branch crosses, and they share their first controls."""
+    scene, forecasts = junction_scene()
+    crossing = forecasts[1].trajectories[0]
+    away = crossing * np.array([1.0, -1.0]) + np.array([0.0, -24.0])  # the mirror image: southwards, off the path
+    forecasts = {1: AgentForecast(1, np.stack([away, crossing]), np.array([0.7, 0.3]))}
+    planner = Planner(predictor=_NoPredictor(), config=PlannerConfig(max_branches=2), strict=True)
+    plan = planner.plan(scene, forecasts)
+    tree = plan.tree
+    assert tree is not None and tree.count == 2
+    ends = tree.trajectories[:, -1, 0]
+    stops = [b for b in range(2) if tree.keep[b][1]]  # the branch that keeps the crossing mode
+    goes = [b for b in range(2) if not tree.keep[b][1]]
+    assert tree.trajectories[stops[0], :, 0].max() <= -2.5 + 0.3 and ends[goes[0]] > ends[stops[0]] + 3.0
+    np.testing.assert_array_equal(tree.controls[0, : tree.shared_steps], tree.controls[1, : tree.shared_steps])

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 from test_planner_integration import two_lane_scene  # lanes a:b:0 (y = 0) and a:b:1 (y = 4), the ego at the origin in lane 0
 
-from planner.config import LaneChoiceSettings
+from planner.config import JunctionSettings, LaneChoiceSettings
 from planner.errors import PlanningError
 from planner.lane_choice import LaneSelector
 from planner.lanes import LaneGraph
@@ -34,8 +34,12 @@ def road(agents: dict):
     return LaneGraph(scene.lanes), stack_modes(scene, constant_velocity(scene), N, epsilon=0.0)
 
 
+# The junction tests' arithmetic assumes a 1 s time margin and a 2 m/s^2 go acceleration (not the defaults).
+JUNCTION = JunctionSettings(time_margin=1.0, hysteresis=0.5, go_acceleration=2.0)
+
+
 def selector(**settings):
-    return LaneSelector(LaneChoiceSettings(**settings), desired_speed=30.0, horizon=N, dt=DT, vehicle_length=5.0)
+    return LaneSelector(LaneChoiceSettings(**settings), desired_speed=30.0, horizon=N, dt=DT, vehicle_length=5.0, junction=JUNCTION)
 
 
 SLOW_AHEAD = {1: (30.0, 0.0, 12.0, 0.0, 0.0)}  # 12 m/s, 30 m ahead in the ego's lane

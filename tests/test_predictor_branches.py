@@ -97,7 +97,7 @@ def test_a_roundabout_agent_gets_a_mode_on_every_way_that_holds_its_mass():
     and keeps one on each way."""
     from tnt_plan.highway import SceneRecorder, make_env
 
-    env = make_env("roundabout", seed=2)
+    env = make_env("roundabout", seed=2, neighbour_vehicles_connected_lanes=False)  # the traffic the scene was found in
     recorder = SceneRecorder()
     recorder.reset(env)
     for _ in range(30):
