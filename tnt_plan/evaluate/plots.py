@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import json
 import math
+import textwrap
 from collections import Counter
 from collections.abc import Callable, Iterable, Sequence
 from pathlib import Path
@@ -264,7 +265,9 @@ def scoreboard_figure(reports: list[dict], path: str | Path) -> Path:
     handles, labels = axes[0, 0].get_legend_handles_labels()
     # Below the panels: a legend above them would fight the title for the same strip.
     figure.legend(handles, labels, loc="outside lower center", ncols=len(policies), frameon=False)
-    figure.suptitle(f"Closed loop, {_episode_note(cells)}; whiskers: 95 % Wilson interval of a rate", fontsize=11)
+    # Wrapped: with several cells of other episode counts the note outgrows one line of the figure.
+    title = textwrap.fill(f"Closed loop, {_episode_note(cells)}; whiskers: 95 % Wilson interval of a rate", width=130)
+    figure.suptitle(title, fontsize=11)
     return _save(figure, path)
 
 
