@@ -78,10 +78,11 @@ def test_drive_reports(corruption, tmp_path, capsys):
 
 @pytest.mark.parametrize("corruption", CORRUPTIONS)
 def test_drive_report_timings(corruption, tmp_path, capsys):
-    from tnt_plan.evaluate.drive_reports import split_timings, timings_path
+    from tnt_plan.evaluate.drive_reports import merge_timings, split_timings, timings_path
 
     path = tmp_path / "report.json"
-    report, timings = split_timings(json.loads(DRIVE_REPORT.read_text()))
+    whole = merge_timings(json.loads(DRIVE_REPORT.read_text()), json.loads(timings_path(DRIVE_REPORT).read_text()))
+    report, timings = split_timings(whole)
     path.write_text(json.dumps(report))
     timings_file = timings_path(path)
     timings_file.write_bytes(CORRUPTIONS[corruption](json.dumps(timings).encode()))

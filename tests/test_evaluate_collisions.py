@@ -10,7 +10,7 @@ from tnt_plan.evaluate.closed_loop import EpisodeTask, aggregate, run_episode
 from tnt_plan.evaluate.collisions import CollisionMonitor, comfort_deceleration, polygon_gap
 from tnt_plan.highway import continuous_action, make_env
 
-OLD_REPORT = Path(__file__).resolve().parents[1] / "docs" / "results" / "drive" / "intersection_idm.json"
+OLD_REPORT = Path(__file__).resolve().parents[1] / "docs" / "results" / "drive_previous" / "intersection_mpc_tnt.json"  # driven before the split
 NEW_KEYS = ("collision_at_fault", "collision_kind", "collision_with", "background_collision", "background_crashed_vehicles")
 
 

@@ -9,7 +9,9 @@ REPORT = Path(__file__).resolve().parents[1] / "docs" / "results" / "drive" / "m
 
 
 def test_split_then_merge_gives_the_report_back():
-    report = json.loads(REPORT.read_text())
+    # The report on disk has no timings (drive writes them beside it): the whole one is the two merged.
+    report = merge_timings(json.loads(REPORT.read_text()), json.loads(timings_path(REPORT).read_text()))
+    assert report["aggregate"]["planner_time_median"] is not None
     reproducible, timings = split_timings(report)
     assert not any(key in reproducible["aggregate"] for key in TIMING_KEYS)
     assert not any(key in episode for episode in reproducible["episodes"] for key in TIMING_KEYS)

@@ -51,6 +51,6 @@ def merge_timings(report: dict, timings: dict | None) -> dict:
     per_episode = timings.get("episodes", {})
     return {
         **report,
-        "aggregate": {**timings.get("aggregate", {}), **report["aggregate"]},
+        "aggregate": {**dict.fromkeys(TIMING_KEYS), **timings.get("aggregate", {}), **report["aggregate"]},
         "episodes": [{**per_episode.get(str(e["seed"]), dict.fromkeys(TIMING_KEYS)), **e} for e in report["episodes"]],
     }
