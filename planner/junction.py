@@ -25,8 +25,10 @@ from dataclasses import dataclass
 import numpy as np
 
 from planner.config import JunctionSettings
+from planner.modes import ForecastModes
 
 GO, YIELD = "go", "yield"
+JUNCTION_LENGTH = 60.0  # m past the entry in which a crossing mode conflicts: the junction, not the next one
 
 
 @dataclass(frozen=True)
@@ -56,6 +58,28 @@ class Conflicts:
         """The conflicts of the modes ``keep`` (M,) bool selects."""
         chosen = keep[self.mode]
         return Conflicts(*(getattr(self, name)[chosen] for name in ("mode", "arrive", "leave", "s", "width", "stays")))
+
+
+def find_conflicts(s_items, e_items, crossing, times, lane_width: float, entry: float, modes: ForecastModes,
+                   check_probability: float) -> Conflicts:  # fmt: skip
+    """The likely modes (at least ``check_probability``) that cross the path beyond ``entry`` (within ``JUNCTION_LENGTH``):
+    when each first and last overlaps the path there, and where.
+
+    :param s_items: (M, S) the mode samples' arc length along the path; :param e_items: (M, S) their lateral offset
+    :param crossing: (M, S) whether each sample moves across the path; :param times: (S,) the samples' times [s]
+    """
+    overlap = np.abs(e_items) < 0.5 * lane_width + 0.5 * modes.size[:, 1, None]
+    beyond = (s_items > entry) & (s_items < entry + JUNCTION_LENGTH)
+    on_path = overlap & beyond
+    entering = on_path & crossing
+    likely = modes.probability >= check_probability
+    chosen = np.flatnonzero(likely & entering.any(axis=1) & ~on_path[:, 0])  # already on it now: a leader, not a crossing
+    first = entering[chosen].argmax(axis=1)
+    # The mode leaves the path at the first sample after it entered that is off it again.
+    gone = ~on_path[chosen] & (np.arange(len(times)) > first[:, None])
+    stays = ~gone.any(axis=1)
+    last = np.where(stays, len(times) - 1, gone.argmax(axis=1) - 1)
+    return Conflicts(chosen, times[first], times[last], s_items[chosen, first], modes.size[chosen, 1], stays)
 
 
 def time_to_travel(distance: np.ndarray, speed: float, acceleration: float, top_speed: float) -> np.ndarray:
@@ -119,9 +143,13 @@ class JunctionDecision:
             return GO
         return YIELD
 
+    def stop_at(self, entry: float) -> float:
+        """Where a yielding ego's centre stops: its front at ``entry`` [m of arc]."""
+        return entry - 0.5 * self.ego_length
+
     def can_stop(self, s_ego: float, speed: float, entry: float) -> bool:
         """Whether the ego can still stop with its front at ``entry`` braking at ``yield_deceleration``."""
-        return entry - 0.5 * self.ego_length - s_ego >= speed**2 / (2.0 * self.yield_deceleration)
+        return self.stop_at(entry) - s_ego >= speed**2 / (2.0 * self.yield_deceleration)
 
     def decide(self, conflicts: Conflicts, count: int, *, s_ego: float, speed: float, top_speed: float, entry: float, time: float) -> Decision:
         """This step's decision, given the step's conflicts (of ``count`` modes) and the last step's decision."""
@@ -130,7 +158,7 @@ class JunctionDecision:
             self.reset()
         self.last_time = time
         blocking = np.zeros(count, dtype=bool)
-        stop = entry - 0.5 * self.ego_length
+        stop = self.stop_at(entry)
         if conflicts.count == 0:
             # A conflict a forecast drops for a step or two is kept: the decision outlives it by ``release``.
             if time - self.last_conflict > s.release:

@@ -12,7 +12,7 @@ import numpy as np
 
 from planner.config import JunctionSettings, LaneChoiceSettings
 from planner.errors import PlanningError
-from planner.junction import GO, YIELD, Conflicts, Decision, JunctionDecision
+from planner.junction import GO, YIELD, Decision, JunctionDecision, find_conflicts
 from planner.lanes import LaneGraph, ReferencePath
 from planner.modes import ForecastModes
 from planner.route import RouteEdge
@@ -77,7 +77,7 @@ class LaneChoice:
             return np.inf
         action = decider.evaluate(conflicts.only(keep), s_ego=s_ego, speed=speed, top_speed=top_speed, entry=entry,
                                   margin=decider.settings.time_margin)  # fmt: skip
-        return entry - 0.5 * decider.ego_length if action == YIELD else np.inf
+        return decider.stop_at(entry) if action == YIELD else np.inf
 
 
 # Fixed choices of the lane choice (the tunable ones are in LaneChoiceSettings).
@@ -90,7 +90,6 @@ ENTRY_LOOKAHEAD = 2.0  # s past the forecasts, each mode at its last velocity, t
 CROSSING_SPEED = 1.0  # m/s; a mode moving faster than this ...
 CROSSING_ANGLE = np.pi / 4  # ... more than this off the path's direction crosses it
 ROUTE_SPEED_FLOOR = 0.5  # waiting for a gap the route needs, the ego keeps at least this share of the lane's speed
-JUNCTION_LENGTH = 60.0  # m past the entry in which a crossing mode conflicts: the junction, not the next one
 LIMITING = 0.5  # m/s; a mode that takes more than this off a lane's speed changes the ego's plan (planner.tree)
 
 
@@ -213,7 +212,7 @@ class LaneSelector:
         # The junction ahead: go or yield, on the target's path (the one whose entry and samples were read).
         decision, stop, stop_for = None, np.inf, None
         if np.isfinite(entry) and chosen == target:
-            conflicts = self._conflicts(s_items, e_items, crossing, times, graph.width[target], entry, modes)
+            conflicts = find_conflicts(s_items, e_items, crossing, times, graph.width[target], entry, modes, self.settings.check_probability)
             top_speed = max(desired[chosen], 1.0)
             decision = self.junction.decide(conflicts, modes.count, s_ego=float(s_ego[0]), speed=speed, top_speed=top_speed, entry=entry, time=time)
             stop = decision.stop
@@ -233,22 +232,6 @@ class LaneSelector:
             stop=stop,
             stop_for=stop_for,
         )
-
-    def _conflicts(self, s_items, e_items, crossing, times, lane_width: float, entry: float, modes: ForecastModes) -> Conflicts:
-        """The likely modes (``check_probability``) that cross the path beyond ``entry`` (within ``JUNCTION_LENGTH``):
-        when each first and last overlaps the path there, and where."""
-        overlap = np.abs(e_items) < 0.5 * lane_width + 0.5 * modes.size[:, 1, None]
-        beyond = (s_items > entry) & (s_items < entry + JUNCTION_LENGTH)
-        on_path = overlap & beyond
-        entering = on_path & crossing
-        likely = modes.probability >= self.settings.check_probability
-        chosen = np.flatnonzero(likely & entering.any(axis=1) & ~on_path[:, 0])  # already on it now: a leader, not a crossing
-        first = entering[chosen].argmax(axis=1)
-        # The mode leaves the path at the first sample after it entered that is off it again.
-        gone = ~on_path[chosen] & (np.arange(len(times)) > first[:, None])
-        stays = ~gone.any(axis=1)
-        last = np.where(stays, len(times) - 1, gone.argmax(axis=1) - 1)
-        return Conflicts(chosen, times[first], times[last], s_items[chosen, first], modes.size[chosen, 1], stays)
 
     def _target(self, graph: LaneGraph, position, heading: float, on_route: set[int], route, time: float) -> tuple[int, int, int]:
         """The lane the ego is in, the lane kept from the last step, and the lane its path starts in."""
