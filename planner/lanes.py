@@ -7,6 +7,7 @@ width, speed_limit); nothing touches the simulator.
 
 from __future__ import annotations
 
+import bisect
 import functools
 import re
 from collections.abc import Sequence
@@ -112,6 +113,54 @@ class ReferencePath:
         segment, along, tangent, offset = segments[rows, best], along[rows, best], tangent[rows, best], offset[rows, best]
         lateral = tangent[:, 0] * offset[:, 1] - tangent[:, 1] * offset[:, 0]
         return self.arc[segment] + along, lateral
+
+    @functools.cached_property
+    def _lists(self) -> tuple[list, list, list]:
+        """points, arc, segment tangents and lengths as Python lists, for the one-point queries of a rollout."""
+        return self.points.tolist(), self.arc.tolist(), self.segment_tangents.tolist(), self._segment_lengths.tolist()
+
+    def project_point(self, x: float, y: float, near: int | None = None) -> tuple[float, float, int]:
+        """``project`` of one point, incrementally along a rollout: (s, lateral, nearest vertex).
+
+        The nearest vertex is found by walking from ``near`` (the last call's answer) to the closest
+        vertex along the path, which is the k-d tree's answer wherever the path does not come back
+        within the point's distance of it (the ego moves a few metres per step along its lane);
+        without ``near`` the k-d tree is asked.
+        """
+        points, arc, tangents, lengths = self._lists
+        last = len(points) - 1
+        if near is None:
+            vertex = int(self._tree.query((x, y))[1])
+        else:
+            vertex = min(max(int(near), 0), last)
+
+            def distance(i: int) -> float:
+                return (points[i][0] - x) ** 2 + (points[i][1] - y) ** 2
+
+            here = distance(vertex)
+            while vertex < last and (ahead := distance(vertex + 1)) < here:
+                vertex, here = vertex + 1, ahead
+            while vertex > 0 and (behind := distance(vertex - 1)) < here:
+                vertex, here = vertex - 1, behind
+        # The foot point on the two segments around the vertex, as in ``project``.
+        best = None
+        for segment in (max(min(vertex - 1, last - 1), 0), min(vertex, last - 1)):
+            (px, py), (tx, ty) = points[segment], tangents[segment]
+            rx, ry = x - px, y - py
+            along = min(max(rx * tx + ry * ty, 0.0), lengths[segment])
+            ox, oy = rx - along * tx, ry - along * ty
+            offset = ox * ox + oy * oy
+            if best is None or offset < best[0]:
+                best = (offset, arc[segment] + along, tx * oy - ty * ox)
+        return best[1], best[2], vertex
+
+    def point_at(self, s: float) -> tuple[float, float]:
+        """``sample``'s point at one arc length."""
+        points, arc, tangents, _ = self._lists
+        s = min(max(s, 0.0), arc[-1])
+        index = min(max(bisect.bisect_right(arc, s) - 1, 0), len(arc) - 2)
+        (px, py), (tx, ty) = points[index], tangents[index]
+        return px + (s - arc[index]) * tx, py + (s - arc[index]) * ty
 
     def sample(self, s: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Points, unit tangents and headings at arc lengths ``s`` (clamped to the path)."""

@@ -21,6 +21,8 @@ closer to the continuous ODE and further from the plant it controls.
 
 from __future__ import annotations
 
+import math
+
 import casadi as ca
 import numpy as np
 
@@ -29,6 +31,7 @@ from tnt_plan.scene import DT, FUTURE_STEPS
 STATE_SIZE = 4  # x, y, psi, v
 CONTROL_SIZE = 2  # acceleration, steering
 VEHICLE_LENGTH = 5.0  # m, highway-env's Vehicle.LENGTH
+MAX_SIN_BETA = 0.999  # steering_for_curvature's clip: sin(beta) = 1 is a turn about the centre of gravity
 
 
 def bicycle_derivative(state, control, length: float = VEHICLE_LENGTH):
@@ -51,7 +54,11 @@ def bicycle_derivative(state, control, length: float = VEHICLE_LENGTH):
 
 
 class BicycleModel:
-    """The kinematic bicycle discretised at ``dt``, with CasADi functions for rollout and Jacobians.
+    """The kinematic bicycle discretised at ``dt``: its CasADi functions, and the same evaluated in numpy.
+
+    ``step_function`` and ``jacobian_function`` define the discrete model in CasADi. ``step``,
+    ``rollout`` and ``linearise`` evaluate them in numpy (tested against them to 1e-10): the planner
+    calls them hundreds of times a step, and a CasADi call from Python costs more than the maths.
 
     :param dt: control step [s]; a control is held constant over it
     :param length: vehicle length L [m]
@@ -89,15 +96,17 @@ class BicycleModel:
             ["x", "u"],
             ["x_next", "A", "B"],
         )
-        # One CasADi call for the whole horizon instead of N Python-level calls.
-        self._rollout = self.step_function.mapaccum("bicycle_rollout", self.horizon)
-        self._linearise = self.jacobian_function.map(self.horizon)
 
     def steering_for_curvature(self, curvature) -> np.ndarray:
         """Steering whose steady turn has this curvature [1/m]: kappa = sin(beta) / (L/2),
         beta = atan(tan(delta) / 2) (curvatures beyond the model's reach are clipped)."""
-        beta = np.arcsin(np.clip(np.asarray(curvature, dtype=float) * self.length / 2.0, -0.999, 0.999))
+        beta = np.arcsin(np.clip(np.asarray(curvature, dtype=float) * self.length / 2.0, -MAX_SIN_BETA, MAX_SIN_BETA))
         return np.arctan(2.0 * np.tan(beta))
+
+    def steering_for_curvature_value(self, curvature: float) -> float:
+        """``steering_for_curvature`` of one float."""
+        beta = math.asin(min(max(curvature * self.length / 2.0, -MAX_SIN_BETA), MAX_SIN_BETA))
+        return math.atan(2.0 * math.tan(beta))
 
     def step(self, state: np.ndarray, control: np.ndarray) -> np.ndarray:
         """One control step: the state after holding ``control`` for ``dt``.
@@ -106,7 +115,19 @@ class BicycleModel:
         :param control: ``[a, delta]``
         :return: the next state, shape (4,)
         """
-        return np.asarray(self.step_function(state, control)).reshape(STATE_SIZE)
+        x, y, psi, v = (float(value) for value in np.asarray(state, dtype=float).reshape(STATE_SIZE))
+        acceleration, steering = (float(value) for value in np.asarray(control, dtype=float).reshape(CONTROL_SIZE))
+        return np.array(self.step_values(x, y, psi, v, acceleration, steering))
+
+    def step_values(self, x: float, y: float, psi: float, v: float, acceleration: float, steering: float) -> tuple[float, float, float, float]:
+        """``step`` on Python floats, for loops that take one step at a time (rollouts, the tracker)."""
+        # The operations in the CasADi graph's order, so that the two agree to the bit.
+        h, half = self.dt / self.substeps, self.length / 2.0
+        beta = math.atan(math.tan(steering) / 2.0)
+        sin_beta = math.sin(beta)
+        for _ in range(self.substeps):
+            x, y, psi, v = x + h * (v * math.cos(psi + beta)), y + h * (v * math.sin(psi + beta)), psi + h * ((v * sin_beta) / half), v + h * acceleration
+        return x, y, psi, v
 
     def rollout(self, state: np.ndarray, controls: np.ndarray) -> np.ndarray:
         """States reached from ``state`` under ``controls``.
@@ -118,11 +139,19 @@ class BicycleModel:
         controls = np.asarray(controls, dtype=float)
         if controls.shape != (self.horizon, CONTROL_SIZE):
             raise ValueError(f"controls must have shape ({self.horizon}, {CONTROL_SIZE}), got {controls.shape}")
-        states = np.asarray(self._rollout(np.asarray(state, dtype=float), controls.T)).T
-        return np.vstack([np.asarray(state, dtype=float)[None], states])
+        states = np.empty((self.horizon + 1, STATE_SIZE))
+        states[0] = np.asarray(state, dtype=float).reshape(STATE_SIZE)
+        current = tuple(float(value) for value in states[0])
+        for t, (acceleration, steering) in enumerate(controls.tolist()):
+            current = self.step_values(*current, acceleration, steering)
+            states[t + 1] = current
+        return states
 
     def linearise(self, states: np.ndarray, controls: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Jacobians along a trajectory: ``x_{t+1} ~= F_t + A_t (x_t - x_bar_t) + B_t (u_t - u_bar_t)``.
+
+        ``jacobian_function`` evaluated at every step at once, in numpy: the chain rule through the
+        explicit Euler sub-steps, each ``I + h df/dx`` and ``h df/du``.
 
         :param states: (N+1, 4) or (N, 4) linearisation states x_bar (only the first N are used)
         :param controls: (N, 2) linearisation controls u_bar
@@ -135,8 +164,27 @@ class BicycleModel:
                 f"linearise needs ({self.horizon}, 4) states and ({self.horizon}, 2) controls, "
                 f"got {states.shape} and {controls.shape}"
             )
-        next_flat, a_flat, b_flat = self._linearise(states.T, controls.T)
-        # CasADi's map concatenates the per-step blocks horizontally: (4, 4 N) -> (N, 4, 4).
-        a = np.asarray(a_flat).reshape(STATE_SIZE, self.horizon, STATE_SIZE).transpose(1, 0, 2)
-        b = np.asarray(b_flat).reshape(STATE_SIZE, self.horizon, CONTROL_SIZE).transpose(1, 0, 2)
-        return a, b, np.asarray(next_flat).T
+        n, h, half = self.horizon, self.dt / self.substeps, self.length / 2.0
+        acceleration, steering = controls[:, 0], controls[:, 1]
+        beta = np.arctan(np.tan(steering) / 2.0)
+        # d beta / d delta = (1/2 sec^2 delta) / (1 + tan^2 delta / 4); each expression in the CasADi graph's order
+        beta_rate = (0.5 / np.cos(steering) ** 2) / (1.0 + (np.tan(steering) / 2.0) ** 2)
+        sin_beta, cos_beta = np.sin(beta), np.cos(beta)
+        a = np.broadcast_to(np.eye(STATE_SIZE), (n, STATE_SIZE, STATE_SIZE)).copy()
+        b = np.zeros((n, STATE_SIZE, CONTROL_SIZE))
+        x = states.copy()
+        for _ in range(self.substeps):
+            psi, v = x[:, 2], x[:, 3]
+            cos_course, sin_course = np.cos(psi + beta), np.sin(psi + beta)
+            step_x = np.broadcast_to(np.eye(STATE_SIZE), (n, STATE_SIZE, STATE_SIZE)).copy()
+            step_x[:, 0, 2], step_x[:, 0, 3] = -(h * (v * sin_course)), h * cos_course
+            step_x[:, 1, 2], step_x[:, 1, 3] = h * (v * cos_course), h * sin_course
+            step_x[:, 2, 3] = (h * (1.0 / half)) * sin_beta
+            step_u = np.zeros((n, STATE_SIZE, CONTROL_SIZE))
+            step_u[:, 3, 0] = h
+            step_u[:, 0, 1] = -(h * (v * (sin_course * beta_rate)))
+            step_u[:, 1, 1] = h * (v * (cos_course * beta_rate))
+            step_u[:, 2, 1] = (h * (1.0 / half)) * (v * (cos_beta * beta_rate))
+            a, b = (step_x, step_u) if self.substeps == 1 else (step_x @ a, step_x @ b + step_u)
+            x = np.stack([x[:, 0] + h * (v * cos_course), x[:, 1] + h * (v * sin_course), psi + h * ((v * sin_beta) / half), v + h * acceleration], axis=1)
+        return a, b, x

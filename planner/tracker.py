@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from planner.lanes import ReferencePath
@@ -37,22 +39,21 @@ def track(
     :return: (horizon, 2) controls
     """
     controls = np.zeros((horizon, CONTROL_SIZE))
-    current = np.asarray(state, dtype=float).copy()
+    x, y, heading, velocity = (float(value) for value in np.asarray(state, dtype=float).reshape(4))
+    vertex = None  # the path vertex nearest to the last state: each projection starts there
     for t in range(horizon):
-        velocity = current[3]
         if braking is not None:
             acceleration = max(braking, -max(velocity, 0.0) / model.dt)
         else:
-            acceleration = float(np.clip((speed - velocity) / SPEED_TIME_CONSTANT, -comfort_acceleration, comfort_acceleration))
+            acceleration = min(max((speed - velocity) / SPEED_TIME_CONSTANT, -comfort_acceleration), comfort_acceleration)
         steering = 0.0
         if path is not None:
-            s_now, _ = path.project(current[None, :2])
-            lookahead = float(np.clip(velocity, MIN_LOOKAHEAD, MAX_LOOKAHEAD))
-            target, _, _ = path.sample(s_now + lookahead)
-            offset = target[0] - current[:2]
-            alpha = np.arctan2(offset[1], offset[0]) - current[2]
-            curvature = 2.0 * np.sin(alpha) / max(np.linalg.norm(offset), 1e-6)
-            steering = float(np.clip(model.steering_for_curvature(curvature), -max_steering, max_steering))
+            s_now, _, vertex = path.project_point(x, y, vertex)
+            target_x, target_y = path.point_at(s_now + min(max(velocity, MIN_LOOKAHEAD), MAX_LOOKAHEAD))
+            offset_x, offset_y = target_x - x, target_y - y
+            alpha = math.atan2(offset_y, offset_x) - heading
+            curvature = 2.0 * math.sin(alpha) / max(math.sqrt(offset_x * offset_x + offset_y * offset_y), 1e-6)
+            steering = min(max(model.steering_for_curvature_value(curvature), -max_steering), max_steering)
         controls[t] = acceleration, steering
-        current = model.step(current, controls[t])
+        x, y, heading, velocity = model.step_values(x, y, heading, velocity, acceleration, steering)
     return controls

@@ -99,6 +99,24 @@ def test_arc_path_sample_then_project_round_trips():
     np.testing.assert_allclose(lateral, -0.7, atol=0.02)
 
 
+def test_incremental_projection_equals_the_k_d_tree_one_along_a_drive():
+    """project_point walked from the last answer gives project's s and lateral, bit for bit, for a car
+    weaving along an arc (and point_at gives sample's point)."""
+    path = reference(np.vstack([np.stack([np.arange(-20.0, 0.0), np.zeros(20)], axis=1), arc_points(25.0, np.pi)]))
+    rng = np.random.default_rng(3)
+    s_true = np.cumsum(rng.uniform(0.0, 3.5, 40))  # up to 35 m/s at 0.1 s
+    points, tangents, _ = path.sample(s_true)
+    queries = points + rng.uniform(-3.0, 3.0, (40, 1)) * np.stack([-tangents[:, 1], tangents[:, 0]], axis=1)
+    s_ref, lateral_ref = path.project(queries)
+    vertex = None
+    for query, s_expected, lateral_expected in zip(queries, s_ref, lateral_ref):
+        s, lateral, vertex = path.project_point(float(query[0]), float(query[1]), vertex)
+        assert (s, lateral) == (s_expected, lateral_expected)
+        assert path.point_at(s + 7.0) == tuple(path.sample(np.array([s + 7.0]))[0][0])
+    # a hint far off (another part of the path) still walks to the nearest vertex
+    assert path.project_point(float(queries[-1, 0]), float(queries[-1, 1]), 0)[:2] == (s_ref[-1], lateral_ref[-1])
+
+
 # -- LaneGraph.successor ---------------------------------------------------------------------
 
 

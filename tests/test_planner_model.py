@@ -2,6 +2,9 @@
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from hypothesis.extra.numpy import arrays
 from highway_env.vehicle.kinematics import Vehicle
 
 from planner.model import BicycleModel
@@ -126,3 +129,24 @@ def test_steering_for_curvature_drives_that_circle(curvature):
     states = model.rollout(np.array([0.0, 0.0, 0.0, 8.0]), np.tile([0.0, steering], (2000, 1)))
     heading_rate_per_metre = np.diff(states[:, 2]) / np.linalg.norm(np.diff(states[:, :2], axis=0), axis=1)
     np.testing.assert_allclose(heading_rate_per_metre, curvature, atol=1e-6)
+
+
+@settings(max_examples=60, deadline=None)
+@given(
+    states=arrays(np.float64, (6, 4), elements=st.floats(-50.0, 50.0)),
+    controls=arrays(np.float64, (6, 2), elements=st.floats(-1.2, 1.2)),
+    substeps=st.integers(1, 4),
+)
+def test_numpy_evaluation_equals_the_casadi_model(states, controls, substeps):
+    """step, rollout and linearise run in numpy; the CasADi functions define the model."""
+    model = BicycleModel(dt=0.1, substeps=substeps, horizon=6)
+    a, b, f = model.linearise(states, controls)
+    for t in range(6):
+        f_ref, a_ref, b_ref = (np.asarray(value) for value in model.jacobian_function(states[t], controls[t]))
+        np.testing.assert_allclose(f[t], f_ref.ravel(), rtol=0, atol=1e-10)
+        np.testing.assert_allclose(a[t], a_ref, rtol=0, atol=1e-10)
+        np.testing.assert_allclose(b[t], b_ref, rtol=0, atol=1e-10)
+        np.testing.assert_allclose(model.step(states[t], controls[t]), np.asarray(model.step_function(states[t], controls[t])).ravel(), rtol=0, atol=1e-10)
+    rolled = model.rollout(states[0], controls)
+    reference = np.asarray(model.step_function.mapaccum("rollout", 6)(states[0], controls.T)).T
+    np.testing.assert_allclose(rolled[1:], reference, rtol=0, atol=1e-10)

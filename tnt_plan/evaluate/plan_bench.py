@@ -72,6 +72,115 @@ def hand_built_scenes(agents: int = 10, modes: int = 6, steps: int = 60, seed: i
     return result
 
 
+class BusyRoad:
+    """A closed loop on the model: the ego drives its own plans on a 4-lane road among cars in every lane.
+
+    Every lane holds a car ahead of the ego, one beside it and one behind it (the ego's own lane
+    has no car beside it), at ``SPEEDS`` around the ego's 25 m/s, the car ahead in the ego's lane
+    the slowest: the lane choice weighs changes, the speed allowance slows the ego, and the
+    linearisation point is re-tracked. Each car moves at constant velocity and is forecast with
+    ``MODES``; a car that falls more than ``WINDOW[0]`` m behind the ego or gets ``WINDOW[1]`` m
+    ahead of it is replaced by a new car (a new id) at the other end of the window, in its lane,
+    so the traffic around the ego stays as dense for as long as the benchmark runs. The ego's
+    state advances by the planner's model under each plan's first control.
+
+    :param seed: the cars' offsets and speeds
+    :param ego_lane: the ego's lane (0..3)
+    """
+
+    LANES = 4
+    WIDTH = 4.0  # m
+    SLOTS = ((30.0, 45.0), (-4.0, 6.0), (-30.0, -15.0))  # ahead, beside, behind: longitudinal offsets from the ego [m]
+    SPEEDS = (23.0, 27.0)  # m/s, the other cars' speeds ...
+    SLOW_AHEAD = 20.0  # ... and the car ahead in the ego's lane
+    WINDOW = (-60.0, 80.0)  # m around the ego where cars stay
+
+    def __init__(self, seed: int = 0, ego_lane: int = 1, modes: int = 6):
+        if not 1 <= modes <= len(MODES):
+            raise ValueError(f"modes must be in 1..{len(MODES)}, got {modes}")
+        self.rng = np.random.default_rng(seed)
+        self.modes = modes
+        x = np.arange(-100.0, 1000.0)  # a recorded highway's lanes are sampled 800 m or so around the ego
+        self.lanes = [Lane(f"a:b:{i}", np.stack([x, np.full_like(x, self.WIDTH * i)], axis=1), self.WIDTH, 30.0) for i in range(self.LANES)]
+        self.time = 0.0
+        self.ego = np.array([0.0, self.WIDTH * ego_lane, 0.0, 25.0])  # x, y, heading, speed
+        self.ego_history = [self.ego.copy()] * (HISTORY_STEPS + 1)
+        self.next_id = 1
+        # Per car: [id, x at time 0, y, speed]
+        cars = []
+        for lane in range(self.LANES):
+            for slot, (low, high) in enumerate(self.SLOTS):
+                if lane == ego_lane and slot == 1:
+                    continue
+                speed = self.SLOW_AHEAD if lane == ego_lane and slot == 0 else float(self.rng.uniform(*self.SPEEDS))
+                cars.append(self._car(float(self.rng.uniform(low, high)), lane, speed))
+        self.cars = np.array(cars)
+
+    def _car(self, x_now: float, lane: int, speed: float) -> list[float]:
+        car = [float(self.next_id), x_now - speed * self.time, self.WIDTH * lane, speed]
+        self.next_id += 1
+        return car
+
+    def scene(self) -> tuple[Scene, dict]:
+        """The scene now and the cars' forecasts."""
+        past = (np.arange(HISTORY_STEPS + 1) - HISTORY_STEPS) * DT + self.time
+        history = np.zeros((1 + len(self.cars), HISTORY_STEPS + 1, 5))
+        ego = np.array(self.ego_history[-(HISTORY_STEPS + 1) :])
+        history[0, :, 0], history[0, :, 1] = ego[:, 0], ego[:, 1]
+        history[0, :, 2], history[0, :, 3], history[0, :, 4] = ego[:, 3] * np.cos(ego[:, 2]), ego[:, 3] * np.sin(ego[:, 2]), ego[:, 2]
+        history[1:, :, 0] = self.cars[:, 1, None] + self.cars[:, 3, None] * past
+        history[1:, :, 1], history[1:, :, 2] = self.cars[:, 2, None], self.cars[:, 3, None]
+        ids = np.concatenate([[0], self.cars[:, 0]]).astype(int)
+        scene = Scene(self.time, DT, ids, 0, history, np.ones(history.shape[:2], bool), np.tile([5.0, 2.0], (len(ids), 1)), self.lanes)
+        horizon = PlannerConfig().horizon
+        t = np.arange(1, horizon + 1) * DT
+        blend = np.clip(t / 2.0, 0.0, 1.0)
+        blend = 3 * blend**2 - 2 * blend**3
+        probabilities = np.array(MODE_PROBABILITIES[: self.modes]) / sum(MODE_PROBABILITIES[: self.modes])
+        forecasts = {}
+        for row, agent in enumerate(ids[1:], start=1):
+            x0, y0, vx = history[row, -1, :3]
+            paths = [np.stack([x0 + (vx + dv) * t, y0 + dy * blend], axis=1) for dv, dy in MODES[: self.modes]]
+            forecasts[int(agent)] = AgentForecast(int(agent), np.array(paths), probabilities, DT)
+        return scene, forecasts
+
+    def advance(self, model, control: np.ndarray) -> None:
+        """Move on one step: the ego under ``control`` on ``model``, the cars at their speeds, and cars out of the window replaced."""
+        self.ego = np.asarray(model.step(self.ego, control), dtype=float).reshape(4)
+        self.ego_history.append(self.ego.copy())
+        self.time = round(self.time + DT, 9)
+        low, high = self.WINDOW
+        for row, (_, x0, y, speed) in enumerate(self.cars):
+            relative = x0 + speed * self.time - self.ego[0]
+            if relative < low or relative > high:  # a new car at the other end of the window, in the same lane
+                x_new = self.ego[0] + (high - 5.0 if relative < low else low + 5.0)
+                self.cars[row] = self._car(x_new, int(round(y / self.WIDTH)), speed)
+
+
+def busy_road_latency(steps: int = 200, warmup: int = 5, seed: int = 0, modes: int = 6) -> dict:
+    """``plan`` on ``BusyRoad``: wall time, its QP's solve time (``Plan.qp_time``) and their ratio, per step."""
+    planner = Planner(_Given(), strict=True)
+    road = BusyRoad(seed=seed, modes=modes)
+    wall, qp_time, rows, changes, lanes = [], [], [], 0, []
+    for step in range(steps + warmup):
+        scene, forecasts = road.scene()
+        start = time.perf_counter()
+        plan = planner.plan(scene, forecasts)
+        elapsed = time.perf_counter() - start
+        road.advance(planner.model, plan.controls[0])
+        if step >= warmup:
+            wall.append(elapsed)
+            qp_time.append(plan.qp_time)
+            rows.append(plan.constraints.count)
+            lanes.append(plan.lane_id)
+    changes = sum(a != b for a, b in zip(lanes, lanes[1:]))
+    wall, qp_time = np.array(wall), np.array(qp_time)
+    return {
+        "agents": len(road.cars), "modes": modes, "steps": steps, "collision_rows_median": float(np.median(rows)), "lane_changes": int(changes),
+        "plan": _summary(wall), "qp_solve_in_plan": _summary(qp_time), "plan_over_qp": float(np.median(wall / np.maximum(qp_time, 1e-9))),
+    }  # fmt: skip
+
+
 def _recording(planner: Planner) -> list:
     """Keep every QP ``planner`` assembles (this instance only)."""
     problems = []
