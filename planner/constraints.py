@@ -116,18 +116,19 @@ def _axes(heading: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return np.stack([cos, sin], axis=-1), np.stack([-sin, cos], axis=-1)
 
 
-def _support(normals: np.ndarray, axis_u: np.ndarray, axis_v: np.ndarray, size: np.ndarray) -> np.ndarray:
-    """Support function h(n) of centred rectangles: normals (Q, C, 2), axes (Q, 2), size (Q, 2) -> (Q, C)."""
-    along = np.abs(np.einsum("qci,qi->qc", normals, axis_u))
-    across = np.abs(np.einsum("qci,qi->qc", normals, axis_v))
+def _rectangle_support(nx: np.ndarray, ny: np.ndarray, axis_u: np.ndarray, axis_v: np.ndarray, size: np.ndarray) -> np.ndarray:
+    """Support function h(n) of centred rectangles, for normals given by their components nx, ny (Q, C);
+    axes (Q, 2), size (Q, 2) -> (Q, C). (Components, not (Q, C, 2) arrays: numpy is faster on them.)"""
+    along = np.abs(nx * axis_u[:, 0, None] + ny * axis_u[:, 1, None])
+    across = np.abs(nx * axis_v[:, 0, None] + ny * axis_v[:, 1, None])
     return 0.5 * (size[:, 0, None] * along + size[:, 1, None] * across)
 
 
-def _support_points(normals: np.ndarray, axis_u: np.ndarray, axis_v: np.ndarray, size: np.ndarray) -> np.ndarray:
-    """The corner of each centred rectangle farthest along each normal: normals (Q, C, 2) -> (Q, C, 2)."""
-    along = 0.5 * size[:, 0, None] * np.sign(np.einsum("qci,qi->qc", normals, axis_u))
-    across = 0.5 * size[:, 1, None] * np.sign(np.einsum("qci,qi->qc", normals, axis_v))
-    return along[..., None] * axis_u[:, None] + across[..., None] * axis_v[:, None]
+def _farthest_corner(nx: np.ndarray, ny: np.ndarray, axis_u: np.ndarray, axis_v: np.ndarray, size: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The corner of each centred rectangle farthest along each normal (nx, ny (Q, C)): its x and y (Q, C)."""
+    along = 0.5 * size[:, 0, None] * np.sign(nx * axis_u[:, 0, None] + ny * axis_u[:, 1, None])
+    across = 0.5 * size[:, 1, None] * np.sign(nx * axis_v[:, 0, None] + ny * axis_v[:, 1, None])
+    return along * axis_u[:, 0, None] + across * axis_v[:, 0, None], along * axis_u[:, 1, None] + across * axis_v[:, 1, None]
 
 
 def separating_half_planes(
@@ -160,16 +161,15 @@ def separating_half_planes(
     ego_size = np.broadcast_to(np.asarray(ego_size, dtype=float), (count, 2))
     ego_u, ego_v = _axes(ego_heading)
     agent_u, agent_v = _axes(agent_heading)
-    faces = np.stack([ego_u, ego_v, agent_u, agent_v], axis=1)  # (Q, 4, 2)
-    faces = faces * np.where(np.einsum("qci,qi->qc", faces, offsets) >= 0, 1.0, -1.0)[..., None]
-    face_score = (
-        np.einsum("qci,qi->qc", faces, offsets)
-        - _support(faces, ego_u, ego_v, ego_size)
-        - _support(faces, agent_u, agent_v, agent_size)
-    )
+    ox, oy = offsets[:, 0, None], offsets[:, 1, None]
+    fx = np.stack([ego_u[:, 0], ego_v[:, 0], agent_u[:, 0], agent_v[:, 0]], axis=1)  # (Q, 4) the face normals' x ...
+    fy = np.stack([ego_u[:, 1], ego_v[:, 1], agent_u[:, 1], agent_v[:, 1]], axis=1)  # ... and y
+    towards = np.where(fx * ox + fy * oy >= 0, 1.0, -1.0)
+    fx, fy = fx * towards, fy * towards
+    face_score = (fx * ox + fy * oy) - _rectangle_support(fx, fy, ego_u, ego_v, ego_size) - _rectangle_support(fx, fy, agent_u, agent_v, agent_size)
     rows = np.arange(count)
     best = np.argmax(face_score, axis=1)
-    normal, value = faces[rows, best], face_score[rows, best]
+    normal, value = np.stack([fx[rows, best], fy[rows, best]], axis=1), face_score[rows, best]
 
     # Outside: distance to K's boundary. K's corners lie between consecutive edge normals.
     outside = (value > 0) & (value <= limit)
@@ -177,24 +177,28 @@ def separating_half_planes(
         d = offsets[outside]
         eu, ev, au, av = ego_u[outside], ego_v[outside], agent_u[outside], agent_v[outside]
         es, ags = ego_size[outside], agent_size[outside]
-        normals = np.stack([eu, ev, -eu, -ev, au, av, -au, -av], axis=1)  # (P, 8, 2)
-        order = np.argsort(np.arctan2(normals[..., 1], normals[..., 0]), axis=1)
-        normals = np.take_along_axis(normals, order[..., None], axis=1)
-        between = normals + np.roll(normals, -1, axis=1)
-        between = np.where(np.linalg.norm(between, axis=2, keepdims=True) > 1e-9, between, normals)
+        nx = np.stack([eu[:, 0], ev[:, 0], -eu[:, 0], -ev[:, 0], au[:, 0], av[:, 0], -au[:, 0], -av[:, 0]], axis=1)  # (P, 8)
+        ny = np.stack([eu[:, 1], ev[:, 1], -eu[:, 1], -ev[:, 1], au[:, 1], av[:, 1], -au[:, 1], -av[:, 1]], axis=1)
+        order = np.argsort(np.arctan2(ny, nx), axis=1)
+        nx, ny = np.take_along_axis(nx, order, axis=1), np.take_along_axis(ny, order, axis=1)
+        bx, by = nx + np.roll(nx, -1, axis=1), ny + np.roll(ny, -1, axis=1)  # between consecutive edge normals
+        defined = np.sqrt(bx * bx + by * by) > 1e-9
+        bx, by = np.where(defined, bx, nx), np.where(defined, by, ny)
         # Nudge off exact face normals so each corner is well defined for parallel rectangles.
-        between = between + 1e-7 * np.stack([-between[..., 1], between[..., 0]], axis=2)
-        corners = _support_points(between, eu, ev, es) + _support_points(between, au, av, ags)
-        start, edge = corners, np.roll(corners, -1, axis=1) - corners
-        along = np.einsum("pki,pki->pk", d[:, None] - start, edge) / np.maximum(np.einsum("pki,pki->pk", edge, edge), 1e-12)
-        foot = start + np.clip(along, 0.0, 1.0)[..., None] * edge
-        gap = d[:, None] - foot
-        distance = np.linalg.norm(gap, axis=2)
+        bx, by = bx + 1e-7 * -by, by + 1e-7 * bx
+        ego_x, ego_y = _farthest_corner(bx, by, eu, ev, es)
+        agent_x, agent_y = _farthest_corner(bx, by, au, av, ags)
+        cx, cy = ego_x + agent_x, ego_y + agent_y  # K's corners
+        edx, edy = np.roll(cx, -1, axis=1) - cx, np.roll(cy, -1, axis=1) - cy
+        rx, ry = d[:, 0, None] - cx, d[:, 1, None] - cy
+        along = (rx * edx + ry * edy) / np.maximum(edx * edx + edy * edy, 1e-12)
+        t = np.clip(along, 0.0, 1.0)
+        gx, gy = d[:, 0, None] - (cx + t * edx), d[:, 1, None] - (cy + t * edy)
+        distance = np.sqrt(gx * gx + gy * gy)
         nearest = np.argmin(distance, axis=1)
         picked = np.arange(len(d))
         exact = distance[picked, nearest]
-        direction = gap[picked, nearest] / np.maximum(exact, 1e-12)[:, None]
-        normal[outside] = direction
+        normal[outside] = np.stack([gx[picked, nearest], gy[picked, nearest]], axis=1) / np.maximum(exact, 1e-12)[:, None]
         value[outside] = exact
     return normal, value
 
@@ -249,7 +253,7 @@ def collision_constraints(
     mode_clearance = np.full(modes.count, np.inf)
     np.minimum.at(mode_clearance, near_mode, clearance)
     probability = modes.probability[near_mode]
-    agent_row = np.unique(modes.agent_id, return_inverse=True)[1][near_mode]
+    agent_row = modes.agent_index[near_mode]
     merge_angle = settings.merge_angle
     if merge_angle > 0 and len(near_mode):
         # The modes of one agent often give nearly the same half-plane at a step (they all start

@@ -408,7 +408,7 @@ def _expected_allowance(allowed: np.ndarray, modes: ForecastModes, lane_desired:
     if modes.count == 0:
         return lane_desired
     keep = np.ones(modes.count, dtype=bool) if keep is None else keep
-    _, agent = np.unique(modes.agent_id, return_inverse=True)
+    agent = modes.agent_index
     mass = np.bincount(agent, weights=modes.probability * keep, minlength=agent.max() + 1)
     expected = np.bincount(agent, weights=modes.probability * allowed * keep, minlength=agent.max() + 1) / np.maximum(mass, 1e-12)
     return float(min(lane_desired, expected[mass > 0].min(initial=lane_desired)))

@@ -219,6 +219,7 @@ class LaneGraph:
         self.start_tangents = np.array([t[0] for t in tangents])
         self.end_tangents = np.array([t[-1] for t in tangents])
         self.arcs = [arc_length(lane.centerline) for lane in lanes]  # cumulative length along each lane
+        self._successors: dict[tuple, int | None] = {}
 
     def same_lanes(self, lanes: Sequence[Lane]) -> bool:
         """Whether ``lanes`` are this graph's (a recorder hands out the same lanes step after step)."""
@@ -289,7 +290,16 @@ class LaneGraph:
         return result
 
     def successor(self, lane: int, route: Sequence[RouteEdge] | None) -> int | None:
-        """The lane that continues ``lane``: along the route when it has the lane's edge, else straight on."""
+        """The lane that continues ``lane``: along the route when it has the lane's edge, else straight on.
+
+        Kept per (lane, route): a graph outlives many steps, and the path and the dead-end check ask again each step.
+        """
+        key = (lane, tuple(route) if route else ())
+        if key not in self._successors:
+            self._successors[key] = self._find_successor(lane, route)
+        return self._successors[key]
+
+    def _find_successor(self, lane: int, route: Sequence[RouteEdge] | None) -> int | None:
         gaps = np.linalg.norm(self.starts - self.ends[lane], axis=1)
         turn = 1.0 - self.start_tangents @ self.end_tangents[lane]
         ok = (gaps <= JOIN_DISTANCE) & (turn < 1.0) & (np.arange(len(self.lanes)) != lane)

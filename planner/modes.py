@@ -5,6 +5,7 @@ Pure numpy on the contracts (Scene, AgentForecast).
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 
@@ -46,6 +47,11 @@ class ForecastModes:
     @property
     def count(self) -> int:
         return len(self.agent_id)
+
+    @functools.cached_property
+    def agent_index(self) -> np.ndarray:
+        """(M,) each mode's agent as 0..A-1 in increasing id order (``np.unique``'s inverse; the lane choice, rows and tree all ask)."""
+        return np.unique(self.agent_id, return_inverse=True)[1]
 
     def subset(self, keep: np.ndarray) -> ForecastModes:
         """The modes selected by the boolean or index array ``keep`` (the dropped mass stays the whole forecast's)."""

@@ -122,7 +122,7 @@ def eligible_modes(modes: ForecastModes, follower: np.ndarray, ego_headings: np.
         return np.zeros(0, dtype=bool)
     off = np.abs(np.angle(np.exp(1j * (modes.headings - ego_headings[None]))))  # (M, N)
     same_way = (off <= SAME_WAY).all(axis=1) & ~follower
-    _, agent = np.unique(modes.agent_id, return_inverse=True)
+    agent = modes.agent_index
     return (np.bincount(agent, weights=~same_way) == 0)[agent]  # every mode of the agent
 
 

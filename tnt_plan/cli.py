@@ -271,6 +271,12 @@ def _bench(args: argparse.Namespace) -> int:
         print(f"  closed loop (highway, cv forecasts, {loop['plan_without_prediction']['count']} steps): plan without prediction median "
               f"{loop['plan_without_prediction']['median_ms']:.2f} ms (p95 {loop['plan_without_prediction']['p95_ms']:.2f});"
               f" raw OSQP solve {loop['raw_osqp_solve']['median_ms']:.2f} ms")
+        busy = result["busy"]
+        for name, label in (("warm", "shifted from the last plan"), ("cold", "each from a reset planner: the tracker runs")):
+            cell = busy[name]
+            print(f"  busy road ({busy['agents']} cars x {busy['modes']} modes in every lane, {busy['collision_rows_median']:.0f} rows), {label}: plan median "
+                  f"{cell['plan']['median_ms']:.2f} ms (p95 {cell['plan']['p95_ms']:.2f}); its QP solve {cell['qp_solve_in_plan']['median_ms']:.2f} ms;"
+                  f" plan / QP median {cell['plan_over_qp']:.1f}x")
         for b, tree in result.get("tree", {}).items():
             print(f"  the same scene with PlannerConfig(max_branches={b}): plan median {tree['plan']['median_ms']:.2f} ms "
                   f"(p95 {tree['plan']['p95_ms']:.2f}), a tree at {tree['tree_steps']} of {tree['plan']['count']} steps")

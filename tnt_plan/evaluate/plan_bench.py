@@ -1,7 +1,10 @@
 """``plan()`` latency: a hand-built scene of agents x modes, and a closed loop, against the raw OSQP solve of the same QPs.
 
-Two measurements, each in one run:
+Three measurements, each in one run:
 
+- **busy**: ``BusyRoad``, a closed loop on the model with cars ahead, beside and behind the ego in
+  every lane, some slower than it, planned warm (as in a closed loop) and cold (as at an episode's
+  first step, where the tracker builds the linearisation point); ``plan`` against its own QP solve.
 - **scene**: a straight 4-lane road, the ego at 25 m/s and ``agents`` vehicles within 50 m of it,
   each with ``modes`` forecast modes (keep lane at three speeds, change left, change right,
   brake). Everything moves at constant velocity, and ``plan`` is called once per 0.1 s step, so the
@@ -158,27 +161,39 @@ class BusyRoad:
 
 
 def busy_road_latency(steps: int = 200, warmup: int = 5, seed: int = 0, modes: int = 6) -> dict:
-    """``plan`` on ``BusyRoad``: wall time, its QP's solve time (``Plan.qp_time``) and their ratio, per step."""
-    planner = Planner(_Given(), strict=True)
+    """``plan`` on ``BusyRoad``, per step: wall time, its QP's solve time (``Plan.qp_time``) and their ratio.
+
+    ``warm``: the closed loop itself, each plan shifted from the last (the tracker runs only where the
+    lane slows the ego or a hard row is violated). ``cold``: the same scenes, each planned by a
+    planner just reset, as at an episode's first step: the pure-pursuit tracker builds every
+    linearisation point, and the QP starts without a warm start.
+    """
+    planner, cold = Planner(_Given(), strict=True), Planner(_Given(), strict=True)
     road = BusyRoad(seed=seed, modes=modes)
-    wall, qp_time, rows, changes, lanes = [], [], [], 0, []
+    times = {"warm": ([], []), "cold": ([], [])}
+    rows, lanes = [], []
     for step in range(steps + warmup):
         scene, forecasts = road.scene()
         start = time.perf_counter()
         plan = planner.plan(scene, forecasts)
         elapsed = time.perf_counter() - start
+        cold.reset()
+        start = time.perf_counter()
+        cold_plan = cold.plan(scene, forecasts)
+        cold_elapsed = time.perf_counter() - start
         road.advance(planner.model, plan.controls[0])
         if step >= warmup:
-            wall.append(elapsed)
-            qp_time.append(plan.qp_time)
+            for name, (wall, qp), this, taken in (("warm", times["warm"], plan, elapsed), ("cold", times["cold"], cold_plan, cold_elapsed)):
+                wall.append(taken)
+                qp.append(this.qp_time)
             rows.append(plan.constraints.count)
             lanes.append(plan.lane_id)
-    changes = sum(a != b for a, b in zip(lanes, lanes[1:]))
-    wall, qp_time = np.array(wall), np.array(qp_time)
-    return {
-        "agents": len(road.cars), "modes": modes, "steps": steps, "collision_rows_median": float(np.median(rows)), "lane_changes": int(changes),
-        "plan": _summary(wall), "qp_solve_in_plan": _summary(qp_time), "plan_over_qp": float(np.median(wall / np.maximum(qp_time, 1e-9))),
-    }  # fmt: skip
+    result = {"agents": len(road.cars), "modes": modes, "steps": steps, "collision_rows_median": float(np.median(rows)),
+              "lane_changes": int(sum(a != b for a, b in zip(lanes, lanes[1:])))}  # fmt: skip
+    for name, (wall, qp) in times.items():
+        wall, qp = np.array(wall), np.array(qp)
+        result[name] = {"plan": _summary(wall), "qp_solve_in_plan": _summary(qp), "plan_over_qp": float(np.median(wall / np.maximum(qp, 1e-9)))}
+    return result
 
 
 def _recording(planner: Planner) -> list:
@@ -263,6 +278,7 @@ def plan_latency(
             "raw_osqp_solve": _summary(raw_osqp_times(planner, problems)[keep]),
         },  # fmt: skip
     }
+    result["busy"] = busy_road_latency(steps, warmup)
     if trees:
         result["tree"] = {str(b): {"plan": _summary(tree_wall[b][keep]), "tree_steps": tree_steps[b]} for b in trees}
     if closed_loop_steps:
