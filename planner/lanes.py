@@ -62,7 +62,7 @@ class ReferencePath:
         self.points = np.asarray(points, dtype=float)
         self.lane_of_point = np.zeros(len(self.points), dtype=np.int64) if lane_of_point is None else np.asarray(lane_of_point)
         delta = np.diff(self.points, axis=0)
-        length = np.linalg.norm(delta, axis=1)
+        length = np.sqrt(delta[:, 0] * delta[:, 0] + delta[:, 1] * delta[:, 1])
         self.arc = np.concatenate([[0.0], np.cumsum(length)])
         self.segment_tangents = delta / np.maximum(length, 1e-9)[:, None]
         # A point's tangent: that of the segment leaving it (the last point takes the last segment's).
@@ -99,20 +99,20 @@ class ReferencePath:
         """
         queries = np.asarray(queries, dtype=float).reshape(-1, 2)
         # Nearest vertex (a k-d tree: the lane choice projects ~1,000 mode points on a path of
-        # ~250), then the exact foot point on the two segments around it.
+        # ~250), then the exact foot point on the two segments around it (x and y apart: faster in numpy).
         vertex = self._tree.query(queries)[1]
         last = len(self.points) - 2
-        segments = np.stack([np.maximum(np.minimum(vertex - 1, last), 0), np.minimum(vertex, last)], axis=1)  # (Q, 2)
-        start = self.points[segments]  # (Q, 2, 2)
-        tangent = self.segment_tangents[segments]
-        rel = queries[:, None] - start
-        along = np.minimum(np.maximum(np.einsum("qki,qki->qk", rel, tangent), 0.0), self._segment_lengths[segments])
-        offset = rel - along[..., None] * tangent
-        best = np.argmin(np.einsum("qki,qki->qk", offset, offset), axis=1)
-        rows = np.arange(len(queries))
-        segment, along, tangent, offset = segments[rows, best], along[rows, best], tangent[rows, best], offset[rows, best]
-        lateral = tangent[:, 0] * offset[:, 1] - tangent[:, 1] * offset[:, 0]
-        return self.arc[segment] + along, lateral
+        qx, qy = queries[:, 0], queries[:, 1]
+        feet = []
+        for segment in (np.maximum(np.minimum(vertex - 1, last), 0), np.minimum(vertex, last)):
+            tx, ty = self.segment_tangents[segment, 0], self.segment_tangents[segment, 1]
+            rx, ry = qx - self.points[segment, 0], qy - self.points[segment, 1]
+            along = np.minimum(np.maximum(rx * tx + ry * ty, 0.0), self._segment_lengths[segment])
+            ox, oy = rx - along * tx, ry - along * ty
+            feet.append((ox * ox + oy * oy, self.arc[segment] + along, tx * oy - ty * ox))
+        (before, s_before, lateral_before), (after, s_after, lateral_after) = feet
+        second = after < before  # the segment before the vertex on a tie, as argmin
+        return np.where(second, s_after, s_before), np.where(second, lateral_after, lateral_before)
 
     @functools.cached_property
     def _lists(self) -> tuple[list, list, list]:
@@ -356,7 +356,7 @@ class LaneGraph:
         raw = np.vstack([head, points, points[-1] + tail_dir * (ahead + behind)])
         raw_piece = np.concatenate([piece[:1], piece, piece[-1:]])
         raw_arc = arc_length(raw)
-        resampled = resample_polyline(raw, SPACING)
+        resampled = resample_polyline(raw, SPACING, raw_arc)
         new_arc = arc_length(resampled)
         # Each resampled point belongs to the lane of the next raw point: a chord joining two
         # lanes (a roundabout entry or exit) belongs to the lane it leads to.
@@ -378,9 +378,9 @@ class LaneGraph:
         low_corner, high_corner = centres.min(axis=0) - ROAD_SEARCH, centres.max(axis=0) + ROAD_SEARCH
         near = np.flatnonzero(np.all((self.points >= low_corner) & (self.points <= high_corner), axis=1))
         points, lane_tangents = self.points[near], self.tangents[near]
-        rel = points[None] - centres[:, None]  # (Q, G, 2)
-        along = np.einsum("qgi,qi->qg", rel, tangents)
-        lateral = tangents[:, None, 0] * rel[..., 1] - tangents[:, None, 1] * rel[..., 0]
+        rx, ry = points[None, :, 0] - centres[:, 0, None], points[None, :, 1] - centres[:, 1, None]  # (Q, G)
+        along = rx * tangents[:, 0, None] + ry * tangents[:, 1, None]
+        lateral = tangents[:, None, 0] * ry - tangents[:, None, 1] * rx
         beside = (np.abs(along) <= ABEAM) & (lane_tangents @ tangents.T >= PARALLEL).T
         half = 0.5 * self.width[self.lane_of_point[near]][None]
         low = np.where(beside, lateral - half, np.inf)

@@ -21,10 +21,12 @@ def _finite(name: str, array: np.ndarray) -> None:
         raise ValueError(f"{name} contains NaN or infinite values")
 
 
-def resample_polyline(points: np.ndarray, spacing: float) -> np.ndarray:
+def resample_polyline(points: np.ndarray, spacing: float, arc: np.ndarray | None = None) -> np.ndarray:
     """Resample a polyline to points ``spacing`` metres apart along its arc length.
 
     The first and last points are kept, so the last gap may be shorter than ``spacing``.
+
+    :param arc: the polyline's ``arc_length``, where the caller has it already
     """
     points = np.asarray(points, dtype=float)
     if points.ndim != 2 or points.shape[1] != 2:
@@ -33,7 +35,7 @@ def resample_polyline(points: np.ndarray, spacing: float) -> np.ndarray:
         raise ValueError(f"spacing must be positive, got {spacing}")
     if len(points) < 2:
         return points.copy()
-    arc = arc_length(points)
+    arc = arc_length(points) if arc is None else arc
     if arc[-1] == 0:
         return points[:1].copy()
     s = np.arange(0.0, arc[-1], spacing)
@@ -44,7 +46,8 @@ def resample_polyline(points: np.ndarray, spacing: float) -> np.ndarray:
 
 def arc_length(points: np.ndarray) -> np.ndarray:
     """Cumulative length along a polyline (P, 2), starting at 0."""
-    return np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(points, axis=0), axis=1))])
+    delta = np.diff(points, axis=0)
+    return np.concatenate([[0.0], np.cumsum(np.sqrt(delta[:, 0] * delta[:, 0] + delta[:, 1] * delta[:, 1]))])
 
 
 @dataclass(frozen=True)

@@ -59,6 +59,7 @@ class LaneMap:
         # The s where sampling stops: the lane's length, or no end for a straight lane at the map's edge.
         self._lengths = [np.inf if isinstance(lane, StraightLane) and not network.graph.get(index[1]) else lane.length for index, lane in edges]
         self._chunks: dict[tuple[int, int], np.ndarray] = {}
+        self._runs: dict[tuple[int, int, int], Lane] = {}
 
     def _chunk(self, lane_number: int, k: int) -> np.ndarray:
         key = (lane_number, k)
@@ -73,16 +74,25 @@ class LaneMap:
             self._chunks[key] = points
         return self._chunks[key]
 
-    def _points_between(self, lane_number: int, s_start: float, s_end: float) -> tuple[np.ndarray, float]:
-        """The chunks' points covering s in [s_start, s_end], and the s of the first one."""
+    def _run_between(self, lane_number: int, s_start: float, s_end: float) -> Lane | None:
+        """The run of chunks covering s in [s_start, s_end] (None: none)."""
         length = self._lengths[lane_number]
         first = max(0, int(np.floor(s_start / CHUNK_LENGTH)))
         last = int(np.floor(s_end / CHUNK_LENGTH))
         if np.isfinite(length):
             last = min(last, int(np.ceil(length / CHUNK_LENGTH)) - 1)
-        if last < first:
-            return np.zeros((0, 2)), 0.0
-        return np.concatenate([self._chunk(lane_number, k) for k in range(first, last + 1)]), first * CHUNK_LENGTH
+        return None if last < first else self._run(lane_number, first, last)
+
+    def _run(self, lane_number: int, first: int, last: int) -> Lane:
+        """Chunks ``first..last`` of a lane as one Lane, kept: a scene asks for the same run step after step,
+        and handing out the same object lets the planner's and TNT's lane caches see that at once."""
+        key = (lane_number, first, last)
+        if key not in self._runs:
+            identifier, lane = self._lanes[lane_number]
+            points = np.concatenate([self._chunk(lane_number, k) for k in range(first, last + 1)])
+            points.flags.writeable = False  # shared by every scene that holds this run
+            self._runs[key] = self._lane(identifier, lane, points, first * CHUNK_LENGTH)
+        return self._runs[key]
 
     @staticmethod
     def _lane(identifier: str, lane: AbstractLane, points: np.ndarray, start: float) -> Lane:
@@ -100,15 +110,15 @@ class LaneMap:
         result = []
         for number, (identifier, lane) in enumerate(self._lanes):
             if self._lengths[number] <= 2 * CHUNK_LENGTH:
-                points, start = self._points_between(number, 0.0, lane.length)
+                whole = self._run_between(number, 0.0, lane.length)
             else:
                 s, r = lane.local_coordinates(center)
                 if abs(r) > radius + lane.width_at(s):
                     continue
-                points, start = self._points_between(number, s - radius, s + radius)
-            if len(points) == 0:
+                whole = self._run_between(number, s - radius, s + radius)
+            if whole is None or len(whole.centerline) == 0:
                 continue
-            whole = self._lane(identifier, lane, points, start)
+            points = whole.centerline
             if not crop:
                 if len(points) >= 2 and np.min(np.sum((points - center) ** 2, axis=1)) <= radius**2:
                     result.append(whole)
