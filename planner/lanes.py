@@ -220,6 +220,9 @@ class LaneGraph:
         self.end_tangents = np.array([t[-1] for t in tangents])
         self.arcs = [arc_length(lane.centerline) for lane in lanes]  # cumulative length along each lane
         self._successors: dict[tuple, int | None] = {}
+        # The points sorted by x: a box around some points is a slice of them, then a test of y.
+        self._by_x = np.argsort(self.points[:, 0], kind="stable")
+        self._sorted_x = self.points[self._by_x, 0]
 
     def same_lanes(self, lanes: Sequence[Lane]) -> bool:
         """Whether ``lanes`` are this graph's (a recorder hands out the same lanes step after step)."""
@@ -376,7 +379,8 @@ class LaneGraph:
         """
         # Only lane points near the queries can be beside them.
         low_corner, high_corner = centres.min(axis=0) - ROAD_SEARCH, centres.max(axis=0) + ROAD_SEARCH
-        near = np.flatnonzero(np.all((self.points >= low_corner) & (self.points <= high_corner), axis=1))
+        in_x = self._by_x[np.searchsorted(self._sorted_x, low_corner[0], side="left") : np.searchsorted(self._sorted_x, high_corner[0], side="right")]
+        near = np.sort(in_x[(self.points[in_x, 1] >= low_corner[1]) & (self.points[in_x, 1] <= high_corner[1])])
         points, lane_tangents = self.points[near], self.tangents[near]
         rx, ry = points[None, :, 0] - centres[:, 0, None], points[None, :, 1] - centres[:, 1, None]  # (Q, G)
         along = rx * tangents[:, 0, None] + ry * tangents[:, 1, None]

@@ -29,6 +29,7 @@ holds the agent, however it was cut (``Scene.lane_region``; the featurizer refus
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 
@@ -67,28 +68,71 @@ def to_world_frames(points: np.ndarray, origins: np.ndarray, headings: np.ndarra
     return np.stack([c * x - s * y + origins[:, 0].reshape(shape), s * x + c * y + origins[:, 1].reshape(shape)], axis=-1)
 
 
-# Float64 elements per (agents x points) block of the range tests: 64 KiB, so the temporaries stay in cache and
-# below malloc's mmap threshold (128 KiB). Whole (S, P) arrays of ~1 MB were fresh pages each call, several times slower.
-BLOCK_ELEMENTS = 8192
+# The range tests (lane segments within lane_range, candidates within reach) skip whole runs of consecutive points
+# by the circle round each run, then test each point of the runs left as before. SLACK [m] widens the circles by far
+# more than any rounding, so a run skipped holds no point the test would keep.
+SLACK = 1.0
+CANDIDATE_RUN = 16  # lane candidates per run: 1 m apart, circles of about 8 m
 
 
-def agent_blocks(agents: int, points: int) -> list[slice]:
-    """Slices of the S agents, each block's (agents x points) floats within ``BLOCK_ELEMENTS``."""
-    size = max(1, BLOCK_ELEMENTS // max(points, 1))
-    return [slice(start, min(start + size, agents)) for start in range(0, agents, size)]
+class _Seen(NamedTuple):
+    """The points of some runs seen from some frames, (sample, run) pair after pair (``_Runs.seen``)."""
+
+    dx: np.ndarray  # (N,) offset from the sample's origin
+    dy: np.ndarray  # (N,)
+    rot: np.ndarray  # (4, N) the sample's rotation, rows r00, r01, r10, r11
+    sample: np.ndarray  # (N,) each point's sample
+    point: np.ndarray  # (N,) its index in the runs
+    first: np.ndarray  # (Q,) where each pair's points start
+    pair_sample: np.ndarray  # (Q,)
+    pair_run: np.ndarray  # (Q,)
+
+    def along(self) -> np.ndarray:
+        """(N,) the points' x in their samples' frames, as ``_local`` gives it."""
+        return self.rot[0] * self.dx + self.rot[1] * self.dy
 
 
-def _offsets(points: np.ndarray, origins: np.ndarray, rot: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Squared distance and agent-frame x of world points (P, 2) from each frame (origins (S, 2), rot (S, 2, 2)): (S, P) each;
-    cheaper than ``_local`` where most points are only tested and dropped. Call it per ``agent_blocks``."""
-    dx = points[:, 0].copy()[None, :] - origins[:, 0, None]
-    dy = points[:, 1].copy()[None, :] - origins[:, 1, None]
-    ahead = rot[:, 0, 0, None] * dx
-    ahead += rot[:, 0, 1, None] * dy
-    dx *= dx
-    dy *= dy
-    dx += dy
-    return dx, ahead
+@dataclass
+class _Runs:
+    """World points in runs of consecutive ones (a lane segment's, a stretch of lane candidates), each run in a circle."""
+
+    x: np.ndarray  # (P,)
+    y: np.ndarray  # (P,)
+    starts: np.ndarray  # (R,) each run's first point
+    sizes: np.ndarray  # (R,) its points, at least one
+    centres: np.ndarray  # (R, 2)
+    radii: np.ndarray  # (R,)
+
+    @staticmethod
+    def of(points: np.ndarray, sizes: np.ndarray) -> _Runs:
+        """Runs of ``points`` (P, 2), ``sizes`` of them one after another."""
+        sizes = np.asarray(sizes, dtype=np.intp)
+        starts = np.cumsum(sizes) - sizes
+        x, y = np.ascontiguousarray(points[:, 0]), np.ascontiguousarray(points[:, 1])
+        if not len(sizes):
+            return _Runs(x, y, starts, sizes, np.zeros((0, 2)), np.zeros(0))
+        centres = np.stack([np.add.reduceat(x, starts), np.add.reduceat(y, starts)], axis=1) / sizes[:, None]
+        own = np.repeat(np.arange(len(sizes)), sizes)
+        radii = np.sqrt(np.maximum.reduceat((x - centres[own, 0]) ** 2 + (y - centres[own, 1]) ** 2, starts))
+        return _Runs(x, y, starts, sizes, centres, radii)
+
+    def seen(self, origins: np.ndarray, rot: np.ndarray, reach: np.ndarray, behind: float) -> _Seen:
+        """The points of every run that may hold one within ``reach`` (S,) of a frame (origins (S, 2), rot (S, 2, 2))
+        and at most ``behind`` behind it, from that frame."""
+        wide = self.radii + SLACK
+        dx = self.centres[None, :, 0] - origins[:, 0, None]
+        dy = self.centres[None, :, 1] - origins[:, 1, None]
+        near = dx * dx + dy * dy <= (reach[:, None] + wide) ** 2
+        near &= rot[:, 0, 0, None] * dx + rot[:, 0, 1, None] * dy >= -behind - wide
+        sample, run = np.nonzero(near)
+        sizes = self.sizes[run]
+        first = np.cumsum(sizes) - sizes
+        point = np.arange(sizes.sum()) + np.repeat(self.starts[run] - first, sizes)
+        # Per pair, then repeated over its points: gathering rows per point is several times slower.
+        turn = np.repeat(np.take(rot.reshape(-1, 4), sample, axis=0).T, sizes, axis=1)
+        dx = self.x[point] - np.repeat(origins[sample, 0], sizes)
+        dy = self.y[point] - np.repeat(origins[sample, 1], sizes)
+        return _Seen(dx, dy, turn, np.repeat(sample, sizes), point, first, sample, run)
 
 
 def _local(points: np.ndarray, origin: np.ndarray, rot: np.ndarray) -> np.ndarray:
@@ -158,20 +202,16 @@ class Samples:
         e_index = e_lo[:, None] + np.arange(num_e)[None, :]
         e_valid = e_index < e_hi[:, None]
         e_index = np.where(e_valid, e_index, e_lo[:, None])
-        rows, context = np.unique(self.context[e_index], return_inverse=True)
-        poses = self.poses[e_index].astype(np.float32)
-        poses[~e_valid] = 0.0
-        c_index = c_lo[:, None] + np.arange(num_c)[None, :]
-        c_valid = c_index < c_hi[:, None]
-        c_rows = np.where(c_valid, c_index, 0)
-        candidates = self.candidates[c_rows].astype(np.float32)
-        candidates[~c_valid] = 0.0
-        directions = self.candidate_directions[c_rows].astype(np.float32)
-        directions[~c_valid] = 0.0
-        paths = np.where(c_valid, self.candidate_paths[c_rows], NO_PATH)
+        rows, context = _unique(self.context[e_index], len(self.polylines))
+        e_lo, e_hi, c_lo, c_hi = e_lo.tolist(), e_hi.tolist(), c_lo.tolist(), c_hi.tolist()
+        c_valid = np.arange(num_c)[None, :] < np.subtract(c_hi, c_lo)[:, None]
+        poses = _padded(self.poses, e_lo, e_hi, num_e).astype(np.float32, copy=False)
+        candidates = _padded(self.candidates, c_lo, c_hi, num_c).astype(np.float32, copy=False)
+        directions = _padded(self.candidate_directions, c_lo, c_hi, num_c).astype(np.float32, copy=False)
+        paths = _padded(self.candidate_paths, c_lo, c_hi, num_c, fill=NO_PATH)
         return dict(
-            polylines=self.polylines[rows].astype(np.float32),
-            vector_mask=self.vector_mask[rows],
+            polylines=np.take(self.polylines, rows, axis=0).astype(np.float32, copy=False),
+            vector_mask=np.take(self.vector_mask, rows, axis=0),
             context=context.reshape(e_index.shape).astype(np.int64),
             context_mask=e_valid,
             poses=poses,
@@ -181,6 +221,22 @@ class Samples:
             candidate_paths=paths,
             speeds=np.linalg.norm(self.velocities[indices], axis=1).astype(np.float32),
         )
+
+
+def _unique(values: np.ndarray, size: int) -> tuple[np.ndarray, np.ndarray]:
+    """``np.unique(values, return_inverse=True)`` of integers in [0, size), by a mask instead of a sort."""
+    used = np.zeros(size, dtype=bool)
+    used[values] = True
+    return np.flatnonzero(used), (np.cumsum(used) - 1)[values]
+
+
+def _padded(values: np.ndarray, lo: list[int], hi: list[int], width: int, fill=0) -> np.ndarray:
+    """Rows ``lo[i]:hi[i]`` of ``values`` as row i of a (B, width, ...) array, ``fill`` after them.
+    Slice by slice: a few copies per sample beat gathering and masking every padded element."""
+    out = np.full((len(lo), width, *values.shape[1:]), fill, dtype=values.dtype)
+    for row, (start, stop) in enumerate(zip(lo, hi)):
+        out[row, : stop - start] = values[start:stop]
+    return out
 
 
 def anchored_samples(lane: Lane, spacing: float) -> tuple[np.ndarray, np.ndarray]:
@@ -221,13 +277,20 @@ class _Road:
     candidate_directions: np.ndarray  # (Nc, 2) the lane's unit direction at each
     candidate_lanes: np.ndarray  # (Nc,) the scene lane of each
     graph: RoadGraph | None  # the roads of the scene's lanes (None: their ids name no nodes)
+    segment_runs: _Runs  # each segment's valid points, one run per segment
+    candidate_runs: _Runs  # the candidates, CANDIDATE_RUN a run
+    # "scene" encoder (None for "agent"): each segment's frame (its first point, along its chord) and its vectors there.
+    frame_origins: np.ndarray | None = None  # (L, 2)
+    frame_headings: np.ndarray | None = None  # (L,)
+    vectors: np.ndarray | None = None  # (L, V, F) float32
+    vector_mask: np.ndarray | None = None  # (L, V)
 
 
 class SceneFeaturizer:
     """Turns a Scene and the agents to predict into ``Samples``, all agents in one vectorised pass.
 
-    The road's part (lane segments, lane candidates) is kept for the last lanes seen: ``SceneRecorder``
-    passes the same lanes step after step (whole sampled chunks) until a chunk enters or leaves.
+    The road's part (lane segments, lane candidates, the segments' own-frame vectors) is kept for the last lanes seen:
+    ``SceneRecorder`` passes equal lanes step after step (whole sampled chunks) until a chunk enters or leaves.
     """
 
     def __init__(self, config: TNTConfig):
@@ -245,8 +308,19 @@ class SceneFeaturizer:
             candidates, directions, lanes = self.lane_points(scene)
         else:
             candidates, directions, lanes = np.zeros((0, 2)), np.zeros((0, 2)), np.zeros(0, dtype=np.int64)
-        graph = RoadGraph.from_lane_ids([lane.id for lane in scene.lanes])
-        road = _Road(points, mask, widths, candidates, directions, lanes, graph)
+        runs = np.diff(np.append(np.arange(0, len(candidates), CANDIDATE_RUN), len(candidates)))
+        road = _Road(
+            points, mask, widths, candidates, directions, lanes, RoadGraph.from_lane_ids([lane.id for lane in scene.lanes]),
+            segment_runs=_Runs.of(points[mask], mask.sum(axis=1)), candidate_runs=_Runs.of(candidates, runs),
+        )  # fmt: skip
+        if self.config.encoder == "scene":
+            index = np.arange(len(points))
+            road.frame_origins = points[index, mask.argmax(axis=1)]
+            chord = points[index, mask.shape[1] - 1 - mask[:, ::-1].argmax(axis=1)] - road.frame_origins
+            road.frame_headings = np.arctan2(chord[:, 1], chord[:, 0])
+            frames = rotations(road.frame_headings)
+            vectors, road.vector_mask = self._lane_vectors(points, mask, widths, road.frame_origins, frames)
+            road.vectors = vectors.astype(np.float32)
         self._road = (key, road)
         return road
 
@@ -309,9 +383,13 @@ class SceneFeaturizer:
             raise ValueError(f"scene has {scene.history_steps} history steps, the model expects {c.history_steps}")
         if abs(scene.dt - c.dt) > 1e-6:
             raise ValueError(f"scene dt is {scene.dt}, the model expects {c.dt}")
-        rows = np.array([scene.index_of(agent) for agent in agent_ids], dtype=np.int64)
-        if not len(rows):
+        wanted = np.array([int(agent) for agent in agent_ids], dtype=np.int64)
+        if not len(wanted):
             raise ValueError("no agents to predict")
+        match = scene.agent_ids[None, :] == wanted[:, None]
+        for agent in wanted[~match.any(axis=1)]:
+            scene.index_of(agent)  # raises: not in the scene
+        rows = match.argmax(axis=1)  # the first match, as Scene.index_of
         current = scene.history[:, -1]
         for agent, row in zip(agent_ids, rows):
             if not scene.covers(current[row, :2], c.scene_radius):
@@ -325,84 +403,94 @@ class SceneFeaturizer:
         origins, headings = current[rows, :2], current[rows, 4]
         rot = rotations(headings)  # (S, 2, 2)
         velocities = np.einsum("sij,sj->si", rot, current[rows, 2:4])
-
-        # Context: the predicted agent, other agents within agent_range (nearest first), lane segments.
-        distance = np.linalg.norm(current[None, :, :2] - origins[:, None], axis=2)  # (S, A)
-        agent_near = distance <= c.agent_range
-        lane_near = np.zeros((len(rows), len(road.mask)), dtype=bool)  # (S, L): a point within lane_range, one ahead enough
-        lane_points = road.points.reshape(-1, 2)
-        for block in agent_blocks(len(rows), len(lane_points)):
-            squared, ahead = _offsets(lane_points, origins[block], rot[block])
-            squared, ahead = squared.reshape(len(squared), *road.mask.shape), ahead.reshape(len(ahead), *road.mask.shape)
-            near = (road.mask[None] & (squared <= c.lane_range**2)).any(axis=2)
-            lane_near[block] = near & (np.where(road.mask[None], ahead, -np.inf).max(axis=2) >= -c.lane_behind)
-        contexts = []
-        for s, row in enumerate(rows):
-            others = [r for r in np.argsort(distance[s], kind="stable") if agent_near[s, r] and r != row]
-            contexts.append((np.array([row, *others], dtype=np.int64), np.flatnonzero(lane_near[s])))
-
-        if c.encoder == "scene":
-            polylines, vector_mask, context, poses = self._shared(scene, road, contexts, origins, headings, rot)
-        else:
-            polylines, vector_mask, context, poses = self._per_agent(scene, road, contexts, origins, headings, rot)
-        sizes = [len(a) + len(lanes) for a, lanes in contexts]
-        candidates, directions, paths = self._candidates(road, origins, rot, velocities)
+        members, sizes = self._contexts(scene, road, rows, origins, rot)
+        encode = self._shared if c.encoder == "scene" else self._per_agent
+        polylines, vector_mask, context, poses = encode(scene, road, members, sizes, origins, headings, rot)
+        candidates, directions, paths, counts = self._candidates(road, origins, rot, velocities)
         return Samples(
-            polylines=polylines.astype(np.float32),
+            polylines=polylines.astype(np.float32, copy=False),
             vector_mask=vector_mask,
             context=context,
             context_offsets=np.concatenate([[0], np.cumsum(sizes)]).astype(np.int64),
             poses=poses.astype(np.float32),
-            candidates=np.concatenate(candidates).astype(np.float32),
-            candidate_directions=np.concatenate(directions).astype(np.float32),
-            candidate_paths=np.concatenate(paths).astype(np.int64),
-            candidate_offsets=np.concatenate([[0], np.cumsum([len(x) for x in candidates])]).astype(np.int64),
+            candidates=candidates.astype(np.float32),
+            candidate_directions=directions.astype(np.float32),
+            candidate_paths=paths.astype(np.int64, copy=False),
+            candidate_offsets=np.concatenate([[0], np.cumsum(counts)]).astype(np.int64),
             origins=origins.copy(),
             headings=headings.copy(),
             velocities=velocities,
         )
 
-    def _shared(self, scene, road, contexts, origins, headings, rot):
+    def _contexts(self, scene, road, rows, origins, rot) -> tuple[np.ndarray, np.ndarray]:
+        """Every sample's context, samples one after another: its predicted agent, the other agents within agent_range
+        (nearest first), then its lane segments (a point within lane_range, one ahead enough), as rows of the scene's
+        agents followed by its segments (segment j is row A + j); and each sample's count."""
+        c = self.config
+        count, agents = len(rows), scene.num_agents
+        current = scene.history[:, -1]
+        distance = np.linalg.norm(current[None, :, :2] - origins[:, None], axis=2)  # (S, A)
+        others = distance <= c.agent_range
+        others[np.arange(count), rows] = False
+        # Stable, so equal distances keep the agents' order; those left out sort last.
+        order = np.argsort(np.where(others, distance, np.inf), axis=1, kind="stable")
+        lanes = len(road.mask)
+        lane_near = np.zeros((count, lanes), dtype=bool)
+        seen = road.segment_runs.seen(origins, rot, np.full(count, c.lane_range), c.lane_behind)
+        if len(seen.first):
+            near = np.minimum.reduceat(seen.dx * seen.dx + seen.dy * seen.dy, seen.first) <= c.lane_range**2
+            lane_near[seen.pair_sample, seen.pair_run] = near & (np.maximum.reduceat(seen.along(), seen.first) >= -c.lane_behind)
+        table = np.concatenate([rows[:, None], order, np.broadcast_to(agents + np.arange(lanes), (count, lanes))], axis=1)
+        nearest = np.arange(agents) < others.sum(axis=1, keepdims=True)
+        chosen = np.concatenate([np.ones((count, 1), dtype=bool), nearest, lane_near], axis=1)
+        return table[chosen], chosen.sum(axis=1)
+
+    def _shared(self, scene, road, members, sizes, origins, headings, rot):
         """Each agent and lane segment some sample reads, once, in its own frame; poses relate them to each predicted agent."""
         c = self.config
-        current = scene.history[:, -1]
-        first = road.mask.argmax(axis=1)
-        last = road.mask.shape[1] - 1 - road.mask[:, ::-1].argmax(axis=1)
-        index = np.arange(len(road.points))
-        lane_origin = road.points[index, first]
-        chord = road.points[index, last] - lane_origin
-        lane_heading = np.arctan2(chord[:, 1], chord[:, 0])
-        frame_origin = np.concatenate([current[:, :2], lane_origin])
-        frame_heading = np.concatenate([current[:, 4], lane_heading])
-        members = [np.concatenate([agent_rows, scene.num_agents + lane_rows]) for agent_rows, lane_rows in contexts]
-        poses = []
-        for s, rows in enumerate(members):
-            position = (frame_origin[rows] - origins[s]) @ rot[s].T / c.position_scale
-            angle = frame_heading[rows] - headings[s]
-            poses.append(np.concatenate([position, np.cos(angle)[:, None], np.sin(angle)[:, None]], axis=1))
+        current, agents = scene.history[:, -1], scene.num_agents
+        sample = np.repeat(np.arange(len(sizes)), sizes)
+        # np.take: row gathers by fancy indexing are several times slower
+        offset = np.take(np.concatenate([current[:, :2], road.frame_origins]), members, axis=0) - np.take(origins, sample, axis=0)
+        angle = np.concatenate([current[:, 4], road.frame_headings])[members] - headings[sample]
+        r = np.take(rot.reshape(-1, 4), sample, axis=0).T
+        poses = np.stack(
+            [
+                (r[0] * offset[:, 0] + r[1] * offset[:, 1]) / c.position_scale,
+                (r[2] * offset[:, 0] + r[3] * offset[:, 1]) / c.position_scale,
+                np.cos(angle),
+                np.sin(angle),
+            ],
+            axis=1,
+        )
         # Only the polylines some sample reads are featurised (a training window predicts one agent of many);
         # ``used`` is sorted, so its agents come first, then its lane segments.
-        used, context = np.unique(np.concatenate(members), return_inverse=True)
-        agent_rows, lane_rows = used[used < scene.num_agents], used[used >= scene.num_agents] - scene.num_agents
-        agents, agent_mask = self._agent_vectors(scene.history[agent_rows], scene.valid[agent_rows], current[agent_rows, :2], current[agent_rows, 4])
-        lanes, lane_mask = self._lane_vectors(
-            road.points[lane_rows], road.mask[lane_rows], road.widths[lane_rows], lane_origin[lane_rows], rotations(lane_heading[lane_rows])
-        )
-        polylines = np.concatenate([agents, lanes])
-        vector_mask = np.concatenate([agent_mask, lane_mask])
-        return polylines, vector_mask, context.astype(np.int64), np.concatenate(poses)
+        used, context = _unique(members, agents + len(road.mask))
+        agent_rows, lane_rows = used[used < agents], used[used >= agents] - agents
+        history, valid = np.take(scene.history, agent_rows, axis=0), np.take(scene.valid, agent_rows, axis=0)
+        vectors, agent_mask = self._agent_vectors(history, valid, history[:, -1, :2], history[:, -1, 4])
+        polylines = np.concatenate([vectors.astype(np.float32), np.take(road.vectors, lane_rows, axis=0)])
+        vector_mask = np.concatenate([agent_mask, np.take(road.vector_mask, lane_rows, axis=0)])
+        return polylines, vector_mask, context.astype(np.int64), poses
 
-    def _per_agent(self, scene, road, contexts, origins, headings, rot):
+    def _per_agent(self, scene, road, members, sizes, origins, headings, rot):
         """The paper's: every sample's own copy of its context, in its predicted agent's frame."""
-        polylines, masks = [], []
-        for s, (agent_rows, lane_rows) in enumerate(contexts):
-            agents, agent_mask = self._agent_vectors(scene.history[agent_rows], scene.valid[agent_rows], origins[s], headings[s])
-            agents[0, : self.config.history_steps + 1, 11] = 1.0
-            agents[0][~agent_mask[0]] = 0.0
-            lanes, lane_mask = self._lane_vectors(road.points[lane_rows], road.mask[lane_rows], road.widths[lane_rows], origins[s], rot[s])
-            polylines += [agents, lanes]
-            masks += [agent_mask, lane_mask]
-        polylines, vector_mask = np.concatenate(polylines), np.concatenate(masks)
+        steps, agents = self.config.history_steps + 1, scene.num_agents
+        sample = np.repeat(np.arange(len(sizes)), sizes)
+        is_agent = members < agents
+        agent_rows, agent_sample = members[is_agent], sample[is_agent]
+        history, valid = np.take(scene.history, agent_rows, axis=0), np.take(scene.valid, agent_rows, axis=0)
+        vectors, agent_mask = self._agent_vectors(history, valid, np.take(origins, agent_sample, axis=0), headings[agent_sample])
+        own = np.flatnonzero(np.diff(agent_sample, prepend=-1))  # each sample's first agent: the predicted one
+        vectors[own, :steps, 11] = agent_mask[own, :steps]
+        lane_rows, lane_sample = members[~is_agent] - agents, sample[~is_agent]
+        points, mask = np.take(road.points, lane_rows, axis=0), np.take(road.mask, lane_rows, axis=0)
+        frames = np.take(origins, lane_sample, axis=0), np.take(rot, lane_sample, axis=0)
+        lanes, lane_mask = self._lane_vectors(points, mask, road.widths[lane_rows], *frames)
+        polylines = np.empty((len(members), *vectors.shape[1:]))
+        polylines[is_agent], polylines[~is_agent] = vectors, lanes
+        vector_mask = np.empty((len(members), self.vectors), dtype=bool)
+        vector_mask[is_agent], vector_mask[~is_agent] = agent_mask, lane_mask
         return polylines, vector_mask, np.arange(len(polylines), dtype=np.int64), np.zeros((len(polylines), 4))
 
     def _agent_vectors(self, history, valid, origin, heading):
@@ -452,31 +540,36 @@ class SceneFeaturizer:
         features[~full_mask] = 0.0
         return features, full_mask
 
-    def _candidates(self, road: _Road, origins, rot, velocities) -> tuple[list[np.ndarray], list[np.ndarray], list[np.ndarray]]:
+    def _candidates(self, road: _Road, origins, rot, velocities) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """Each agent's lane points within its reach (``TNTConfig.reach``), at most ``max_candidates``, their lane
-        directions (agent frame) and paths in its road tree; else the grid, whose cells have no direction (zero) and no path."""
+        directions (agent frame) and paths in its road tree; else the grid, whose cells have no direction (zero) and no
+        path. Samples one after another, and each one's count."""
         c = self.config
-        world_points, world_directions = road.candidates.reshape(-1, 2), road.candidate_directions.reshape(-1, 2)
         reach = np.array([c.reach(float(speed)) for speed in np.linalg.norm(velocities, axis=1)])
-        keep = np.zeros((len(origins), len(world_points)), dtype=bool)
-        for block in agent_blocks(len(origins), len(world_points)):
-            squared, ahead = _offsets(world_points, origins[block], rot[block])
-            keep[block] = (squared <= reach[block, None] ** 2) & (ahead >= -c.candidate_behind)
+        seen = road.candidate_runs.seen(origins, rot, reach, c.candidate_behind)
+        along = seen.along()
+        kept = np.flatnonzero((seen.dx * seen.dx + seen.dy * seen.dy <= reach[seen.sample] ** 2) & (along >= -c.candidate_behind))
+        # Kept points come sample by sample, each sample's in the road's order; over max_candidates, every step-th.
+        found = np.bincount(seen.sample[kept], minlength=len(origins))
+        step = np.maximum(1, -(-found // c.max_candidates))  # ceil(found / max_candidates)
+        kept = kept[(np.arange(len(kept)) - np.repeat(np.cumsum(found) - found, found)) % step[seen.sample[kept]] == 0]
+        sample, point, dx, dy = seen.sample[kept], seen.point[kept], seen.dx[kept], seen.dy[kept]
+        r = np.take(seen.rot, kept, axis=1)
+        local = np.stack([along[kept], r[2] * dx + r[3] * dy], axis=1)  # only the kept points in full
+        towards_x, towards_y = np.take(road.candidate_directions, point, axis=0).T
+        directions = np.stack([r[0] * towards_x + r[1] * towards_y, r[2] * towards_x + r[3] * towards_y], axis=1)
+        bounds = np.searchsorted(sample, np.arange(len(origins) + 1))
         points_out, directions_out, paths_out = [], [], []
         for s in range(len(origins)):
-            points = _local(world_points[keep[s]], origins[s], rot[s])  # only the kept points in full
-            directions = world_directions[keep[s]] @ rot[s].T
-            lanes = road.candidate_lanes[keep[s]]
-            if len(points) > c.max_candidates:
-                step = int(np.ceil(len(points) / c.max_candidates))
-                points, directions, lanes = points[::step], directions[::step], lanes[::step]
-            if len(points) < c.num_modes:  # no lane near (or fewer points than K): the documented fallback
-                points = self.grid(velocities[s])
-                directions = np.zeros_like(points)
-                paths = np.full(len(points), NO_PATH, dtype=np.int64)
+            part = slice(bounds[s], bounds[s + 1])
+            if part.stop - part.start < c.num_modes:  # no lane near (or fewer points than K): the documented fallback
+                cells = self.grid(velocities[s])
+                points_out.append(cells)
+                directions_out.append(np.zeros_like(cells))
+                paths_out.append(np.full(len(cells), NO_PATH, dtype=np.int64))
             else:
-                paths = candidate_paths(road.graph, lanes, points, directions)
-            points_out.append(points)
-            directions_out.append(directions)
-            paths_out.append(paths)
-        return points_out, directions_out, paths_out
+                points_out.append(local[part])
+                directions_out.append(directions[part])
+                paths_out.append(candidate_paths(road.graph, road.candidate_lanes[point[part]], local[part], directions[part]))
+        counts = np.array([len(p) for p in points_out])
+        return np.concatenate(points_out), np.concatenate(directions_out), np.concatenate(paths_out), counts

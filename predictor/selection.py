@@ -47,6 +47,8 @@ def select_trajectories(trajectories: np.ndarray, scores: np.ndarray, k: int, th
         pick = np.where(survivor, best, refill)
         selected[:, slot] = pick
         chosen[rows, pick] = True
+        if slot == k - 1:  # nothing left to pick: no suppression to compute
+            break
         np.subtract(x, x[:, rows, pick][:, :, None], out=dx)
         np.subtract(y, y[:, rows, pick][:, :, None], out=dy)
         np.multiply(dx, dx, out=dx)

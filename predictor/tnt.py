@@ -236,10 +236,10 @@ class TNT:
         forecasts = {}
         for i, agent in enumerate(agent_ids):
             kept, valid = result.candidate_mask[i], result.valid[i]
-            selection = TargetSelection(
-                candidates=candidates[i][kept],
+            selection = TargetSelection(  # np.compress: a few times faster than boolean indexing of these rows
+                candidates=np.compress(kept, candidates[i], axis=0),
                 candidate_probabilities=result.candidate_probabilities[i][kept],
-                targets=targets[i][valid],
+                targets=np.compress(valid, targets[i], axis=0),
                 target_probabilities=result.target_probabilities[i][valid],
             )
             forecasts[agent] = AgentForecast(

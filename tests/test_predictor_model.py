@@ -4,7 +4,7 @@ import torch
 
 from predictor.config import TNTConfig
 import predictor.features as features
-from predictor.features import NUM_FEATURES, SceneFeaturizer, agent_blocks, rotation, to_agent_frame, to_world_frame
+from predictor.features import NUM_FEATURES, SceneFeaturizer, rotation, to_agent_frame, to_world_frame
 from predictor.models.tnt import TNTNet, path_residual
 from predictor.models.scene_encoder import SceneEncoder
 from predictor.models.vectornet import GlobalGraph, SubGraph, VectorNet
@@ -190,24 +190,20 @@ def test_stage_three_reads_the_target_probability_only_when_asked(score_target_p
             net.score(context, trajectories, None, likely[:, :3])
 
 
-def test_agent_blocks_cover_every_agent_once_within_the_block_size():
-    for agents, points in [(32, 3200), (16, 1760), (5, 0), (3, 100_000), (1, 1)]:
-        blocks = agent_blocks(agents, points)
-        assert [i for b in blocks for i in range(agents)[b]] == list(range(agents))
-        assert all(b.stop - b.start == 1 or (b.stop - b.start) * points <= features.BLOCK_ELEMENTS for b in blocks)
-
-
-def test_featurizer_gives_the_same_samples_in_any_blocks(highway_scene, monkeypatch):
-    """The range tests run per block of agents (cache-sized); one agent per block and all at once agree exactly."""
-    config = TNTConfig()
+@pytest.mark.parametrize("encoder", ["agent", "scene"])
+def test_featurizer_gives_the_same_samples_without_the_circle_tests(highway_scene, monkeypatch, encoder):
+    """The range tests skip runs of points by the circle round each; with infinite slack no run is skipped, every
+    point is tested, and the samples agree exactly."""
+    config = TNTConfig(encoder=encoder)
     agents = [int(a) for a in highway_scene.agent_ids if a != highway_scene.ego_id]
-    monkeypatch.setattr(features, "BLOCK_ELEMENTS", 1)
-    one = SceneFeaturizer(config)(highway_scene, agents)
-    monkeypatch.setattr(features, "BLOCK_ELEMENTS", 10**9)
-    whole = SceneFeaturizer(config)(highway_scene, agents)
-    assert len(agents) > 4
-    for name in vars(one):
-        np.testing.assert_array_equal(getattr(one, name), getattr(whole, name), err_msg=name)
+    skipping = SceneFeaturizer(config)(highway_scene, agents)
+    monkeypatch.setattr(features, "SLACK", np.inf)
+    every = SceneFeaturizer(config)(highway_scene, agents)
+    assert len(agents) > 4 and len(skipping.candidates) > 100
+    for name in vars(skipping):
+        np.testing.assert_array_equal(getattr(skipping, name), getattr(every, name), err_msg=name)
+    monkeypatch.setattr(features, "SLACK", -3.0)  # circles too tight: runs with points in range are skipped, and it shows
+    assert len(SceneFeaturizer(config)(highway_scene, agents).candidates) < len(every.candidates)
 
 
 def test_featurizer_rejects_bad_input():

@@ -1,0 +1,108 @@
+"""What ``predict``'s speed rests on changes no forecast: the road cache follows the lanes, and batching or padding
+a sample changes none of its arrays."""
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+import predictor.features as features
+from predictor.config import TNTConfig
+from predictor.features import SceneFeaturizer
+from predictor.tnt import REFERENCE_WEIGHTS, SHIPPED_WEIGHTS, TNT
+from tnt_plan.evaluate.bench import dense_highway_scenes
+from tnt_plan.highway import SceneRecorder, make_env
+
+
+def assert_same_forecasts(a: dict, b: dict) -> None:
+    assert list(a) == list(b)
+    for agent in a:
+        for name in ("trajectories", "probabilities", "position_std"):
+            np.testing.assert_array_equal(getattr(a[agent], name), getattr(b[agent], name), err_msg=f"{agent} {name}")
+        for name in ("candidates", "candidate_probabilities", "targets", "target_probabilities"):
+            np.testing.assert_array_equal(getattr(a[agent].target_selection, name), getattr(b[agent].target_selection, name))
+
+
+def nearest(scene, count: int = 8) -> list[int]:
+    current = scene.history[:, -1, :2]
+    distance = np.linalg.norm(current - current[scene.index_of(scene.ego_id)], axis=1)
+    return [int(scene.agent_ids[r]) for r in np.argsort(distance, kind="stable") if scene.agent_ids[r] != scene.ego_id][:count]
+
+
+def with_lanes(scene, change):
+    return dataclasses.replace(scene, lanes=[change(i, lane) for i, lane in enumerate(scene.lanes)])
+
+
+CHANGES = {
+    "shifted": lambda i, lane: dataclasses.replace(lane, centerline=lane.centerline + [0.0, 0.5 * (i == 1)]),
+    "wider": lambda i, lane: dataclasses.replace(lane, width=lane.width + (i == 0)),
+    "start": lambda i, lane: dataclasses.replace(lane, start=lane.start + 0.5 * (i == 2)),
+    "renamed": lambda i, lane: dataclasses.replace(lane, id=f"x:y:{i}" if i == 0 else lane.id),
+}
+
+
+@pytest.mark.parametrize("weights", ["shipped", "reference"])  # the scene- and the agent-centric encoder
+@pytest.mark.parametrize("change", sorted(CHANGES))
+def test_a_warm_model_forecasts_changed_lanes_as_a_cold_one(highway_scene, change, weights):
+    """The road (lane segments, candidates, the segments' own-frame vectors) is kept for the last lanes; a model
+    that has seen the lanes before a change forecasts as one that sees only the changed scene."""
+    path = SHIPPED_WEIGHTS if weights == "shipped" else REFERENCE_WEIGHTS
+    agents = nearest(highway_scene)
+    changed = with_lanes(highway_scene, CHANGES[change])
+    warm = TNT(path)
+    before = warm.predict(highway_scene, agents)
+    cold = TNT(path).predict(changed, agents)
+    assert_same_forecasts(warm.predict(changed, agents), cold)
+    if change != "renamed":  # a name changes only the road graph, which a straight highway does not use
+        assert max(np.abs(before[a].trajectories - cold[a].trajectories).max() for a in agents) > 0, "a stale road would show"
+    assert_same_forecasts(warm.predict(highway_scene, agents), before)  # and back
+
+
+def test_recorded_steps_forecast_as_cold_models_across_a_lane_change():
+    """Consecutive scenes as the recorder hands them out (the same lanes until a chunk enters or leaves): one model
+    over the run forecasts every step as a fresh model does."""
+    scenes = dense_highway_scenes(count=40)
+    keys = [tuple((lane.id, lane.start, len(lane.centerline)) for lane in scene.lanes) for scene in scenes]
+    change = next(i for i in range(1, len(keys)) if keys[i] != keys[i - 1])  # a chunk enters or leaves
+    scenes = scenes[max(0, change - 2) : change + 2]
+    warm = TNT()
+    for scene in scenes:
+        assert_same_forecasts(warm.predict(scene, nearest(scene, 16)), TNT().predict(scene, nearest(scene, 16)))
+
+
+@pytest.mark.parametrize("encoder", ["scene", "agent"])
+def test_a_sample_pads_alike_alone_and_in_any_batch(highway_scene, encoder):
+    samples = SceneFeaturizer(TNTConfig(encoder=encoder))(highway_scene, nearest(highway_scene))
+    batch = samples.pad(np.array([5, 0, 3, 3]))
+    for row, index in enumerate([5, 0, 3, 3]):
+        alone = samples.pad(np.array([index]))
+        c = alone["candidate_mask"].shape[1]
+        for name in ("candidates", "candidate_directions", "candidate_mask", "candidate_paths"):
+            np.testing.assert_array_equal(batch[name][row, :c], alone[name][0], err_msg=name)
+        assert not batch["candidate_mask"][row, c:].any() and (batch["candidates"][row, c:] == 0).all()
+        assert (batch["candidate_paths"][row, c:] == 0).all() and (batch["candidate_directions"][row, c:] == 0).all()
+        e = alone["context_mask"].shape[1]
+        np.testing.assert_array_equal(batch["poses"][row, :e], alone["poses"][0])
+        assert (batch["poses"][row, e:] == 0).all() and not batch["context_mask"][row, e:].any()
+        np.testing.assert_array_equal(batch["polylines"][batch["context"][row, :e]], alone["polylines"][alone["context"][0]])
+        np.testing.assert_array_equal(batch["speeds"][row], alone["speeds"][0])
+
+
+@pytest.mark.parametrize("scenario", ["roundabout", "intersection"])
+def test_the_circle_tests_keep_every_point_on_curved_lanes(scenario, monkeypatch):
+    """The range tests skip runs of lane points by the circle round each; on curved lanes and many roads, too, the
+    samples equal those of testing every point (infinite slack)."""
+    env = make_env(scenario, seed=1)
+    recorder = SceneRecorder()
+    recorder.reset(env)
+    for _ in range(12):
+        env.step(np.zeros(2, dtype=np.float32))
+        recorder.record(env)
+    scene = recorder.scene()
+    agents = [int(a) for a in scene.agent_ids]
+    skipping = SceneFeaturizer(TNTConfig())(scene, agents)
+    monkeypatch.setattr(features, "SLACK", np.inf)
+    every = SceneFeaturizer(TNTConfig())(scene, agents)
+    assert len(scene.lanes) > 10 and (every.candidate_paths > 1).any(), "curved lanes on several roads"
+    for name in vars(skipping):
+        np.testing.assert_array_equal(getattr(skipping, name), getattr(every, name), err_msg=name)
