@@ -64,6 +64,11 @@ def test_lanes_near_without_crop_gives_the_same_lanes_while_the_query_moves():
     cropped = lane_map.lanes_near(np.array([5030.0, 1.0]), 150.0)[0]
     assert first[0].start <= cropped.start and first[0].start + len(first[0].centerline) >= cropped.start + len(cropped.centerline)
     assert lane_map.lanes_near(np.array([5030.0, 400.0]), 150.0, crop=False) == []
+    # The same run of chunks is the same read-only Lane: consecutive scenes share it (the planner's and
+    # TNT's lane caches see it at once), and no one can change it under them.
+    assert later[0] is first[0] and not first[0].centerline.flags.writeable
+    moved = lane_map.lanes_near(np.array([5130.0, 1.0]), 150.0, crop=False)[0]
+    assert moved is not first[0] and moved.start == first[0].start + CHUNK_LENGTH
 
 
 def test_a_straight_lane_at_the_maps_edge_goes_on_where_the_simulator_drives():
