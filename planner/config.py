@@ -7,7 +7,12 @@ and ``SolverSettings``, the collision rows their ``CollisionSettings``, the lane
 
 from __future__ import annotations
 
+import dataclasses
+import difflib
+import tomllib
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field, fields
+from pathlib import Path
 from statistics import NormalDist
 
 import numpy as np
@@ -308,3 +313,80 @@ class PlannerConfig:
                            ("tree", TreeSettings)):
             if not isinstance(getattr(self, name), kind):
                 raise ValueError(f"PlannerConfig.{name} must be a {kind.__name__}, got {type(getattr(self, name)).__name__}")
+
+    # -- as data: a report records the whole config, and a run can be given one ----------------------
+
+    def to_dict(self) -> dict:
+        """Every field, nested settings as nested dicts (JSON- and TOML-ready but for a None ``prediction_budget``)."""
+        return dataclasses.asdict(self)
+
+    @classmethod
+    def from_dict(cls, data: Mapping) -> PlannerConfig:
+        """The config with the fields ``data`` gives (nested settings as nested mappings; the rest stay default).
+
+        :raises ValueError: a key that is no field (named with its path and the closest fields), or a value out of range
+        """
+        return _from_dict(cls, data, "")
+
+    @classmethod
+    def from_toml(cls, path: str | Path) -> PlannerConfig:
+        """The config a TOML file gives: top-level fields, and one table per settings part (``[lanes]``, ``[collision]``, ...)."""
+        path = Path(path)
+        if not path.is_file():
+            raise ValueError(f"planner config file {path} does not exist")
+        try:
+            data = tomllib.loads(path.read_text())
+        except (tomllib.TOMLDecodeError, UnicodeDecodeError) as error:
+            raise ValueError(f"planner config file {path} is not TOML: {error}") from None
+        return cls.from_dict(data)
+
+    def with_overrides(self, assignments: Sequence[str]) -> PlannerConfig:
+        """This config with ``path.to.field=value`` assignments applied in order (``lanes.headway=1.5``,
+        ``solver.backend=casadi``, ``prediction_budget=none``). A value is read as TOML (a number, true / false, a
+        quoted string), else as a bare string; ``none`` is None."""
+        data = self.to_dict()
+        for assignment in assignments:
+            name, sep, text = str(assignment).partition("=")
+            if not sep or not name.strip():
+                raise ValueError(f"a planner setting must be given as path.to.field=value, got {assignment!r}")
+            keys = name.strip().split(".")
+            target = data
+            for depth, key in enumerate(keys[:-1]):
+                if not isinstance(target.get(key), dict):
+                    _unknown(".".join(keys[: depth + 1]), key, [k for k, v in target.items() if isinstance(v, dict)])
+                target = target[key]
+            if isinstance(target.get(keys[-1]), dict):
+                raise ValueError(f"planner setting {name.strip()!r} is a table of settings: set one of its fields ({', '.join(target[keys[-1]])})")
+            if keys[-1] not in target:
+                _unknown(name.strip(), keys[-1], [k for k, v in target.items() if not isinstance(v, dict)])
+            target[keys[-1]] = _value(text.strip())
+        return type(self).from_dict(data)
+
+
+def _unknown(path: str, key: str, known: Sequence[str]):
+    close = difflib.get_close_matches(key, list(known), n=3)
+    hint = f" (did you mean {', '.join(close)}?)" if close else ""
+    raise ValueError(f"unknown planner setting {path!r}{hint}; known here: {', '.join(known)}")
+
+
+def _value(text: str):
+    if text.lower() in ("none", "null"):
+        return None
+    try:
+        return tomllib.loads(f"v = {text}")["v"]
+    except tomllib.TOMLDecodeError:
+        return text
+
+
+def _from_dict(kind: type, data: Mapping, prefix: str):
+    if not isinstance(data, Mapping):
+        raise ValueError(f"planner setting {prefix.rstrip('.') or 'the config'} must be a table of fields, got {data!r}")
+    by_name = {f.name: f for f in fields(kind)}
+    values = {}
+    for key, value in data.items():
+        if key not in by_name:
+            _unknown(prefix + key, key, list(by_name))
+        default = by_name[key].default_factory() if by_name[key].default_factory is not dataclasses.MISSING else None
+        values[key] = _from_dict(type(default), value, f"{prefix}{key}.") if dataclasses.is_dataclass(default) else value
+    return kind(**values)
+

@@ -35,6 +35,17 @@ SEEDS = (1000, 1001)
 STEPS = 100  # per seed
 
 
+def _loop_config(scenario: str) -> dict:
+    """The scoreboard's highway-env overrides of ``scenario``, in this tree or in one from before the scenario registry."""
+    try:
+        from tnt_plan.highway import find_scenario
+    except ImportError:  # before the registry (commit 7cd3e8c and earlier)
+        from tnt_plan.evaluate.closed_loop import SCENARIO_CONFIG
+
+        return dict(SCENARIO_CONFIG.get(scenario, {}))
+    return dict(find_scenario(scenario).closed_loop)
+
+
 def _measure(what: str) -> dict:
     """One measurement in this process (the tree is whatever ``planner`` and ``predictor`` import from)."""
     os.environ.setdefault("SDL_VIDEODRIVER", "offscreen")
@@ -49,10 +60,10 @@ def _measure(what: str) -> dict:
         return {f"{name}_{key}": [result[name][key]["median_ms"] / 1000] for name in ("warm", "cold") for key in ("plan", "qp_solve_in_plan")} | {
             f"{name}_plan_over_qp": [result[name]["plan_over_qp"] / 1000] for name in ("warm", "cold")}  # fmt: skip
 
-    from tnt_plan.evaluate.closed_loop import OBSERVATION, SCENARIO_CONFIG
+    from tnt_plan.evaluate.closed_loop import OBSERVATION
     from tnt_plan.highway import Driver, SceneRecorder, hand_ego_to_idm, make_env
 
-    config = {"observation": OBSERVATION, **SCENARIO_CONFIG["highway"]}
+    config = {"observation": OBSERVATION, **_loop_config("highway")}
     if what == "predict":
         from predictor.tnt import TNT
 

@@ -2,7 +2,7 @@
 
     python scripts/step_profile.py --scenarios highway intersection roundabout --seeds 1000 1001 --json runs/step_profile.json
 
-``Driver(Planner(TNT()))`` drives the scoreboard's traffic (``closed_loop.SCENARIO_CONFIG``). Each
+``Driver(Planner(TNT()))`` drives the scoreboard's traffic (``Scenario.closed_loop``). Each
 part is timed by wrapping the method that does it, summed within a step; the table gives the median
 over steps and the mean (the median of a part that runs only on some steps is 0). The parts:
 
@@ -23,7 +23,6 @@ from __future__ import annotations
 
 import argparse
 import collections
-import json
 import os
 import sys
 import time
@@ -34,13 +33,24 @@ import numpy as np
 PARTS = ("record", "predict", "lane choice", "linearisation + rows", "step data", "QP assembly", "QP solve", "plan, other", "simulate")
 
 
+def _loop_config(scenario: str) -> dict:
+    """The scoreboard's highway-env overrides of ``scenario``, in this tree or in one from before the scenario registry."""
+    try:
+        from tnt_plan.highway import find_scenario
+    except ImportError:  # before the registry (commit 7cd3e8c and earlier)
+        from tnt_plan.evaluate.closed_loop import SCENARIO_CONFIG
+
+        return dict(SCENARIO_CONFIG.get(scenario, {}))
+    return dict(find_scenario(scenario).closed_loop)
+
+
 def profile(scenario: str, seeds, steps: int) -> dict:
     import planner.planner as planner_module
     from planner import Planner
     from planner.lane_choice import LaneSelector
     from planner.qp import MpcQP
     from predictor.tnt import TNT
-    from tnt_plan.evaluate.closed_loop import OBSERVATION, SCENARIO_CONFIG
+    from tnt_plan.evaluate.closed_loop import OBSERVATION
     from tnt_plan.highway import Driver, make_env
     from tnt_plan.highway.recorder import SceneRecorder
 
@@ -70,7 +80,7 @@ def profile(scenario: str, seeds, steps: int) -> dict:
         driver = Driver(Planner(model))
         per_step, qp_time, wall, simulated = [], [], 0.0, 0
         for seed in seeds:
-            env = make_env(scenario, observation=OBSERVATION, **SCENARIO_CONFIG.get(scenario, {}))
+            env = make_env(scenario, observation=OBSERVATION, **_loop_config(scenario))
             env.reset(seed=seed)
             driver.reset()
             for _ in range(steps):

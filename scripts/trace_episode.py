@@ -18,8 +18,8 @@ import numpy as np
 os.environ.setdefault("SDL_VIDEODRIVER", "offscreen")
 
 from planner import Planner  # noqa: E402
-from tnt_plan.evaluate.closed_loop import OBSERVATION, SCENARIO_CONFIG, make_predictor  # noqa: E402
-from tnt_plan.highway import DT, SCENARIOS, Driver, make_env  # noqa: E402
+from tnt_plan.evaluate.closed_loop import OBSERVATION, make_predictor  # noqa: E402
+from tnt_plan.highway import DT, SCENARIOS, Driver, find_scenario, make_env  # noqa: E402
 
 
 def main() -> None:
@@ -30,7 +30,7 @@ def main() -> None:
     parser.add_argument("--weights", help="TNT weights file (default: the shipped weights)")
     parser.add_argument("--from", dest="start", type=float, default=0.0, help="print from this time on [s]")
     args = parser.parse_args()
-    env = make_env(args.scenario, observation=OBSERVATION, **SCENARIO_CONFIG[args.scenario])
+    env = make_env(args.scenario, observation=OBSERVATION, **find_scenario(args.scenario).closed_loop)
     env.reset(seed=args.seed)
     predictor = make_predictor(args.predictor, args.weights)
     if hasattr(predictor, "bind"):

@@ -7,7 +7,8 @@ import pytest
 
 from tnt_plan.cli import main
 from tnt_plan.evaluate.closed_loop import EpisodeTask, aggregate, run_episode
-from tnt_plan.evaluate.video import blank_frames, screen_config
+from tnt_plan.evaluate.video import blank_frames
+from tnt_plan.highway import find_scenario
 
 SHORT = {"duration": 1.5}
 
@@ -40,7 +41,7 @@ def test_video_shows_the_plan(tmp_path):
     path = tmp_path / "episode.gif"
     run_episode(EpisodeTask("highway", 2, "mpc", "cv", video=str(path), config={"duration": 0.5}))
     frames = iio.imread(path, index=None)
-    assert frames.shape[0] == 5 and frames.shape[2] == screen_config("highway")["screen_width"]
+    assert frames.shape[0] == 5 and frames.shape[2] == find_scenario("highway").screen["screen_width"]
     assert not blank_frames(frames), "the road is drawn, not a blank frame"
     assert np.any(np.all(frames[0][..., :3] == [30, 90, 255], axis=-1)), "the ego plan is drawn in blue"
 
@@ -105,6 +106,36 @@ def test_exit_counts_as_completed_only_once_the_ego_took_the_exit():
 
 
 def test_a_dense_highway_episode_with_the_scenario_tree():
-    result = run_episode(EpisodeTask("highway", 2, "mpc", "tnt", steps=20, max_branches=4))
+    result = run_episode(EpisodeTask("highway", 2, "mpc", "tnt", steps=20, planner={"max_branches": 4}))
     assert result["max_branches"] == 4 and result["tree_steps"] > 0
     assert result["fallbacks"] == 0 and not result["collision"] and result["plan_time_median"] > 0
+
+
+def test_a_report_reproduces_from_its_recorded_planner_config(tmp_path, capsys):
+    """A drive report records the whole PlannerConfig it ran with; that and its cell alone drive its episodes again."""
+    from tnt_plan.evaluate.faults import FaultSettings
+
+    config = tmp_path / "planner.toml"
+    config.write_text("desired_speed = 12.0\n[collision]\nmargin = 0.4\n")
+    out = tmp_path / "r.json"
+    args = ["drive", "--scenario", "u-turn", "--episodes", "1", "--seed", "5", "--predictor", "cv", "--quiet", "--json", str(out)]
+    assert main([*args, "--planner-config", str(config), "--set", "lanes.headway=1.4"]) == 0
+    report = json.loads(out.read_text())
+    recorded = report["planner_config"]
+    assert (recorded["desired_speed"], recorded["collision"]["margin"], recorded["lanes"]["headway"]) == (12.0, 0.4, 1.4)
+    episode = report["episodes"][0]
+    task = EpisodeTask(report["scenario"], episode["seed"], report["policy"], report["predictor"], faults=FaultSettings(**report["faults"]),
+                       tracker=report["tracker"], planner=recorded)  # fmt: skip
+    again = json.loads(json.dumps(run_episode(task)))
+    assert {key: again[key] for key in episode} == episode  # the report keeps everything but the timings
+    default = run_episode(EpisodeTask("u-turn", 5, "mpc", "cv"))
+    assert default["mean_speed"] > episode["mean_speed"] + 1.0  # the recorded config is what drove it (12 m/s wanted)
+    # the same --json with other planner settings is another cell: refused, not extended
+    assert main([*args, "--episodes", "2", "--set", "lanes.headway=1.5"]) == 2
+    assert "planner settings" in capsys.readouterr().err
+
+
+def test_a_misspelt_planner_setting_is_refused_before_any_episode(tmp_path, capsys):
+    out = tmp_path / "r.json"
+    assert main(["drive", "--scenario", "u-turn", "--episodes", "1", "--predictor", "cv", "--quiet", "--json", str(out), "--set", "lanes.headwy=1"]) == 2
+    assert "did you mean headway" in capsys.readouterr().err and not out.exists()

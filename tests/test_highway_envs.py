@@ -1,7 +1,7 @@
 import numpy as np
 import pytest
 
-from tnt_plan.highway import DT, SCENARIOS, continuous_action, ego_destination, ego_route, hand_ego_to_idm, make_env
+from tnt_plan.highway import DT, SCENARIOS, continuous_action, ego_destination, ego_route, find_scenario, hand_ego_to_idm, make_env
 
 
 @pytest.mark.parametrize("scenario", list(SCENARIOS))
@@ -24,6 +24,25 @@ def test_every_scenario_steps_with_continuous_actions(scenario):
 def test_unknown_scenario_lists_known_ones():
     with pytest.raises(ValueError, match="highway.*merge.*roundabout.*intersection.*exit"):
         make_env("parking")
+
+
+def test_a_misspelt_scenario_or_setting_is_refused_with_the_close_matches():
+    with pytest.raises(ValueError, match="'roundabot'.*did you mean 'roundabout'"):
+        make_env("roundabot")
+    with pytest.raises(ValueError, match="'lanes_cont'.*did you mean lanes_count"):
+        make_env("highway", lanes_cont=4)
+
+
+def test_every_scenario_keeps_its_settings_in_the_registry():
+    """One home per scenario: its env, its closed-loop traffic, its data-generation length and ranges, its screen."""
+    for name, scenario in SCENARIOS.items():
+        assert find_scenario(name) is scenario and scenario.name == name
+        assert scenario.closed_loop["duration"] > 0 and scenario.data_duration > 0
+        assert {"screen_width", "screen_height"} <= set(scenario.screen)
+        env = make_env(name, **scenario.closed_loop, **scenario.screen)  # every setting is one the env takes
+        assert isinstance(env.unwrapped, scenario.env_class)
+        env.close()
+    assert [n for n, s in SCENARIOS.items() if s.data_ranges] == ["highway", "exit"]
 
 
 def test_config_overrides_and_frequency_check():

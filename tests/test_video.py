@@ -14,10 +14,8 @@ from tnt_plan.evaluate.video import (
     check_explain,
     draw_frame,
     save_video,
-    screen_config,
 )
-from tnt_plan.evaluate.closed_loop import SCENARIO_CONFIG
-from tnt_plan.highway import Driver, make_env
+from tnt_plan.highway import Driver, find_scenario, make_env
 
 
 def colour_pixels(frame, colour, tolerance=12):
@@ -28,7 +26,7 @@ def colour_pixels(frame, colour, tolerance=12):
 
 @pytest.fixture(scope="module")
 def planned_env():
-    env = make_env("highway", seed=0, lanes_count=4, vehicles_density=2.0, **screen_config("highway"))
+    env = make_env("highway", seed=0, lanes_count=4, vehicles_density=2.0, **find_scenario("highway").screen)
     env.reset(seed=0)
     driver = Driver(Planner(predictor=TNT()))
     for _ in range(3):
@@ -92,7 +90,7 @@ def test_save_video_refuses_bad_paths_and_no_frames(tmp_path):
 
 
 def test_a_tree_is_drawn_branch_by_branch_with_its_prefix():
-    env = make_env("highway", seed=2, **SCENARIO_CONFIG["highway"], **screen_config("highway"))
+    env = make_env("highway", seed=2, **find_scenario("highway").closed_loop, **find_scenario("highway").screen)
     env.reset(seed=2)
     driver = Driver(Planner(predictor=TNT(), config=PlannerConfig(max_branches=4)))
     for _ in range(10):

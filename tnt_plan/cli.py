@@ -301,9 +301,7 @@ def _drive(args: argparse.Namespace) -> int:
 
     if args.episodes < 1:
         raise ValueError(f"--episodes must be >= 1, got {args.episodes}")
-    from planner import PlannerConfig, TreeSettings
-
-    PlannerConfig(max_branches=args.max_branches, tree=TreeSettings(risk=args.risk))  # a bad --max-branches or --risk fails here, not in a worker
+    planner_config = planner_config_of(args).to_dict()  # a bad file or setting fails here, not in a worker
     predictor = "none" if args.policy == "idm" else args.predictor
     faults = FaultSettings(
         position_noise=args.position_noise, heading_noise=args.heading_noise, velocity_noise=args.velocity_noise, dropout=args.dropout,
@@ -314,7 +312,7 @@ def _drive(args: argparse.Namespace) -> int:
         EpisodeTask(
             args.scenario, args.seed + i, args.policy, predictor,
             video=str(args.video / f"{args.scenario}_{args.policy}_{predictor}_{args.seed + i}.{args.video_format}") if args.video else None,
-            faults=faults, tracker=not args.no_tracker, max_branches=args.max_branches, risk=args.risk,
+            faults=faults, tracker=not args.no_tracker, planner=planner_config,
         )  # fmt: skip
         for i in range(args.episodes)
     ]
@@ -326,12 +324,11 @@ def _drive(args: argparse.Namespace) -> int:
     done = {}
     if args.json and Path(args.json).exists():
         previous = _load_report(Path(args.json))
-        cell = (args.scenario, args.policy, predictor, weights, digest, faults.to_dict(), not args.no_tracker, args.max_branches, args.risk)
+        cell = (args.scenario, args.policy, predictor, weights, digest, faults.to_dict(), not args.no_tracker, planner_config)
         if (previous["scenario"], previous["policy"], previous["predictor"], previous.get("weights"), previous.get("weights_sha256"),
-                previous.get("faults", FaultSettings().to_dict()), previous.get("tracker", True), previous.get("max_branches", 1),
-                previous.get("risk", 0.0)) != cell:  # fmt: skip
+                previous.get("faults", FaultSettings().to_dict()), previous.get("tracker", True), recorded_planner_config(previous)) != cell:  # fmt: skip
             raise ValueError(f"{args.json} holds another cell {previous['scenario']}/{previous['policy']}/"
-                             f"{previous['predictor']} (or other weights, faults or tree); choose another --json or delete it")
+                             f"{previous['predictor']} (or other weights, faults or planner settings); choose another --json or delete it")
         done = {record["seed"]: record for record in previous["episodes"]}
     if partial and partial.exists():
         done.update(_resume_partial(partial))
@@ -354,14 +351,36 @@ def _drive(args: argparse.Namespace) -> int:
             "command": _command(),
             "machine": f"{platform.processor() or platform.machine()}, {os.cpu_count()} cores",
             "scenario": args.scenario, "policy": args.policy, "predictor": predictor, "weights": weights,
-            "weights_sha256": digest, "faults": faults.to_dict(), "tracker": not args.no_tracker, "max_branches": args.max_branches,
-            "risk": args.risk, "aggregate": summary, "episodes": results,
+            "weights_sha256": digest, "faults": faults.to_dict(), "tracker": not args.no_tracker,
+            "max_branches": planner_config["max_branches"], "risk": planner_config["tree"]["risk"], "planner_config": planner_config,
+            "aggregate": summary, "episodes": results,
         }  # fmt: skip
         reproducible, timings = split_timings(report)
         write_json(timings_path(args.json), timings)  # first: a report is never left without the timings of its episodes
         write_json(args.json, reproducible)
         partial.unlink(missing_ok=True)
     return 0
+
+
+def planner_config_of(args: argparse.Namespace):
+    """The PlannerConfig of a drive: ``--planner-config FILE`` (default: the defaults), then ``--max-branches`` and
+    ``--risk``, then every ``--set path.to.field=value`` in order."""
+    from planner import PlannerConfig
+
+    config = PlannerConfig.from_toml(args.planner_config) if args.planner_config else PlannerConfig()
+    shorthands = [f"max_branches={args.max_branches}"] if getattr(args, "max_branches", None) is not None else []
+    shorthands += [f"tree.risk={args.risk}"] if getattr(args, "risk", None) is not None else []
+    return config.with_overrides([*shorthands, *(args.set or [])])
+
+
+def recorded_planner_config(report: dict) -> dict:
+    """The PlannerConfig a drive report was driven with, as a dict. Reports from before the config was recorded
+    (issue 33) name only their tree; the rest was the defaults of their time, taken as today's."""
+    from planner import PlannerConfig, TreeSettings
+
+    if "planner_config" in report:
+        return PlannerConfig.from_dict(report["planner_config"]).to_dict()
+    return PlannerConfig(max_branches=report.get("max_branches", 1), tree=TreeSettings(risk=report.get("risk", 0.0))).to_dict()
 
 
 def weights_digest(predictor: str | None, weights: str | Path | None) -> str | None:
@@ -396,7 +415,8 @@ def _drive_cells(args: argparse.Namespace, cells: list) -> None:
             workers=args.workers, json=path, video=None, video_format="gif", quiet=True, position_noise=f.position_noise,
             heading_noise=f.heading_noise, velocity_noise=f.velocity_noise, dropout=f.dropout, latency=f.latency,
             latency_ignored=not f.align_latency, predictor_failure=f.predictor_failure, qp_failure=f.qp_failure, fault_seed=args.fault_seed,
-            no_tracker=args.no_tracker, engine=args.engine, address=args.address, max_branches=1, risk=0.0,
+            no_tracker=args.no_tracker, engine=args.engine, address=args.address, planner_config=args.planner_config,
+            set=args.set, max_branches=None, risk=None,
         )  # fmt: skip
         with contextlib.redirect_stdout(io.StringIO()):  # the sweep prints its own lines
             _drive(drive)
@@ -570,6 +590,13 @@ def _add_engine_arguments(parser: argparse.ArgumentParser, unit: str = "episodes
     parser.add_argument("--address", help="with --engine ray: the Ray cluster to join (default: RAY_ADDRESS, else a new local Ray)")
 
 
+def _planner_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--planner-config", type=Path, metavar="FILE",
+                        help="the MPC's PlannerConfig as TOML: top-level fields and one table per part ([lanes], [collision], ...)")
+    parser.add_argument("--set", action="append", default=[], metavar="PATH=VALUE",
+                        help="one planner setting, e.g. --set lanes.headway=1.5 (repeatable; applied after --planner-config)")
+
+
 def build_parser() -> argparse.ArgumentParser:
     from tnt_plan.highway.envs import SCENARIOS
 
@@ -667,8 +694,9 @@ def build_parser() -> argparse.ArgumentParser:
     drive.add_argument("--json", type=Path, help="write per-episode and aggregate metrics here")
     drive.add_argument("--video", type=Path, help="write one video per episode into this folder")
     drive.add_argument("--video-format", choices=["gif", "mp4"], default="gif")
-    drive.add_argument("--max-branches", type=int, default=1, help="the MPC's scenario tree: at most this many branches (1: one plan)")
-    drive.add_argument("--risk", type=float, default=0.0, help="the tree's CVaR level in [0, 1) (0: expected cost over the branches)")
+    _planner_arguments(drive)
+    drive.add_argument("--max-branches", type=int, help="the MPC's scenario tree: at most this many branches (1: one plan); as --set max_branches=N")
+    drive.add_argument("--risk", type=float, help="the tree's CVaR level in [0, 1) (0: expected cost over the branches); as --set tree.risk=X")
     drive.add_argument("--quiet", action="store_true")
     faults = drive.add_argument_group("faults", "injected into what the planner receives (the simulator is untouched); seeded per episode")
     faults.add_argument("--position-noise", type=float, default=0.0, help="sigma of the other agents' observed positions [m]")
@@ -693,6 +721,7 @@ def build_parser() -> argparse.ArgumentParser:
     sweep.add_argument("--seed", type=int, default=1000, help="first seed of every cell")
     sweep.add_argument("--fault-seed", type=int, default=0)
     sweep.add_argument("--no-tracker", action="store_true", help="as drive --no-tracker (in a --work of its own)")
+    _planner_arguments(sweep)
     sweep.add_argument("--weights", type=Path, help="TNT weights (default: the shipped ones)")
     _add_engine_arguments(sweep)
     sweep.add_argument("--json", type=Path, help="write the cells' aggregates and the goals here")

@@ -19,23 +19,12 @@ from tnt_plan.engines import run_jobs
 from tnt_plan.evaluate.collisions import CollisionMonitor
 from tnt_plan.evaluate.metrics import driving_metrics
 from tnt_plan.evaluate.faults import Faults, FaultSettings
-from tnt_plan.evaluate.video import check_explain, draw_frame, save_frame, save_video, screen_config
-from tnt_plan.highway import DT, EGO_ID, Driver, SceneRecorder, hand_ego_to_idm, make_env
+from tnt_plan.evaluate.video import check_explain, draw_frame, save_frame, save_video
+from tnt_plan.highway import DT, EGO_ID, Driver, SceneRecorder, find_scenario, hand_ego_to_idm, make_env
 from tnt_plan.tracking import Tracker
 
 PREDICTORS = ("tnt", "cv", "oracle", "none")
 POLICIES = ("mpc", "idm")
-# The scoreboard's traffic: highway is the 4-lane dense case; the others keep highway-env's layout.
-# exit runs 30 s, not highway-env's 18: the ramp is six lane changes away, into lanes whose speed
-# limits fall to 9 and 5.6 m/s, and no episode of 18-20 s gave the MPC time to reach it.
-SCENARIO_CONFIG = {
-    "highway": {"lanes_count": 4, "vehicles_count": 50, "vehicles_density": 2.0, "duration": 20},
-    "merge": {"duration": 20},
-    "roundabout": {"duration": 15},
-    "intersection": {"duration": 15},
-    "exit": {"duration": 30},
-    "u-turn": {"duration": 10},
-}
 # Every policy reads the simulator's state, never the observation: the cheapest one highway-env has
 # (one vehicle, no normalising) saves about a fifth of a dense highway step.
 OBSERVATION = {"type": "Kinematics", "vehicles_count": 1, "normalize": False, "clip": False}
@@ -50,14 +39,13 @@ class EpisodeTask:
     policy: str = "mpc"
     predictor: str = "tnt"
     video: str | None = None  # GIF or MP4 path
-    config: dict = field(default_factory=dict)  # highway-env overrides on top of SCENARIO_CONFIG
+    config: dict = field(default_factory=dict)  # highway-env overrides on top of the scenario's closed_loop settings
     steps: int | None = None  # stop after this many steps (default: the scenario's duration)
     explain: str = "nearest"  # video: whose TNT target selection to draw (see video.draw_frame)
     snapshot: str | None = None  # video: also write the last frame here as a PNG
     faults: FaultSettings = field(default_factory=FaultSettings)  # what goes wrong in the planner's inputs
     tracker: bool = True  # noisy or missed detections reach the planner through a tracker (tnt_plan.tracking)
-    max_branches: int = 1  # the MPC's scenario tree (PlannerConfig.max_branches; 1: one plan)
-    risk: float = 0.0  # the tree's CVaR level (TreeSettings.risk; 0: expected cost)
+    planner: dict = field(default_factory=dict)  # the MPC's PlannerConfig as a dict (PlannerConfig.to_dict; {}: the default)
 
 
 def tnt_weights_file(weights: str | Path | None) -> Path:
@@ -126,15 +114,16 @@ def _open_loop_errors(forecasts: list[tuple[int, dict]], recorder: SceneRecorder
 
 def run_episode(task: EpisodeTask, weights: str | bytes | None = None) -> dict:
     """Drive one episode; never raises for a planner failure (the planner falls back and says so)."""
-    from planner import Planner, PlannerConfig, TreeSettings
+    from planner import Planner, PlannerConfig
 
     if task.policy not in POLICIES:
         raise ValueError(f"unknown policy {task.policy!r}; known: {', '.join(POLICIES)}")
     check_explain(task.explain)
-    config = {"observation": OBSERVATION, **SCENARIO_CONFIG.get(task.scenario, {}), **task.config}
+    planner_config = PlannerConfig.from_dict(task.planner)  # a bad config fails before the env is made
+    config = {"observation": OBSERVATION, **find_scenario(task.scenario).closed_loop, **task.config}
     if task.video:
         os.environ.setdefault("SDL_VIDEODRIVER", "offscreen")  # pygame-ce's "dummy" driver renders blank frames
-        config = {**screen_config(task.scenario), **config}
+        config = {**find_scenario(task.scenario).screen, **config}
     env = make_env(task.scenario, **config)
     env.reset(seed=task.seed)
     driver, faults, tracker = None, Faults(task.faults, task.seed), None
@@ -157,7 +146,6 @@ def run_episode(task: EpisodeTask, weights: str | bytes | None = None) -> dict:
             def perceive(scene):
                 return tracker.update(faults.perceive(scene))
 
-        planner_config = PlannerConfig(max_branches=task.max_branches, tree=TreeSettings(risk=task.risk))
         driver = Driver(Planner(predictor=predictor, config=planner_config), perceive=perceive)
         faults.wrap_qp(driver.planner)
     # The driver records what it plans on; the IDM ego has no driver, so the episode records itself.
@@ -216,7 +204,10 @@ def run_episode(task: EpisodeTask, weights: str | bytes | None = None) -> dict:
     agent_of = {id(recorder.vehicle(int(agent))): int(agent) for agent in ids}
     collision = monitor.classify(env, lambda v: agent_of.get(id(v))) if crashed else None
     result = {
-        **asdict(task),
+        # the planner's config is the report's (one per cell), not every episode's; its tree settings stay here
+        **{k: v for k, v in asdict(task).items() if k != "planner"},
+        "max_branches": planner_config.max_branches,
+        "risk": planner_config.tree.risk,
         "steps": recorder.step,
         "collision": crashed,
         "collision_at_fault": bool(collision and collision.at_fault),

@@ -290,8 +290,8 @@ def plan_latency(
 def closed_loop_latency(steps: int = 200, seeds=(1000, 1001)) -> dict:
     """``plan`` without prediction in the scoreboard's highway with constant-velocity forecasts."""
     from tnt_plan.evaluate.baselines import ConstantVelocity
-    from tnt_plan.evaluate.closed_loop import OBSERVATION, SCENARIO_CONFIG
-    from tnt_plan.highway import Driver, drive_seeds
+    from tnt_plan.evaluate.closed_loop import OBSERVATION
+    from tnt_plan.highway import Driver, drive_seeds, find_scenario
 
     planner = Planner(ConstantVelocity(), strict=True)
     problems = _recording(planner)
@@ -305,6 +305,6 @@ def closed_loop_latency(steps: int = 200, seeds=(1000, 1001)) -> dict:
         return plan
 
     planner.plan = timed
-    for _ in drive_seeds(Driver(planner), "highway", seeds, steps, observation=OBSERVATION, **SCENARIO_CONFIG["highway"]):
+    for _ in drive_seeds(Driver(planner), "highway", seeds, steps, observation=OBSERVATION, **find_scenario("highway").closed_loop):
         pass
     return {"seeds": list(seeds), "plan_without_prediction": _summary(wall), "raw_osqp_solve": _summary(raw_osqp_times(planner, problems))}

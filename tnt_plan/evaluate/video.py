@@ -20,12 +20,6 @@ from tnt_plan.scene import DT
 
 # Screens (widths divisible by 16, as H.264 wants; the bands pad the height): straight roads wide and zoomed
 # in to 10 px/m (128 m across, 4 lanes 160 px tall), junctions square at highway-env's own scale.
-SCREEN = {
-    "roundabout": {"screen_width": 896, "screen_height": 640},
-    "intersection": {"screen_width": 896, "screen_height": 640},
-    "u-turn": {"screen_width": 1024, "screen_height": 448},
-}
-WIDE_SCREEN = {"screen_width": 1280, "screen_height": 288, "scaling": 10.0}
 CANDIDATE_COLOURS = "plasma"  # dark blue (unlikely) to yellow (likely), visible on the grey road
 CANDIDATE_DECADES = 3.0  # candidate shading spans scores from the best one down to 1/1000 of it
 VIDEO_FORMATS = (".gif", ".mp4")
@@ -52,11 +46,6 @@ LEGEND = [
     ("dots", None, "stage-1 candidates (log score)"),
     ("ring", None, "M selected targets"),
 ]
-
-
-def screen_config(scenario: str) -> dict:
-    """highway-env's screen settings for a video of ``scenario``."""
-    return dict(SCREEN.get(scenario, WIDE_SCREEN))
 
 
 def _font(size: int):

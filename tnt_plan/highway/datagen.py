@@ -19,7 +19,7 @@ from tnt_plan.engines import check_engine, run_jobs
 from tnt_plan.highway.dataset import (
     FORMAT_VERSION, FUTURE_STEPS, HISTORY_STEPS, episode_bytes, episode_path, full_future_windows, load_episode,
 )  # fmt: skip
-from tnt_plan.highway.envs import DT, SCENARIOS, hand_ego_to_idm, make_env
+from tnt_plan.highway.envs import DT, SCENARIOS, find_scenario, hand_ego_to_idm, make_env
 from tnt_plan.highway.recorder import EGO_ID, LANE_RANGE, SceneRecorder
 from tnt_plan.io import write_atomic, write_json
 
@@ -28,7 +28,6 @@ DRIVER_TYPES = {
     "highway_env.vehicle.behavior.AggressiveVehicle": 0.2,
     "highway_env.vehicle.behavior.DefensiveVehicle": 0.2,
 }
-DURATION = {"highway": 40, "merge": 15, "roundabout": 15, "intersection": 20, "exit": 25, "u-turn": 10}
 MAX_SPEED = 40.0  # m/s, highway-env's Vehicle.MAX_SPEED
 
 
@@ -37,35 +36,31 @@ MAX_SPEED = 40.0  # m/s, highway-env's Vehicle.MAX_SPEED
 FAST_EPISODES = 0.3
 FAST_SPEED_LIMIT = MAX_SPEED
 
-DEFAULT_RANGES = {
-    "highway": {"lanes_count": [2, 3, 4, 5], "vehicles_count": [20, 60], "vehicles_density": [0.7, 2.0]},
-    "exit": {"lanes_count": [2, 3, 4], "vehicles_count": [15, 30], "vehicles_density": [1.0, 2.0]},
-}
-
-
 def sample_traffic(scenario: str, rng: np.random.Generator, ranges: dict | None = None, default: bool = False) -> dict:
     """highway-env config overrides for one episode, plus the speed spread of its drivers.
 
-    :param ranges: for highway and exit, overrides of ``DEFAULT_RANGES``: ``lanes_count`` (choices),
-        ``vehicles_count`` and ``vehicles_density`` ([low, high])
+    :param ranges: for the scenarios with ``Scenario.data_ranges`` (highway, exit), overrides of them:
+        ``lanes_count`` (choices), ``vehicles_count`` and ``vehicles_density`` ([low, high])
     :param default: highway-env's own traffic instead (its config and driver, no speed spread, no fast drivers),
         with only the ``ranges`` given drawn on top: traffic that no training or validation episode drew
     """
+    settings = find_scenario(scenario)
+    ranged = [name for name, s in SCENARIOS.items() if s.data_ranges is not None]
+    if ranges and settings.data_ranges is None:
+        raise ValueError(f"traffic ranges apply to {', '.join(ranged)} only, not {scenario!r}")
     if default:
-        traffic = {"duration": DURATION[scenario], "speed_spread": 0.0}
-        if ranges and scenario not in DEFAULT_RANGES:
-            raise ValueError(f"traffic ranges apply to {', '.join(DEFAULT_RANGES)} only, not {scenario!r}")
+        traffic = {"duration": settings.data_duration, "speed_spread": 0.0}
         for name, bounds in (ranges or {}).items():
             traffic[name] = int(rng.choice(bounds)) if name == "lanes_count" else type(bounds[0])(rng.uniform(*bounds))
         return traffic
     types = list(DRIVER_TYPES)
     traffic = {
         "other_vehicles_type": str(rng.choice(types, p=list(DRIVER_TYPES.values()))),
-        "duration": DURATION[scenario],
+        "duration": settings.data_duration,
         "speed_spread": float(rng.uniform(0.0, 0.15)),
     }
-    if scenario in DEFAULT_RANGES:
-        bounds = {**DEFAULT_RANGES[scenario], **(ranges or {})}
+    if settings.data_ranges is not None:
+        bounds = {**settings.data_ranges, **(ranges or {})}
         traffic.update(
             lanes_count=int(rng.choice(bounds["lanes_count"])),
             vehicles_count=int(rng.integers(bounds["vehicles_count"][0], bounds["vehicles_count"][1] + 1)),
@@ -73,8 +68,6 @@ def sample_traffic(scenario: str, rng: np.random.Generator, ranges: dict | None 
         )
         if rng.random() < FAST_EPISODES:
             traffic.update(speed_limit=FAST_SPEED_LIMIT, fast_share=float(rng.uniform(0.2, 0.7)))
-    elif ranges:
-        raise ValueError(f"traffic ranges apply to {', '.join(DEFAULT_RANGES)} only, not {scenario!r}")
     if scenario == "intersection":
         traffic.update(spawn_probability=float(rng.uniform(0.3, 0.9)), initial_vehicle_count=int(rng.integers(6, 14)))
     return traffic
@@ -83,7 +76,7 @@ def sample_traffic(scenario: str, rng: np.random.Generator, ranges: dict | None 
 def start_episode(scenario: str, seed: int, episode: int, duration: float | None = None, ranges: dict | None = None, default: bool = False):
     """The env of one IDM/MOBIL episode (ego included), reset, with its traffic drawn from ``[seed, episode]``.
 
-    :param duration: seconds to simulate; default ``DURATION[scenario]``
+    :param duration: seconds to simulate; default the scenario's ``data_duration``
     :param ranges, default: traffic ranges and highway-env's own traffic, see ``sample_traffic``
     :return: the env and its traffic (``sample_traffic``'s dict, ``duration`` set)
     """
@@ -185,8 +178,7 @@ def generate(
     :param ranges: traffic ranges for highway and exit, see ``sample_traffic``
     :return: the manifest and the run's figures in one dict
     """
-    if scenario not in SCENARIOS:
-        raise ValueError(f"unknown scenario {scenario!r}; known scenarios: {', '.join(SCENARIOS)}")
+    find_scenario(scenario)
     if episodes < 1:
         raise ValueError(f"episodes must be >= 1, got {episodes}")
     if workers < 1:

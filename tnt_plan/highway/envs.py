@@ -9,7 +9,9 @@ fix both, so that every listed scenario steps with ``ContinuousAction`` and expo
 from __future__ import annotations
 
 import copy
+import difflib
 import functools
+from dataclasses import dataclass, field
 
 import gymnasium as gym
 import numpy as np
@@ -124,14 +126,59 @@ class TntUTurnEnv(_ContinuousRewards, UTurnEnv):
     ego_destination = "d"
 
 
-SCENARIOS: dict[str, type] = {
-    "highway": TntHighwayEnv,
-    "merge": TntMergeEnv,
-    "roundabout": TntRoundaboutEnv,
-    "intersection": TntIntersectionEnv,
-    "exit": TntExitEnv,
-    "u-turn": TntUTurnEnv,
-}
+# The videos of the long straight roads: a wide, low strip at 10 px/m.
+WIDE_SCREEN = {"screen_width": 1280, "screen_height": 288, "scaling": 10.0}
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """One scenario's env class and every setting the project keeps for it.
+
+    A scenario is driven three ways, each with its own settings: the closed loop (``tnt-plan drive``,
+    the scoreboard), data generation (``tnt-plan generate``) and video (``--video``, the demo).
+
+    :param name: the name ``make_env`` and the command line take
+    :param env_class: its env: a highway-env env with the project's continuous ego and rewards
+    :param closed_loop: the scoreboard's highway-env overrides on top of ``make_env``'s (traffic, ``duration`` [s])
+    :param data_duration: seconds simulated per data-generation episode
+    :param data_ranges: what data generation draws the traffic from (``datagen.sample_traffic``): ``lanes_count``
+        (choices), ``vehicles_count`` and ``vehicles_density`` ([low, high]); None keeps highway-env's layout
+    :param screen: highway-env's screen settings for a video
+    """
+
+    name: str
+    env_class: type
+    closed_loop: dict = field(default_factory=dict)
+    data_duration: float = 20.0
+    data_ranges: dict | None = None
+    screen: dict = field(default_factory=lambda: dict(WIDE_SCREEN))
+
+
+SCENARIOS: dict[str, Scenario] = {
+    s.name: s
+    for s in (
+        # The 4-lane dense case in the loop; data generation draws 2-5 lanes and light to dense traffic.
+        Scenario("highway", TntHighwayEnv, {"lanes_count": 4, "vehicles_count": 50, "vehicles_density": 2.0, "duration": 20}, 40,
+                 {"lanes_count": [2, 3, 4, 5], "vehicles_count": [20, 60], "vehicles_density": [0.7, 2.0]}),
+        Scenario("merge", TntMergeEnv, {"duration": 20}, 15),
+        Scenario("roundabout", TntRoundaboutEnv, {"duration": 15}, 15, screen={"screen_width": 896, "screen_height": 640}),
+        Scenario("intersection", TntIntersectionEnv, {"duration": 15}, 20, screen={"screen_width": 896, "screen_height": 640}),
+        # exit runs 30 s in the loop, not highway-env's 18: the ramp is six lane changes away, into lanes whose speed
+        # limits fall to 9 and 5.6 m/s, and no episode of 18-20 s gave the MPC time to reach it.
+        Scenario("exit", TntExitEnv, {"duration": 30}, 25, {"lanes_count": [2, 3, 4], "vehicles_count": [15, 30], "vehicles_density": [1.0, 2.0]}),
+        Scenario("u-turn", TntUTurnEnv, {"duration": 10}, 10, screen={"screen_width": 1024, "screen_height": 448}),
+    )
+}  # fmt: skip
+
+
+def find_scenario(name: str) -> Scenario:
+    """The scenario called ``name``: a ValueError naming the known ones (and the closest) for any other."""
+    if name not in SCENARIOS:
+        close = difflib.get_close_matches(str(name), SCENARIOS, n=2)
+        hint = f" (did you mean {' or '.join(repr(c) for c in close)}?)" if close else ""
+        raise ValueError(f"unknown scenario {name!r}{hint}; known scenarios: {', '.join(SCENARIOS)}")
+    return SCENARIOS[name]
+
 
 # The ego may brake at 6 m/s^2, as highway-env's own drivers do (IDMVehicle.ACC_MAX); its
 # ContinuousAction's default of 5 left the planned ego unable to stay behind a car braking at 6
@@ -151,10 +198,17 @@ _BASE_CONFIG = {
     "neighbour_vehicles_connected_lanes": True,
 }
 
-for _name, _cls in SCENARIOS.items():
+for _name, _scenario in SCENARIOS.items():
     _id = f"tnt_plan/{_name}-v0"
     if _id not in gym.registry:
-        gym.register(id=_id, entry_point=f"{__name__}:{_cls.__name__}")
+        gym.register(id=_id, entry_point=f"{__name__}:{_scenario.env_class.__name__}")
+
+
+@functools.cache
+def _known_settings() -> frozenset[str]:
+    """Every highway-env setting of any scenario's env (some read ones another declares: the project's closed loop
+    gives merge a ``duration``, which its own env does not declare but the episode loop reads)."""
+    return frozenset(_BASE_CONFIG).union(*(s.env_class.default_config() for s in SCENARIOS.values()))
 
 
 def make_env(scenario: str, seed: int | None = None, **config) -> gym.Env:
@@ -163,11 +217,17 @@ def make_env(scenario: str, seed: int | None = None, **config) -> gym.Env:
     :param scenario: one of ``SCENARIOS`` ("highway", "merge", "roundabout", "intersection", "exit",
         "u-turn")
     :param seed: if given, the env is reset once with this seed, so its first state is reproducible
-    :param config: overrides of highway-env's config (lanes_count, vehicles_count, duration, ...)
+    :param config: overrides of highway-env's config (lanes_count, vehicles_count, duration, ...); a key that no
+        scenario's env knows (a typo) is refused, with the closest ones that exist
     :return: the env, wrapped as ``gymnasium.make`` wraps it, rendering to ``rgb_array``
     """
-    if scenario not in SCENARIOS:
-        raise ValueError(f"unknown scenario {scenario!r}; known scenarios: {', '.join(SCENARIOS)}")
+    find_scenario(scenario)
+    known = _known_settings()
+    for key in config:
+        if key not in known:
+            close = difflib.get_close_matches(key, known, n=3)
+            hint = f"; did you mean {', '.join(close)}?" if close else ""
+            raise ValueError(f"unknown highway-env setting {key!r}{hint}")
     merged = copy.deepcopy(_BASE_CONFIG)
     merged.update(config)
     sim = merged["simulation_frequency"]
