@@ -147,6 +147,21 @@ class LaneChoiceSettings:
     :param yield_deceleration: the ego yields to crossing traffic only if it can stop at this
         rate, and a car ahead in a target lane must stay ahead of the ego braking at it: a firm
         but not an emergency stop [m/s^2]
+    :param sample_every: the forecasts are read this often [s]: a car crossing at 8 m/s spends about half a second
+        on the ego's path, so 0.2 s sees it there
+    :param entry_lookahead: a junction's entry also looks this far past the forecasts, each mode carried on at its
+        last velocity [s]: a left turn from standstill takes about 5 s, the forecasts reach 3
+    :param crossing_speed: a mode moving faster than this ... [m/s]
+    :param crossing_angle: ... and more than this off the path's direction crosses it [rad]
+    :param route_speed_floor: waiting beside a gap the route needs, the ego keeps at least this share of its lane's
+        speed: it adapts to the blocked lane's traffic but does not crawl for it
+    :param limiting: a mode that takes more than this off a lane's speed changes the ego's plan, and the scenario
+        tree may branch on its agent [m/s]
+    :param path_ahead: the reference path reaches this far beyond what the horizon covers at the current speed ... [m]
+    :param min_path_ahead: ... and at least this far [m]
+    :param path_behind: the reference path starts this far behind the ego, so that a chord into the target (a
+        roundabout entry) stays in it [m]
+    :param consecutive: a choice this recent is the last step's, kept for hysteresis [s]
     """
 
     change_cost: float = 2.0
@@ -158,10 +173,22 @@ class LaneChoiceSettings:
     min_gap: float = 2.0
     check_probability: float = 0.1
     yield_deceleration: float = 3.0
+    sample_every: float = 0.2
+    entry_lookahead: float = 2.0
+    crossing_speed: float = 1.0
+    crossing_angle: float = float(np.pi / 4)
+    route_speed_floor: float = 0.5
+    limiting: float = 0.5
+    path_ahead: float = 30.0
+    min_path_ahead: float = 50.0
+    path_behind: float = 10.0
+    consecutive: float = 0.5
 
     def __post_init__(self) -> None:
-        _check(self, positive=("headway", "yield_deceleration"), probability=("check_probability",),
-               non_negative=("change_cost", "route_cost", "dead_end_cost", "dead_end_distance", "dwell_time", "min_gap"))  # fmt: skip
+        _check(self, positive=("headway", "yield_deceleration", "sample_every", "min_path_ahead", "consecutive"),
+               probability=("check_probability", "route_speed_floor"),
+               non_negative=("change_cost", "route_cost", "dead_end_cost", "dead_end_distance", "dwell_time", "min_gap", "entry_lookahead",
+                             "crossing_speed", "crossing_angle", "limiting", "path_ahead", "path_behind"))  # fmt: skip
 
 
 @dataclass(frozen=True)
@@ -179,6 +206,7 @@ class JunctionSettings:
         and the ego's 5 (2 gave 5.2 m/s on the same seeds, 3 gave 5.3, no more collisions)
     :param gap: clearance kept between the ego and a crossing car along the ego's path [m]
     :param release: a decision outlives a conflict the forecasts drop for this long [s]
+    :param length: a crossing mode conflicts within this distance past the entry [m]: the junction, not the next one
     """
 
     time_margin: float = 0.5
@@ -186,9 +214,10 @@ class JunctionSettings:
     go_acceleration: float = 3.0
     gap: float = 1.0
     release: float = 0.5
+    length: float = 60.0
 
     def __post_init__(self) -> None:
-        _check(self, positive=("go_acceleration", "release"), non_negative=("time_margin", "hysteresis", "gap"))
+        _check(self, positive=("go_acceleration", "release", "length"), non_negative=("time_margin", "hysteresis", "gap"))
 
 
 @dataclass(frozen=True)
@@ -206,15 +235,20 @@ class TreeSettings:
     :param risk: CVaR level alpha of the branch costs in [0, 1): 0 weighs the branches by their
         probabilities (the expected cost); larger values shift the weight to the costliest
         branches, up to alpha -> 1, the worst branch alone
+    :param min_branch_steps: a branch must have this many steps to itself (1 s): a later split cannot change the plan
+    :param same_way: only traffic heading the ego's way within this branches the plan [rad] (``planner.tree``)
     """
 
     conflict_distance: float = 1.3
     split_distance: float = 0.5
     min_shared_steps: int = 3
     risk: float = 0.0
+    min_branch_steps: int = 10
+    same_way: float = float(np.pi / 4)
 
     def __post_init__(self) -> None:
-        _check(self, positive=("split_distance",), non_negative=("conflict_distance",), integer=[("min_shared_steps", 1)])
+        _check(self, positive=("split_distance", "same_way"), non_negative=("conflict_distance",),
+               integer=[("min_shared_steps", 1), ("min_branch_steps", 1)])  # fmt: skip
         if not (isinstance(self.risk, (int, float)) and 0 <= self.risk < 1):
             raise ValueError(f"TreeSettings.risk must be in [0, 1), got {self.risk!r}")
 
@@ -268,6 +302,11 @@ class PlannerConfig:
         towards the speed the lane allows [m/s^2]; harder braking comes from the collision rows
     :param max_heading_error: bound on the heading error against the lane direction (relaxed to
         the current error when that is larger) [rad]
+    :param slowing: where the lane wants the ego this much slower than it drives ... [m/s]
+    :param holding: ... and the last plan loses less than this in 1 s, the linearisation point starts from slowing
+        down (the tracker), not from that plan: its rows would be linearised passing in front [m/s]
+    :param curve_lookahead_time: the curvature this far ahead caps the speed reference [s of travel] ...
+    :param min_curve_lookahead_speed: ... at no less than this speed [m/s]
     :param weights: the QP's cost weights
     :param collision: which modes become collision rows and how hard they are
     :param lanes: the lane choice's costs, times and gaps
@@ -293,6 +332,10 @@ class PlannerConfig:
     curve_acceleration: float = 4.0
     comfort_acceleration: float = 2.0
     max_heading_error: float = 0.6
+    slowing: float = 2.0
+    holding: float = 0.5
+    curve_lookahead_time: float = 1.5
+    min_curve_lookahead_speed: float = 5.0
     weights: CostWeights = field(default_factory=CostWeights)
     collision: CollisionSettings = field(default_factory=CollisionSettings)
     lanes: LaneChoiceSettings = field(default_factory=LaneChoiceSettings)
@@ -303,7 +346,9 @@ class PlannerConfig:
 
     def __post_init__(self) -> None:
         _check(self, positive=("dt", "forecast_range", "desired_speed", "max_speed", "max_acceleration", "max_steering",
-                               "max_lateral_acceleration", "curve_acceleration", "comfort_acceleration", "max_heading_error"),
+                               "max_lateral_acceleration", "curve_acceleration", "comfort_acceleration", "max_heading_error",
+                               "curve_lookahead_time", "min_curve_lookahead_speed"),
+               non_negative=("slowing", "holding"),
                integer=[("horizon", 1), ("substeps", 1), ("max_branches", 1)])  # fmt: skip
         if self.prediction_budget is not None:
             _check(self, positive=("prediction_budget",))

@@ -28,7 +28,6 @@ from planner.config import JunctionSettings
 from planner.modes import ForecastModes
 
 GO, YIELD = "go", "yield"
-JUNCTION_LENGTH = 60.0  # m past the entry in which a crossing mode conflicts: the junction, not the next one
 
 
 @dataclass(frozen=True)
@@ -61,15 +60,16 @@ class Conflicts:
 
 
 def find_conflicts(s_items, e_items, crossing, times, lane_width: float, entry: float, modes: ForecastModes,
-                   check_probability: float) -> Conflicts:  # fmt: skip
-    """The likely modes (at least ``check_probability``) that cross the path beyond ``entry`` (within ``JUNCTION_LENGTH``):
+                   check_probability: float, length: float = 60.0) -> Conflicts:  # fmt: skip
+    """The likely modes (at least ``check_probability``) that cross the path beyond ``entry`` (within ``length`` metres,
+    ``JunctionSettings.length``):
     when each first and last overlaps the path there, and where.
 
     :param s_items: (M, S) the mode samples' arc length along the path; :param e_items: (M, S) their lateral offset
     :param crossing: (M, S) whether each sample moves across the path; :param times: (S,) the samples' times [s]
     """
     overlap = np.abs(e_items) < 0.5 * lane_width + 0.5 * modes.size[:, 1, None]
-    beyond = (s_items > entry) & (s_items < entry + JUNCTION_LENGTH)
+    beyond = (s_items > entry) & (s_items < entry + length)
     on_path = overlap & beyond
     entering = on_path & crossing
     likely = modes.probability >= check_probability

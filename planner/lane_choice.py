@@ -46,15 +46,16 @@ class LaneChoice:
     junction: Decision | None = None
     stop: float = np.inf
     stop_for: tuple | None = None
+    limiting: float = 0.5  # LaneChoiceSettings.limiting
 
     def limiting_modes(self) -> np.ndarray:
-        """(M,) the modes that take more than ``LIMITING`` off the speed of a lane that limits the ego's, or would make
+        """(M,) the modes that take more than ``limiting`` off the speed of a lane that limits the ego's, or would make
         it yield at the junction ahead (the scenario tree branches on the agents they belong to)."""
         if self.modes is None:
             return np.zeros(0, dtype=bool)
         limiting = np.zeros(self.modes.count, dtype=bool)
         for allowance, desired, _ in self.speed_terms:
-            limiting |= allowance < desired - LIMITING
+            limiting |= allowance < desired - self.limiting
         if self.junction is not None:
             limiting |= self.junction.blocking
         return limiting
@@ -80,19 +81,6 @@ class LaneChoice:
         return decider.stop_at(entry) if action == YIELD else np.inf
 
 
-# Fixed choices of the lane choice (the tunable ones are in LaneChoiceSettings).
-CONSECUTIVE = 0.5  # s; a choice this recent is the last step's, kept for hysteresis
-PATH_BEHIND = 10.0  # m of reference path behind the ego: a chord into the target (a roundabout entry) stays in it
-PATH_AHEAD = 30.0  # m of path beyond what the horizon covers at the current speed ...
-MIN_PATH_AHEAD = 50.0  # ... and at least this much
-SAMPLE_EVERY = 0.2  # s between forecast samples: a car crossing at 8 m/s spends about half a second on the path
-ENTRY_LOOKAHEAD = 2.0  # s past the forecasts, each mode at its last velocity, that a junction's entry waits for: a left turn from standstill takes about 5 s
-CROSSING_SPEED = 1.0  # m/s; a mode moving faster than this ...
-CROSSING_ANGLE = np.pi / 4  # ... more than this off the path's direction crosses it
-ROUTE_SPEED_FLOOR = 0.5  # waiting for a gap the route needs, the ego keeps at least this share of the lane's speed
-LIMITING = 0.5  # m/s; a mode that takes more than this off a lane's speed changes the ego's plan (planner.tree)
-
-
 class LaneSelector:
     """Choose among the current lane and its neighbours by a cost, with hysteresis.
 
@@ -106,7 +94,7 @@ class LaneSelector:
     during the forecast (``_gap_is_safe``), and at least ``dwell_time`` must have passed since the
     last change. If the ego is between lanes and its target turns unsafe, it returns to the lane it
     is in. When the route needs a change that traffic blocks, the speed wanted drops to what the
-    blocked lane's traffic allows (at least ``ROUTE_SPEED_FLOOR`` of the lane's speed), so that a
+    blocked lane's traffic allows (at least ``route_speed_floor`` of the lane's speed), so that a
     gap opens beside the ego.
 
     :param settings: the costs, times and gaps above
@@ -149,8 +137,9 @@ class LaneSelector:
         position, heading, speed = ego[:2], float(ego[2]), max(float(ego[3]), 0.0)
         on_route = self._route_lanes(graph, route)
         physical, target, start = self._target(graph, position, heading, on_route, route, time)
-        ahead = max(speed * self.horizon_time + PATH_AHEAD, MIN_PATH_AHEAD)
-        paths = {target: graph.path(start, position, ahead, PATH_BEHIND, route)}
+        settings = self.settings
+        ahead = max(speed * self.horizon_time + settings.path_ahead, settings.min_path_ahead)
+        paths = {target: graph.path(start, position, ahead, settings.path_behind, route)}
         others = self._other_lanes(graph, physical, target, position, route, on_route)
         points, times, every = self._mode_samples(modes)
         # One projection onto the target's path: the ego, the other candidates' nearest points, the mode samples.
@@ -161,7 +150,7 @@ class LaneSelector:
         s_items, e_items = s_all[1 + len(others) :].reshape(points.shape[:2]), lateral_all[1 + len(others) :].reshape(points.shape[:2])
         crossing = self._crossing(points, s_items, every)
         entry = paths[target].lane_end(float(s_ego[0]))
-        forecast = len(times)  # samples after these carry the modes on (ENTRY_LOOKAHEAD), for the wait at an entry only
+        forecast = len(times)  # samples after these carry the modes on (entry_lookahead), for the wait at an entry only
         if np.isfinite(entry) and forecast >= 2 and modes.count:
             extra, extra_times = self._lookahead(points, times, every)
             s_extra, e_extra = (x.reshape(extra.shape[:2]) for x in paths[target].project(extra.reshape(-1, 2)))
@@ -203,16 +192,17 @@ class LaneSelector:
         # opens beside the ego (but do not crawl for it).
         for lane in candidates:
             if changes[lane] < changes[chosen] and blocked[lane]:
-                floor = ROUTE_SPEED_FLOOR * min(self.desired_speed, graph.lanes[chosen].speed_limit or np.inf)
+                floor = settings.route_speed_floor * min(self.desired_speed, graph.lanes[chosen].speed_limit or np.inf)
                 speed_wanted = min(speed_wanted, max(allowed[lane], floor))
                 terms.append((mode_allowed[lane], desired[lane], floor))
         if chosen not in paths:
-            paths[chosen] = graph.path(chosen, position, ahead, PATH_BEHIND, route)
+            paths[chosen] = graph.path(chosen, position, ahead, settings.path_behind, route)
         self.remember(paths[chosen], time)
         # The junction ahead: go or yield, on the target's path (the one whose entry and samples were read).
         decision, stop, stop_for = None, np.inf, None
         if np.isfinite(entry) and chosen == target:
-            conflicts = find_conflicts(s_items, e_items, crossing, times, graph.width[target], entry, modes, self.settings.check_probability)
+            conflicts = find_conflicts(s_items, e_items, crossing, times, graph.width[target], entry, modes, self.settings.check_probability,
+                                       self.junction.settings.length)  # fmt: skip
             top_speed = max(desired[chosen], 1.0)
             decision = self.junction.decide(conflicts, modes.count, s_ego=float(s_ego[0]), speed=speed, top_speed=top_speed, entry=entry, time=time)
             stop = decision.stop
@@ -231,6 +221,7 @@ class LaneSelector:
             junction=decision,
             stop=stop,
             stop_for=stop_for,
+            limiting=self.settings.limiting,
         )
 
     def _target(self, graph: LaneGraph, position, heading: float, on_route: set[int], route, time: float) -> tuple[int, int, int]:
@@ -239,7 +230,7 @@ class LaneSelector:
         if physical is None:
             raise PlanningError("no lane in the scene runs in the ego's direction")
         target = start = physical
-        if self.previous is not None and 0.0 < time - self.previous_time <= CONSECUTIVE:
+        if self.previous is not None and 0.0 < time - self.previous_time <= self.settings.consecutive:
             # Keep the lane chosen last step: the lane its path follows where the ego is now.
             s_prev, _ = self.previous.project(position[None])
             kept = graph.index(self.previous.lane_at(float(s_prev[0])))
@@ -247,9 +238,9 @@ class LaneSelector:
                 point, _, prev_heading = self.previous.sample(s_prev)
                 kept = graph.locate(point[0], float(prev_heading[0]), on_route)
             target = physical if kept is None else kept
-            # Start the new path where the old one was PATH_BEHIND back, so a chord that joins
+            # Start the new path where the old one was path_behind back, so a chord that joins
             # the previous lane to the target (a roundabout entry or exit) stays in it.
-            start = graph.index(self.previous.lane_at(float(s_prev[0]) - PATH_BEHIND))
+            start = graph.index(self.previous.lane_at(float(s_prev[0]) - self.settings.path_behind))
         if start is None or start == target or graph.successor(start, route) != target:
             start = target
         return physical, target, start
@@ -327,25 +318,26 @@ class LaneSelector:
         return left
 
     def _mode_samples(self, modes: ForecastModes) -> tuple[np.ndarray, np.ndarray, int]:
-        """Every mode's position now and every ``SAMPLE_EVERY`` of the forecast: (M, S, 2), the times (S,), steps between samples."""
-        every = max(1, int(round(SAMPLE_EVERY / self.dt)))
+        """Every mode's position now and every ``sample_every`` of the forecast: (M, S, 2), the times (S,), steps between samples."""
+        every = max(1, int(round(self.settings.sample_every / self.dt)))
         steps = np.arange(0, self.horizon + 1, every)
         steps = steps[steps <= modes.positions.shape[1]]
         points = np.concatenate([modes.start[:, None], modes.positions[:, steps[1:] - 1]], axis=1)
         return points, steps * self.dt, every
 
     def _lookahead(self, points: np.ndarray, times: np.ndarray, every: int) -> tuple[np.ndarray, np.ndarray]:
-        """The mode samples (M, S, 2) carried on at their last velocity for ``ENTRY_LOOKAHEAD``: (M, E, 2) and the times (E,)."""
-        extra = np.arange(1, int(round(ENTRY_LOOKAHEAD / (every * self.dt))) + 1) * every * self.dt
+        """The mode samples (M, S, 2) carried on at their last velocity for ``entry_lookahead``: (M, E, 2) and the times (E,)."""
+        extra = np.arange(1, int(round(self.settings.entry_lookahead / (every * self.dt))) + 1) * every * self.dt
         velocity = (points[:, -1] - points[:, -2]) / (times[-1] - times[-2])
         return points[:, -1:] + velocity[:, None] * extra[None, :, None], times[-1] + extra
 
     def _crossing(self, points: np.ndarray, s: np.ndarray, every: int) -> np.ndarray:
-        """(M, S) whether a mode sample moves across the path: faster than ``CROSSING_SPEED``, more than ``CROSSING_ANGLE`` off it."""
+        """(M, S) whether a mode sample moves across the path: faster than ``crossing_speed``, more than ``crossing_angle`` off it."""
         if points.shape[1] < 2:  # a horizon shorter than one sample: nothing to tell a crossing by
             return np.zeros(s.shape, bool)
         travel = np.linalg.norm(np.gradient(points, axis=1), axis=2)
-        return (travel > CROSSING_SPEED * every * self.dt) & (np.gradient(s, axis=1) < np.cos(CROSSING_ANGLE) * travel)
+        settings = self.settings
+        return (travel > settings.crossing_speed * every * self.dt) & (np.gradient(s, axis=1) < np.cos(settings.crossing_angle) * travel)
 
     def _speed_allowed(self, s_items, in_lane, crossing, times, *, s_ego: float, speed: float, lane_desired: float, modes: ForecastModes,
                        entry: float = np.inf, forecast: int | None = None) -> np.ndarray:  # fmt: skip

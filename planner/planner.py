@@ -30,7 +30,7 @@ import numpy as np
 from planner.config import PlannerConfig
 from planner.constraints import CollisionConstraints, collision_constraints, followers, rank_within_step
 from planner.errors import PlanningError
-from planner.lane_choice import PATH_AHEAD, PATH_BEHIND, LaneChoice, LaneSelector
+from planner.lane_choice import LaneChoice, LaneSelector
 from planner.lanes import LaneGraph, ReferencePath
 from planner.model import CONTROL_SIZE, BicycleModel
 from planner.modes import ForecastModes, stack_modes, validate_forecasts
@@ -43,9 +43,6 @@ from planner.tree import ScenarioTree, build_tree, eligible_modes, risk_weights,
 from tnt_plan.forecast import AgentForecast, ConstantVelocity
 from tnt_plan.scene import Scene
 
-# The linearisation point.
-SLOWING = 2.0  # m/s; the lane wants the ego this much slower than it drives ...
-HOLDING = 0.5  # m/s; ... and the last plan loses less than this in 1 s: start from slowing down
 # Row bookkeeping.
 ROW_KEY_MODES = 1024  # a row's key is agent_id * this + mode: modes per agent it tells apart
 ACTIVE_MULTIPLIER = 1e-6  # a collision row is active when its multiplier exceeds this ...
@@ -266,7 +263,7 @@ class Planner:
         tree = None
         if config.max_branches > 1:
             follower = followers(modes, nominal[0, :2], float(nominal[0, 2]), float(ego_size[0]))
-            eligible = eligible_modes(modes, follower, nominal[1:, 2])
+            eligible = eligible_modes(modes, follower, nominal[1:, 2], config.tree.same_way)
             if choice.junction is not None:  # and crossing traffic whose modes disagree on who goes first at the junction
                 eligible |= np.isin(modes.agent_id, modes.agent_id[choice.junction.blocking])
             tree = build_tree(modes, rows.mode_clearance, eligible, max_branches=config.max_branches, settings=config.tree,
@@ -379,7 +376,7 @@ class Planner:
         controls = np.vstack([self._previous[1][1:], self._previous[1][-1:]]) if shifted else self._track(state, path, speed)
         nominal = self.model.rollout(state, controls)
         one_second = min(n, int(round(1.0 / dt)))
-        slowing = speed < state[3] - SLOWING and nominal[one_second, 3] > state[3] - HOLDING
+        slowing = speed < state[3] - self.config.slowing and nominal[one_second, 3] > state[3] - self.config.holding
         if slowing:
             controls = self._track(state, path, speed)
             nominal = self.model.rollout(state, controls)
@@ -420,8 +417,8 @@ class Planner:
         path = None
         lane = graph.locate(state[:2], float(state[2]))
         if lane is not None:
-            ahead = max(float(state[3]) * self.config.horizon * self.config.dt, 0.0) + PATH_AHEAD
-            path = graph.path(lane, state[:2], ahead, PATH_BEHIND, route)
+            ahead = max(float(state[3]) * self.config.horizon * self.config.dt, 0.0) + self.config.lanes.path_ahead
+            path = graph.path(lane, state[:2], ahead, self.config.lanes.path_behind, route)
             self.lanes.remember(path, time_now)  # keep this lane next step
         controls = self._track(state, path, 0.0, braking=True)
         trajectory = self.model.rollout(state, controls)

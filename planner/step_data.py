@@ -14,8 +14,6 @@ from planner.qp import StepData
 ROAD_BOUND_EVERY = 5  # steps; road bounds change slowly along the path, so evaluate every 5th and interpolate
 ADMIT = 0.01  # m or rad; bounds are widened to admit the linearisation point by this much
 HEADING_NOW_MARGIN = 0.05  # rad; the heading bound always admits the heading the ego has now, plus this
-CURVE_LOOKAHEAD_TIME = 1.5  # s of travel ahead whose curvature caps the speed reference ...
-MIN_CURVE_LOOKAHEAD_SPEED = 5.0  # m/s; ... at no less than this speed
 MIN_FRICTION_SPEED = 0.1  # m/s; the friction bound on steering is computed at no less than this speed
 
 
@@ -52,7 +50,7 @@ def step_data(
     normal = np.stack([-tangent[:, 1], tangent[:, 0]], axis=1)
     heading = nominal[1:, 2]
     ref_heading = ref_heading + 2 * np.pi * np.round((heading - ref_heading) / (2 * np.pi))
-    lookahead = max(state[3], MIN_CURVE_LOOKAHEAD_SPEED) * CURVE_LOOKAHEAD_TIME
+    lookahead = max(state[3], config.min_curve_lookahead_speed) * config.curve_lookahead_time
     curve = path.value_at(path.curve_speed(config.curve_acceleration, lookahead=lookahead), s)
     # Approach the speed the lane allows at a comfortable rate; harder braking is left to the
     # collision constraints, when a forecast demands it.

@@ -21,7 +21,7 @@ The rules, with their reasons (docs/planner.md, "The scenario tree"):
   does not answer them (their rows stay weak).
 - **Branching agents.** Those whose modes disagree most about the ego's way: the variance
   P(in) (1 - P(in)) of "in the way" under the agent's kept modes, largest first. An agent whose
-  two groups stay within ``split_distance`` of each other until less than ``MIN_BRANCH_STEPS``
+  two groups stay within ``split_distance`` of each other until less than ``min_branch_steps``
   are left cannot be told apart in time and does not branch.
 - **Branches.** The product of the branching agents' groups, with probability the product of the
   groups' masses (TNT forecasts each agent's marginal). Agents are added while the product fits
@@ -46,8 +46,6 @@ from planner.config import TreeSettings
 from planner.constraints import CollisionConstraints
 from planner.modes import ForecastModes
 
-MIN_BRANCH_STEPS = 10  # steps a branch must have to itself (1 s): a later split cannot change the plan
-SAME_WAY = np.pi / 4  # rad; only traffic heading the ego's way within this branches the plan (see the module docstring)
 
 
 @dataclass
@@ -110,9 +108,9 @@ def _split_step(a: np.ndarray, b: np.ndarray, split_distance: float) -> int | No
     return int(apart[0]) + 1 if len(apart) else None
 
 
-def eligible_modes(modes: ForecastModes, follower: np.ndarray, ego_headings: np.ndarray) -> np.ndarray:
+def eligible_modes(modes: ForecastModes, follower: np.ndarray, ego_headings: np.ndarray, same_way: float = float(np.pi / 4)) -> np.ndarray:
     """(M,) the modes of agents the tree may branch on: not following the ego, and every mode of the
-    agent heading within ``SAME_WAY`` of the ego (the linearisation point) at each step.
+    agent heading within ``same_way`` (``TreeSettings.same_way``) of the ego (the linearisation point) at each step.
 
     :param modes: the kept modes
     :param follower: (M,) whether the mode's agent follows the ego (``planner.constraints.followers``)
@@ -121,9 +119,9 @@ def eligible_modes(modes: ForecastModes, follower: np.ndarray, ego_headings: np.
     if modes.count == 0:
         return np.zeros(0, dtype=bool)
     off = np.abs(np.angle(np.exp(1j * (modes.headings - ego_headings[None]))))  # (M, N)
-    same_way = (off <= SAME_WAY).all(axis=1) & ~follower
+    heading_along = (off <= same_way).all(axis=1) & ~follower
     agent = modes.agent_index
-    return (np.bincount(agent, weights=~same_way) == 0)[agent]  # every mode of the agent
+    return (np.bincount(agent, weights=~heading_along) == 0)[agent]  # every mode of the agent
 
 
 def candidates(modes: ForecastModes, mode_clearance: np.ndarray, eligible: np.ndarray, settings: TreeSettings,
@@ -147,7 +145,7 @@ def candidates(modes: ForecastModes, mode_clearance: np.ndarray, eligible: np.nd
             continue
         p = modes.probability[rows]
         split = _split_step(modes.positions[rows[in_way]], modes.positions[rows[~in_way]], settings.split_distance)
-        if split is None or split > horizon - MIN_BRANCH_STEPS:
+        if split is None or split > horizon - settings.min_branch_steps:
             continue
         found.append(_Candidate(int(agent), tuple(modes.mode[rows[in_way]].tolist()), tuple(modes.mode[rows[~in_way]].tolist()),
                                 float(p[in_way].sum() / p.sum()), split))  # fmt: skip

@@ -163,3 +163,37 @@ def test_planner_has_no_import_cycle():
 def test_wrong_types_are_value_errors_naming_the_field(make, match):
     with pytest.raises(ValueError, match=match):
         make()
+
+
+def test_a_config_round_trips_through_a_dict_json_and_toml(tmp_path):
+    import json
+
+    config = PlannerConfig(desired_speed=25.0, lanes=LaneChoiceSettings(headway=1.4, entry_lookahead=1.5), max_branches=3)
+    assert PlannerConfig.from_dict(config.to_dict()) == config
+    assert PlannerConfig.from_dict(json.loads(json.dumps(config.to_dict()))) == config
+    path = tmp_path / "planner.toml"
+    path.write_text("desired_speed = 25.0\nmax_branches = 3\n[lanes]\nheadway = 1.4\nentry_lookahead = 1.5\n")
+    assert PlannerConfig.from_toml(path) == config
+    assert PlannerConfig.from_dict({}) == PlannerConfig()
+
+
+def test_overrides_set_nested_fields_in_order_and_refuse_unknown_names():
+    config = PlannerConfig().with_overrides(["lanes.headway=1.5", "solver.backend=casadi", "prediction_budget=0.05", "lanes.headway=1.2"])
+    assert (config.lanes.headway, config.solver.backend, config.prediction_budget) == (1.2, "casadi", 0.05)
+    assert config.with_overrides(["prediction_budget=none"]).prediction_budget is None
+    for bad, match in [("lanes.headwy=1", "did you mean headway"), ("lane.headway=1", "did you mean lanes"), ("lanes=3", "table of settings"),
+                       ("headway", "path.to.field=value"), ("lanes.headway=-1", "headway must be positive"),
+                       ("horizon=1.5", "horizon must be an integer")]:  # fmt: skip
+        with pytest.raises(ValueError, match=match):
+            PlannerConfig().with_overrides([bad])
+
+
+def test_a_config_file_that_is_missing_or_not_toml_is_a_value_error(tmp_path):
+    with pytest.raises(ValueError, match="does not exist"):
+        PlannerConfig.from_toml(tmp_path / "none.toml")
+    (tmp_path / "bad.toml").write_text("lanes = [\n")
+    with pytest.raises(ValueError, match="not TOML"):
+        PlannerConfig.from_toml(tmp_path / "bad.toml")
+    (tmp_path / "unknown.toml").write_text("[lanes]\nheadwai = 1.0\n")
+    with pytest.raises(ValueError, match="lanes.headwai"):
+        PlannerConfig.from_toml(tmp_path / "unknown.toml")
