@@ -109,4 +109,4 @@ def test_drive_with_faults_reports_them_and_keeps_cells_apart(tmp_path, capsys):
     assert report["faults"]["position_noise"] == 0.5 and report["aggregate"]["fault_counts"]["predictor_failures"] > 0
     assert report["aggregate"]["prediction_faults"]["InjectedFailure"] == report["aggregate"]["fault_counts"]["predictor_failures"]
     assert main(args) == 2, "a clean run must not extend a faulty report"
-    assert "other weights, faults or tree" in capsys.readouterr().err
+    assert "other weights, faults or planner settings" in capsys.readouterr().err

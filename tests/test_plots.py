@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 from PIL import Image
 
-from tnt_plan.cli import _load_reports
+from tnt_plan.evaluate.drive_reports import load_reports
 from tnt_plan.evaluate import plots
 
 DRIVE_REPORTS = sorted((Path(__file__).resolve().parents[1] / "docs" / "results" / "drive").glob("*.json"))  # reports and their timings files
@@ -67,7 +67,7 @@ def small_reports() -> list[dict]:
 def drive_reports() -> list[dict]:
     if not DRIVE_REPORTS:
         pytest.skip("no docs/results/drive reports")
-    return _load_reports(DRIVE_REPORTS)  # each report with its timings
+    return load_reports(DRIVE_REPORTS)  # each report with its timings
 
 
 def latency_result() -> dict:

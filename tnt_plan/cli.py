@@ -3,13 +3,11 @@
 from __future__ import annotations
 
 import argparse
-import contextlib
-import hashlib
-import io
 import json
 import os
 import sys
 from collections import Counter
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -293,73 +291,30 @@ def _bench(args: argparse.Namespace) -> int:
 
 
 def _drive(args: argparse.Namespace) -> int:
-    import platform
+    from tnt_plan.evaluate.drive_cell import drive_cell
 
-    from tnt_plan.evaluate.closed_loop import EpisodeTask, aggregate, iter_episodes
-    from tnt_plan.evaluate.drive_reports import split_timings, timings_path
+    report = drive_cell(_drive_cell_of(args), args.episodes, args.seed, out=args.json, workers=args.workers, video=args.video,
+                        video_format=args.video_format, progress=not args.quiet, engine=args.engine, address=args.address, command=_command(),
+                        on_resume=lambda done, todo: print(f"resuming: {done} of {done + todo} episodes already driven, {todo} to go", flush=True))  # fmt: skip
+    label = f"{report['policy']}" + (f"+{report['predictor']}" if report["policy"] == "mpc" else "")
+    print(f"{args.scenario} {label}: {len(report['episodes'])} episodes (seeds {args.seed}..{args.seed + args.episodes - 1})")
+    for key, value in report["aggregate"].items():
+        print(f"  {key:<26} {value if value is None or isinstance(value, (int, dict)) else round(value, 4)}")
+    return 0
+
+
+def _drive_cell_of(args: argparse.Namespace):
+    """The drive cell the command line names: scenario, policy, predictor, weights, faults, tracker and planner config."""
+    from tnt_plan.evaluate.drive_cell import DriveCell
     from tnt_plan.evaluate.faults import FaultSettings
 
-    if args.episodes < 1:
-        raise ValueError(f"--episodes must be >= 1, got {args.episodes}")
-    planner_config = planner_config_of(args).to_dict()  # a bad file or setting fails here, not in a worker
-    predictor = "none" if args.policy == "idm" else args.predictor
     faults = FaultSettings(
         position_noise=args.position_noise, heading_noise=args.heading_noise, velocity_noise=args.velocity_noise, dropout=args.dropout,
         latency=args.latency, align_latency=not args.latency_ignored, predictor_failure=args.predictor_failure,
         qp_failure=args.qp_failure, seed=args.fault_seed,
     )  # fmt: skip
-    tasks = [
-        EpisodeTask(
-            args.scenario, args.seed + i, args.policy, predictor,
-            video=str(args.video / f"{args.scenario}_{args.policy}_{predictor}_{args.seed + i}.{args.video_format}") if args.video else None,
-            faults=faults, tracker=not args.no_tracker, planner=planner_config,
-        )  # fmt: skip
-        for i in range(args.episodes)
-    ]
-    # Finished episodes are appended to OUT.partial, so an interrupted sweep resumes where it stopped,
-    # and a finished OUT of the same cell is extended, not rerun (delete OUT after changing the code).
-    partial = Path(f"{args.json}.partial") if args.json else None
-    weights = None if args.weights is None else str(args.weights)  # as the JSON report keeps it
-    digest = weights_digest(predictor if args.policy == "mpc" else None, args.weights)
-    done = {}
-    if args.json and Path(args.json).exists():
-        previous = _load_report(Path(args.json))
-        cell = (args.scenario, args.policy, predictor, weights, digest, faults.to_dict(), not args.no_tracker, planner_config)
-        if (previous["scenario"], previous["policy"], previous["predictor"], previous.get("weights"), previous.get("weights_sha256"),
-                previous.get("faults", FaultSettings().to_dict()), previous.get("tracker", True), recorded_planner_config(previous)) != cell:  # fmt: skip
-            raise ValueError(f"{args.json} holds another cell {previous['scenario']}/{previous['policy']}/"
-                             f"{previous['predictor']} (or other weights, faults or planner settings); choose another --json or delete it")
-        done = {record["seed"]: record for record in previous["episodes"]}
-    if partial and partial.exists():
-        done.update(_resume_partial(partial))
-    todo = [t for t in tasks if t.seed not in done]
-    if len(todo) < len(tasks):
-        print(f"resuming: {len(tasks) - len(todo)} of {len(tasks)} episodes already driven, {len(todo)} to go", flush=True)
-    with open(partial, "a") if partial else open(os.devnull, "w") as sink:
-        for result in iter_episodes(todo, workers=args.workers, weights=args.weights, progress=not args.quiet, engine=args.engine, address=args.address):
-            done[result["seed"]] = result
-            sink.write(json.dumps(result) + "\n")
-            sink.flush()
-    results = [done[t.seed] for t in tasks]
-    summary = aggregate(results)
-    label = f"{args.policy}" + (f"+{predictor}" if args.policy == "mpc" else "")
-    print(f"{args.scenario} {label}: {len(results)} episodes (seeds {args.seed}..{args.seed + args.episodes - 1})")
-    for key, value in summary.items():
-        print(f"  {key:<26} {value if value is None or isinstance(value, (int, dict)) else round(value, 4)}")
-    if args.json:
-        report = {
-            "command": _command(),
-            "machine": f"{platform.processor() or platform.machine()}, {os.cpu_count()} cores",
-            "scenario": args.scenario, "policy": args.policy, "predictor": predictor, "weights": weights,
-            "weights_sha256": digest, "faults": faults.to_dict(), "tracker": not args.no_tracker,
-            "max_branches": planner_config["max_branches"], "risk": planner_config["tree"]["risk"], "planner_config": planner_config,
-            "aggregate": summary, "episodes": results,
-        }  # fmt: skip
-        reproducible, timings = split_timings(report)
-        write_json(timings_path(args.json), timings)  # first: a report is never left without the timings of its episodes
-        write_json(args.json, reproducible)
-        partial.unlink(missing_ok=True)
-    return 0
+    return DriveCell(args.scenario, args.policy, args.predictor, None if args.weights is None else str(args.weights), faults,
+                     tracker=not args.no_tracker, planner=planner_config_of(args).to_dict())  # fmt: skip
 
 
 def planner_config_of(args: argparse.Namespace):
@@ -373,58 +328,33 @@ def planner_config_of(args: argparse.Namespace):
     return config.with_overrides([*shorthands, *(args.set or [])])
 
 
-def recorded_planner_config(report: dict) -> dict:
-    """The PlannerConfig a drive report was driven with, as a dict. Reports from before the config was recorded
-    (issue 33) name only their tree; the rest was the defaults of their time, taken as today's."""
-    from planner import PlannerConfig, TreeSettings
-
-    if "planner_config" in report:
-        return PlannerConfig.from_dict(report["planner_config"]).to_dict()
-    return PlannerConfig(max_branches=report.get("max_branches", 1), tree=TreeSettings(risk=report.get("risk", 0.0))).to_dict()
-
-
-def weights_digest(predictor: str | None, weights: str | Path | None) -> str | None:
-    """The first 16 hex digits of the sha256 of the TNT weights a run uses (None for other predictors),
-    so that a report says which model drove it and is never extended with another's episodes."""
-    if predictor != "tnt":
-        return None
-    from tnt_plan.evaluate.closed_loop import tnt_weights_file
-
-    return hashlib.sha256(tnt_weights_file(weights).read_bytes()).hexdigest()[:16]
-
-
 def _drive_cells(args: argparse.Namespace, cells: list) -> None:
-    """fault-sweep: drive each cell whose report is missing or short (one `drive` each)."""
+    """fault-sweep: drive each cell whose report is missing or short."""
     from tnt_plan.evaluate import degradation
+    from tnt_plan.evaluate.drive_cell import DriveCell, drive_cell
+    from tnt_plan.evaluate.drive_reports import load_report
 
+    planner = planner_config_of(args).to_dict()
+    weights = None if args.weights is None else str(args.weights)
     for number, (lv, scenario, predictor) in enumerate(cells, 1):
         path = degradation.report_path(args.work, scenario, predictor, lv.name)
+        cell = DriveCell(scenario, "mpc", predictor, weights, replace(lv.faults, seed=args.fault_seed), tracker=not args.no_tracker, planner=planner)
         if path.exists():
-            held = _load_report(path)
-            if held.get("tracker", True) != (not args.no_tracker):
-                raise ValueError(f"{path} was driven {'with' if held.get('tracker', True) else 'without'} the tracker; give this sweep another --work")
-            if held.get("weights_sha256") != weights_digest(predictor, args.weights):
-                raise ValueError(f"{path} was driven with other TNT weights; give this sweep another --work")
+            held = load_report(path)
+            if DriveCell.identity_of(held) != cell.identity():
+                raise ValueError(f"{path} was driven with other settings (tracker, weights, faults or planner); give this sweep another --work")
             if len(held["episodes"]) >= args.episodes:
                 continue
         if not args.quiet:
             print(f"[{number}/{len(cells)}] {scenario} MPC + {predictor}, {lv.name}", flush=True)
-        f = lv.faults
-        drive = argparse.Namespace(
-            scenario=scenario, episodes=args.episodes, seed=args.seed, predictor=predictor, policy="mpc", weights=args.weights,
-            workers=args.workers, json=path, video=None, video_format="gif", quiet=True, position_noise=f.position_noise,
-            heading_noise=f.heading_noise, velocity_noise=f.velocity_noise, dropout=f.dropout, latency=f.latency,
-            latency_ignored=not f.align_latency, predictor_failure=f.predictor_failure, qp_failure=f.qp_failure, fault_seed=args.fault_seed,
-            no_tracker=args.no_tracker, engine=args.engine, address=args.address, planner_config=args.planner_config,
-            set=args.set, max_branches=None, risk=None,
-        )  # fmt: skip
-        with contextlib.redirect_stdout(io.StringIO()):  # the sweep prints its own lines
-            _drive(drive)
+        drive_cell(cell, args.episodes, args.seed, out=path, workers=args.workers, progress=False, engine=args.engine, address=args.address,
+                   command=_command())  # fmt: skip
 
 
 def _fault_sweep(args: argparse.Namespace) -> int:
     """Every (scenario, predictor, fault level) cell as a `drive --json` report in --work, then the table, goals and figure."""
     from tnt_plan.evaluate import degradation
+    from tnt_plan.evaluate.drive_reports import load_report
 
     levels = [degradation.level(name) for name in (args.levels or degradation.LEVEL_NAMES)]
     if args.episodes < 1:
@@ -433,7 +363,7 @@ def _fault_sweep(args: argparse.Namespace) -> int:
     cells = [(lv, scenario, predictor) for lv in levels for scenario in args.scenarios for predictor in args.predictors]
     with engines.session(args.engine, args.workers, args.address):  # one Ray for every cell
         _drive_cells(args, cells)
-    reports = [_load_report(degradation.report_path(args.work, s, p, lv.name)) for lv, s, p in cells]
+    reports = [load_report(degradation.report_path(args.work, s, p, lv.name)) for lv, s, p in cells]
     print(degradation.degradation_table(reports))
     checks = degradation.goals(reports)
     for check in checks:
@@ -450,70 +380,11 @@ def _fault_sweep(args: argparse.Namespace) -> int:
     return 0
 
 
-def _resume_partial(partial: Path) -> dict[int, dict]:
-    """The episodes a `drive` run finished before it was stopped: {seed: record}.
-
-    A last line cut short is the write the process was killed in: dropped (and the file rewritten
-    without it, so that appending goes on from a whole line). A broken line before it is corruption.
-    """
-    from tnt_plan.io import write_atomic
-
-    try:
-        lines = [line for line in partial.read_text().splitlines() if line.strip()]
-    except (OSError, UnicodeDecodeError) as error:
-        raise ValueError(f"{partial} is not readable ({error}); delete it to rerun its episodes") from None
-    records = {}
-    for number, line in enumerate(lines, 1):
-        try:
-            record = json.loads(line)
-            records[int(record["seed"])] = record
-        except (json.JSONDecodeError, TypeError, KeyError, ValueError) as error:
-            if number < len(lines):
-                raise ValueError(f"{partial} line {number} is corrupt ({error}); delete the file to rerun its episodes") from None
-            kept = "".join(line + "\n" for line in lines[:-1])
-            write_atomic(partial, lambda handle: handle.write(kept.encode()))
-    return records
-
-
-def _load_report(path: Path) -> dict:
-    """A `drive --json` report; ValueError naming the file if it is not one."""
-    try:
-        report = json.loads(Path(path).read_text())
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as error:
-        raise ValueError(f"{path} is not a readable drive report ({error})") from error
-    if not isinstance(report, dict):
-        raise ValueError(f"{path} is not a drive report: it holds a {type(report).__name__}, not an object")
-    missing = [key for key in ("scenario", "policy", "predictor", "aggregate", "episodes") if key not in report]
-    if missing:
-        raise ValueError(f"{path} is not a drive report: no {', '.join(missing)}")
-    if not isinstance(report["aggregate"], dict) or not isinstance(report["episodes"], list) or not all(
-        isinstance(e, dict) and "seed" in e for e in report["episodes"]
-    ):
-        raise ValueError(f"{path} is not a drive report: its aggregate must be an object and its episodes objects with a seed")
-    from tnt_plan.evaluate.drive_reports import merge_timings, timings_path
-
-    timings = timings_path(path)
-    if not timings.exists():  # reports from before the timings had a file of their own hold them inline
-        return report
-    try:
-        held = json.loads(timings.read_text())
-        if not isinstance(held, dict) or not isinstance(held.get("aggregate", {}), dict) or not isinstance(held.get("episodes", {}), dict):
-            raise ValueError("not an object of aggregate and episodes timings")
-        return merge_timings(report, held)
-    except (OSError, UnicodeDecodeError, ValueError, AttributeError) as error:  # json's errors are ValueErrors
-        raise ValueError(f"{timings} is not a readable timings file of {path} ({error}); delete it (the timings are then unknown)") from None
-
-
-def _load_reports(paths) -> list[dict]:
-    """The drive reports a shell glob names (``runs/drive/*.json``), each with its timings; the timings files themselves are not reports."""
-    from tnt_plan.evaluate.drive_reports import report_paths
-
-    return [_load_report(path) for path in report_paths(paths)]
-
-
 def _drive_report(args: argparse.Namespace) -> int:
     """A markdown table of `drive --json` reports (one row per scenario and policy), and optionally a figure."""
-    reports = _load_reports(args.reports)
+    from tnt_plan.evaluate.drive_reports import load_reports
+
+    reports = load_reports(args.reports)
     if args.plot is not None:
         from tnt_plan.evaluate.plots import scoreboard_figure  # matplotlib only when a figure is asked for
 
@@ -560,6 +431,7 @@ def _read_json(path: Path) -> dict:
 def _plot(args: argparse.Namespace) -> int:
     """Figures from the files that training and the benchmarks write."""
     from tnt_plan.evaluate import plots
+    from tnt_plan.evaluate.drive_reports import load_reports
 
     def one_input(what: str) -> Path:
         if len(args.inputs) != 1:
@@ -574,7 +446,7 @@ def _plot(args: argparse.Namespace) -> int:
     elif args.what == "latency":
         plots.latency_figure(one_json("JSON file"), args.out)
     elif args.what == "planner-time":
-        plots.planner_time_figure(_load_reports(args.inputs), args.out)
+        plots.planner_time_figure(load_reports(args.inputs), args.out)
     elif args.what == "qp":
         plots.qp_solver_figure(one_json("JSON file"), args.out)
     elif args.what == "reliability":

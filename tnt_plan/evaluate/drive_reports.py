@@ -8,6 +8,7 @@ byte (an interrupted run resumed gives the file an uninterrupted one gives), and
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 
 TIMING_KEYS = ("planner_time_median", "planner_time_p99", "plan_time_median", "plan_time_p99", "real_time_factor")
@@ -54,3 +55,36 @@ def merge_timings(report: dict, timings: dict | None) -> dict:
         "aggregate": {**dict.fromkeys(TIMING_KEYS), **timings.get("aggregate", {}), **report["aggregate"]},
         "episodes": [{**per_episode.get(str(e["seed"]), dict.fromkeys(TIMING_KEYS)), **e} for e in report["episodes"]],
     }
+
+
+def load_report(path: Path) -> dict:
+    """A ``drive --json`` report with its timings put back; ValueError naming the file if it is not one."""
+    try:
+        report = json.loads(Path(path).read_text())
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as error:
+        raise ValueError(f"{path} is not a readable drive report ({error})") from error
+    if not isinstance(report, dict):
+        raise ValueError(f"{path} is not a drive report: it holds a {type(report).__name__}, not an object")
+    missing = [key for key in ("scenario", "policy", "predictor", "aggregate", "episodes") if key not in report]
+    if missing:
+        raise ValueError(f"{path} is not a drive report: no {', '.join(missing)}")
+    if not isinstance(report["aggregate"], dict) or not isinstance(report["episodes"], list) or not all(
+        isinstance(e, dict) and "seed" in e for e in report["episodes"]
+    ):
+        raise ValueError(f"{path} is not a drive report: its aggregate must be an object and its episodes objects with a seed")
+    timings = timings_path(path)
+    if not timings.exists():  # reports from before the timings had a file of their own hold them inline
+        return report
+    try:
+        held = json.loads(timings.read_text())
+        if not isinstance(held, dict) or not isinstance(held.get("aggregate", {}), dict) or not isinstance(held.get("episodes", {}), dict):
+            raise ValueError("not an object of aggregate and episodes timings")
+        return merge_timings(report, held)
+    except (OSError, UnicodeDecodeError, ValueError, AttributeError) as error:  # json's errors are ValueErrors
+        raise ValueError(f"{timings} is not a readable timings file of {path} ({error}); delete it (the timings are then unknown)") from None
+
+
+def load_reports(paths) -> list[dict]:
+    """The drive reports a shell glob names (``runs/drive/*.json``), each with its timings; the timings files themselves are not reports."""
+    return [load_report(path) for path in report_paths(paths)]
+

@@ -1,0 +1,28 @@
+"""A drive cell's identity: what a report must match before it is extended (the episodes themselves: test_closed_loop)."""
+
+import pytest
+
+from planner import PlannerConfig
+from tnt_plan.evaluate.drive_cell import DriveCell, drive_cell
+from tnt_plan.evaluate.faults import FaultSettings
+
+
+def test_the_identity_counts_every_setting_that_changes_the_episodes():
+    base = DriveCell("highway", "mpc", "cv")
+    assert base.identity() == DriveCell("highway", "mpc", "cv", planner=PlannerConfig().to_dict()).identity()  # {} is the default config
+    for other in (DriveCell("highway", "mpc", "cv", planner={"lanes": {"headway": 1.5}}), DriveCell("highway", "mpc", "cv", tracker=False),
+                  DriveCell("highway", "mpc", "cv", faults=FaultSettings(dropout=0.1)), DriveCell("merge", "mpc", "cv")):  # fmt: skip
+        assert other.identity() != base.identity()
+    assert DriveCell("highway", "idm", "tnt").predictor == "none"  # the IDM ego has no predictor
+
+
+def test_a_report_from_before_the_recorded_config_reads_as_its_tree_on_the_defaults():
+    old = {"scenario": "highway", "policy": "mpc", "predictor": "cv", "max_branches": 4, "risk": 0.5}
+    assert DriveCell.identity_of(old) == DriveCell("highway", "mpc", "cv", planner={"max_branches": 4, "tree": {"risk": 0.5}}).identity()
+
+
+def test_bad_cells_and_counts_are_refused():
+    with pytest.raises(ValueError, match="did you mean headway"):
+        DriveCell("highway", planner={"lanes": {"headwy": 1.0}})
+    with pytest.raises(ValueError, match="episodes must be >= 1"):
+        drive_cell(DriveCell("highway", "mpc", "cv"), 0, 1000)

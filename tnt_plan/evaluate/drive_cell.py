@@ -1,0 +1,156 @@
+"""One drive cell: the episodes of a (scenario, policy, predictor, weights, faults, tracker, planner config), resumable.
+
+``drive_cell`` is what ``tnt-plan drive`` and ``tnt-plan fault-sweep`` run. With a report path it
+appends each finished episode to ``OUT.partial`` and resumes from there after an interrupt; it
+extends a finished report of the same cell with the seeds it lacks and refuses one of another cell
+(the identity: ``DriveCell.identity``); it writes the report without wall-clock timings, and the
+timings beside it (``drive_reports.timings_path``).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import platform
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from tnt_plan.evaluate.closed_loop import EpisodeTask, aggregate, iter_episodes, tnt_weights_file
+from tnt_plan.evaluate.drive_reports import load_report, split_timings, timings_path
+from tnt_plan.evaluate.faults import FaultSettings
+from tnt_plan.io import write_atomic, write_json
+
+
+def weights_digest(predictor: str | None, weights: str | Path | None) -> str | None:
+    """The first 16 hex digits of the sha256 of the TNT weights a run uses (None for other predictors),
+    so that a report says which model drove it and is never extended with another's episodes."""
+    if predictor != "tnt":
+        return None
+    return hashlib.sha256(tnt_weights_file(weights).read_bytes()).hexdigest()[:16]
+
+
+def recorded_planner_config(report: dict) -> dict:
+    """The PlannerConfig a drive report was driven with, as a dict. Reports from before the config was recorded
+    (issue 33) name only their tree; the rest was the defaults of their time, taken as today's."""
+    from planner import PlannerConfig, TreeSettings
+
+    if "planner_config" in report:
+        return PlannerConfig.from_dict(report["planner_config"]).to_dict()
+    return PlannerConfig(max_branches=report.get("max_branches", 1), tree=TreeSettings(risk=report.get("risk", 0.0))).to_dict()
+
+
+@dataclass(frozen=True)
+class DriveCell:
+    """What a drive report holds the episodes of.
+
+    :param scenario: a ``tnt_plan.highway.SCENARIOS`` name
+    :param policy: "mpc" or "idm" (highway-env's own ego; its predictor is then "none")
+    :param predictor: the MPC's predictor ("tnt", "cv", "oracle", "none")
+    :param weights: TNT weights file (None: the shipped ones)
+    :param faults: what goes wrong in the planner's inputs
+    :param tracker: noisy or missed detections reach the planner through a tracker
+    :param planner: the MPC's ``PlannerConfig.to_dict()`` ({}: the defaults)
+    """
+
+    scenario: str
+    policy: str = "mpc"
+    predictor: str = "tnt"
+    weights: str | None = None
+    faults: FaultSettings = field(default_factory=FaultSettings)
+    tracker: bool = True
+    planner: dict = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        from planner import PlannerConfig
+
+        if self.policy == "idm":
+            object.__setattr__(self, "predictor", "none")
+        object.__setattr__(self, "planner", PlannerConfig.from_dict(self.planner).to_dict())  # a bad config fails here, not in a worker
+
+    def identity(self) -> tuple:
+        return (self.scenario, self.policy, self.predictor, self.weights, weights_digest(self.predictor if self.policy == "mpc" else None, self.weights),
+                self.faults.to_dict(), self.tracker, self.planner)  # fmt: skip
+
+    @staticmethod
+    def identity_of(report: dict) -> tuple:
+        """The identity of the cell a report holds (older reports: the defaults of the fields they lack)."""
+        return (report["scenario"], report["policy"], report["predictor"], report.get("weights"), report.get("weights_sha256"),
+                report.get("faults", FaultSettings().to_dict()), report.get("tracker", True), recorded_planner_config(report))  # fmt: skip
+
+
+def resume_partial(partial: Path) -> dict[int, dict]:
+    """The episodes a drive finished before it was stopped: {seed: record}.
+
+    A last line cut short is the write the process was killed in: dropped (and the file rewritten
+    without it, so that appending goes on from a whole line). A broken line before it is corruption.
+    """
+    try:
+        lines = [line for line in partial.read_text().splitlines() if line.strip()]
+    except (OSError, UnicodeDecodeError) as error:
+        raise ValueError(f"{partial} is not readable ({error}); delete it to rerun its episodes") from None
+    records = {}
+    for number, line in enumerate(lines, 1):
+        try:
+            record = json.loads(line)
+            records[int(record["seed"])] = record
+        except (json.JSONDecodeError, TypeError, KeyError, ValueError) as error:
+            if number < len(lines):
+                raise ValueError(f"{partial} line {number} is corrupt ({error}); delete the file to rerun its episodes") from None
+            kept = "".join(line + "\n" for line in lines[:-1])
+            write_atomic(partial, lambda handle: handle.write(kept.encode()))
+    return records
+
+
+def drive_cell(
+    cell: DriveCell, episodes: int, seed: int, *, out: Path | None = None, workers: int = 1, video: Path | None = None, video_format: str = "gif",
+    progress: bool = True, engine: str = "local", address: str | None = None, command: str = "", on_resume=None,
+) -> dict:  # fmt: skip
+    """Drive seeds ``seed .. seed + episodes - 1`` of ``cell``; the report (written to ``out`` when given).
+
+    :param video: write one video per episode into this folder
+    :param on_resume: called with (episodes already driven, episodes to go) when a run resumes
+    :return: the report: the cell, ``aggregate`` and ``episodes`` (timings included)
+    """
+    if episodes < 1:
+        raise ValueError(f"episodes must be >= 1, got {episodes}")
+    tasks = [
+        EpisodeTask(cell.scenario, seed + i, cell.policy, cell.predictor, faults=cell.faults, tracker=cell.tracker, planner=cell.planner,
+                    video=str(Path(video) / f"{cell.scenario}_{cell.policy}_{cell.predictor}_{seed + i}.{video_format}") if video else None)  # fmt: skip
+        for i in range(episodes)
+    ]
+    # Finished episodes are appended to OUT.partial, so an interrupted sweep resumes where it stopped,
+    # and a finished OUT of the same cell is extended, not rerun (delete OUT after changing the code).
+    partial = Path(f"{out}.partial") if out else None
+    done = {}
+    if out and Path(out).exists():
+        previous = load_report(Path(out))
+        if DriveCell.identity_of(previous) != cell.identity():
+            raise ValueError(f"{out} holds another cell {previous['scenario']}/{previous['policy']}/"
+                             f"{previous['predictor']} (or other weights, faults or planner settings); choose another --json or delete it")  # fmt: skip
+        done = {record["seed"]: record for record in previous["episodes"]}
+    if partial and partial.exists():
+        done.update(resume_partial(partial))
+    todo = [t for t in tasks if t.seed not in done]
+    if len(todo) < len(tasks) and on_resume is not None:
+        on_resume(len(tasks) - len(todo), len(todo))
+    with open(partial, "a") if partial else open(os.devnull, "w") as sink:
+        for result in iter_episodes(todo, workers=workers, weights=cell.weights, progress=progress, engine=engine, address=address):
+            done[result["seed"]] = result
+            sink.write(json.dumps(result) + "\n")
+            sink.flush()
+    results = [done[t.seed] for t in tasks]
+    report = {
+        "command": command,
+        "machine": f"{platform.processor() or platform.machine()}, {os.cpu_count()} cores",
+        "scenario": cell.scenario, "policy": cell.policy, "predictor": cell.predictor, "weights": cell.weights,
+        "weights_sha256": weights_digest(cell.predictor if cell.policy == "mpc" else None, cell.weights), "faults": cell.faults.to_dict(),
+        "tracker": cell.tracker, "max_branches": cell.planner["max_branches"], "risk": cell.planner["tree"]["risk"], "planner_config": cell.planner,
+        "aggregate": aggregate(results), "episodes": results,
+    }  # fmt: skip
+    if out:
+        reproducible, timings = split_timings(report)
+        write_json(timings_path(out), timings)  # first: a report is never left without the timings of its episodes
+        write_json(out, reproducible)
+        partial.unlink(missing_ok=True)
+    return report
