@@ -1,3 +1,5 @@
+import pytest
+
 from tnt_plan.cli import main
 
 
@@ -50,3 +52,17 @@ def test_plot_learning_curve_from_a_history_file(tmp_path, capsys):
     assert (tmp_path / "curve.png").stat().st_size > 10_000
     assert main(["plot", "latency", str(path), str(path), "--out", str(tmp_path / "l.png")]) == 2
     assert "one JSON file" in capsys.readouterr().err
+
+
+def test_each_benchmark_takes_only_its_own_options_and_help_shows_defaults(capsys):
+    with pytest.raises(SystemExit) as exit_:
+        main(["bench", "av2", "--data", ".", "--install-weights", "--busy", "3", "--branches", "4"])
+    assert exit_.value.code == 2 and "unrecognized arguments: --install-weights --busy 3 --branches 4" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        main(["bench", "plan", "--help"])
+    text = " ".join(capsys.readouterr().out.split())
+    assert "--scene-agents SCENE_AGENTS agents in the hand-built scene (default: 10)" in text and "--weights" not in text
+    with pytest.raises(SystemExit):
+        main(["drive", "--help"])
+    text = " ".join(capsys.readouterr().out.split())
+    assert "(default: 0)" in text and "--set PATH=VALUE" in text and "(default: None)" not in text

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import functools
 import json
 import os
 import sys
@@ -197,94 +198,59 @@ def _calibrate(args: argparse.Namespace) -> int:
     return 0
 
 
+def _bench_av2(args: argparse.Namespace) -> dict:
+    from predictor.tnt import TNT
+    from tnt_plan.evaluate.argoverse2 import av2_domain_gap, format_av2
+
+    result = av2_domain_gap(args.data, TNT() if args.weights is None else TNT.load(args.weights))
+    print(format_av2(result))
+    return result
+
+
+def _bench_eth_ucy(args: argparse.Namespace) -> dict:
+    from tnt_plan.evaluate.eth_ucy import bench_eth_ucy, format_eth_ucy
+
+    if args.threads is not None:
+        import torch
+
+        torch.set_num_threads(args.threads)
+    result = bench_eth_ucy(args.data, work=args.work, eval_only=args.eval_only, epochs=args.epochs, progress=not args.quiet,
+                           install_weights=args.install_weights, max_minutes=args.max_minutes)  # fmt: skip
+    print(format_eth_ucy(result))
+    return result
+
+
+def _bench_latency(args: argparse.Namespace) -> dict:
+    from predictor.tnt import TNT
+    from tnt_plan.evaluate.bench import format_latency, predict_latency
+
+    model = TNT() if args.weights is None else TNT.load(args.weights)
+    reference = None if args.reference is None else TNT.load(args.reference)
+    result = predict_latency(model, args.agents, args.repeats, busy=args.busy, reference=reference)
+    print(format_latency(result))
+    return result
+
+
+def _bench_plan(args: argparse.Namespace) -> dict:
+    from tnt_plan.evaluate.plan_bench import format_plan_latency, plan_latency
+
+    result = plan_latency(args.scene_agents, args.modes, steps=args.repeats, closed_loop_steps=args.steps, branches=tuple(args.branches))
+    print(format_plan_latency(result))
+    return result
+
+
+def _bench_qp(args: argparse.Namespace) -> dict:
+    from tnt_plan.evaluate.qp_bench import format_qp_table, qp_benchmark
+
+    if args.steps < 1:
+        raise ValueError(f"--steps must be >= 1, got {args.steps}")
+    result = qp_benchmark(steps=args.steps, progress=not args.quiet, command=_command())
+    print(format_qp_table(result))
+    return result
+
+
 def _bench(args: argparse.Namespace) -> int:
-    if args.what == "av2":
-        from predictor.tnt import TNT
-        from tnt_plan.evaluate.argoverse2 import av2_domain_gap
-
-        if args.data is None:
-            raise ValueError("bench av2 needs --data DIR (a folder of Argoverse 2 scenario folders)")
-        result = av2_domain_gap(args.data, TNT() if args.weights is None else TNT.load(args.weights))
-        print(f"Argoverse 2, first {result['horizon_steps']} future steps, all agents with a full future (focal agent in brackets)")
-        for sid, entry in result["scenarios"].items():
-            if not entry["agents"]:
-                print(f"  {sid}: {entry['note']}")
-                continue
-            cells = "  ".join(
-                f"{name} ADE {m['min_ade']:.2f} FDE {m['min_fde']:.2f} ({m.get('focal_fde', float('nan')):.2f})"
-                for name, m in entry.items() if isinstance(m, dict)
-            )  # fmt: skip
-            print(f"  {sid} [{entry['city']}, {entry['agents']} agents]: {cells}")
-    if args.what == "eth-ucy":
-        from tnt_plan.evaluate.eth_ucy import bench_eth_ucy
-
-        if args.data is None:
-            raise ValueError("bench eth-ucy needs --data DIR (the folder of ETH/UCY .txt files)")
-        if args.threads is not None:
-            import torch
-
-            torch.set_num_threads(args.threads)
-        result = bench_eth_ucy(
-            args.data,
-            work=args.work,
-            eval_only=args.eval_only,
-            epochs=args.epochs,
-            progress=not args.quiet,
-            install_weights=args.install_weights,
-            max_minutes=args.max_minutes,
-        )
-        print(f"{'scene':<8} {'minADE20':>9} {'minFDE20':>9} {'minADE5':>8} {'minFDE5':>8} {'CV ADE':>7} {'CV FDE':>7} {'windows':>8}")
-        for name, row in [*result["scenes"].items(), ("average", result["average"])]:
-            print(
-                f"{name:<8} {row['minade20']:9.3f} {row['minfde20']:9.3f} {row['minade5']:8.3f} {row['minfde5']:8.3f}"
-                f" {row['cv_ade']:7.3f} {row['cv_fde']:7.3f} {row.get('windows', ''):>8}"
-            )
-    if args.what == "latency":
-        from predictor.tnt import TNT
-        from tnt_plan.evaluate.bench import predict_latency
-
-        model = TNT() if args.weights is None else TNT.load(args.weights)
-        reference = None if args.reference is None else TNT.load(args.reference)
-        result = predict_latency(model, args.agents, args.repeats, busy=args.busy, reference=reference)
-        load = f", {args.busy} other processes running TNT" if args.busy else ""
-        print(f"predict latency on {result['scenes']} consecutive highway scenes of {result['scene_agents']}+ agents ({result['machine']}{load}):")
-        for count in args.agents:
-            tnt, on_torch, torch_threads = result["tnt"][count], result["tnt_torch"][count], result["tnt_torch_threads"][count]
-            cv = result["constant_velocity"][count]
-            print(
-                f"  {count:3d} agents: TNT ({result['runtime']}) median {tnt['median_ms']:.2f} ms, p95 {tnt['p95_ms']:.2f} ms;"
-                f" on torch median {on_torch['median_ms']:.2f} ms, with torch's {result['torch_threads']} threads {torch_threads['median_ms']:.2f} ms;"
-                f" constant velocity median {cv['median_ms']:.3f} ms"
-                + (f"; reference ({reference.config.encoder} encoder) median {result['reference'][count]['median_ms']:.2f} ms" if reference else "")
-            )
-    if args.what == "plan":
-        from tnt_plan.evaluate.plan_bench import plan_latency
-
-        result = plan_latency(args.scene_agents, args.modes, steps=args.repeats, closed_loop_steps=args.steps, branches=tuple(args.branches))
-        scene, loop = result["scene"], result["closed_loop"]
-        print(f"plan() on {result['machine']} (load {result['load_average_before'][0]:.2f}):")
-        print(f"  {scene['agents']} agents x {scene['modes']} modes, {scene['collision_rows_median']:.0f} collision rows: plan median "
-              f"{scene['plan']['median_ms']:.2f} ms (p95 {scene['plan']['p95_ms']:.2f}); its QP solve {scene['qp_solve_in_plan']['median_ms']:.2f} ms;"
-              f" raw OSQP solve of the same QPs {scene['raw_osqp_solve']['median_ms']:.2f} ms")
-        print(f"  closed loop (highway, cv forecasts, {loop['plan_without_prediction']['count']} steps): plan without prediction median "
-              f"{loop['plan_without_prediction']['median_ms']:.2f} ms (p95 {loop['plan_without_prediction']['p95_ms']:.2f});"
-              f" raw OSQP solve {loop['raw_osqp_solve']['median_ms']:.2f} ms")
-        busy = result["busy"]
-        for name, label in (("warm", "shifted from the last plan"), ("cold", "each from a reset planner: the tracker runs")):
-            cell = busy[name]
-            print(f"  busy road ({busy['agents']} cars x {busy['modes']} modes in every lane, {busy['collision_rows_median']:.0f} rows), {label}: plan median "
-                  f"{cell['plan']['median_ms']:.2f} ms (p95 {cell['plan']['p95_ms']:.2f}); its QP solve {cell['qp_solve_in_plan']['median_ms']:.2f} ms;"
-                  f" plan / QP median {cell['plan_over_qp']:.1f}x")
-        for b, tree in result.get("tree", {}).items():
-            print(f"  the same scene with PlannerConfig(max_branches={b}): plan median {tree['plan']['median_ms']:.2f} ms "
-                  f"(p95 {tree['plan']['p95_ms']:.2f}), a tree at {tree['tree_steps']} of {tree['plan']['count']} steps")
-    if args.what == "qp":
-        from tnt_plan.evaluate.qp_bench import format_qp_table, qp_benchmark
-
-        if args.steps < 1:
-            raise ValueError(f"--steps must be >= 1, got {args.steps}")
-        result = qp_benchmark(steps=args.steps, progress=not args.quiet, command=_command())
-        print(format_qp_table(result))
+    result = args.benchmark(args)
     if args.json:
         write_json(args.json, {"command": _command(), **result})
     return 0
@@ -462,6 +428,17 @@ def _add_engine_arguments(parser: argparse.ArgumentParser, unit: str = "episodes
     parser.add_argument("--address", help="with --engine ray: the Ray cluster to join (default: RAY_ADDRESS, else a new local Ray)")
 
 
+class HelpFormatter(argparse.HelpFormatter):
+    """Every option shows its default, unless its help already says it or it has none."""
+
+    def _get_help_string(self, action):
+        text = action.help or ""
+        unset = action.default is None or action.default is False or action.default is argparse.SUPPRESS or action.default == []
+        if not action.option_strings or "default" in text or unset:
+            return text
+        return f"{text} (default: %(default)s)".strip()
+
+
 def _planner_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--planner-config", type=Path, metavar="FILE",
                         help="the MPC's PlannerConfig as TOML: top-level fields and one table per part ([lanes], [collision], ...)")
@@ -474,19 +451,20 @@ def build_parser() -> argparse.ArgumentParser:
 
     parser = argparse.ArgumentParser(prog="tnt-plan", description="Prediction-aware motion planning with TNT and MPC.")
     commands = parser.add_subparsers(dest="command", required=True)
+    add_command = functools.partial(commands.add_parser, formatter_class=HelpFormatter)
 
-    gen = commands.add_parser("generate", help="simulate IDM/MOBIL traffic and write training windows")
-    gen.add_argument("--scenario", required=True, choices=list(SCENARIOS))
-    gen.add_argument("--episodes", type=int, required=True)
-    gen.add_argument("--seed", type=int, default=0)
+    gen = add_command("generate", help="simulate IDM/MOBIL traffic and write training windows")
+    gen.add_argument("--scenario", required=True, choices=list(SCENARIOS), help="the scenario to simulate")
+    gen.add_argument("--episodes", type=int, required=True, help="episodes to simulate (a folder with fewer is extended)")
+    gen.add_argument("--seed", type=int, default=0, help="the traffic seed; episode i draws from [seed, i] (train, validation and test use others)")
     _add_engine_arguments(gen)
-    gen.add_argument("--out", type=Path, required=True)
+    gen.add_argument("--out", type=Path, required=True, help="data folder to write (made if missing)")
     gen.add_argument("--lanes", help="highway/exit: lane counts to draw from, e.g. 2,3,5")
     gen.add_argument("--density", help="highway/exit: vehicles_density range LOW,HIGH, e.g. 0.7,1.5")
     gen.add_argument("--quiet", action="store_true", help="no progress bar")
     gen.set_defaults(run=_generate)
 
-    train = commands.add_parser("train", help="train TNT on data folders written by generate")
+    train = add_command("train", help="train TNT on data folders written by generate")
     train.add_argument("--data", type=Path, nargs="+", required=True, help="training data folders")
     train.add_argument("--val", type=Path, nargs="+", required=True, help="validation data folders (other seeds)")
     train.add_argument("--out", type=Path, required=True, help="weights file; the best epoch is kept here, state in OUT.state")
@@ -494,8 +472,8 @@ def build_parser() -> argparse.ArgumentParser:
     train.add_argument("--encoder", choices=["scene", "agent"], help="scene-centric (default) or the paper's agent-centric VectorNet")
     train.add_argument("--max-minutes", type=float, help="stop after the epoch that passes this much training time")
     train.add_argument("--threads", type=int, help="torch threads (default: torch's own)")
-    train.add_argument("--batch-size", type=int)
-    train.add_argument("--lr", type=float)
+    train.add_argument("--batch-size", type=int, help="windows per batch (default: TNTConfig's)")
+    train.add_argument("--lr", type=float, help="Adam learning rate (default: TNTConfig's)")
     train.add_argument("--lr-schedule", choices=["cosine", "plateau"], help="cosine (default): to 1 %% of --lr over --epochs; plateau: x0.3 when validation stalls")
     train.add_argument("--early-stop", type=int,
                        help="epochs without a better validation minFDE_6 before stopping (default 3; more resumes a stopped run)")
@@ -508,29 +486,29 @@ def build_parser() -> argparse.ArgumentParser:
                        help="stage 3 also reads stage 1's log probability of each trajectory's target")
     train.add_argument("--stride", type=int, default=5, help="use windows whose step is a multiple of this")
     train.add_argument("--max-windows", type=int, help="at most this many windows per folder (a seeded subset)")
-    train.add_argument("--seed", type=int, default=0)
+    train.add_argument("--seed", type=int, default=0, help="initialisation and shuffling seed")
     train.add_argument("--history-noise", type=float, help="sigma [m] of position noise on the training windows' histories (augmentation; off by default)")
     train.add_argument("--device", choices=["cpu", "cuda"], default="cpu", help="cuda: one GPU per process (never needed)")
     train.add_argument("--nproc", type=int, help="train in N DistributedDataParallel processes on this machine (runs torchrun)")
-    train.add_argument("--quiet", action="store_true")
+    train.add_argument("--quiet", action="store_true", help="no progress bars")
     train.set_defaults(run=_train)
 
-    evaluate = commands.add_parser("eval-pred", help="open-loop prediction metrics of TNT and the baselines")
-    evaluate.add_argument("--data", type=Path, nargs="+", required=True)
+    evaluate = add_command("eval-pred", help="open-loop prediction metrics of TNT and the baselines")
+    evaluate.add_argument("--data", type=Path, nargs="+", required=True, help="data folders written by generate (the test seeds)")
     evaluate.add_argument("--weights", type=Path, help="weights file (default: the shipped weights)")
     evaluate.add_argument("--json", type=Path, help="write the full report here")
-    evaluate.add_argument("--stride", type=int, default=10)
-    evaluate.add_argument("--max-windows", type=int)
+    evaluate.add_argument("--stride", type=int, default=10, help="steps between the windows scored")
+    evaluate.add_argument("--max-windows", type=int, help="score at most this many windows (default: all)")
     evaluate.add_argument("--history-noise", type=float, default=0.0, help="sigma [m] of position noise on every window's history (TNT and baselines alike)")
     _add_engine_arguments(evaluate, unit="data folders")
-    evaluate.add_argument("--quiet", action="store_true")
+    evaluate.add_argument("--quiet", action="store_true", help="no progress bars")
     evaluate.set_defaults(run=_eval_pred)
 
-    live = commands.add_parser(
+    live = add_command(
         "eval-live", help="open-loop prediction metrics on scenes recorded as the planner records them (IDM ego)"
     )
-    live.add_argument("--scenario", required=True, choices=list(SCENARIOS))
-    live.add_argument("--episodes", type=int, default=5)
+    live.add_argument("--scenario", required=True, choices=list(SCENARIOS), help="the scenario to record")
+    live.add_argument("--episodes", type=int, default=5, help="episodes to record")
     live.add_argument("--seed", type=int, default=2, help="traffic seed, as for generate (the test split is seed 2)")
     live.add_argument("--lanes", help="highway/exit: lane counts to draw from, e.g. 4")
     live.add_argument("--density", help="highway/exit: vehicles_density range LOW,HIGH")
@@ -542,34 +520,34 @@ def build_parser() -> argparse.ArgumentParser:
     )  # fmt: skip
     live.add_argument("--weights", type=Path, help="weights file (default: the shipped weights)")
     live.add_argument("--json", type=Path, help="write the full report here")
-    live.add_argument("--quiet", action="store_true")
+    live.add_argument("--quiet", action="store_true", help="no progress bar")
     live.set_defaults(run=_eval_live)
 
-    calibration = commands.add_parser(
+    calibration = add_command(
         "calibrate", help="fit TNT's mode temperature and position errors on live validation scenes, write the weights with them"
     )
     calibration.add_argument("--weights", type=Path, help="weights file (default: the shipped weights)")
     calibration.add_argument("--out", type=Path, required=True, help="the calibrated weights file to write")
     calibration.add_argument("--seed", type=int, default=1, help="traffic seed (default 1, the validation split's; never the test's 2)")
     calibration.add_argument("--json", type=Path, help="write the calibration report here")
-    calibration.add_argument("--quiet", action="store_true")
+    calibration.add_argument("--quiet", action="store_true", help="no progress bar")
     calibration.set_defaults(run=_calibrate)
 
-    drive = commands.add_parser("drive", help="closed-loop episodes: the MPC with a predictor, or the IDM ego")
-    drive.add_argument("--scenario", required=True, choices=list(SCENARIOS))
-    drive.add_argument("--episodes", type=int, default=10)
+    drive = add_command("drive", help="closed-loop episodes: the MPC with a predictor, or the IDM ego")
+    drive.add_argument("--scenario", required=True, choices=list(SCENARIOS), help="the scenario to drive")
+    drive.add_argument("--episodes", type=int, default=10, help="episodes, seeds SEED .. SEED + EPISODES - 1")
     drive.add_argument("--seed", type=int, default=0, help="first seed; episode i uses seed + i for every policy")
-    drive.add_argument("--predictor", choices=["tnt", "cv", "oracle", "none"], default="tnt")
+    drive.add_argument("--predictor", choices=["tnt", "cv", "oracle", "none"], default="tnt", help="the MPC's predictor (none: agents stand still)")
     drive.add_argument("--policy", choices=["mpc", "idm"], default="mpc", help="idm: highway-env's own IDM/MOBIL ego")
     drive.add_argument("--weights", type=Path, help="TNT weights (default: the shipped ones)")
     _add_engine_arguments(drive)
     drive.add_argument("--json", type=Path, help="write per-episode and aggregate metrics here")
     drive.add_argument("--video", type=Path, help="write one video per episode into this folder")
-    drive.add_argument("--video-format", choices=["gif", "mp4"], default="gif")
+    drive.add_argument("--video-format", choices=["gif", "mp4"], default="gif", help="with --video")
     _planner_arguments(drive)
     drive.add_argument("--max-branches", type=int, help="the MPC's scenario tree: at most this many branches (1: one plan); as --set max_branches=N")
     drive.add_argument("--risk", type=float, help="the tree's CVaR level in [0, 1) (0: expected cost over the branches); as --set tree.risk=X")
-    drive.add_argument("--quiet", action="store_true")
+    drive.add_argument("--quiet", action="store_true", help="no progress bar")
     faults = drive.add_argument_group("faults", "injected into what the planner receives (the simulator is untouched); seeded per episode")
     faults.add_argument("--position-noise", type=float, default=0.0, help="sigma of the other agents' observed positions [m]")
     faults.add_argument("--heading-noise", type=float, default=0.0, help="sigma of their observed headings [rad]")
@@ -584,55 +562,70 @@ def build_parser() -> argparse.ArgumentParser:
                         help="hand noisy or missed detections to the planner as they are (default: through tnt_plan.tracking.Tracker)")  # fmt: skip
     drive.set_defaults(run=_drive)
 
-    sweep = commands.add_parser("fault-sweep", help="degradation curves: drive every scenario, predictor and fault level (resumable)")
+    sweep = add_command("fault-sweep", help="degradation curves: drive every scenario, predictor and fault level (resumable)")
     sweep.add_argument("--work", type=Path, default=Path("runs/faults"), help="one drive --json report per cell goes here")
-    sweep.add_argument("--scenarios", nargs="+", default=["highway", "intersection", "roundabout"], choices=list(SCENARIOS))
-    sweep.add_argument("--predictors", nargs="+", default=["tnt", "cv"], choices=["tnt", "cv", "oracle", "none"])
+    sweep.add_argument("--scenarios", nargs="+", default=["highway", "intersection", "roundabout"], choices=list(SCENARIOS), help="scenarios swept")
+    sweep.add_argument("--predictors", nargs="+", default=["tnt", "cv"], choices=["tnt", "cv", "oracle", "none"], help="predictors swept")
     sweep.add_argument("--levels", nargs="+", help="fault levels to run (default: all, see tnt_plan/evaluate/degradation.py)")
-    sweep.add_argument("--episodes", type=int, default=30)
+    sweep.add_argument("--episodes", type=int, default=30, help="episodes per cell")
     sweep.add_argument("--seed", type=int, default=1000, help="first seed of every cell")
-    sweep.add_argument("--fault-seed", type=int, default=0)
+    sweep.add_argument("--fault-seed", type=int, default=0, help="seed of the faults' draws (as drive --fault-seed)")
     sweep.add_argument("--no-tracker", action="store_true", help="as drive --no-tracker (in a --work of its own)")
     _planner_arguments(sweep)
     sweep.add_argument("--weights", type=Path, help="TNT weights (default: the shipped ones)")
     _add_engine_arguments(sweep)
     sweep.add_argument("--json", type=Path, help="write the cells' aggregates and the goals here")
     sweep.add_argument("--plot", type=Path, help="draw the degradation curves as this PNG")
-    sweep.add_argument("--quiet", action="store_true")
+    sweep.add_argument("--quiet", action="store_true", help="no progress lines")
     sweep.set_defaults(run=_fault_sweep)
 
-    report = commands.add_parser(
+    report = add_command(
         "drive-report", help="a markdown table of drive --json reports (collisions: the ego at fault / all, docs/collisions.md; "
         "background crashes: episodes where other vehicles crashed into each other; n/a for reports from before these existed)",
     )  # fmt: skip
-    report.add_argument("reports", type=Path, nargs="+")
+    report.add_argument("reports", type=Path, nargs="+", help="drive --json reports (a shell glob is fine: timings files are read with their reports)")
     report.add_argument("--plot", type=Path, help="also draw the scoreboard (collisions, at fault hatched; off-road, completion, speed) as this PNG")
     report.set_defaults(run=_drive_report)
 
-    bench = commands.add_parser("bench", help="benchmarks")
-    bench.add_argument("what", choices=["latency", "plan", "eth-ucy", "av2", "qp"])
-    bench.add_argument("--branches", type=int, nargs="+", default=[], help="plan: also time the scenario tree with these max_branches")
-    bench.add_argument("--steps", type=int, default=300, help="qp: closed-loop steps (seeds 1 and 2) whose QPs every solver replays; plan: closed-loop steps timed")
-    bench.add_argument("--data", type=Path, help="eth-ucy: the folder of ETH/UCY .txt files; av2: the folder of scenario folders")
-    bench.add_argument("--eval-only", action="store_true", help="eth-ucy: evaluate the shipped weights, no training")
-    bench.add_argument("--work", type=Path, default=Path("runs/eth-ucy"), help="eth-ucy: caches, checkpoints and the trained weights")
-    bench.add_argument("--install-weights", action="store_true", help="eth-ucy: copy the trained weights into predictor/weights/ (the shipped ones)")
-    bench.add_argument("--epochs", type=int, help="eth-ucy: training epochs per split")
-    bench.add_argument("--max-minutes", type=float, help="eth-ucy: each split's training budget in minutes")
-    bench.add_argument("--threads", type=int, help="eth-ucy: torch threads for training (default: torch's own)")
-    bench.add_argument("--quiet", action="store_true")
-    bench.add_argument("--weights", type=Path, help="latency, av2: TNT weights file (default: the shipped weights)")
-    bench.add_argument("--agents", type=int, nargs="+", default=[1, 8, 16, 32])
-    bench.add_argument("--repeats", type=int, default=50)
-    bench.add_argument("--reference", type=Path, help="latency: a second TNT weights file timed in the same run (e.g. the agent-centric encoder)")
-    bench.add_argument("--busy", type=int, default=0, help="latency: processes that run TNT beside the timed calls (second episodes)")
-    bench.add_argument("--scene-agents", type=int, default=10, help="plan: agents in the hand-built scene")
-    bench.add_argument("--modes", type=int, default=6, help="plan: forecast modes per agent in the hand-built scene")
-    bench.add_argument("--json", type=Path)
-    bench.set_defaults(run=_bench)
+    bench = add_command("bench", help="benchmarks: one subcommand each, with its own options (BENCHMARKS.md)")
+    benchmarks = bench.add_subparsers(dest="benchmark_name", required=True)
 
-    plot = commands.add_parser("plot", help="figures from training histories and benchmark reports")
-    plot.add_argument("what", choices=["learning-curve", "latency", "planner-time", "qp", "reliability"])
+    def benchmark(name: str, run, help: str) -> argparse.ArgumentParser:
+        parser = benchmarks.add_parser(name, help=help, formatter_class=HelpFormatter)
+        parser.add_argument("--json", type=Path, help="also write the result here")
+        parser.set_defaults(run=_bench, benchmark=run)
+        return parser
+
+    latency = benchmark("latency", _bench_latency, "TNT().predict time per agent count on recorded dense highway scenes, against constant velocity")
+    latency.add_argument("--weights", type=Path, help="TNT weights file (default: the shipped weights)")
+    latency.add_argument("--agents", type=int, nargs="+", default=[1, 8, 16, 32], help="agent counts timed")
+    latency.add_argument("--repeats", type=int, default=50, help="timed calls per agent count")
+    latency.add_argument("--reference", type=Path, help="a second TNT weights file timed in the same run (e.g. the agent-centric encoder)")
+    latency.add_argument("--busy", type=int, default=0, help="processes that run TNT beside the timed calls (second episodes)")
+    plan = benchmark("plan", _bench_plan, "plan() time: the busy road, a hand-built scene and the highway loop, against their QP solves")
+    plan.add_argument("--scene-agents", type=int, default=10, help="agents in the hand-built scene")
+    plan.add_argument("--modes", type=int, default=6, help="forecast modes per agent in the hand-built scene")
+    plan.add_argument("--repeats", type=int, default=50, help="steps timed on the busy road and the hand-built scene")
+    plan.add_argument("--steps", type=int, default=300, help="closed-loop highway steps timed (0: none)")
+    plan.add_argument("--branches", type=int, nargs="+", default=[], help="also time the scenario tree with these max_branches")
+    qp = benchmark("qp", _bench_qp, "every QP backend on the QPs of recorded closed-loop steps")
+    qp.add_argument("--steps", type=int, default=300, help="closed-loop steps (seeds 1 and 2) whose QPs every solver replays")
+    qp.add_argument("--quiet", action="store_true", help="no progress bar")
+    eth = benchmark("eth-ucy", _bench_eth_ucy, "train and evaluate TNT on ETH/UCY pedestrians (leave-one-scene-out)")
+    eth.add_argument("--data", type=Path, required=True, help="the folder of ETH/UCY .txt files")
+    eth.add_argument("--work", type=Path, default=Path("runs/eth-ucy"), help="caches, checkpoints and the trained weights")
+    eth.add_argument("--eval-only", action="store_true", help="evaluate the shipped weights, no training")
+    eth.add_argument("--install-weights", action="store_true", help="copy the trained weights into predictor/weights/ (the shipped ones)")
+    eth.add_argument("--epochs", type=int, help="training epochs per split (default: the training's own)")
+    eth.add_argument("--max-minutes", type=float, help="each split's training budget in minutes (default: none)")
+    eth.add_argument("--threads", type=int, help="torch threads for training (default: torch's own)")
+    eth.add_argument("--quiet", action="store_true", help="no progress bars")
+    av2 = benchmark("av2", _bench_av2, "the shipped highway TNT on Argoverse 2 scenarios (the domain gap)")
+    av2.add_argument("--data", type=Path, required=True, help="the folder of Argoverse 2 scenario folders")
+    av2.add_argument("--weights", type=Path, help="TNT weights file (default: the shipped weights)")
+
+    plot = add_command("plot", help="figures from training histories and benchmark reports")
+    plot.add_argument("what", choices=["learning-curve", "latency", "planner-time", "qp", "reliability"], help="the figure")
     plot.add_argument(
         "inputs", type=Path, nargs="+",
         help="learning-curve: OUT.history.json or OUT.state of train; latency: bench latency --json; "
@@ -642,8 +635,8 @@ def build_parser() -> argparse.ArgumentParser:
     plot.add_argument("--title", help="learning-curve: the figure's title")
     plot.set_defaults(run=_plot)
 
-    inspect = commands.add_parser("inspect", help="summarise a data folder written by generate")
-    inspect.add_argument("data", type=Path)
+    inspect = add_command("inspect", help="summarise a data folder written by generate")
+    inspect.add_argument("data", type=Path, help="a data folder written by generate")
     inspect.add_argument("--show", type=int, default=5, help="number of sample windows to describe")
     inspect.set_defaults(run=_inspect)
     return parser

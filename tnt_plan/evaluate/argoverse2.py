@@ -41,3 +41,18 @@ def av2_domain_gap(root: str | Path, model) -> dict:
                 entry[name]["focal_fde"] = float(metrics["per_fde"][focal])
         report["scenarios"][scenario.scenario_id] = entry
     return report
+
+
+def format_av2(result: dict) -> str:
+    """``av2_domain_gap``'s result as the lines ``tnt-plan bench av2`` prints."""
+    lines = [f"Argoverse 2, first {result['horizon_steps']} future steps, all agents with a full future (focal agent in brackets)"]
+    for sid, entry in result["scenarios"].items():
+        if not entry["agents"]:
+            lines.append(f"  {sid}: {entry['note']}")
+            continue
+        cells = "  ".join(
+            f"{name} ADE {m['min_ade']:.2f} FDE {m['min_fde']:.2f} ({m.get('focal_fde', float('nan')):.2f})"
+            for name, m in entry.items() if isinstance(m, dict)
+        )  # fmt: skip
+        lines.append(f"  {sid} [{entry['city']}, {entry['agents']} agents]: {cells}")
+    return "\n".join(lines)

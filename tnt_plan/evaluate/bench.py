@@ -127,3 +127,19 @@ def predict_latency(model, agent_counts=(1, 8, 16, 32), repeats: int = 50, busy:
             episode.terminate()
             episode.join()
     return result
+
+
+def format_latency(result: dict) -> str:
+    """``predict_latency``'s result as the lines ``tnt-plan bench latency`` prints."""
+    load = f", {result['busy_processes']} other processes running TNT" if result["busy_processes"] else ""
+    lines = [f"predict latency on {result['scenes']} consecutive highway scenes of {result['scene_agents']}+ agents ({result['machine']}{load}):"]
+    for count, tnt in result["tnt"].items():
+        on_torch, torch_threads, cv = result["tnt_torch"][count], result["tnt_torch_threads"][count], result["constant_velocity"][count]
+        reference = result.get("reference", {}).get(count)
+        lines.append(
+            f"  {count:3d} agents: TNT ({result['runtime']}) median {tnt['median_ms']:.2f} ms, p95 {tnt['p95_ms']:.2f} ms;"
+            f" on torch median {on_torch['median_ms']:.2f} ms, with torch's {result['torch_threads']} threads {torch_threads['median_ms']:.2f} ms;"
+            f" constant velocity median {cv['median_ms']:.3f} ms"
+            + (f"; reference ({result['reference_encoder']} encoder) median {reference['median_ms']:.2f} ms" if reference else "")
+        )
+    return "\n".join(lines)

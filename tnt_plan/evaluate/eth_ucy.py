@@ -127,3 +127,14 @@ def bench_eth_ucy(
 
 def write_report(report: dict, path: str | Path) -> None:
     write_json(path, report)
+
+
+def format_eth_ucy(result: dict) -> str:
+    """``bench_eth_ucy``'s result as the table ``tnt-plan bench eth-ucy`` prints."""
+    lines = [f"{'scene':<8} {'minADE20':>9} {'minFDE20':>9} {'minADE5':>8} {'minFDE5':>8} {'CV ADE':>7} {'CV FDE':>7} {'windows':>8}"]
+    for name, row in [*result["scenes"].items(), ("average", result["average"])]:
+        lines.append(
+            f"{name:<8} {row['minade20']:9.3f} {row['minfde20']:9.3f} {row['minade5']:8.3f} {row['minfde5']:8.3f}"
+            f" {row['cv_ade']:7.3f} {row['cv_fde']:7.3f} {row.get('windows', ''):>8}"
+        )
+    return "\n".join(lines)

@@ -308,3 +308,27 @@ def closed_loop_latency(steps: int = 200, seeds=(1000, 1001)) -> dict:
     for _ in drive_seeds(Driver(planner), "highway", seeds, steps, observation=OBSERVATION, **find_scenario("highway").closed_loop):
         pass
     return {"seeds": list(seeds), "plan_without_prediction": _summary(wall), "raw_osqp_solve": _summary(raw_osqp_times(planner, problems))}
+
+
+def format_plan_latency(result: dict) -> str:
+    """``plan_latency``'s result as the lines ``tnt-plan bench plan`` prints."""
+    scene = result["scene"]
+    lines = [f"plan() on {result['machine']} (load {result['load_average_before'][0]:.2f}):",
+             f"  {scene['agents']} agents x {scene['modes']} modes, {scene['collision_rows_median']:.0f} collision rows: plan median "
+             f"{scene['plan']['median_ms']:.2f} ms (p95 {scene['plan']['p95_ms']:.2f}); its QP solve {scene['qp_solve_in_plan']['median_ms']:.2f} ms;"
+             f" raw OSQP solve of the same QPs {scene['raw_osqp_solve']['median_ms']:.2f} ms"]  # fmt: skip
+    if "closed_loop" in result:
+        loop = result["closed_loop"]
+        lines.append(f"  closed loop (highway, cv forecasts, {loop['plan_without_prediction']['count']} steps): plan without prediction median "
+                     f"{loop['plan_without_prediction']['median_ms']:.2f} ms (p95 {loop['plan_without_prediction']['p95_ms']:.2f});"
+                     f" raw OSQP solve {loop['raw_osqp_solve']['median_ms']:.2f} ms")  # fmt: skip
+    busy = result["busy"]
+    for name, label in (("warm", "shifted from the last plan"), ("cold", "each from a reset planner: the tracker runs")):
+        cell = busy[name]
+        lines.append(f"  busy road ({busy['agents']} cars x {busy['modes']} modes in every lane, {busy['collision_rows_median']:.0f} rows), {label}: "
+                     f"plan median {cell['plan']['median_ms']:.2f} ms (p95 {cell['plan']['p95_ms']:.2f}); its QP solve "
+                     f"{cell['qp_solve_in_plan']['median_ms']:.2f} ms; plan / QP median {cell['plan_over_qp']:.1f}x")  # fmt: skip
+    for b, tree in result.get("tree", {}).items():
+        lines.append(f"  the same scene with PlannerConfig(max_branches={b}): plan median {tree['plan']['median_ms']:.2f} ms "
+                     f"(p95 {tree['plan']['p95_ms']:.2f}), a tree at {tree['tree_steps']} of {tree['plan']['count']} steps")  # fmt: skip
+    return "\n".join(lines)
