@@ -1,4 +1,5 @@
-"""Lane choice: which lane the ego follows this step, by a cost with hysteresis, and the speed it allows.
+"""Lane choice: which lane the ego follows this step, by a cost with hysteresis, and the speed it allows
+(the allowance itself: ``planner.speed_allowance``; whether a change is safe: ``planner.gap_acceptance``).
 
 Works on the lane graph (``planner.lanes``) and the stacked forecast modes (``planner.modes``).
 """
@@ -12,10 +13,12 @@ import numpy as np
 
 from planner.config import JunctionSettings, LaneChoiceSettings
 from planner.errors import PlanningError
+from planner.gap_acceptance import gap_is_safe
 from planner.junction import GO, YIELD, Decision, JunctionDecision, find_conflicts
 from planner.lanes import LaneGraph, ReferencePath
 from planner.modes import ForecastModes
 from planner.route import RouteEdge
+from planner.speed_allowance import expected_allowance, speed_allowed
 
 
 @dataclass
@@ -65,7 +68,7 @@ class LaneChoice:
         scenario-tree branch): each agent's allowance is then read from its kept modes alone."""
         speed = np.inf
         for allowance, desired, floor in self.speed_terms:
-            speed = min(speed, max(_expected_allowance(allowance, self.modes, desired, keep), floor))
+            speed = min(speed, max(expected_allowance(allowance, self.modes, desired, keep), floor))
         return float(speed) if self.speed_terms else self.speed
 
     def stop_given(self, keep: np.ndarray) -> float:
@@ -86,12 +89,12 @@ class LaneSelector:
 
     The lane kept from the last step (the "target") competes with the lanes beside it. A lane's
     cost, in m/s, is the speed the traffic ahead in it takes away from its own desired speed
-    (``min(desired_speed, speed_limit)``; read from the forecasts, see ``_speed_allowed``), plus
+    (``min(desired_speed, speed_limit)``; read from the forecasts, see ``planner.speed_allowance``), plus
     ``route_cost`` per lane change still needed to stay on the route, plus ``dead_end_cost`` if it
     ends within ``dead_end_distance`` with nowhere to go,
     plus ``change_cost`` for a lane other than the target. A change must also be safe: no kept
     mode with probability >= ``check_probability`` may be within the required gap beside the ego
-    during the forecast (``_gap_is_safe``), and at least ``dwell_time`` must have passed since the
+    during the forecast (``planner.gap_acceptance``), and at least ``dwell_time`` must have passed since the
     last change. If the ego is between lanes and its target turns unsafe, it returns to the lane it
     is in. When the route needs a change that traffic blocks, the speed wanted drops to what the
     blocked lane's traffic allows (at least ``route_speed_floor`` of the lane's speed), so that a
@@ -168,13 +171,14 @@ class LaneSelector:
             # modes drift a metre towards the line would hold the ego beside it.
             in_lane = lateral < 0.5 * graph.width[lane] + 0.5 * modes.size[:, 1, None] - 0.5
             occupied = lateral < 0.5 * graph.width[lane]
-            mode_allowed[lane] = self._speed_allowed(s_items, occupied, crossing, times, s_ego=s_ego[0], speed=speed, lane_desired=lane_desired,
-                                                     modes=modes, entry=entry, forecast=forecast)  # fmt: skip
+            mode_allowed[lane] = speed_allowed(s_items, occupied, crossing, times, s_ego=s_ego[0], speed=speed, lane_desired=lane_desired,
+                                               modes=modes, settings=settings, vehicle_length=self.vehicle_length, entry=entry, forecast=forecast)  # fmt: skip
             desired[lane] = lane_desired
-            allowed[lane] = _expected_allowance(mode_allowed[lane], modes, lane_desired)
+            allowed[lane] = expected_allowance(mode_allowed[lane], modes, lane_desired)
             changes[lane] = self._route_changes(graph, lane, route)
             needs_gap = lane != target or lane != physical
-            blocked[lane] = needs_gap and not self._gap_is_safe(s_items[:, :forecast], in_lane[:, :forecast], times[:forecast], s_ego=s_ego[0], speed=speed, modes=modes)
+            blocked[lane] = needs_gap and not gap_is_safe(s_items[:, :forecast], in_lane[:, :forecast], times[:forecast], s_ego=s_ego[0], speed=speed,
+                                                          modes=modes, settings=settings, vehicle_length=self.vehicle_length, dt=self.dt)  # fmt: skip
             costs[lane] = self._cost(graph, lane, lane_desired - allowed[lane], changes[lane], blocked[lane], position, route,
                                      is_target=lane == target, time=time, target_cost=costs.get(target, 0.0))  # fmt: skip
         # The target only loses its place to a finite alternative; if everything is unsafe stay put.
@@ -338,69 +342,3 @@ class LaneSelector:
         travel = np.linalg.norm(np.gradient(points, axis=1), axis=2)
         settings = self.settings
         return (travel > settings.crossing_speed * every * self.dt) & (np.gradient(s, axis=1) < np.cos(settings.crossing_angle) * travel)
-
-    def _speed_allowed(self, s_items, in_lane, crossing, times, *, s_ego: float, speed: float, lane_desired: float, modes: ForecastModes,
-                       entry: float = np.inf, forecast: int | None = None) -> np.ndarray:  # fmt: skip
-        """The speed each kept mode allows in a lane (M,); ``_expected_allowance`` combines them per agent.
-
-        A mode of an agent ahead of the ego now that is in the lane ahead of the ego's current
-        position at forecast time t (0.2 s, 0.4 s, ...) allows the
-        constant speed that brings the ego to ``min_gap + headway * v`` behind it at t:
-        ``v = (s_item(t) - s_ego - L - min_gap) / (t + headway)``. A leader at speed v_l settles at
-        a gap ``min_gap + headway * v_l``; a car crossing the path only limits the ego at the
-        times it is on it, and only while the ego can still stop before it at ``yield_deceleration``.
-        The agent's allowance is the expectation over its kept modes (modes never in the lane allow the
-        lane's desired speed); the lane's is the smallest over agents.
-
-        A car crossing beyond ``entry``, where the lane the ego is in ends (a junction), is the go / yield
-        decision's (``planner.junction``), not the allowance's; nor are the samples after the first
-        ``forecast`` (the modes carried on past the forecast, which only that decision reads).
-        """
-        if modes.count == 0 or len(times) < 2:
-            return np.full(modes.count, lane_desired)
-        later = slice(1, None)  # t = 0 is the collision constraints' business
-        # Only agents ahead now lead: a follower's future positions pass the ego's current one too.
-        ahead = in_lane[:, later] & (s_items[:, later] > s_ego) & (s_items[:, :1] > s_ego)
-        ahead &= np.arange(1, len(times)) < (len(times) if forecast is None else forecast)
-        ahead &= ~(crossing[:, later] & (s_items[:, later] > entry))
-        room = s_items[:, later] - s_ego - self.vehicle_length - self.settings.min_gap
-        stopping = speed**2 / (2.0 * self.settings.yield_deceleration)
-        # Yield to a crossing car only while the ego can still stop before it at a firm rate;
-        # past that point, stopping would leave it in the crossing car's way: it commits.
-        ahead &= ~crossing[:, later] | (room >= stopping)
-        reach = room / (times[later] + self.settings.headway)
-        return np.clip(np.where(ahead, reach, lane_desired).min(axis=1), 0.0, lane_desired)
-
-    def _gap_is_safe(self, s_items, in_lane, times, *, s_ego: float, speed: float, modes: ForecastModes) -> bool:
-        """Whether no likely mode in the lane comes within the required gap of the ego.
-
-        A mode that starts ahead of the ego need only stay ahead of the ego braking at
-        ``yield_deceleration`` (the lane's speed allowance then slows the ego behind it); one
-        beside or behind must keep its gap from the ego at constant speed, ``headway`` times the
-        speed it closes at, as a follower must not be made to brake hard.
-        """
-        if modes.count == 0:
-            return True
-        s = self.settings
-        bumpers = self.vehicle_length + s.min_gap
-        gap = s_items - (s_ego + speed * times)  # centre to centre, the ego at constant speed
-        braking_time = np.minimum(times, speed / s.yield_deceleration)
-        braked = s_items - (s_ego + speed * braking_time - 0.5 * s.yield_deceleration * braking_time**2)
-        item_speed = (s_items[:, -1] - s_items[:, 0]) / max(times[-1], self.dt)
-        rear = bumpers + s.headway * np.maximum(item_speed - speed, 0.0)
-        leads = gap[:, :1] >= bumpers  # ahead now, bumper to bumper
-        close = np.where(leads, braked < bumpers, (gap < bumpers) & (gap > -rear[:, None]))
-        likely = modes.probability >= s.check_probability
-        return not np.any(close & in_lane & likely[:, None])
-
-
-def _expected_allowance(allowed: np.ndarray, modes: ForecastModes, lane_desired: float, keep: np.ndarray | None = None) -> float:
-    """A lane's speed from its modes' allowances (M,): per agent the expectation over its modes
-    (those in ``keep``, when given), then the least over agents, at most ``lane_desired``."""
-    if modes.count == 0:
-        return lane_desired
-    keep = np.ones(modes.count, dtype=bool) if keep is None else keep
-    agent = modes.agent_index
-    mass = np.bincount(agent, weights=modes.probability * keep, minlength=agent.max() + 1)
-    expected = np.bincount(agent, weights=modes.probability * allowed * keep, minlength=agent.max() + 1) / np.maximum(mass, 1e-12)
-    return float(min(lane_desired, expected[mass > 0].min(initial=lane_desired)))

@@ -44,7 +44,7 @@ class TNTConfig:
     grid_cell: float = 0.5  # m
     grid_centre: str = "constant_velocity"  # "agent" (paper, pedestrians) or "constant_velocity" endpoint
     num_targets: int = 50  # M
-    target_head: str = "shared"  # "separate": the paper's two MLPs for score and offset; "shared": one MLP for both (models/tnt.py)
+    target_head: str = "shared"  # "separate": the paper's two MLPs for score and offset; "shared": one MLP for both (models/tnt_net.py)
     # True: stage 1 also reads each lane candidate's direction (cos, sin of the lane's heading in the agent frame;
     # zero for a grid cell). On a ring the heading tells how far round a candidate lies, which an MLP of x and y
     # resolves poorly: trained so, the roundabout's test minFDE_6 halved, but the highway's rose by 15 % (BENCHMARKS.md),
@@ -52,7 +52,7 @@ class TNTConfig:
     candidate_heading: bool = False
     # True (needs candidate_heading): stage 1 also reads how far along its path each lane candidate lies beyond what
     # the agent covers at its current speed: the length of the circular arc from the agent, tangent to its heading, to
-    # the candidate, tangent to the lane there (models/tnt.py, path_residual), minus speed x horizon. On a ring that
+    # the candidate, tangent to the lane there (models/tnt_net.py, path_residual), minus speed x horizon. On a ring that
     # arc is exact; an MLP of x, y and the heading would have to learn it. Trained so, minFDE_6 fell, but the merge
     # (a lane change is no single arc) and the highway's miss rate got worse (BENCHMARKS.md), so it is off.
     candidate_path: bool = False

@@ -8,7 +8,7 @@ import numpy as np
 import torch
 
 from predictor.config import TNTConfig
-from predictor.models.tnt import TNTNet
+from predictor.models.tnt_net import TNTNet
 from predictor.selection import cover_branches, select_trajectories
 
 

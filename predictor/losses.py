@@ -6,7 +6,7 @@ import torch
 import torch.nn.functional as F
 
 from predictor.config import TNTConfig
-from predictor.models.tnt import TNTNet
+from predictor.models.tnt_net import TNTNet
 
 
 def max_squared_distance(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:

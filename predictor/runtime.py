@@ -21,7 +21,7 @@ from torch import nn
 
 from predictor.features import NUM_FEATURES
 from predictor.inference import NETWORK_INPUTS, NETWORK_OUTPUTS, network_outputs
-from predictor.models.tnt import TNTNet
+from predictor.models.tnt_net import TNTNet
 
 OPSET = 17
 

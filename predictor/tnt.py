@@ -17,7 +17,7 @@ from predictor.features import SceneFeaturizer, to_world_frames
 from predictor.inference import Inference, infer, to_tensors
 from predictor.metrics import probability_bins
 from predictor.runtime import OnnxNetwork, parameters_version
-from predictor.models.tnt import TNTNet
+from predictor.models.tnt_net import TNTNet
 from tnt_plan.forecast import AgentForecast, TargetSelection
 from tnt_plan.io import write_atomic
 from tnt_plan.scene import Scene

@@ -72,6 +72,44 @@ def _save_state(path: Path, state: dict) -> None:
     write_atomic(path, lambda handle: handle.write(buffer.getvalue()))
 
 
+def train_under_launcher(
+    make_sets: Callable[[bool], tuple[TrainingSet, TrainingSet]], out: str | Path, config: TNTConfig, *, device: str = "cpu",
+    threads: int | None = None, seed: int = 0, max_minutes: float | None = None, quiet: bool = False, log: Callable[[str], None] = print,
+) -> dict | None:  # fmt: skip
+    """``train`` in this process, or in one process of the ``torchrun`` group that started it (``WORLD_SIZE`` set).
+
+    Rank 0 builds the training and validation sets first (``make_sets(progress)``: it writes the feature caches the
+    others then read), every rank trains its share, and only rank 0 logs.
+
+    :return: ``train``'s result on rank 0, None on the others
+    """
+    if device == "cuda" and not torch.cuda.is_available():
+        raise ValueError("device cuda: no CUDA device is visible to torch")
+    if threads is not None:
+        torch.set_num_threads(threads)
+    distributed = "WORLD_SIZE" in os.environ
+    if distributed:
+        dist.init_process_group("nccl" if device == "cuda" else "gloo")
+    rank = dist.get_rank() if distributed else 0
+    try:
+        quiet = quiet or rank != 0
+        if rank == 0:
+            train_set, val_set = make_sets(not quiet)
+        if distributed:
+            dist.barrier()
+        if rank != 0:
+            train_set, val_set = make_sets(False)
+        world = dist.get_world_size() if distributed else 1
+        if rank == 0:
+            log(f"training on {len(train_set)} windows in {world} process{'es' if world > 1 else ''} ({device}), validating on {len(val_set)}")
+        result = train(train_set, val_set, out, config=config, progress=not quiet, seed=seed, max_minutes=max_minutes, device=device,
+                       log=log if rank == 0 else (lambda _: None))  # fmt: skip
+        return result if rank == 0 else None
+    finally:
+        if distributed:
+            dist.destroy_process_group()
+
+
 def train(
     train_set: TrainingSet,
     val_set: TrainingSet,

@@ -80,11 +80,8 @@ def _train(args: argparse.Namespace) -> int:
     if args.nproc is not None:
         return _launch_torchrun(args)
     from predictor.config import TNTConfig
-    from predictor.train import train
+    from predictor.train import train_under_launcher
     from tnt_plan.evaluate.prediction import training_set
-
-    import torch
-    import torch.distributed as dist
 
     overrides = {k: v for k, v in (("batch_size", args.batch_size), ("learning_rate", args.lr), ("epochs", args.epochs), ("encoder", args.encoder),
                                    ("history_noise", args.history_noise), ("lr_schedule", args.lr_schedule),
@@ -94,38 +91,15 @@ def _train(args: argparse.Namespace) -> int:
                                    ("early_stop", args.early_stop))
                  if v is not None}  # fmt: skip
     config = TNTConfig(**overrides)
-    if args.device == "cuda" and not torch.cuda.is_available():
-        raise ValueError("--device cuda: no CUDA device is visible to torch")
-    if args.threads is not None:
-        torch.set_num_threads(args.threads)
-    # Started by torchrun (WORLD_SIZE set): one process of a DistributedDataParallel run.
-    distributed = "WORLD_SIZE" in os.environ
-    if distributed:
-        dist.init_process_group("nccl" if args.device == "cuda" else "gloo")
-    rank = dist.get_rank() if distributed else 0
-    try:
-        quiet = args.quiet or rank != 0
 
-        def featurised():  # rank 0 builds the feature caches, the others then read them
-            return (training_set(args.data, config, args.stride, args.max_windows, progress=not quiet, noise=config.history_noise),
-                    training_set(args.val, config, args.stride, args.max_windows, progress=not quiet))  # clean: the model is chosen on clean data  # fmt: skip
+    def make_sets(progress: bool):
+        return (training_set(args.data, config, args.stride, args.max_windows, progress=progress, noise=config.history_noise),
+                training_set(args.val, config, args.stride, args.max_windows, progress=progress))  # clean: the model is chosen on clean data  # fmt: skip
 
-        if rank == 0:
-            train_set, val_set = featurised()
-        if distributed:
-            dist.barrier()
-        if rank != 0:
-            train_set, val_set = featurised()
-        world = dist.get_world_size() if distributed else 1
-        if rank == 0:
-            print(f"training on {len(train_set)} windows in {world} process{'es' if world > 1 else ''} ({args.device}), validating on {len(val_set)}", flush=True)
-        result = train(train_set, val_set, args.out, config=config, progress=not quiet, seed=args.seed, max_minutes=args.max_minutes,
-                       device=args.device, log=print if rank == 0 else (lambda _: None))  # fmt: skip
-        if rank == 0:
-            print(f"best validation minFDE_{config.num_modes}: {result['best_val_min_fde']:.3f} m; weights in {result['weights']}")
-    finally:
-        if distributed:
-            dist.destroy_process_group()
+    result = train_under_launcher(make_sets, args.out, config, device=args.device, threads=args.threads, seed=args.seed, max_minutes=args.max_minutes,
+                                  quiet=args.quiet, log=lambda line: print(line, flush=True))  # fmt: skip
+    if result is not None:
+        print(f"best validation minFDE_{config.num_modes}: {result['best_val_min_fde']:.3f} m; weights in {result['weights']}")
     return 0
 
 
