@@ -16,7 +16,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import platform
 import subprocess
 import sys
 import time
@@ -24,6 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
+from tnt_plan.evaluate.timing import machine_summary
 from tnt_plan.io import write_json
 
 DRIVE = ["drive", "--scenario", "highway", "--episodes", "20", "--seed", "1000", "--predictor", "tnt", "--quiet"]
@@ -51,7 +51,7 @@ def main() -> int:
     work = args.work.resolve()
     work.mkdir(parents=True, exist_ok=True)
     results = json.loads(args.json.read_text()) if args.json.exists() else {"drive": {}, "train": {}}
-    results["machine"] = f"{platform.processor() or platform.machine()}, {os.cpu_count()} cores"
+    results["machine"] = machine_summary()
 
     def save():
         write_json(args.json, results, indent=1)

@@ -115,11 +115,6 @@ def _measure(what: str) -> dict:
     raise ValueError(f"unknown measurement {what!r}")
 
 
-def _summary(samples) -> dict:
-    ms = 1000 * np.asarray(samples)
-    return {"median_ms": float(np.median(ms)), "p95_ms": float(np.percentile(ms, 95)), "count": int(len(ms))}
-
-
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--trees", type=Path, nargs=2, required=True, help="the commit before and the new tree (source checkouts)")
@@ -131,6 +126,7 @@ def main(argv=None) -> int:
     if args.measure:
         print(json.dumps(_measure(args.measure)))
         return 0
+    from tnt_plan.evaluate.timing import timing_summary  # the orchestrator's own tree
     trees = [tree.resolve() for tree in args.trees]
     samples = {str(tree): {} for tree in trees}
     for what in args.only:
@@ -145,7 +141,7 @@ def main(argv=None) -> int:
                 print(f"{what} round {round_ + 1} {tree} done", file=sys.stderr, flush=True)
     summary = {}
     for tree, cells in samples.items():
-        summary[tree] = {key: _summary(v) for key, v in cells.items() if not key.endswith("simulated_steps")}
+        summary[tree] = {key: timing_summary(v) for key, v in cells.items() if not key.endswith("simulated_steps")}
         if "act:act" in cells and "idm:env_step" in cells:
             tnt_mpc = (np.sum(cells["act:act"]) + np.sum(cells["act:env_step"])) / np.sum(cells["act:simulated_steps"])
             idm = (np.sum(cells["idm:act"]) + np.sum(cells["idm:env_step"])) / np.sum(cells["idm:simulated_steps"])

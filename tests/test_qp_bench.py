@@ -39,7 +39,7 @@ def test_the_numbers_are_sane(result):
     assert all(row["gap_median"] >= 0 for row in rows.values() if row["max_violation"] <= FEASIBLE)
     assert rows["osqp"]["iterations_median"] > 0 and rows["qpsolvers:piqp"]["iterations_max"] >= 1
     assert result["recording_fallbacks"] == 0 and result["qps_without_reference"] == 0
-    assert 0 < result["plan_qp_ms"]["median"] < result["plan_ms"]["median"]
+    assert 0 < result["plan_qp_ms"]["median_ms"] < result["plan_ms"]["median_ms"]
     assert result["forecast_modes_median"] % 6 == 0 and result["forecast_modes_median"] > 0
 
 

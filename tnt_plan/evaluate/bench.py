@@ -3,12 +3,12 @@
 from __future__ import annotations
 
 import itertools
-import platform
 import time
 
 import numpy as np
 
 from tnt_plan.evaluate.baselines import ConstantVelocity
+from tnt_plan.evaluate.timing import machine_summary, time_calls
 from tnt_plan.highway import SceneRecorder, make_env
 
 
@@ -29,18 +29,6 @@ def dense_highway_scenes(seed: int = 0, vehicles: int = 80, start: int = 12, cou
         if step >= start:
             scenes.append(recorder.scene())
     return scenes
-
-
-def time_calls(function, repeats: int, warmup: int = 3) -> dict:
-    for _ in range(warmup):
-        function()
-    samples = []
-    for _ in range(repeats):
-        start = time.perf_counter()
-        function()
-        samples.append(time.perf_counter() - start)
-    samples = np.array(samples) * 1000
-    return {"median_ms": float(np.median(samples)), "p95_ms": float(np.percentile(samples, 95)), "repeats": repeats}
 
 
 def _second_episode(stop_at: float) -> None:
@@ -69,7 +57,6 @@ def predict_latency(model, agent_counts=(1, 8, 16, 32), repeats: int = 50, busy:
     :param busy_limit: they stop by themselves after this many seconds at the latest
     """
     import multiprocessing
-    import os
 
     import torch
 
@@ -82,7 +69,7 @@ def predict_latency(model, agent_counts=(1, 8, 16, 32), repeats: int = 50, busy:
     baseline = ConstantVelocity()
     own_threads = model.threads
     result = {
-        "machine": f"{platform.processor() or platform.machine()}, {os.cpu_count()} cores",
+        "machine": machine_summary(),
         "tnt_threads": own_threads,
         "torch_threads": torch.get_num_threads(),
         "busy_processes": busy,

@@ -12,13 +12,13 @@ from __future__ import annotations
 import hashlib
 import json
 import os
-import platform
 from dataclasses import dataclass, field
 from pathlib import Path
 
 from tnt_plan.evaluate.closed_loop import EpisodeTask, aggregate, iter_episodes, tnt_weights_file
 from tnt_plan.evaluate.drive_reports import load_report, split_timings, timings_path
 from tnt_plan.evaluate.faults import FaultSettings
+from tnt_plan.evaluate.timing import machine_summary
 from tnt_plan.io import write_atomic, write_json
 
 
@@ -142,7 +142,7 @@ def drive_cell(
     results = [done[t.seed] for t in tasks]
     report = {
         "command": command,
-        "machine": f"{platform.processor() or platform.machine()}, {os.cpu_count()} cores",
+        "machine": machine_summary(),
         "scenario": cell.scenario, "policy": cell.policy, "predictor": cell.predictor, "weights": cell.weights,
         "weights_sha256": weights_digest(cell.predictor if cell.policy == "mpc" else None, cell.weights), "faults": cell.faults.to_dict(),
         "tracker": cell.tracker, "max_branches": cell.planner["max_branches"], "risk": cell.planner["tree"]["risk"], "planner_config": cell.planner,

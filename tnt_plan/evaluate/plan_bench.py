@@ -20,7 +20,6 @@ is the floor the rest of ``plan`` (lane choice, linearisation, constraints, asse
 from __future__ import annotations
 
 import os
-import platform
 import time
 
 import numpy as np
@@ -28,6 +27,7 @@ import osqp
 
 from planner import Planner, PlannerConfig
 from planner.solvers import OSQP_OPTIONS
+from tnt_plan.evaluate.timing import machine_summary, timing_summary
 from tnt_plan.forecast import AgentForecast
 from tnt_plan.scene import DT, HISTORY_STEPS, Lane, Scene
 
@@ -192,7 +192,7 @@ def busy_road_latency(steps: int = 200, warmup: int = 5, seed: int = 0, modes: i
               "lane_changes": int(sum(a != b for a, b in zip(lanes, lanes[1:])))}  # fmt: skip
     for name, (wall, qp) in times.items():
         wall, qp = np.array(wall), np.array(qp)
-        result[name] = {"plan": _summary(wall), "qp_solve_in_plan": _summary(qp), "plan_over_qp": float(np.median(wall / np.maximum(qp, 1e-9)))}
+        result[name] = {"plan": timing_summary(wall), "qp_solve_in_plan": timing_summary(qp), "plan_over_qp": float(np.median(wall / np.maximum(qp, 1e-9)))}
     return result
 
 
@@ -224,11 +224,6 @@ def raw_osqp_times(planner: Planner, problems: list) -> np.ndarray:
         solver.solve(raise_error=False)
         times.append(time.perf_counter() - start)
     return np.array(times)
-
-
-def _summary(seconds) -> dict:
-    ms = np.asarray(seconds) * 1000
-    return {"median_ms": float(np.median(ms)), "p95_ms": float(np.percentile(ms, 95)), "count": int(len(ms))}
 
 
 def plan_latency(
@@ -270,17 +265,17 @@ def plan_latency(
             plan_trees(step, scene, forecasts)
     keep = slice(warmup, None)
     result = {
-        "machine": f"{platform.processor() or platform.machine()}, {os.cpu_count()} cores",
+        "machine": machine_summary(),
         "load_average_before": list(os.getloadavg()),
         "scene": {
             "agents": agents, "modes": modes, "steps": steps, "collision_rows_median": float(np.median(rows[keep])),
-            "plan": _summary(wall[keep]), "qp_solve_in_plan": _summary(qp_time[keep]),
-            "raw_osqp_solve": _summary(raw_osqp_times(planner, problems)[keep]),
+            "plan": timing_summary(wall[keep]), "qp_solve_in_plan": timing_summary(qp_time[keep]),
+            "raw_osqp_solve": timing_summary(raw_osqp_times(planner, problems)[keep]),
         },  # fmt: skip
     }
     result["busy"] = busy_road_latency(steps, warmup)
     if trees:
-        result["tree"] = {str(b): {"plan": _summary(tree_wall[b][keep]), "tree_steps": tree_steps[b]} for b in trees}
+        result["tree"] = {str(b): {"plan": timing_summary(tree_wall[b][keep]), "tree_steps": tree_steps[b]} for b in trees}
     if closed_loop_steps:
         result["closed_loop"] = closed_loop_latency(closed_loop_steps)
     result["load_average_after"] = list(os.getloadavg())
@@ -307,7 +302,7 @@ def closed_loop_latency(steps: int = 200, seeds=(1000, 1001)) -> dict:
     planner.plan = timed
     for _ in drive_seeds(Driver(planner), "highway", seeds, steps, observation=OBSERVATION, **find_scenario("highway").closed_loop):
         pass
-    return {"seeds": list(seeds), "plan_without_prediction": _summary(wall), "raw_osqp_solve": _summary(raw_osqp_times(planner, problems))}
+    return {"seeds": list(seeds), "plan_without_prediction": timing_summary(wall), "raw_osqp_solve": timing_summary(raw_osqp_times(planner, problems))}
 
 
 def format_plan_latency(result: dict) -> str:

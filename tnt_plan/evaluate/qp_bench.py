@@ -10,9 +10,7 @@ here from the returned primal, not taken from the solvers.
 from __future__ import annotations
 
 import os
-import platform
 import sys
-from importlib import metadata
 
 import numpy as np
 from tqdm import tqdm
@@ -21,6 +19,7 @@ from planner import Planner, PlannerConfig
 from planner.planner import build_qp
 from planner.qp import MpcQP
 from planner.solvers import QPSOLVERS_PREFIX, QPProblem, available_backends, check_backend
+from tnt_plan.evaluate.timing import machine, timing_summary
 from tnt_plan.forecast import AgentForecast
 from tnt_plan.scene import DT, FUTURE_STEPS
 
@@ -67,38 +66,13 @@ class SixModes:
         return forecasts
 
 
-def _percentiles_ms(seconds) -> dict:
-    ms = np.asarray(seconds, dtype=float) * 1e3
-    return {"median": float(np.median(ms)), "p95": float(np.percentile(ms, 95)), "p99": float(np.percentile(ms, 99))}
-
-
-def _version(distribution: str) -> str:
-    try:
-        return metadata.version(distribution)
-    except metadata.PackageNotFoundError:
-        return "unknown"
-
-
 def _machine(solvers) -> dict:
     packages = {"numpy", "scipy", "osqp", "casadi", "qpsolvers"}
     for solver in solvers:
         if solver.startswith(QPSOLVERS_PREFIX):
             name = solver[len(QPSOLVERS_PREFIX) :]
             packages.add(_DISTRIBUTIONS.get(name, name))
-    model = None
-    try:  # platform.processor() is only the architecture on Linux
-        with open("/proc/cpuinfo") as cpuinfo:
-            model = next((line.split(":", 1)[1].strip() for line in cpuinfo if line.startswith("model name")), None)
-    except OSError:
-        pass
-    return {
-        "processor": platform.processor() or platform.machine(),
-        "cpu_model": model,
-        "cpu_count": os.cpu_count(),
-        "platform": platform.platform(),
-        "python": platform.python_version(),
-        "versions": {name: _version(name) for name in sorted(packages)},
-    }
+    return machine(packages)
 
 
 def record_qps(steps: int, seeds, config: PlannerConfig, progress: bool = True) -> dict:
@@ -225,8 +199,8 @@ def qp_benchmark(steps: int = 300, seeds=(1, 2), solvers=None, progress: bool = 
                     "constraint_nnz": qp.constraints.size},  # fmt: skip
         "forecast_modes_median": float(np.median([sum(f.num_modes for f in p.forecasts.values()) for p in plans])),
         "recording_fallbacks": int(sum(p.fallback for p in plans)),
-        "plan_ms": _percentiles_ms([p.solve_time for p in plans]),
-        "plan_qp_ms": _percentiles_ms([p.qp_time for p in plans]),
+        "plan_ms": timing_summary([p.solve_time for p in plans]),
+        "plan_qp_ms": timing_summary([p.qp_time for p in plans]),
         "gap": (
             "relative: (f - f_best) / max(|f_best|, 1), f = 1/2 dz'P dz + q'dz of the returned dz, f_best the "
             f"lowest f of the solutions of that QP that violate no row by more than {FEASIBLE:g} (negative: "
@@ -277,9 +251,9 @@ def format_qp_table(result: dict) -> str:
     plan, solve = result["plan_ms"], result["plan_qp_ms"]
     lines += [
         "",
-        f"`plan()` without prediction while recording (default backend): median {plan['median']:.2f} ms, "
-        f"p95 {plan['p95']:.2f} ms, p99 {plan['p99']:.2f} ms; of which the solver call: median {solve['median']:.2f} ms, "
-        f"p95 {solve['p95']:.2f} ms, p99 {solve['p99']:.2f} ms; {result['recording_fallbacks']} fallbacks.",
+        f"`plan()` without prediction while recording (default backend): median {plan['median_ms']:.2f} ms, "
+        f"p95 {plan['p95_ms']:.2f} ms, p99 {plan['p99_ms']:.2f} ms; of which the solver call: median {solve['median_ms']:.2f} ms, "
+        f"p95 {solve['p95_ms']:.2f} ms, p99 {solve['p99_ms']:.2f} ms; {result['recording_fallbacks']} fallbacks.",
         "",
         f"Objective gap: {result['gap']}. Violation: {result['violation']}.",
         "",
