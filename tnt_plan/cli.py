@@ -14,6 +14,7 @@ from pathlib import Path
 import numpy as np
 
 from tnt_plan import engines
+from tnt_plan.highway.envs import SCENARIOS
 from tnt_plan.io import write_json
 
 
@@ -420,13 +421,7 @@ def _planner_arguments(parser: argparse.ArgumentParser) -> None:
                         help="one planner setting, e.g. --set lanes.headway=1.5 (repeatable; applied after --planner-config)")
 
 
-def build_parser() -> argparse.ArgumentParser:
-    from tnt_plan.highway.envs import SCENARIOS
-
-    parser = argparse.ArgumentParser(prog="tnt-plan", description="Prediction-aware motion planning with TNT and MPC.")
-    commands = parser.add_subparsers(dest="command", required=True)
-    add_command = functools.partial(commands.add_parser, formatter_class=HelpFormatter)
-
+def _add_generate(add_command) -> None:
     gen = add_command("generate", help="simulate IDM/MOBIL traffic and write training windows")
     gen.add_argument("--scenario", required=True, choices=list(SCENARIOS), help="the scenario to simulate")
     gen.add_argument("--episodes", type=int, required=True, help="episodes to simulate (a folder with fewer is extended)")
@@ -438,6 +433,8 @@ def build_parser() -> argparse.ArgumentParser:
     gen.add_argument("--quiet", action="store_true", help="no progress bar")
     gen.set_defaults(run=_generate)
 
+
+def _add_train(add_command) -> None:
     train = add_command("train", help="train TNT on data folders written by generate")
     train.add_argument("--data", type=Path, nargs="+", required=True, help="training data folders")
     train.add_argument("--val", type=Path, nargs="+", required=True, help="validation data folders (other seeds)")
@@ -467,6 +464,8 @@ def build_parser() -> argparse.ArgumentParser:
     train.add_argument("--quiet", action="store_true", help="no progress bars")
     train.set_defaults(run=_train)
 
+
+def _add_eval_pred(add_command) -> None:
     evaluate = add_command("eval-pred", help="open-loop prediction metrics of TNT and the baselines")
     evaluate.add_argument("--data", type=Path, nargs="+", required=True, help="data folders written by generate (the test seeds)")
     evaluate.add_argument("--weights", type=Path, help="weights file (default: the shipped weights)")
@@ -478,6 +477,8 @@ def build_parser() -> argparse.ArgumentParser:
     evaluate.add_argument("--quiet", action="store_true", help="no progress bars")
     evaluate.set_defaults(run=_eval_pred)
 
+
+def _add_eval_live(add_command) -> None:
     live = add_command(
         "eval-live", help="open-loop prediction metrics on scenes recorded as the planner records them (IDM ego)"
     )
@@ -497,6 +498,8 @@ def build_parser() -> argparse.ArgumentParser:
     live.add_argument("--quiet", action="store_true", help="no progress bar")
     live.set_defaults(run=_eval_live)
 
+
+def _add_calibrate(add_command) -> None:
     calibration = add_command(
         "calibrate", help="fit TNT's mode temperature and position errors on live validation scenes, write the weights with them"
     )
@@ -507,6 +510,8 @@ def build_parser() -> argparse.ArgumentParser:
     calibration.add_argument("--quiet", action="store_true", help="no progress bar")
     calibration.set_defaults(run=_calibrate)
 
+
+def _add_drive(add_command) -> None:
     drive = add_command("drive", help="closed-loop episodes: the MPC with a predictor, or the IDM ego")
     drive.add_argument("--scenario", required=True, choices=list(SCENARIOS), help="the scenario to drive")
     drive.add_argument("--episodes", type=int, default=10, help="episodes, seeds SEED .. SEED + EPISODES - 1")
@@ -536,6 +541,8 @@ def build_parser() -> argparse.ArgumentParser:
                         help="hand noisy or missed detections to the planner as they are (default: through tnt_plan.tracking.Tracker)")  # fmt: skip
     drive.set_defaults(run=_drive)
 
+
+def _add_fault_sweep(add_command) -> None:
     sweep = add_command("fault-sweep", help="degradation curves: drive every scenario, predictor and fault level (resumable)")
     sweep.add_argument("--work", type=Path, default=Path("runs/faults"), help="one drive --json report per cell goes here")
     sweep.add_argument("--scenarios", nargs="+", default=["highway", "intersection", "roundabout"], choices=list(SCENARIOS), help="scenarios swept")
@@ -553,6 +560,8 @@ def build_parser() -> argparse.ArgumentParser:
     sweep.add_argument("--quiet", action="store_true", help="no progress lines")
     sweep.set_defaults(run=_fault_sweep)
 
+
+def _add_drive_report(add_command) -> None:
     report = add_command(
         "drive-report", help="a markdown table of drive --json reports (collisions: the ego at fault / all, docs/collisions.md; "
         "background crashes: episodes where other vehicles crashed into each other; n/a for reports from before these existed)",
@@ -561,6 +570,8 @@ def build_parser() -> argparse.ArgumentParser:
     report.add_argument("--plot", type=Path, help="also draw the scoreboard (collisions, at fault hatched; off-road, completion, speed) as this PNG")
     report.set_defaults(run=_drive_report)
 
+
+def _add_bench(add_command) -> None:
     bench = add_command("bench", help="benchmarks: one subcommand each, with its own options (BENCHMARKS.md)")
     benchmarks = bench.add_subparsers(dest="benchmark_name", required=True)
 
@@ -598,6 +609,8 @@ def build_parser() -> argparse.ArgumentParser:
     av2.add_argument("--data", type=Path, required=True, help="the folder of Argoverse 2 scenario folders")
     av2.add_argument("--weights", type=Path, help="TNT weights file (default: the shipped weights)")
 
+
+def _add_plot(add_command) -> None:
     plot = add_command("plot", help="figures from training histories and benchmark reports")
     plot.add_argument("what", choices=["learning-curve", "latency", "planner-time", "qp", "reliability"], help="the figure")
     plot.add_argument(
@@ -609,10 +622,22 @@ def build_parser() -> argparse.ArgumentParser:
     plot.add_argument("--title", help="learning-curve: the figure's title")
     plot.set_defaults(run=_plot)
 
+
+def _add_inspect(add_command) -> None:
     inspect = add_command("inspect", help="summarise a data folder written by generate")
     inspect.add_argument("data", type=Path, help="a data folder written by generate")
     inspect.add_argument("--show", type=int, default=5, help="number of sample windows to describe")
     inspect.set_defaults(run=_inspect)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="tnt-plan", description="Prediction-aware motion planning with TNT and MPC.")
+    commands = parser.add_subparsers(dest="command", required=True)
+    add_command = functools.partial(commands.add_parser, formatter_class=HelpFormatter)
+
+    for add in (_add_generate, _add_train, _add_eval_pred, _add_eval_live, _add_calibrate, _add_drive, _add_fault_sweep, _add_drive_report,
+                _add_bench, _add_plot, _add_inspect):  # fmt: skip
+        add(add_command)
     return parser
 
 
