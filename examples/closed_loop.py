@@ -5,7 +5,7 @@
     python examples/closed_loop.py --steps 30 --explain all --snapshot runs/last_frame.png
     python examples/closed_loop.py --scenario intersection --seed 2 --max-branches 4 --explain none --out runs/tree.gif
 
-The episode is ``tnt_plan.evaluate.closed_loop.run_episode``, the loop ``tnt-plan drive`` runs:
+The episode is ``tnt_plan.evaluate.loop.closed_loop.run_episode``, the loop ``tnt-plan drive`` runs:
 each step, ``tnt_plan.highway.Driver(Planner(predictor=TNT())).act(env)`` records the scene,
 forecasts with TNT and solves one QP. The video shows the env's rendering, the ego's plan
 (blue), the K forecasts of nearby vehicles (orange, more opaque = more likely) and, for one
@@ -24,8 +24,8 @@ from pathlib import Path
 
 os.environ.setdefault("SDL_VIDEODRIVER", "offscreen")  # no screen needed; "dummy" renders blank frames
 
-from tnt_plan.evaluate.closed_loop import EpisodeTask, run_episode  # noqa: E402
-from tnt_plan.evaluate.video import VIDEO_FORMATS, check_explain  # noqa: E402
+from tnt_plan.evaluate.loop.closed_loop import EpisodeTask, run_episode  # noqa: E402
+from tnt_plan.evaluate.report.video import VIDEO_FORMATS, check_explain  # noqa: E402
 from tnt_plan.highway import DT, SCENARIOS  # noqa: E402
 
 

@@ -12,7 +12,7 @@
   the interior-point piqp and clarabel ignore): qpsolvers has no dual warm start. Tolerances:
   see ``_qpsolvers_settings``.
 
-``tnt-plan bench qp`` (``tnt_plan/evaluate/qp_bench.py``) replays recorded closed-loop QPs on all
+``tnt-plan bench qp`` (``tnt_plan/evaluate/bench/qp.py``) replays recorded closed-loop QPs on all
 """
 
 from __future__ import annotations

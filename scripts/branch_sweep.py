@@ -17,8 +17,8 @@ import numpy as np
 
 from predictor.metrics import calibration_summary, prediction_metrics
 from predictor.tnt import TNT
-from tnt_plan.evaluate.baselines import ConstantVelocity
-from tnt_plan.evaluate.prediction import forecast_calibration, live_forecasts
+from tnt_plan.evaluate.prediction.baselines import ConstantVelocity
+from tnt_plan.evaluate.prediction.open_loop import forecast_calibration, live_forecasts
 from tnt_plan.io import write_json
 
 MASSES = (0.02, 0.05, 0.1, 0.2)

@@ -14,7 +14,7 @@ from pathlib import Path
 
 import imageio.v3 as iio
 
-from tnt_plan.evaluate.video import blank_frames
+from tnt_plan.evaluate.report.video import blank_frames
 
 
 def main() -> int:

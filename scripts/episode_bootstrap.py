@@ -19,7 +19,7 @@ import numpy as np
 from predictor.metrics import MISS_THRESHOLD, prediction_metrics
 from predictor.tnt import TNT
 from predictor.train import run_inference
-from tnt_plan.evaluate.prediction import folder_training_set, selected_windows
+from tnt_plan.evaluate.prediction.open_loop import folder_training_set, selected_windows
 from tnt_plan.highway.dataset import WindowDataset
 from tnt_plan.io import write_json
 

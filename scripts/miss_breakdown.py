@@ -22,7 +22,7 @@ import numpy as np
 from predictor.inference import infer, to_tensors
 from predictor.metrics import MISS_THRESHOLD, displacement_errors
 from predictor.tnt import TNT
-from tnt_plan.evaluate.prediction import folder_training_set
+from tnt_plan.evaluate.prediction.open_loop import folder_training_set
 
 def nearest(points: np.ndarray, valid: np.ndarray, truth: np.ndarray) -> np.ndarray:
     """(S,) distance from each truth (S, 2) to the nearest valid point (S, P, 2)."""

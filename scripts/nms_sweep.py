@@ -23,7 +23,7 @@ from predictor.metrics import prediction_metrics
 from predictor.selection import select_trajectories
 from predictor.tnt import TNT
 from predictor.train import run_inference
-from tnt_plan.evaluate.prediction import folder_training_set
+from tnt_plan.evaluate.prediction.open_loop import folder_training_set
 from tnt_plan.io import write_json
 
 THRESHOLDS = (0.0, 1.0, 2.0, 4.0, 6.0, 9.0, 12.0, 16.0, 25.0)  # m^2 of D

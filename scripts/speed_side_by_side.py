@@ -36,14 +36,15 @@ STEPS = 100  # per seed
 
 
 def _loop_config(scenario: str) -> dict:
-    """The scoreboard's highway-env overrides of ``scenario``, in this tree or in one from before the scenario registry."""
+    """The scoreboard's highway-env config of ``scenario`` (observation included), in this tree or in one from
+    before the scenario registry and the evaluate subpackages (commit 7cd3e8c and earlier)."""
     try:
-        from tnt_plan.highway import find_scenario
-    except ImportError:  # before the registry (commit 7cd3e8c and earlier)
-        from tnt_plan.evaluate.closed_loop import SCENARIO_CONFIG
+            from tnt_plan.highway import find_scenario
+    except ImportError:
+        from tnt_plan.evaluate.closed_loop import OBSERVATION, SCENARIO_CONFIG
 
-        return dict(SCENARIO_CONFIG.get(scenario, {}))
-    return dict(find_scenario(scenario).closed_loop)
+        return {"observation": OBSERVATION, **SCENARIO_CONFIG.get(scenario, {})}
+    return {"observation": OBSERVATION, **find_scenario(scenario).closed_loop}
 
 
 def _measure(what: str) -> dict:
@@ -52,7 +53,13 @@ def _measure(what: str) -> dict:
     if what == "busy":
         import importlib.util
 
-        spec = importlib.util.spec_from_file_location("plan_bench_here", HERE / "tnt_plan" / "evaluate" / "plan_bench.py")
+        try:
+            import tnt_plan.evaluate.timing  # noqa: F401 - the busy road's module needs it
+        except ImportError:  # a tree from before it: this tree's, which needs only numpy
+            timing = importlib.util.spec_from_file_location("tnt_plan.evaluate.timing", HERE / "tnt_plan" / "evaluate" / "timing.py")
+            sys.modules["tnt_plan.evaluate.timing"] = module = importlib.util.module_from_spec(timing)
+            timing.loader.exec_module(module)
+        spec = importlib.util.spec_from_file_location("plan_bench_here", HERE / "tnt_plan" / "evaluate" / "bench" / "plan.py")
         bench = importlib.util.module_from_spec(spec)
         spec.loader.exec_module(bench)
         result = bench.busy_road_latency(steps=200)
@@ -60,10 +67,9 @@ def _measure(what: str) -> dict:
         return {f"{name}_{key}": [result[name][key]["median_ms"] / 1000] for name in ("warm", "cold") for key in ("plan", "qp_solve_in_plan")} | {
             f"{name}_plan_over_qp": [result[name]["plan_over_qp"] / 1000] for name in ("warm", "cold")}  # fmt: skip
 
-    from tnt_plan.evaluate.closed_loop import OBSERVATION
     from tnt_plan.highway import Driver, SceneRecorder, hand_ego_to_idm, make_env
 
-    config = {"observation": OBSERVATION, **_loop_config("highway")}
+    config = _loop_config("highway")
     if what == "predict":
         from predictor.tnt import TNT
 

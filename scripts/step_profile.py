@@ -34,14 +34,15 @@ PARTS = ("record", "predict", "lane choice", "linearisation + rows", "step data"
 
 
 def _loop_config(scenario: str) -> dict:
-    """The scoreboard's highway-env overrides of ``scenario``, in this tree or in one from before the scenario registry."""
+    """The scoreboard's highway-env config of ``scenario`` (observation included), in this tree or in one from
+    before the scenario registry and the evaluate subpackages (commit 7cd3e8c and earlier)."""
     try:
-        from tnt_plan.highway import find_scenario
-    except ImportError:  # before the registry (commit 7cd3e8c and earlier)
-        from tnt_plan.evaluate.closed_loop import SCENARIO_CONFIG
+            from tnt_plan.highway import find_scenario
+    except ImportError:
+        from tnt_plan.evaluate.closed_loop import OBSERVATION, SCENARIO_CONFIG
 
-        return dict(SCENARIO_CONFIG.get(scenario, {}))
-    return dict(find_scenario(scenario).closed_loop)
+        return {"observation": OBSERVATION, **SCENARIO_CONFIG.get(scenario, {})}
+    return {"observation": OBSERVATION, **find_scenario(scenario).closed_loop}
 
 
 def profile(scenario: str, seeds, steps: int) -> dict:
@@ -50,7 +51,6 @@ def profile(scenario: str, seeds, steps: int) -> dict:
     from planner.lane_choice import LaneSelector
     from planner.qp import MpcQP
     from predictor.tnt import TNT
-    from tnt_plan.evaluate.closed_loop import OBSERVATION
     from tnt_plan.highway import Driver, make_env
     from tnt_plan.highway.recorder import SceneRecorder
 
@@ -80,7 +80,7 @@ def profile(scenario: str, seeds, steps: int) -> dict:
         driver = Driver(Planner(model))
         per_step, qp_time, wall, simulated = [], [], 0.0, 0
         for seed in seeds:
-            env = make_env(scenario, observation=OBSERVATION, **_loop_config(scenario))
+            env = make_env(scenario, **_loop_config(scenario))
             env.reset(seed=seed)
             driver.reset()
             for _ in range(steps):

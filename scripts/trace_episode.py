@@ -18,7 +18,7 @@ import numpy as np
 os.environ.setdefault("SDL_VIDEODRIVER", "offscreen")
 
 from planner import Planner  # noqa: E402
-from tnt_plan.evaluate.closed_loop import OBSERVATION, make_predictor  # noqa: E402
+from tnt_plan.evaluate.loop.closed_loop import OBSERVATION, make_predictor  # noqa: E402
 from tnt_plan.highway import DT, SCENARIOS, Driver, find_scenario, make_env  # noqa: E402
 
 

@@ -15,7 +15,7 @@ from pathlib import Path
 from predictor.data import TrainingSet
 from predictor.tnt import TNT
 from predictor.train import evaluate
-from tnt_plan.evaluate.prediction import folder_training_set
+from tnt_plan.evaluate.prediction.open_loop import folder_training_set
 from tnt_plan.io import write_json
 
 

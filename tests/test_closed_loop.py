@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 
 from tnt_plan.cli import main
-from tnt_plan.evaluate.closed_loop import EpisodeTask, aggregate, run_episode
-from tnt_plan.evaluate.video import blank_frames
+from tnt_plan.evaluate.loop.closed_loop import EpisodeTask, aggregate, run_episode
+from tnt_plan.evaluate.report.video import blank_frames
 from tnt_plan.highway import find_scenario
 
 SHORT = {"duration": 1.5}
@@ -85,7 +85,7 @@ def test_drive_with_a_weights_file_writes_it_into_the_report(tmp_path, capsys):
 
 
 def test_exit_counts_as_completed_only_once_the_ego_took_the_exit():
-    from tnt_plan.evaluate.closed_loop import completed, reached_exit
+    from tnt_plan.evaluate.loop.closed_loop import completed, reached_exit
     from tnt_plan.highway import make_env
 
     env = make_env("exit")
@@ -113,7 +113,7 @@ def test_a_dense_highway_episode_with_the_scenario_tree():
 
 def test_a_report_reproduces_from_its_recorded_planner_config(tmp_path, capsys):
     """A drive report records the whole PlannerConfig it ran with; that and its cell alone drive its episodes again."""
-    from tnt_plan.evaluate.faults import FaultSettings
+    from tnt_plan.evaluate.loop.faults import FaultSettings
 
     config = tmp_path / "planner.toml"
     config.write_text("desired_speed = 12.0\n[collision]\nmargin = 0.4\n")

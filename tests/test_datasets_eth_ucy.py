@@ -164,7 +164,7 @@ def test_subset_and_concatenate_keep_neighbours(shared_data):
 
 
 def test_constant_velocity_on_the_test_windows(shared_data):
-    from tnt_plan.evaluate.eth_ucy import constant_velocity_metrics
+    from tnt_plan.evaluate.bench.eth_ucy import constant_velocity_metrics
 
     # The figure: about 0.53 / 1.15 averaged over the five test scenes (full 12-step windows).
     results = [constant_velocity_metrics(cached_test_windows(shared_data / "eth_ucy", split)) for split in SPLITS]

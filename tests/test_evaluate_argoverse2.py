@@ -1,7 +1,7 @@
 import numpy as np
 
 from predictor.tnt import TNT
-from tnt_plan.evaluate.argoverse2 import av2_domain_gap
+from tnt_plan.evaluate.bench.argoverse2 import av2_domain_gap
 
 
 def test_shipped_tnt_predicts_on_real_argoverse_scenes(shared_data):

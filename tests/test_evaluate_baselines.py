@@ -2,7 +2,7 @@ import numpy as np
 import pytest
 
 from tnt_plan import Lane, Scene
-from tnt_plan.evaluate.baselines import ConstantSpeedLane, ConstantVelocity
+from tnt_plan.evaluate.prediction.baselines import ConstantSpeedLane, ConstantVelocity
 
 
 def scene_on_arc():
@@ -47,7 +47,7 @@ def test_constant_speed_lane_falls_back_off_lane():
 
 
 def test_oracle_matches_the_real_future_when_the_ego_repeats_its_action():
-    from tnt_plan.evaluate.baselines import Oracle
+    from tnt_plan.evaluate.prediction.baselines import Oracle
     from tnt_plan.highway import SceneRecorder, make_env
 
     env = make_env("highway", seed=3, vehicles_count=20)

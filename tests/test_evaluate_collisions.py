@@ -6,8 +6,8 @@ import pytest
 from highway_env.vehicle.kinematics import Vehicle
 
 from tnt_plan.cli import main
-from tnt_plan.evaluate.closed_loop import EpisodeTask, aggregate, run_episode
-from tnt_plan.evaluate.collisions import CollisionMonitor, comfort_deceleration, polygon_gap
+from tnt_plan.evaluate.loop.closed_loop import EpisodeTask, aggregate, run_episode
+from tnt_plan.evaluate.loop.collisions import CollisionMonitor, comfort_deceleration, polygon_gap
 from tnt_plan.highway import continuous_action, make_env
 
 OLD_REPORT = Path(__file__).resolve().parents[1] / "docs" / "results" / "drive_previous" / "intersection_mpc_tnt.json"  # driven before the split

@@ -5,8 +5,8 @@ import json
 import pytest
 
 from tnt_plan.cli import main
-from tnt_plan.evaluate import degradation
-from tnt_plan.evaluate.faults import FaultSettings
+from tnt_plan.evaluate.loop import degradation
+from tnt_plan.evaluate.loop.faults import FaultSettings
 
 
 def _report(scenario, predictor, level_name, collision_rate, episodes=30):

@@ -3,8 +3,8 @@
 import pytest
 
 from planner import PlannerConfig
-from tnt_plan.evaluate.drive_cell import DriveCell, drive_cell
-from tnt_plan.evaluate.faults import FaultSettings
+from tnt_plan.evaluate.loop.drive_cell import DriveCell, drive_cell
+from tnt_plan.evaluate.loop.faults import FaultSettings
 
 
 def test_the_identity_counts_every_setting_that_changes_the_episodes():

@@ -6,7 +6,7 @@ import pytest
 from predictor.train import evaluate, train
 from predictor.tnt import TNT
 from tnt_plan.datasets.eth_ucy import load_windows
-from tnt_plan.evaluate.eth_ucy import ETH_UCY_CONFIG, windows_training_set
+from tnt_plan.evaluate.bench.eth_ucy import ETH_UCY_CONFIG, windows_training_set
 
 
 def test_tiny_training_run_on_eth_ucy_lowers_the_loss(shared_data, tmp_path):
@@ -25,7 +25,7 @@ def test_tiny_training_run_on_eth_ucy_lowers_the_loss(shared_data, tmp_path):
 
 def test_installing_weights_needs_training(tmp_path):
     from tnt_plan.cli import main
-    from tnt_plan.evaluate.eth_ucy import bench_eth_ucy
+    from tnt_plan.evaluate.bench.eth_ucy import bench_eth_ucy
 
     with pytest.raises(ValueError, match="--install-weights"):
         bench_eth_ucy(tmp_path, work=tmp_path / "work", eval_only=True, install_weights=True)

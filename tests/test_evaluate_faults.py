@@ -8,7 +8,7 @@ from conftest import recorded_scenes
 
 from planner import Planner
 from tnt_plan.cli import main
-from tnt_plan.evaluate.faults import Faults, FaultSettings, FaultyPredictor, InjectedFailure
+from tnt_plan.evaluate.loop.faults import Faults, FaultSettings, FaultyPredictor, InjectedFailure
 from tnt_plan.forecast import ConstantVelocity
 
 

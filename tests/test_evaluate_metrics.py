@@ -1,7 +1,7 @@
 import numpy as np
 import pytest
 
-from tnt_plan.evaluate.metrics import driving_metrics, max_lateral_acceleration, min_gap, min_time_to_collision, rms_jerk
+from tnt_plan.evaluate.loop.metrics import driving_metrics, max_lateral_acceleration, min_gap, min_time_to_collision, rms_jerk
 
 DT = 0.1
 

@@ -3,7 +3,7 @@
 import numpy as np
 
 from planner.model import BicycleModel
-from tnt_plan.evaluate.plan_bench import plan_latency
+from tnt_plan.evaluate.bench.plan import plan_latency
 
 
 def test_the_tree_is_timed_beside_the_single_plan_on_the_same_steps():
@@ -17,7 +17,7 @@ def test_the_tree_is_timed_beside_the_single_plan_on_the_same_steps():
 
 
 def test_the_busy_road_keeps_cars_around_the_ego_and_is_timed_warm_and_cold():
-    from tnt_plan.evaluate.plan_bench import BusyRoad, busy_road_latency
+    from tnt_plan.evaluate.bench.plan import BusyRoad, busy_road_latency
 
     road = BusyRoad(seed=1)
     scene, forecasts = road.scene()

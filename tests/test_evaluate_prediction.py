@@ -4,7 +4,7 @@ import pytest
 
 from predictor import TNT
 from tnt_plan.cli import main
-from tnt_plan.evaluate.prediction import evaluate_live, format_report
+from tnt_plan.evaluate.prediction.open_loop import evaluate_live, format_report
 
 
 def test_live_view_scores_the_agents_near_the_ego_against_what_they_did():

@@ -154,7 +154,7 @@ def test_slack_is_reported_in_metres():
 
 def test_warm_start_saves_iterations_along_a_receding_horizon(monkeypatch):
     """In a closed-loop highway episode, shifted duals save OSQP iterations over cold starts."""
-    from tnt_plan.evaluate.closed_loop import EpisodeTask, run_episode
+    from tnt_plan.evaluate.loop.closed_loop import EpisodeTask, run_episode
 
     solve, iterations = MpcQP.solve, {}
     for warm in (True, False):

@@ -7,8 +7,8 @@ import numpy as np
 import pytest
 from PIL import Image
 
-from tnt_plan.evaluate.drive_reports import load_reports
-from tnt_plan.evaluate import plots
+from tnt_plan.evaluate.report.drive_reports import load_reports
+from tnt_plan.evaluate.report import plots
 
 DRIVE_REPORTS = sorted((Path(__file__).resolve().parents[1] / "docs" / "results" / "drive").glob("*.json"))  # reports and their timings files
 LATENCY = Path(__file__).resolve().parents[1] / "docs" / "results" / "latency.json"
@@ -94,7 +94,7 @@ def history(epochs: int = 6) -> list[dict]:
 
 
 def test_importing_the_module_leaves_pyplot_and_the_backend_alone():
-    code = "import matplotlib; import tnt_plan.evaluate.plots; import sys; print('matplotlib.pyplot' in sys.modules)"
+    code = "import matplotlib; import tnt_plan.evaluate.report.plots; import sys; print('matplotlib.pyplot' in sys.modules)"
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
     assert out.strip() == "False"
 

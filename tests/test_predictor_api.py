@@ -187,7 +187,7 @@ def test_predict_on_torch_owns_its_thread_count_and_gives_it_back(highway_scene)
 
 
 def test_latency_benchmark_times_both_thread_settings_under_load():
-    from tnt_plan.evaluate.bench import predict_latency
+    from tnt_plan.evaluate.bench.latency import predict_latency
 
     result = predict_latency(TNT(), (1, 4), repeats=2, busy=1, busy_limit=60.0, reference=TNT(weights=None, config=TNTConfig(encoder="agent")))
     assert result["busy_processes"] == 1 and result["tnt_threads"] == 1 and result["scenes"] == 5, "consecutive scenes, 3 for warm-up"

@@ -1,4 +1,4 @@
-"""Calibration metrics (predictor.metrics), the temperature fit and position errors (tnt_plan.evaluate.calibration),
+"""Calibration metrics (predictor.metrics), the temperature fit and position errors (tnt_plan.evaluate.prediction.calibration),
 and how TNT ships them (predictor.tnt.PositionErrors, AgentForecast.position_std)."""
 
 import numpy as np
@@ -7,7 +7,7 @@ import pytest
 from predictor.metrics import calibration_samples, calibration_summary, endpoint_nll, mode_frame_errors, reliability
 from predictor.tnt import PositionErrors, TNT
 from tnt_plan import AgentForecast
-from tnt_plan.evaluate.calibration import fit_temperature, position_errors_table
+from tnt_plan.evaluate.prediction.calibration import fit_temperature, position_errors_table
 
 
 def draws(n: int, temperature: float, seed: int = 0):
@@ -102,7 +102,7 @@ def test_position_std_in_the_contract_and_in_the_weights_file(tmp_path, highway_
 
 
 def test_calibrate_fits_on_live_scenes_and_the_weights_file_keeps_it(tmp_path):
-    from tnt_plan.evaluate.calibration import TEMPERATURES, calibrate
+    from tnt_plan.evaluate.prediction.calibration import TEMPERATURES, calibrate
 
     calibrated, report = calibrate(TNT(), traffic={"merge": (1, None)}, progress=False)
     assert report["seed"] == 1 and report["scenarios"]["merge"]["windows"] > 10

@@ -10,7 +10,7 @@ import predictor.features as features
 from predictor.config import TNTConfig
 from predictor.features import SceneFeaturizer
 from predictor.tnt import REFERENCE_WEIGHTS, SHIPPED_WEIGHTS, TNT
-from tnt_plan.evaluate.bench import dense_highway_scenes
+from tnt_plan.evaluate.bench.latency import dense_highway_scenes
 from tnt_plan.highway import SceneRecorder, make_env
 
 

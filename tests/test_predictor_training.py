@@ -193,7 +193,7 @@ def test_history_noise_perturbs_every_observed_position(tiny_set):
 
 
 def test_noisy_evaluation_uses_its_own_cache_and_the_same_maneuvering_windows(tmp_path):
-    from tnt_plan.evaluate.prediction import evaluate_folders
+    from tnt_plan.evaluate.prediction.open_loop import evaluate_folders
 
     generate("merge", episodes=1, seed=4, out=tmp_path, progress=False, duration=6.0)
     model = TNT()

@@ -5,7 +5,7 @@ import json
 import numpy as np
 import pytest
 
-from tnt_plan.evaluate.qp_bench import FEASIBLE, SixModes, format_qp_table, qp_benchmark
+from tnt_plan.evaluate.bench.qp import FEASIBLE, SixModes, format_qp_table, qp_benchmark
 
 
 @pytest.fixture(scope="module")

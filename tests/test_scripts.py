@@ -13,7 +13,7 @@ from predictor import TNTConfig
 from predictor.tnt import TNT
 from predictor.train import evaluate
 from test_kill_resume import tnt_plan
-from tnt_plan.evaluate.prediction import folder_training_set
+from tnt_plan.evaluate.prediction.open_loop import folder_training_set
 
 SCRIPTS = Path(__file__).resolve().parents[1] / "scripts"
 

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 from conftest import recorded_scenes
 
-from tnt_plan.evaluate.faults import Faults, FaultSettings
+from tnt_plan.evaluate.loop.faults import Faults, FaultSettings
 from tnt_plan.tracking import Tracker
 
 

@@ -6,7 +6,7 @@ import pytest
 
 from planner import Planner, PlannerConfig
 from predictor import TNT
-from tnt_plan.evaluate.video import (
+from tnt_plan.evaluate.report.video import (
     BRANCH_COLOURS,
     EGO_PLAN,
     EXPLAINED,

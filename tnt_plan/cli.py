@@ -82,7 +82,7 @@ def _train(args: argparse.Namespace) -> int:
         return _launch_torchrun(args)
     from predictor.config import TNTConfig
     from predictor.train import train_under_launcher
-    from tnt_plan.evaluate.prediction import training_set
+    from tnt_plan.evaluate.prediction.open_loop import training_set
 
     overrides = {k: v for k, v in (("batch_size", args.batch_size), ("learning_rate", args.lr), ("epochs", args.epochs), ("encoder", args.encoder),
                                    ("history_noise", args.history_noise), ("lr_schedule", args.lr_schedule),
@@ -129,7 +129,7 @@ def _launch_torchrun(args: argparse.Namespace) -> int:
 
 def _eval_pred(args: argparse.Namespace) -> int:
     from predictor.tnt import TNT
-    from tnt_plan.evaluate.prediction import evaluate_folders, format_report
+    from tnt_plan.evaluate.prediction.open_loop import evaluate_folders, format_report
 
     model = TNT() if args.weights is None else TNT.load(args.weights)
     if not np.isfinite(args.history_noise) or args.history_noise < 0:
@@ -147,7 +147,7 @@ def _eval_pred(args: argparse.Namespace) -> int:
 
 def _eval_live(args: argparse.Namespace) -> int:
     from predictor.tnt import TNT
-    from tnt_plan.evaluate.prediction import evaluate_live, format_report
+    from tnt_plan.evaluate.prediction.open_loop import evaluate_live, format_report
 
     model = TNT() if args.weights is None else TNT.load(args.weights)
     report = evaluate_live(
@@ -162,7 +162,7 @@ def _eval_live(args: argparse.Namespace) -> int:
 
 def _calibrate(args: argparse.Namespace) -> int:
     from predictor.tnt import TNT
-    from tnt_plan.evaluate.calibration import calibrate, format_calibration
+    from tnt_plan.evaluate.prediction.calibration import calibrate, format_calibration
 
     model = TNT() if args.weights is None else TNT.load(args.weights)
     calibrated, report = calibrate(model, seed=args.seed, progress=not args.quiet, command=_command())
@@ -175,7 +175,7 @@ def _calibrate(args: argparse.Namespace) -> int:
 
 def _bench_av2(args: argparse.Namespace) -> dict:
     from predictor.tnt import TNT
-    from tnt_plan.evaluate.argoverse2 import av2_domain_gap, format_av2
+    from tnt_plan.evaluate.bench.argoverse2 import av2_domain_gap, format_av2
 
     result = av2_domain_gap(args.data, TNT() if args.weights is None else TNT.load(args.weights))
     print(format_av2(result))
@@ -183,7 +183,7 @@ def _bench_av2(args: argparse.Namespace) -> dict:
 
 
 def _bench_eth_ucy(args: argparse.Namespace) -> dict:
-    from tnt_plan.evaluate.eth_ucy import bench_eth_ucy, format_eth_ucy
+    from tnt_plan.evaluate.bench.eth_ucy import bench_eth_ucy, format_eth_ucy
 
     if args.threads is not None:
         import torch
@@ -197,7 +197,7 @@ def _bench_eth_ucy(args: argparse.Namespace) -> dict:
 
 def _bench_latency(args: argparse.Namespace) -> dict:
     from predictor.tnt import TNT
-    from tnt_plan.evaluate.bench import format_latency, predict_latency
+    from tnt_plan.evaluate.bench.latency import format_latency, predict_latency
 
     model = TNT() if args.weights is None else TNT.load(args.weights)
     reference = None if args.reference is None else TNT.load(args.reference)
@@ -207,7 +207,7 @@ def _bench_latency(args: argparse.Namespace) -> dict:
 
 
 def _bench_plan(args: argparse.Namespace) -> dict:
-    from tnt_plan.evaluate.plan_bench import format_plan_latency, plan_latency
+    from tnt_plan.evaluate.bench.plan import format_plan_latency, plan_latency
 
     result = plan_latency(args.scene_agents, args.modes, steps=args.repeats, closed_loop_steps=args.steps, branches=tuple(args.branches))
     print(format_plan_latency(result))
@@ -215,7 +215,7 @@ def _bench_plan(args: argparse.Namespace) -> dict:
 
 
 def _bench_qp(args: argparse.Namespace) -> dict:
-    from tnt_plan.evaluate.qp_bench import format_qp_table, qp_benchmark
+    from tnt_plan.evaluate.bench.qp import format_qp_table, qp_benchmark
 
     if args.steps < 1:
         raise ValueError(f"--steps must be >= 1, got {args.steps}")
@@ -232,7 +232,7 @@ def _bench(args: argparse.Namespace) -> int:
 
 
 def _drive(args: argparse.Namespace) -> int:
-    from tnt_plan.evaluate.drive_cell import drive_cell
+    from tnt_plan.evaluate.loop.drive_cell import drive_cell
 
     report = drive_cell(_drive_cell_of(args), args.episodes, args.seed, out=args.json, workers=args.workers, video=args.video,
                         video_format=args.video_format, progress=not args.quiet, engine=args.engine, address=args.address, command=_command(),
@@ -246,8 +246,8 @@ def _drive(args: argparse.Namespace) -> int:
 
 def _drive_cell_of(args: argparse.Namespace):
     """The drive cell the command line names: scenario, policy, predictor, weights, faults, tracker and planner config."""
-    from tnt_plan.evaluate.drive_cell import DriveCell
-    from tnt_plan.evaluate.faults import FaultSettings
+    from tnt_plan.evaluate.loop.drive_cell import DriveCell
+    from tnt_plan.evaluate.loop.faults import FaultSettings
 
     faults = FaultSettings(
         position_noise=args.position_noise, heading_noise=args.heading_noise, velocity_noise=args.velocity_noise, dropout=args.dropout,
@@ -271,9 +271,9 @@ def planner_config_of(args: argparse.Namespace):
 
 def _drive_cells(args: argparse.Namespace, cells: list) -> None:
     """fault-sweep: drive each cell whose report is missing or short."""
-    from tnt_plan.evaluate import degradation
-    from tnt_plan.evaluate.drive_cell import DriveCell, drive_cell
-    from tnt_plan.evaluate.drive_reports import load_report
+    from tnt_plan.evaluate.loop import degradation
+    from tnt_plan.evaluate.loop.drive_cell import DriveCell, drive_cell
+    from tnt_plan.evaluate.report.drive_reports import load_report
 
     planner = planner_config_of(args).to_dict()
     weights = None if args.weights is None else str(args.weights)
@@ -294,8 +294,8 @@ def _drive_cells(args: argparse.Namespace, cells: list) -> None:
 
 def _fault_sweep(args: argparse.Namespace) -> int:
     """Every (scenario, predictor, fault level) cell as a `drive --json` report in --work, then the table, goals and figure."""
-    from tnt_plan.evaluate import degradation
-    from tnt_plan.evaluate.drive_reports import load_report
+    from tnt_plan.evaluate.loop import degradation
+    from tnt_plan.evaluate.report.drive_reports import load_report
 
     levels = [degradation.level(name) for name in (args.levels or degradation.LEVEL_NAMES)]
     if args.episodes < 1:
@@ -323,11 +323,11 @@ def _fault_sweep(args: argparse.Namespace) -> int:
 
 def _drive_report(args: argparse.Namespace) -> int:
     """A markdown table of `drive --json` reports (one row per scenario and policy), and optionally a figure."""
-    from tnt_plan.evaluate.drive_reports import load_reports
+    from tnt_plan.evaluate.report.drive_reports import load_reports
 
     reports = load_reports(args.reports)
     if args.plot is not None:
-        from tnt_plan.evaluate.plots import scoreboard_figure  # matplotlib only when a figure is asked for
+        from tnt_plan.evaluate.report.plots import scoreboard_figure  # matplotlib only when a figure is asked for
 
         scoreboard_figure(reports, args.plot)  # before the table: it names what a malformed report lacks
     rows = []
@@ -371,8 +371,8 @@ def _read_json(path: Path) -> dict:
 
 def _plot(args: argparse.Namespace) -> int:
     """Figures from the files that training and the benchmarks write."""
-    from tnt_plan.evaluate import plots
-    from tnt_plan.evaluate.drive_reports import load_reports
+    from tnt_plan.evaluate.report import plots
+    from tnt_plan.evaluate.report.drive_reports import load_reports
 
     def one_input(what: str) -> Path:
         if len(args.inputs) != 1:
@@ -547,7 +547,7 @@ def _add_fault_sweep(add_command) -> None:
     sweep.add_argument("--work", type=Path, default=Path("runs/faults"), help="one drive --json report per cell goes here")
     sweep.add_argument("--scenarios", nargs="+", default=["highway", "intersection", "roundabout"], choices=list(SCENARIOS), help="scenarios swept")
     sweep.add_argument("--predictors", nargs="+", default=["tnt", "cv"], choices=["tnt", "cv", "oracle", "none"], help="predictors swept")
-    sweep.add_argument("--levels", nargs="+", help="fault levels to run (default: all, see tnt_plan/evaluate/degradation.py)")
+    sweep.add_argument("--levels", nargs="+", help="fault levels to run (default: all, see tnt_plan/evaluate/loop/degradation.py)")
     sweep.add_argument("--episodes", type=int, default=30, help="episodes per cell")
     sweep.add_argument("--seed", type=int, default=1000, help="first seed of every cell")
     sweep.add_argument("--fault-seed", type=int, default=0, help="seed of the faults' draws (as drive --fault-seed)")

@@ -26,7 +26,7 @@ class Driver:
 
     :param planner: the planner (see the module docstring)
     :param perceive: turns the recorded scene into the one the planner gets (e.g. noisy perception,
-        ``tnt_plan.evaluate.faults``); None hands it over as recorded
+        ``tnt_plan.evaluate.loop.faults``); None hands it over as recorded
     """
 
     def __init__(self, planner, perceive=None):

@@ -10,7 +10,7 @@ import numpy as np
 from predictor.inference import tempered
 from predictor.metrics import ERROR_BINS, GAUSSIAN_90, calibration_samples, calibration_summary, error_quantiles, pool_calibration, reliability
 from predictor.tnt import TNT, PositionErrors
-from tnt_plan.evaluate.prediction import live_forecasts
+from tnt_plan.evaluate.prediction.open_loop import live_forecasts
 
 # The validation split's traffic (the Makefile's seed-1 generate lines), as ``calibrate`` replays it live.
 VALIDATION_SEED = 1

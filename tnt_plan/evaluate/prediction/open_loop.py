@@ -24,7 +24,7 @@ from predictor.metrics import calibration_samples, calibration_summary, pool_cal
 from predictor.train import run_inference
 from predictor.tnt import TNT
 from tnt_plan.engines import run_jobs
-from tnt_plan.evaluate.baselines import ConstantSpeedLane, ConstantVelocity
+from tnt_plan.evaluate.prediction.baselines import ConstantSpeedLane, ConstantVelocity
 from tnt_plan.highway import DT, EGO_ID, SceneRecorder
 from tnt_plan.highway.datagen import start_episode
 from tnt_plan.highway.dataset import WindowDataset

@@ -15,9 +15,9 @@ import os
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from tnt_plan.evaluate.closed_loop import EpisodeTask, aggregate, iter_episodes, tnt_weights_file
-from tnt_plan.evaluate.drive_reports import load_report, split_timings, timings_path
-from tnt_plan.evaluate.faults import FaultSettings
+from tnt_plan.evaluate.loop.closed_loop import EpisodeTask, aggregate, iter_episodes, tnt_weights_file
+from tnt_plan.evaluate.report.drive_reports import load_report, split_timings, timings_path
+from tnt_plan.evaluate.loop.faults import FaultSettings
 from tnt_plan.evaluate.timing import machine_summary
 from tnt_plan.io import write_atomic, write_json
 

@@ -17,7 +17,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from tnt_plan.evaluate.faults import FaultSettings
+from tnt_plan.evaluate.loop.faults import FaultSettings
 
 
 @dataclass(frozen=True)
@@ -143,7 +143,7 @@ def goals(reports: Sequence[dict], predictor: str = "tnt") -> list[dict]:
 
 def degradation_figure(reports: Sequence[dict], path: str | Path) -> Path:
     """Collision rate against each fault axis: a panel per curve, a line per scenario and predictor."""
-    from tnt_plan.evaluate.plots import _figure, _save
+    from tnt_plan.evaluate.report.plots import _figure, _save
 
     cells = _cells(reports)
     rows = sorted({(s, p) for s, p, _ in cells}, key=lambda r: (r[0], r[1]))

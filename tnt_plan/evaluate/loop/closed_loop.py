@@ -16,10 +16,10 @@ from highway_env.envs.exit_env import ExitEnv
 from tqdm import tqdm
 
 from tnt_plan.engines import run_jobs
-from tnt_plan.evaluate.collisions import CollisionMonitor
-from tnt_plan.evaluate.metrics import driving_metrics
-from tnt_plan.evaluate.faults import Faults, FaultSettings
-from tnt_plan.evaluate.video import check_explain, draw_frame, save_frame, save_video
+from tnt_plan.evaluate.loop.collisions import CollisionMonitor
+from tnt_plan.evaluate.loop.metrics import driving_metrics
+from tnt_plan.evaluate.loop.faults import Faults, FaultSettings
+from tnt_plan.evaluate.report.video import check_explain, draw_frame, save_frame, save_video
 from tnt_plan.highway import DT, EGO_ID, Driver, SceneRecorder, find_scenario, hand_ego_to_idm, make_env
 from tnt_plan.tracking import Tracker
 
@@ -59,7 +59,7 @@ def tnt_weights_file(weights: str | Path | None) -> Path:
 
 
 def make_predictor(name: str, weights: str | bytes | None = None):
-    from tnt_plan.evaluate.baselines import ConstantVelocity, Oracle, Static
+    from tnt_plan.evaluate.prediction.baselines import ConstantVelocity, Oracle, Static
 
     if name == "tnt":
         from predictor.tnt import TNT

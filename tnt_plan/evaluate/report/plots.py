@@ -334,7 +334,7 @@ def planner_time_figure(reports: list[dict], path: str | Path) -> Path:
 def latency_figure(result: dict, path: str | Path) -> Path:
     """``predict`` latency against the number of agents: median line, band up to p95, the 10 ms budget.
 
-    :param result: what :func:`tnt_plan.evaluate.bench.predict_latency` returns, or its JSON (string agent counts)
+    :param result: what :func:`tnt_plan.evaluate.bench.latency.predict_latency` returns, or its JSON (string agent counts)
     :param path: the PNG to write
     :return: ``path``
     """
@@ -442,7 +442,7 @@ def reliability_figure(reports: list[dict], path: str | Path) -> Path:
 def qp_solver_figure(result: dict, path: str | Path) -> Path:
     """Solve time per QP solver, as box plots on a log axis.
 
-    Input: what ``tnt_plan.evaluate.qp_bench.qp_benchmark`` returns (``tnt-plan bench qp --json``)::
+    Input: what ``tnt_plan.evaluate.bench.qp.qp_benchmark`` returns (``tnt-plan bench qp --json``)::
 
         {"solvers": {"osqp": {"times_ms": [1.2, 0.9, ...]}, "qpsolvers:piqp": {"times_ms": [...]}},
          "machine": {"cpu_model": "...", "cpu_count": 2, ...}}

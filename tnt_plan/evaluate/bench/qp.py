@@ -188,7 +188,7 @@ def qp_benchmark(steps: int = 300, seeds=(1, 2), solvers=None, progress: bool = 
         }
     qp = build_qp(config, "osqp")
     return {
-        "command": command or f"{sys.executable} -c 'from tnt_plan.evaluate.qp_bench import qp_benchmark; {call}'",
+        "command": command or f"{sys.executable} -c 'from tnt_plan.evaluate.bench.qp import qp_benchmark; {call}'",
         "machine": _machine(solvers),
         "load_average_before": list(load_before),
         "load_average_after": list(os.getloadavg()),

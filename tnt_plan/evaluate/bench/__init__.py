@@ -1,0 +1,1 @@
+"""Benchmarks: predict latency, plan() time, QP backends, ETH/UCY, Argoverse 2."""

@@ -1,0 +1,1 @@
+"""Closed-loop episodes: the runner, the drive cell, collisions, faults and their sweep, driving metrics."""

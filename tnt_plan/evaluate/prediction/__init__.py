@@ -1,0 +1,1 @@
+"""Open-loop evaluation of predictors: scores on recorded windows and live scenes, calibration, the baselines."""

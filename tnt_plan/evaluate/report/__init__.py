@@ -1,0 +1,1 @@
+"""Output: drive reports on disk, figures, videos."""
