@@ -16,7 +16,9 @@ import numpy as np
 from tqdm import tqdm
 
 from predictor.config import TNTConfig
-from predictor.features import Samples, SceneFeaturizer, rotation
+from predictor.features import SceneFeaturizer
+from predictor.geometry import rotation
+from predictor.samples import Samples
 from tnt_plan.io import write_atomic
 from tnt_plan.scene import Scene
 

@@ -1,6 +1,6 @@
 """Scene -> VectorNet polylines, their relation to each predicted agent, and target candidates.
 
-Numpy only. Every agent frame has its origin at the agent's current position and its x axis along
+Numpy only. The frames are ``predictor.geometry``'s; the features go into ``predictor.samples.Samples``. Every agent frame has its origin at the agent's current position and its x axis along
 the agent's heading. Every vector is ``[p_start, p_end, features]`` (paper, Implementation
 Details); the polyline id ``id_p`` is the vector's row in the padded polyline tensor rather than an
 input feature, since an arbitrary index carries no information a network could use.
@@ -13,7 +13,7 @@ Two encoders read these features (``TNTConfig.encoder``):
   a lane segment's at its first point, along its chord), and ``poses`` says where that frame sits
   in each predicted agent's frame (HiVT, HPTR). The road is encoded once per scene, whatever S is.
 
-Vector features (``NUM_FEATURES`` = 13), positions in units of ``position_scale``:
+Vector features (``NUM_FEATURES`` = 13, columns named in ``Feature``), positions in units of ``position_scale``:
 ``0-3`` start and end point, ``4-5`` velocity (agents), ``6-7`` cos/sin of the heading (agents) or
 of the vector's direction (lanes), ``8`` time relative to now in [-1, 0] (agents), ``9`` is-lane,
 ``10`` is-agent, ``11`` is-the-predicted-agent (``"agent"`` only: in ``"scene"`` a polyline is shared
@@ -35,37 +35,26 @@ import numpy as np
 
 from predictor.branches import NO_PATH, RoadGraph, candidate_paths
 from predictor.config import TNTConfig
+from predictor.geometry import rotations, to_frames
+from predictor.samples import Samples, unique_inverse
 from tnt_plan.scene import Lane, Scene, arc_length
 
 NUM_FEATURES = 13
 
 
-def rotation(heading: float) -> np.ndarray:
-    """World -> agent frame rotation: ``local = (world - origin) @ rotation(h).T``."""
-    return rotations(np.asarray(heading, dtype=float))
+class Feature:
+    """The columns of a vector's ``NUM_FEATURES`` features (module docstring)."""
 
-
-def rotations(headings: np.ndarray) -> np.ndarray:
-    """``rotation`` of every heading: (..., 2, 2)."""
-    c, s = np.cos(headings), np.sin(headings)
-    return np.stack([np.stack([c, s], axis=-1), np.stack([-s, c], axis=-1)], axis=-2)
-
-
-def to_agent_frame(points: np.ndarray, origin: np.ndarray, heading: float) -> np.ndarray:
-    return (np.asarray(points) - origin) @ rotation(heading).T
-
-
-def to_world_frame(points: np.ndarray, origin: np.ndarray, heading: float) -> np.ndarray:
-    return to_world_frames(np.asarray(points, dtype=float)[None], np.asarray(origin, dtype=float)[None], np.array([heading], dtype=float))[0]
-
-
-def to_world_frames(points: np.ndarray, origins: np.ndarray, headings: np.ndarray) -> np.ndarray:
-    """``to_world_frame`` of each sample: points (S, ..., 2) from the frames (origins (S, 2), headings (S,))."""
-    points = np.asarray(points)
-    shape = (len(points),) + (1,) * (points.ndim - 2)
-    c, s = np.cos(headings).reshape(shape), np.sin(headings).reshape(shape)
-    x, y = points[..., 0], points[..., 1]
-    return np.stack([c * x - s * y + origins[:, 0].reshape(shape), s * x + c * y + origins[:, 1].reshape(shape)], axis=-1)
+    START = slice(0, 2)  # start point
+    END = slice(2, 4)  # end point
+    VELOCITY = slice(4, 6)  # agents
+    DIRECTION = slice(6, 8)  # cos, sin of the agent's heading or of the lane vector's direction
+    COS, SIN = 6, 7
+    TIME = 8  # agents: relative to now, in [-1, 0]
+    IS_LANE = 9
+    IS_AGENT = 10
+    IS_PREDICTED = 11  # "agent" encoder only
+    WIDTH = 12  # lanes: width / 4 m
 
 
 # The range tests (lane segments within lane_range, candidates within reach) skip whole runs of consecutive points
@@ -133,110 +122,6 @@ class _Runs:
         dx = self.x[point] - np.repeat(origins[sample, 0], sizes)
         dy = self.y[point] - np.repeat(origins[sample, 1], sizes)
         return _Seen(dx, dy, turn, np.repeat(sample, sizes), point, first, sample, run)
-
-
-def _local(points: np.ndarray, origin: np.ndarray, rot: np.ndarray) -> np.ndarray:
-    """Points (..., P, 2) in the frames (origin (..., 2), rot (..., 2, 2)) broadcast over the leading axes."""
-    d = points - origin[..., None, :]
-    # Written out: numpy's matmul over many 2 x 2 blocks is several times slower.
-    x = rot[..., 0, 0, None] * d[..., 0] + rot[..., 0, 1, None] * d[..., 1]
-    y = rot[..., 1, 0, None] * d[..., 0] + rot[..., 1, 1, None] * d[..., 1]
-    return np.stack([x, y], axis=-1)
-
-
-@dataclass
-class Samples:
-    """Features of S (scene, agent) samples. Sample i's context is ``context[context_offsets[i]:context_offsets[i + 1]]``,
-    rows of ``polylines`` (shared between samples of one scene for the ``"scene"`` encoder), its predicted agent first."""
-
-    polylines: np.ndarray  # (N, V, F)
-    vector_mask: np.ndarray  # (N, V) bool
-    context: np.ndarray  # (E,) rows of polylines
-    context_offsets: np.ndarray  # (S + 1,)
-    poses: np.ndarray  # (E, 4) each context polyline's frame in the sample agent's frame: x, y / position_scale, cos, sin; zero for "agent"
-    candidates: np.ndarray  # (Nc, 2) agent frame, metres
-    candidate_directions: np.ndarray  # (Nc, 2) agent frame unit vector of the candidate's lane there; zero for a grid cell
-    candidate_paths: np.ndarray  # (Nc,) int64, the candidate's path in the agent's road tree (predictor.branches), 0 for none
-    candidate_offsets: np.ndarray  # (S + 1,)
-    origins: np.ndarray  # (S, 2) world position of each predicted agent
-    headings: np.ndarray  # (S,)
-    velocities: np.ndarray  # (S, 2) agent-frame velocity now, for the constant-velocity reference
-
-    def __len__(self) -> int:
-        return len(self.origins)
-
-    @staticmethod
-    def concatenate(parts: list[Samples]) -> Samples:
-        if not parts:
-            raise ValueError("no samples to concatenate")
-
-        def offsets(name: str) -> np.ndarray:
-            sizes = np.concatenate([np.diff(getattr(p, name)) for p in parts])
-            return np.concatenate([[0], np.cumsum(sizes)]).astype(np.int64)
-
-        shift = np.cumsum([0] + [len(p.polylines) for p in parts[:-1]])
-        return Samples(
-            polylines=np.concatenate([p.polylines for p in parts]),
-            vector_mask=np.concatenate([p.vector_mask for p in parts]),
-            context=np.concatenate([p.context + s for p, s in zip(parts, shift)]).astype(np.int64),
-            context_offsets=offsets("context_offsets"),
-            poses=np.concatenate([p.poses for p in parts]),
-            candidates=np.concatenate([p.candidates for p in parts]),
-            candidate_directions=np.concatenate([p.candidate_directions for p in parts]),
-            candidate_paths=np.concatenate([p.candidate_paths for p in parts]),
-            candidate_offsets=offsets("candidate_offsets"),
-            origins=np.concatenate([p.origins for p in parts]),
-            headings=np.concatenate([p.headings for p in parts]),
-            velocities=np.concatenate([p.velocities for p in parts]),
-        )
-
-    def pad(self, indices: np.ndarray) -> dict[str, np.ndarray]:
-        """Padded arrays for the samples ``indices``: a batch, with masks, ready for the network.
-
-        ``polylines`` holds each polyline the batch uses once; ``context`` (B, P) indexes it.
-        """
-        indices = np.asarray(indices)
-        e_lo, e_hi = self.context_offsets[indices], self.context_offsets[indices + 1]
-        c_lo, c_hi = self.candidate_offsets[indices], self.candidate_offsets[indices + 1]
-        num_e, num_c = int((e_hi - e_lo).max()), int((c_hi - c_lo).max())
-        e_index = e_lo[:, None] + np.arange(num_e)[None, :]
-        e_valid = e_index < e_hi[:, None]
-        e_index = np.where(e_valid, e_index, e_lo[:, None])
-        rows, context = _unique(self.context[e_index], len(self.polylines))
-        e_lo, e_hi, c_lo, c_hi = e_lo.tolist(), e_hi.tolist(), c_lo.tolist(), c_hi.tolist()
-        c_valid = np.arange(num_c)[None, :] < np.subtract(c_hi, c_lo)[:, None]
-        poses = _padded(self.poses, e_lo, e_hi, num_e).astype(np.float32, copy=False)
-        candidates = _padded(self.candidates, c_lo, c_hi, num_c).astype(np.float32, copy=False)
-        directions = _padded(self.candidate_directions, c_lo, c_hi, num_c).astype(np.float32, copy=False)
-        paths = _padded(self.candidate_paths, c_lo, c_hi, num_c, fill=NO_PATH)
-        return dict(
-            polylines=np.take(self.polylines, rows, axis=0).astype(np.float32, copy=False),
-            vector_mask=np.take(self.vector_mask, rows, axis=0),
-            context=context.reshape(e_index.shape).astype(np.int64),
-            context_mask=e_valid,
-            poses=poses,
-            candidates=candidates,
-            candidate_directions=directions,
-            candidate_mask=c_valid,
-            candidate_paths=paths,
-            speeds=np.linalg.norm(self.velocities[indices], axis=1).astype(np.float32),
-        )
-
-
-def _unique(values: np.ndarray, size: int) -> tuple[np.ndarray, np.ndarray]:
-    """``np.unique(values, return_inverse=True)`` of integers in [0, size), by a mask instead of a sort."""
-    used = np.zeros(size, dtype=bool)
-    used[values] = True
-    return np.flatnonzero(used), (np.cumsum(used) - 1)[values]
-
-
-def _padded(values: np.ndarray, lo: list[int], hi: list[int], width: int, fill=0) -> np.ndarray:
-    """Rows ``lo[i]:hi[i]`` of ``values`` as row i of a (B, width, ...) array, ``fill`` after them.
-    Slice by slice: a few copies per sample beat gathering and masking every padded element."""
-    out = np.full((len(lo), width, *values.shape[1:]), fill, dtype=values.dtype)
-    for row, (start, stop) in enumerate(zip(lo, hi)):
-        out[row, : stop - start] = values[start:stop]
-    return out
 
 
 def anchored_samples(lane: Lane, spacing: float) -> tuple[np.ndarray, np.ndarray]:
@@ -465,7 +350,7 @@ class SceneFeaturizer:
         )
         # Only the polylines some sample reads are featurised (a training window predicts one agent of many);
         # ``used`` is sorted, so its agents come first, then its lane segments.
-        used, context = _unique(members, agents + len(road.mask))
+        used, context = unique_inverse(members, agents + len(road.mask))
         agent_rows, lane_rows = used[used < agents], used[used >= agents] - agents
         history, valid = np.take(scene.history, agent_rows, axis=0), np.take(scene.valid, agent_rows, axis=0)
         vectors, agent_mask = self._agent_vectors(history, valid, history[:, -1, :2], history[:, -1, 4])
@@ -482,7 +367,7 @@ class SceneFeaturizer:
         history, valid = np.take(scene.history, agent_rows, axis=0), np.take(scene.valid, agent_rows, axis=0)
         vectors, agent_mask = self._agent_vectors(history, valid, np.take(origins, agent_sample, axis=0), headings[agent_sample])
         own = np.flatnonzero(np.diff(agent_sample, prepend=-1))  # each sample's first agent: the predicted one
-        vectors[own, :steps, 11] = agent_mask[own, :steps]
+        vectors[own, :steps, Feature.IS_PREDICTED] = agent_mask[own, :steps]
         lane_rows, lane_sample = members[~is_agent] - agents, sample[~is_agent]
         points, mask = np.take(road.points, lane_rows, axis=0), np.take(road.mask, lane_rows, axis=0)
         frames = np.take(origins, lane_sample, axis=0), np.take(rot, lane_sample, axis=0)
@@ -498,7 +383,7 @@ class SceneFeaturizer:
         c = self.config
         rot = rotations(np.asarray(heading, dtype=float))
         origin = np.asarray(origin, dtype=float)
-        points = _local(history[:, :, :2], origin, rot) / c.position_scale  # (A, H+1, 2)
+        points = to_frames(history[:, :, :2], origin, rot) / c.position_scale  # (A, H+1, 2)
         velocity = history[:, :, 2:4] @ np.swapaxes(rot, -1, -2) / c.speed_scale
         relative_heading = history[:, :, 4] - np.asarray(heading)[..., None]
         steps, count = c.history_steps + 1, len(history)
@@ -508,13 +393,13 @@ class SceneFeaturizer:
         start_valid = np.concatenate([np.zeros((count, 1), dtype=bool), valid[:, :-1]], axis=1)
         start = np.where(start_valid[:, :, None], start, points)
         features = np.zeros((count, self.vectors, NUM_FEATURES))
-        features[:, :steps, 0:2] = start
-        features[:, :steps, 2:4] = points
-        features[:, :steps, 4:6] = velocity
-        features[:, :steps, 6] = np.cos(relative_heading)
-        features[:, :steps, 7] = np.sin(relative_heading)
-        features[:, :steps, 8] = (np.arange(steps) - c.history_steps) / max(c.history_steps, 1)
-        features[:, :steps, 10] = 1.0
+        features[:, :steps, Feature.START] = start
+        features[:, :steps, Feature.END] = points
+        features[:, :steps, Feature.VELOCITY] = velocity
+        features[:, :steps, Feature.COS] = np.cos(relative_heading)
+        features[:, :steps, Feature.SIN] = np.sin(relative_heading)
+        features[:, :steps, Feature.TIME] = (np.arange(steps) - c.history_steps) / max(c.history_steps, 1)
+        features[:, :steps, Feature.IS_AGENT] = 1.0
         mask = np.zeros((count, self.vectors), dtype=bool)
         mask[:, :steps] = valid
         features[~mask] = 0.0
@@ -523,18 +408,18 @@ class SceneFeaturizer:
     def _lane_vectors(self, points, point_mask, widths, origin, rot):
         """Lane polylines (L, V, F) and masks, ``points`` (L, n+1, 2) in the frame(s) (origin (..., 2), rot (..., 2, 2))."""
         c = self.config
-        local = _local(points, origin, rot) / c.position_scale
+        local = to_frames(points, origin, rot) / c.position_scale
         vector_mask = point_mask[:, 1:] & point_mask[:, :-1]
         start, end = local[:, :-1], local[:, 1:]
         direction = end - start
         norm = np.maximum(np.linalg.norm(direction, axis=2, keepdims=True), 1e-9)
         n = c.polyline_vectors
         features = np.zeros((len(local), self.vectors, NUM_FEATURES))
-        features[:, :n, 0:2] = start
-        features[:, :n, 2:4] = end
-        features[:, :n, 6:8] = direction / norm
-        features[:, :n, 9] = 1.0
-        features[:, :n, 12] = widths[:, None] / 4.0
+        features[:, :n, Feature.START] = start
+        features[:, :n, Feature.END] = end
+        features[:, :n, Feature.DIRECTION] = direction / norm
+        features[:, :n, Feature.IS_LANE] = 1.0
+        features[:, :n, Feature.WIDTH] = widths[:, None] / 4.0
         full_mask = np.zeros((len(local), self.vectors), dtype=bool)
         full_mask[:, :n] = vector_mask
         features[~full_mask] = 0.0

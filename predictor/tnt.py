@@ -13,7 +13,8 @@ import numpy as np
 import torch
 
 from predictor.config import TNTConfig
-from predictor.features import SceneFeaturizer, to_world_frames
+from predictor.features import SceneFeaturizer
+from predictor.geometry import to_world_frames
 from predictor.inference import Inference, infer, to_tensors
 from predictor.metrics import probability_bins
 from predictor.runtime import OnnxNetwork, parameters_version

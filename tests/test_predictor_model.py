@@ -4,7 +4,8 @@ import torch
 
 from predictor.config import TNTConfig
 import predictor.features as features
-from predictor.features import NUM_FEATURES, SceneFeaturizer, rotation, to_agent_frame, to_world_frame
+from predictor.features import NUM_FEATURES, SceneFeaturizer
+from predictor.geometry import rotation, to_agent_frame, to_world_frame
 from predictor.models.tnt_net import TNTNet, path_residual
 from predictor.models.scene_encoder import SceneEncoder
 from predictor.models.vectornet import GlobalGraph, SubGraph, VectorNet
