@@ -8,6 +8,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 
@@ -84,6 +85,32 @@ class LaneChoice:
         return decider.stop_at(entry) if action == YIELD else np.inf
 
 
+class _ModesOnPath(NamedTuple):
+    """What the lane choice reads along the target's path: the ego's arc length, the other candidates' lateral offsets,
+    and the mode samples (M, S): their times, arc lengths, lateral offsets and whether they cross the path; where the
+    ego's lane ends (inf: it goes on), and how many samples are the forecast's own."""
+
+    s_ego: float
+    offsets: dict
+    times: np.ndarray
+    s_items: np.ndarray
+    e_items: np.ndarray
+    crossing: np.ndarray
+    entry: float
+    forecast: int
+
+
+class _LaneTerms(NamedTuple):
+    """Per candidate lane: its allowance per mode and expected, its desired speed, route changes, blocked gap and cost."""
+
+    mode_allowed: dict
+    allowed: dict
+    desired: dict
+    changes: dict
+    blocked: dict
+    costs: dict
+
+
 class LaneSelector:
     """Choose among the current lane and its neighbours by a cost, with hysteresis.
 
@@ -144,80 +171,29 @@ class LaneSelector:
         ahead = max(speed * self.horizon_time + settings.path_ahead, settings.min_path_ahead)
         paths = {target: graph.path(start, position, ahead, settings.path_behind, route)}
         others = self._other_lanes(graph, physical, target, position, route, on_route)
-        points, times, every = self._mode_samples(modes)
-        # One projection onto the target's path: the ego, the other candidates' nearest points, the mode samples.
-        queries = np.vstack([position[None], graph.points[[graph.nearest_point(lane, position) for lane in others]], points.reshape(-1, 2)])
-        s_all, lateral_all = paths[target].project(queries)
-        s_ego = s_all[:1]
-        candidates = {target: 0.0, **{lane: float(offset) for lane, offset in zip(others, lateral_all[1 : 1 + len(others)])}}
-        s_items, e_items = s_all[1 + len(others) :].reshape(points.shape[:2]), lateral_all[1 + len(others) :].reshape(points.shape[:2])
-        crossing = self._crossing(points, s_items, every)
-        entry = paths[target].lane_end(float(s_ego[0]))
-        forecast = len(times)  # samples after these carry the modes on (entry_lookahead), for the wait at an entry only
-        if np.isfinite(entry) and forecast >= 2 and modes.count:
-            extra, extra_times = self._lookahead(points, times, every)
-            s_extra, e_extra = (x.reshape(extra.shape[:2]) for x in paths[target].project(extra.reshape(-1, 2)))
-            extra_crossing = self._crossing(np.concatenate([points[:, -1:], extra], axis=1), np.concatenate([s_items[:, -1:], s_extra], axis=1), every)
-            points, times = np.concatenate([points, extra], axis=1), np.concatenate([times, extra_times])
-            s_items, e_items = np.concatenate([s_items, s_extra], axis=1), np.concatenate([e_items, e_extra], axis=1)
-            crossing = np.concatenate([crossing, extra_crossing[:, 1:]], axis=1)
-        costs, allowed, changes, blocked, mode_allowed, desired = {}, {}, {}, {}, {}, {}
-        for lane, offset in candidates.items():
-            limit = graph.lanes[lane].speed_limit or np.inf
-            lane_desired = min(self.desired_speed, limit)
-            lateral = np.abs(e_items - offset)
-            # A lane change needs the gap free of anything that overlaps the lane (by over 0.5 m);
-            # the speed only yields to what is in it (centre inside), else a car alongside whose
-            # modes drift a metre towards the line would hold the ego beside it.
-            in_lane = lateral < 0.5 * graph.width[lane] + 0.5 * modes.size[:, 1, None] - 0.5
-            occupied = lateral < 0.5 * graph.width[lane]
-            mode_allowed[lane] = speed_allowed(s_items, occupied, crossing, times, s_ego=s_ego[0], speed=speed, lane_desired=lane_desired,
-                                               modes=modes, settings=settings, vehicle_length=self.vehicle_length, entry=entry, forecast=forecast)  # fmt: skip
-            desired[lane] = lane_desired
-            allowed[lane] = expected_allowance(mode_allowed[lane], modes, lane_desired)
-            changes[lane] = self._route_changes(graph, lane, route)
-            needs_gap = lane != target or lane != physical
-            blocked[lane] = needs_gap and not gap_is_safe(s_items[:, :forecast], in_lane[:, :forecast], times[:forecast], s_ego=s_ego[0], speed=speed,
-                                                          modes=modes, settings=settings, vehicle_length=self.vehicle_length, dt=self.dt)  # fmt: skip
-            costs[lane] = self._cost(graph, lane, lane_desired - allowed[lane], changes[lane], blocked[lane], position, route,
-                                     is_target=lane == target, time=time, target_cost=costs.get(target, 0.0))  # fmt: skip
+        read = self._read_modes(graph, paths[target], position, others, modes)
+        lanes = self._lane_terms(graph, read, target, physical, speed, modes, position, route, time)
         # The target only loses its place to a finite alternative; if everything is unsafe stay put.
-        finite = {lane: c for lane, c in costs.items() if np.isfinite(c)}
+        finite = {lane: c for lane, c in lanes.costs.items() if np.isfinite(c)}
         chosen = min(finite, key=finite.get) if finite else (physical if target != physical else target)
         changed = chosen != target
         if changed:
             self.last_change = time
-        speed_wanted = allowed[chosen]
-        terms = [(mode_allowed[chosen], desired[chosen], -np.inf)]
-        if chosen != physical:  # until it has left its lane, the ego keeps behind that lane's traffic too
-            speed_wanted = min(speed_wanted, allowed[physical])
-            terms.append((mode_allowed[physical], desired[physical], -np.inf))
-        # The route needs a lane change that traffic blocks: adapt to that lane's traffic so a gap
-        # opens beside the ego (but do not crawl for it).
-        for lane in candidates:
-            if changes[lane] < changes[chosen] and blocked[lane]:
-                floor = settings.route_speed_floor * min(self.desired_speed, graph.lanes[chosen].speed_limit or np.inf)
-                speed_wanted = min(speed_wanted, max(allowed[lane], floor))
-                terms.append((mode_allowed[lane], desired[lane], floor))
+        speed_wanted, terms = self._speed_wanted(graph, lanes, chosen, physical)
         if chosen not in paths:
             paths[chosen] = graph.path(chosen, position, ahead, settings.path_behind, route)
         self.remember(paths[chosen], time)
         # The junction ahead: go or yield, on the target's path (the one whose entry and samples were read).
         decision, stop, stop_for = None, np.inf, None
-        if np.isfinite(entry) and chosen == target:
-            conflicts = find_conflicts(s_items, e_items, crossing, times, graph.width[target], entry, modes, self.settings.check_probability,
-                                       self.junction.settings.length)  # fmt: skip
-            top_speed = max(desired[chosen], 1.0)
-            decision = self.junction.decide(conflicts, modes.count, s_ego=float(s_ego[0]), speed=speed, top_speed=top_speed, entry=entry, time=time)
+        if np.isfinite(read.entry) and chosen == target:
+            decision, stop_for = self._junction_decision(graph, read, target, max(lanes.desired[chosen], 1.0), speed, modes, time)
             stop = decision.stop
-            if conflicts.count:
-                stop_for = (self.junction, conflicts, float(s_ego[0]), speed, top_speed, entry)
         if np.isfinite(stop):  # the speed that stops the ego at the entry from here
-            speed_wanted = min(speed_wanted, float(np.sqrt(2.0 * self.settings.yield_deceleration * max(stop - s_ego[0], 0.0))))
+            speed_wanted = min(speed_wanted, float(np.sqrt(2.0 * self.settings.yield_deceleration * max(stop - read.s_ego, 0.0))))
         return LaneChoice(
             path=paths[chosen],
             lane_id=graph.lanes[chosen].id,
-            costs={graph.lanes[lane].id: float(c) for lane, c in costs.items()},
+            costs={graph.lanes[lane].id: float(c) for lane, c in lanes.costs.items()},
             speed=float(speed_wanted),
             changed=changed,
             speed_terms=tuple(terms),
@@ -227,6 +203,80 @@ class LaneSelector:
             stop_for=stop_for,
             limiting=self.settings.limiting,
         )
+
+    def _read_modes(self, graph: LaneGraph, path: ReferencePath, position, others: list[int], modes: ForecastModes) -> _ModesOnPath:
+        """The mode samples and the other candidate lanes read along the target's path, in one projection (the ego, the
+        other candidates' nearest points, the mode samples); at a junction's entry, the samples carried on past the forecast."""
+        points, times, every = self._mode_samples(modes)
+        queries = np.vstack([position[None], graph.points[[graph.nearest_point(lane, position) for lane in others]], points.reshape(-1, 2)])
+        s_all, lateral_all = path.project(queries)
+        s_ego = s_all[:1]
+        offsets = {lane: float(offset) for lane, offset in zip(others, lateral_all[1 : 1 + len(others)])}
+        s_items, e_items = s_all[1 + len(others) :].reshape(points.shape[:2]), lateral_all[1 + len(others) :].reshape(points.shape[:2])
+        crossing = self._crossing(points, s_items, every)
+        entry = path.lane_end(float(s_ego[0]))
+        forecast = len(times)  # samples after these carry the modes on (entry_lookahead), for the wait at an entry only
+        if np.isfinite(entry) and forecast >= 2 and modes.count:
+            extra, extra_times = self._lookahead(points, times, every)
+            s_extra, e_extra = (x.reshape(extra.shape[:2]) for x in path.project(extra.reshape(-1, 2)))
+            extra_crossing = self._crossing(np.concatenate([points[:, -1:], extra], axis=1), np.concatenate([s_items[:, -1:], s_extra], axis=1), every)
+            times = np.concatenate([times, extra_times])
+            s_items, e_items = np.concatenate([s_items, s_extra], axis=1), np.concatenate([e_items, e_extra], axis=1)
+            crossing = np.concatenate([crossing, extra_crossing[:, 1:]], axis=1)
+        return _ModesOnPath(s_ego[0], offsets, times, s_items, e_items, crossing, entry, forecast)
+
+    def _lane_terms(self, graph: LaneGraph, read: _ModesOnPath, target: int, physical: int, speed: float, modes: ForecastModes, position,
+                    route, time: float) -> _LaneTerms:  # fmt: skip
+        """Each candidate lane's speed allowance (per mode and expected), route changes, gap safety and cost."""
+        settings = self.settings
+        lanes = _LaneTerms({}, {}, {}, {}, {}, {})
+        for lane, offset in {target: 0.0, **read.offsets}.items():
+            limit = graph.lanes[lane].speed_limit or np.inf
+            lane_desired = min(self.desired_speed, limit)
+            lateral = np.abs(read.e_items - offset)
+            # A lane change needs the gap free of anything that overlaps the lane (by over 0.5 m);
+            # the speed only yields to what is in it (centre inside), else a car alongside whose
+            # modes drift a metre towards the line would hold the ego beside it.
+            in_lane = lateral < 0.5 * graph.width[lane] + 0.5 * modes.size[:, 1, None] - 0.5
+            occupied = lateral < 0.5 * graph.width[lane]
+            lanes.mode_allowed[lane] = speed_allowed(read.s_items, occupied, read.crossing, read.times, s_ego=read.s_ego, speed=speed,
+                                                     lane_desired=lane_desired, modes=modes, settings=settings,
+                                                     vehicle_length=self.vehicle_length, entry=read.entry, forecast=read.forecast)  # fmt: skip
+            lanes.desired[lane] = lane_desired
+            lanes.allowed[lane] = expected_allowance(lanes.mode_allowed[lane], modes, lane_desired)
+            lanes.changes[lane] = self._route_changes(graph, lane, route)
+            needs_gap = lane != target or lane != physical
+            f = read.forecast
+            lanes.blocked[lane] = needs_gap and not gap_is_safe(read.s_items[:, :f], in_lane[:, :f], read.times[:f], s_ego=read.s_ego, speed=speed,
+                                                                modes=modes, settings=settings, vehicle_length=self.vehicle_length, dt=self.dt)  # fmt: skip
+            lanes.costs[lane] = self._cost(graph, lane, lane_desired - lanes.allowed[lane], lanes.changes[lane], lanes.blocked[lane], position, route,
+                                           is_target=lane == target, time=time, target_cost=lanes.costs.get(target, 0.0))  # fmt: skip
+        return lanes
+
+    def _speed_wanted(self, graph: LaneGraph, lanes: _LaneTerms, chosen: int, physical: int) -> tuple[float, list]:
+        """The speed the chosen lane allows, and what it is made of (``LaneChoice.speed_terms``)."""
+        speed_wanted = lanes.allowed[chosen]
+        terms = [(lanes.mode_allowed[chosen], lanes.desired[chosen], -np.inf)]
+        if chosen != physical:  # until it has left its lane, the ego keeps behind that lane's traffic too
+            speed_wanted = min(speed_wanted, lanes.allowed[physical])
+            terms.append((lanes.mode_allowed[physical], lanes.desired[physical], -np.inf))
+        # The route needs a lane change that traffic blocks: adapt to that lane's traffic so a gap
+        # opens beside the ego (but do not crawl for it).
+        for lane in lanes.costs:
+            if lanes.changes[lane] < lanes.changes[chosen] and lanes.blocked[lane]:
+                floor = self.settings.route_speed_floor * min(self.desired_speed, graph.lanes[chosen].speed_limit or np.inf)
+                speed_wanted = min(speed_wanted, max(lanes.allowed[lane], floor))
+                terms.append((lanes.mode_allowed[lane], lanes.desired[lane], floor))
+        return speed_wanted, terms
+
+    def _junction_decision(self, graph: LaneGraph, read: _ModesOnPath, target: int, top_speed: float, speed: float, modes: ForecastModes,
+                           time: float) -> tuple[Decision, tuple | None]:  # fmt: skip
+        """The go / yield decision at the junction the target's lane ends in, and ``LaneChoice.stop_for``."""
+        conflicts = find_conflicts(read.s_items, read.e_items, read.crossing, read.times, graph.width[target], read.entry, modes,
+                                   self.settings.check_probability, self.junction.settings.length)  # fmt: skip
+        decision = self.junction.decide(conflicts, modes.count, s_ego=float(read.s_ego), speed=speed, top_speed=top_speed, entry=read.entry, time=time)
+        stop_for = (self.junction, conflicts, float(read.s_ego), speed, top_speed, read.entry) if conflicts.count else None
+        return decision, stop_for
 
     def _target(self, graph: LaneGraph, position, heading: float, on_route: set[int], route, time: float) -> tuple[int, int, int]:
         """The lane the ego is in, the lane kept from the last step, and the lane its path starts in."""
