@@ -112,9 +112,63 @@ def _open_loop_errors(forecasts: list[tuple[int, dict]], recorder: SceneRecorder
     return {"forecasts_scored": metrics["count"], "min_ade": metrics["min_ade"], "min_fde": metrics["min_fde"]}
 
 
+def _driver(task: EpisodeTask, env, planner_config, faults: Faults, weights):
+    """The MPC's Driver for the episode, its predictor and perception faulted as the task says, and the tracker
+    between perception and the planner; (None, None) for the IDM ego, which drives itself."""
+    from planner import Planner
+
+    if task.policy == "idm":
+        if task.faults.active:
+            raise ValueError("faults act on the planner's inputs: the IDM ego has none")
+        hand_ego_to_idm(env)
+        return None, None
+    predictor = make_predictor(task.predictor, weights)
+    if hasattr(predictor, "bind"):
+        predictor.bind(env)
+    if task.faults.latency or task.faults.predictor_failure:
+        predictor = faults.predictor(predictor)
+    perceive, tracker = (faults.perceive if task.faults.active else None), None
+    f = task.faults
+    if task.tracker and f.perception:
+        # The tracker is told perception's error, as a real stack's is calibrated to its sensors.
+        tracker = Tracker(position_sigma=f.position_noise, velocity_sigma=f.velocity_noise, heading_sigma=f.heading_noise)
+
+        def perceive(scene):
+            return tracker.update(faults.perceive(scene))
+
+    driver = Driver(Planner(predictor=predictor, config=planner_config), perceive=perceive)
+    faults.wrap_qp(driver.planner)
+    return driver, tracker
+
+
+@dataclass
+class _PlanLog:
+    """What an episode's plans say, step by step: their times, trees, fallbacks and prediction faults (by kind: the
+    text before the first colon), and every ``FORECAST_EVERY``-th step's forecasts of the agents near the ego."""
+
+    plan_times: list = field(default_factory=list)
+    solve_times: list = field(default_factory=list)
+    tree_steps: int = 0
+    fallbacks: int = 0
+    fallback_reasons: dict = field(default_factory=dict)
+    prediction_faults: dict = field(default_factory=dict)
+    forecasts: list = field(default_factory=list)
+
+    def add(self, plan, act_time: float) -> None:
+        self.plan_times.append(act_time)
+        self.solve_times.append(plan.solve_time)
+        self.tree_steps += plan.tree is not None
+        self.fallbacks += int(plan.fallback)
+        if plan.fallback:
+            self.fallback_reasons[plan.status] = self.fallback_reasons.get(plan.status, 0) + 1
+        if plan.prediction_fault:
+            kind = plan.prediction_fault.split(":")[0]
+            self.prediction_faults[kind] = self.prediction_faults.get(kind, 0) + 1
+
+
 def run_episode(task: EpisodeTask, weights: str | bytes | None = None) -> dict:
     """Drive one episode; never raises for a planner failure (the planner falls back and says so)."""
-    from planner import Planner, PlannerConfig
+    from planner import PlannerConfig
 
     if task.policy not in POLICIES:
         raise ValueError(f"unknown policy {task.policy!r}; known: {', '.join(POLICIES)}")
@@ -126,35 +180,14 @@ def run_episode(task: EpisodeTask, weights: str | bytes | None = None) -> dict:
         config = {**find_scenario(task.scenario).screen, **config}
     env = make_env(task.scenario, **config)
     env.reset(seed=task.seed)
-    driver, faults, tracker = None, Faults(task.faults, task.seed), None
-    if task.policy == "idm":
-        if task.faults.active:
-            raise ValueError("faults act on the planner's inputs: the IDM ego has none")
-        hand_ego_to_idm(env)
-    else:
-        predictor = make_predictor(task.predictor, weights)
-        if hasattr(predictor, "bind"):
-            predictor.bind(env)
-        if task.faults.latency or task.faults.predictor_failure:
-            predictor = faults.predictor(predictor)
-        perceive = faults.perceive if task.faults.active else None
-        f = task.faults
-        if task.tracker and f.perception:
-            # The tracker is told perception's error, as a real stack's is calibrated to its sensors.
-            tracker = Tracker(position_sigma=f.position_noise, velocity_sigma=f.velocity_noise, heading_sigma=f.heading_noise)
-
-            def perceive(scene):
-                return tracker.update(faults.perceive(scene))
-
-        driver = Driver(Planner(predictor=predictor, config=planner_config), perceive=perceive)
-        faults.wrap_qp(driver.planner)
+    faults = Faults(task.faults, task.seed)
+    driver, tracker = _driver(task, env, planner_config, faults, weights)
     # The driver records what it plans on; the IDM ego has no driver, so the episode records itself.
     recorder = driver.recorder if driver is not None else SceneRecorder()
     if driver is None:
         recorder.reset(env)
     monitor = CollisionMonitor(env)  # after the IDM hand-over: it follows the ego in place now
-    frames, plan_times, solve_times, forecasts, fallbacks, fallback_reasons, prediction_faults = [], [], [], [], 0, {}, {}
-    tree_steps = 0
+    frames, log = [], _PlanLog()
     crashed = off_road = terminated = truncated = exited = False
     steps = int(round(config.get("duration", env.unwrapped.config["duration"]) / DT))
     if task.steps is not None:
@@ -168,23 +201,14 @@ def run_episode(task: EpisodeTask, weights: str | bytes | None = None) -> dict:
         else:
             tick = time.perf_counter()
             action = driver.act(env)
-            plan_times.append(time.perf_counter() - tick)
-            plan = driver.last_plan
-            solve_times.append(plan.solve_time)
-            tree_steps += plan.tree is not None
-            fallbacks += int(plan.fallback)
-            if plan.fallback:
-                fallback_reasons[plan.status] = fallback_reasons.get(plan.status, 0) + 1
-            if plan.prediction_fault:  # counted by kind: the text before the first colon
-                kind = plan.prediction_fault.split(":")[0]
-                prediction_faults[kind] = prediction_faults.get(kind, 0) + 1
+            log.add(driver.last_plan, time.perf_counter() - tick)
             if step % FORECAST_EVERY == 0 and task.predictor != "oracle":
                 ego = env.unwrapped.vehicle.position
-                near = {a: f for a, f in plan.forecasts.items() if np.linalg.norm(recorder.vehicle(a).position - ego) <= FORECAST_RANGE}
-                forecasts.append((recorder.step, near))
+                near = {a: f for a, f in driver.last_plan.forecasts.items() if np.linalg.norm(recorder.vehicle(a).position - ego) <= FORECAST_RANGE}
+                log.forecasts.append((recorder.step, near))
         if task.video:
             label = "IDM ego" if driver is None else task.predictor
-            frames.append(draw_frame(env, driver.last_plan if driver else None, predictor=label, fallbacks=fallbacks, explain=task.explain))
+            frames.append(draw_frame(env, driver.last_plan if driver else None, predictor=label, fallbacks=log.fallbacks, explain=task.explain))
         _, _, terminated, truncated, _ = env.step(action)
         if driver is None:
             recorder.record(env)
@@ -218,17 +242,17 @@ def run_episode(task: EpisodeTask, weights: str | bytes | None = None) -> dict:
         "off_road": off_road,
         "completed": completed(env, crashed, off_road, truncated or recorder.step >= steps, terminated, exited),
         **driving_metrics(states[~others][0], states[others], valid[others], DT, lengths=(float(size[~others][0, 0]), size[others, 0])),
-        "planner_time_median": float(np.median(plan_times)) if plan_times else None,
-        "planner_time_p99": float(np.percentile(plan_times, 99)) if plan_times else None,
-        "plan_time_median": float(np.median(solve_times)) if solve_times else None,
-        "plan_time_p99": float(np.percentile(solve_times, 99)) if solve_times else None,
-        "tree_steps": tree_steps,
-        "fallbacks": fallbacks,
-        "fallback_reasons": fallback_reasons,
-        "prediction_faults": prediction_faults,
+        "planner_time_median": float(np.median(log.plan_times)) if log.plan_times else None,
+        "planner_time_p99": float(np.percentile(log.plan_times, 99)) if log.plan_times else None,
+        "plan_time_median": float(np.median(log.solve_times)) if log.solve_times else None,
+        "plan_time_p99": float(np.percentile(log.solve_times, 99)) if log.solve_times else None,
+        "tree_steps": log.tree_steps,
+        "fallbacks": log.fallbacks,
+        "fallback_reasons": log.fallback_reasons,
+        "prediction_faults": log.prediction_faults,
         "fault_counts": {**faults.counts, "coasted": tracker.coasted} if tracker else faults.counts,
         "real_time_factor": recorder.step * DT / wall if wall > 0 else None,
-        "prediction": _open_loop_errors(forecasts, recorder) if driver is not None else None,
+        "prediction": _open_loop_errors(log.forecasts, recorder) if driver is not None else None,
     }
     env.close()
     if task.video and frames:
