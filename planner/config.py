@@ -132,6 +132,61 @@ class CollisionSettings:
 
 
 @dataclass(frozen=True)
+class LaneGraphSettings:
+    """How a scene's lanes are read as a graph (``planner.lanes.LaneGraph``): which lane the ego is in, which lanes are
+    beside it, which lane follows which, and how far the drivable strip reaches.
+
+    :param aligned: cos of the largest heading difference for a lane to count as going the ego's way (45 degrees)
+    :param parallel: cos of the largest heading difference for a neighbour lane or a road-bound lane (25 degrees)
+    :param abeam: a lane point this close along the query's direction counts as beside it [m]: half the 1 m spacing and a
+        quarter more
+    :param join_distance: a lane starting this close to another's end can follow it [m]: a roundabout entry's gap
+    :param gapless: a successor starting this close continues the lane, and beats one across a gap [m]
+    :param off_route: added to the distance of a lane off the route when locating the ego [m]: a junction's lanes overlap,
+        and a lane off the route wins only when it is clearly closer
+    :param max_chain: lanes in one reference path at most: a loop guard (12 short roundabout arcs still reach 100 m)
+    :param road_search: lanes beside the reference points are looked for this far around them [m]
+    :param max_lanes_beside: the drivable strip grows by at most this many lanes on each side
+    :param touch: a lane whose edge is this close to the strip's edge touches it [m]
+    """
+
+    aligned: float = 0.7
+    parallel: float = 0.9
+    abeam: float = 0.75
+    join_distance: float = 8.0
+    gapless: float = 1.0
+    off_route: float = 2.0
+    max_chain: int = 12
+    road_search: float = 15.0
+    max_lanes_beside: int = 8
+    touch: float = 0.5
+
+    def __post_init__(self) -> None:
+        _check(self, positive=("abeam", "join_distance", "gapless", "road_search"), non_negative=("off_route", "touch"),
+               integer=[("max_chain", 1), ("max_lanes_beside", 0)])  # fmt: skip
+        for name in ("aligned", "parallel"):
+            if not -1.0 <= getattr(self, name) <= 1.0:
+                raise ValueError(f"LaneGraphSettings.{name} must be a cosine in [-1, 1], got {getattr(self, name)}")
+
+
+@dataclass(frozen=True)
+class TrackerSettings:
+    """The pure-pursuit tracker (``planner.tracker``): the first linearisation point and the fallback.
+
+    :param min_lookahead: pure pursuit looks the speed times 1 s ahead, at least this far ... [m]
+    :param max_lookahead: ... and at most this far [m]
+    :param speed_time_constant: it closes a speed error at (error / this), within the comfort acceleration [s]
+    """
+
+    min_lookahead: float = 4.0
+    max_lookahead: float = 15.0
+    speed_time_constant: float = 1.0
+
+    def __post_init__(self) -> None:
+        _check(self, positive=("min_lookahead", "max_lookahead", "speed_time_constant"))
+
+
+@dataclass(frozen=True)
 class LaneChoiceSettings:
     """How the lane to follow is chosen (``planner.lane_choice``); costs are in m/s of speed lost.
 
@@ -310,6 +365,8 @@ class PlannerConfig:
     :param weights: the QP's cost weights
     :param collision: which modes become collision rows and how hard they are
     :param lanes: the lane choice's costs, times and gaps
+    :param lane_graph: how the scene's lanes are read as a graph
+    :param tracker: the pure-pursuit tracker
     :param junction: the go / yield decision at junctions
     :param solver: the QP solver and its tolerances
     :param max_branches: the most branches of the scenario tree (``planner.tree``): 1 plans one
@@ -339,6 +396,8 @@ class PlannerConfig:
     weights: CostWeights = field(default_factory=CostWeights)
     collision: CollisionSettings = field(default_factory=CollisionSettings)
     lanes: LaneChoiceSettings = field(default_factory=LaneChoiceSettings)
+    lane_graph: LaneGraphSettings = field(default_factory=LaneGraphSettings)
+    tracker: TrackerSettings = field(default_factory=TrackerSettings)
     junction: JunctionSettings = field(default_factory=JunctionSettings)
     solver: SolverSettings = field(default_factory=SolverSettings)
     max_branches: int = 1
@@ -355,7 +414,7 @@ class PlannerConfig:
         if not (np.isfinite(self.min_acceleration) and self.min_acceleration < 0):
             raise ValueError(f"PlannerConfig.min_acceleration must be negative, got {self.min_acceleration}")
         for name, kind in (("weights", CostWeights), ("collision", CollisionSettings), ("lanes", LaneChoiceSettings), ("junction", JunctionSettings), ("solver", SolverSettings),
-                           ("tree", TreeSettings)):
+                           ("tree", TreeSettings), ("lane_graph", LaneGraphSettings), ("tracker", TrackerSettings)):
             if not isinstance(getattr(self, name), kind):
                 raise ValueError(f"PlannerConfig.{name} must be a {kind.__name__}, got {type(getattr(self, name)).__name__}")
 

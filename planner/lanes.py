@@ -16,20 +16,11 @@ import numpy as np
 from scipy.ndimage import minimum_filter1d
 from scipy.spatial import cKDTree
 
+from planner.config import LaneGraphSettings
 from planner.route import RouteEdge
 from tnt_plan.scene import Lane, arc_length, resample_polyline
 
-SPACING = 1.0  # m between reference-path points
-ALIGNED = 0.7  # cos of the largest heading difference for a lane to count as "same direction"
-PARALLEL = 0.9  # cos of the largest heading difference for a neighbour lane or a road-bound lane
-ABEAM = 0.75  # m; a lane point this close longitudinally counts as beside a query point
-JOIN_DISTANCE = 8.0  # m; a lane starting this close to another's end can follow it (a roundabout entry's gap)
-GAPLESS = 1.0  # m; a successor starting this close continues the lane, and beats one across a gap
-OFF_ROUTE = 2.0  # m added to the distance of a lane off the route when locating the ego (junction lanes overlap)
-MAX_CHAIN = 12  # lanes in one reference path at most (a loop guard; 12 short roundabout arcs still reach 100 m)
-ROAD_SEARCH = 15.0  # m around the reference points where lanes beside them are looked for
-MAX_LANES_BESIDE = 8  # lanes the drivable strip grows by on each side at most
-TOUCH = 0.5  # m; a lane whose edge is this close to the strip's edge touches it
+SPACING = 1.0  # m between reference-path points (the lane choice samples and projects on them)
 
 
 def parse_lane_id(lane_id: str) -> tuple[str, str, int] | None:
@@ -195,9 +186,11 @@ class LaneGraph:
     """The lanes of one scene, stacked for vectorised queries.
 
     :param lanes: the scene's lanes (at least one, each with two or more points)
+    :param settings: the thresholds it reads the lanes with
     """
 
-    def __init__(self, lanes: Sequence[Lane]):
+    def __init__(self, lanes: Sequence[Lane], settings: LaneGraphSettings | None = None):
+        self.settings = settings or LaneGraphSettings()
         lanes = [lane for lane in lanes if len(lane.centerline) >= 2]
         if not lanes:
             raise ValueError("the scene has no lane with two or more centerline points: the planner needs a lane to follow")
@@ -249,29 +242,29 @@ class LaneGraph:
         rel = self.points - position
         along = rel @ heading_vector
         lateral = heading_vector[0] * rel[:, 1] - heading_vector[1] * rel[:, 0]
-        ok = (np.abs(along) <= ABEAM) & (self.tangents @ heading_vector >= cos_limit)
+        ok = (np.abs(along) <= self.settings.abeam) & (self.tangents @ heading_vector >= cos_limit)
         return np.flatnonzero(ok), lateral[ok]
 
     def locate(self, position: np.ndarray, heading: float, prefer: set[int] | None = None) -> int | None:
         """The lane the point is in: the aligned lane closest laterally; lanes off ``prefer`` (the route) get 2 m added."""
         direction = np.array([np.cos(heading), np.sin(heading)])
-        points, lateral = self._beside(np.asarray(position, dtype=float), direction, ALIGNED)
+        points, lateral = self._beside(np.asarray(position, dtype=float), direction, self.settings.aligned)
         if len(points) == 0:  # a swerving ego: accept any lane within 90 degrees
             points, lateral = self._beside(np.asarray(position, dtype=float), direction, 0.0)
         if len(points) == 0:
             # Beyond every lane end (or between joined lanes): the nearest aligned point.
-            aligned = np.flatnonzero(self.tangents @ direction >= ALIGNED)
+            aligned = np.flatnonzero(self.tangents @ direction >= self.settings.aligned)
             if len(aligned) == 0:
                 aligned = np.flatnonzero(self.tangents @ direction >= 0.0)
             if len(aligned) == 0:
                 return None
             distance = np.linalg.norm(self.points[aligned] - position, axis=1)
             if prefer:
-                distance = distance + OFF_ROUTE * ~np.isin(self.lane_of_point[aligned], list(prefer))
+                distance = distance + self.settings.off_route * ~np.isin(self.lane_of_point[aligned], list(prefer))
             return int(self.lane_of_point[aligned[np.argmin(distance)]])
         lanes = self.lane_of_point[points]
         # A lane off the route only wins when it is clearly closer (a junction's lanes overlap).
-        score = np.abs(lateral) + (OFF_ROUTE * ~np.isin(lanes, list(prefer)) if prefer else 0.0)
+        score = np.abs(lateral) + (self.settings.off_route * ~np.isin(lanes, list(prefer)) if prefer else 0.0)
         return int(lanes[np.argmin(score)])
 
     def neighbours(self, lane: int, position: np.ndarray) -> dict[int, int]:
@@ -282,7 +275,7 @@ class LaneGraph:
         """
         nearest = self.nearest_point(lane, np.asarray(position, dtype=float))
         direction, centre = self.tangents[nearest], self.points[nearest]
-        points, lateral = self._beside(centre, direction, PARALLEL)
+        points, lateral = self._beside(centre, direction, self.settings.parallel)
         width = self.width[lane]
         result = {}
         for side in (-1, 1):
@@ -305,7 +298,7 @@ class LaneGraph:
     def _find_successor(self, lane: int, route: Sequence[RouteEdge] | None) -> int | None:
         gaps = np.linalg.norm(self.starts - self.ends[lane], axis=1)
         turn = 1.0 - self.start_tangents @ self.end_tangents[lane]
-        ok = (gaps <= JOIN_DISTANCE) & (turn < 1.0) & (np.arange(len(self.lanes)) != lane)
+        ok = (gaps <= self.settings.join_distance) & (turn < 1.0) & (np.arange(len(self.lanes)) != lane)
         parsed = self.parsed[lane]
         if parsed is not None and route:
             edge = next((k for k, e in enumerate(route) if (e.start, e.end) == parsed[:2]), None)
@@ -321,8 +314,8 @@ class LaneGraph:
             return None
         # A lane that continues without a gap beats a jump to another lane (that is a lane change,
         # the lane choice's business); jumps are for lanes that end in a gap (roundabout entries).
-        if (ok & (gaps < GAPLESS)).any():
-            ok &= gaps < GAPLESS
+        if (ok & (gaps < self.settings.gapless)).any():
+            ok &= gaps < self.settings.gapless
         same_index = np.array([p is not None and parsed is not None and p[2] == parsed[2] for p in self.parsed])
         score = gaps + 5.0 * turn - 0.5 * same_index
         candidates = np.flatnonzero(ok)
@@ -338,7 +331,7 @@ class LaneGraph:
         pieces = [centerline[start_index:]]
         chain = [lane]
         length = arc[-1] - arc[start_index]
-        while length < ahead + behind and len(chain) < MAX_CHAIN:
+        while length < ahead + behind and len(chain) < self.settings.max_chain:
             nxt = self.successor(chain[-1], route)
             if nxt is None or nxt in chain:
                 break
@@ -378,22 +371,23 @@ class LaneGraph:
         :return: lower (Q,), upper (Q,) lateral offsets along the left normal
         """
         # Only lane points near the queries can be beside them.
-        low_corner, high_corner = centres.min(axis=0) - ROAD_SEARCH, centres.max(axis=0) + ROAD_SEARCH
+        low_corner, high_corner = centres.min(axis=0) - self.settings.road_search, centres.max(axis=0) + self.settings.road_search
         in_x = self._by_x[np.searchsorted(self._sorted_x, low_corner[0], side="left") : np.searchsorted(self._sorted_x, high_corner[0], side="right")]
         near = np.sort(in_x[(self.points[in_x, 1] >= low_corner[1]) & (self.points[in_x, 1] <= high_corner[1])])
         points, lane_tangents = self.points[near], self.tangents[near]
         rx, ry = points[None, :, 0] - centres[:, 0, None], points[None, :, 1] - centres[:, 1, None]  # (Q, G)
         along = rx * tangents[:, 0, None] + ry * tangents[:, 1, None]
         lateral = tangents[:, None, 0] * ry - tangents[:, None, 1] * rx
-        beside = (np.abs(along) <= ABEAM) & (lane_tangents @ tangents.T >= PARALLEL).T
+        beside = (np.abs(along) <= self.settings.abeam) & (lane_tangents @ tangents.T >= self.settings.parallel).T
         half = 0.5 * self.width[self.lane_of_point[near]][None]
         low = np.where(beside, lateral - half, np.inf)
         high = np.where(beside, lateral + half, -np.inf)
         lower, upper = -0.5 * own_width, 0.5 * own_width
         # Grow the drivable strip lane by lane while the next lane touches it.
-        for _ in range(MAX_LANES_BESIDE):
-            grown_upper = np.maximum(upper, np.max(np.where(low <= upper[:, None] + TOUCH, high, -np.inf), axis=1, initial=-np.inf))
-            grown_lower = np.minimum(lower, np.min(np.where(high >= lower[:, None] - TOUCH, low, np.inf), axis=1, initial=np.inf))
+        touch = self.settings.touch
+        for _ in range(self.settings.max_lanes_beside):
+            grown_upper = np.maximum(upper, np.max(np.where(low <= upper[:, None] + touch, high, -np.inf), axis=1, initial=-np.inf))
+            grown_lower = np.minimum(lower, np.min(np.where(high >= lower[:, None] - touch, low, np.inf), axis=1, initial=np.inf))
             if np.array_equal(grown_upper, upper) and np.array_equal(grown_lower, lower):
                 break
             lower, upper = grown_lower, grown_upper

@@ -252,7 +252,7 @@ class Planner:
     def _lane_graph(self, scene: Scene) -> LaneGraph:
         """The scene's lane graph, kept from the last step while the lanes stay the same."""
         if self._graph is None or not self._graph.same_lanes(scene.lanes):
-            self._graph = LaneGraph(scene.lanes)
+            self._graph = LaneGraph(scene.lanes, self.config.lane_graph)
         return self._graph
 
     def _solve(self, scene: Scene, state, ego_size, modes: ForecastModes, graph: LaneGraph, choice: LaneChoice, forecasts) -> Plan:
@@ -410,7 +410,7 @@ class Planner:
     def _track(self, state: np.ndarray, path: ReferencePath | None, speed: float, braking: bool = False) -> np.ndarray:
         c = self.config
         return track(self.model, state, path, speed, horizon=c.horizon, comfort_acceleration=c.comfort_acceleration,
-                     max_steering=c.max_steering, braking=c.min_acceleration if braking else None)  # fmt: skip
+                     max_steering=c.max_steering, braking=c.min_acceleration if braking else None, settings=c.tracker)  # fmt: skip
 
     def _fallback(self, state, graph: LaneGraph, route, time_now: float, forecasts, status: str, solution=None) -> Plan:
         """Brake in the lane the ego is in while tracking its centre (straight ahead if there is no lane)."""

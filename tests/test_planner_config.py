@@ -197,3 +197,14 @@ def test_a_config_file_that_is_missing_or_not_toml_is_a_value_error(tmp_path):
     (tmp_path / "unknown.toml").write_text("[lanes]\nheadwai = 1.0\n")
     with pytest.raises(ValueError, match="lanes.headwai"):
         PlannerConfig.from_toml(tmp_path / "unknown.toml")
+
+
+def test_the_lane_graphs_and_trackers_thresholds_are_settings_too():
+    from planner.config import LaneGraphSettings, TrackerSettings
+
+    with pytest.raises(ValueError, match="LaneGraphSettings.aligned must be a cosine"):
+        LaneGraphSettings(aligned=1.5)
+    with pytest.raises(ValueError, match="TrackerSettings.min_lookahead"):
+        TrackerSettings(min_lookahead=0.0)
+    config = PlannerConfig().with_overrides(["lane_graph.join_distance=6.0", "tracker.max_lookahead=12"])
+    assert (config.lane_graph.join_distance, config.tracker.max_lookahead) == (6.0, 12)

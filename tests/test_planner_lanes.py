@@ -3,7 +3,8 @@
 import numpy as np
 import pytest
 
-from planner.lanes import JOIN_DISTANCE, LaneGraph, ReferencePath, parse_lane_id
+from planner.config import LaneGraphSettings
+from planner.lanes import LaneGraph, ReferencePath, parse_lane_id
 from planner.route import RouteEdge
 from tnt_plan.scene import Lane
 
@@ -131,8 +132,8 @@ def test_successor_prefers_the_lane_starting_at_the_end():
 
 
 def test_successor_joins_across_a_gap_up_to_join_distance():
-    """A successor across a gap of <= JOIN_DISTANCE (8 m) is joined; beyond it there is none."""
-    assert JOIN_DISTANCE == 8.0
+    """A successor across a gap of <= LaneGraphSettings.join_distance (8 m) is joined; beyond it there is none."""
+    assert LaneGraphSettings().join_distance == 8.0
     joined = LaneGraph([straight("a:b:0", 0.0, 0.0), straight("b:c:0", 57.9, 0.0)])
     assert joined.successor(0, None) == 1
     apart = LaneGraph([straight("a:b:0", 0.0, 0.0), straight("b:c:0", 58.5, 0.0)])

@@ -5,7 +5,10 @@ import pytest
 
 from planner.lanes import ReferencePath
 from planner.model import BicycleModel
-from planner.tracker import MAX_LOOKAHEAD, MIN_LOOKAHEAD, SPEED_TIME_CONSTANT, track
+from planner.config import TrackerSettings
+from planner.tracker import track
+
+TRACKER = TrackerSettings()
 
 
 def arc_path(radius=30.0):
@@ -20,9 +23,9 @@ def pure_pursuit_on_arrays(model, state, path, speed, horizon, comfort, max_stee
     """The tracker's law written on project / sample / steering_for_curvature, one rollout state at a time."""
     controls, current = np.zeros((horizon, 2)), np.asarray(state, float)
     for t in range(horizon):
-        acceleration = float(np.clip((speed - current[3]) / SPEED_TIME_CONSTANT, -comfort, comfort))
+        acceleration = float(np.clip((speed - current[3]) / TRACKER.speed_time_constant, -comfort, comfort))
         s_now, _ = path.project(current[None, :2])
-        target = path.sample(s_now + float(np.clip(current[3], MIN_LOOKAHEAD, MAX_LOOKAHEAD)))[0][0]
+        target = path.sample(s_now + float(np.clip(current[3], TRACKER.min_lookahead, TRACKER.max_lookahead)))[0][0]
         offset = target - current[:2]
         alpha = np.arctan2(offset[1], offset[0]) - current[2]
         curvature = 2.0 * np.sin(alpha) / max(np.linalg.norm(offset), 1e-6)
