@@ -28,7 +28,7 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from planner.config import PlannerConfig
-from planner.constraints import CollisionConstraints, collision_constraints, followers, rank_within_step
+from planner.constraints import CollisionConstraints, collision_constraints, rank_within_step
 from planner.errors import PlanningError
 from planner.lane_choice import LaneChoice, LaneSelector
 from planner.lanes import LaneGraph, ReferencePath
@@ -39,7 +39,7 @@ from planner.solvers import QPSolution
 from planner.route import RouteEdge, admissible_lanes
 from planner.step_data import step_data
 from planner.tracker import track
-from planner.tree import ScenarioTree, build_tree, eligible_modes, risk_weights, row_shares, violation_cost
+from planner.tree import ScenarioTree, branch_references, grow_tree, risk_weights, row_shares, violation_cost
 from tnt_plan.forecast import AgentForecast, ConstantVelocity
 from tnt_plan.scene import Scene
 
@@ -260,19 +260,8 @@ class Planner:
         raises ``PlanningError`` when it gives no usable plan."""
         config = self.config
         controls, nominal, rows = self._linearisation_point(scene.time, state, ego_size, modes, choice)
-        tree = None
-        if config.max_branches > 1:
-            follower = followers(modes, nominal[0, :2], float(nominal[0, 2]), float(ego_size[0]))
-            eligible = eligible_modes(modes, follower, nominal[1:, 2], config.tree.same_way)
-            if choice.junction is not None:  # and crossing traffic whose modes disagree on who goes first at the junction
-                eligible |= np.isin(modes.agent_id, modes.agent_id[choice.junction.blocking])
-            tree = build_tree(modes, rows.mode_clearance, eligible, max_branches=config.max_branches, settings=config.tree,
-                              limiting=choice.limiting_modes())  # fmt: skip
-        # Each branch follows the speed its own futures allow.
-        speed = choice.speed if tree is None else np.array([choice.speed_given(keep) for keep in tree.keep])
-        stop = choice.stop if tree is None else np.array([choice.stop_given(keep) for keep in tree.keep])
-        if tree is not None:  # a branch that stops before the junction approaches its stop from the speed it allows
-            speed = np.where(np.isfinite(stop), np.minimum(speed, choice.speed), speed)
+        tree = grow_tree(modes, choice, nominal, ego_size, rows.mode_clearance, max_branches=config.max_branches, settings=config.tree)
+        speed, stop = (choice.speed, choice.stop) if tree is None else branch_references(tree, choice)
         data = step_data(self.model, config, graph, choice.path, speed, state, ego_size, controls, nominal, self._last_control, stop)
         if tree is None:
             qp = self._qp_for(1)

@@ -43,7 +43,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from planner.config import TreeSettings
-from planner.constraints import CollisionConstraints
+from planner.constraints import CollisionConstraints, followers
 from planner.modes import ForecastModes
 
 
@@ -259,3 +259,30 @@ def row_shares(tree: ScenarioTree, rows: CollisionConstraints) -> np.ndarray:
         mine = np.flatnonzero(rows.agent_id == agent)
         factor[mine] /= np.array([holding[int(m)] for m in rows.mode[mine]])
     return factor
+
+
+def grow_tree(modes: ForecastModes, choice, nominal: np.ndarray, ego_size, mode_clearance: np.ndarray, *, max_branches: int,
+              settings: TreeSettings) -> ScenarioTree | None:  # fmt: skip
+    """The step's scenario tree (None: one plan, with ``max_branches`` 1 or nothing to branch on).
+
+    The tree may branch on the agents heading the ego's way that do not follow it, and at a junction on crossing
+    traffic whose modes disagree on who goes first (``choice``, the step's ``LaneChoice``).
+
+    :param nominal: (N+1, 4) the linearisation point; :param mode_clearance: (M,) each mode's least clearance to it
+    """
+    if max_branches <= 1:
+        return None
+    follower = followers(modes, nominal[0, :2], float(nominal[0, 2]), float(ego_size[0]))
+    eligible = eligible_modes(modes, follower, nominal[1:, 2], settings.same_way)
+    if choice.junction is not None:
+        eligible |= np.isin(modes.agent_id, modes.agent_id[choice.junction.blocking])
+    return build_tree(modes, mode_clearance, eligible, max_branches=max_branches, settings=settings, limiting=choice.limiting_modes())
+
+
+def branch_references(tree: ScenarioTree, choice) -> tuple[np.ndarray, np.ndarray]:
+    """Each branch's speed allowance and stop (B,): the speed its own futures allow, and the yield branch's stop before the
+    junction, approached from the speed the lane allows."""
+    speed = np.array([choice.speed_given(keep) for keep in tree.keep])
+    stop = np.array([choice.stop_given(keep) for keep in tree.keep])
+    return np.where(np.isfinite(stop), np.minimum(speed, choice.speed), speed), stop
+
