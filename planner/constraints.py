@@ -203,32 +203,10 @@ def separating_half_planes(
     return normal, value
 
 
-def collision_constraints(
-    ego_positions: np.ndarray, ego_headings: np.ndarray, ego_size: np.ndarray, modes: ForecastModes, *, settings: CollisionSettings
-) -> CollisionConstraints:
-    """Linearised collision constraints of the ego against every kept mode at every step.
-
-    :param ego_positions: (N+1, 2) linearisation positions of the ego centre; row t = step t
-    :param ego_headings: (N+1,) linearisation headings (frozen in the ego's footprint)
-    :param ego_size: (2,) ego [length, width]
-    :param modes: the kept forecast modes, positions at steps 1..N
-    :param settings: margin, gate, hard/soft weights, merging and the follower factor (see
-        ``CollisionSettings``); followers are agents that start behind the ego (centre behind its
-        rear) heading its way within 45 degrees, and their rows are never hard
-    :return: the rows, sorted by step then clearance
-    """
+def _near_pairs(ego_positions, ego_headings, ego_size, modes: ForecastModes, settings: CollisionSettings):
+    """The (mode, step) pairs within the gate once each row's uncertainty margin is kept: their modes and steps (0-based),
+    separating normals, clearances and uncertainty margins (kappa sigma along the normal, capped)."""
     margin, gate, kappa = settings.margin, settings.gate, settings.kappa
-    ego_positions = np.asarray(ego_positions, dtype=float)
-    ego_headings = np.asarray(ego_headings, dtype=float)
-    horizon = len(ego_positions) - 1
-    if ego_positions.shape != (horizon + 1, 2) or ego_headings.shape != (horizon + 1,) or horizon < 1:
-        raise ValueError(
-            f"ego_positions must be (N+1, 2) and ego_headings (N+1,), got {ego_positions.shape} and {ego_headings.shape}"
-        )
-    if modes.count and modes.positions.shape[1] != horizon:
-        raise ValueError(f"forecast modes cover {modes.positions.shape[1]} steps, the ego trajectory {horizon}")
-    ego_size = np.asarray(ego_size, dtype=float)
-
     # Cheap gate on centre distance first: only nearby (mode, step) pairs get the full geometry.
     offsets = ego_positions[None, 1:] - modes.positions  # (M, N, 2)
     reach = 0.5 * (np.hypot(*ego_size) + np.hypot(modes.size[:, 0], modes.size[:, 1]))  # (M,) circumscribed radii
@@ -249,26 +227,59 @@ def collision_constraints(
         covariance = modes.covariance[near_mode, near_step]
         extra = np.minimum(kappa * np.sqrt(np.maximum(np.einsum("ci,cij,cj->c", normal, covariance, normal), 0.0)), cap)
     within = clearance - extra <= gate
-    near_mode, near_step, normal, clearance, extra = near_mode[within], near_step[within], normal[within], clearance[within], extra[within]
+    return near_mode[within], near_step[within], normal[within], clearance[within], extra[within]
+
+
+def _merge_parallel(near_mode, near_step, normal, room, probability, agent_row, horizon: int, merge_angle: float):
+    """Which rows to keep, and their summed probabilities: one per (agent, step, normal direction bin).
+
+    The modes of one agent often give nearly the same half-plane at a step (they all start where the agent is): the
+    tightest row (the least ``room`` once its own margin is kept) stands for them with their summed probability. With
+    parallel normals the tightest row implies the others.
+    """
+    bins = int(np.ceil(2 * np.pi / merge_angle))
+    direction = np.floor((np.arctan2(normal[:, 1], normal[:, 0]) + np.pi) / merge_angle).astype(np.int64) % bins
+    key = (agent_row * (horizon + 1) + near_step) * bins + direction
+    order = np.lexsort((room, key))
+    key_sorted = key[order]
+    first = np.flatnonzero(np.concatenate([[True], key_sorted[1:] != key_sorted[:-1]]))
+    group = np.cumsum(np.concatenate([[True], key_sorted[1:] != key_sorted[:-1]])) - 1
+    return order[first], np.bincount(group, weights=probability[order])
+
+
+def collision_constraints(
+    ego_positions: np.ndarray, ego_headings: np.ndarray, ego_size: np.ndarray, modes: ForecastModes, *, settings: CollisionSettings
+) -> CollisionConstraints:
+    """Linearised collision constraints of the ego against every kept mode at every step.
+
+    :param ego_positions: (N+1, 2) linearisation positions of the ego centre; row t = step t
+    :param ego_headings: (N+1,) linearisation headings (frozen in the ego's footprint)
+    :param ego_size: (2,) ego [length, width]
+    :param modes: the kept forecast modes, positions at steps 1..N
+    :param settings: margin, gate, hard/soft weights, merging and the follower factor (see
+        ``CollisionSettings``); followers are agents that start behind the ego (centre behind its
+        rear) heading its way within 45 degrees, and their rows are never hard
+    :return: the rows, sorted by step then clearance
+    """
+    margin = settings.margin
+    ego_positions = np.asarray(ego_positions, dtype=float)
+    ego_headings = np.asarray(ego_headings, dtype=float)
+    horizon = len(ego_positions) - 1
+    if ego_positions.shape != (horizon + 1, 2) or ego_headings.shape != (horizon + 1,) or horizon < 1:
+        raise ValueError(
+            f"ego_positions must be (N+1, 2) and ego_headings (N+1,), got {ego_positions.shape} and {ego_headings.shape}"
+        )
+    if modes.count and modes.positions.shape[1] != horizon:
+        raise ValueError(f"forecast modes cover {modes.positions.shape[1]} steps, the ego trajectory {horizon}")
+    ego_size = np.asarray(ego_size, dtype=float)
+
+    near_mode, near_step, normal, clearance, extra = _near_pairs(ego_positions, ego_headings, ego_size, modes, settings)
     mode_clearance = np.full(modes.count, np.inf)
     np.minimum.at(mode_clearance, near_mode, clearance)
     probability = modes.probability[near_mode]
     agent_row = modes.agent_index[near_mode]
-    merge_angle = settings.merge_angle
-    if merge_angle > 0 and len(near_mode):
-        # The modes of one agent often give nearly the same half-plane at a step (they all start
-        # where the agent is): keep the tightest row per (agent, step, normal direction bin) and
-        # give it the summed probability of the modes it stands for. With parallel normals the
-        # tightest row implies the others.
-        bins = int(np.ceil(2 * np.pi / merge_angle))
-        direction = np.floor((np.arctan2(normal[:, 1], normal[:, 0]) + np.pi) / merge_angle).astype(np.int64) % bins
-        key = (agent_row * (horizon + 1) + near_step) * bins + direction
-        order = np.lexsort((clearance - extra, key))  # tightest: the least room once its own margin is kept
-        key_sorted = key[order]
-        first = np.flatnonzero(np.concatenate([[True], key_sorted[1:] != key_sorted[:-1]]))
-        group = np.cumsum(np.concatenate([[True], key_sorted[1:] != key_sorted[:-1]])) - 1
-        probability = np.bincount(group, weights=probability[order])
-        keep = order[first]
+    if settings.merge_angle > 0 and len(near_mode):
+        keep, probability = _merge_parallel(near_mode, near_step, normal, clearance - extra, probability, agent_row, horizon, settings.merge_angle)
         near_mode, near_step, normal, clearance, extra = near_mode[keep], near_step[keep], normal[keep], clearance[keep], extra[keep]
     order = np.lexsort((clearance - extra, near_step))
     near_mode, near_step, normal, clearance, probability, extra = (
