@@ -52,23 +52,9 @@ def step_data(
     ref_heading = ref_heading + 2 * np.pi * np.round((heading - ref_heading) / (2 * np.pi))
     lookahead = max(state[3], config.min_curve_lookahead_speed) * config.curve_lookahead_time
     curve = path.value_at(path.curve_speed(config.curve_acceleration, lookahead=lookahead), s)
-    # Approach the speed the lane allows at a comfortable rate; harder braking is left to the
-    # collision constraints, when a forecast demands it.
     times = np.arange(1, n + 1) * config.dt
-    change = config.comfort_acceleration * times
-    ramp = np.clip(np.asarray(speed_wanted, dtype=float)[..., None], state[3] - change, state[3] + change)
-    speed_ref = np.minimum(np.minimum(ramp, path.value_at(path.speed_limit, s)), curve)
-    stop = np.asarray(stop, dtype=float)
-    if np.isfinite(stop).any():
-        to_stop = np.maximum(stop[..., None] - s, 0.0)
-        speed_ref = np.minimum(speed_ref, np.sqrt(2.0 * config.lanes.yield_deceleration * to_stop))
-
-    coarse = np.unique(np.append(np.arange(0, n, ROAD_BOUND_EVERY), n - 1))
-    centre, coarse_tangent, _ = path.sample(s[coarse])
-    lower, upper = graph.road_bounds(centre, coarse_tangent, path.value_at(path.width, s[coarse]))
-    # Hard bounds that always admit the linearisation point (see planner/qp.py).
-    lower = np.minimum(np.interp(np.arange(n), coarse, lower) + 0.5 * ego_size[1], lateral - ADMIT)
-    upper = np.maximum(np.interp(np.arange(n), coarse, upper) - 0.5 * ego_size[1], lateral + ADMIT)
+    speed_ref = _speed_reference(config, path, s, state, speed_wanted, stop, curve, times)
+    lower, upper = _road_bounds(graph, path, s, lateral, ego_size, n)
 
     # Steering within tyre friction: v^2 sin(beta) / (L/2) <= max_lateral_acceleration at the
     # nominal speed (beta = atan(tan(delta) / 2)), never excluding the linearisation point.
@@ -108,3 +94,30 @@ def step_data(
         steering_gain=nominal[:-1, 3] ** 2 / model.length,
         steering_reference=model.steering_for_curvature(path.value_at(path.curvature, np.concatenate([s[:1], s[:-1]]))),
     )
+
+
+def _speed_reference(config: PlannerConfig, path: ReferencePath, s: np.ndarray, state, speed_wanted, stop, curve: np.ndarray,
+                     times: np.ndarray) -> np.ndarray:  # fmt: skip
+    """(N,) or (B, N) the speed to track at the nominal's projections ``s``: the speed the lane allows, approached at a
+    comfortable rate (harder braking is left to the collision constraints, when a forecast demands it), within the
+    speed limit and the curves' speed, and capped by the speed that stops at ``stop``."""
+    change = config.comfort_acceleration * times
+    ramp = np.clip(np.asarray(speed_wanted, dtype=float)[..., None], state[3] - change, state[3] + change)
+    speed_ref = np.minimum(np.minimum(ramp, path.value_at(path.speed_limit, s)), curve)
+    stop = np.asarray(stop, dtype=float)
+    if np.isfinite(stop).any():
+        to_stop = np.maximum(stop[..., None] - s, 0.0)
+        speed_ref = np.minimum(speed_ref, np.sqrt(2.0 * config.lanes.yield_deceleration * to_stop))
+    return speed_ref
+
+
+def _road_bounds(graph: LaneGraph, path: ReferencePath, s: np.ndarray, lateral: np.ndarray, ego_size, n: int) -> tuple[np.ndarray, np.ndarray]:
+    """(N,) lower and upper lateral bounds of the ego's centre: the drivable strip (every ``ROAD_BOUND_EVERY``-th step,
+    interpolated) less half the ego's width, widened to admit the linearisation point (see planner/qp.py)."""
+    coarse = np.unique(np.append(np.arange(0, n, ROAD_BOUND_EVERY), n - 1))
+    centre, coarse_tangent, _ = path.sample(s[coarse])
+    lower, upper = graph.road_bounds(centre, coarse_tangent, path.value_at(path.width, s[coarse]))
+    lower = np.minimum(np.interp(np.arange(n), coarse, lower) + 0.5 * ego_size[1], lateral - ADMIT)
+    upper = np.maximum(np.interp(np.arange(n), coarse, upper) - 0.5 * ego_size[1], lateral + ADMIT)
+    return lower, upper
+
