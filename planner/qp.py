@@ -235,7 +235,7 @@ class MpcQP:
         :param shared_steps: N_s, the controls the branches share (needed when B > 1)
         :return: the problem in the fixed layout
         """
-        n, r, b, w = self.horizon, self.rows_per_step, self.branches, self.weights
+        n, r, b = self.horizon, self.rows_per_step, self.branches
         if branch_weights is None:
             if b > 1:
                 raise ValueError(f"a QP of {b} branches needs branch_weights and shared_steps")
@@ -246,11 +246,24 @@ class MpcQP:
         if b > 1 and (shared_steps is None or not 1 <= shared_steps <= n):
             raise ValueError(f"shared_steps must be in 1..{n} for a tree, got {shared_steps}")
         bw = branch_weights[:, None]  # each branch's factor on its per-step terms
+        self._keys = (rows.slot, rows.key)
+        # Slacks enter in units of 1/sqrt(weight) (s = s_scaled / sqrt(w), cost s_scaled^2).
+        slack_weight = np.ones(n * r * b)  # unused rows: unit penalty keeps their free slack at zero
+        slack_weight[rows.slot] = rows.weight
+        slack_scale = 1.0 / np.sqrt(slack_weight)
+        p_values, q = self._cost(data, bw)
+        a_values = self._constraint_values(data, rows, slack_scale)
+        lower, upper = self._bounds(data, rows, shared_steps)
+        return QPProblem(
+            P=p_values[self.hessian.order], q=q, A=a_values[self.constraints.order], l=lower, u=upper, slack_scale=slack_scale
+        )
+
+    def _cost(self, data: StepData, bw: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The Hessian's values (OSQP's 1/2 z'Pz) and the gradient, each branch's per-step terms times its weight ``bw`` (B, 1)."""
+        n, w = self.horizon, self.weights
         terminal = np.ones(n)
         terminal[-1] = w.terminal
         normal = data.normal
-
-        # Hessian (OSQP's 1/2 z'Pz) and gradient.
         p_values = np.empty(self.hessian.size)
         lateral = 2.0 * w.lateral * terminal
         p_values[self.p_xx] = (bw * (lateral * normal[:, 0] ** 2)).ravel()
@@ -267,12 +280,6 @@ class MpcQP:
         rate_count[-1] = 1.0
         p_values[self.p_uu] = (bw * (2.0 * effort + 2.0 * rate * rate_count).ravel()).ravel()
         p_values[self.p_rate] = (bw * np.tile(-2.0 * rate, n - 1)).ravel()
-        # Slacks enter in units of 1/sqrt(weight) (s = s_scaled / sqrt(w), cost s_scaled^2).
-        slot, col_normal, col_rhs, col_weight = rows.slot, rows.normal, rows.rhs, rows.weight
-        self._keys = (rows.slot, rows.key)
-        slack_weight = np.ones(n * r * b)  # unused rows: unit penalty keeps their free slack at zero
-        slack_weight[slot] = col_weight
-        slack_scale = 1.0 / np.sqrt(slack_weight)
         p_values[self.p_col] = 2.0
 
         q = np.zeros(self.num_variables)
@@ -287,16 +294,24 @@ class MpcQP:
         grad_u[:, 1] -= 2.0 * curve * data.steering_reference
         grad_u[:-1] -= 2.0 * rate * change[1:]
         q[ui] = bw[..., None] * grad_u
+        return p_values, q
 
-        # Constraint matrix.
+    def _constraint_values(self, data: StepData, rows: CollisionRows, slack_scale: np.ndarray) -> np.ndarray:
+        """The constraint matrix's values: the dynamics' Jacobians, the road rows' normals, the collision rows."""
+        n, r, b = self.horizon, self.rows_per_step, self.branches
         a_values = self._a_values.copy()
         a_values[self.a_jac_x] = -np.tile(data.jac_state.ravel(), b)
         a_values[self.a_jac_u] = -np.tile(data.jac_control.ravel(), b)
-        a_values[self.a_road] = np.tile(normal.ravel(), b)
+        a_values[self.a_road] = np.tile(data.normal.ravel(), b)
         col = np.zeros((n * r * b, 3))
         col[:, 2] = slack_scale
-        col[slot, :2] = col_normal
+        col[rows.slot, :2] = rows.normal
         a_values[self.a_col] = col.ravel()
+        return a_values
+
+    def _bounds(self, data: StepData, rows: CollisionRows, shared_steps: int | None) -> tuple[np.ndarray, np.ndarray]:
+        """The rows' lower and upper bounds, in the deviations from the linearisation point."""
+        n, r, b = self.horizon, self.rows_per_step, self.branches
 
         def per_branch(values) -> np.ndarray:
             return np.tile(np.ravel(values), b)
@@ -314,7 +329,7 @@ class MpcQP:
         lower[self.row_road : self.row_collision] = per_branch(data.road_bounds[0] - data.lateral)
         upper[self.row_road : self.row_collision] = per_branch(data.road_bounds[1] - data.lateral)
         col_lower = np.full(n * r * b, -INFINITY)
-        col_lower[slot] = col_rhs
+        col_lower[rows.slot] = rows.rhs
         lower[self.row_collision : self.row_shared] = col_lower
         upper[self.row_collision : self.row_shared] = INFINITY
         if b > 1:
@@ -322,10 +337,7 @@ class MpcQP:
             free = np.arange(n) >= shared_steps
             lower[self.row_shared :] = np.where(free[None, :, None], -INFINITY, shared).ravel()
             upper[self.row_shared :] = np.where(free[None, :, None], INFINITY, shared).ravel()
-
-        return QPProblem(
-            P=p_values[self.hessian.order], q=q, A=a_values[self.constraints.order], l=lower, u=upper, slack_scale=slack_scale
-        )
+        return lower, upper
 
     def collision_slack(self, dz: np.ndarray, problem: QPProblem) -> np.ndarray:
         """Physical slack [m] of every collision row (B N R,) in a solution ``dz`` of ``problem``."""
