@@ -72,6 +72,36 @@ def _save_state(path: Path, state: dict) -> None:
     write_atomic(path, lambda handle: handle.write(buffer.getvalue()))
 
 
+def _epoch_batches(count: int, batch_size: int, seed: int, epoch: int, world: int, rank: int, max_batches: int | None) -> list[np.ndarray]:
+    """This process's batches of an epoch: one order for every process, and the sampler deals each global batch out rank
+    by rank, so that the batches together are the ones a single process takes."""
+    order = np.random.default_rng([seed, epoch]).permutation(count)
+    sampler = DistributedSampler(order, num_replicas=world, rank=rank, shuffle=False)
+    mine = order[np.fromiter(iter(sampler), dtype=np.int64)]
+    local = batch_size // world
+    batches = [mine[i : i + local] for i in range(0, len(mine), local)]
+    return batches if max_batches is None else batches[:max_batches]
+
+
+def _train_epoch(model: TNT, losses_of, optimizer, scheduler, train_set: TrainingSet, batches, device, *, desc: str, progress: bool) -> torch.Tensor:
+    """One pass over ``batches``, a step of the optimizer (and of ``scheduler``, a per-batch one, when given) each; the
+    summed losses (``LOSS_NAMES``)."""
+    model.net.train()
+    sums = torch.zeros(len(LOSS_NAMES), dtype=torch.float64)
+    bar = tqdm(batches, desc=desc, unit="batch", disable=not progress)
+    for indices in bar:
+        batch = {name: tensor.to(device) for name, tensor in to_tensors(train_set.batch(np.sort(indices))).items()}
+        losses = losses_of(batch)
+        optimizer.zero_grad()
+        losses["total"].backward()
+        optimizer.step()
+        if scheduler is not None:
+            scheduler.step()
+        sums += torch.tensor([float(losses[name].detach()) for name in LOSS_NAMES], dtype=torch.float64)
+        bar.set_postfix(loss=f"{float(losses['total'].detach()):.3f}")
+    return sums
+
+
 def train_under_launcher(
     make_sets: Callable[[bool], tuple[TrainingSet, TrainingSet]], out: str | Path, config: TNTConfig, *, device: str = "cpu",
     threads: int | None = None, seed: int = 0, max_minutes: float | None = None, quiet: bool = False, log: Callable[[str], None] = print,
@@ -207,28 +237,9 @@ def train(
                 log(f"stopping after epoch {epoch}: {reason}")
             break
         began = time.perf_counter()
-        model.net.train()
-        # One order for every process; the sampler deals each global batch out rank by rank, so that
-        # the batches together are the ones a single process takes.
-        order = np.random.default_rng([seed, epoch]).permutation(len(train_set))
-        sampler = DistributedSampler(order, num_replicas=world, rank=rank, shuffle=False)
-        mine = order[np.fromiter(iter(sampler), dtype=np.int64)]
-        local = config.batch_size // world
-        batches = [mine[i : i + local] for i in range(0, len(mine), local)]
-        if max_batches is not None:
-            batches = batches[:max_batches]
-        sums = torch.zeros(len(LOSS_NAMES), dtype=torch.float64)
-        bar = tqdm(batches, desc=f"epoch {epoch + 1}/{epochs}", unit="batch", disable=not progress or rank != 0)
-        for indices in bar:
-            batch = {name: tensor.to(device) for name, tensor in to_tensors(train_set.batch(np.sort(indices))).items()}
-            losses = losses_of(batch)
-            optimizer.zero_grad()
-            losses["total"].backward()
-            optimizer.step()
-            if config.lr_schedule == "cosine":
-                scheduler.step()
-            sums += torch.tensor([float(losses[name].detach()) for name in LOSS_NAMES], dtype=torch.float64)
-            bar.set_postfix(loss=f"{float(losses['total'].detach()):.3f}")
+        batches = _epoch_batches(len(train_set), config.batch_size, seed, epoch, world, rank, max_batches)
+        sums = _train_epoch(model, losses_of, optimizer, scheduler if config.lr_schedule == "cosine" else None, train_set, batches, device,
+                            desc=f"epoch {epoch + 1}/{epochs}", progress=progress and rank == 0)  # fmt: skip
         if distributed:  # every process's mean loss, averaged
             dist.all_reduce(sums)
             sums /= world
