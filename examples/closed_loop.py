@@ -52,7 +52,7 @@ def main() -> None:
 
     task = EpisodeTask(
         args.scenario, args.seed, policy="mpc", predictor="tnt", video=str(args.out), steps=args.steps,
-        explain=args.explain, snapshot=None if args.snapshot is None else str(args.snapshot), max_branches=args.max_branches,
+        explain=args.explain, snapshot=None if args.snapshot is None else str(args.snapshot), planner={"max_branches": args.max_branches},
     )  # fmt: skip
     result = run_episode(task)
     simulated = result["steps"] * DT

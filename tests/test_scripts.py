@@ -1,6 +1,7 @@
 """The validation-split diagnostics in scripts/, run as BENCHMARKS.md runs them, on a tiny model and one episode."""
 
 import json
+import os
 import re
 import subprocess
 import sys
@@ -96,3 +97,12 @@ def test_episode_bootstrap_resamples_whole_episodes():
     low, high = result["miss_rate_interval_points"]
     # A resample is episodes {0, 0} (MR 0), {0, 1} (25 %) or {1, 1} (100 %, one time in four), never single windows.
     assert low == 0.0 and high == 100.0
+
+
+def test_the_example_drives_and_writes_its_video(tmp_path):
+    """examples/closed_loop.py, the README's first command, on a few steps (CI runs it too, longer)."""
+    out = tmp_path / "demo.gif"
+    done = subprocess.run([sys.executable, "examples/closed_loop.py", "--out", str(out), "--steps", "3", "--max-branches", "2"],
+                          cwd=Path(__file__).resolve().parents[1], capture_output=True, text=True, env={**os.environ, "SDL_VIDEODRIVER": "offscreen"})  # fmt: skip
+    assert done.returncode == 0, done.stderr[-2000:]
+    assert out.stat().st_size > 0 and "3 steps" in done.stdout
