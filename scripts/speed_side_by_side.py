@@ -35,11 +35,12 @@ SEEDS = (1000, 1001)
 STEPS = 100  # per seed
 
 
-def _loop_config(scenario: str) -> dict:
+def loop_config(scenario: str) -> dict:
     """The scoreboard's highway-env config of ``scenario`` (observation included), in this tree or in one from
     before the scenario registry and the evaluate subpackages (commit 7cd3e8c and earlier)."""
     try:
-            from tnt_plan.highway import find_scenario
+        from tnt_plan.evaluate.loop.closed_loop import OBSERVATION
+        from tnt_plan.highway import find_scenario
     except ImportError:
         from tnt_plan.evaluate.closed_loop import OBSERVATION, SCENARIO_CONFIG
 
@@ -69,7 +70,7 @@ def _measure(what: str) -> dict:
 
     from tnt_plan.highway import Driver, SceneRecorder, hand_ego_to_idm, make_env
 
-    config = _loop_config("highway")
+    config = loop_config("highway")
     if what == "predict":
         from predictor.tnt import TNT
 

@@ -29,20 +29,9 @@ import time
 from pathlib import Path
 
 import numpy as np
+from speed_side_by_side import loop_config  # this folder: the scoreboard config in this tree or an older one
 
 PARTS = ("record", "predict", "lane choice", "linearisation + rows", "step data", "QP assembly", "QP solve", "plan, other", "simulate")
-
-
-def _loop_config(scenario: str) -> dict:
-    """The scoreboard's highway-env config of ``scenario`` (observation included), in this tree or in one from
-    before the scenario registry and the evaluate subpackages (commit 7cd3e8c and earlier)."""
-    try:
-            from tnt_plan.highway import find_scenario
-    except ImportError:
-        from tnt_plan.evaluate.closed_loop import OBSERVATION, SCENARIO_CONFIG
-
-        return {"observation": OBSERVATION, **SCENARIO_CONFIG.get(scenario, {})}
-    return {"observation": OBSERVATION, **find_scenario(scenario).closed_loop}
 
 
 def profile(scenario: str, seeds, steps: int) -> dict:
@@ -80,7 +69,7 @@ def profile(scenario: str, seeds, steps: int) -> dict:
         driver = Driver(Planner(model))
         per_step, qp_time, wall, simulated = [], [], 0.0, 0
         for seed in seeds:
-            env = make_env(scenario, **_loop_config(scenario))
+            env = make_env(scenario, **loop_config(scenario))
             env.reset(seed=seed)
             driver.reset()
             for _ in range(steps):
