@@ -2,7 +2,7 @@
 
 A planning step's batch is small (16 agents, ~6,000 candidates), so eager torch spends much of
 ``predict`` dispatching ~100 small operations. ONNX Runtime runs the exported graph with fused
-kernels and a thread count of its own per session (BENCHMARKS.md, "predict latency").
+kernels and a thread count of its own per session (BENCHMARKS.md, "At a glance": latency against its budget).
 
 The graph is exported from ``inference.network_outputs`` the first time it is needed, and again
 whenever the weights have changed since (a model trained after it predicted).

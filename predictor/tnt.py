@@ -137,7 +137,7 @@ class TNT:
     :param threads: the intra-op threads while predicting (ONNX Runtime's session, or torch's,
         restored afterwards); None leaves the runtime's own default. One, because a planning
         step's batch gains nothing from a second thread, and spin-waiting threads slow ``predict``
-        twentyfold when other processes keep the cores busy (BENCHMARKS.md, "predict latency")
+        twentyfold when other processes keep the cores busy (docs/results/latency_busy.json)
     :param runtime: what runs the network in ``predict``: "onnx" (ONNX Runtime, ``predictor.runtime``;
         the graph is exported on first use) or "torch". Training and ``run_inference`` use torch.
     """

@@ -182,7 +182,7 @@ def find_scenario(name: str) -> Scenario:
 
 # The ego may brake at 6 m/s^2, as highway-env's own drivers do (IDMVehicle.ACC_MAX); its
 # ContinuousAction's default of 5 left the planned ego unable to stay behind a car braking at 6
-# (BENCHMARKS.md, highway seed 1070).
+# (highway seed 1070; git history of BENCHMARKS.md).
 EGO_ACCELERATION_RANGE = (-6.0, 5.0)
 
 _BASE_CONFIG = {
