@@ -155,6 +155,25 @@ def _existing_windows(path: Path) -> int | None:
     return len(episode["windows"]) if float(episode["lane_coverage"]) >= LANE_RANGE else None
 
 
+def _check_folder(manifest_path: Path, wanted: dict) -> None:
+    """ValueError unless the folder's manifest (if any) is of the same data (``wanted``) and format: a resumed folder
+    never mixes two runs' episodes."""
+    if not manifest_path.exists():
+        return
+    out = manifest_path.parent
+    try:
+        previous = json.loads(manifest_path.read_text())
+    except (UnicodeDecodeError, json.JSONDecodeError) as error:
+        raise ValueError(f"{manifest_path} is corrupt ({error}); delete it (the episode files are checked one by one)") from None
+    if not isinstance(previous, dict):
+        raise ValueError(f"{manifest_path} is corrupt: it holds a {type(previous).__name__}, not an object; delete it")
+    held = {key: previous.get(key) for key in wanted}
+    if held != wanted:
+        raise ValueError(f"{out} holds data for {held}; use another folder for {wanted}")
+    if previous.get("format_version") != FORMAT_VERSION:
+        raise ValueError(f"{out} holds episode files of format {previous.get('format_version')}, not {FORMAT_VERSION}; regenerate it in another folder")
+
+
 def generate(
     scenario: str,
     episodes: int,
@@ -188,19 +207,7 @@ def generate(
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     manifest_path = out / "manifest.json"
-    if manifest_path.exists():
-        try:
-            previous = json.loads(manifest_path.read_text())
-        except (UnicodeDecodeError, json.JSONDecodeError) as error:
-            raise ValueError(f"{manifest_path} is corrupt ({error}); delete it (the episode files are checked one by one)") from None
-        if not isinstance(previous, dict):
-            raise ValueError(f"{manifest_path} is corrupt: it holds a {type(previous).__name__}, not an object; delete it")
-        wanted = {"scenario": scenario, "seed": seed, "duration": duration, "ranges": ranges}
-        held = {key: previous.get(key) for key in wanted}
-        if held != wanted:
-            raise ValueError(f"{out} holds data for {held}; use another folder for {wanted}")
-        if previous.get("format_version") != FORMAT_VERSION:  # a resumed folder never mixes two formats
-            raise ValueError(f"{out} holds episode files of format {previous.get('format_version')}, not {FORMAT_VERSION}; regenerate it in another folder")
+    _check_folder(manifest_path, {"scenario": scenario, "seed": seed, "duration": duration, "ranges": ranges})
     for stale in out.glob("*.tmp"):
         stale.unlink()  # left by an interrupted write; never trusted
 
