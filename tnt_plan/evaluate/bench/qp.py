@@ -116,6 +116,60 @@ def _objective_and_violation(qp: MpcQP, problem: QPProblem, dz: np.ndarray) -> t
     return objective, violation
 
 
+def _replay(inputs, solvers, config: PlannerConfig, progress: bool):
+    """Every solver on every recorded QP, in order, with its own warm-start chain (reset at each new episode): times,
+    iterations, whether solved, objectives and violations (solvers x QPs)."""
+    objectives = np.full((len(solvers), len(inputs)), np.nan)
+    violations = np.full((len(solvers), len(inputs)), np.nan)
+    times = np.zeros((len(solvers), len(inputs)))
+    iterations = np.full((len(solvers), len(inputs)), -1)
+    solved = np.zeros((len(solvers), len(inputs)), dtype=bool)
+    with tqdm(total=len(solvers) * len(inputs), desc="replay", disable=not progress) as bar:
+        for i, solver in enumerate(solvers):
+            bar.set_postfix_str(solver)
+            qp = build_qp(config, solver)
+            episode = None
+            for j, (episode_now, data, rows) in enumerate(inputs):
+                if episode_now != episode:
+                    qp.reset()  # as planner.reset() at a new episode
+                    episode = episode_now
+                problem = qp.assemble(data, rows)
+                result = qp.solve(problem)
+                times[i, j], iterations[i, j], solved[i, j] = result.solve_time, result.iterations, result.ok
+                if result.ok:
+                    objectives[i, j], violations[i, j] = _objective_and_violation(qp, problem, result.dz)
+                bar.update()
+    return times, iterations, solved, objectives, violations
+
+
+def _per_solver(solvers, times, iterations, solved, objectives, violations) -> tuple[dict, np.ndarray]:
+    """Each solver's figures, and the reference objective of each QP (inf where no solver solved it feasibly).
+
+    The reference is the lowest objective among feasible solutions. A solution that violates rows can go below it (a
+    negative gap); a QP no solver solved feasibly has no gap.
+    """
+    best = np.min(np.where(solved & (violations <= FEASIBLE), objectives, np.inf), axis=0)
+    with np.errstate(invalid="ignore"):  # inf - inf where no reference: masked right here
+        gap = np.where(np.isfinite(best), (objectives - best) / np.maximum(np.abs(best), 1.0), np.nan)
+    per_solver = {}
+    for i, solver in enumerate(solvers):
+        known = iterations[i][iterations[i] >= 0]
+        ok = solved[i]
+        gaps = gap[i][ok & np.isfinite(gap[i])]
+        per_solver[solver] = {
+            "median_ms": float(np.median(times[i]) * 1e3),
+            "p99_ms": float(np.percentile(times[i], 99) * 1e3),
+            "iterations_median": float(np.median(known)) if len(known) else None,
+            "iterations_max": int(known.max()) if len(known) else None,
+            "failures": int(np.count_nonzero(~ok)),
+            "gap_median": float(np.median(gaps)) if len(gaps) else None,
+            "gap_max": float(np.max(gaps)) if len(gaps) else None,
+            "max_violation": float(np.max(violations[i][ok])) if ok.any() else None,
+            "times_ms": [round(float(t) * 1e3, 4) for t in times[i]],  # per QP, in order (``tnt-plan plot qp``)
+        }
+    return per_solver, best
+
+
 def qp_benchmark(steps: int = 300, seeds=(1, 2), solvers=None, progress: bool = True, command: str | None = None) -> dict:
     """Record the QPs of closed-loop planning steps, then time every QP backend on the same QPs.
 
@@ -144,48 +198,8 @@ def qp_benchmark(steps: int = 300, seeds=(1, 2), solvers=None, progress: bool = 
     if not inputs:
         raise ValueError("the closed loop assembled no QP")
 
-    objectives = np.full((len(solvers), len(inputs)), np.nan)
-    violations = np.full((len(solvers), len(inputs)), np.nan)
-    times = np.zeros((len(solvers), len(inputs)))
-    iterations = np.full((len(solvers), len(inputs)), -1)
-    solved = np.zeros((len(solvers), len(inputs)), dtype=bool)
-    with tqdm(total=len(solvers) * len(inputs), desc="replay", disable=not progress) as bar:
-        for i, solver in enumerate(solvers):
-            bar.set_postfix_str(solver)
-            qp = build_qp(config, solver)
-            episode = None
-            for j, (episode_now, data, rows) in enumerate(inputs):
-                if episode_now != episode:
-                    qp.reset()  # as planner.reset() at a new episode
-                    episode = episode_now
-                problem = qp.assemble(data, rows)
-                result = qp.solve(problem)
-                times[i, j], iterations[i, j], solved[i, j] = result.solve_time, result.iterations, result.ok
-                if result.ok:
-                    objectives[i, j], violations[i, j] = _objective_and_violation(qp, problem, result.dz)
-                bar.update()
-
-    # Reference: the lowest objective among feasible solutions. A solution that violates rows can
-    # go below it (a negative gap); a QP no solver solved feasibly has no gap.
-    best = np.min(np.where(solved & (violations <= FEASIBLE), objectives, np.inf), axis=0)
-    with np.errstate(invalid="ignore"):  # inf - inf where no reference: masked right here
-        gap = np.where(np.isfinite(best), (objectives - best) / np.maximum(np.abs(best), 1.0), np.nan)
-    per_solver = {}
-    for i, solver in enumerate(solvers):
-        known = iterations[i][iterations[i] >= 0]
-        ok = solved[i]
-        gaps = gap[i][ok & np.isfinite(gap[i])]
-        per_solver[solver] = {
-            "median_ms": float(np.median(times[i]) * 1e3),
-            "p99_ms": float(np.percentile(times[i], 99) * 1e3),
-            "iterations_median": float(np.median(known)) if len(known) else None,
-            "iterations_max": int(known.max()) if len(known) else None,
-            "failures": int(np.count_nonzero(~ok)),
-            "gap_median": float(np.median(gaps)) if len(gaps) else None,
-            "gap_max": float(np.max(gaps)) if len(gaps) else None,
-            "max_violation": float(np.max(violations[i][ok])) if ok.any() else None,
-            "times_ms": [round(float(t) * 1e3, 4) for t in times[i]],  # per QP, in order (``tnt-plan plot qp``)
-        }
+    times, iterations, solved, objectives, violations = _replay(inputs, solvers, config, progress)
+    per_solver, best = _per_solver(solvers, times, iterations, solved, objectives, violations)
     qp = build_qp(config, "osqp")
     return {
         "command": command or f"{sys.executable} -c 'from tnt_plan.evaluate.bench.qp import qp_benchmark; {call}'",
