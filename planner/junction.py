@@ -60,7 +60,7 @@ class Conflicts:
 
 
 def find_conflicts(s_items, e_items, crossing, times, lane_width: float, entry: float, modes: ForecastModes,
-                   check_probability: float, length: float = 60.0) -> Conflicts:  # fmt: skip
+                   check_probability: float, length: float) -> Conflicts:  # fmt: skip
     """The likely modes (at least ``check_probability``) that cross the path beyond ``entry`` (within ``length`` metres,
     ``JunctionSettings.length``):
     when each first and last overlaps the path there, and where.

@@ -50,7 +50,7 @@ class LaneChoice:
     junction: Decision | None = None
     stop: float = np.inf
     stop_for: tuple | None = None
-    limiting: float = 0.5  # LaneChoiceSettings.limiting
+    limiting: float = LaneChoiceSettings.limiting  # the chooser passes its own settings' value
 
     def limiting_modes(self) -> np.ndarray:
         """(M,) the modes that take more than ``limiting`` off the speed of a lane that limits the ego's, or would make

@@ -106,7 +106,7 @@ class ReferencePath:
         return np.where(second, s_after, s_before), np.where(second, lateral_after, lateral_before)
 
     @functools.cached_property
-    def _lists(self) -> tuple[list, list, list]:
+    def _lists(self) -> tuple[list, list, list, list]:
         """points, arc, segment tangents and lengths as Python lists, for the one-point queries of a rollout."""
         return self.points.tolist(), self.arc.tolist(), self.segment_tangents.tolist(), self._segment_lengths.tolist()
 

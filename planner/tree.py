@@ -108,7 +108,7 @@ def _split_step(a: np.ndarray, b: np.ndarray, split_distance: float) -> int | No
     return int(apart[0]) + 1 if len(apart) else None
 
 
-def eligible_modes(modes: ForecastModes, follower: np.ndarray, ego_headings: np.ndarray, same_way: float = float(np.pi / 4)) -> np.ndarray:
+def eligible_modes(modes: ForecastModes, follower: np.ndarray, ego_headings: np.ndarray, same_way: float) -> np.ndarray:
     """(M,) the modes of agents the tree may branch on: not following the ego, and every mode of the
     agent heading within ``same_way`` (``TreeSettings.same_way``) of the ego (the linearisation point) at each step.
 

@@ -250,8 +250,8 @@ def test_followers_and_agreeing_agents_do_not_branch():
     forecasts = {1: forecast(1, [stay(-15.0, 30.0), cut_in(-15.0, 30.0)], [0.6, 0.4])}
     modes = stack_modes(behind, forecasts, N, epsilon=0.0)
     follower = followers(modes, np.zeros(2), 0.0, SIZE[0])
-    assert follower.all() and not eligible_modes(modes, follower, np.zeros(N)).any()
-    assert build_tree(modes, np.zeros(modes.count), eligible_modes(modes, follower, np.zeros(N)), max_branches=4, settings=TreeSettings()) is None
+    assert follower.all() and not eligible_modes(modes, follower, np.zeros(N), TreeSettings().same_way).any()
+    assert build_tree(modes, np.zeros(modes.count), eligible_modes(modes, follower, np.zeros(N), TreeSettings().same_way), max_branches=4, settings=TreeSettings()) is None
     agreeing = {1: forecast(1, [stay(), stay(10.0, 21.0)], [0.6, 0.4])}  # both stay in their lane
     plan = Planner(Fixed(agreeing), PlannerConfig(max_branches=4), strict=True).plan(CUT_IN_SCENE, agreeing)
     assert plan.tree is None
@@ -275,6 +275,6 @@ def test_crossing_traffic_does_not_branch_the_plan():
     wait = np.stack([np.full(N, 20.0), 12.0 - 8.0 * np.minimum(TIMES, 0.5)], axis=1)
     forecasts = {1: forecast(1, [cross, wait], [0.6, 0.4])}
     modes = stack_modes(scene, forecasts, N, epsilon=0.0)
-    assert not eligible_modes(modes, np.zeros(modes.count, bool), np.zeros(N)).any()
+    assert not eligible_modes(modes, np.zeros(modes.count, bool), np.zeros(N), TreeSettings().same_way).any()
     plan = Planner(Fixed(forecasts), PlannerConfig(max_branches=4), strict=True).plan(scene, forecasts)
     assert plan.tree is None

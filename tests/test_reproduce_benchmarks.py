@@ -11,7 +11,7 @@ from pathlib import Path
 
 import pytest
 
-from tnt_plan.evaluate.loop.drive_cell import DriveCell, drive_cell, recorded_planner_config, weights_digest
+from tnt_plan.evaluate.loop.drive_cell import DriveCell, drive_cell, recorded_planner_config
 from tnt_plan.evaluate.loop.faults import FaultSettings
 
 REPORTS = Path(__file__).resolve().parents[1] / "docs" / "results" / "drive"
@@ -38,7 +38,7 @@ def test_a_scoreboard_row_drives_again_from_its_report_alone(name):
     cell = DriveCell(report["scenario"], report["policy"], report["predictor"], report.get("weights"), FaultSettings(**report["faults"]),
                      tracker=report["tracker"], planner=recorded_planner_config(report))  # fmt: skip
     assert cell.identity() == DriveCell.identity_of(report), "the report names other weights than the shipped ones"
-    assert report.get("weights_sha256") == weights_digest(cell.predictor if cell.policy == "mpc" else None, cell.weights)
+    assert report.get("weights_sha256") == cell.weights_sha256
     episode = report["episodes"][0]
     again = json.loads(json.dumps(drive_cell(cell, 1, episode["seed"], progress=False)["episodes"][0]))
     same(episode, again)

@@ -8,7 +8,6 @@ import json
 import os
 import sys
 from collections import Counter
-from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -269,29 +268,6 @@ def planner_config_of(args: argparse.Namespace):
     return config.with_overrides([*shorthands, *(args.set or [])])
 
 
-def _drive_cells(args: argparse.Namespace, cells: list) -> None:
-    """fault-sweep: drive each cell whose report is missing or short."""
-    from tnt_plan.evaluate.loop import degradation
-    from tnt_plan.evaluate.loop.drive_cell import DriveCell, drive_cell
-    from tnt_plan.evaluate.report.drive_reports import load_report
-
-    planner = planner_config_of(args).to_dict()
-    weights = None if args.weights is None else str(args.weights)
-    for number, (lv, scenario, predictor) in enumerate(cells, 1):
-        path = degradation.report_path(args.work, scenario, predictor, lv.name)
-        cell = DriveCell(scenario, "mpc", predictor, weights, replace(lv.faults, seed=args.fault_seed), tracker=not args.no_tracker, planner=planner)
-        if path.exists():
-            held = load_report(path)
-            if DriveCell.identity_of(held) != cell.identity():
-                raise ValueError(f"{path} was driven with other settings (tracker, weights, faults or planner); give this sweep another --work")
-            if len(held["episodes"]) >= args.episodes:
-                continue
-        if not args.quiet:
-            print(f"[{number}/{len(cells)}] {scenario} MPC + {predictor}, {lv.name}", flush=True)
-        drive_cell(cell, args.episodes, args.seed, out=path, workers=args.workers, progress=False, engine=args.engine, address=args.address,
-                   command=_command())  # fmt: skip
-
-
 def _fault_sweep(args: argparse.Namespace) -> int:
     """Every (scenario, predictor, fault level) cell as a `drive --json` report in --work, then the table, goals and figure."""
     from tnt_plan.evaluate.loop import degradation
@@ -303,7 +279,9 @@ def _fault_sweep(args: argparse.Namespace) -> int:
     args.work.mkdir(parents=True, exist_ok=True)
     cells = [(lv, scenario, predictor) for lv in levels for scenario in args.scenarios for predictor in args.predictors]
     with engines.session(args.engine, args.workers, args.address):  # one Ray for every cell
-        _drive_cells(args, cells)
+        degradation.drive_sweep(cells, args.work, args.episodes, args.seed, planner=planner_config_of(args).to_dict(), fault_seed=args.fault_seed,
+                                tracker=not args.no_tracker, weights=None if args.weights is None else str(args.weights), workers=args.workers,
+                                engine=args.engine, address=args.address, quiet=args.quiet, command=_command())  # fmt: skip
     reports = [load_report(degradation.report_path(args.work, s, p, lv.name)) for lv, s, p in cells]
     print(degradation.degradation_table(reports))
     checks = degradation.goals(reports)

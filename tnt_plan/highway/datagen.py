@@ -45,8 +45,8 @@ def sample_traffic(scenario: str, rng: np.random.Generator, ranges: dict | None 
         with only the ``ranges`` given drawn on top: traffic that no training or validation episode drew
     """
     settings = find_scenario(scenario)
-    ranged = [name for name, s in SCENARIOS.items() if s.data_ranges is not None]
     if ranges and settings.data_ranges is None:
+        ranged = [name for name, s in SCENARIOS.items() if s.data_ranges is not None]
         raise ValueError(f"traffic ranges apply to {', '.join(ranged)} only, not {scenario!r}")
     if default:
         traffic = {"duration": settings.data_duration, "speed_spread": 0.0}

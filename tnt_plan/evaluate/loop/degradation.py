@@ -14,10 +14,12 @@ carry the goals of issue 13:
 from __future__ import annotations
 
 from collections.abc import Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
+from tnt_plan.evaluate.loop.drive_cell import DriveCell, drive_cell
 from tnt_plan.evaluate.loop.faults import FaultSettings
+from tnt_plan.evaluate.report.drive_reports import load_report
 
 
 @dataclass(frozen=True)
@@ -69,6 +71,25 @@ def level(name: str) -> FaultLevel:
 def report_path(work: Path, scenario: str, predictor: str, level_name: str) -> Path:
     """Where the cell's ``drive --json`` report goes."""
     return Path(work) / f"{scenario}_{predictor}_{level_name}.json"
+
+
+def drive_sweep(cells, work: Path, episodes: int, seed: int, *, planner: dict, fault_seed: int = 0, tracker: bool = True,
+                weights: str | None = None, workers: int = 1, engine: str = "local", address: str | None = None, quiet: bool = False,
+                command: str = "") -> None:  # fmt: skip
+    """Drive each (level, scenario, predictor) cell whose report in ``work`` is missing or short (``drive_cell``); a held
+    report of other settings is refused, so that one sweep's folder never mixes two."""
+    for number, (lv, scenario, predictor) in enumerate(cells, 1):
+        path = report_path(work, scenario, predictor, lv.name)
+        cell = DriveCell(scenario, "mpc", predictor, weights, replace(lv.faults, seed=fault_seed), tracker=tracker, planner=planner)
+        if path.exists():
+            held = load_report(path)
+            if DriveCell.identity_of(held) != cell.identity():
+                raise ValueError(f"{path} was driven with other settings (tracker, weights, faults or planner); give this sweep another --work")
+            if len(held["episodes"]) >= episodes:
+                continue
+        if not quiet:
+            print(f"[{number}/{len(cells)}] {scenario} MPC + {predictor}, {lv.name}", flush=True)
+        drive_cell(cell, episodes, seed, out=path, workers=workers, progress=False, engine=engine, address=address, command=command)
 
 
 def _cells(reports: Sequence[dict]) -> dict[tuple[str, str, str], dict]:

@@ -9,6 +9,7 @@ timings beside it (``drive_reports.timings_path``).
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import json
 import os
@@ -68,9 +69,13 @@ class DriveCell:
             object.__setattr__(self, "predictor", "none")
         object.__setattr__(self, "planner", PlannerConfig.from_dict(self.planner).to_dict())  # a bad config fails here, not in a worker
 
+    @functools.cached_property
+    def weights_sha256(self) -> str | None:
+        """The digest of the TNT weights the cell drives with (``weights_digest``; None without TNT), read once."""
+        return weights_digest(self.predictor if self.policy == "mpc" else None, self.weights)
+
     def identity(self) -> tuple:
-        return (self.scenario, self.policy, self.predictor, self.weights, weights_digest(self.predictor if self.policy == "mpc" else None, self.weights),
-                self.faults.to_dict(), self.tracker, self.planner)  # fmt: skip
+        return (self.scenario, self.policy, self.predictor, self.weights, self.weights_sha256, self.faults.to_dict(), self.tracker, self.planner)
 
     @staticmethod
     def identity_of(report: dict) -> tuple:
@@ -144,7 +149,7 @@ def drive_cell(
         "command": command,
         "machine": machine_summary(),
         "scenario": cell.scenario, "policy": cell.policy, "predictor": cell.predictor, "weights": cell.weights,
-        "weights_sha256": weights_digest(cell.predictor if cell.policy == "mpc" else None, cell.weights), "faults": cell.faults.to_dict(),
+        "weights_sha256": cell.weights_sha256, "faults": cell.faults.to_dict(),
         "tracker": cell.tracker, "max_branches": cell.planner["max_branches"], "risk": cell.planner["tree"]["risk"], "planner_config": cell.planner,
         "aggregate": aggregate(results), "episodes": results,
     }  # fmt: skip
