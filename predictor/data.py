@@ -1,14 +1,17 @@
 """Training sets: featurised (scene, agent, future) samples, cached on disk.
 
-The source of windows is the caller's (highway-env episodes, ETH/UCY, ...): this module takes any
-iterable of ``(scene, agent_id, future)`` with ``future`` (T, 2) in the world frame.
+``build_training_set`` takes any iterable of ``(scene, agent_id, future)`` with ``future`` (T, 2) in the
+world frame (highway-env episodes, ETH/UCY, ...). ``windows_training_set`` builds and caches one data
+folder's set from a window dataset (``tnt_plan.highway.dataset.WindowDataset``: ``folders``, ``files``,
+``select`` and ``dataset[i]`` with ``.scene``, ``.agent_id``, ``.future``, ``.scenario``); it is named by
+what it reads, not imported, since the predictor imports only the vocabulary.
 """
 
 from __future__ import annotations
 
 import hashlib
 import json
-from collections.abc import Iterable
+from collections.abc import Iterable, Iterator
 from dataclasses import dataclass, fields, replace
 from pathlib import Path
 
@@ -32,6 +35,7 @@ FEATURE_FIELDS = (
 # 2: lanes anchored to Lane.start; 3: shared polylines (context, poses), whole segments, reach; 4: candidate directions;
 # 5: candidate paths (predictor.branches)
 CACHE_VERSION = 5
+NOISE_SEED = 13  # the history noise of a window is drawn from (this, window index)
 
 
 @dataclass
@@ -120,3 +124,45 @@ def cached_training_set(path: Path, build) -> TrainingSet:
             path.unlink()  # an unreadable cache is rebuilt, never trusted
     build().save(path)
     return TrainingSet.load(path)  # as a rerun reads it (float16 polylines): the first run and a rerun score the same
+
+
+def noisy_windows(dataset, indices: np.ndarray, noise: float) -> Iterator[tuple[Scene, object]]:
+    """(scene, window) of the selected windows, each history perturbed by ``noise`` [m] (the same draw for a
+    window whoever reads it: training, eval-pred and its baselines)."""
+    for index in indices:
+        window = dataset[int(index)]
+        yield perturb_history(window.scene, noise, np.random.default_rng([NOISE_SEED, int(index)])), window
+
+
+def windows_training_set(dataset, config: TNTConfig, stride: int, max_windows: int | None = None, progress: bool = True, noise: float = 0.0) -> TrainingSet:
+    """The featurised windows of one data folder's dataset, cached in that folder.
+
+    :param dataset: one folder's windows, cut as ``config`` reads them (``WindowDataset.for_predictor``)
+    :param noise: sigma [m] of the position noise on the windows' histories (``perturb_history``):
+        ``config.history_noise`` for training with augmentation, a test level for evaluation
+    """
+    if len(dataset.folders) != 1:
+        raise ValueError(f"a training set is cached per data folder; got {len(dataset.folders)} folders")
+    if (dataset.agent_range, dataset.lane_range) != (config.agent_range, config.scene_radius):
+        raise ValueError(
+            f"the windows are cut at agent_range {dataset.agent_range} m, lane_range {dataset.lane_range} m; the model reads "
+            f"{config.agent_range} m and {config.scene_radius} m (WindowDataset.for_predictor)"
+        )
+    folder = dataset.folders[0]
+    indices = dataset.select(stride, max_windows)
+    extra = {"noise": noise} if noise else {}  # clean sets keep their cache names
+    key = cache_key(config, stride=stride, max_windows=max_windows, files=len(dataset.files), windows=len(dataset), **extra)
+    label = str(dataset[int(indices[0])].scenario) if len(indices) else folder.name
+
+    def windows():
+        for scene, window in noisy_windows(dataset, indices, noise):
+            yield scene, window.agent_id, window.future
+
+    return cached_training_set(
+        folder / f"tnt_features_{key}.npz", lambda: build_training_set(windows(), config, label=label, total=len(indices), progress=progress)
+    )
+
+
+def training_set(datasets: Iterable, config: TNTConfig, stride: int, max_windows: int | None = None, progress: bool = True, noise: float = 0.0) -> TrainingSet:
+    """``windows_training_set`` of each folder's dataset, concatenated."""
+    return TrainingSet.concatenate([windows_training_set(d, config, stride, max_windows, progress, noise) for d in datasets])

@@ -17,7 +17,7 @@ import numpy as np
 
 from predictor.metrics import calibration_summary, prediction_metrics
 from predictor.tnt import TNT
-from tnt_plan.evaluate.prediction.baselines import ConstantVelocity
+from tnt_plan.forecast import ConstantVelocity
 from tnt_plan.evaluate.prediction.open_loop import forecast_calibration, live_forecasts
 from tnt_plan.io import write_json
 

@@ -19,7 +19,7 @@ import numpy as np
 from predictor.metrics import MISS_THRESHOLD, prediction_metrics
 from predictor.tnt import TNT
 from predictor.train import run_inference
-from tnt_plan.evaluate.prediction.open_loop import folder_training_set, selected_windows
+from predictor.data import windows_training_set
 from tnt_plan.highway.dataset import WindowDataset
 from tnt_plan.io import write_json
 
@@ -27,11 +27,11 @@ from tnt_plan.io import write_json
 def per_window(weights: str, folder: Path, stride: int) -> tuple[np.ndarray, np.ndarray]:
     """minFDE_K of every window and the episode (file number) each comes from."""
     model = TNT.load(weights)
-    data = folder_training_set(folder, model.config, stride=stride, progress=False)
+    data = windows_training_set(WindowDataset.for_predictor(folder, model.config), model.config, stride=stride, progress=False)
     trajectories, _ = run_inference(model, data).final()
     fde = prediction_metrics(trajectories, data.futures)["per_fde"]
-    dataset = WindowDataset(folder, agent_range=model.config.agent_range, lane_range=model.config.scene_radius)
-    episode = np.array([dataset.locate(int(i))[0] for i in selected_windows(dataset, stride, None)])
+    dataset = WindowDataset.for_predictor(folder, model.config)
+    episode = np.array([dataset.locate(int(i))[0] for i in dataset.select(stride, None)])
     return np.asarray(fde, dtype=float), episode
 
 

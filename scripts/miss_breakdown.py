@@ -22,7 +22,8 @@ import numpy as np
 from predictor.inference import infer, to_tensors
 from predictor.metrics import MISS_THRESHOLD, displacement_errors
 from predictor.tnt import TNT
-from tnt_plan.evaluate.prediction.open_loop import folder_training_set
+from predictor.data import windows_training_set
+from tnt_plan.highway.dataset import WindowDataset
 
 def nearest(points: np.ndarray, valid: np.ndarray, truth: np.ndarray) -> np.ndarray:
     """(S,) distance from each truth (S, 2) to the nearest valid point (S, P, 2)."""
@@ -39,7 +40,7 @@ def main() -> None:
     model = TNT.load(args.weights)
     model.net.eval()
     for folder in args.data:
-        data = folder_training_set(Path(folder), model.config, stride=5, max_windows=20000, progress=False)
+        data = windows_training_set(WindowDataset.for_predictor(Path(folder), model.config), model.config, stride=5, max_windows=20000, progress=False)
         truth = data.futures[:, -1]
         stages, offsets, mass = [], [], []
         for start in range(0, len(data), 256):

@@ -23,7 +23,8 @@ from predictor.metrics import prediction_metrics
 from predictor.selection import select_trajectories
 from predictor.tnt import TNT
 from predictor.train import run_inference
-from tnt_plan.evaluate.prediction.open_loop import folder_training_set
+from predictor.data import windows_training_set
+from tnt_plan.highway.dataset import WindowDataset
 from tnt_plan.io import write_json
 
 THRESHOLDS = (0.0, 1.0, 2.0, 4.0, 6.0, 9.0, 12.0, 16.0, 25.0)  # m^2 of D
@@ -45,7 +46,7 @@ def main() -> None:
     k = model.config.num_modes
     report = {"weights": args.weights, "num_modes": k, "folders": {}}
     for folder in args.data:
-        data = folder_training_set(Path(folder), model.config, stride=5, max_windows=20000, progress=False)
+        data = windows_training_set(WindowDataset.for_predictor(Path(folder), model.config), model.config, stride=5, max_windows=20000, progress=False)
         stages = run_inference(model, data)
         rows = {}
         for weight in args.target_weights:

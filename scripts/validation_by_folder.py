@@ -15,7 +15,8 @@ from pathlib import Path
 from predictor.data import TrainingSet
 from predictor.tnt import TNT
 from predictor.train import evaluate
-from tnt_plan.evaluate.prediction.open_loop import folder_training_set
+from predictor.data import windows_training_set
+from tnt_plan.highway.dataset import WindowDataset
 from tnt_plan.io import write_json
 
 
@@ -28,7 +29,7 @@ def main() -> None:
     report = {}
     for weights in args.weights:
         model = TNT(weights)
-        sets = {folder: folder_training_set(Path(folder), model.config, stride=5, max_windows=20000, progress=False) for folder in args.data}
+        sets = {folder: windows_training_set(WindowDataset.for_predictor(Path(folder), model.config), model.config, stride=5, max_windows=20000, progress=False) for folder in args.data}
         rows = {folder: evaluate(model, data) for folder, data in sets.items()}
         rows["all"] = evaluate(model, TrainingSet.concatenate(list(sets.values())))
         report[weights] = rows

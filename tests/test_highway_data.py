@@ -167,3 +167,29 @@ def test_a_resumed_folder_of_another_format_is_refused(merge_data, tmp_path):
     with pytest.raises(ValueError, match="format 3, not 4; regenerate"):
         generate("merge", episodes=2, seed=7, out=tmp_path, workers=1, progress=False, duration=5.0)
     assert not list(tmp_path.glob("episode_*")), "nothing is written next to the older files"
+
+
+def test_select_keeps_the_stride_and_a_seeded_subset(merge_data):
+    folder = merge_data[0]
+    dataset = WindowDataset(folder)
+    every_fifth = dataset.select(5, None)
+    np.testing.assert_array_equal(every_fifth, dataset.indices(5))
+    subset = dataset.select(5, 7, seed=1)
+    assert len(subset) == 7 and np.all(np.diff(subset) > 0) and set(subset) <= set(every_fifth)
+    np.testing.assert_array_equal(subset, dataset.select(5, 7, seed=1))
+    assert not np.array_equal(subset, dataset.select(5, 7, seed=2))
+
+
+def test_a_training_set_is_built_from_windows_cut_as_the_model_reads_them(merge_data):
+    folder = merge_data[0]
+    from predictor.config import TNTConfig
+    from predictor.data import windows_training_set
+
+    config = TNTConfig()
+    with pytest.raises(ValueError, match="agent_range 10.0 m.*WindowDataset.for_predictor"):
+        windows_training_set(WindowDataset(folder, agent_range=10.0), config, stride=10, progress=False)
+    with pytest.raises(ValueError, match="cached per data folder; got 2"):
+        windows_training_set(WindowDataset(folder, folder, agent_range=config.agent_range, lane_range=config.scene_radius), config, 10)
+    dataset = WindowDataset.for_predictor(folder, config)
+    data = windows_training_set(dataset, config, stride=10, max_windows=4, progress=False)
+    assert len(data) == 4 and set(data.labels) == {"merge"}

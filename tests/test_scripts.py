@@ -14,7 +14,8 @@ from predictor import TNTConfig
 from predictor.tnt import TNT
 from predictor.train import evaluate
 from test_kill_resume import tnt_plan
-from tnt_plan.evaluate.prediction.open_loop import folder_training_set
+from predictor.data import windows_training_set
+from tnt_plan.highway.dataset import WindowDataset
 
 SCRIPTS = Path(__file__).resolve().parents[1] / "scripts"
 
@@ -40,7 +41,7 @@ def test_validation_by_folder_reports_trainings_own_figures(folder_and_weights, 
     script("validation_by_folder.py", "--weights", weights, "--data", folder, "--json", out)
     rows = json.loads(out.read_text())[str(weights)]
     model = TNT(weights)
-    expected = evaluate(model, folder_training_set(folder, model.config, stride=5, max_windows=20000, progress=False))
+    expected = evaluate(model, windows_training_set(WindowDataset.for_predictor(folder, model.config), model.config, stride=5, max_windows=20000, progress=False))
     assert set(rows) == {str(folder), "all"}
     for key in ("min_fde_k6", "miss_rate_k6", "min_fde_k1"):
         assert rows[str(folder)][key] == pytest.approx(expected[key]) and rows["all"][key] == pytest.approx(expected[key])
@@ -54,7 +55,7 @@ def test_nms_sweep_at_the_models_own_threshold_gives_trainings_figures(folder_an
     script("nms_sweep.py", "--weights", weights, "--data", folder, "--thresholds", "0", own, "--json", out)
     rows = json.loads(out.read_text())["folders"][str(folder)]["thresholds"]
     assert set(rows) == {"0.0", str(float(own))}
-    expected = evaluate(model, folder_training_set(folder, model.config, stride=5, max_windows=20000, progress=False))
+    expected = evaluate(model, windows_training_set(WindowDataset.for_predictor(folder, model.config), model.config, stride=5, max_windows=20000, progress=False))
     assert rows[str(float(own))]["min_fde"] == pytest.approx(expected["min_fde_k6"])
     assert rows[str(float(own))]["miss_rate"] == pytest.approx(expected["miss_rate_k6"])
     command = [sys.executable, str(SCRIPTS / "nms_sweep.py"), "--weights", weights, "--data", folder, "--thresholds", "-1"]
@@ -79,7 +80,7 @@ def test_episode_bootstrap_of_a_file_against_itself_is_zero(folder_and_weights, 
     script("episode_bootstrap.py", "--weights", weights, weights, "--data", folder, "--samples", "50", "--json", out)
     report = json.loads(out.read_text())
     model = TNT(weights)
-    assert report["windows"] == len(folder_training_set(folder, model.config, stride=10, progress=False))
+    assert report["windows"] == len(windows_training_set(WindowDataset.for_predictor(folder, model.config), model.config, stride=10, progress=False))
     assert report["min_fde_difference"] == 0 and report["min_fde_interval"] == [0, 0]
     assert report["miss_rate_difference_points"] == 0 and report["miss_rate_interval_points"] == [0, 0]
 

@@ -80,8 +80,9 @@ def _train(args: argparse.Namespace) -> int:
     if args.nproc is not None:
         return _launch_torchrun(args)
     from predictor.config import TNTConfig
+    from predictor.data import training_set
     from predictor.train import train_under_launcher
-    from tnt_plan.evaluate.prediction.open_loop import training_set
+    from tnt_plan.highway.dataset import WindowDataset
 
     overrides = {k: v for k, v in (("batch_size", args.batch_size), ("learning_rate", args.lr), ("epochs", args.epochs), ("encoder", args.encoder),
                                    ("history_noise", args.history_noise), ("lr_schedule", args.lr_schedule),
@@ -93,8 +94,11 @@ def _train(args: argparse.Namespace) -> int:
     config = TNTConfig(**overrides)
 
     def make_sets(progress: bool):
-        return (training_set(args.data, config, args.stride, args.max_windows, progress=progress, noise=config.history_noise),
-                training_set(args.val, config, args.stride, args.max_windows, progress=progress))  # clean: the model is chosen on clean data  # fmt: skip
+        def windows(folders):
+            return [WindowDataset.for_predictor(folder, config) for folder in folders]
+
+        return (training_set(windows(args.data), config, args.stride, args.max_windows, progress=progress, noise=config.history_noise),
+                training_set(windows(args.val), config, args.stride, args.max_windows, progress=progress))  # clean: the model is chosen on clean data  # fmt: skip
 
     result = train_under_launcher(make_sets, args.out, config, device=args.device, threads=args.threads, seed=args.seed, max_minutes=args.max_minutes,
                                   quiet=args.quiet, log=lambda line: print(line, flush=True))  # fmt: skip

@@ -125,6 +125,13 @@ class Predictor(Protocol):
         ...
 
 
+def forecast_agents(scene: Scene, agent_ids: Sequence[int] | None) -> list[int]:
+    """The agents asked about: every agent but the ego when none are named."""
+    if agent_ids is None:
+        return [int(a) for a in scene.agent_ids if a != scene.ego_id]
+    return [int(a) for a in agent_ids]
+
+
 class ConstantVelocity:
     """One mode: the current velocity held for the whole horizon. The simplest ``Predictor``: the
     baseline every other is measured against, and the planner's fallback when its predictor fails.
@@ -141,12 +148,24 @@ class ConstantVelocity:
         self.horizon, self.dt, self.acceleration_std = horizon, dt, acceleration_std
 
     def predict(self, scene: Scene, agent_ids: Sequence[int] | None = None) -> dict[int, AgentForecast]:
-        if agent_ids is None:
-            agent_ids = [a for a in scene.agent_ids.tolist() if a != scene.ego_id]
         steps = np.arange(1, self.horizon + 1)[:, None] * self.dt
         std = np.repeat(0.5 * self.acceleration_std * steps**2, 2, axis=1)[None]  # (1, T, 2)
         result = {}
-        for agent in agent_ids:
-            state = scene.current(int(agent))
-            result[int(agent)] = AgentForecast(int(agent), (state[:2] + steps * state[2:4])[None], np.ones(1), self.dt, position_std=std)
+        for agent in forecast_agents(scene, agent_ids):
+            state = scene.current(agent)
+            result[agent] = AgentForecast(agent, (state[:2] + steps * state[2:4])[None], np.ones(1), self.dt, position_std=std)
         return result
+
+
+class Static:
+    """One mode: every vehicle held where it is (the planner's "none" predictor)."""
+
+    def __init__(self, horizon: int = FUTURE_STEPS, dt: float = DT):
+        self.horizon, self.dt = horizon, dt
+
+    def predict(self, scene: Scene, agent_ids: Sequence[int] | None = None) -> dict[int, AgentForecast]:
+        return {
+            agent: AgentForecast(agent, np.repeat(scene.current(agent)[None, None, :2], self.horizon, axis=1), np.ones(1), self.dt)
+            for agent in forecast_agents(scene, agent_ids)
+        }
+

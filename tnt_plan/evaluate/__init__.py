@@ -1,1 +1,1 @@
-"""Closed-loop and open-loop evaluation: baselines, metrics, reports."""
+"""Closed-loop and open-loop evaluation: runners, metrics, benchmarks, reports."""

@@ -130,12 +130,18 @@ class WindowDataset:
     def __init__(self, *folders: str | Path, agent_range: float = 60.0, lane_range: float = LANE_RANGE, cache_episodes: int = 4):
         if not folders:
             raise ValueError("WindowDataset needs at least one data folder")
+        self.folders = tuple(Path(folder) for folder in folders)
         self.files = [path for folder in folders for path in episode_files(folder)]
         self.agent_range = agent_range
         self.lane_range = lane_range
         self._windows = [_read(path, ("windows",))["windows"] for path in self.files]
         self._starts = np.concatenate([[0], np.cumsum([len(w) for w in self._windows])]).astype(np.int64)
         self._load = lru_cache(maxsize=cache_episodes)(self._load_uncached)
+
+    @classmethod
+    def for_predictor(cls, folder: str | Path, config) -> WindowDataset:
+        """One folder's windows cut as a predictor with this config reads them (its ``agent_range`` and ``scene_radius``)."""
+        return cls(folder, agent_range=config.agent_range, lane_range=config.scene_radius)
 
     def __len__(self) -> int:
         return int(self._starts[-1])
@@ -149,6 +155,13 @@ class WindowDataset:
         if stride < 1:
             raise ValueError(f"stride must be >= 1, got {stride}")
         return np.concatenate([start + np.flatnonzero(w[:, 1] % stride == 0) for start, w in zip(self._starts, self._windows)])
+
+    def select(self, stride: int, max_windows: int | None, seed: int = 0) -> np.ndarray:
+        """Windows whose step is a multiple of ``stride``, at most ``max_windows`` of them (a seeded subset)."""
+        indices = self.indices(stride)
+        if max_windows is not None and len(indices) > max_windows:
+            indices = np.sort(np.random.default_rng(seed).choice(indices, max_windows, replace=False))
+        return indices
 
     def locate(self, index: int) -> tuple[int, int]:
         """(file number, window row) of global window ``index``."""

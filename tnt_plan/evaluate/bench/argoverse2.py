@@ -12,7 +12,7 @@ import numpy as np
 
 from predictor.metrics import prediction_metrics
 from tnt_plan.datasets.argoverse2 import load_scenario, scenario_folders
-from tnt_plan.evaluate.prediction.baselines import ConstantVelocity
+from tnt_plan.forecast import ConstantVelocity
 
 
 def av2_domain_gap(root: str | Path, model) -> dict:

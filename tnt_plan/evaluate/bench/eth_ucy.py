@@ -19,7 +19,7 @@ from predictor.metrics import prediction_metrics
 from predictor.train import run_inference, train
 from predictor.tnt import TNT, WEIGHTS_DIR
 from tnt_plan.datasets.eth_ucy import DT, FUTURE_STEPS, HISTORY_STEPS, SPLITS, Windows, test_windows, train_val_windows
-from tnt_plan.evaluate.prediction.baselines import ConstantVelocity
+from tnt_plan.forecast import ConstantVelocity
 from tnt_plan.io import write_atomic, write_json
 
 ETH_UCY_CONFIG = TNTConfig(

@@ -7,7 +7,7 @@ import time
 
 import numpy as np
 
-from tnt_plan.evaluate.prediction.baselines import ConstantVelocity
+from tnt_plan.forecast import ConstantVelocity
 from tnt_plan.evaluate.timing import machine_summary, time_calls
 from tnt_plan.highway import SceneRecorder, make_env
 

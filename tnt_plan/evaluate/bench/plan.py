@@ -284,7 +284,7 @@ def plan_latency(
 
 def closed_loop_latency(steps: int = 200, seeds=(1000, 1001)) -> dict:
     """``plan`` without prediction in the scoreboard's highway with constant-velocity forecasts."""
-    from tnt_plan.evaluate.prediction.baselines import ConstantVelocity
+    from tnt_plan.forecast import ConstantVelocity
     from tnt_plan.evaluate.loop.closed_loop import OBSERVATION
     from tnt_plan.highway import Driver, drive_seeds, find_scenario
 

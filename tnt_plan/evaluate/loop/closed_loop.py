@@ -15,12 +15,14 @@ import numpy as np
 from highway_env.envs.exit_env import ExitEnv
 from tqdm import tqdm
 
+from tnt_plan.forecast import ConstantVelocity, Static
 from tnt_plan.engines import run_jobs
 from tnt_plan.evaluate.loop.collisions import CollisionMonitor
 from tnt_plan.evaluate.loop.metrics import driving_metrics
 from tnt_plan.evaluate.loop.faults import Faults, FaultSettings
 from tnt_plan.evaluate.report.video import check_explain, draw_frame, save_frame, save_video
 from tnt_plan.highway import DT, EGO_ID, Driver, SceneRecorder, find_scenario, hand_ego_to_idm, make_env
+from tnt_plan.highway.oracle import Oracle
 from tnt_plan.tracking import Tracker
 
 PREDICTORS = ("tnt", "cv", "oracle", "none")
@@ -59,8 +61,6 @@ def tnt_weights_file(weights: str | Path | None) -> Path:
 
 
 def make_predictor(name: str, weights: str | bytes | None = None):
-    from tnt_plan.evaluate.prediction.baselines import ConstantVelocity, Oracle, Static
-
     if name == "tnt":
         from predictor.tnt import TNT
 

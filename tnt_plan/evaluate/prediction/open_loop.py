@@ -19,73 +19,28 @@ import numpy as np
 from tqdm import tqdm
 
 from predictor.config import TNTConfig
-from predictor.data import TrainingSet, build_training_set, cache_key, cached_training_set, perturb_history
+from predictor.data import noisy_windows, windows_training_set
 from predictor.metrics import calibration_samples, calibration_summary, pool_calibration, prediction_metrics, summarize
 from predictor.train import run_inference
 from predictor.tnt import TNT
 from tnt_plan.engines import run_jobs
-from tnt_plan.evaluate.prediction.baselines import ConstantSpeedLane, ConstantVelocity
+from tnt_plan.evaluate.prediction.constant_speed_lane import ConstantSpeedLane
+from tnt_plan.forecast import ConstantVelocity
 from tnt_plan.highway import DT, EGO_ID, SceneRecorder
 from tnt_plan.highway.datagen import start_episode
 from tnt_plan.highway.dataset import WindowDataset
 
 MANEUVER_CV_FDE = 1.0  # m: a window whose constant-velocity FDE exceeds this is "maneuvering"
 FAR = 1e6  # stands in for a padded target, so it never wins a min
-NOISE_SEED = 13  # the history noise of a window is drawn from (this, window index)
-
-
-def selected_windows(dataset: WindowDataset, stride: int, max_windows: int | None, seed: int = 0) -> np.ndarray:
-    """Windows whose step is a multiple of ``stride``, at most ``max_windows`` of them (a seeded subset)."""
-    indices = dataset.indices(stride)
-    if max_windows is not None and len(indices) > max_windows:
-        indices = np.sort(np.random.default_rng(seed).choice(indices, max_windows, replace=False))
-    return indices
-
-
-def _windows(dataset: WindowDataset, indices: np.ndarray, noise: float):
-    """The selected windows, their histories perturbed by ``noise`` [m] (the same draw for a window whoever reads it)."""
-    for index in indices:
-        window = dataset[int(index)]
-        yield perturb_history(window.scene, noise, np.random.default_rng([NOISE_SEED, int(index)])), window
-
-
-def folder_training_set(
-    folder: Path, config: TNTConfig, stride: int, max_windows: int | None = None, progress: bool = True, noise: float = 0.0
-) -> TrainingSet:
-    """The featurised windows of one data folder, cached in that folder.
-
-    :param noise: sigma [m] of the position noise on the windows' histories (``perturb_history``):
-        ``config.history_noise`` for training with augmentation, a test level for evaluation
-    """
-    folder = Path(folder)
-    dataset = WindowDataset(folder, agent_range=config.agent_range, lane_range=config.scene_radius)
-    indices = selected_windows(dataset, stride, max_windows)
-    extra = {"noise": noise} if noise else {}  # clean sets keep their cache names
-    key = cache_key(config, stride=stride, max_windows=max_windows, files=len(dataset.files), windows=len(dataset), **extra)
-    label = str(dataset[int(indices[0])].scenario) if len(indices) else folder.name
-
-    def windows():
-        for scene, window in _windows(dataset, indices, noise):
-            yield scene, window.agent_id, window.future
-
-    return cached_training_set(
-        folder / f"tnt_features_{key}.npz", lambda: build_training_set(windows(), config, label=label, total=len(indices), progress=progress)
-    )
-
-
-def training_set(
-    folders: list[Path], config: TNTConfig, stride: int, max_windows: int | None = None, progress: bool = True, noise: float = 0.0
-) -> TrainingSet:
-    return TrainingSet.concatenate([folder_training_set(f, config, stride, max_windows, progress, noise) for f in folders])
 
 
 def _baseline_predictions(folder: Path, config: TNTConfig, stride: int, max_windows: int | None, progress: bool, noise: float = 0.0):
     """Constant-velocity and constant-speed-lane predictions (world frame) from the same (noisy) windows, and the true futures."""
-    dataset = WindowDataset(folder, agent_range=config.agent_range, lane_range=config.scene_radius)
+    dataset = WindowDataset.for_predictor(folder, config)
     cv, lane = ConstantVelocity(config.future_steps, config.dt), ConstantSpeedLane(config.future_steps, config.dt)
     futures, cv_paths, lane_paths = [], [], []
-    indices = selected_windows(dataset, stride, max_windows)
-    for scene, window in tqdm(_windows(dataset, indices, noise), total=len(indices), desc=f"baselines {Path(folder).name}", disable=not progress):
+    indices = dataset.select(stride, max_windows)
+    for scene, window in tqdm(noisy_windows(dataset, indices, noise), total=len(indices), desc=f"baselines {Path(folder).name}", disable=not progress):
         futures.append(window.future)
         cv_paths.append(cv.predict(scene, [window.agent_id])[window.agent_id].trajectories)
         lane_paths.append(lane.predict(scene, [window.agent_id])[window.agent_id].trajectories)
@@ -135,7 +90,7 @@ def _shard_errors(shard: _Shard, weights: bytes) -> dict:
     config = model.config
     k, m = config.num_modes, config.num_targets
     folder, stride, max_windows, noise, progress = shard.folder, shard.stride, shard.max_windows, shard.noise, shard.progress
-    data = folder_training_set(folder, config, stride, max_windows, progress, noise)
+    data = windows_training_set(WindowDataset.for_predictor(folder, config), config, stride, max_windows, progress, noise)
     futures_world, cv_paths, lane_paths = _baseline_predictions(folder, config, stride, max_windows, progress, noise)
     clean_cv = _baseline_predictions(folder, config, stride, max_windows, progress)[1] if noise else cv_paths
     truth = data.futures.astype(float)
