@@ -47,32 +47,33 @@ class TNTConfig:
     target_head: str = "shared"  # "separate": the paper's two MLPs for score and offset; "shared": one MLP for both (models/tnt_net.py)
     # True: stage 1 also reads each lane candidate's direction (cos, sin of the lane's heading in the agent frame;
     # zero for a grid cell). On a ring the heading tells how far round a candidate lies, which an MLP of x and y
-    # resolves poorly: trained so, the roundabout's test minFDE_6 halved, but the highway's rose by 15 % (BENCHMARKS.md),
+    # resolves poorly: trained so, the roundabout's test minFDE_6 halved, but the highway's rose by 15 % (docs/results/eval_heading/),
     # so the paper's position alone stays the default.
     candidate_heading: bool = False
     # True (needs candidate_heading): stage 1 also reads how far along its path each lane candidate lies beyond what
     # the agent covers at its current speed: the length of the circular arc from the agent, tangent to its heading, to
     # the candidate, tangent to the lane there (models/tnt_net.py, path_residual), minus speed x horizon. On a ring that
     # arc is exact; an MLP of x, y and the heading would have to learn it. Trained so, minFDE_6 fell, but the merge
-    # (a lane change is no single arc) and the highway's miss rate got worse (BENCHMARKS.md), so it is off.
+    # (a lane change is no single arc) and the highway's miss rate got worse (docs/results/eval_path/), so it is off.
     candidate_path: bool = False
 
     # Stage 3: scoring and selection (paper: alpha = 0.01, K = 6).
     num_modes: int = 6  # K
     # alpha, with D in m^2. 1 m^2 validated better (0.881 against 0.935 m) but drove worse on the
-    # highway, so the paper's 0.01 stays (BENCHMARKS.md).
+    # highway, so the paper's 0.01 stays (docs/results/eval_alpha1/, drive_alpha1/).
     score_temperature: float = 0.01
     # m^2 of D: a trajectory is kept if D > 9 m^2 (3 m apart at some step) from all kept. The paper gives
-    # no value; 9 was chosen on the validation split among 0-25 (BENCHMARKS.md): at 4 the six modes
+    # no value; 9 was chosen on the validation split among 0-25 (docs/results/nms_sweep_val.json): at 4 the six modes
     # crowd round the likeliest lane and miss the roundabout's other exits.
     nms_threshold: float = 9.0
     # a: stage 3 ranks and weighs the M trajectories by phi x p_target^a, renormalised (p_target: stage 1's
     # probability of the target each ends at). The paper's phi alone is a = 0. With sharp stage-1 heatmaps
-    # (candidate_path) a = 1 validated far better at the roundabout and the intersection (BENCHMARKS.md).
+    # (candidate_path) a = 1 validated far better at the roundabout and the intersection
+    # (docs/results/nms_sweep_val_target_weight_path.json).
     target_weight: float = 0.0
     # True: stage 3 also reads log p_target of each trajectory's target (stage 1's probability, no gradient), so
     # the scorer learns how far to trust stage 1 instead of a fixed a. Trained so with candidate_path, the merge
-    # came back but the highway got worse (BENCHMARKS.md), so the paper's g(s_F, x) of the trajectory and the
+    # came back but the highway got worse (docs/results/nms_sweep_val_path_score.json), so the paper's g(s_F, x) of the trajectory and the
     # context alone stays the default.
     score_target_probability: bool = False
     # "branch": before a second mode goes to one branch of the lane graph, every branch holding at least
@@ -80,12 +81,12 @@ class TNTConfig:
     # modes 3 m apart, which six speeds along one roundabout exit also are, so a planner was sure of one exit of three.
     selection: str = "branch"
     # The stage-1 mass a branch needs to be covered. 0.05 (chosen on the validation seeds among 0.02-0.2,
-    # BENCHMARKS.md): a way out that stage 1 gives one chance in twenty is one a planner must see.
+    # docs/results/branch_sweep_val.json): a way out that stage 1 gives one chance in twenty is one a planner must see.
     branch_mass: float = 0.05
     # T: the K mode probabilities are p^(1/T), renormalised (temperature scaling, Guo et al. 2017); fitted on live
     # validation scenes so that the worst scenario's calibration error is least (``tnt-plan calibrate``): the planner
     # weighs every mode by its probability in every scenario. 1: the scores as trained (over-confident but on the
-    # highway, BENCHMARKS.md).
+    # highway: docs/results/calibration_val.json).
     mode_temperature: float = 1.0
 
     # Training (paper: 0.1 / 1.0 / 0.1, Adam, lr 1e-3, batch 128, ~50 epochs).
@@ -96,7 +97,7 @@ class TNTConfig:
     # The paper gives no schedule. "cosine": the rate falls along half a cosine from learning_rate to
     # lr_min_factor times it over the run's epochs, batch by batch; validation at 1e-3 jumps by 0.1-0.2 m
     # between epochs, and a plateau rule keyed on it kept the rate high for most of a 55 min budget
-    # (BENCHMARKS.md). "plateau": multiply the rate by lr_decay when validation minFDE_K has not
+    # (docs/figures/learning_curve_plateau.png). "plateau": multiply the rate by lr_decay when validation minFDE_K has not
     # improved for more than lr_patience epochs (the weights before issue 11's second training).
     lr_schedule: str = "cosine"
     lr_min_factor: float = 0.01
