@@ -37,6 +37,15 @@ _SHIPPED = object()
 RUNTIMES = ("onnx", "torch")
 
 
+def _load_failure(source: Path | io.BytesIO) -> str:
+    """Why a weights file did not load, in a few words."""
+    if isinstance(source, io.BytesIO):
+        source.seek(0)
+    if not zipfile.is_zipfile(source):
+        return "not a torch archive (truncated, damaged or another kind of file)"
+    return "a torch archive that does not hold plain tensors and values (damaged, or saved by other code)"
+
+
 def read_weights(path: str | Path | bytes) -> tuple[TNTConfig, dict, PositionErrors | None]:
     """Config, state dict and position errors (if the file has them) from a weights file (or its bytes, as a Ray task
     gets them from the object store); ValueError if it is missing, corrupt or not ours."""
@@ -49,7 +58,8 @@ def read_weights(path: str | Path | bytes) -> tuple[TNTConfig, dict, PositionErr
     try:
         payload = torch.load(source, map_location="cpu", weights_only=True)
     except (RuntimeError, pickle.UnpicklingError, zipfile.BadZipFile, EOFError, OSError, ValueError) as error:
-        raise ValueError(f"weights file {path} is corrupt or not a torch file ({error})") from error
+        # torch's own message advises weights_only=False, which is unsafe and no help for a damaged file
+        raise ValueError(f"weights file {path} is corrupt or not a tnt-plan weights file: {_load_failure(source)}") from error
     if not isinstance(payload, dict) or payload.get("format") != FILE_FORMAT:
         raise ValueError(f"weights file {path} is not a tnt-plan TNT weights file")
     config = payload.get("config")

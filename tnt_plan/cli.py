@@ -623,6 +623,9 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+RESUMABLE = ("generate", "train", "drive", "fault-sweep")  # commands that keep finished work and pick it up again
+
+
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else list(argv)
     args = build_parser().parse_args(argv)
@@ -633,6 +636,10 @@ def main(argv: list[str] | None = None) -> int:
         message = " ".join(str(error).split())  # one line, whatever the message held (a library's own text may not)
         print(f"tnt-plan {args.command}: error: {message}", file=sys.stderr)
         return 2
+    except KeyboardInterrupt:
+        then = "; the same command resumes where it stopped" if args.command in RESUMABLE else ""
+        print(f"\ntnt-plan {args.command}: interrupted{then}", file=sys.stderr)
+        return 130  # 128 + SIGINT, as a shell reports it
 
 
 if __name__ == "__main__":

@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import multiprocessing
 import os
+import signal
 from collections.abc import Callable, Iterable, Iterator
 from contextlib import contextmanager
 from typing import Any
@@ -78,12 +79,18 @@ def _call(payload):
     return _apply(*payload)
 
 
+def _leave_interrupt_to_parent() -> None:
+    """Ctrl-C reaches the whole process group; the parent stops the pool and says so once, so the
+    workers ignore it rather than each printing a traceback."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+
+
 def _local_jobs(fn, jobs, shared, workers):
     payloads = [(fn, job, shared) for job in jobs]
     if workers == 1:
         yield from map(_call, payloads)
         return
-    pool = multiprocessing.get_context("spawn").Pool(workers)
+    pool = multiprocessing.get_context("spawn").Pool(workers, initializer=_leave_interrupt_to_parent)
     try:
         yield from pool.imap_unordered(_call, payloads)
     finally:

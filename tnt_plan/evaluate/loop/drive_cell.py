@@ -12,7 +12,6 @@ from __future__ import annotations
 import functools
 import hashlib
 import json
-import os
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -28,7 +27,11 @@ def weights_digest(predictor: str | None, weights: str | Path | None) -> str | N
     so that a report says which model drove it and is never extended with another's episodes."""
     if predictor != "tnt":
         return None
-    return hashlib.sha256(tnt_weights_file(weights).read_bytes()).hexdigest()[:16]
+    from predictor.tnt import read_weights
+
+    path = tnt_weights_file(weights)
+    read_weights(path)  # a corrupt file is refused before the first episode, not in every worker
+    return hashlib.sha256(path.read_bytes()).hexdigest()[:16]
 
 
 def recorded_planner_config(report: dict) -> dict:
@@ -107,6 +110,14 @@ def resume_partial(partial: Path) -> dict[int, dict]:
     return records
 
 
+def _append_line(path: Path, line: str) -> None:
+    """One finished episode onto OUT.partial, made with its folder on the first: a run that fails before
+    its first episode leaves nothing behind, and one that fails after leaves what it finished."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with open(path, "a") as sink:
+        sink.write(line + "\n")
+
+
 def drive_cell(
     cell: DriveCell, episodes: int, seed: int, *, out: Path | None = None, workers: int = 1, video: Path | None = None, video_format: str = "gif",
     progress: bool = True, engine: str = "local", address: str | None = None, command: str = "", on_resume=None,
@@ -119,6 +130,7 @@ def drive_cell(
     """
     if episodes < 1:
         raise ValueError(f"episodes must be >= 1, got {episodes}")
+    digest = cell.weights_sha256  # reads and checks the weights before the first episode
     tasks = [
         EpisodeTask(cell.scenario, seed + i, cell.policy, cell.predictor, faults=cell.faults, tracker=cell.tracker, planner=cell.planner,
                     video=str(Path(video) / f"{cell.scenario}_{cell.policy}_{cell.predictor}_{seed + i}.{video_format}") if video else None)  # fmt: skip
@@ -139,17 +151,16 @@ def drive_cell(
     todo = [t for t in tasks if t.seed not in done]
     if len(todo) < len(tasks) and on_resume is not None:
         on_resume(len(tasks) - len(todo), len(todo))
-    with open(partial, "a") if partial else open(os.devnull, "w") as sink:
-        for result in iter_episodes(todo, workers=workers, weights=cell.weights, progress=progress, engine=engine, address=address):
-            done[result["seed"]] = result
-            sink.write(json.dumps(result) + "\n")
-            sink.flush()
+    for result in iter_episodes(todo, workers=workers, weights=cell.weights, progress=progress, engine=engine, address=address):
+        done[result["seed"]] = result
+        if partial:
+            _append_line(partial, json.dumps(result))
     results = [done[t.seed] for t in tasks]
     report = {
         "command": command,
         "machine": machine_summary(),
         "scenario": cell.scenario, "policy": cell.policy, "predictor": cell.predictor, "weights": cell.weights,
-        "weights_sha256": cell.weights_sha256, "faults": cell.faults.to_dict(),
+        "weights_sha256": digest, "faults": cell.faults.to_dict(),
         "tracker": cell.tracker, "max_branches": cell.planner["max_branches"], "risk": cell.planner["tree"]["risk"], "planner_config": cell.planner,
         "aggregate": aggregate(results), "episodes": results,
     }  # fmt: skip

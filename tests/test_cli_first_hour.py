@@ -1,0 +1,57 @@
+"""What a new user meets first (issue 34): outputs into folders that do not exist yet, Ctrl-C, bad weights."""
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+from tnt_plan.cli import main
+
+ROOT = Path(__file__).parents[1]
+
+
+def test_drive_json_into_a_missing_folder_is_written(tmp_path, capsys):
+    out = tmp_path / "runs" / "new" / "merge.json"
+    assert main(["drive", "--scenario", "merge", "--predictor", "none", "--episodes", "1", "--quiet", "--json", str(out)]) == 0
+    assert json.loads(out.read_text())["aggregate"]["episodes"] == 1
+    assert not Path(f"{out}.partial").exists()
+
+
+def test_corrupt_weights_are_one_line_with_no_unsafe_advice_and_leave_nothing(tmp_path, capsys):
+    weights = tmp_path / "random.pt"
+    weights.write_bytes(os.urandom(300))
+    out = tmp_path / "runs" / "r.json"
+    assert main(["drive", "--scenario", "merge", "--episodes", "1", "--weights", str(weights), "--quiet", "--json", str(out)]) == 2
+    error = capsys.readouterr().err
+    assert error.count("\n") == 1 and "corrupt or not a tnt-plan weights file" in error and "not a torch archive" in error
+    assert "weights_only" not in error
+    assert not (tmp_path / "runs").exists(), "a run that fails before its first episode leaves no .partial behind"
+
+
+def test_ctrl_c_prints_one_line_exits_130_and_the_run_resumes(tmp_path):
+    out = tmp_path / "runs" / "merge.json"
+    partial = Path(f"{out}.partial")
+    def drive(seed: int, episodes: int) -> list[str]:
+        return [sys.executable, "-m", "tnt_plan.cli", "drive", "--scenario", "merge", "--predictor", "cv", "--seed", str(seed),
+                "--episodes", str(episodes), "--workers", "2", "--json", str(out)]  # fmt: skip
+
+    env = dict(os.environ, SDL_VIDEODRIVER="offscreen")
+    proc = subprocess.Popen(drive(0, 6) + ["--quiet"], cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True)
+    deadline = time.monotonic() + 240
+    while not (partial.exists() and partial.read_text().endswith("\n")):
+        assert proc.poll() is None and time.monotonic() < deadline, proc.stderr.read() if proc.poll() is not None else "no episode in 240 s"
+        time.sleep(0.2)
+    os.killpg(proc.pid, signal.SIGINT)  # as Ctrl-C does: the whole process group, the pool's workers too
+    _, error = proc.communicate(timeout=120)
+    assert proc.returncode == 130
+    assert error.strip().splitlines() == ["tnt-plan drive: interrupted; the same command resumes where it stopped"]
+    finished = [json.loads(line) for line in partial.read_text().splitlines()]
+    assert finished and all(record["seed"] in range(6) for record in finished)
+    # The finished episodes are kept: asking for the first of them drives nothing new.
+    first = min(record["seed"] for record in finished)
+    done = subprocess.run(drive(first, 1) + ["--quiet"], cwd=ROOT, env=env, capture_output=True, text=True, timeout=120)
+    assert done.returncode == 0, done.stderr
+    assert "resuming: 1 of 1 episodes already driven" in done.stdout
