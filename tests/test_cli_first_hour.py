@@ -18,6 +18,10 @@ def test_drive_json_into_a_missing_folder_is_written(tmp_path, capsys):
     assert main(["drive", "--scenario", "merge", "--predictor", "none", "--episodes", "1", "--quiet", "--json", str(out)]) == 0
     assert json.loads(out.read_text())["aggregate"]["episodes"] == 1
     assert not Path(f"{out}.partial").exists()
+    summary = {line.split()[0]: line.split(None, 1)[1] for line in capsys.readouterr().out.splitlines()[1:]}
+    assert summary["mean_speed"].endswith(" m/s") and summary["completion_rate"].endswith(" %")
+    assert summary["planner_time_median"].endswith(" ms, Driver.act: prediction + plan")
+    assert summary["plan_time_median"].endswith(" ms, plan without prediction")
 
 
 def test_corrupt_weights_are_one_line_with_no_unsafe_advice_and_leave_nothing(tmp_path, capsys):

@@ -236,14 +236,14 @@ def _bench(args: argparse.Namespace) -> int:
 
 def _drive(args: argparse.Namespace) -> int:
     from tnt_plan.evaluate.loop.drive_cell import drive_cell
+    from tnt_plan.evaluate.report.drive_reports import format_summary
 
     report = drive_cell(_drive_cell_of(args), args.episodes, args.seed, out=args.json, workers=args.workers, video=args.video,
                         video_format=args.video_format, progress=not args.quiet, engine=args.engine, address=args.address, command=_command(),
                         on_resume=lambda done, todo: print(f"resuming: {done} of {done + todo} episodes already driven, {todo} to go", flush=True))  # fmt: skip
     label = f"{report['policy']}" + (f"+{report['predictor']}" if report["policy"] == "mpc" else "")
     print(f"{args.scenario} {label}: {len(report['episodes'])} episodes (seeds {args.seed}..{args.seed + args.episodes - 1})")
-    for key, value in report["aggregate"].items():
-        print(f"  {key:<26} {value if value is None or isinstance(value, (int, dict)) else round(value, 4)}")
+    print(format_summary(report["aggregate"]))
     return 0
 
 
@@ -305,40 +305,14 @@ def _fault_sweep(args: argparse.Namespace) -> int:
 
 def _drive_report(args: argparse.Namespace) -> int:
     """A markdown table of `drive --json` reports (one row per scenario and policy), and optionally a figure."""
-    from tnt_plan.evaluate.report.drive_reports import load_reports
+    from tnt_plan.evaluate.report.drive_reports import format_table, load_reports
 
     reports = load_reports(args.reports)
     if args.plot is not None:
         from tnt_plan.evaluate.report.plots import scoreboard_figure  # matplotlib only when a figure is asked for
 
         scoreboard_figure(reports, args.plot)  # before the table: it names what a malformed report lacks
-    rows = []
-    for report in reports:
-        a = report["aggregate"]
-        label = "IDM ego" if report["policy"] == "idm" else f"MPC + {report['predictor']}"
-
-        def ms(value):
-            return "-" if value is None else f"{1000 * value:.1f}"
-
-        def num(value, digits=2):
-            return "-" if value is None else f"{value:.{digits}f}"
-
-        def percent(key):  # a report from before the at-fault split lacks the key: n/a
-            return "n/a" if a.get(key) is None else f"{100 * a[key]:.0f} %"
-
-        rows.append(
-            f"| {report['scenario']} | {label} | {a['episodes']} | {percent('at_fault_collision_rate')} / {100 * a['collision_rate']:.0f} % |"
-            f" {percent('background_collision_rate')} | {100 * a['off_road_rate']:.0f} % |"
-            f" {100 * a['completion_rate']:.0f} % | {num(a['mean_speed'], 1)} | {num(a['mean_distance'], 0)} | {num(a['mean_rms_jerk'])} |"
-            f" {num(a['max_lateral_acceleration'])} | {num(a['min_ttc'])} | {num(a['min_gap'], 1)} | {ms(a['planner_time_median'])} |"
-            f" {ms(a['planner_time_p99'])} | {a['fallbacks']} | {num(a['real_time_factor'], 1)} | {num(a['prediction_min_ade'])} / {num(a['prediction_min_fde'])} |"
-        )
-    print(
-        "| scenario | policy | episodes | collisions: at fault / all | background crashes | off-road | completed | mean speed (m/s) | distance (m) | RMS jerk | "
-        "max lat. acc. | min TTC (s) | min gap (m) | plan median (ms) | plan p99 (ms) | fallbacks | x real time | minADE / minFDE |"
-    )
-    print("|" + "---|" * 18)
-    print("\n".join(rows))
+    print(format_table(reports))
     if args.plot is not None:
         print(f"figure: {args.plot}", file=sys.stderr)
     return 0

@@ -88,3 +88,65 @@ def load_reports(paths) -> list[dict]:
     """The drive reports a shell glob names (``runs/drive/*.json``), each with its timings; the timings files themselves are not reports."""
     return [load_report(path) for path in report_paths(paths)]
 
+
+
+# The aggregate's figures as a summary prints them: (unit, scale from the report's SI value). The three timings
+# are apart: planner_time is Driver.act (prediction, then plan), plan_time is Planner.plan without prediction
+# (Plan.solve_time, lane choice to QP), and the QP solver alone is Plan.qp_time (not aggregated).
+SUMMARY_UNITS = {
+    "collision_rate": ("%", 100.0), "at_fault_collision_rate": ("%", 100.0), "not_at_fault_collision_rate": ("%", 100.0),
+    "background_collision_rate": ("%", 100.0), "off_road_rate": ("%", 100.0), "completion_rate": ("%", 100.0),
+    "mean_speed": ("m/s", 1.0), "mean_distance": ("m", 1.0), "mean_rms_jerk": ("m/s^3", 1.0), "max_lateral_acceleration": ("m/s^2", 1.0),
+    "min_ttc": ("s", 1.0), "mean_min_ttc": ("s", 1.0), "min_gap": ("m", 1.0),
+    "planner_time_median": ("ms, Driver.act: prediction + plan", 1000.0), "planner_time_p99": ("ms, Driver.act", 1000.0),
+    "plan_time_median": ("ms, plan without prediction", 1000.0), "plan_time_p99": ("ms, plan without prediction", 1000.0),
+    "real_time_factor": ("x real time", 1.0), "prediction_min_ade": ("m", 1.0), "prediction_min_fde": ("m", 1.0),
+}  # fmt: skip
+
+
+def format_summary(aggregate: dict) -> str:
+    """One line per aggregate figure, with its unit (SUMMARY_UNITS); counts and tallies as they are."""
+    lines = []
+    for key, value in aggregate.items():
+        unit, scale = SUMMARY_UNITS.get(key, ("", 1.0))
+        if value is None or isinstance(value, (bool, int, dict)) or not unit:
+            shown = "-" if value is None else (f"{value:.4g}" if isinstance(value, float) else value)
+        else:
+            shown = f"{scale * value:.4g} {unit}" if unit != "%" else f"{scale * value:.1f} %"
+        lines.append(f"  {key:<28} {shown}")
+    return "\n".join(lines)
+
+
+TABLE_HEADER = (
+    "| scenario | policy | episodes | collisions: at fault / all | background crashes | off-road | completed | mean speed (m/s) | distance (m) | "
+    "RMS jerk (m/s^3) | max lat. acc. (m/s^2) | min TTC (s) | min gap (m) | `Driver.act` median (ms) | `Driver.act` p99 (ms) | fallbacks | "
+    "x real time | minADE / minFDE (m) |"
+)
+
+
+def format_table(reports: list[dict]) -> str:
+    """The markdown table of drive reports, one row each (``tnt-plan drive-report``). The timing columns are
+    ``Driver.act``'s: prediction and plan together (``planner_time_*``)."""
+
+    def ms(value):
+        return "-" if value is None else f"{1000 * value:.1f}"
+
+    def num(value, digits=2):
+        return "-" if value is None else f"{value:.{digits}f}"
+
+    rows = [TABLE_HEADER, "|" + "---|" * 18]
+    for report in reports:
+        a = report["aggregate"]
+        label = "IDM ego" if report["policy"] == "idm" else f"MPC + {report['predictor']}"
+
+        def percent(key):  # a report from before the at-fault split lacks the key: n/a
+            return "n/a" if a.get(key) is None else f"{100 * a[key]:.0f} %"
+
+        rows.append(
+            f"| {report['scenario']} | {label} | {a['episodes']} | {percent('at_fault_collision_rate')} / {100 * a['collision_rate']:.0f} % |"
+            f" {percent('background_collision_rate')} | {100 * a['off_road_rate']:.0f} % |"
+            f" {100 * a['completion_rate']:.0f} % | {num(a['mean_speed'], 1)} | {num(a['mean_distance'], 0)} | {num(a['mean_rms_jerk'])} |"
+            f" {num(a['max_lateral_acceleration'])} | {num(a['min_ttc'])} | {num(a['min_gap'], 1)} | {ms(a['planner_time_median'])} |"
+            f" {ms(a['planner_time_p99'])} | {a['fallbacks']} | {num(a['real_time_factor'], 1)} | {num(a['prediction_min_ade'])} / {num(a['prediction_min_fde'])} |"
+        )
+    return "\n".join(rows)
