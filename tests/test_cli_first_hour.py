@@ -59,3 +59,26 @@ def test_ctrl_c_prints_one_line_exits_130_and_the_run_resumes(tmp_path):
     done = subprocess.run(drive(first, 1) + ["--quiet"], cwd=ROOT, env=env, capture_output=True, text=True, timeout=120)
     assert done.returncode == 0, done.stderr
     assert "resuming: 1 of 1 episodes already driven" in done.stdout
+
+
+def test_every_option_of_every_command_has_help_and_shows_its_default():
+    import argparse
+
+    from tnt_plan.cli import build_parser
+
+    def options(parser, name):
+        for action in parser._actions:
+            if isinstance(action, argparse._SubParsersAction):
+                for command, sub in action.choices.items():
+                    yield from options(sub, f"{name} {command}")
+            elif action.dest != "help":
+                yield name, action, parser
+
+    seen = 0
+    for name, action, parser in options(build_parser(), "tnt-plan"):
+        assert action.help, f"{name} {action.option_strings or action.dest} has no help"
+        shown = parser.format_help()
+        if action.option_strings and action.default not in (None, False, [], argparse.SUPPRESS) and "(default" not in action.help:
+            assert f"(default: {action.default})" in " ".join(shown.split()), f"{name} {action.option_strings} hides its default"
+        seen += 1
+    assert seen > 100

@@ -360,12 +360,12 @@ def _add_engine_arguments(parser: argparse.ArgumentParser, unit: str = "episodes
 
 
 class HelpFormatter(argparse.HelpFormatter):
-    """Every option shows its default, unless its help already says it or it has none."""
+    """Every option shows its default, unless its help already gives it "(default ...)" or it has none."""
 
     def _get_help_string(self, action):
         text = action.help or ""
         unset = action.default is None or action.default is False or action.default is argparse.SUPPRESS or action.default == []
-        if not action.option_strings or "default" in text or unset:
+        if not action.option_strings or "(default" in text or unset:
             return text
         return f"{text} (default: %(default)s)".strip()
 
@@ -381,7 +381,7 @@ def _add_generate(add_command) -> None:
     gen = add_command("generate", help="simulate IDM/MOBIL traffic and write training windows")
     gen.add_argument("--scenario", required=True, choices=list(SCENARIOS), help="the scenario to simulate")
     gen.add_argument("--episodes", type=int, required=True, help="episodes to simulate (a folder with fewer is extended)")
-    gen.add_argument("--seed", type=int, default=0, help="the traffic seed; episode i draws from [seed, i] (train, validation and test use others)")
+    gen.add_argument("--seed", type=int, default=0, help="the traffic seed; episode i draws from [seed, i]. The data splits: 0 trains, 1 validates, 2 tests (Makefile)")
     _add_engine_arguments(gen)
     gen.add_argument("--out", type=Path, required=True, help="data folder to write (made if missing)")
     gen.add_argument("--lanes", help="highway/exit: lane counts to draw from, e.g. 2,3,5")
@@ -413,7 +413,7 @@ def _add_train(add_command) -> None:
                        help="stage 3 also reads stage 1's log probability of each trajectory's target")
     train.add_argument("--stride", type=int, default=5, help="use windows whose step is a multiple of this")
     train.add_argument("--max-windows", type=int, help="at most this many windows per folder (a seeded subset)")
-    train.add_argument("--seed", type=int, default=0, help="initialisation and shuffling seed")
+    train.add_argument("--seed", type=int, default=0, help="initialisation and shuffling seed (not a traffic seed)")
     train.add_argument("--history-noise", type=float, help="sigma [m] of position noise on the training windows' histories (augmentation; off by default)")
     train.add_argument("--device", choices=["cpu", "cuda"], default="cpu", help="cuda: one GPU per process (never needed)")
     train.add_argument("--nproc", type=int, help="train in N DistributedDataParallel processes on this machine (runs torchrun)")
@@ -440,7 +440,7 @@ def _add_eval_live(add_command) -> None:
     )
     live.add_argument("--scenario", required=True, choices=list(SCENARIOS), help="the scenario to record")
     live.add_argument("--episodes", type=int, default=5, help="episodes to record")
-    live.add_argument("--seed", type=int, default=2, help="traffic seed, as for generate (the test split is seed 2)")
+    live.add_argument("--seed", type=int, default=2, help="traffic seed, as for generate; the default is the test split's (0 trains, 1 validates)")
     live.add_argument("--lanes", help="highway/exit: lane counts to draw from, e.g. 4")
     live.add_argument("--density", help="highway/exit: vehicles_density range LOW,HIGH")
     live.add_argument("--every", type=int, default=10, help="steps between scored instants")
@@ -461,7 +461,7 @@ def _add_calibrate(add_command) -> None:
     )
     calibration.add_argument("--weights", type=Path, help="weights file (default: the shipped weights)")
     calibration.add_argument("--out", type=Path, required=True, help="the calibrated weights file to write")
-    calibration.add_argument("--seed", type=int, default=1, help="traffic seed (default 1, the validation split's; never the test's 2)")
+    calibration.add_argument("--seed", type=int, default=1, help="traffic seed; the default is the validation split's (never the test's 2)")
     calibration.add_argument("--json", type=Path, help="write the calibration report here")
     calibration.add_argument("--quiet", action="store_true", help="no progress bar")
     calibration.set_defaults(run=_calibrate)
@@ -471,7 +471,7 @@ def _add_drive(add_command) -> None:
     drive = add_command("drive", help="closed-loop episodes: the MPC with a predictor, or the IDM ego")
     drive.add_argument("--scenario", required=True, choices=list(SCENARIOS), help="the scenario to drive")
     drive.add_argument("--episodes", type=int, default=10, help="episodes, seeds SEED .. SEED + EPISODES - 1")
-    drive.add_argument("--seed", type=int, default=0, help="first seed; episode i uses seed + i for every policy")
+    drive.add_argument("--seed", type=int, default=0, help="first seed; episode i uses seed + i for every policy. Planner choices were made on 0-299; BENCHMARKS.md's rows use 1000+")
     drive.add_argument("--predictor", choices=["tnt", "cv", "oracle", "none"], default="tnt", help="the MPC's predictor (none: agents stand still)")
     drive.add_argument("--policy", choices=["mpc", "idm"], default="mpc", help="idm: highway-env's own IDM/MOBIL ego")
     drive.add_argument("--weights", type=Path, help="TNT weights (default: the shipped ones)")
@@ -505,7 +505,7 @@ def _add_fault_sweep(add_command) -> None:
     sweep.add_argument("--predictors", nargs="+", default=["tnt", "cv"], choices=["tnt", "cv", "oracle", "none"], help="predictors swept")
     sweep.add_argument("--levels", nargs="+", help="fault levels to run (default: all, see tnt_plan/evaluate/loop/degradation.py)")
     sweep.add_argument("--episodes", type=int, default=30, help="episodes per cell")
-    sweep.add_argument("--seed", type=int, default=1000, help="first seed of every cell")
+    sweep.add_argument("--seed", type=int, default=1000, help="first seed of every cell; the default is the scoreboard's (BENCHMARKS.md), past the seeds the planner was tuned on (0-299)")
     sweep.add_argument("--fault-seed", type=int, default=0, help="seed of the faults' draws (as drive --fault-seed)")
     sweep.add_argument("--no-tracker", action="store_true", help="as drive --no-tracker (in a --work of its own)")
     _planner_arguments(sweep)
