@@ -52,10 +52,26 @@ def test_a_report_of_no_level_or_twice_the_same_cell_is_refused():
         degradation.degradation_table([_report("merge", "cv", "clean", 0.0)] * 2)
 
 
-def test_figure_is_written(tmp_path):
-    reports = [_report("roundabout", p, n, r) for p in ("tnt", "cv") for n, r in (("clean", 0.0), ("noise0.2", 0.03), ("drop0.1", 0.1))]
+def test_figure_tells_the_predictors_apart_shows_intervals_and_hides_no_line(tmp_path, monkeypatch):
+    from tnt_plan.evaluate.report import plots
+
+    figures = []
+    save = plots._save
+    monkeypatch.setattr(plots, "_save", lambda figure, path: figures.append(figure) or save(figure, path))
+    reports = [_report(s, p, n, r if s == "roundabout" else 0.0) for s in ("highway", "roundabout") for p in ("tnt", "cv")
+               for n, r in (("clean", 0.0), ("noise0.2", 0.03), ("drop0.1", 0.1))]  # fmt: skip
     path = degradation.degradation_figure(reports, tmp_path / "curves.png")
     assert path.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    (figure,) = figures
+    legend = {text.get_text(): handle for handle, text in zip(figure.legends[0].legend_handles, figure.legends[0].get_texts())}
+    assert set(legend) == {"highway", "roundabout", "MPC + tnt", "MPC + cv"}
+    assert legend["MPC + cv"].get_linestyle() == "--" and legend["MPC + tnt"].get_linestyle() == "-"  # as the lines are drawn
+    noise = figure.axes[0]
+    lines = [line for line in noise.get_lines() if len(line.get_xdata()) > 1 and line.get_linestyle() in ("-", "--")]
+    assert len(lines) == 4  # four series; highway's two and roundabout's TNT all sit at 0 %
+    at_clean = [line.get_xdata()[0] for line in lines]
+    assert len(set(at_clean)) == 4, "series at the same rate are set apart, not drawn over each other"
+    assert noise.collections, "each point has its interval"
 
 
 def test_a_tiny_sweep_runs_its_cells_and_resumes(tmp_path, capsys):

@@ -348,6 +348,10 @@ def _plot(args: argparse.Namespace) -> int:
         plots.qp_solver_figure(one_json("JSON file"), args.out)
     elif args.what == "reliability":
         plots.reliability_figure([_read_json(path) for path in args.inputs], args.out)
+    elif args.what == "degradation":
+        from tnt_plan.evaluate.loop.degradation import degradation_figure
+
+        degradation_figure(load_reports(args.inputs), args.out)
     print(f"figure: {args.out}")
     return 0
 
@@ -568,11 +572,12 @@ def _add_bench(add_command) -> None:
 
 def _add_plot(add_command) -> None:
     plot = add_command("plot", help="figures from training histories and benchmark reports")
-    plot.add_argument("what", choices=["learning-curve", "latency", "planner-time", "qp", "reliability"], help="the figure")
+    plot.add_argument("what", choices=["learning-curve", "latency", "planner-time", "qp", "reliability", "degradation"], help="the figure")
     plot.add_argument(
         "inputs", type=Path, nargs="+",
         help="learning-curve: OUT.history.json or OUT.state of train; latency: bench latency --json; "
-        "planner-time: drive --json reports of the MPC; qp: bench qp --json; reliability: eval-live or eval-pred --json reports",
+        "planner-time: drive --json reports of the MPC; qp: bench qp --json; reliability: eval-live or eval-pred --json reports; "
+        "degradation: the drive reports in a fault-sweep's --work folder",
     )  # fmt: skip
     plot.add_argument("--out", type=Path, required=True, help="the PNG to write")
     plot.add_argument("--title", help="learning-curve: the figure's title")

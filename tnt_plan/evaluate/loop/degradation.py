@@ -162,27 +162,44 @@ def goals(reports: Sequence[dict], predictor: str = "tnt") -> list[dict]:
     return checks
 
 
+PREDICTOR_STYLES = {"tnt": ("-", "o", "full"), "cv": ("--", "s", "none")}  # line, marker, fill: told apart in grey too
+
+
 def degradation_figure(reports: Sequence[dict], path: str | Path) -> Path:
-    """Collision rate against each fault axis: a panel per curve, a line per scenario and predictor."""
-    from tnt_plan.evaluate.report.plots import _figure, _save
+    """Collision rate against each fault axis: a panel per curve, a line per scenario (colour) and predictor
+    (line and marker), each point with its 95 % Wilson interval. The series of a panel are set a little apart
+    along x, so that lines at the same rate (several at 0 %) do not hide one another."""
+    from matplotlib.lines import Line2D
+
+    from tnt_plan.evaluate.report.plots import _figure, _save, _wilson
 
     cells = _cells(reports)
     rows = sorted({(s, p) for s, p, _ in cells}, key=lambda r: (r[0], r[1]))
     scenarios = sorted({s for s, _ in rows})
-    figure, axes = _figure(1, len(CURVES), (3.2 * len(CURVES), 3.4), sharey=True)
+    predictors = sorted({p for _, p in rows}, key=lambda p: (p not in PREDICTOR_STYLES, p))
+    figure, axes = _figure(1, len(CURVES), (3.3 * len(CURVES), 3.6), sharey=True)
     for panel, (title, (xs, names)) in zip(axes[0], CURVES.items()):
-        for scenario, predictor in rows:
-            points = [(x, cells[(scenario, predictor, n)]["collision_rate"]) for x, n in zip(xs, names) if (scenario, predictor, n) in cells]
+        for k, (scenario, predictor) in enumerate(rows):
+            points = [(i, cells[(scenario, predictor, n)]) for i, n in enumerate(names) if (scenario, predictor, n) in cells]
             if len(points) < 2:
                 continue
-            x, y = zip(*points)
-            panel.plot(x, [100 * v for v in y], marker="o", color=f"C{scenarios.index(scenario)}",
-                       linestyle="-" if predictor == "tnt" else "--", label=f"{scenario}, MPC + {predictor}")  # fmt: skip
+            dodge = (k - (len(rows) - 1) / 2) * 0.06
+            x = [i + dodge for i, _ in points]
+            rates = [a["collision_rate"] for _, a in points]
+            low, high = zip(*(_wilson(a["collision_rate"], int(a["episodes"])) for _, a in points))
+            line, marker, fill = PREDICTOR_STYLES.get(predictor, (":", "^", "full"))
+            colour = f"C{scenarios.index(scenario)}"
+            panel.errorbar(x, [100 * r for r in rates], yerr=[[100 * (r - lo) for r, lo in zip(rates, low)], [100 * (hi - r) for r, hi in zip(rates, high)]],
+                           color=colour, linestyle=line, marker=marker, fillstyle=fill, markersize=5, capsize=2, elinewidth=0.8, linewidth=1.4)  # fmt: skip
         panel.set_title(title, fontsize=9)
-        panel.set_xticks(xs)
+        panel.set_xticks(range(len(xs)), [f"{x:g}" for x in xs])
+        panel.set_xlim(-0.4, len(xs) - 0.6)
         panel.grid(alpha=0.3)
     axes[0, 0].set_ylabel("collisions [% of episodes]")
-    handles, labels = axes[0, 0].get_legend_handles_labels()
-    if handles:
-        figure.legend(handles, labels, loc="outside lower center", ncol=min(len(labels), 6), fontsize=8)
+    episodes = sorted({int(a["episodes"]) for a in cells.values()})
+    figure.suptitle(f"Collisions under faults: {'/'.join(map(str, episodes))} episodes a point, bars their 95 % Wilson interval", fontsize=9)
+    colours = [Line2D([], [], color=f"C{i}", linewidth=6, label=s) for i, s in enumerate(scenarios)]
+    styles = [Line2D([], [], color="0.2", linestyle=PREDICTOR_STYLES.get(p, (":",))[0], marker=PREDICTOR_STYLES.get(p, (None, "^"))[1],
+                     fillstyle=PREDICTOR_STYLES.get(p, (None, None, "full"))[2], label=f"MPC + {p}") for p in predictors]  # fmt: skip
+    figure.legend(handles=colours + styles, loc="outside lower center", ncol=len(colours) + len(styles), fontsize=8, handlelength=3.5)
     return _save(figure, path)
