@@ -180,7 +180,7 @@ def _bench_av2(args: argparse.Namespace) -> dict:
     from predictor.tnt import TNT
     from tnt_plan.evaluate.bench.argoverse2 import av2_domain_gap, format_av2
 
-    result = av2_domain_gap(args.data, TNT() if args.weights is None else TNT.load(args.weights))
+    result = av2_domain_gap(args.data, TNT() if args.weights is None else TNT.load(args.weights), progress=not args.quiet)
     print(format_av2(result))
     return result
 
@@ -568,6 +568,7 @@ def _add_bench(add_command) -> None:
     av2 = benchmark("av2", _bench_av2, "the shipped highway TNT on Argoverse 2 scenarios (the domain gap)")
     av2.add_argument("--data", type=Path, required=True, help="the folder of Argoverse 2 scenario folders")
     av2.add_argument("--weights", type=Path, help="TNT weights file (default: the shipped weights)")
+    av2.add_argument("--quiet", action="store_true", help="no progress bar")
 
 
 def _add_plot(add_command) -> None:

@@ -9,18 +9,19 @@ from __future__ import annotations
 from pathlib import Path
 
 import numpy as np
+from tqdm import tqdm
 
 from predictor.metrics import prediction_metrics
 from tnt_plan.datasets.argoverse2 import load_scenario, scenario_folders
 from tnt_plan.forecast import ConstantVelocity
 
 
-def av2_domain_gap(root: str | Path, model) -> dict:
+def av2_domain_gap(root: str | Path, model, progress: bool = True) -> dict:
     """minADE/minFDE at K = 1 and K of ``model`` and constant velocity, per scenario with futures."""
     horizon, k = model.config.future_steps, model.config.num_modes
     baseline = ConstantVelocity(horizon, model.config.dt)
     report = {"horizon_steps": horizon, "scenarios": {}}
-    for folder in scenario_folders(root):
+    for folder in tqdm(scenario_folders(root), desc="av2 scenarios", unit="scenario", disable=not progress):
         scenario = load_scenario(folder)
         agents = sorted(scenario.futures)
         if not agents:
