@@ -150,7 +150,7 @@ def test_argoverse2_parquet(corruption, shared_data, tmp_path, capsys):
     shutil.copytree(scenario, folder)
     path = sorted(folder.glob("*.parquet"))[0]
     path.write_bytes(CORRUPTIONS[corruption](path.read_bytes()))
-    status, err = run_broken(["bench", "av2", "--data", folder.parent], path, capsys)
+    status, err = run_broken(["bench", "av2", "--data", folder.parent, "--quiet"], path, capsys)
     assert_one_line_error(status, err, "bench")
 
 
