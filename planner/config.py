@@ -102,6 +102,12 @@ class CollisionSettings:
     :param hard_probability: modes at least this likely get hard rows
     :param soft_weight: weight on a soft row's squared slack per unit probability [1/m^2]
     :param hard_weight: weight on a hard row's squared slack [1/m^2]
+    :param min_travel: a mode that moves less than this per step keeps the previous step's heading [m per step]:
+        0.5 m/s at 0.1 s steps; slower (a stopped car) its direction of travel is mostly forecast noise
+    :param active_multiplier: a row counts as active (``CollisionConstraints.active``) when its multiplier exceeds
+        this ... [cost per m]: zero but for the solver's round-off
+    :param active_residual: ... or when it holds with less room than this [m]: a millimetre, the solver's ``eps_abs``,
+        within which a binding row may come back with a multiplier of about zero
     """
 
     margin: float = 0.3
@@ -116,9 +122,14 @@ class CollisionSettings:
     hard_probability: float = 0.5
     soft_weight: float = 50.0
     hard_weight: float = 1.0e3
+    min_travel: float = 0.05
+    active_multiplier: float = 1e-6
+    active_residual: float = 1e-3
 
     def __post_init__(self) -> None:
-        _check(self, positive=("gate", "soft_weight", "hard_weight"), non_negative=("margin", "max_uncertainty_margin", "merge_angle", "follower_factor"),
+        _check(self, positive=("gate", "soft_weight", "hard_weight"),
+               non_negative=("margin", "max_uncertainty_margin", "merge_angle", "follower_factor", "min_travel", "active_multiplier",
+                             "active_residual"),
                probability=("min_probability", "hard_probability"), integer=[("rows_per_step", 0)])  # fmt: skip
         if not 0 <= self.mode_epsilon < 1:
             raise ValueError(f"CollisionSettings.mode_epsilon must be in [0, 1), got {self.mode_epsilon}")
@@ -309,6 +320,29 @@ class TreeSettings:
 
 
 @dataclass(frozen=True)
+class BoundSettings:
+    """How the QP's bounds are computed around the linearisation point (``planner.step_data``; docs/planner.md, section 2).
+
+    :param road_bound_every: the road bounds are evaluated every this many steps and interpolated between [steps]:
+        the drivable strip changes slowly along the path, and each evaluation searches the lane graph
+    :param admit: the road and heading bounds are widened to admit the linearisation point by this much [m or rad],
+        so that they never conflict with it and only the (soft) collision rows can
+    :param heading_now_margin: the heading bound always admits the heading error the ego has now, plus this [rad]:
+        a plan that starts outside the bound must not be infeasible at its first step
+    :param min_friction_speed: the friction bound on steering is computed at no less than this speed [m/s]: at
+        standstill v^2 is 0 and the curvature it allows unbounded
+    """
+
+    road_bound_every: int = 5
+    admit: float = 0.01
+    heading_now_margin: float = 0.05
+    min_friction_speed: float = 0.1
+
+    def __post_init__(self) -> None:
+        _check(self, positive=("min_friction_speed",), non_negative=("admit", "heading_now_margin"), integer=[("road_bound_every", 1)])
+
+
+@dataclass(frozen=True)
 class SolverSettings:
     """The QP solver and its stopping rule.
 
@@ -373,6 +407,7 @@ class PlannerConfig:
         trajectory against every kept mode at once; N > 1 shares the first controls and branches
         on the modes of the agents that disagree most about the ego's way
     :param tree: how the tree is built
+    :param bounds: how the QP's road, heading and steering bounds are computed
     """
 
     horizon: int = FUTURE_STEPS
@@ -402,6 +437,7 @@ class PlannerConfig:
     solver: SolverSettings = field(default_factory=SolverSettings)
     max_branches: int = 1
     tree: TreeSettings = field(default_factory=TreeSettings)
+    bounds: BoundSettings = field(default_factory=BoundSettings)
 
     def __post_init__(self) -> None:
         _check(self, positive=("dt", "forecast_range", "desired_speed", "max_speed", "max_acceleration", "max_steering",
@@ -414,7 +450,7 @@ class PlannerConfig:
         if not (np.isfinite(self.min_acceleration) and self.min_acceleration < 0):
             raise ValueError(f"PlannerConfig.min_acceleration must be negative, got {self.min_acceleration}")
         for name, kind in (("weights", CostWeights), ("collision", CollisionSettings), ("lanes", LaneChoiceSettings), ("junction", JunctionSettings), ("solver", SolverSettings),
-                           ("tree", TreeSettings), ("lane_graph", LaneGraphSettings), ("tracker", TrackerSettings)):
+                           ("tree", TreeSettings), ("lane_graph", LaneGraphSettings), ("tracker", TrackerSettings), ("bounds", BoundSettings)):
             if not isinstance(getattr(self, name), kind):
                 raise ValueError(f"PlannerConfig.{name} must be a {kind.__name__}, got {type(getattr(self, name)).__name__}")
 

@@ -157,10 +157,25 @@ def separating_half_planes(
     :return: normals (Q, 2), unit, pointing from the agent towards the ego; clearance (Q,) along
         them: the signed distance between the rectangles (negative: penetration depth)
     """
-    count = len(offsets)
-    ego_size = np.broadcast_to(np.asarray(ego_size, dtype=float), (count, 2))
+    ego_size = np.broadcast_to(np.asarray(ego_size, dtype=float), (len(offsets), 2))
     ego_u, ego_v = _axes(ego_heading)
     agent_u, agent_v = _axes(agent_heading)
+    normal, value = _best_face_normal(offsets, ego_u, ego_v, ego_size, agent_u, agent_v, agent_size)
+    # Apart: the face normals only bound the distance from below; the exact one is to K's boundary. Pairs already
+    # farther than ``limit`` are left at the bound.
+    outside = (value > 0) & (value <= limit)
+    if outside.any():
+        corner_x, corner_y = _minkowski_corners(ego_u[outside], ego_v[outside], ego_size[outside], agent_u[outside], agent_v[outside],
+                                                agent_size[outside])  # fmt: skip
+        normal[outside], value[outside] = _nearest_on_polygon(offsets[outside], corner_x, corner_y)
+    return normal, value
+
+
+def _best_face_normal(offsets, ego_u, ego_v, ego_size, agent_u, agent_v, agent_size) -> tuple[np.ndarray, np.ndarray]:
+    """The separating-axis step: of the four face normals (Q, 2), each turned towards the ego, the one with the
+    largest clearance, and that clearance (Q,): the penetration depth when the rectangles overlap, a lower bound
+    on their distance when apart."""
+    count = len(offsets)
     ox, oy = offsets[:, 0, None], offsets[:, 1, None]
     fx = np.stack([ego_u[:, 0], ego_v[:, 0], agent_u[:, 0], agent_v[:, 0]], axis=1)  # (Q, 4) the face normals' x ...
     fy = np.stack([ego_u[:, 1], ego_v[:, 1], agent_u[:, 1], agent_v[:, 1]], axis=1)  # ... and y
@@ -169,38 +184,41 @@ def separating_half_planes(
     face_score = (fx * ox + fy * oy) - _rectangle_support(fx, fy, ego_u, ego_v, ego_size) - _rectangle_support(fx, fy, agent_u, agent_v, agent_size)
     rows = np.arange(count)
     best = np.argmax(face_score, axis=1)
-    normal, value = np.stack([fx[rows, best], fy[rows, best]], axis=1), face_score[rows, best]
+    return np.stack([fx[rows, best], fy[rows, best]], axis=1), face_score[rows, best]
 
-    # Outside: distance to K's boundary. K's corners lie between consecutive edge normals.
-    outside = (value > 0) & (value <= limit)
-    if outside.any():
-        d = offsets[outside]
-        eu, ev, au, av = ego_u[outside], ego_v[outside], agent_u[outside], agent_v[outside]
-        es, ags = ego_size[outside], agent_size[outside]
-        nx = np.stack([eu[:, 0], ev[:, 0], -eu[:, 0], -ev[:, 0], au[:, 0], av[:, 0], -au[:, 0], -av[:, 0]], axis=1)  # (P, 8)
-        ny = np.stack([eu[:, 1], ev[:, 1], -eu[:, 1], -ev[:, 1], au[:, 1], av[:, 1], -au[:, 1], -av[:, 1]], axis=1)
-        order = np.argsort(np.arctan2(ny, nx), axis=1)
-        nx, ny = np.take_along_axis(nx, order, axis=1), np.take_along_axis(ny, order, axis=1)
-        bx, by = nx + np.roll(nx, -1, axis=1), ny + np.roll(ny, -1, axis=1)  # between consecutive edge normals
-        defined = np.sqrt(bx * bx + by * by) > 1e-9
-        bx, by = np.where(defined, bx, nx), np.where(defined, by, ny)
-        # Nudge off exact face normals so each corner is well defined for parallel rectangles.
-        bx, by = bx + 1e-7 * -by, by + 1e-7 * bx
-        ego_x, ego_y = _farthest_corner(bx, by, eu, ev, es)
-        agent_x, agent_y = _farthest_corner(bx, by, au, av, ags)
-        cx, cy = ego_x + agent_x, ego_y + agent_y  # K's corners
-        edx, edy = np.roll(cx, -1, axis=1) - cx, np.roll(cy, -1, axis=1) - cy
-        rx, ry = d[:, 0, None] - cx, d[:, 1, None] - cy
-        along = (rx * edx + ry * edy) / np.maximum(edx * edx + edy * edy, 1e-12)
-        t = np.clip(along, 0.0, 1.0)
-        gx, gy = d[:, 0, None] - (cx + t * edx), d[:, 1, None] - (cy + t * edy)
-        distance = np.sqrt(gx * gx + gy * gy)
-        nearest = np.argmin(distance, axis=1)
-        picked = np.arange(len(d))
-        exact = distance[picked, nearest]
-        normal[outside] = np.stack([gx[picked, nearest], gy[picked, nearest]], axis=1) / np.maximum(exact, 1e-12)[:, None]
-        value[outside] = exact
-    return normal, value
+
+def _minkowski_corners(eu, ev, es, au, av, ags) -> tuple[np.ndarray, np.ndarray]:
+    """The 8 corners of K = A (+) E, x and y (P, 8), in the angular order of the edge normals they lie between.
+
+    A corner of K is the sum of the two rectangles' corners farthest along a direction between two consecutive edge
+    normals (the rectangles' face normals, both signs)."""
+    nx = np.stack([eu[:, 0], ev[:, 0], -eu[:, 0], -ev[:, 0], au[:, 0], av[:, 0], -au[:, 0], -av[:, 0]], axis=1)  # (P, 8)
+    ny = np.stack([eu[:, 1], ev[:, 1], -eu[:, 1], -ev[:, 1], au[:, 1], av[:, 1], -au[:, 1], -av[:, 1]], axis=1)
+    order = np.argsort(np.arctan2(ny, nx), axis=1)
+    nx, ny = np.take_along_axis(nx, order, axis=1), np.take_along_axis(ny, order, axis=1)
+    bx, by = nx + np.roll(nx, -1, axis=1), ny + np.roll(ny, -1, axis=1)  # between consecutive edge normals
+    defined = np.sqrt(bx * bx + by * by) > 1e-9
+    bx, by = np.where(defined, bx, nx), np.where(defined, by, ny)
+    # Nudge off exact face normals so each corner is well defined for parallel rectangles.
+    bx, by = bx + 1e-7 * -by, by + 1e-7 * bx
+    ego_x, ego_y = _farthest_corner(bx, by, eu, ev, es)
+    agent_x, agent_y = _farthest_corner(bx, by, au, av, ags)
+    return ego_x + agent_x, ego_y + agent_y
+
+
+def _nearest_on_polygon(d: np.ndarray, cx: np.ndarray, cy: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """For points d (P, 2) outside the closed polygons with corners cx, cy (P, 8): the unit direction (P, 2) from each
+    polygon's closest boundary point to d, and the distance (P,)."""
+    edx, edy = np.roll(cx, -1, axis=1) - cx, np.roll(cy, -1, axis=1) - cy
+    rx, ry = d[:, 0, None] - cx, d[:, 1, None] - cy
+    along = (rx * edx + ry * edy) / np.maximum(edx * edx + edy * edy, 1e-12)
+    t = np.clip(along, 0.0, 1.0)
+    gx, gy = d[:, 0, None] - (cx + t * edx), d[:, 1, None] - (cy + t * edy)
+    distance = np.sqrt(gx * gx + gy * gy)
+    nearest = np.argmin(distance, axis=1)
+    picked = np.arange(len(d))
+    exact = distance[picked, nearest]
+    return np.stack([gx[picked, nearest], gy[picked, nearest]], axis=1) / np.maximum(exact, 1e-12)[:, None], exact
 
 
 def _near_pairs(ego_positions, ego_headings, ego_size, modes: ForecastModes, settings: CollisionSettings):
@@ -261,38 +279,18 @@ def collision_constraints(
         rear) heading its way within 45 degrees, and their rows are never hard
     :return: the rows, sorted by step then clearance
     """
-    margin = settings.margin
-    ego_positions = np.asarray(ego_positions, dtype=float)
-    ego_headings = np.asarray(ego_headings, dtype=float)
+    ego_positions, ego_headings = _checked_ego_trajectory(ego_positions, ego_headings, modes)
     horizon = len(ego_positions) - 1
-    if ego_positions.shape != (horizon + 1, 2) or ego_headings.shape != (horizon + 1,) or horizon < 1:
-        raise ValueError(
-            f"ego_positions must be (N+1, 2) and ego_headings (N+1,), got {ego_positions.shape} and {ego_headings.shape}"
-        )
-    if modes.count and modes.positions.shape[1] != horizon:
-        raise ValueError(f"forecast modes cover {modes.positions.shape[1]} steps, the ego trajectory {horizon}")
     ego_size = np.asarray(ego_size, dtype=float)
-
     near_mode, near_step, normal, clearance, extra = _near_pairs(ego_positions, ego_headings, ego_size, modes, settings)
+    # Each mode's least clearance is taken before merging: the scenario tree reads it per mode.
     mode_clearance = np.full(modes.count, np.inf)
     np.minimum.at(mode_clearance, near_mode, clearance)
-    probability = modes.probability[near_mode]
-    agent_row = modes.agent_index[near_mode]
-    if settings.merge_angle > 0 and len(near_mode):
-        keep, probability = _merge_parallel(near_mode, near_step, normal, clearance - extra, probability, agent_row, horizon, settings.merge_angle)
-        near_mode, near_step, normal, clearance, extra = near_mode[keep], near_step[keep], normal[keep], clearance[keep], extra[keep]
-    order = np.lexsort((clearance - extra, near_step))
-    near_mode, near_step, normal, clearance, probability, extra = (
-        near_mode[order], near_step[order], normal[order], clearance[order], probability[order], extra[order]
-    )
-    # Traffic closing in from behind is its driver's to avoid: its rows stay soft and weak, so the
-    # ego never swerves off the road or floors it for a car that would run into its back.
-    follower = followers(modes, ego_positions[0], float(ego_headings[0]), float(ego_size[0]))[near_mode]
-    hard = (probability >= settings.hard_probability) & ~follower
-    soft = settings.soft_weight * probability * np.where(follower, settings.follower_factor, 1.0)
-    weight = np.where(hard, settings.hard_weight, soft)
+    near_mode, near_step, normal, clearance, probability, extra = _merged_and_sorted(near_mode, near_step, normal, clearance, extra,
+                                                                                      modes, horizon, settings)  # fmt: skip
+    hard, weight = _row_weights(modes, near_mode, probability, ego_positions, ego_headings, ego_size, settings)
     # n . (p - c) >= h_A(n) + h_E(n) + margin, and n . (p_bar - c) - h_A - h_E = clearance.
-    row_margin = margin + extra
+    row_margin = settings.margin + extra
     offset = np.einsum("ci,ci->c", normal, ego_positions[near_step + 1]) - clearance + row_margin
     count = len(near_mode)
     return CollisionConstraints(
@@ -310,6 +308,46 @@ def collision_constraints(
         slack=np.zeros(count),
         mode_clearance=mode_clearance,
     )
+
+
+def _checked_ego_trajectory(ego_positions, ego_headings, modes: ForecastModes) -> tuple[np.ndarray, np.ndarray]:
+    """The ego's linearisation positions (N+1, 2) and headings (N+1,) as float arrays; ValueError when their shapes
+    disagree or the modes cover another horizon."""
+    ego_positions = np.asarray(ego_positions, dtype=float)
+    ego_headings = np.asarray(ego_headings, dtype=float)
+    horizon = len(ego_positions) - 1
+    if ego_positions.shape != (horizon + 1, 2) or ego_headings.shape != (horizon + 1,) or horizon < 1:
+        raise ValueError(
+            f"ego_positions must be (N+1, 2) and ego_headings (N+1,), got {ego_positions.shape} and {ego_headings.shape}"
+        )
+    if modes.count and modes.positions.shape[1] != horizon:
+        raise ValueError(f"forecast modes cover {modes.positions.shape[1]} steps, the ego trajectory {horizon}")
+    return ego_positions, ego_headings
+
+
+def _merged_and_sorted(near_mode, near_step, normal, clearance, extra, modes: ForecastModes, horizon: int, settings: CollisionSettings):
+    """The near pairs as rows: an agent's nearly parallel rows at a step merged (``_merge_parallel``), then sorted by
+    step and by room left once each row's uncertainty margin is kept (tightest first, the order the QP's rows per
+    step are filled in). Returns the pairs' arrays and each row's probability, all in that order."""
+    probability = modes.probability[near_mode]
+    if settings.merge_angle > 0 and len(near_mode):
+        agent_row = modes.agent_index[near_mode]
+        keep, probability = _merge_parallel(near_mode, near_step, normal, clearance - extra, probability, agent_row, horizon, settings.merge_angle)
+        near_mode, near_step, normal, clearance, extra = near_mode[keep], near_step[keep], normal[keep], clearance[keep], extra[keep]
+    order = np.lexsort((clearance - extra, near_step))
+    return near_mode[order], near_step[order], normal[order], clearance[order], probability[order], extra[order]
+
+
+def _row_weights(modes: ForecastModes, near_mode, probability, ego_positions, ego_headings, ego_size,
+                 settings: CollisionSettings) -> tuple[np.ndarray, np.ndarray]:  # fmt: skip
+    """Whether each row is hard, and its slack weight: ``hard_weight`` for likely modes, else ``soft_weight`` times
+    the probability."""
+    # Traffic closing in from behind is its driver's to avoid: its rows stay soft and weak, so the
+    # ego never swerves off the road or floors it for a car that would run into its back.
+    follower = followers(modes, ego_positions[0], float(ego_headings[0]), float(ego_size[0]))[near_mode]
+    hard = (probability >= settings.hard_probability) & ~follower
+    soft = settings.soft_weight * probability * np.where(follower, settings.follower_factor, 1.0)
+    return hard, np.where(hard, settings.hard_weight, soft)
 
 
 def followers(modes: ForecastModes, ego_position: np.ndarray, ego_heading: float, ego_length: float) -> np.ndarray:

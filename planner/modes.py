@@ -11,10 +11,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from planner.config import CollisionSettings
 from tnt_plan.forecast import AgentForecast
 from tnt_plan.scene import Scene
-
-MIN_TRAVEL = 0.05  # m per step; below this a mode's heading is carried over from the previous step
 
 
 @dataclass(frozen=True)
@@ -154,23 +153,26 @@ def prune_modes(
     return keep
 
 
-def headings_along(start: np.ndarray, start_heading: np.ndarray, positions: np.ndarray) -> np.ndarray:
+def headings_along(
+    start: np.ndarray, start_heading: np.ndarray, positions: np.ndarray, min_travel: float = CollisionSettings.min_travel
+) -> np.ndarray:
     """Heading of each mode at each step from its direction of travel.
 
     The direction at step t is that of ``p_{t+1} - p_{t-1}`` (one-sided at the ends, with
-    ``p_0 = start``). Where a mode moves less than ``MIN_TRAVEL`` per step (a stopped car), the
+    ``p_0 = start``). Where a mode moves less than ``min_travel`` per step (a stopped car), the
     previous step's heading is kept, starting from ``start_heading``.
 
     :param start: (M, 2) current positions
     :param start_heading: (M,) current headings
     :param positions: (M, N, 2) positions at steps 1..N
+    :param min_travel: ``CollisionSettings.min_travel`` [m per step]
     :return: (M, N) headings
     """
     path = np.concatenate([start[:, None], positions], axis=1)  # (M, N+1, 2)
     forward = np.concatenate([path[:, 2:], path[:, -1:]], axis=1)  # p_{t+1}, clamped at the end
     delta = forward - path[:, :-1]  # over steps t-1 -> t+1 (two steps, one at the end)
     span = np.where(np.arange(positions.shape[1]) < positions.shape[1] - 1, 2.0, 1.0)
-    moving = np.linalg.norm(delta, axis=2) > MIN_TRAVEL * span
+    moving = np.linalg.norm(delta, axis=2) > min_travel * span
     raw = np.arctan2(delta[..., 1], delta[..., 0])
     # Carry the last moving step's heading forward; column 0 holds the current heading.
     values = np.concatenate([start_heading[:, None], raw], axis=1)
@@ -180,7 +182,8 @@ def headings_along(start: np.ndarray, start_heading: np.ndarray, positions: np.n
 
 
 def stack_modes(
-    scene: Scene, forecasts: Mapping[int, AgentForecast], horizon: int, *, epsilon: float, min_probability: float = 0.0
+    scene: Scene, forecasts: Mapping[int, AgentForecast], horizon: int, *, epsilon: float, min_probability: float = 0.0,
+    min_travel: float = CollisionSettings.min_travel,
 ) -> ForecastModes:
     """Prune each agent's modes and stack the kept ones over the planner's horizon.
 
@@ -189,6 +192,7 @@ def stack_modes(
     :param horizon: N; forecast steps beyond N are ignored
     :param epsilon: probability mass each agent may lose to pruning
     :param min_probability: modes at or below this probability are dropped
+    :param min_travel: a mode moving less than this per step keeps its last heading (``headings_along``) [m per step]
     :return: the kept modes
     """
     if not forecasts:
@@ -207,7 +211,7 @@ def stack_modes(
     rows = np.array([row_of[a] for a in ids])[group[keep]]
     positions = np.concatenate([forecasts[a].trajectories[:, :horizon] for a in ids])[keep]
     start = scene.history[rows, -1, :2]
-    headings = headings_along(start, scene.history[rows, -1, 4], positions)
+    headings = headings_along(start, scene.history[rows, -1, 4], positions, min_travel)
     std = None
     if any(forecasts[a].position_std is not None for a in ids):  # a forecast without one is taken as exact
         std = np.concatenate([np.zeros((forecasts[a].num_modes, horizon, 2)) if forecasts[a].position_std is None

@@ -45,8 +45,6 @@ from tnt_plan.scene import Scene
 
 # Row bookkeeping.
 ROW_KEY_MODES = 1024  # a row's key is agent_id * this + mode: modes per agent it tells apart
-ACTIVE_MULTIPLIER = 1e-6  # a collision row is active when its multiplier exceeds this ...
-ACTIVE_RESIDUAL = 1e-3  # m; ... or it holds with less room than this
 
 
 def build_qp(config: PlannerConfig, backend: str | None = None, branches: int = 1) -> MpcQP:
@@ -201,7 +199,9 @@ class Planner:
             forecasts = validate_forecasts(forecasts, scene, horizon=config.horizon, dt=config.dt)
 
         start = time.perf_counter()
-        modes = stack_modes(scene, forecasts, config.horizon, epsilon=config.collision.mode_epsilon, min_probability=config.collision.min_probability)
+        collision = config.collision
+        modes = stack_modes(scene, forecasts, config.horizon, epsilon=collision.mode_epsilon, min_probability=collision.min_probability,
+                            min_travel=collision.min_travel)  # fmt: skip
         heading = float(ego[4])
         state = np.array([ego[0], ego[1], heading, ego[2] * np.cos(heading) + ego[3] * np.sin(heading)])
         ego_size = scene.size[scene.index_of(scene.ego_id)]
@@ -263,43 +263,17 @@ class Planner:
         tree = grow_tree(modes, choice, nominal, ego_size, rows.mode_clearance, max_branches=config.max_branches, settings=config.tree)
         speed, stop = (choice.speed, choice.stop) if tree is None else branch_references(tree, choice)
         data = step_data(self.model, config, graph, choice.path, speed, state, ego_size, controls, nominal, self._last_control, stop)
-        if tree is None:
-            qp = self._qp_for(1)
-            rows, slot = self._place_rows(rows)
-            weight = rows.weight
-        else:
-            qp = self._qp_for(tree.count)
-            rows, slot, weight = self._branch_rows(tree, nominal, ego_size)
-        points = nominal[rows.step, :2]
-        rhs = rows.offset - np.einsum("ci,ci->c", rows.normal, points)
-        problem = qp.assemble(
-            data, CollisionRows(slot, rows.normal, rhs, weight, rows.agent_id * ROW_KEY_MODES + rows.mode),
-            branch_weights=None if tree is None else tree.weight, shared_steps=None if tree is None else tree.shared_steps,
-        )  # fmt: skip
+        qp, rows, slot, problem = self._assemble(data, tree, rows, nominal, ego_size)
         solution = self.solve_qp(qp, problem)
         if not solution.ok:
             raise PlanningError(f"QP {solution.status}", solution)
-
-        dz = solution.dz
-        new_controls = controls[None] + dz[qp.branch_control_index]  # (B, N, 2)
-        new_controls[..., 0] = np.clip(new_controls[..., 0], config.min_acceleration, config.max_acceleration)
-        new_controls[..., 1] = np.clip(new_controls[..., 1], -config.max_steering, config.max_steering)
-        chosen = 0
-        if tree is not None:
-            # OSQP meets the shared rows to its tolerance; the prefix is then made one to the bit.
-            chosen = tree.likeliest
-            tree.prefix_gap = float(np.abs(new_controls[:, : tree.shared_steps] - new_controls[chosen, : tree.shared_steps]).max())
-            new_controls[:, : tree.shared_steps] = new_controls[chosen, : tree.shared_steps]
+        new_controls, chosen = self._solution_controls(controls, solution.dz, qp, tree)
         trajectories = np.stack([self.model.rollout(state, c) for c in new_controls])
         if not np.all(np.isfinite(trajectories)):
             raise PlanningError("non-finite trajectory", solution)
         if tree is not None:
             tree.trajectories, tree.controls = trajectories, new_controls
-        qp_positions = nominal[None, :, :2] + dz[qp.branch_state_index[..., :2]]  # (B, N+1, 2)
-        rows.slack = qp.collision_slack(dz, problem)[slot]
-        residual = np.einsum("ci,ci->c", rows.normal, qp_positions[rows.branch, rows.step]) + rows.slack - rows.offset
-        multiplier = solution.y[qp.row_collision + slot]
-        rows.active = (np.abs(multiplier) > ACTIVE_MULTIPLIER) | (residual < ACTIVE_RESIDUAL)
+        self._mark_active(rows, slot, qp, problem, solution, nominal)
         return Plan(
             trajectory=trajectories[chosen],
             controls=new_controls[chosen],
@@ -317,6 +291,51 @@ class Planner:
             junction=choice.junction.action if choice.junction is not None else "",
             speed_allowed=choice.speed,
         )
+
+    def _assemble(self, data, tree: ScenarioTree | None, rows: CollisionConstraints, nominal: np.ndarray, ego_size):
+        """The QP of one plan or of the tree's branches, filled with this step's data and collision rows: the QP,
+        the rows placed in it (a tree's: every branch's, built at ``nominal``), their slots and the problem."""
+        if tree is None:
+            qp = self._qp_for(1)
+            rows, slot = self._place_rows(rows)
+            weight = rows.weight
+        else:
+            qp = self._qp_for(tree.count)
+            rows, slot, weight = self._branch_rows(tree, nominal, ego_size)
+        # The QP is in deviations from the linearisation point: n . (p_bar + dp) >= b becomes n . dp >= b - n . p_bar.
+        points = nominal[rows.step, :2]
+        rhs = rows.offset - np.einsum("ci,ci->c", rows.normal, points)
+        problem = qp.assemble(
+            data, CollisionRows(slot, rows.normal, rhs, weight, rows.agent_id * ROW_KEY_MODES + rows.mode),
+            branch_weights=None if tree is None else tree.weight, shared_steps=None if tree is None else tree.shared_steps,
+        )  # fmt: skip
+        return qp, rows, slot, problem
+
+    def _solution_controls(self, controls: np.ndarray, dz: np.ndarray, qp: MpcQP, tree: ScenarioTree | None) -> tuple[np.ndarray, int]:
+        """(B, N, 2) every plan's controls: the linearisation point's plus the QP's step, clipped to the control
+        bounds (which the solver meets only to its tolerance); and the plan reported, the tree's likeliest branch."""
+        config = self.config
+        new_controls = controls[None] + dz[qp.branch_control_index]  # (B, N, 2)
+        new_controls[..., 0] = np.clip(new_controls[..., 0], config.min_acceleration, config.max_acceleration)
+        new_controls[..., 1] = np.clip(new_controls[..., 1], -config.max_steering, config.max_steering)
+        if tree is None:
+            return new_controls, 0
+        # OSQP meets the shared rows to its tolerance; the prefix is then made one to the bit.
+        chosen = tree.likeliest
+        tree.prefix_gap = float(np.abs(new_controls[:, : tree.shared_steps] - new_controls[chosen, : tree.shared_steps]).max())
+        new_controls[:, : tree.shared_steps] = new_controls[chosen, : tree.shared_steps]
+        return new_controls, chosen
+
+    def _mark_active(self, rows: CollisionConstraints, slot: np.ndarray, qp: MpcQP, problem, solution: QPSolution, nominal: np.ndarray) -> None:
+        """Fill in each row's slack and whether it binds at the solution: a multiplier above
+        ``CollisionSettings.active_multiplier``, or less room than ``active_residual`` at the QP's own positions."""
+        settings = self.config.collision
+        dz = solution.dz
+        qp_positions = nominal[None, :, :2] + dz[qp.branch_state_index[..., :2]]  # (B, N+1, 2)
+        rows.slack = qp.collision_slack(dz, problem)[slot]
+        residual = np.einsum("ci,ci->c", rows.normal, qp_positions[rows.branch, rows.step]) + rows.slack - rows.offset
+        multiplier = solution.y[qp.row_collision + slot]
+        rows.active = (np.abs(multiplier) > settings.active_multiplier) | (residual < settings.active_residual)
 
     def _branch_rows(self, tree: ScenarioTree, nominal: np.ndarray, ego_size) -> tuple[CollisionConstraints, np.ndarray, np.ndarray]:
         """Every branch's collision rows as one set, their slots (branch b's from b N R) and their

@@ -6,15 +6,10 @@ from __future__ import annotations
 
 import numpy as np
 
-from planner.config import PlannerConfig
+from planner.config import BoundSettings, PlannerConfig
 from planner.lanes import LaneGraph, ReferencePath
 from planner.model import CONTROL_SIZE, BicycleModel
 from planner.qp import StepData
-
-ROAD_BOUND_EVERY = 5  # steps; road bounds change slowly along the path, so evaluate every 5th and interpolate
-ADMIT = 0.01  # m or rad; bounds are widened to admit the linearisation point by this much
-HEADING_NOW_MARGIN = 0.05  # rad; the heading bound always admits the heading the ego has now, plus this
-MIN_FRICTION_SPEED = 0.1  # m/s; the friction bound on steering is computed at no less than this speed
 
 
 def step_data(
@@ -42,39 +37,10 @@ def step_data(
     """
     n = config.horizon
     jac_state, jac_control, next_states = model.linearise(nominal, controls)
-
-    # References at the nominal trajectory's projections onto the lane (and the ego's now, in the same call).
-    s, lateral = path.project(np.vstack([nominal[1:, :2], state[None, :2]]))
-    s_now, s, lateral = s[-1:], s[:-1], lateral[:-1]
-    _, tangent, ref_heading = path.sample(s)
-    normal = np.stack([-tangent[:, 1], tangent[:, 0]], axis=1)
-    heading = nominal[1:, 2]
-    ref_heading = ref_heading + 2 * np.pi * np.round((heading - ref_heading) / (2 * np.pi))
-    lookahead = max(state[3], config.min_curve_lookahead_speed) * config.curve_lookahead_time
-    curve = path.value_at(path.curve_speed(config.curve_acceleration, lookahead=lookahead), s)
+    s_now, s, lateral, normal, heading, ref_heading = _lane_frame(path, state, nominal)
     times = np.arange(1, n + 1) * config.dt
-    speed_ref = _speed_reference(config, path, s, state, speed_wanted, stop, curve, times)
-    lower, upper = _road_bounds(graph, path, s, lateral, ego_size, n)
-
-    # Steering within tyre friction: v^2 sin(beta) / (L/2) <= max_lateral_acceleration at the
-    # nominal speed (beta = atan(tan(delta) / 2)), never excluding the linearisation point.
-    friction = model.steering_for_curvature(config.max_lateral_acceleration / np.maximum(nominal[:-1, 3], MIN_FRICTION_SPEED) ** 2)
-    steering = np.maximum(np.minimum(config.max_steering, friction), np.abs(controls[:, 1]))
-    control_bounds = np.zeros((2, n, CONTROL_SIZE))
-    control_bounds[0, :, 0], control_bounds[1, :, 0] = config.min_acceleration, config.max_acceleration
-    control_bounds[0, :, 1], control_bounds[1, :, 1] = -steering, steering
-
-    # The heading bound keeps the plan from turning across the lane (a swerve or a loop);
-    # it never excludes the heading the ego has now.
-    _, _, heading_now_ref = path.sample(s_now)
-    heading_now_error = float(np.angle(np.exp(1j * (state[2] - heading_now_ref[0]))))
-    speed_bounds = np.stack(
-        [
-            np.minimum(0.0, state[3] + config.max_acceleration * times),
-            np.maximum(config.max_speed, state[3] + config.min_acceleration * times),
-        ]
-    )
-    heading_bound = np.maximum(max(config.max_heading_error, abs(heading_now_error) + HEADING_NOW_MARGIN), np.abs(heading - ref_heading) + ADMIT)
+    speed_ref = _speed_reference(config, path, s, state, speed_wanted, stop, _curve_speed(config, path, s, state), times)
+    lower, upper = _road_bounds(graph, path, s, lateral, ego_size, n, config.bounds)
     return StepData(
         jac_state=jac_state,
         jac_control=jac_control,
@@ -86,14 +52,71 @@ def step_data(
         heading_error=heading - ref_heading,
         speed_error=nominal[1:, 3] - speed_ref,
         speed=nominal[1:, 3],
-        control_bounds=control_bounds,
-        speed_bounds=speed_bounds,
-        heading_bound=heading_bound,
+        control_bounds=_control_bounds(model, config, controls, nominal),
+        speed_bounds=_speed_bounds(config, state, times),
+        heading_bound=_heading_bound(config, path, state, s_now, heading, ref_heading),
         road_bounds=np.stack([lower, upper]),
         # Control t acts from state t; small-angle bicycle: yaw rate ~ v delta / L.
         steering_gain=nominal[:-1, 3] ** 2 / model.length,
         steering_reference=model.steering_for_curvature(path.value_at(path.curvature, np.concatenate([s[:1], s[:-1]]))),
     )
+
+
+def _lane_frame(path: ReferencePath, state: np.ndarray, nominal: np.ndarray):
+    """The nominal's steps 1..N in the lane's frame: the ego's arc length now ``s_now`` (1,), and per step the arc
+    length ``s``, lateral offset, the lane's left normal (N, 2), the nominal's heading and the lane's heading there,
+    unwrapped to within pi of it."""
+    # The ego's position now rides in the same projection call as the nominal's.
+    s, lateral = path.project(np.vstack([nominal[1:, :2], state[None, :2]]))
+    s_now, s, lateral = s[-1:], s[:-1], lateral[:-1]
+    _, tangent, ref_heading = path.sample(s)
+    normal = np.stack([-tangent[:, 1], tangent[:, 0]], axis=1)
+    heading = nominal[1:, 2]
+    ref_heading = ref_heading + 2 * np.pi * np.round((heading - ref_heading) / (2 * np.pi))
+    return s_now, s, lateral, normal, heading, ref_heading
+
+
+def _curve_speed(config: PlannerConfig, path: ReferencePath, s: np.ndarray, state: np.ndarray) -> np.ndarray:
+    """(N,) the speed the path's curves allow at ``s``, looking ``curve_lookahead_time`` of travel ahead (at no less
+    than ``min_curve_lookahead_speed``), so that the ego slows before a curve rather than in it."""
+    lookahead = max(state[3], config.min_curve_lookahead_speed) * config.curve_lookahead_time
+    return path.value_at(path.curve_speed(config.curve_acceleration, lookahead=lookahead), s)
+
+
+def _control_bounds(model: BicycleModel, config: PlannerConfig, controls: np.ndarray, nominal: np.ndarray) -> np.ndarray:
+    """(2, N, 2) per-step [lower, upper] of [acceleration, steering].
+
+    Steering stays within tyre friction: v^2 sin(beta) / (L/2) <= max_lateral_acceleration at the nominal speed
+    (beta = atan(tan(delta) / 2)), but is never bounded tighter than the linearisation point's own steering, so that
+    the bounds admit it."""
+    speed = np.maximum(nominal[:-1, 3], config.bounds.min_friction_speed)  # v^2 = 0 at standstill would allow any curvature
+    friction = model.steering_for_curvature(config.max_lateral_acceleration / speed**2)
+    steering = np.maximum(np.minimum(config.max_steering, friction), np.abs(controls[:, 1]))
+    control_bounds = np.zeros((2, config.horizon, CONTROL_SIZE))
+    control_bounds[0, :, 0], control_bounds[1, :, 0] = config.min_acceleration, config.max_acceleration
+    control_bounds[0, :, 1], control_bounds[1, :, 1] = -steering, steering
+    return control_bounds
+
+
+def _speed_bounds(config: PlannerConfig, state: np.ndarray, times: np.ndarray) -> np.ndarray:
+    """(2, N) [lower, upper] speed: 0 to ``max_speed``, widened to what full braking or acceleration from the speed now
+    reaches at each step, so that a start outside them (reversing, too fast) is still feasible."""
+    return np.stack(
+        [
+            np.minimum(0.0, state[3] + config.max_acceleration * times),
+            np.maximum(config.max_speed, state[3] + config.min_acceleration * times),
+        ]
+    )
+
+
+def _heading_bound(config: PlannerConfig, path: ReferencePath, state: np.ndarray, s_now: np.ndarray, heading: np.ndarray,
+                   ref_heading: np.ndarray) -> np.ndarray:  # fmt: skip
+    """(N,) the largest heading error against the lane: keeps the plan from turning across the lane (a swerve or a
+    loop), but never excludes the heading error the ego has now, nor the linearisation point's."""
+    _, _, heading_now_ref = path.sample(s_now)
+    heading_now_error = float(np.angle(np.exp(1j * (state[2] - heading_now_ref[0]))))
+    bounds = config.bounds
+    return np.maximum(max(config.max_heading_error, abs(heading_now_error) + bounds.heading_now_margin), np.abs(heading - ref_heading) + bounds.admit)
 
 
 def _speed_reference(config: PlannerConfig, path: ReferencePath, s: np.ndarray, state, speed_wanted, stop, curve: np.ndarray,
@@ -111,13 +134,14 @@ def _speed_reference(config: PlannerConfig, path: ReferencePath, s: np.ndarray, 
     return speed_ref
 
 
-def _road_bounds(graph: LaneGraph, path: ReferencePath, s: np.ndarray, lateral: np.ndarray, ego_size, n: int) -> tuple[np.ndarray, np.ndarray]:
-    """(N,) lower and upper lateral bounds of the ego's centre: the drivable strip (every ``ROAD_BOUND_EVERY``-th step,
-    interpolated) less half the ego's width, widened to admit the linearisation point (see planner/qp.py)."""
-    coarse = np.unique(np.append(np.arange(0, n, ROAD_BOUND_EVERY), n - 1))
+def _road_bounds(graph: LaneGraph, path: ReferencePath, s: np.ndarray, lateral: np.ndarray, ego_size, n: int,
+                 bounds: BoundSettings) -> tuple[np.ndarray, np.ndarray]:  # fmt: skip
+    """(N,) lower and upper lateral bounds of the ego's centre: the drivable strip (every ``bounds.road_bound_every``-th
+    step, interpolated) less half the ego's width, widened to admit the linearisation point (see planner/qp.py)."""
+    coarse = np.unique(np.append(np.arange(0, n, bounds.road_bound_every), n - 1))
     centre, coarse_tangent, _ = path.sample(s[coarse])
     lower, upper = graph.road_bounds(centre, coarse_tangent, path.value_at(path.width, s[coarse]))
-    lower = np.minimum(np.interp(np.arange(n), coarse, lower) + 0.5 * ego_size[1], lateral - ADMIT)
-    upper = np.maximum(np.interp(np.arange(n), coarse, upper) - 0.5 * ego_size[1], lateral + ADMIT)
+    lower = np.minimum(np.interp(np.arange(n), coarse, lower) + 0.5 * ego_size[1], lateral - bounds.admit)
+    upper = np.maximum(np.interp(np.arange(n), coarse, upper) - 0.5 * ego_size[1], lateral + bounds.admit)
     return lower, upper
 

@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from planner.config import CollisionSettings, CostWeights, LaneChoiceSettings, PlannerConfig, SolverSettings
+from planner.config import BoundSettings, CollisionSettings, CostWeights, LaneChoiceSettings, PlannerConfig, SolverSettings
 
 PLANNER_DIR = Path(__file__).resolve().parents[1] / "planner"
 
@@ -208,3 +208,130 @@ def test_the_lane_graphs_and_trackers_thresholds_are_settings_too():
         TrackerSettings(min_lookahead=0.0)
     config = PlannerConfig().with_overrides(["lane_graph.join_distance=6.0", "tracker.max_lookahead=12"])
     assert (config.lane_graph.join_distance, config.tracker.max_lookahead) == (6.0, 12)
+
+
+# -- the thresholds that were module constants (issue: step data, modes, active rows) ---------------------------------
+
+
+@pytest.mark.parametrize(
+    "make, field",
+    [
+        (lambda: BoundSettings(road_bound_every=0), "BoundSettings.road_bound_every"),
+        (lambda: BoundSettings(road_bound_every=2.5), "BoundSettings.road_bound_every"),
+        (lambda: BoundSettings(admit=-0.01), "BoundSettings.admit"),
+        (lambda: BoundSettings(heading_now_margin=np.nan), "BoundSettings.heading_now_margin"),
+        (lambda: BoundSettings(min_friction_speed=0.0), "BoundSettings.min_friction_speed"),
+        (lambda: CollisionSettings(min_travel=-0.05), "CollisionSettings.min_travel"),
+        (lambda: CollisionSettings(active_multiplier=np.inf), "CollisionSettings.active_multiplier"),
+        (lambda: CollisionSettings(active_residual=None), "CollisionSettings.active_residual"),
+        (lambda: PlannerConfig(bounds=CollisionSettings()), "PlannerConfig.bounds"),
+    ],
+    ids=lambda value: value if isinstance(value, str) else "bad",
+)
+def test_the_former_constants_are_checked_like_the_other_fields(make, field):
+    with pytest.raises(ValueError, match=field.replace(".", r"\.")):
+        make()
+
+
+def test_the_former_constants_keep_their_values_as_defaults():
+    """The defaults are the constants they replace: plans stay the same to the bit."""
+    config = PlannerConfig()
+    assert (config.bounds.road_bound_every, config.bounds.admit, config.bounds.heading_now_margin, config.bounds.min_friction_speed) == (5, 0.01, 0.05, 0.1)
+    assert (config.collision.min_travel, config.collision.active_multiplier, config.collision.active_residual) == (0.05, 1e-6, 1e-3)
+    import planner.modes
+    import planner.planner
+    import planner.step_data
+
+    for module, name in [(planner.step_data, "ROAD_BOUND_EVERY"), (planner.step_data, "ADMIT"), (planner.step_data, "HEADING_NOW_MARGIN"),
+                         (planner.step_data, "MIN_FRICTION_SPEED"), (planner.modes, "MIN_TRAVEL"), (planner.planner, "ACTIVE_MULTIPLIER"),
+                         (planner.planner, "ACTIVE_RESIDUAL")]:  # fmt: skip
+        assert not hasattr(module, name), f"{module.__name__}.{name} is a second default"
+
+
+def test_the_new_fields_round_trip_and_an_older_dict_without_them_reads_as_the_defaults(tmp_path):
+    import json
+
+    config = PlannerConfig(bounds=BoundSettings(road_bound_every=3, admit=0.02, heading_now_margin=0.1, min_friction_speed=0.5),
+                           collision=CollisionSettings(min_travel=0.1, active_multiplier=1e-5, active_residual=2e-3))  # fmt: skip
+    assert PlannerConfig.from_dict(config.to_dict()) == config
+    assert PlannerConfig.from_dict(json.loads(json.dumps(config.to_dict()))) == config
+    path = tmp_path / "planner.toml"
+    path.write_text("[bounds]\nroad_bound_every = 3\nadmit = 0.02\nheading_now_margin = 0.1\nmin_friction_speed = 0.5\n"
+                    "[collision]\nmin_travel = 0.1\nactive_multiplier = 1e-5\nactive_residual = 2e-3\n")  # fmt: skip
+    assert PlannerConfig.from_toml(path) == config
+    overridden = PlannerConfig().with_overrides(["bounds.road_bound_every=3", "bounds.admit=0.02", "bounds.heading_now_margin=0.1",
+                                                 "bounds.min_friction_speed=0.5", "collision.min_travel=0.1",
+                                                 "collision.active_multiplier=1e-5", "collision.active_residual=2e-3"])  # fmt: skip
+    assert overridden == config
+    with pytest.raises(ValueError, match="did you mean road_bound_every"):
+        PlannerConfig().with_overrides(["bounds.road_bounds_every=2"])
+    # A report recorded before these fields existed: its dict lacks them, and today's defaults fill in.
+    older = PlannerConfig().to_dict()
+    del older["bounds"]
+    for name in ("min_travel", "active_multiplier", "active_residual"):
+        del older["collision"][name]
+    assert PlannerConfig.from_dict(older) == PlannerConfig()
+
+
+def test_the_new_fields_are_read_where_they_are_used():
+    """Each field reaches the code that used its constant: changing it changes what that code computes."""
+    from conftest import two_lane_scene
+
+    from planner import Planner
+    from planner.modes import headings_along
+    from tnt_plan.forecast import ConstantVelocity
+
+    # A mode creeping at 0.03 m per step along +y: below min_travel it keeps its heading now, above it turns.
+    creep = np.stack([np.zeros(5), 0.03 * np.arange(1, 6)], axis=1)[None]
+    np.testing.assert_array_equal(headings_along(np.zeros((1, 2)), np.zeros(1), creep, CollisionSettings().min_travel), 0.0)
+    np.testing.assert_allclose(headings_along(np.zeros((1, 2)), np.zeros(1), creep, 0.01), np.pi / 2)
+
+    scene = two_lane_scene({1: (12.0, 0.0, 15.0, 0.0, 0.0), 2: (-2.0, 4.0, 25.0, 0.0, 0.0)})  # boxed in: rows bind
+
+    class SmallMultipliers(Planner):  # every multiplier 1e-4: the multiplier test alone decides
+        def solve_qp(self, qp, problem):
+            solution = super().solve_qp(qp, problem)
+            return dataclasses.replace(solution, y=np.full_like(solution.y, 1e-4))
+
+    def planned(config, kind=Planner):
+        return kind(ConstantVelocity(), config, strict=True).plan(scene)
+
+    base = planned(PlannerConfig())
+    assert 0 < base.constraints.active.sum() < base.constraints.count
+    everything = planned(PlannerConfig(collision=CollisionSettings(active_residual=1e9)))
+    assert everything.constraints.active.all()
+    np.testing.assert_array_equal(everything.controls, base.controls)  # reporting only: the plan is the same
+    assert planned(PlannerConfig(), SmallMultipliers).constraints.active.all()
+    above = planned(PlannerConfig(collision=CollisionSettings(active_multiplier=1e-3)), SmallMultipliers)
+    np.testing.assert_array_equal(above.constraints.active, base.constraints.active)  # the residual's rows remain
+
+    # The bounds, at this plan: step_data reads each BoundSettings field.
+    from planner.lanes import LaneGraph
+    from planner.step_data import step_data
+
+    planner = Planner(ConstantVelocity(), strict=True)
+    plan = planner.plan(scene)
+    graph, evaluated = LaneGraph(scene.lanes), []
+    road_bounds = graph.road_bounds
+
+    def counted(centre, *args):
+        evaluated.append(len(centre))
+        return road_bounds(centre, *args)
+
+    graph.road_bounds = counted
+
+    def data(**bounds):
+        config = PlannerConfig(bounds=BoundSettings(**bounds))
+        return step_data(planner.model, config, graph, plan.path, 20.0, plan.trajectory[0], np.array([5.0, 2.0]), plan.controls,
+                         plan.trajectory, np.zeros(2))  # fmt: skip
+
+    default = data()
+    assert evaluated == [7]  # steps 0, 5, ..., 25 and the last
+    data(road_bound_every=1)
+    assert evaluated[-1] == PlannerConfig().horizon
+    admit = data(admit=0.5)
+    assert np.all(admit.road_bounds[0] <= default.lateral - 0.5) and np.all(admit.road_bounds[1] >= default.lateral + 0.5)
+    assert np.all(admit.heading_bound >= np.abs(default.heading_error) + 0.5)
+    assert np.all(data(heading_now_margin=1.0).heading_bound >= 1.0) and np.all(default.heading_bound < 1.0)
+    friction = data(min_friction_speed=40.0).control_bounds[1, :, 1]
+    assert np.all(friction <= default.control_bounds[1, :, 1]) and np.any(friction < default.control_bounds[1, :, 1])
