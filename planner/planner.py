@@ -114,6 +114,20 @@ class Plan:
         return self.path.sample(s_plan)[0]
 
 
+def _check_forecasts_reach(name: str, predictor, config: PlannerConfig) -> None:
+    """A predictor that says what it forecasts (``horizon`` steps of ``dt``) must cover the planner's horizon at its
+    step: otherwise every forecast would be refused mid-episode and the fallback would drive, with the plan looking fine."""
+    steps, dt = getattr(predictor, "horizon", None), getattr(predictor, "dt", None)
+    kind = type(predictor).__name__
+    if isinstance(dt, (int, float)) and abs(dt - config.dt) > 1e-9:
+        raise ValueError(f"{name} {kind} forecasts at dt {dt} s but PlannerConfig.dt is {config.dt} s; they must match")
+    if isinstance(steps, int) and steps < config.horizon:
+        raise ValueError(
+            f"PlannerConfig.horizon is {config.horizon} steps but {name} {kind} forecasts {steps}: every forecast would be "
+            f"refused and the fallback would drive. Plan at most {steps} steps, or give a predictor that forecasts {config.horizon}"
+        )
+
+
 class Planner:
     """Receding-horizon MPC: ``plan(scene)``; ``tnt_plan.highway.Driver(planner).act(env)`` drives highway-env with it.
 
@@ -136,6 +150,8 @@ class Planner:
         if not isinstance(config, PlannerConfig):
             raise ValueError(f"config must be a PlannerConfig, got {type(config).__name__}")
         self.strict = bool(strict)
+        for name, candidate in (("predictor", predictor), ("fallback_predictor", fallback_predictor)):
+            _check_forecasts_reach(name, candidate, config)
         self.fallback_predictor = fallback_predictor or ConstantVelocity(config.horizon, config.dt)
         self.model = BicycleModel(dt=config.dt, substeps=config.substeps, horizon=config.horizon)
         self.qp = build_qp(config)

@@ -185,6 +185,16 @@ class TNT:
     def load(cls, path: str | Path | bytes, threads: int | None = 1, runtime: str = "onnx") -> TNT:
         return cls(weights=path, threads=threads, runtime=runtime)
 
+    @property
+    def horizon(self) -> int:
+        """Steps of every forecast (``TNTConfig.future_steps``): a planner with a longer horizon refuses this model."""
+        return self.config.future_steps
+
+    @property
+    def dt(self) -> float:
+        """Seconds between forecast steps (``TNTConfig.dt``)."""
+        return self.config.dt
+
     def to_bytes(self) -> bytes:
         """What ``save`` writes: ``TNT(weights=model.to_bytes())`` is the same model."""
         payload = {"format": FILE_FORMAT, "version": FILE_VERSION, "config": self.config.to_dict(), "state_dict": self.net.state_dict()}

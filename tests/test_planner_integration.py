@@ -314,3 +314,21 @@ def test_the_fallback_predictor_is_a_setting():
     assert Planner(ConstantVelocity()).plan(scene).prediction_fault == ""
     with pytest.raises(ValueError, match="fallback_predictor"):
         Planner(ConstantVelocity(), fallback_predictor=object())
+
+
+def test_a_horizon_the_predictor_cannot_cover_is_refused_when_the_planner_is_built():
+    from predictor import TNT
+
+    with pytest.raises(ValueError, match=r"PlannerConfig.horizon is 40 steps but predictor TNT forecasts 30"):
+        Planner(TNT(), PlannerConfig(horizon=40))
+    with pytest.raises(ValueError, match=r"fallback_predictor ConstantVelocity forecasts 30"):
+        Planner(ConstantVelocity(horizon=40), PlannerConfig(horizon=40), fallback_predictor=ConstantVelocity())
+    with pytest.raises(ValueError, match=r"dt 0.2 s but PlannerConfig.dt is 0.1 s"):
+        Planner(ConstantVelocity(dt=0.2))
+    assert Planner(TNT(), PlannerConfig(horizon=20)).config.horizon == 20  # a shorter plan reads the first 20 steps
+
+    class Unsaid:  # a predictor that does not say its horizon is taken on trust, and checked forecast by forecast
+        def predict(self, scene, agent_ids=None):
+            return {}
+
+    assert Planner(Unsaid(), PlannerConfig(horizon=40)).fallback_predictor.horizon == 40

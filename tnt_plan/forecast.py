@@ -118,7 +118,12 @@ class AgentForecast:
 
 @runtime_checkable
 class Predictor(Protocol):
-    """Anything that forecasts agents of a scene: TNT, constant velocity, an oracle, your model."""
+    """Anything that forecasts agents of a scene: TNT, constant velocity, an oracle, your model.
+
+    A predictor may also say what it forecasts, as every one here does: ``horizon`` (steps) and ``dt``
+    (seconds between them). A planner then refuses, when it is built, a predictor whose forecasts it
+    could never use (``planner.Planner``), rather than falling back on every step.
+    """
 
     def predict(self, scene: Scene, agent_ids: Sequence[int] | None = None) -> dict[int, AgentForecast]:
         """Forecast ``agent_ids`` (default: every agent but the ego) in the world frame."""
