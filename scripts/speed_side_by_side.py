@@ -52,74 +52,91 @@ def _measure(what: str) -> dict:
     """One measurement in this process (the tree is whatever ``planner`` and ``predictor`` import from)."""
     os.environ.setdefault("SDL_VIDEODRIVER", "offscreen")
     if what == "busy":
-        import importlib.util
-
-        try:
-            import tnt_plan.evaluate.timing  # noqa: F401 - the busy road's module needs it
-        except ImportError:  # a tree from before it: this tree's, which needs only numpy
-            timing = importlib.util.spec_from_file_location("tnt_plan.evaluate.timing", HERE / "tnt_plan" / "evaluate" / "timing.py")
-            sys.modules["tnt_plan.evaluate.timing"] = module = importlib.util.module_from_spec(timing)
-            timing.loader.exec_module(module)
-        spec = importlib.util.spec_from_file_location("plan_bench_here", HERE / "tnt_plan" / "evaluate" / "bench" / "plan.py")
-        bench = importlib.util.module_from_spec(spec)
-        spec.loader.exec_module(bench)
-        result = bench.busy_road_latency(steps=200)
-        # one median per round (seconds, like the other measurements' samples)
-        return {f"{name}_{key}": [result[name][key]["median_ms"] / 1000] for name in ("warm", "cold") for key in ("plan", "qp_solve_in_plan")} | {
-            f"{name}_plan_over_qp": [result[name]["plan_over_qp"] / 1000] for name in ("warm", "cold")}  # fmt: skip
-
-    from tnt_plan.highway import Driver, SceneRecorder, hand_ego_to_idm, make_env
-
+        return _measure_busy()
     config = loop_config("highway")
     if what == "predict":
+        return _measure_predict(config)
+    if what in ("act", "idm"):
+        return _measure_driving(what, config)
+    raise ValueError(f"unknown measurement {what!r}")
+
+
+def _measure_busy() -> dict:
+    """This tree's busy road planned by the imported tree's planner: one median per round (seconds, like the other
+    measurements' samples)."""
+    import importlib.util
+
+    try:
+        import tnt_plan.evaluate.timing  # noqa: F401 - the busy road's module needs it
+    except ImportError:  # a tree from before it: this tree's, which needs only numpy
+        timing = importlib.util.spec_from_file_location("tnt_plan.evaluate.timing", HERE / "tnt_plan" / "evaluate" / "timing.py")
+        sys.modules["tnt_plan.evaluate.timing"] = module = importlib.util.module_from_spec(timing)
+        timing.loader.exec_module(module)
+    spec = importlib.util.spec_from_file_location("plan_bench_here", HERE / "tnt_plan" / "evaluate" / "bench" / "plan.py")
+    bench = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(bench)
+    result = bench.busy_road_latency(steps=200)
+    return {f"{name}_{key}": [result[name][key]["median_ms"] / 1000] for name in ("warm", "cold") for key in ("plan", "qp_solve_in_plan")} | {
+        f"{name}_plan_over_qp": [result[name]["plan_over_qp"] / 1000] for name in ("warm", "cold")}  # fmt: skip
+
+
+def _measure_predict(config: dict) -> dict:
+    """``TNT().predict`` of the 16 vehicles nearest the ego, per step of the coasting ego's highway (after 3 steps
+    of warm-up)."""
+    from predictor.tnt import TNT
+    from tnt_plan.highway import SceneRecorder, make_env
+
+    model, samples = TNT(), []
+    for seed in SEEDS:
+        env = make_env("highway", seed=seed, **config)
+        recorder = SceneRecorder()
+        recorder.reset(env)
+        for step in range(STEPS):
+            env.step(np.zeros(2, dtype=np.float32))
+            recorder.record(env)
+            scene = recorder.scene()
+            ego = scene.current(scene.ego_id)
+            distance = np.linalg.norm(scene.history[:, -1, :2] - ego[:2], axis=1)
+            nearest = [int(scene.agent_ids[i]) for i in np.argsort(distance) if scene.agent_ids[i] != scene.ego_id][:16]
+            start = time.perf_counter()
+            model.predict(scene, nearest)
+            if step >= 3:
+                samples.append(time.perf_counter() - start)
+        env.close()
+    return {"predict": samples}
+
+
+def _measure_driving(what: str, config: dict) -> dict:
+    """Per step, the time to act (``act``: ``Driver(Planner(TNT()))``; ``idm``: highway-env's IDM ego, a zero action)
+    and of ``env.step``, and the steps simulated."""
+    from tnt_plan.highway import Driver, hand_ego_to_idm, make_env
+
+    driver = None
+    if what == "act":
+        from planner import Planner
         from predictor.tnt import TNT
 
-        model, samples = TNT(), []
-        for seed in SEEDS:
-            env = make_env("highway", seed=seed, **config)
-            recorder = SceneRecorder()
-            recorder.reset(env)
-            for step in range(STEPS):
-                env.step(np.zeros(2, dtype=np.float32))
-                recorder.record(env)
-                scene = recorder.scene()
-                ego = scene.current(scene.ego_id)
-                distance = np.linalg.norm(scene.history[:, -1, :2] - ego[:2], axis=1)
-                nearest = [int(scene.agent_ids[i]) for i in np.argsort(distance) if scene.agent_ids[i] != scene.ego_id][:16]
-                start = time.perf_counter()
-                model.predict(scene, nearest)
-                if step >= 3:
-                    samples.append(time.perf_counter() - start)
-            env.close()
-        return {"predict": samples}
-    if what in ("act", "idm"):
-        driver = None
-        if what == "act":
-            from planner import Planner
-            from predictor.tnt import TNT
-
-            driver = Driver(Planner(TNT()))
-        act, step_time, simulated = [], [], 0
-        for seed in SEEDS:
-            env = make_env("highway", seed=seed, **config)
-            env.reset(seed=seed)
-            if driver is None:
-                hand_ego_to_idm(env)
-            else:
-                driver.reset()
-            for _ in range(STEPS):
-                start = time.perf_counter()
-                action = np.zeros(2, dtype=np.float32) if driver is None else driver.act(env)
-                act.append(time.perf_counter() - start)
-                start = time.perf_counter()
-                _, _, done, truncated, _ = env.step(action)
-                step_time.append(time.perf_counter() - start)
-                simulated += 1
-                if done or truncated:
-                    break
-            env.close()
-        return {"act": act, "env_step": step_time, "simulated_steps": simulated}
-    raise ValueError(f"unknown measurement {what!r}")
+        driver = Driver(Planner(TNT()))
+    act, step_time, simulated = [], [], 0
+    for seed in SEEDS:
+        env = make_env("highway", seed=seed, **config)
+        env.reset(seed=seed)
+        if driver is None:
+            hand_ego_to_idm(env)
+        else:
+            driver.reset()
+        for _ in range(STEPS):
+            start = time.perf_counter()
+            action = np.zeros(2, dtype=np.float32) if driver is None else driver.act(env)
+            act.append(time.perf_counter() - start)
+            start = time.perf_counter()
+            _, _, done, truncated, _ = env.step(action)
+            step_time.append(time.perf_counter() - start)
+            simulated += 1
+            if done or truncated:
+                break
+        env.close()
+    return {"act": act, "env_step": step_time, "simulated_steps": simulated}
 
 
 def main(argv=None) -> int:

@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import argparse
 import collections
+import contextlib
 import os
 import sys
 import time
@@ -35,15 +36,29 @@ PARTS = ("record", "predict", "lane choice", "linearisation + rows", "step data"
 
 
 def profile(scenario: str, seeds, steps: int) -> dict:
-    import planner.planner as planner_module
+    """Time each part of ``Driver(Planner(TNT()))``'s steps on ``seeds`` of ``scenario`` (the parts: the module's docstring)."""
     from planner import Planner
+    from predictor.tnt import TNT
+    from tnt_plan.highway import Driver
+
+    now: collections.Counter = collections.Counter()  # seconds per part within the current step
+    model = TNT()
+    with _timed_parts(type(model), now):
+        driver = Driver(Planner(model))
+        per_step, qp_time, wall, simulated = _drive(driver, scenario, seeds, steps, now)
+    table = _part_table(per_step, qp_time)
+    return {"steps": simulated, "seeds": list(seeds), "parts": table, "real_time_factor": simulated * 0.1 / wall}
+
+
+@contextlib.contextmanager
+def _timed_parts(predictor_type, now: collections.Counter):
+    """While the block runs, each part's methods add their time to ``now[part]`` (the predictor's ``predict`` too);
+    the originals are put back when it ends."""
+    import planner.planner as planner_module
     from planner.lane_choice import LaneSelector
     from planner.qp import MpcQP
-    from predictor.tnt import TNT
-    from tnt_plan.highway import Driver, make_env
     from tnt_plan.highway.recorder import SceneRecorder
 
-    now: collections.Counter = collections.Counter()
     patched = []
 
     def timed(owner, name: str, part: str) -> None:
@@ -59,45 +74,56 @@ def profile(scenario: str, seeds, steps: int) -> dict:
 
         setattr(owner, name, wrapper)
 
-    model = TNT()
     for owner, name, part in ((SceneRecorder, "record", "record"), (SceneRecorder, "reset", "record"), (SceneRecorder, "scene", "record"),
-                              (type(model), "predict", "predict"), (LaneSelector, "choose", "lane choice"),
+                              (predictor_type, "predict", "predict"), (LaneSelector, "choose", "lane choice"),
                               (planner_module.Planner, "_linearisation_point", "linearisation + rows"), (planner_module, "step_data", "step data"),
                               (MpcQP, "assemble", "QP assembly"), (MpcQP, "solve", "QP solve"), (planner_module.Planner, "plan", "plan")):  # fmt: skip
         timed(owner, name, part)
     try:
-        driver = Driver(Planner(model))
-        per_step, qp_time, wall, simulated = [], [], 0.0, 0
-        for seed in seeds:
-            env = make_env(scenario, **loop_config(scenario))
-            env.reset(seed=seed)
-            driver.reset()
-            for _ in range(steps):
-                now.clear()
-                start = time.perf_counter()
-                action = driver.act(env)
-                middle = time.perf_counter()
-                _, _, done, truncated, _ = env.step(action)
-                end = time.perf_counter()
-                now["simulate"] = end - middle
-                now["act"] = middle - start
-                now["plan, other"] = now["plan"] - sum(now[p] for p in ("predict", "lane choice", "linearisation + rows", "step data", "QP assembly", "QP solve"))
-                per_step.append(dict(now))
-                qp_time.append(driver.last_plan.qp_time)
-                wall += end - start
-                simulated += 1
-                if done or truncated:
-                    break
-            env.close()
+        yield
     finally:
         for owner, name, original in patched:
             setattr(owner, name, original)
+
+
+def _drive(driver, scenario: str, seeds, steps: int, now: collections.Counter) -> tuple[list[dict], list[float], float, int]:
+    """Drive each seed's episode for at most ``steps`` steps: each step's parts (``now``, with act, simulate and
+    "plan, other" added), the solver's time per step, the wall seconds and the steps simulated."""
+    from tnt_plan.highway import make_env
+
+    per_step, qp_time, wall, simulated = [], [], 0.0, 0
+    for seed in seeds:
+        env = make_env(scenario, **loop_config(scenario))
+        env.reset(seed=seed)
+        driver.reset()
+        for _ in range(steps):
+            now.clear()
+            start = time.perf_counter()
+            action = driver.act(env)
+            middle = time.perf_counter()
+            _, _, done, truncated, _ = env.step(action)
+            end = time.perf_counter()
+            now["simulate"] = end - middle
+            now["act"] = middle - start
+            now["plan, other"] = now["plan"] - sum(now[p] for p in ("predict", "lane choice", "linearisation + rows", "step data", "QP assembly", "QP solve"))
+            per_step.append(dict(now))
+            qp_time.append(driver.last_plan.qp_time)
+            wall += end - start
+            simulated += 1
+            if done or truncated:
+                break
+        env.close()
+    return per_step, qp_time, wall, simulated
+
+
+def _part_table(per_step: list[dict], qp_time: list[float]) -> dict:
+    """Median and mean per part over the steps (ms; a part missing from a step counts 0), and of the solver's time."""
     table = {}
     for part in (*PARTS, "act"):
         values = 1000 * np.array([step.get(part, 0.0) for step in per_step])
         table[part] = {"median_ms": float(np.median(values)), "mean_ms": float(np.mean(values))}
     table["solver (Plan.qp_time)"] = {"median_ms": 1000 * float(np.median(qp_time)), "mean_ms": 1000 * float(np.mean(qp_time))}
-    return {"steps": simulated, "seeds": list(seeds), "parts": table, "real_time_factor": simulated * 0.1 / wall}
+    return table
 
 
 def main(argv=None) -> int:

@@ -83,39 +83,13 @@ def bench_eth_ucy(
         raise ValueError("--install-weights needs training: it cannot be combined with --eval-only")
     data_dir, work = Path(data_dir), Path(work)
     work.mkdir(parents=True, exist_ok=True)
-    config = ETH_UCY_CONFIG
     report: dict = {"scenes": {}, "training": {}, "weights": {}}
     for split in SPLITS:
         if not eval_only:
-            began = time.perf_counter()
-            train_windows, val_windows = train_val_windows(data_dir, split)
-            key = cache_key(config, split=split)
-            train_set = cached_training_set(work / f"{split}_train_{key}.npz", lambda: windows_training_set(train_windows, config, f"{split} train", progress))
-            val_set = cached_training_set(work / f"{split}_val_{key}.npz", lambda: windows_training_set(val_windows, config, f"{split} val", progress))
-            result = train(train_set, val_set, work / f"{split}.pt", config=config, epochs=epochs, progress=progress, max_minutes=max_minutes)
-            if install_weights:
-                trained = (work / f"{split}.pt").read_bytes()
-                write_atomic(weights_path(split), lambda handle: handle.write(trained))
-            report["training"][split] = {
-                "train_windows": len(train_set),
-                "val_windows": len(val_set),
-                "epochs": len(result["history"]),
-                "seconds": round(time.perf_counter() - began, 1),
-                "best_val_min_fde20": result["best_val_min_fde"],
-            }
+            report["training"][split] = _train_split(data_dir, work, split, epochs, progress, install_weights, max_minutes)
         weights = weights_path(split) if eval_only else work / f"{split}.pt"
         report["weights"][split] = str(weights)
-        model = TNT.load(weights)
-        windows = test_windows(data_dir, split)
-        test_set = windows_training_set(windows, model.config, f"{split} test", progress)
-        trajectories, _ = run_inference(model, test_set).final()
-        best20 = prediction_metrics(trajectories, test_set.futures, k=20)
-        best5 = prediction_metrics(trajectories, test_set.futures, k=5)
-        cv = constant_velocity_metrics(windows)
-        report["scenes"][split] = {
-            "minade20": best20["min_ade"], "minfde20": best20["min_fde"], "minade5": best5["min_ade"], "minfde5": best5["min_fde"],
-            "cv_ade": cv["min_ade"], "cv_fde": cv["min_fde"], "windows": len(windows),
-        }  # fmt: skip
+        report["scenes"][split] = _evaluate_split(data_dir, split, weights, progress)
         if progress:
             tqdm.write(f"{split}: {json.dumps(report['scenes'][split])}")
     keys = ("minade20", "minfde20", "minade5", "minfde5", "cv_ade", "cv_fde")
@@ -123,6 +97,44 @@ def bench_eth_ucy(
     if eval_only:
         del report["training"]
     return report
+
+
+def _train_split(data_dir: Path, work: Path, split: str, epochs, progress: bool, install_weights: bool, max_minutes) -> dict:
+    """Train ``split``'s model into ``work / SPLIT.pt`` (its feature sets cached beside it, by the config's key) and,
+    if ``install_weights``, copy it into the package; the report's training entry."""
+    config = ETH_UCY_CONFIG
+    began = time.perf_counter()
+    train_windows, val_windows = train_val_windows(data_dir, split)
+    key = cache_key(config, split=split)
+    train_set = cached_training_set(work / f"{split}_train_{key}.npz", lambda: windows_training_set(train_windows, config, f"{split} train", progress))
+    val_set = cached_training_set(work / f"{split}_val_{key}.npz", lambda: windows_training_set(val_windows, config, f"{split} val", progress))
+    result = train(train_set, val_set, work / f"{split}.pt", config=config, epochs=epochs, progress=progress, max_minutes=max_minutes)
+    if install_weights:
+        trained = (work / f"{split}.pt").read_bytes()
+        write_atomic(weights_path(split), lambda handle: handle.write(trained))
+    return {
+        "train_windows": len(train_set),
+        "val_windows": len(val_set),
+        "epochs": len(result["history"]),
+        "seconds": round(time.perf_counter() - began, 1),
+        "best_val_min_fde20": result["best_val_min_fde"],
+    }
+
+
+def _evaluate_split(data_dir: Path, split: str, weights: Path, progress: bool) -> dict:
+    """The model in ``weights`` on ``split``'s test windows (best of 20 and of the 5 likeliest), beside constant
+    velocity on the same windows: the report's scene entry."""
+    model = TNT.load(weights)
+    windows = test_windows(data_dir, split)
+    test_set = windows_training_set(windows, model.config, f"{split} test", progress)
+    trajectories, _ = run_inference(model, test_set).final()
+    best20 = prediction_metrics(trajectories, test_set.futures, k=20)
+    best5 = prediction_metrics(trajectories, test_set.futures, k=5)
+    cv = constant_velocity_metrics(windows)
+    return {
+        "minade20": best20["min_ade"], "minfde20": best20["min_fde"], "minade5": best5["min_ade"], "minfde5": best5["min_fde"],
+        "cv_ade": cv["min_ade"], "cv_fde": cv["min_fde"], "windows": len(windows),
+    }  # fmt: skip
 
 
 def write_report(report: dict, path: str | Path) -> None:

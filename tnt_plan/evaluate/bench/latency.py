@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import itertools
 import time
 
@@ -56,10 +57,6 @@ def predict_latency(model, agent_counts=(1, 8, 16, 32), repeats: int = 50, busy:
         quiet machine); each forecasts 16 agents in a loop on torch with its own thread count
     :param busy_limit: they stop by themselves after this many seconds at the latest
     """
-    import multiprocessing
-
-    import torch
-
     scenes = dense_highway_scenes(count=repeats + 3)
     others = [[int(a) for a in scene.agent_ids if a != scene.ego_id] for scene in scenes]
     if min(len(agents) for agents in others) < max(agent_counts):
@@ -67,10 +64,31 @@ def predict_latency(model, agent_counts=(1, 8, 16, 32), repeats: int = 50, busy:
     if busy < 0:
         raise ValueError(f"busy must be >= 0, got {busy}")
     baseline = ConstantVelocity()
-    own_threads = model.threads
-    result = {
+    result = _latency_header(model, scenes, others, busy)
+    with _second_episodes(busy, busy_limit):
+        for count in agent_counts:
+
+            def steps(predictor):
+                """One call per consecutive scene, its first ``count`` agents."""
+                order = itertools.cycle(range(len(scenes)))
+                return lambda: predictor.predict(scenes[(i := next(order))], others[i][:count])
+
+            _time_model(result, model, count, steps, repeats)
+            result["constant_velocity"][count] = time_calls(steps(baseline), repeats)
+            if reference is not None:
+                result["reference_encoder"] = reference.config.encoder
+                result.setdefault("reference", {})[count] = time_calls(steps(reference), repeats)
+    return result
+
+
+def _latency_header(model, scenes: list, others: list[list[int]], busy: int) -> dict:
+    """``predict_latency``'s result before any timing: the machine, the settings and the scenes, and an empty dict
+    per series."""
+    import torch
+
+    return {
         "machine": machine_summary(),
-        "tnt_threads": own_threads,
+        "tnt_threads": model.threads,
         "torch_threads": torch.get_num_threads(),
         "busy_processes": busy,
         "scene_agents": min(len(agents) for agents in others),
@@ -83,6 +101,28 @@ def predict_latency(model, agent_counts=(1, 8, 16, 32), repeats: int = 50, busy:
         "tnt_torch_threads": {},
         "constant_velocity": {},
     }
+
+
+def _time_model(result: dict, model, count: int, steps, repeats: int) -> None:
+    """Time ``model`` on its own runtime, then on torch with one thread and with torch's own thread count; the model's
+    runtime and threads are restored whatever happens."""
+    own_threads = model.threads
+    result["tnt"][count] = time_calls(steps(model), repeats)
+    own_runtime, model.runtime = model.runtime, "torch"
+    try:
+        result["tnt_torch"][count] = time_calls(steps(model), repeats)
+        model.threads = None
+        result["tnt_torch_threads"][count] = time_calls(steps(model), repeats)
+    finally:
+        model.threads, model.runtime = own_threads, own_runtime
+
+
+@contextlib.contextmanager
+def _second_episodes(busy: int, busy_limit: float):
+    """``busy`` processes forecasting beside the timed calls (``_second_episode``) while the block runs; they are
+    stopped when it ends."""
+    import multiprocessing
+
     context = multiprocessing.get_context("spawn")
     episodes = [context.Process(target=_second_episode, args=(time.time() + busy_limit,), daemon=True) for _ in range(busy)]
     for episode in episodes:
@@ -90,30 +130,11 @@ def predict_latency(model, agent_counts=(1, 8, 16, 32), repeats: int = 50, busy:
     if episodes:
         time.sleep(5.0)  # until they are forecasting
     try:
-        for count in agent_counts:
-
-            def steps(predictor):
-                """One call per consecutive scene, its first ``count`` agents."""
-                order = itertools.cycle(range(len(scenes)))
-                return lambda: predictor.predict(scenes[(i := next(order))], others[i][:count])
-
-            result["tnt"][count] = time_calls(steps(model), repeats)
-            own_runtime, model.runtime = model.runtime, "torch"
-            try:
-                result["tnt_torch"][count] = time_calls(steps(model), repeats)
-                model.threads = None
-                result["tnt_torch_threads"][count] = time_calls(steps(model), repeats)
-            finally:
-                model.threads, model.runtime = own_threads, own_runtime
-            result["constant_velocity"][count] = time_calls(steps(baseline), repeats)
-            if reference is not None:
-                result["reference_encoder"] = reference.config.encoder
-                result.setdefault("reference", {})[count] = time_calls(steps(reference), repeats)
+        yield
     finally:
         for episode in episodes:
             episode.terminate()
             episode.join()
-    return result
 
 
 def format_latency(result: dict) -> str:

@@ -166,6 +166,148 @@ class _PlanLog:
             self.prediction_faults[kind] = self.prediction_faults.get(kind, 0) + 1
 
 
+@dataclass
+class _EpisodeEnd:
+    """How the episode stopped: highway-env's last terminated/truncated, and whether the ego ever crashed, left the
+    road or took the exit (each sticks once seen)."""
+
+    crashed: bool = False
+    off_road: bool = False
+    terminated: bool = False
+    truncated: bool = False
+    exited: bool = False
+
+    def update(self, env, terminated, truncated) -> bool:
+        """Take in a step's outcome; True when the episode ends here."""
+        self.terminated, self.truncated = terminated, truncated
+        vehicle = env.unwrapped.vehicle
+        self.crashed = self.crashed or bool(vehicle.crashed)
+        self.off_road = self.off_road or not bool(vehicle.on_road)
+        self.exited = self.exited or reached_exit(env)
+        return terminated or truncated or self.crashed or self.off_road
+
+
+@dataclass
+class _Episode:
+    """One episode's env and what drives and watches it; ``run`` steps it, ``report`` gives its metrics."""
+
+    task: EpisodeTask
+    env: object
+    planner_config: object
+    faults: Faults
+    driver: object  # the MPC's Driver, or None for the IDM ego
+    tracker: Tracker | None
+    recorder: SceneRecorder
+    monitor: CollisionMonitor
+    steps: int
+    log: _PlanLog = field(default_factory=_PlanLog)
+    frames: list = field(default_factory=list)
+
+    def run(self) -> _EpisodeEnd:
+        """Step until the step limit, the end of the scenario, the first crash or leaving the road."""
+        end = _EpisodeEnd()
+        for step in range(self.steps):
+            action = self._act(step)
+            if self.task.video:
+                self.frames.append(self._frame())
+            _, _, terminated, truncated, _ = self.env.step(action)
+            if self.driver is None:
+                self.recorder.record(self.env)
+            self.monitor.update(self.env)
+            if end.update(self.env, terminated, truncated):
+                break
+        return end
+
+    def _act(self, step: int) -> np.ndarray:
+        """The ego's action (the IDM ego drives itself: a zero action), logging the plan and, every
+        ``FORECAST_EVERY``-th step, the forecasts of the agents near the ego, to score them open loop."""
+        if self.driver is None:
+            return np.zeros(2, dtype=np.float32)
+        tick = time.perf_counter()
+        action = self.driver.act(self.env)
+        self.log.add(self.driver.last_plan, time.perf_counter() - tick)
+        plan = self.driver.last_plan
+        if step % FORECAST_EVERY == 0 and self.task.predictor != "oracle":  # the oracle's forecasts are the truth
+            ego, vehicle = self.env.unwrapped.vehicle.position, self.recorder.vehicle
+            near = {a: f for a, f in plan.forecasts.items() if np.linalg.norm(vehicle(a).position - ego) <= FORECAST_RANGE}
+            self.log.forecasts.append((self.recorder.step, near))
+        return action
+
+    def _frame(self) -> np.ndarray:
+        """The video frame of this step: the scene planned on and its plan, before the action is taken."""
+        label = "IDM ego" if self.driver is None else self.task.predictor
+        plan = self.driver.last_plan if self.driver else None
+        return draw_frame(self.env, plan, predictor=label, fallbacks=self.log.fallbacks, explain=self.task.explain)
+
+    def report(self, end: _EpisodeEnd, wall: float) -> dict:
+        """The episode's result: the task, the collision (if any), driving metrics, plan statistics and faults."""
+        recorder, log, driven = self.recorder, self.log, self.driver is not None
+        ids, states, valid, size = recorder.tracks()
+        others = ids != EGO_ID
+        collision = self._collision(ids) if end.crashed else None
+        truncated = end.truncated or recorder.step >= self.steps  # the step limit ends an episode as the time limit does
+        return {
+            # the planner's config is the report's (one per cell), not every episode's; its tree settings stay here
+            **{k: v for k, v in asdict(self.task).items() if k != "planner"},
+            "max_branches": self.planner_config.max_branches,
+            "risk": self.planner_config.tree.risk,
+            "steps": recorder.step,
+            "collision": end.crashed,
+            "collision_at_fault": bool(collision and collision.at_fault),
+            "collision_kind": collision.kind if collision else None,
+            "collision_with": list(collision.others) if collision else None,
+            "background_collision": self.monitor.background_collision,
+            "background_crashed_vehicles": self.monitor.background_crashed_vehicles,
+            "off_road": end.off_road,
+            "completed": completed(self.env, end.crashed, end.off_road, truncated, end.terminated, end.exited),
+            **driving_metrics(states[~others][0], states[others], valid[others], DT, lengths=(float(size[~others][0, 0]), size[others, 0])),
+            **_plan_statistics(log),
+            "fault_counts": {**self.faults.counts, "coasted": self.tracker.coasted} if self.tracker else self.faults.counts,
+            "real_time_factor": recorder.step * DT / wall if wall > 0 else None,
+            "prediction": _open_loop_errors(log.forecasts, recorder) if driven else None,
+        }
+
+    def _collision(self, ids):
+        """The crash's classification, naming vehicles by the recorder's ids. The loop stops at the first crash,
+        so the env still holds that step."""
+        agent_of = {id(self.recorder.vehicle(int(agent))): int(agent) for agent in ids}
+        return self.monitor.classify(self.env, lambda v: agent_of.get(id(v)))
+
+
+def _plan_statistics(log: _PlanLog) -> dict:
+    """Planner (``act``) and solve time median/p99 (None without plans), tree steps, fallbacks and prediction faults."""
+    return {
+        "planner_time_median": float(np.median(log.plan_times)) if log.plan_times else None,
+        "planner_time_p99": float(np.percentile(log.plan_times, 99)) if log.plan_times else None,
+        "plan_time_median": float(np.median(log.solve_times)) if log.solve_times else None,
+        "plan_time_p99": float(np.percentile(log.solve_times, 99)) if log.solve_times else None,
+        "tree_steps": log.tree_steps,
+        "fallbacks": log.fallbacks,
+        "fallback_reasons": log.fallback_reasons,
+        "prediction_faults": log.prediction_faults,
+    }
+
+
+def _env_config(task: EpisodeTask) -> dict:
+    """highway-env's config: the planner-free observation, the scenario's closed-loop settings, the task's overrides
+    and, for a video, the scenario's screen."""
+    config = {"observation": OBSERVATION, **find_scenario(task.scenario).closed_loop, **task.config}
+    if task.video:
+        os.environ.setdefault("SDL_VIDEODRIVER", "offscreen")  # pygame-ce's "dummy" driver renders blank frames
+        config = {**find_scenario(task.scenario).screen, **config}
+    return config
+
+
+def _step_limit(task: EpisodeTask, env, config: dict) -> int:
+    """The scenario's duration in steps, or the task's ``steps`` where fewer."""
+    steps = int(round(config.get("duration", env.unwrapped.config["duration"]) / DT))
+    if task.steps is not None:
+        if task.steps < 1:
+            raise ValueError(f"steps must be >= 1, got {task.steps}")
+        steps = min(steps, task.steps)
+    return steps
+
+
 def run_episode(task: EpisodeTask, weights: str | bytes | None = None) -> dict:
     """Drive one episode; never raises for a planner failure (the planner falls back and says so)."""
     from planner import PlannerConfig
@@ -174,10 +316,7 @@ def run_episode(task: EpisodeTask, weights: str | bytes | None = None) -> dict:
         raise ValueError(f"unknown policy {task.policy!r}; known: {', '.join(POLICIES)}")
     check_explain(task.explain)
     planner_config = PlannerConfig.from_dict(task.planner)  # a bad config fails before the env is made
-    config = {"observation": OBSERVATION, **find_scenario(task.scenario).closed_loop, **task.config}
-    if task.video:
-        os.environ.setdefault("SDL_VIDEODRIVER", "offscreen")  # pygame-ce's "dummy" driver renders blank frames
-        config = {**find_scenario(task.scenario).screen, **config}
+    config = _env_config(task)
     env = make_env(task.scenario, **config)
     env.reset(seed=task.seed)
     faults = Faults(task.faults, task.seed)
@@ -187,78 +326,18 @@ def run_episode(task: EpisodeTask, weights: str | bytes | None = None) -> dict:
     if driver is None:
         recorder.reset(env)
     monitor = CollisionMonitor(env)  # after the IDM hand-over: it follows the ego in place now
-    frames, log = [], _PlanLog()
-    crashed = off_road = terminated = truncated = exited = False
-    steps = int(round(config.get("duration", env.unwrapped.config["duration"]) / DT))
-    if task.steps is not None:
-        if task.steps < 1:
-            raise ValueError(f"steps must be >= 1, got {task.steps}")
-        steps = min(steps, task.steps)
+    episode = _Episode(task, env, planner_config, faults, driver, tracker, recorder, monitor, _step_limit(task, env, config))
     started = time.perf_counter()
-    for step in range(steps):
-        if driver is None:
-            action = np.zeros(2, dtype=np.float32)
-        else:
-            tick = time.perf_counter()
-            action = driver.act(env)
-            log.add(driver.last_plan, time.perf_counter() - tick)
-            if step % FORECAST_EVERY == 0 and task.predictor != "oracle":
-                ego = env.unwrapped.vehicle.position
-                near = {a: f for a, f in driver.last_plan.forecasts.items() if np.linalg.norm(recorder.vehicle(a).position - ego) <= FORECAST_RANGE}
-                log.forecasts.append((recorder.step, near))
-        if task.video:
-            label = "IDM ego" if driver is None else task.predictor
-            frames.append(draw_frame(env, driver.last_plan if driver else None, predictor=label, fallbacks=log.fallbacks, explain=task.explain))
-        _, _, terminated, truncated, _ = env.step(action)
-        if driver is None:
-            recorder.record(env)
-        monitor.update(env)
-        vehicle = env.unwrapped.vehicle
-        crashed = crashed or bool(vehicle.crashed)
-        off_road = off_road or not bool(vehicle.on_road)
-        exited = exited or reached_exit(env)
-        if terminated or truncated or crashed or off_road:
-            break
+    end = episode.run()
     wall = time.perf_counter() - started
     if driver is not None:  # the driver records at its next act: the frame after the last step
         recorder.record(env)
-    ids, states, valid, size = recorder.tracks()
-    others = ids != EGO_ID
-    # The loop stops at the first crash, so the env still holds that step: classify it, with the recorder's ids.
-    agent_of = {id(recorder.vehicle(int(agent))): int(agent) for agent in ids}
-    collision = monitor.classify(env, lambda v: agent_of.get(id(v))) if crashed else None
-    result = {
-        # the planner's config is the report's (one per cell), not every episode's; its tree settings stay here
-        **{k: v for k, v in asdict(task).items() if k != "planner"},
-        "max_branches": planner_config.max_branches,
-        "risk": planner_config.tree.risk,
-        "steps": recorder.step,
-        "collision": crashed,
-        "collision_at_fault": bool(collision and collision.at_fault),
-        "collision_kind": collision.kind if collision else None,
-        "collision_with": list(collision.others) if collision else None,
-        "background_collision": monitor.background_collision,
-        "background_crashed_vehicles": monitor.background_crashed_vehicles,
-        "off_road": off_road,
-        "completed": completed(env, crashed, off_road, truncated or recorder.step >= steps, terminated, exited),
-        **driving_metrics(states[~others][0], states[others], valid[others], DT, lengths=(float(size[~others][0, 0]), size[others, 0])),
-        "planner_time_median": float(np.median(log.plan_times)) if log.plan_times else None,
-        "planner_time_p99": float(np.percentile(log.plan_times, 99)) if log.plan_times else None,
-        "plan_time_median": float(np.median(log.solve_times)) if log.solve_times else None,
-        "plan_time_p99": float(np.percentile(log.solve_times, 99)) if log.solve_times else None,
-        "tree_steps": log.tree_steps,
-        "fallbacks": log.fallbacks,
-        "fallback_reasons": log.fallback_reasons,
-        "prediction_faults": log.prediction_faults,
-        "fault_counts": {**faults.counts, "coasted": tracker.coasted} if tracker else faults.counts,
-        "real_time_factor": recorder.step * DT / wall if wall > 0 else None,
-        "prediction": _open_loop_errors(log.forecasts, recorder) if driver is not None else None,
-    }
+    result = episode.report(end, wall)
     env.close()
-    if task.video and frames:
-        save_video(frames, task.video)
+    if task.video and episode.frames:
+        save_video(episode.frames, task.video)
         if task.snapshot:
-            save_frame(frames[-1], task.snapshot)
+            save_frame(episode.frames[-1], task.snapshot)
     return result
 
 

@@ -38,6 +38,8 @@ SERIES_LABELS = {
 }
 REPORT_KEYS = ("scenario", "policy", "predictor", "aggregate")
 AGGREGATE_KEYS = ("episodes", "collision_rate", "off_road_rate", "completion_rate", "mean_speed")
+# Learning curves' legends go under the panels: curves fill the whole frame, whatever corner a legend took it would cover one.
+_LEGEND_BELOW = {"loc": "upper center", "bbox_to_anchor": (0.5, -0.16), "frameon": False, "fontsize": 8}
 
 
 # ---------------------------------------------------------------------------------------------------------------------
@@ -507,62 +509,86 @@ def learning_curve_figure(history: list[dict], path: str | Path, title: str | No
         raise ValueError("the training history is empty")
     k = _modes(history)
     metrics = {f"val_min_ade_k{k}": f"minADE$_{k}$", f"val_min_fde_k{k}": f"minFDE$_{k}$"}
-    miss = f"val_miss_rate_k{k}"
-    losses = [key for key in history[0] if key.startswith("loss_")]
-    if not losses:
-        raise ValueError("the training history has no 'loss_*' key")
-    for index, record in enumerate(history):
-        _require(record, ["epoch", *losses, *metrics], f"epoch record {index}")
-
-    def column(key: str) -> np.ndarray:
-        return np.array([np.nan if r.get(key) is None else float(r[key]) for r in history])
-
-    epochs = column("epoch")
-    fde = column(f"val_min_fde_k{k}")
+    losses = _loss_keys(history, metrics)
+    epochs = _epoch_column(history, "epoch")
+    fde = _epoch_column(history, f"val_min_fde_k{k}")
     if np.all(np.isnan(fde)):
         raise ValueError(f"every epoch's val_min_fde_k{k} is missing or NaN")
     best = int(np.nanargmin(fde))
     figure, axes = _figure(1, 2, (11, 4.2), sharex=True)
     left, right = axes[0]
-    # The total first and thickest; s1 is the sum of s1_cls and s1_offset, so draw the parts dashed.
-    for key in sorted(losses, key=lambda name: (name != "loss_total", name)):
-        name = key.removeprefix("loss_")
-        style = {"linewidth": 2.2} if name == "total" else {"linestyle": "--"} if name.startswith("s1_") else {}
-        left.plot(epochs, column(key), marker="o", markersize=2.5, label=name, **style)  # markers: one epoch still shows
-    left.set_yscale("log")
-    left.set_ylabel("training loss (mean over batches)")
-    left.set_title("training loss terms", loc="left", fontsize=10)
-    # Legends under the panels: curves fill the whole frame, whatever corner a legend took it would cover one.
-    below = {"loc": "upper center", "bbox_to_anchor": (0.5, -0.16), "frameon": False, "fontsize": 8}
-    left.legend(ncols=3, **below)
-    for key, label in metrics.items():
-        right.plot(epochs, column(key), marker="o", markersize=3, label=label)
-    right.set_ylabel("validation error (m)")
-    right.set_title(f"validation, K = {k}", loc="left", fontsize=10)
-    handles, labels = right.get_legend_handles_labels()
-    if miss in history[0]:
-        # A rate next to metres: its own axis on the right.
-        twin = right.twinx()
-        twin.plot(epochs, column(miss), color="C3", marker="s", markersize=3, linestyle=":", label=f"miss rate (K = {k})")
-        twin.yaxis.set_major_formatter(PercentFormatter(1.0, decimals=0))
-        twin.set_ylim(bottom=0)
-        twin.set_ylabel("miss rate")
-        more_handles, more_labels = twin.get_legend_handles_labels()
-        handles, labels = handles + more_handles, labels + more_labels
+    _plot_losses(left, history, epochs, losses)
+    handles, labels = _plot_validation(right, history, epochs, metrics, k)
     for ax in (left, right):
         ax.axvline(epochs[best], color="0.4", linestyle=":", linewidth=1)
         ax.set_xlabel("epoch")
         ax.xaxis.set_major_locator(MaxNLocator(integer=True))
         ax.grid(alpha=0.3)
     right.scatter([epochs[best]], [fde[best]], s=80, facecolors="none", edgecolors="black", zorder=4)
-    best_label = f"best epoch {epochs[best]:g}: minFDE$_{k}$ {fde[best]:.2f} m"
     handles.append(right.scatter([], [], s=80, facecolors="none", edgecolors="black"))
-    labels.append(best_label)
-    right.legend(handles, labels, ncols=2, **below)
-    seconds = np.nansum(column("seconds"))
-    note = "" if seconds == 0 else f", {seconds:.0f} s" if seconds < 120 else f", {seconds / 60:.0f} min"
-    figure.suptitle(f"{title or 'TNT training'} ({len(history)} epoch{'s' if len(history) > 1 else ''}{note})", fontsize=11)
+    labels.append(f"best epoch {epochs[best]:g}: minFDE$_{k}$ {fde[best]:.2f} m")
+    right.legend(handles, labels, ncols=2, **_LEGEND_BELOW)
+    figure.suptitle(_learning_curve_title(history, title), fontsize=11)
     return _save(figure, path)
+
+
+def _loss_keys(history: list[dict], metrics: dict) -> list[str]:
+    """The history's ``loss_*`` keys (those of its first epoch), once every epoch record is known to have them, its
+    epoch and ``metrics``."""
+    losses = [key for key in history[0] if key.startswith("loss_")]
+    if not losses:
+        raise ValueError("the training history has no 'loss_*' key")
+    for index, record in enumerate(history):
+        _require(record, ["epoch", *losses, *metrics], f"epoch record {index}")
+    return losses
+
+
+def _epoch_column(history: list[dict], key: str) -> np.ndarray:
+    """``key``'s value per epoch, NaN where it is missing or None."""
+    return np.array([np.nan if r.get(key) is None else float(r[key]) for r in history])
+
+
+def _plot_losses(ax, history: list[dict], epochs: np.ndarray, losses: list[str]) -> None:
+    """The training loss terms by epoch, on a log scale, with their legend below."""
+    # The total first and thickest; s1 is the sum of s1_cls and s1_offset, so draw the parts dashed.
+    for key in sorted(losses, key=lambda name: (name != "loss_total", name)):
+        name = key.removeprefix("loss_")
+        style = {"linewidth": 2.2} if name == "total" else {"linestyle": "--"} if name.startswith("s1_") else {}
+        # markers: one epoch still shows
+        ax.plot(epochs, _epoch_column(history, key), marker="o", markersize=2.5, label=name, **style)
+    ax.set_yscale("log")
+    ax.set_ylabel("training loss (mean over batches)")
+    ax.set_title("training loss terms", loc="left", fontsize=10)
+    ax.legend(ncols=3, **_LEGEND_BELOW)
+
+
+def _plot_validation(ax, history: list[dict], epochs: np.ndarray, metrics: dict, k: int) -> tuple[list, list]:
+    """The validation metrics by epoch and, where the history has it, the miss rate on a twin axis; the legend's
+    handles and labels so far (the caller adds the best epoch's)."""
+    for key, label in metrics.items():
+        ax.plot(epochs, _epoch_column(history, key), marker="o", markersize=3, label=label)
+    ax.set_ylabel("validation error (m)")
+    ax.set_title(f"validation, K = {k}", loc="left", fontsize=10)
+    handles, labels = ax.get_legend_handles_labels()
+    miss = f"val_miss_rate_k{k}"
+    if miss in history[0]:
+        # A rate next to metres: its own axis on the right.
+        twin = ax.twinx()
+        twin.plot(epochs, _epoch_column(history, miss), color="C3", marker="s", markersize=3, linestyle=":",
+                  label=f"miss rate (K = {k})")  # fmt: skip
+        twin.yaxis.set_major_formatter(PercentFormatter(1.0, decimals=0))
+        twin.set_ylim(bottom=0)
+        twin.set_ylabel("miss rate")
+        more_handles, more_labels = twin.get_legend_handles_labels()
+        handles, labels = handles + more_handles, labels + more_labels
+    return handles, labels
+
+
+def _learning_curve_title(history: list[dict], title: str | None) -> str:
+    """The title, with the number of epochs and the training time where the history has it."""
+    seconds = np.nansum(_epoch_column(history, "seconds"))
+    note = "" if seconds == 0 else f", {seconds:.0f} s" if seconds < 120 else f", {seconds / 60:.0f} min"
+    return f"{title or 'TNT training'} ({len(history)} epoch{'s' if len(history) > 1 else ''}{note})"
 
 
 def load_history(path: str | Path) -> list[dict]:

@@ -89,50 +89,64 @@ def draw_frame(env, plan=None, *, predictor: str = "", fallbacks: int = 0, expla
 
     check_explain(explain)
     rendering = Image.fromarray(env.render()).convert("RGBA")
-    width, height = rendering.size
     unwrapped = env.unwrapped
-    ego = unwrapped.vehicle
     overlay = Image.new("RGBA", rendering.size, (0, 0, 0, 0))
     draw = ImageDraw.Draw(overlay)
-    small = _font(13)
     explained = []
     if plan is not None and unwrapped.viewer is not None:
-        surface = unwrapped.viewer.sim_surface
-
-        def pixels(points):
-            return [surface.pos2pix(float(x), float(y)) for x, y in points]
-
-        explained = _explained_agents(plan, np.asarray(ego.position), explain)
-        for agent, forecast in plan.forecasts.items():
-            if agent in explained:
-                continue
-            for path, probability in zip(forecast.trajectories, forecast.probabilities):
-                draw.line(pixels(path), fill=(*FORECAST, int(40 + 215 * float(probability))), width=2)
-        for agent in explained:
-            forecast = plan.forecasts[agent]
-            selection = forecast.target_selection
-            # Log shading: a few candidates hold most of the mass, and a linear scale shows only them.
-            relative = selection.candidate_probabilities / max(selection.candidate_probabilities.max(), 1e-300)
-            scores = np.clip(1.0 + np.log10(np.maximum(relative, 1e-300)) / CANDIDATE_DECADES, 0.0, 1.0)
-            for (x, y), colour, score in zip(pixels(selection.candidates), candidate_colours(scores), scores):
-                draw.ellipse((x - 3, y - 3, x + 3, y + 3), fill=(*colour, int(90 + 165 * score)))
-            for x, y in pixels(selection.targets):
-                draw.ellipse((x - 5, y - 5, x + 5, y + 5), outline=(*TARGET, 255), width=2)
-            labels = []
-            for path, probability in zip(forecast.trajectories, forecast.probabilities):
-                points = pixels(path)
-                draw.line(points, fill=(*EXPLAINED, int(90 + 165 * float(probability))), width=3)
-                labels.append((points[-1], f"{probability:.2f}"))
-            _draw_labels(draw, labels, small, width)
-            x, y = pixels(forecast.trajectories[:1, 0])[0]
-            draw.ellipse((x - 9, y - 9, x + 9, y + 9), outline=(*EXPLAINED, 255), width=2)
-        if plan.tree is None:
-            draw.line(pixels(plan.trajectory[:, :2]), fill=(*EGO_PLAN, 255), width=4)
-        else:
-            _draw_tree(draw, plan, pixels, small, width)
+        ego_position = np.asarray(unwrapped.vehicle.position)
+        explained = _draw_plan(draw, plan, unwrapped.viewer.sim_surface, ego_position, explain, rendering.width)
     road = Image.alpha_composite(rendering, overlay).convert("RGB")
+    return _with_bands(road, draw, _heads_up(unwrapped, plan, predictor, fallbacks, explained))
 
-    font = _font(16)
+
+def _draw_plan(draw, plan, surface, ego_position: np.ndarray, explain, width: int) -> list[int]:
+    """The forecasts, the explained agents' target selection and the ego's plan, on the road; the explained agents."""
+    small = _font(13)
+
+    def pixels(points):
+        return [surface.pos2pix(float(x), float(y)) for x, y in points]
+
+    explained = _explained_agents(plan, ego_position, explain)
+    for agent, forecast in plan.forecasts.items():
+        if agent in explained:
+            continue
+        for path, probability in zip(forecast.trajectories, forecast.probabilities):
+            draw.line(pixels(path), fill=(*FORECAST, int(40 + 215 * float(probability))), width=2)
+    for agent in explained:
+        _draw_target_selection(draw, plan.forecasts[agent], pixels, small, width)
+    if plan.tree is None:
+        draw.line(pixels(plan.trajectory[:, :2]), fill=(*EGO_PLAN, 255), width=4)
+    else:
+        _draw_tree(draw, plan, pixels, small, width)
+    return explained
+
+
+def _draw_target_selection(draw, forecast, pixels, font, width: int) -> None:
+    """What the paper's Fig. 4 shows of one agent: the stage-1 candidates shaded by score, the M targets kept, the K
+    trajectories with their probabilities, and a ring around the agent."""
+    selection = forecast.target_selection
+    # Log shading: a few candidates hold most of the mass, and a linear scale shows only them.
+    relative = selection.candidate_probabilities / max(selection.candidate_probabilities.max(), 1e-300)
+    scores = np.clip(1.0 + np.log10(np.maximum(relative, 1e-300)) / CANDIDATE_DECADES, 0.0, 1.0)
+    for (x, y), colour, score in zip(pixels(selection.candidates), candidate_colours(scores), scores):
+        draw.ellipse((x - 3, y - 3, x + 3, y + 3), fill=(*colour, int(90 + 165 * score)))
+    for x, y in pixels(selection.targets):
+        draw.ellipse((x - 5, y - 5, x + 5, y + 5), outline=(*TARGET, 255), width=2)
+    labels = []
+    for path, probability in zip(forecast.trajectories, forecast.probabilities):
+        points = pixels(path)
+        draw.line(points, fill=(*EXPLAINED, int(90 + 165 * float(probability))), width=3)
+        labels.append((points[-1], f"{probability:.2f}"))
+    _draw_labels(draw, labels, font, width)
+    x, y = pixels(forecast.trajectories[:1, 0])[0]
+    draw.ellipse((x - 9, y - 9, x + 9, y + 9), outline=(*EXPLAINED, 255), width=2)
+
+
+def _heads_up(unwrapped, plan, predictor: str, fallbacks: int, explained: list[int]) -> list[str]:
+    """The heads-up band's items: time, ego speed, predictor, plan status, fallbacks, and the explained agents and
+    the tree where there are."""
+    ego = unwrapped.vehicle
     status = "-" if plan is None else plan.status
     heads_up = [f"t {float(unwrapped.time):.1f} s", f"ego {float(ego.speed):.1f} m/s", f"predictor {predictor or '-'}",
                 f"plan: {status}", f"fallbacks {fallbacks}"]  # fmt: skip
@@ -141,6 +155,16 @@ def draw_frame(env, plan=None, *, predictor: str = "", fallbacks: int = 0, expla
     if plan is not None and plan.tree is not None:
         heads_up.append(f"tree: {plan.tree.count} branches on agent {', '.join(map(str, plan.tree.agents))}, "
                         f"prefix {plan.tree.shared_steps * DT:.1f} s")  # fmt: skip
+    return heads_up
+
+
+def _with_bands(road, draw, heads_up: list[str]) -> np.ndarray:
+    """``road`` between the heads-up band and the legend band, each wrapped to the road's width (``draw``
+    measures the text)."""
+    from PIL import Image, ImageDraw
+
+    width, height = road.size
+    font = _font(16)
     top = _layout(draw, [(None, None, text) for text in heads_up], width, font)
     bottom = _layout(draw, LEGEND, width, font)
     top_height = BAND_PADDING + LINE_HEIGHT * len(top)
