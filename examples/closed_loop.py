@@ -54,7 +54,8 @@ def main() -> None:
         args.scenario, args.seed, policy="mpc", predictor="tnt", video=str(args.out), steps=args.steps,
         explain=args.explain, snapshot=None if args.snapshot is None else str(args.snapshot), planner={"max_branches": args.max_branches},
     )  # fmt: skip
-    result = run_episode(task)
+    print(f"driving {args.scenario} seed {args.seed} with TNT-MPC; the video goes to {args.out}", flush=True)
+    result = run_episode(task, progress=True)
     simulated = result["steps"] * DT
     print(f"{args.scenario} seed {args.seed}: {result['steps']} steps ({simulated:.1f} s simulated, {result['real_time_factor']:.1f}x real time, frames included)")
     print(f"  collision: {result['collision']}, off road: {result['off_road']}, mean speed {result['mean_speed']:.1f} m/s")

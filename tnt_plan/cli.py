@@ -204,7 +204,7 @@ def _bench_latency(args: argparse.Namespace) -> dict:
 
     model = TNT() if args.weights is None else TNT.load(args.weights)
     reference = None if args.reference is None else TNT.load(args.reference)
-    result = predict_latency(model, args.agents, args.repeats, busy=args.busy, reference=reference)
+    result = predict_latency(model, args.agents, args.repeats, busy=args.busy, reference=reference, progress=not args.quiet)
     print(format_latency(result))
     return result
 
@@ -547,6 +547,7 @@ def _add_bench(add_command) -> None:
     latency.add_argument("--repeats", type=int, default=50, help="timed calls per agent count")
     latency.add_argument("--reference", type=Path, help="a second TNT weights file timed in the same run (e.g. the agent-centric encoder)")
     latency.add_argument("--busy", type=int, default=0, help="processes that run TNT beside the timed calls (second episodes)")
+    latency.add_argument("--quiet", action="store_true", help="no progress bar")
     plan = benchmark("plan", _bench_plan, "plan() time: the busy road, a hand-built scene and the highway loop, against their QP solves")
     plan.add_argument("--scene-agents", type=int, default=10, help="agents in the hand-built scene")
     plan.add_argument("--modes", type=int, default=6, help="forecast modes per agent in the hand-built scene")

@@ -47,7 +47,7 @@ def weights_path(split: str) -> Path:
     return WEIGHTS_DIR / f"tnt_eth_ucy_{split}.pt"
 
 
-def windows_training_set(windows: Windows, config: TNTConfig, label: str, progress: bool) -> TrainingSet:
+def pedestrian_training_set(windows: Windows, config: TNTConfig, label: str, progress: bool) -> TrainingSet:
     scenes = ((windows.scene(w), int(windows.ped_id[w]), windows.future[w]) for w in range(len(windows)))
     return build_training_set(scenes, config, label=label, total=len(windows), progress=progress)
 
@@ -84,11 +84,13 @@ def bench_eth_ucy(
     data_dir, work = Path(data_dir), Path(work)
     work.mkdir(parents=True, exist_ok=True)
     report: dict = {"scenes": {}, "training": {}, "weights": {}}
-    for split in SPLITS:
+    for number, split in enumerate(SPLITS, 1):
         if not eval_only:
             report["training"][split] = _train_split(data_dir, work, split, epochs, progress, install_weights, max_minutes)
         weights = weights_path(split) if eval_only else work / f"{split}.pt"
         report["weights"][split] = str(weights)
+        if progress:
+            tqdm.write(f"{split} ({number} of {len(SPLITS)}): evaluating {weights} on the held-out scene")
         report["scenes"][split] = _evaluate_split(data_dir, split, weights, progress)
         if progress:
             tqdm.write(f"{split}: {json.dumps(report['scenes'][split])}")
@@ -106,8 +108,8 @@ def _train_split(data_dir: Path, work: Path, split: str, epochs, progress: bool,
     began = time.perf_counter()
     train_windows, val_windows = train_val_windows(data_dir, split)
     key = cache_key(config, split=split)
-    train_set = cached_training_set(work / f"{split}_train_{key}.npz", lambda: windows_training_set(train_windows, config, f"{split} train", progress))
-    val_set = cached_training_set(work / f"{split}_val_{key}.npz", lambda: windows_training_set(val_windows, config, f"{split} val", progress))
+    train_set = cached_training_set(work / f"{split}_train_{key}.npz", lambda: pedestrian_training_set(train_windows, config, f"{split} train", progress))
+    val_set = cached_training_set(work / f"{split}_val_{key}.npz", lambda: pedestrian_training_set(val_windows, config, f"{split} val", progress))
     result = train(train_set, val_set, work / f"{split}.pt", config=config, epochs=epochs, progress=progress, max_minutes=max_minutes)
     if install_weights:
         trained = (work / f"{split}.pt").read_bytes()
@@ -126,7 +128,7 @@ def _evaluate_split(data_dir: Path, split: str, weights: Path, progress: bool) -
     velocity on the same windows: the report's scene entry."""
     model = TNT.load(weights)
     windows = test_windows(data_dir, split)
-    test_set = windows_training_set(windows, model.config, f"{split} test", progress)
+    test_set = pedestrian_training_set(windows, model.config, f"{split} test", progress)
     trajectories, _ = run_inference(model, test_set).final()
     best20 = prediction_metrics(trajectories, test_set.futures, k=20)
     best5 = prediction_metrics(trajectories, test_set.futures, k=5)

@@ -7,6 +7,7 @@ import itertools
 import time
 
 import numpy as np
+from tqdm import tqdm
 
 from tnt_plan.forecast import ConstantVelocity
 from tnt_plan.evaluate.timing import machine_summary, time_calls
@@ -44,7 +45,8 @@ def _second_episode(stop_at: float) -> None:
         model.predict(scene, agents)
 
 
-def predict_latency(model, agent_counts=(1, 8, 16, 32), repeats: int = 50, busy: int = 0, busy_limit: float = 600.0, reference=None) -> dict:
+def predict_latency(model, agent_counts=(1, 8, 16, 32), repeats: int = 50, busy: int = 0, busy_limit: float = 600.0, reference=None,
+                    progress: bool = True) -> dict:
     """Median and p95 of ``model.predict`` for each number of agents, and of constant velocity.
 
     The same model is also timed in the same run on the torch runtime, with one thread
@@ -56,6 +58,7 @@ def predict_latency(model, agent_counts=(1, 8, 16, 32), repeats: int = 50, busy:
     :param busy: processes that run TNT beside the timed calls, as second episodes would (0: a
         quiet machine); each forecasts 16 agents in a loop on torch with its own thread count
     :param busy_limit: they stop by themselves after this many seconds at the latest
+    :param progress: a bar over the agent counts
     """
     scenes = dense_highway_scenes(count=repeats + 3)
     others = [[int(a) for a in scene.agent_ids if a != scene.ego_id] for scene in scenes]
@@ -66,7 +69,7 @@ def predict_latency(model, agent_counts=(1, 8, 16, 32), repeats: int = 50, busy:
     baseline = ConstantVelocity()
     result = _latency_header(model, scenes, others, busy)
     with _second_episodes(busy, busy_limit):
-        for count in agent_counts:
+        for count in tqdm(agent_counts, desc="agent counts timed", unit="count", disable=not progress):
 
             def steps(predictor):
                 """One call per consecutive scene, its first ``count`` agents."""

@@ -203,10 +203,10 @@ class _Episode:
     log: _PlanLog = field(default_factory=_PlanLog)
     frames: list = field(default_factory=list)
 
-    def run(self) -> _EpisodeEnd:
+    def run(self, progress: bool = False) -> _EpisodeEnd:
         """Step until the step limit, the end of the scenario, the first crash or leaving the road."""
         end = _EpisodeEnd()
-        for step in range(self.steps):
+        for step in tqdm(range(self.steps), desc=f"{self.task.scenario} seed {self.task.seed}", unit="step", disable=not progress, leave=False):
             action = self._act(step)
             if self.task.video:
                 self.frames.append(self._frame())
@@ -308,8 +308,11 @@ def _step_limit(task: EpisodeTask, env, config: dict) -> int:
     return steps
 
 
-def run_episode(task: EpisodeTask, weights: str | bytes | None = None) -> dict:
-    """Drive one episode; never raises for a planner failure (the planner falls back and says so)."""
+def run_episode(task: EpisodeTask, weights: str | bytes | None = None, progress: bool = False) -> dict:
+    """Drive one episode; never raises for a planner failure (the planner falls back and says so).
+
+    :param progress: show a bar of its steps (a single episode run by hand; ``drive`` shows one of episodes)
+    """
     from planner import PlannerConfig
 
     if task.policy not in POLICIES:
@@ -328,7 +331,7 @@ def run_episode(task: EpisodeTask, weights: str | bytes | None = None) -> dict:
     monitor = CollisionMonitor(env)  # after the IDM hand-over: it follows the ego in place now
     episode = _Episode(task, env, planner_config, faults, driver, tracker, recorder, monitor, _step_limit(task, env, config))
     started = time.perf_counter()
-    end = episode.run()
+    end = episode.run(progress)
     wall = time.perf_counter() - started
     if driver is not None:  # the driver records at its next act: the frame after the last step
         recorder.record(env)
