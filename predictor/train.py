@@ -7,6 +7,7 @@ import json
 import os
 import time
 from collections.abc import Callable
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -179,101 +180,170 @@ def train(
     """
     distributed = dist.is_available() and dist.is_initialized()
     rank, world = (dist.get_rank(), dist.get_world_size()) if distributed else (0, 1)
+    say = log if rank == 0 else (lambda _: None)  # rank 0 alone logs
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)
-    state_path = out.with_name(out.name + ".state")
-    history_path = out.with_name(out.name + ".history.json")
     model = TNT(weights=None, config=config)
     config = model.config
     if config.batch_size % world:
         raise ValueError(f"batch size {config.batch_size} does not split over {world} processes")
     epochs = epochs or config.epochs
     optimizer = torch.optim.Adam(model.net.parameters(), lr=config.learning_rate)
-    batches_per_epoch = -(-len(train_set) // config.batch_size)
+    scheduler = _scheduler(optimizer, config, epochs, len(train_set), max_batches)
+    history, best, start_epoch = _resume(out, model, optimizer, scheduler, say)
+    trainer = _trainer_on(device, model, optimizer, scheduler, distributed, rank, world, say)
+    for epoch in range(start_epoch, epochs):
+        if (reason := _stop_reason(history, config, max_minutes)) is not None:
+            say(f"stopping after epoch {epoch}: {reason}")
+            break
+        record, snapshot = _run_epoch(trainer, train_set, val_set, seed, epoch, epochs, max_batches, progress=progress)
+        history.append(record)
+        best = _end_epoch(trainer, snapshot, out, history, best, say)
+    model.net.cpu()
+    return {"history": history, "best_val_min_fde": best, "weights": str(out), "processes": world}
+
+
+@dataclass(frozen=True)
+class _Trainer:
+    """What every epoch of one ``train`` call works with, and this process's place among the processes."""
+
+    model: TNT
+    optimizer: torch.optim.Optimizer
+    scheduler: torch.optim.lr_scheduler.LRScheduler  # stepped each batch (cosine) or each epoch (plateau)
+    losses_of: torch.nn.Module  # TNTLoss, in DistributedDataParallel when distributed
+    device: torch.device
+    distributed: bool
+    rank: int
+    world: int
+
+
+def _state_path(out: Path) -> Path:
+    """The file beside the weights ``out`` that a run resumes from."""
+    return out.with_name(out.name + ".state")
+
+
+def _scheduler(
+    optimizer: torch.optim.Optimizer, config: TNTConfig, epochs: int, count: int, max_batches: int | None,
+) -> torch.optim.lr_scheduler.LRScheduler:  # fmt: skip
+    """``config.lr_schedule``'s scheduler (see ``train``): a cosine one runs over the batches of ``epochs`` epochs of
+    ``count`` windows (``max_batches`` at most each), a plateau one is stepped once an epoch."""
+    batches_per_epoch = -(-count // config.batch_size)
     if max_batches is not None:
         batches_per_epoch = min(batches_per_epoch, max_batches)
     if config.lr_schedule == "cosine":
-        scheduler = torch.optim.lr_scheduler.CosineAnnealingLR(optimizer, T_max=epochs * batches_per_epoch, eta_min=config.lr_min_factor * config.learning_rate)
-    else:
-        scheduler = torch.optim.lr_scheduler.ReduceLROnPlateau(optimizer, factor=config.lr_decay, patience=config.lr_patience)
-    history: list[dict] = []
-    best = float("inf")
-    start_epoch = 0
-    if state_path.exists():
-        state = torch.load(state_path, map_location="cpu", weights_only=False)
-        # early_stop may differ: it changes no step, so the resumed run is the one that patience would have given.
-        if {**state["config"], "early_stop": config.early_stop} != config.to_dict():
-            raise ValueError(f"{state_path} was written with another config; remove it or train with the same config")
-        model.net.load_state_dict(state["model"])
-        optimizer.load_state_dict(state["optimizer"])
-        scheduler.load_state_dict(state["scheduler"])
-        history, best, start_epoch = state["history"], state["best"], state["epoch"]
-        if rank == 0:
-            log(f"resuming after epoch {start_epoch} (best validation minFDE_{config.num_modes} {best:.3f} m)")
+        return torch.optim.lr_scheduler.CosineAnnealingLR(optimizer, T_max=epochs * batches_per_epoch, eta_min=config.lr_min_factor * config.learning_rate)
+    return torch.optim.lr_scheduler.ReduceLROnPlateau(optimizer, factor=config.lr_decay, patience=config.lr_patience)
+
+
+def _resume(
+    out: Path, model: TNT, optimizer: torch.optim.Optimizer, scheduler, log: Callable[[str], None],
+) -> tuple[list[dict], float, int]:  # fmt: skip
+    """Load the state file of ``out``, where there is one, into the model, optimizer and scheduler.
+
+    :return: the history so far, the best validation minFDE_K and the epochs done (none without a state file)
+    """
+    state_path = _state_path(out)
+    if not state_path.exists():
+        return [], float("inf"), 0
+    config = model.config
+    state = torch.load(state_path, map_location="cpu", weights_only=False)
+    # early_stop may differ: it changes no step, so the resumed run is the one that patience would have given.
+    if {**state["config"], "early_stop": config.early_stop} != config.to_dict():
+        raise ValueError(f"{state_path} was written with another config; remove it or train with the same config")
+    model.net.load_state_dict(state["model"])
+    optimizer.load_state_dict(state["optimizer"])
+    scheduler.load_state_dict(state["scheduler"])
+    log(f"resuming after epoch {state['epoch']} (best validation minFDE_{config.num_modes} {state['best']:.3f} m)")
+    return state["history"], state["best"], state["epoch"]
+
+
+def _trainer_on(
+    device: str, model: TNT, optimizer: torch.optim.Optimizer, scheduler, distributed: bool, rank: int, world: int, log: Callable[[str], None],
+) -> _Trainer:  # fmt: skip
+    """The model and its (resumed) optimizer moved to ``device``, the local rank's GPU under torchrun, and the loss that
+    trains them: in ``DistributedDataParallel`` when distributed, so that each step averages every process's gradients."""
     device = torch.device(device)
     if device.type == "cuda" and distributed:
         device = torch.device("cuda", int(os.environ.get("LOCAL_RANK", 0)))
     model.net.to(device)
     _optimizer_to(optimizer, device)
+    config = model.config
     losses_of = TNTLoss(model.net, config)
     if distributed:
         losses_of = DistributedDataParallel(losses_of, device_ids=[device.index] if device.type == "cuda" else None)
-        if rank == 0:
-            log(f"training on {world} processes ({dist.get_backend()}), {config.batch_size // world} windows each per batch of {config.batch_size}")
+        log(f"training on {world} processes ({dist.get_backend()}), {config.batch_size // world} windows each per batch of {config.batch_size}")
+    return _Trainer(model, optimizer, scheduler, losses_of, device, distributed, rank, world)
 
+
+def _stop_reason(history: list[dict], config: TNTConfig, max_minutes: float | None) -> str | None:
+    """Why training stops before the next epoch (validation stalled, the time budget spent), or None to go on."""
     k = config.num_modes
+    fde = [h[f"val_min_fde_k{k}"] for h in history]
+    if fde and len(fde) - 1 - int(np.argmin(fde)) >= config.early_stop:
+        return f"validation minFDE_{k} has not improved for {config.early_stop} epochs"
+    if max_minutes is not None and history and sum(h["seconds"] for h in history) >= 60 * max_minutes:
+        return f"the time budget of {max_minutes:g} min is spent"
+    return None
 
-    def stop_reason() -> str | None:
-        fde = [h[f"val_min_fde_k{k}"] for h in history]
-        if fde and len(fde) - 1 - int(np.argmin(fde)) >= config.early_stop:
-            return f"validation minFDE_{k} has not improved for {config.early_stop} epochs"
-        if max_minutes is not None and history and sum(h["seconds"] for h in history) >= 60 * max_minutes:
-            return f"the time budget of {max_minutes:g} min is spent"
-        return None
 
-    for epoch in range(start_epoch, epochs):
-        if (reason := stop_reason()) is not None:
-            if rank == 0:
-                log(f"stopping after epoch {epoch}: {reason}")
-            break
-        began = time.perf_counter()
-        batches = _epoch_batches(len(train_set), config.batch_size, seed, epoch, world, rank, max_batches)
-        sums = _train_epoch(model, losses_of, optimizer, scheduler if config.lr_schedule == "cosine" else None, train_set, batches, device,
-                            desc=f"epoch {epoch + 1}/{epochs}", progress=progress and rank == 0)  # fmt: skip
-        if distributed:  # every process's mean loss, averaged
-            dist.all_reduce(sums)
-            sums /= world
-        trained = time.perf_counter() - began
-        record = {"epoch": epoch + 1, "lr": optimizer.param_groups[0]["lr"]}
-        record.update({f"loss_{name}": float(total) / len(batches) for name, total in zip(LOSS_NAMES, sums)})
-        # Validation and the files use a CPU copy on a GPU, so DDP's parameters never change device.
-        snapshot = model if device.type == "cpu" else _cpu_copy(model)
-        if rank == 0:
-            record.update({f"val_{name}": value for name, value in evaluate(snapshot, val_set).items()})
-            record["seconds"] = round(time.perf_counter() - began, 1)
-            record["samples_per_second"] = round(sum(len(b) for b in batches) * world / trained, 1)  # the batches alone, no validation
-        if distributed:  # rank 0's validation decides the schedule and the stop for everyone
-            shared = [record]
-            dist.broadcast_object_list(shared, src=0)
-            record = shared[0]
-        if config.lr_schedule == "plateau":
-            scheduler.step(record[f"val_min_fde_k{k}"])
-        history.append(record)
-        if rank == 0:
-            log(json.dumps(record))
-            if record[f"val_min_fde_k{k}"] < best:
-                snapshot.save(out)
-            _save_state(
-                state_path,
-                {"config": config.to_dict(), "model": snapshot.net.state_dict(), "optimizer": _cpu_state(optimizer.state_dict()),
-                 "scheduler": scheduler.state_dict(), "history": history, "best": min(best, record[f"val_min_fde_k{k}"]), "epoch": epoch + 1},
-            )  # fmt: skip
-            write_json(history_path, {"config": config.to_dict(), "history": history}, indent=1)
-        best = min(best, record[f"val_min_fde_k{k}"])
-        if distributed:  # no process reads a file rank 0 is still writing
-            dist.barrier()
-    model.net.cpu()
-    return {"history": history, "best_val_min_fde": best, "weights": str(out), "processes": world}
+def _run_epoch(
+    trainer: _Trainer, train_set: TrainingSet, val_set: TrainingSet, seed: int, epoch: int, epochs: int, max_batches: int | None, *,
+    progress: bool,
+) -> tuple[dict, TNT]:  # fmt: skip
+    """Train epoch ``epoch`` (from 0) of ``epochs`` and validate it on rank 0.
+
+    :return: the epoch's history record (rank 0's, on every process) and the model to validate and save
+    """
+    model, config, world = trainer.model, trainer.model.config, trainer.world
+    began = time.perf_counter()
+    batches = _epoch_batches(len(train_set), config.batch_size, seed, epoch, world, trainer.rank, max_batches)
+    per_batch = trainer.scheduler if config.lr_schedule == "cosine" else None
+    sums = _train_epoch(model, trainer.losses_of, trainer.optimizer, per_batch, train_set, batches, trainer.device,
+                        desc=f"epoch {epoch + 1}/{epochs}", progress=progress and trainer.rank == 0)  # fmt: skip
+    if trainer.distributed:  # every process's mean loss, averaged
+        dist.all_reduce(sums)
+        sums /= world
+    trained = time.perf_counter() - began
+    record = {"epoch": epoch + 1, "lr": trainer.optimizer.param_groups[0]["lr"]}
+    record.update({f"loss_{name}": float(total) / len(batches) for name, total in zip(LOSS_NAMES, sums)})
+    # Validation and the files use a CPU copy on a GPU, so DDP's parameters never change device.
+    snapshot = model if trainer.device.type == "cpu" else _cpu_copy(model)
+    if trainer.rank == 0:
+        record.update({f"val_{name}": value for name, value in evaluate(snapshot, val_set).items()})
+        record["seconds"] = round(time.perf_counter() - began, 1)
+        record["samples_per_second"] = round(sum(len(b) for b in batches) * world / trained, 1)  # the batches alone, no validation
+    if trainer.distributed:  # rank 0's validation decides the schedule and the stop for everyone
+        shared = [record]
+        dist.broadcast_object_list(shared, src=0)
+        record = shared[0]
+    if config.lr_schedule == "plateau":
+        trainer.scheduler.step(record[f"val_min_fde_k{config.num_modes}"])
+    return record, snapshot
+
+
+def _end_epoch(
+    trainer: _Trainer, snapshot: TNT, out: Path, history: list[dict], best: float, log: Callable[[str], None],
+) -> float:  # fmt: skip
+    """Rank 0 logs the last epoch of ``history`` and writes the files: the weights where they are the best so far, the
+    state to resume from and the history.
+
+    :return: the best validation minFDE_K so far
+    """
+    config = trainer.model.config
+    fde = history[-1][f"val_min_fde_k{config.num_modes}"]
+    if trainer.rank == 0:
+        log(json.dumps(history[-1]))
+        if fde < best:
+            snapshot.save(out)
+        _save_state(
+            _state_path(out),
+            {"config": config.to_dict(), "model": snapshot.net.state_dict(), "optimizer": _cpu_state(trainer.optimizer.state_dict()),
+             "scheduler": trainer.scheduler.state_dict(), "history": history, "best": min(best, fde), "epoch": history[-1]["epoch"]},
+        )  # fmt: skip
+        write_json(out.with_name(out.name + ".history.json"), {"config": config.to_dict(), "history": history}, indent=1)
+    if trainer.distributed:  # no process reads a file rank 0 is still writing
+        dist.barrier()
+    return min(best, fde)
 
 
 LOSS_NAMES = ("total", "s1", "s1_cls", "s1_offset", "s2", "s3")

@@ -95,6 +95,71 @@ class Lane:
         return Lane(self.id, self.centerline[starts[k] : ends[k]], self.width, self.speed_limit, start)
 
 
+def _checked_agent_ids(agent_ids, ego_id) -> np.ndarray:
+    """A Scene's agent ids as an array: non-empty, integer, unique, the ego's among them."""
+    agent_ids = np.asarray(agent_ids)
+    if agent_ids.ndim != 1 or len(agent_ids) == 0:
+        raise ValueError(f"agent_ids must be a non-empty 1-D array, got shape {agent_ids.shape}")
+    if not np.issubdtype(agent_ids.dtype, np.integer):
+        raise ValueError(f"agent_ids must be integers, got dtype {agent_ids.dtype}")
+    if len(np.unique(agent_ids)) != len(agent_ids):
+        raise ValueError("agent_ids contains duplicate ids")
+    if int(ego_id) not in set(agent_ids.tolist()):
+        raise ValueError(f"ego_id {ego_id} is not in agent_ids")
+    return agent_ids
+
+
+def _checked_history(history, valid, agent_ids: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """A Scene's history (float) and its valid mask: one row per agent, finite where valid, every agent observed now."""
+    num_agents = len(agent_ids)
+    history = np.asarray(history, dtype=float)
+    if history.ndim != 3 or history.shape[0] != num_agents or history.shape[1] < 1 or history.shape[2] != len(STATE_FIELDS):
+        raise ValueError(f"history must have shape ({num_agents}, H+1, 5) with H >= 0, got {history.shape}")
+    valid = np.asarray(valid)
+    if valid.shape != history.shape[:2]:
+        raise ValueError(f"valid must have shape {history.shape[:2]}, got {valid.shape}")
+    if valid.dtype != bool:
+        raise ValueError(f"valid must be boolean, got dtype {valid.dtype}")
+    _finite("history (valid entries)", history[valid])
+    if not valid[:, -1].all():
+        missing = agent_ids[~valid[:, -1]].tolist()
+        raise ValueError(f"valid: every agent must be observed now (last step); not observed: {missing}")
+    return history, valid
+
+
+def _checked_size(size, num_agents: int) -> np.ndarray:
+    """A Scene's (A, 2) sizes as floats, finite and positive."""
+    size = np.asarray(size, dtype=float)
+    if size.shape != (num_agents, 2):
+        raise ValueError(f"size must have shape ({num_agents}, 2), got {size.shape}")
+    _finite("size", size)
+    if np.any(size <= 0):
+        raise ValueError("size must be positive")
+    return size
+
+
+def _checked_lane_region(lane_region) -> tuple[np.ndarray, float]:
+    """A Scene's lane_region as (centre (2,) float array, radius float), finite, radius >= 0."""
+    try:
+        centre, radius = np.asarray(lane_region[0], dtype=float), float(lane_region[1])
+    except (TypeError, ValueError, IndexError):
+        raise ValueError(f"lane_region must be (centre (2,), radius), got {lane_region!r}") from None
+    if centre.shape != (2,) or not np.all(np.isfinite(centre)) or not np.isfinite(radius) or radius < 0:
+        raise ValueError(f"lane_region must be (centre (2,), radius >= 0), finite, got {lane_region!r}")
+    return centre, radius
+
+
+def _checked_state_cov(state_cov, num_agents: int) -> np.ndarray:
+    """A Scene's (A, 4, 4) state covariances as floats: finite, symmetric, with a non-negative diagonal."""
+    cov = np.asarray(state_cov, dtype=float)
+    if cov.shape != (num_agents, 4, 4):
+        raise ValueError(f"state_cov must have shape ({num_agents}, 4, 4), got {cov.shape}")
+    _finite("state_cov", cov)
+    if np.any(np.diagonal(cov, axis1=1, axis2=2) < 0) or not np.allclose(cov, np.swapaxes(cov, 1, 2)):
+        raise ValueError("state_cov must be symmetric with a non-negative diagonal")
+    return cov
+
+
 @dataclass(frozen=True)
 class Scene:
     """One time instant: agent histories, the controlled vehicle and nearby lanes.
@@ -129,60 +194,22 @@ class Scene:
     state_cov: np.ndarray | None = None
 
     def __post_init__(self) -> None:
-        agent_ids = np.asarray(self.agent_ids)
-        if agent_ids.ndim != 1 or len(agent_ids) == 0:
-            raise ValueError(f"agent_ids must be a non-empty 1-D array, got shape {agent_ids.shape}")
-        if not np.issubdtype(agent_ids.dtype, np.integer):
-            raise ValueError(f"agent_ids must be integers, got dtype {agent_ids.dtype}")
-        if len(np.unique(agent_ids)) != len(agent_ids):
-            raise ValueError("agent_ids contains duplicate ids")
-        num_agents = len(agent_ids)
-        if int(self.ego_id) not in set(agent_ids.tolist()):
-            raise ValueError(f"ego_id {self.ego_id} is not in agent_ids")
+        agent_ids = _checked_agent_ids(self.agent_ids, self.ego_id)
         if not np.isfinite(self.time):
             raise ValueError(f"time must be finite, got {self.time}")
         if not np.isfinite(self.dt) or self.dt <= 0:
             raise ValueError(f"dt must be positive, got {self.dt}")
-
-        history = np.asarray(self.history, dtype=float)
-        if history.ndim != 3 or history.shape[0] != num_agents or history.shape[1] < 1 or history.shape[2] != len(STATE_FIELDS):
-            raise ValueError(f"history must have shape ({num_agents}, H+1, 5) with H >= 0, got {history.shape}")
-        valid = np.asarray(self.valid)
-        if valid.shape != history.shape[:2]:
-            raise ValueError(f"valid must have shape {history.shape[:2]}, got {valid.shape}")
-        if valid.dtype != bool:
-            raise ValueError(f"valid must be boolean, got dtype {valid.dtype}")
-        _finite("history (valid entries)", history[valid])
-        if not valid[:, -1].all():
-            missing = agent_ids[~valid[:, -1]].tolist()
-            raise ValueError(f"valid: every agent must be observed now (last step); not observed: {missing}")
-        size = np.asarray(self.size, dtype=float)
-        if size.shape != (num_agents, 2):
-            raise ValueError(f"size must have shape ({num_agents}, 2), got {size.shape}")
-        _finite("size", size)
-        if np.any(size <= 0):
-            raise ValueError("size must be positive")
+        history, valid = _checked_history(self.history, self.valid, agent_ids)
+        size = _checked_size(self.size, len(agent_ids))
         lanes = list(self.lanes)
         for lane in lanes:
             if not isinstance(lane, Lane):
                 raise ValueError(f"lanes must hold Lane objects, got {type(lane).__name__}")
-
         if self.lane_region is not None:
-            try:
-                centre, radius = np.asarray(self.lane_region[0], dtype=float), float(self.lane_region[1])
-            except (TypeError, ValueError, IndexError):
-                raise ValueError(f"lane_region must be (centre (2,), radius), got {self.lane_region!r}") from None
-            if centre.shape != (2,) or not np.all(np.isfinite(centre)) or not np.isfinite(radius) or radius < 0:
-                raise ValueError(f"lane_region must be (centre (2,), radius >= 0), finite, got {self.lane_region!r}")
-            object.__setattr__(self, "lane_region", (centre, radius))
+            object.__setattr__(self, "lane_region", _checked_lane_region(self.lane_region))
         if self.state_cov is not None:
-            cov = np.asarray(self.state_cov, dtype=float)
-            if cov.shape != (num_agents, 4, 4):
-                raise ValueError(f"state_cov must have shape ({num_agents}, 4, 4), got {cov.shape}")
-            _finite("state_cov", cov)
-            if np.any(np.diagonal(cov, axis1=1, axis2=2) < 0) or not np.allclose(cov, np.swapaxes(cov, 1, 2)):
-                raise ValueError("state_cov must be symmetric with a non-negative diagonal")
-            object.__setattr__(self, "state_cov", cov)
+            object.__setattr__(self, "state_cov", _checked_state_cov(self.state_cov, len(agent_ids)))
+        # Keep the checked arrays, not what was passed (lists, other dtypes); frozen, hence object.__setattr__.
         object.__setattr__(self, "agent_ids", agent_ids.astype(np.int64))
         object.__setattr__(self, "ego_id", int(self.ego_id))
         object.__setattr__(self, "history", history)

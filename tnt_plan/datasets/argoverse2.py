@@ -242,6 +242,107 @@ def read_lanes(map_json: str | Path, lane_types: tuple[str, ...] = DEFAULT_LANE_
     ]
 
 
+def _stride(history_steps: int, dt: float, lane_range: float) -> int:
+    """Source steps per Scene step; ValueError for a ``dt``, history or ``lane_range`` that no AV2 file can give."""
+    stride = int(round(dt / SOURCE_DT))
+    if stride < 1 or abs(stride * SOURCE_DT - dt) > 1e-9:
+        raise ValueError(f"dt must be a whole multiple of {SOURCE_DT} s, got {dt}")
+    if history_steps < 0 or history_steps * stride > CURRENT_STEP:
+        observed = CURRENT_STEP * SOURCE_DT
+        raise ValueError(f"history_steps * dt must fit in the {observed:.1f} s observed, got {history_steps} steps of {dt} s")
+    if lane_range <= 0:
+        raise ValueError(f"lane_range must be positive, got {lane_range}")
+    return stride
+
+
+@dataclass(frozen=True)
+class _ScenarioFile:
+    """What ``load_scenario`` reads from one scenario parquet: its ids and its tracks on a dense (track, timestep) grid."""
+
+    parquet: Path
+    scenario_id: str
+    city: str
+    focal_track: str
+    track_ids: dict[str, int]  # AV2 track id -> scene agent id
+    row_of: dict[str, int]  # AV2 track id -> grid row, in agent id order
+    states: np.ndarray  # (tracks, NUM_STEPS, 5) [x, y, vx, vy, heading], zeros where absent
+    present: np.ndarray  # (tracks, NUM_STEPS) bool
+    object_type: dict[str, str]  # AV2 track id -> object_type
+    category: dict[str, int]  # AV2 track id -> object_category
+
+
+def _read_scenario_file(parquet: Path) -> _ScenarioFile:
+    """The parquet's tracks on the grid; ValueError where the focal track has no rows or a track has two for one step."""
+    columns = read_tracks(parquet)
+    track_strings = columns["track_id"].astype(str)
+    track_ids = integer_track_ids(sorted(set(track_strings.tolist())))
+    focal_track = str(columns["focal_track_id"][0])
+    if focal_track not in track_ids:
+        raise ValueError(f"{parquet}: focal track {focal_track!r} has no rows")
+    tracks = sorted(track_ids, key=track_ids.get)
+    row_of = {track: row for row, track in enumerate(tracks)}
+    rows = np.array([row_of[track] for track in track_strings])
+    steps = columns["timestep"]
+    if len(np.unique(rows * NUM_STEPS + steps)) != len(rows):
+        raise ValueError(f"{parquet}: a track has two rows for one timestep")
+    states = np.zeros((len(tracks), NUM_STEPS, 5))
+    present = np.zeros((len(tracks), NUM_STEPS), dtype=bool)
+    state_columns = ("position_x", "position_y", "velocity_x", "velocity_y", "heading")
+    states[rows, steps] = np.stack([columns[name] for name in state_columns], axis=1)
+    present[rows, steps] = True
+    return _ScenarioFile(
+        parquet=parquet,
+        scenario_id=str(columns["scenario_id"][0]),
+        city=str(columns["city"][0]),
+        focal_track=focal_track,
+        track_ids=track_ids,
+        row_of=row_of,
+        states=states,
+        present=present,
+        object_type=dict(zip(track_strings.tolist(), columns["object_type"].astype(str).tolist())),
+        category=dict(zip(track_strings.tolist(), columns["object_category"].tolist())),
+    )
+
+
+def _kept_tracks(file: _ScenarioFile, agent_types: tuple[str, ...]) -> list[str]:
+    """The tracks kept as agents, in the Scene's order: focal, AV, then the others by id; ValueError unless the focal
+    track is observed at ``CURRENT_STEP``."""
+    focal_track, row_of, object_type = file.focal_track, file.row_of, file.object_type
+
+    def keep(track: str) -> bool:
+        observed = file.present[row_of[track], CURRENT_STEP]
+        return observed and (track in (focal_track, AV_TRACK_ID) or object_type[track] in agent_types)
+
+    if not file.present[row_of[focal_track], CURRENT_STEP]:
+        raise ValueError(f"{file.parquet}: focal track {focal_track!r} is not observed at step {CURRENT_STEP}")
+    others = [track for track in row_of if track not in (focal_track, AV_TRACK_ID) and keep(track)]
+    return [focal_track] + ([AV_TRACK_ID] if AV_TRACK_ID in file.track_ids and keep(AV_TRACK_ID) else []) + others
+
+
+def _full_futures(file: _ScenarioFile, kept: list[str], kept_rows: np.ndarray, stride: int) -> dict[int, np.ndarray]:
+    """Agent id -> future positions at the Scene's step, for each kept track present at every one of them (none in a
+    test-split file)."""
+    future_index = np.arange(CURRENT_STEP + stride, NUM_STEPS, stride)
+    futures = {}
+    for track, row in zip(kept, kept_rows):
+        if file.present[row, future_index].all():
+            future = file.states[row, future_index, :2]
+            if not np.all(np.isfinite(future)):
+                raise ValueError(f"{file.parquet}: track {track!r} has NaN or infinite future positions")
+            futures[file.track_ids[track]] = future
+    return futures
+
+
+def _lanes_around(map_json: Path, lane_types: tuple[str, ...], spacing: float, centre: np.ndarray, radius: float) -> list[Lane]:
+    """The map's lanes of ``lane_types`` cropped to the disc (``Lane.crop``), those left with at least two points."""
+    lanes = []
+    for lane in read_lanes(map_json, lane_types, spacing):
+        cropped = lane.crop(centre, radius)
+        if cropped is not None and len(cropped.centerline) >= 2:  # a lone point has no direction
+            lanes.append(cropped)
+    return lanes
+
+
 def load_scenario(
     folder_or_parquet: str | Path,
     history_steps: int = 10,
@@ -264,90 +365,40 @@ def load_scenario(
     :param lane_types: AV2 lane types to keep
     :return: the scenario
     """
-    stride = int(round(dt / SOURCE_DT))
-    if stride < 1 or abs(stride * SOURCE_DT - dt) > 1e-9:
-        raise ValueError(f"dt must be a whole multiple of {SOURCE_DT} s, got {dt}")
-    if history_steps < 0 or history_steps * stride > CURRENT_STEP:
-        observed = CURRENT_STEP * SOURCE_DT
-        raise ValueError(f"history_steps * dt must fit in the {observed:.1f} s observed, got {history_steps} steps of {dt} s")
-    if lane_range <= 0:
-        raise ValueError(f"lane_range must be positive, got {lane_range}")
-
+    stride = _stride(history_steps, dt, lane_range)
     parquet, map_json = scenario_files(folder_or_parquet)
-    columns = read_tracks(parquet)
-    track_strings = columns["track_id"].astype(str)
-    track_ids = integer_track_ids(sorted(set(track_strings.tolist())))
-    focal_track = str(columns["focal_track_id"][0])
-    if focal_track not in track_ids:
-        raise ValueError(f"{parquet}: focal track {focal_track!r} has no rows")
-
-    # Dense (track, timestep) grid of [x, y, vx, vy, heading] with a presence mask.
-    tracks = sorted(track_ids, key=track_ids.get)
-    row_of = {track: row for row, track in enumerate(tracks)}
-    rows = np.array([row_of[track] for track in track_strings])
-    steps = columns["timestep"]
-    if len(np.unique(rows * NUM_STEPS + steps)) != len(rows):
-        raise ValueError(f"{parquet}: a track has two rows for one timestep")
-    states = np.zeros((len(tracks), NUM_STEPS, 5))
-    present = np.zeros((len(tracks), NUM_STEPS), dtype=bool)
-    state_columns = ("position_x", "position_y", "velocity_x", "velocity_y", "heading")
-    states[rows, steps] = np.stack([columns[name] for name in state_columns], axis=1)
-    present[rows, steps] = True
-    object_type = dict(zip(track_strings.tolist(), columns["object_type"].astype(str).tolist()))
-    category = dict(zip(track_strings.tolist(), columns["object_category"].tolist()))
-
-    def keep(track: str) -> bool:
-        return present[row_of[track], CURRENT_STEP] and (track in (focal_track, AV_TRACK_ID) or object_type[track] in agent_types)
-
-    if not present[row_of[focal_track], CURRENT_STEP]:
-        raise ValueError(f"{parquet}: focal track {focal_track!r} is not observed at step {CURRENT_STEP}")
-    others = [track for track in tracks if track not in (focal_track, AV_TRACK_ID) and keep(track)]
-    kept = [focal_track] + ([AV_TRACK_ID] if AV_TRACK_ID in track_ids and keep(AV_TRACK_ID) else []) + others
-    kept_rows = np.array([row_of[track] for track in kept])
-    agent_ids = np.array([track_ids[track] for track in kept], dtype=np.int64)
+    file = _read_scenario_file(parquet)
+    track_ids, object_type = file.track_ids, file.object_type
+    kept = _kept_tracks(file, agent_types)
+    kept_rows = np.array([file.row_of[track] for track in kept])
 
     history_index = CURRENT_STEP - stride * np.arange(history_steps, -1, -1)
-    valid = present[np.ix_(kept_rows, history_index)]
-    history = np.where(valid[..., None], states[np.ix_(kept_rows, history_index)], 0.0)
-    size = np.array([DEFAULT_SIZES.get(object_type[track], FALLBACK_SIZE) for track in kept], dtype=float)
+    valid = file.present[np.ix_(kept_rows, history_index)]
+    history = np.where(valid[..., None], file.states[np.ix_(kept_rows, history_index)], 0.0)
+    futures = _full_futures(file, kept, kept_rows, stride)
 
-    future_index = np.arange(CURRENT_STEP + stride, NUM_STEPS, stride)
-    futures = {}
-    for track, row in zip(kept, kept_rows):
-        if present[row, future_index].all():
-            future = states[row, future_index, :2]
-            if not np.all(np.isfinite(future)):
-                raise ValueError(f"{parquet}: track {track!r} has NaN or infinite future positions")
-            futures[track_ids[track]] = future
-
-    focal_position = states[row_of[focal_track], CURRENT_STEP, :2]
+    focal_position = file.states[file.row_of[file.focal_track], CURRENT_STEP, :2]
     # Around the focal agent, out to the farthest kept agent plus lane_range: every agent is covered.
     region = float(np.max(np.linalg.norm(history[:, -1, :2] - focal_position, axis=1))) + lane_range
-    lanes = []
-    for lane in read_lanes(map_json, lane_types, lane_spacing):
-        cropped = lane.crop(focal_position, region)
-        if cropped is not None and len(cropped.centerline) >= 2:  # a lone point has no direction
-            lanes.append(cropped)
-
-    ego_track = AV_TRACK_ID if AV_TRACK_ID in kept else focal_track
+    ego_track = AV_TRACK_ID if AV_TRACK_ID in kept else file.focal_track
     scene = Scene(
         time=CURRENT_STEP * SOURCE_DT,
         dt=stride * SOURCE_DT,
-        agent_ids=agent_ids,
+        agent_ids=np.array([track_ids[track] for track in kept], dtype=np.int64),
         ego_id=track_ids[ego_track],
         history=history,
         valid=valid,
-        size=size,
-        lanes=lanes,
+        size=np.array([DEFAULT_SIZES.get(object_type[track], FALLBACK_SIZE) for track in kept], dtype=float),
+        lanes=_lanes_around(map_json, lane_types, lane_spacing, focal_position, region),
         lane_region=(focal_position, region),
     )
     return Av2Scenario(
-        scenario_id=str(columns["scenario_id"][0]),
-        city=str(columns["city"][0]),
+        scenario_id=file.scenario_id,
+        city=file.city,
         scene=scene,
-        focal_id=track_ids[focal_track],
+        focal_id=track_ids[file.focal_track],
         futures=futures,
         track_ids=track_ids,
         object_types={track_ids[track]: object_type[track] for track in kept},
-        object_categories={track_ids[track]: int(category[track]) for track in kept},
+        object_categories={track_ids[track]: int(file.category[track]) for track in kept},
     )

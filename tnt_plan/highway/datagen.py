@@ -174,6 +174,84 @@ def _check_folder(manifest_path: Path, wanted: dict) -> None:
         raise ValueError(f"{out} holds episode files of format {previous.get('format_version')}, not {FORMAT_VERSION}; regenerate it in another folder")
 
 
+def _check_arguments(scenario: str, episodes: int, workers: int, engine: str, address: str | None, ranges: dict | None) -> None:
+    """ValueError for any bad argument of ``generate``, before it creates the folder or simulates anything."""
+    find_scenario(scenario)
+    if episodes < 1:
+        raise ValueError(f"episodes must be >= 1, got {episodes}")
+    if workers < 1:
+        raise ValueError(f"workers must be >= 1, got {workers}")
+    check_engine(engine, address)
+    sample_traffic(scenario, np.random.default_rng(0), ranges)  # reject bad ranges before any work
+
+
+def _prepare_folder(out: Path, wanted: dict) -> Path:
+    """Create ``out`` (or check that it holds the ``wanted`` data) and clear what interrupted writes left; its manifest path."""
+    out.mkdir(parents=True, exist_ok=True)
+    manifest_path = out / "manifest.json"
+    _check_folder(manifest_path, wanted)
+    for stale in out.glob("*.tmp"):
+        stale.unlink()  # left by an interrupted write; never trusted
+    return manifest_path
+
+
+def _plan_episodes(
+    out: Path, scenario: str, seed: int, episodes: int, duration: float | None, ranges: dict | None,
+) -> tuple[dict[int, int], list[_Job]]:  # fmt: skip
+    """The window counts of the episode files already complete in ``out``, and a job for each of the others: a rerun
+    resumes."""
+    windows = {}
+    todo = []
+    for episode in range(episodes):
+        count = _existing_windows(episode_path(out, episode))
+        if count is None:
+            todo.append(_Job(scenario, seed, episode, duration, ranges))
+        else:
+            windows[episode] = count
+    return windows, todo
+
+
+def _write_episodes(
+    out: Path, todo: list[_Job], windows: dict[int, int], episodes: int, desc: str, progress: bool,
+    engine: str, workers: int, address: str | None,
+) -> int:  # fmt: skip
+    """Run ``todo`` and write each episode file as it comes, in this process; ``windows`` gets each file's count.
+
+    :return: the windows of the files written
+    """
+    bar = tqdm(total=episodes, initial=len(windows), desc=desc, unit="episode", disable=not progress)
+    new_windows = 0
+    try:
+        for episode, count, data in run_jobs(_run_job, todo, engine=engine, workers=workers, address=address):
+            write_atomic(episode_path(out, episode), lambda handle: handle.write(data))
+            windows[episode] = count
+            new_windows += count
+            bar.update(1)
+            bar.set_postfix(windows=sum(windows.values()))
+    finally:
+        bar.close()
+    return new_windows
+
+
+def _manifest(
+    scenario: str, seed: int, duration: float | None, ranges: dict | None, episodes: int, windows: dict[int, int],
+) -> dict:  # fmt: skip
+    """What ``manifest.json`` says of the data: the folder's arguments, its format and its window counts."""
+    return {
+        "format_version": FORMAT_VERSION,
+        "scenario": scenario,
+        "seed": seed,
+        "duration": duration,
+        "ranges": ranges,
+        "episodes": episodes,
+        "windows": int(sum(windows.values())),
+        "windows_per_episode": {str(k): v for k, v in sorted(windows.items())},
+        "history_steps": HISTORY_STEPS,
+        "future_steps": FUTURE_STEPS,
+        "dt": DT,
+    }
+
+
 def generate(
     scenario: str,
     episodes: int,
@@ -197,54 +275,14 @@ def generate(
     :param ranges: traffic ranges for highway and exit, see ``sample_traffic``
     :return: the manifest and the run's figures in one dict
     """
-    find_scenario(scenario)
-    if episodes < 1:
-        raise ValueError(f"episodes must be >= 1, got {episodes}")
-    if workers < 1:
-        raise ValueError(f"workers must be >= 1, got {workers}")
-    check_engine(engine, address)
-    sample_traffic(scenario, np.random.default_rng(0), ranges)  # reject bad ranges before any work
+    _check_arguments(scenario, episodes, workers, engine, address, ranges)
     out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
-    manifest_path = out / "manifest.json"
-    _check_folder(manifest_path, {"scenario": scenario, "seed": seed, "duration": duration, "ranges": ranges})
-    for stale in out.glob("*.tmp"):
-        stale.unlink()  # left by an interrupted write; never trusted
-
-    windows = {}
-    todo = []
-    for episode in range(episodes):
-        count = _existing_windows(episode_path(out, episode))
-        if count is None:
-            todo.append(_Job(scenario, seed, episode, duration, ranges))
-        else:
-            windows[episode] = count
+    manifest_path = _prepare_folder(out, {"scenario": scenario, "seed": seed, "duration": duration, "ranges": ranges})
+    windows, todo = _plan_episodes(out, scenario, seed, episodes, duration, ranges)
     start = time.perf_counter()
-    bar = tqdm(total=episodes, initial=len(windows), desc=f"generate {scenario}", unit="episode", disable=not progress)
-    new_windows = 0
-    try:
-        for episode, count, data in run_jobs(_run_job, todo, engine=engine, workers=workers, address=address):
-            write_atomic(episode_path(out, episode), lambda handle: handle.write(data))
-            windows[episode] = count
-            new_windows += count
-            bar.update(1)
-            bar.set_postfix(windows=sum(windows.values()))
-    finally:
-        bar.close()
+    new_windows = _write_episodes(out, todo, windows, episodes, f"generate {scenario}", progress, engine, workers, address)
     elapsed = time.perf_counter() - start
-    manifest = {
-        "format_version": FORMAT_VERSION,
-        "scenario": scenario,
-        "seed": seed,
-        "duration": duration,
-        "ranges": ranges,
-        "episodes": episodes,
-        "windows": int(sum(windows.values())),
-        "windows_per_episode": {str(k): v for k, v in sorted(windows.items())},
-        "history_steps": HISTORY_STEPS,
-        "future_steps": FUTURE_STEPS,
-        "dt": DT,
-    }
+    manifest = _manifest(scenario, seed, duration, ranges, episodes, windows)
     # How this run went (the last one, if it resumed another) is not part of the data: its own file,
     # so the manifest is the same bytes however many runs it took.
     run = {
