@@ -258,7 +258,7 @@ def test_encoder_and_heads_shapes(encoder):
     targets, valid, probs, index = net.top_targets(logits, offsets, tensors["candidates"], config.num_targets)
     assert targets.shape == (2, config.num_targets, 2) and valid.all()
     gather = index[..., None].expand(-1, -1, 2)
-    np.testing.assert_allclose((targets - offsets.gather(1, gather)).detach().numpy(), tensors["candidates"].gather(1, gather).numpy())
+    np.testing.assert_allclose((targets - offsets.gather(1, gather)).detach().numpy(), tensors["candidates"].gather(1, gather).numpy(), atol=1e-5)  # float32: (c + o) - o rounds
     assert torch.all(probs[:, :-1] >= probs[:, 1:])
     trajectories = net.trajectories(context, targets)
     assert trajectories.shape == (2, config.num_targets, config.future_steps, 2)

@@ -18,9 +18,12 @@ from tnt_plan.evaluate.report.video import (
 from tnt_plan.highway import Driver, find_scenario, make_env
 
 
+BAND_ROWS = 80  # more than either band: one line on top, two of legend below
+
+
 def colour_pixels(frame, colour, tolerance=12):
     """Pixels of ``colour`` on the road: the rows between the bands (the legend has every colour)."""
-    road = frame[len(frame) // 8 : -len(frame) // 8]
+    road = frame[BAND_ROWS:-BAND_ROWS]
     return int((np.abs(road.astype(int) - np.array(colour)).max(axis=2) <= tolerance).sum())
 
 
@@ -112,3 +115,45 @@ def test_frames_of_different_heights_are_padded_to_one(tmp_path):
     save_video(frames, tmp_path / "clip.gif")
     back = iio.imread(tmp_path / "clip.gif", index=None)
     assert back.shape[:3] == (2, 80, 32)
+
+
+def test_a_frame_names_its_cars_shows_only_what_it_draws_and_keeps_dots_off_cars(planned_env):
+    from tnt_plan.evaluate.report.video import _heads_up, _on_a_vehicle, legend
+
+    env, plan = planned_env
+    unwrapped = env.unwrapped
+    assert [kind for kind, _, _ in legend(tree=False, explained=False)] == ["plan", "line"], "no tree, no candidates: not in the legend"
+    assert len(legend(tree=True, explained=True)) == 6
+    # The legend band of a plan without a tree has no branch colour; one of a tree episode has.
+    def teal_in_legend(frame):
+        return int((np.abs(frame[-30:].astype(int) - np.array(BRANCH_COLOURS[1])).max(axis=2) <= 8).sum())
+
+    assert teal_in_legend(draw_frame(env, plan, explain="none")) == 0
+    assert teal_in_legend(draw_frame(env, plan, explain="none", tree=True)) > 0
+    # Every car is labelled with its agent id, in white above it.
+    plain = draw_frame(env, plan, explain="none")
+    labelled = draw_frame(env, plan, explain="none", agents={0: unwrapped.vehicle})
+    changed = np.abs(plain.astype(int) - labelled.astype(int)).max(axis=2) > 0
+    rows, cols = np.nonzero(changed)
+    x, y = unwrapped.viewer.sim_surface.pos2pix(*unwrapped.vehicle.position)
+    assert changed.sum() > 10 and abs(np.median(cols) - x) < 15 and np.median(rows) < y + 32  # above the ego (32: the top band)
+    # A car hides no candidate dot; an id asked for that has no forecast says so.
+    ego = unwrapped.vehicle
+    points = np.array([ego.position, ego.position + [20.0, 0.0]])
+    np.testing.assert_array_equal(_on_a_vehicle(points, [ego]), [True, False])
+    assert "agent 999: no TNT forecast now" in " ".join(_heads_up(unwrapped, plan, "tnt", 0, [], "999"))
+
+
+def test_the_wide_strip_follows_the_road_not_the_ego_across_it(planned_env):
+    from tnt_plan.evaluate.report.video import RoadCamera
+
+    env, _ = planned_env
+    unwrapped = env.unwrapped
+    lanes = unwrapped.road.network.lanes_list()
+    middle = 0.5 * (min(lane.start[1] for lane in lanes) + max(lane.start[1] for lane in lanes))
+    position = RoadCamera(unwrapped).position
+    assert position[0] == unwrapped.vehicle.position[0] and abs(position[1] - middle) < 1e-9
+    frame = draw_frame(env)
+    road_rows = frame[32:-32].reshape(-1, frame.shape[1], 3)
+    white = (road_rows.min(axis=2) > 200).sum(axis=1) > 0.3 * frame.shape[1]  # the solid road edges
+    assert white[:30].any() and white[-30:].any(), "both edges of the road in view, near the strip's top and bottom"

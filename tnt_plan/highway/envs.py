@@ -126,8 +126,9 @@ class TntUTurnEnv(_ContinuousRewards, UTurnEnv):
     ego_destination = "d"
 
 
-# The videos of the long straight roads: a wide, low strip at 10 px/m.
-WIDE_SCREEN = {"screen_width": 1280, "screen_height": 288, "scaling": 10.0}
+# The videos of the long straight roads: a wide, low strip at 10 px/m, 128 m by 20.8 m: 4 lanes and their shoulders
+# (the video's camera holds the road's middle, tnt_plan.evaluate.report.video.RoadCamera).
+WIDE_SCREEN = {"screen_width": 1280, "screen_height": 208, "scaling": 10.0}
 
 
 @dataclass(frozen=True)

@@ -106,6 +106,10 @@ class SceneRecorder:
             raise ValueError(f"unknown agent id {agent_id}")
         return self._vehicles[agent_id]
 
+    def vehicles_on_road(self, env: gym.Env) -> dict[int, object]:
+        """{agent id: vehicle} of the env's vehicles this recorder has seen: what a video labels each car with."""
+        return {self._ids[id(v)]: v for v in env.unwrapped.road.vehicles if id(v) in self._ids}
+
     def tracks(self, agent_ids: list[int] | None = None, start: int = 0, stop: int | None = None):
         """States of ``agent_ids`` (default: all seen) at steps [start, stop).
 

@@ -237,7 +237,8 @@ class _Episode:
         """The video frame of this step: the scene planned on and its plan, before the action is taken."""
         label = "IDM ego" if self.driver is None else self.task.predictor
         plan = self.driver.last_plan if self.driver else None
-        return draw_frame(self.env, plan, predictor=label, fallbacks=self.log.fallbacks, explain=self.task.explain)
+        return draw_frame(self.env, plan, predictor=label, fallbacks=self.log.fallbacks, explain=self.task.explain,
+                          agents=self.recorder.vehicles_on_road(self.env), tree=self.planner_config.max_branches > 1)  # fmt: skip
 
     def report(self, end: _EpisodeEnd, wall: float) -> dict:
         """The episode's result: the task, the collision (if any), driving metrics, plan statistics and faults."""
