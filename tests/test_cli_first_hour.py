@@ -82,3 +82,11 @@ def test_every_option_of_every_command_has_help_and_shows_its_default():
             assert f"(default: {action.default})" in " ".join(shown.split()), f"{name} {action.option_strings} hides its default"
         seen += 1
     assert seen > 100
+
+
+def test_a_planner_horizon_tnt_cannot_cover_is_refused_in_one_line(tmp_path, capsys):
+    out = tmp_path / "r.json"
+    assert main(["drive", "--scenario", "merge", "--episodes", "1", "--set", "horizon=40", "--quiet", "--json", str(out)]) == 2
+    error = capsys.readouterr().err
+    assert error.count("\n") == 1 and "PlannerConfig.horizon is 40 steps but predictor TNT forecasts 30" in error
+    assert not out.exists() and not Path(f"{out}.partial").exists()

@@ -23,6 +23,7 @@ from tnt_plan.evaluate.loop.faults import Faults, FaultSettings
 from tnt_plan.evaluate.report.video import check_explain, draw_frame, save_frame, save_video
 from tnt_plan.highway import DT, EGO_ID, Driver, SceneRecorder, find_scenario, hand_ego_to_idm, make_env
 from tnt_plan.highway.oracle import Oracle
+from tnt_plan.scene import FUTURE_STEPS
 from tnt_plan.tracking import Tracker
 
 PREDICTORS = ("tnt", "cv", "oracle", "none")
@@ -60,17 +61,19 @@ def tnt_weights_file(weights: str | Path | None) -> Path:
     return path
 
 
-def make_predictor(name: str, weights: str | bytes | None = None):
+def make_predictor(name: str, weights: str | bytes | None = None, horizon: int = FUTURE_STEPS):
+    """The predictor ``drive --predictor NAME`` names; the baselines forecast ``horizon`` steps, the planner's
+    (TNT forecasts what it was trained for, and a planner that needs more refuses it)."""
     if name == "tnt":
         from predictor.tnt import TNT
 
         return TNT() if weights is None else TNT.load(weights)  # one torch thread while predicting (TNT's default)
     if name == "cv":
-        return ConstantVelocity()
+        return ConstantVelocity(horizon)
     if name == "oracle":
-        return Oracle()
+        return Oracle(horizon)
     if name == "none":
-        return Static()
+        return Static(horizon)
     raise ValueError(f"unknown predictor {name!r}; known: {', '.join(PREDICTORS)}")
 
 
@@ -122,7 +125,7 @@ def _driver(task: EpisodeTask, env, planner_config, faults: Faults, weights):
             raise ValueError("faults act on the planner's inputs: the IDM ego has none")
         hand_ego_to_idm(env)
         return None, None
-    predictor = make_predictor(task.predictor, weights)
+    predictor = make_predictor(task.predictor, weights, planner_config.horizon)
     if hasattr(predictor, "bind"):
         predictor.bind(env)
     if task.faults.latency or task.faults.predictor_failure:
