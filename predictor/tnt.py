@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import io
-import pickle
 import zipfile
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -57,7 +56,7 @@ def read_weights(path: str | Path | bytes) -> tuple[TNTConfig, dict, PositionErr
             raise ValueError(f"weights file {path} does not exist")
     try:
         payload = torch.load(source, map_location="cpu", weights_only=True)
-    except (RuntimeError, pickle.UnpicklingError, zipfile.BadZipFile, EOFError, OSError, ValueError) as error:
+    except Exception as error:  # torch's safe unpickler fails on random bytes with any error (IndexError, KeyError, ...)
         # torch's own message advises weights_only=False, which is unsafe and no help for a damaged file
         raise ValueError(f"weights file {path} is corrupt or not a tnt-plan weights file: {_load_failure(source)}") from error
     if not isinstance(payload, dict) or payload.get("format") != FILE_FORMAT:

@@ -8,6 +8,8 @@ import sys
 import time
 from pathlib import Path
 
+import pytest
+
 from tnt_plan.cli import main
 
 ROOT = Path(__file__).parents[1]
@@ -25,8 +27,15 @@ def test_drive_json_into_a_missing_folder_is_written(tmp_path, capsys):
 
 
 def test_corrupt_weights_are_one_line_with_no_unsafe_advice_and_leave_nothing(tmp_path, capsys):
+    import numpy as np
+
+    from predictor import TNT
+
     weights = tmp_path / "random.pt"
-    weights.write_bytes(os.urandom(300))
+    for seed in range(40):  # torch's safe unpickler fails on random bytes in many ways; each is "corrupt"
+        weights.write_bytes(np.random.default_rng(seed).bytes(300))
+        with pytest.raises(ValueError, match="corrupt or not a tnt-plan weights file: not a torch archive"):
+            TNT.load(weights)
     out = tmp_path / "runs" / "r.json"
     assert main(["drive", "--scenario", "merge", "--episodes", "1", "--weights", str(weights), "--quiet", "--json", str(out)]) == 2
     error = capsys.readouterr().err

@@ -16,6 +16,7 @@ from __future__ import annotations
 import multiprocessing
 import os
 import signal
+import threading
 from collections.abc import Callable, Iterable, Iterator
 from contextlib import contextmanager
 from typing import Any
@@ -81,8 +82,13 @@ def _call(payload):
 
 def _leave_interrupt_to_parent() -> None:
     """Ctrl-C reaches the whole process group; the parent stops the pool and says so once, so the
-    workers ignore it rather than each printing a traceback."""
+    workers ignore it rather than each printing a traceback. A worker's progress bars (disabled there)
+    take a thread lock, not tqdm's default multiprocessing one: a worker the pool terminates would
+    leave that semaphore behind, and the resource tracker would warn of it at exit."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    from tqdm import tqdm
+
+    tqdm.set_lock(threading.RLock())
 
 
 def _local_jobs(fn, jobs, shared, workers):
