@@ -163,6 +163,7 @@ def goals(reports: Sequence[dict], predictor: str = "tnt") -> list[dict]:
 
 
 PREDICTOR_STYLES = {"tnt": ("-", "o", "full"), "cv": ("--", "s", "none")}  # line, marker, fill: told apart in grey too
+OTHER_STYLE = (":", "^", "full")  # any other predictor
 
 
 def degradation_figure(reports: Sequence[dict], path: str | Path) -> Path:
@@ -187,7 +188,7 @@ def degradation_figure(reports: Sequence[dict], path: str | Path) -> Path:
             x = [i + dodge for i, _ in points]
             rates = [a["collision_rate"] for _, a in points]
             low, high = zip(*(_wilson(a["collision_rate"], int(a["episodes"])) for _, a in points))
-            line, marker, fill = PREDICTOR_STYLES.get(predictor, (":", "^", "full"))
+            line, marker, fill = PREDICTOR_STYLES.get(predictor, OTHER_STYLE)
             colour = f"C{scenarios.index(scenario)}"
             panel.errorbar(x, [100 * r for r in rates], yerr=[[100 * (r - lo) for r, lo in zip(rates, low)], [100 * (hi - r) for r, hi in zip(rates, high)]],
                            color=colour, linestyle=line, marker=marker, fillstyle=fill, markersize=5, capsize=2, elinewidth=0.8, linewidth=1.4)  # fmt: skip
@@ -199,7 +200,9 @@ def degradation_figure(reports: Sequence[dict], path: str | Path) -> Path:
     episodes = sorted({int(a["episodes"]) for a in cells.values()})
     figure.suptitle(f"Collisions under faults: {'/'.join(map(str, episodes))} episodes a point, bars their 95 % Wilson interval", fontsize=9)
     colours = [Line2D([], [], color=f"C{i}", linewidth=6, label=s) for i, s in enumerate(scenarios)]
-    styles = [Line2D([], [], color="0.2", linestyle=PREDICTOR_STYLES.get(p, (":",))[0], marker=PREDICTOR_STYLES.get(p, (None, "^"))[1],
-                     fillstyle=PREDICTOR_STYLES.get(p, (None, None, "full"))[2], label=f"MPC + {p}") for p in predictors]  # fmt: skip
+    styles = []
+    for predictor in predictors:
+        line, marker, fill = PREDICTOR_STYLES.get(predictor, OTHER_STYLE)
+        styles.append(Line2D([], [], color="0.2", linestyle=line, marker=marker, fillstyle=fill, label=f"MPC + {predictor}"))
     figure.legend(handles=colours + styles, loc="outside lower center", ncol=len(colours) + len(styles), fontsize=8, handlelength=3.5)
     return _save(figure, path)

@@ -11,6 +11,7 @@ targets kept, and the K final trajectories with their probabilities.
 
 from __future__ import annotations
 
+import functools
 import os
 from pathlib import Path
 
@@ -58,7 +59,9 @@ def legend(tree: bool, explained: bool) -> list[tuple]:
     return items
 
 
+@functools.lru_cache(maxsize=None)
 def _font(size: int):
+    """PIL's default font at ``size``, loaded once per size, not on every frame."""
     from PIL import ImageFont
 
     return ImageFont.load_default(size=size)
@@ -315,12 +318,19 @@ def _draw_labels(draw, labels: list[tuple[tuple[float, float], str]], font, widt
         draw.text((left, top), text, fill=(*EXPLAINED, 255), font=font, anchor="lt")
 
 
+def _swatch_width(kind: str | None) -> int:
+    """Pixels a legend item's sample takes before its text (none for a heads-up item)."""
+    if kind is None:
+        return 0
+    return GRADIENT + 8 if kind == "gradient" else SWATCH
+
+
 def _layout(draw, items, width: int, font) -> list[list[tuple]]:
     """Items (swatch kind or None, colour, text) wrapped into lines that fit ``width``."""
     lines: list[list[tuple]] = [[]]
     x = 10
     for item in items:
-        size = ((GRADIENT + 8 if item[0] == "gradient" else SWATCH) if item[0] else 0) + int(draw.textlength(item[2], font=font)) + ITEM_GAP
+        size = _swatch_width(item[0]) + int(draw.textlength(item[2], font=font)) + ITEM_GAP
         if lines[-1] and x + size > width:
             lines.append([])
             x = 10
@@ -343,10 +353,7 @@ def _draw_band(draw, lines: list[list[tuple]], y: int, font) -> None:
                     draw.rectangle((x + i, middle - 5, x + i, middle + 5), fill=colour)
             elif kind == "ring":
                 draw.ellipse((x + 6, middle - 5, x + 16, middle + 5), outline=TEXT, width=2)
-            elif kind == "dots":
-                for i, colour in enumerate(candidate_colours(np.array([0.1, 0.5, 1.0]))):
-                    draw.ellipse((x + 8 * i, middle - 3, x + 8 * i + 6, middle + 3), fill=colour)
-            x += (GRADIENT + 8 if kind == "gradient" else SWATCH) if kind else 0
+            x += _swatch_width(kind)
             draw.text((x, y), text, fill=TEXT, font=font)
             x += int(draw.textlength(text, font=font)) + ITEM_GAP
         y += LINE_HEIGHT
