@@ -56,8 +56,8 @@ def test_figure_tells_the_predictors_apart_shows_intervals_and_hides_no_line(tmp
     from tnt_plan.evaluate.report import plots
 
     figures = []
-    save = plots._save
-    monkeypatch.setattr(plots, "_save", lambda figure, path: figures.append(figure) or save(figure, path))
+    save = plots.save_figure
+    monkeypatch.setattr(plots, "save_figure", lambda figure, path: figures.append(figure) or save(figure, path))
     reports = [_report(s, p, n, r if s == "roundabout" else 0.0) for s in ("highway", "roundabout") for p in ("tnt", "cv")
                for n, r in (("clean", 0.0), ("noise0.2", 0.03), ("drop0.1", 0.1))]  # fmt: skip
     path = degradation.degradation_figure(reports, tmp_path / "curves.png")

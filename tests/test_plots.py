@@ -118,9 +118,9 @@ def test_scoreboard_hatches_the_at_fault_collisions(small_reports, tmp_path):
 @pytest.mark.parametrize("n", [1, 50, 100, 1000])
 def test_wilson_intervals_hold_the_rate_at_0_and_100_percent(n):
     for rate in (0.0, 1.0, 0.5):
-        low, high = plots._wilson(rate, n)
+        low, high = plots.wilson_interval(rate, n)
         assert 0.0 <= low <= rate <= high <= 1.0
-    assert plots._wilson(0.0, n)[1] > 0 and plots._wilson(1.0, n)[0] < 1, "no certainty from finitely many episodes"
+    assert plots.wilson_interval(0.0, n)[1] > 0 and plots.wilson_interval(1.0, n)[0] < 1, "no certainty from finitely many episodes"
 
 
 def test_scoreboard_from_the_real_reports(drive_reports, tmp_path):

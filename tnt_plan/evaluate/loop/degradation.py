@@ -172,13 +172,13 @@ def degradation_figure(reports: Sequence[dict], path: str | Path) -> Path:
     along x, so that lines at the same rate (several at 0 %) do not hide one another."""
     from matplotlib.lines import Line2D
 
-    from tnt_plan.evaluate.report.plots import _figure, _save, _wilson
+    from tnt_plan.evaluate.report.plots import new_figure, save_figure, wilson_interval
 
     cells = _cells(reports)
     rows = sorted({(s, p) for s, p, _ in cells}, key=lambda r: (r[0], r[1]))
     scenarios = sorted({s for s, _ in rows})
     predictors = sorted({p for _, p in rows}, key=lambda p: (p not in PREDICTOR_STYLES, p))
-    figure, axes = _figure(1, len(CURVES), (3.3 * len(CURVES), 3.6), sharey=True)
+    figure, axes = new_figure(1, len(CURVES), (3.3 * len(CURVES), 3.6), sharey=True)
     for panel, (title, (xs, names)) in zip(axes[0], CURVES.items()):
         for k, (scenario, predictor) in enumerate(rows):
             points = [(i, cells[(scenario, predictor, n)]) for i, n in enumerate(names) if (scenario, predictor, n) in cells]
@@ -187,7 +187,7 @@ def degradation_figure(reports: Sequence[dict], path: str | Path) -> Path:
             dodge = (k - (len(rows) - 1) / 2) * 0.06
             x = [i + dodge for i, _ in points]
             rates = [a["collision_rate"] for _, a in points]
-            low, high = zip(*(_wilson(a["collision_rate"], int(a["episodes"])) for _, a in points))
+            low, high = zip(*(wilson_interval(a["collision_rate"], int(a["episodes"])) for _, a in points))
             line, marker, fill = PREDICTOR_STYLES.get(predictor, OTHER_STYLE)
             colour = f"C{scenarios.index(scenario)}"
             panel.errorbar(x, [100 * r for r in rates], yerr=[[100 * (r - lo) for r, lo in zip(rates, low)], [100 * (hi - r) for r, hi in zip(rates, high)]],
@@ -205,4 +205,4 @@ def degradation_figure(reports: Sequence[dict], path: str | Path) -> Path:
         line, marker, fill = PREDICTOR_STYLES.get(predictor, OTHER_STYLE)
         styles.append(Line2D([], [], color="0.2", linestyle=line, marker=marker, fillstyle=fill, label=f"MPC + {predictor}"))
     figure.legend(handles=colours + styles, loc="outside lower center", ncol=len(colours) + len(styles), fontsize=8, handlelength=3.5)
-    return _save(figure, path)
+    return save_figure(figure, path)

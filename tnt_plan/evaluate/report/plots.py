@@ -46,14 +46,14 @@ _LEGEND_BELOW = {"loc": "upper center", "bbox_to_anchor": (0.5, -0.16), "frameon
 # shared helpers
 
 
-def _figure(rows: int, cols: int, size: tuple[float, float], **subplots) -> tuple[Figure, np.ndarray]:
+def new_figure(rows: int, cols: int, size: tuple[float, float], **subplots) -> tuple[Figure, np.ndarray]:
     """A figure on its own Agg canvas and its axes as a 2-D array."""
     figure = Figure(figsize=size, layout="constrained")
     FigureCanvasAgg(figure)
     return figure, figure.subplots(rows, cols, squeeze=False, **subplots)
 
 
-def _save(figure: Figure, path: str | Path, dpi: int = DPI) -> Path:
+def save_figure(figure: Figure, path: str | Path, dpi: int = DPI) -> Path:
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     write_atomic(path, lambda handle: figure.savefig(handle, format="png", dpi=dpi))
@@ -187,7 +187,7 @@ def _machines(reports: Iterable[dict]) -> str:
     return "; ".join(machines) if machines else "machine not recorded"
 
 
-def _wilson(rate: float, n: int, z: float = 1.96) -> tuple[float, float]:
+def wilson_interval(rate: float, n: int, z: float = 1.96) -> tuple[float, float]:
     """95 % Wilson score interval of a rate seen over ``n`` episodes (sane at 0 % and 100 %, unlike rate +- 2 SE)."""
     if n <= 0:
         return rate, rate
@@ -233,7 +233,7 @@ def scoreboard_figure(reports: list[dict], path: str | Path) -> Path:
     scenarios = list(dict.fromkeys(s for s, _ in cells))
     policies = _ordered((p for _, p in cells), POLICY_ORDER)
     colors = _colors(policies)
-    figure, axes = _figure(2, 2, (11, 7), sharex=True)
+    figure, axes = new_figure(2, 2, (11, 7), sharex=True)
 
     def rate(key: str) -> Callable:
         return lambda s, p: None if (s, p) not in cells else cells[s, p]["aggregate"][key]
@@ -242,7 +242,7 @@ def scoreboard_figure(reports: list[dict], path: str | Path) -> Path:
         return cells[s, p]["aggregate"].get("at_fault_collision_rate")
 
     def interval(key: str) -> Callable:
-        return lambda s, p: _wilson(cells[s, p]["aggregate"][key], int(cells[s, p]["aggregate"]["episodes"]))
+        return lambda s, p: wilson_interval(cells[s, p]["aggregate"][key], int(cells[s, p]["aggregate"]["episodes"]))
 
     panels = [
         ("collision_rate", "collision rate", True),
@@ -270,7 +270,7 @@ def scoreboard_figure(reports: list[dict], path: str | Path) -> Path:
     # Wrapped: with several cells of other episode counts the note outgrows one line of the figure.
     title = textwrap.fill(f"Closed loop, {_episode_note(cells)}; whiskers: 95 % Wilson interval of a rate", width=130)
     figure.suptitle(title, fontsize=11)
-    return _save(figure, path)
+    return save_figure(figure, path)
 
 
 def planner_time_figure(reports: list[dict], path: str | Path) -> Path:
@@ -303,7 +303,7 @@ def planner_time_figure(reports: list[dict], path: str | Path) -> Path:
     scenarios = list(dict.fromkeys(s for s, _ in runs))
     predictors = _ordered((p for _, p in runs), PREDICTOR_ORDER)
     colors = _colors(predictors)
-    figure, axes = _figure(1, 1, (11, 4.8))
+    figure, axes = new_figure(1, 1, (11, 4.8))
     ax = axes[0, 0]
     width = 0.8 / len(predictors)
     for i, predictor in enumerate(predictors):
@@ -326,7 +326,7 @@ def planner_time_figure(reports: list[dict], path: str | Path) -> Path:
         fontsize=10,
     )  # fmt: skip
     _caption(ax, _machines(reports))
-    return _save(figure, path)
+    return save_figure(figure, path)
 
 
 # ---------------------------------------------------------------------------------------------------------------------
@@ -346,7 +346,7 @@ def latency_figure(result: dict, path: str | Path) -> Path:
     series = {name: table for name, table in result.items() if isinstance(table, dict)}
     if not series:
         raise ValueError("the latency result has no series (expected 'tnt' and 'constant_velocity')")
-    figure, axes = _figure(1, 1, (7, 4.5))
+    figure, axes = new_figure(1, 1, (7, 4.5))
     ax = axes[0, 0]
     colors = {name: f"C{i}" for i, name in enumerate(series)}
     counts_seen: set[int] = set()
@@ -388,7 +388,7 @@ def latency_figure(result: dict, path: str | Path) -> Path:
                str(result.get("machine", "machine not recorded"))]  # fmt: skip
     ax.set_title("predict() latency", loc="left", fontsize=11)
     _caption(ax, ", ".join(d for d in details if d))
-    return _save(figure, path)
+    return save_figure(figure, path)
 
 
 def reliability_figure(reports: list[dict], path: str | Path) -> Path:
@@ -411,7 +411,7 @@ def reliability_figure(reports: list[dict], path: str | Path) -> Path:
             entries[f"{scenario} ({view})" if several_views else scenario] = entry["calibration"]
     if not entries:
         raise ValueError("no scenario with a calibration in the reports")
-    figure, axes = _figure(1, 2, (11, 4.5))
+    figure, axes = new_figure(1, 2, (11, 4.5))
     left, right = axes[0]
     left.plot([0, 1], [0, 1], color="0.6", linestyle=":", linewidth=1, label="calibrated")
     for i, (name, calibration) in enumerate(entries.items()):
@@ -438,7 +438,7 @@ def reliability_figure(reports: list[dict], path: str | Path) -> Path:
     right.set_ylabel("90 % quantile of |error| (m)")
     right.set_title("the closest mode's error (its most common probability bin)", loc="left", fontsize=11)
     right.legend(frameon=False, fontsize=7, ncol=2)
-    return _save(figure, path)
+    return save_figure(figure, path)
 
 
 def qp_solver_figure(result: dict, path: str | Path) -> Path:
@@ -467,7 +467,7 @@ def qp_solver_figure(result: dict, path: str | Path) -> Path:
             raise ValueError(f"solver {name!r}: times_ms must be a non-empty list")
         samples.append(np.array([_number(t, f"a solve time of {name!r}", positive=True) for t in times]))
     names = list(solvers)
-    figure, axes = _figure(1, 1, (max(6, 1.3 * len(names) + 3), 4.5))
+    figure, axes = new_figure(1, 1, (max(6, 1.3 * len(names) + 3), 4.5))
     ax = axes[0, 0]
     _boxes(ax, np.arange(len(names)), samples, [f"C{i}" for i in range(len(names))], 0.5)
     for x, times in enumerate(samples):
@@ -482,7 +482,7 @@ def qp_solver_figure(result: dict, path: str | Path) -> Path:
     if isinstance(machine, dict):
         machine = f"{machine.get('cpu_model', machine.get('processor', '?'))}, {machine.get('cpu_count', '?')} cores"
     _caption(ax, f"{result.get('qps', len(samples[0]))} recorded closed-loop QPs, {machine}")
-    return _save(figure, path)
+    return save_figure(figure, path)
 
 
 # ---------------------------------------------------------------------------------------------------------------------
@@ -515,7 +515,7 @@ def learning_curve_figure(history: list[dict], path: str | Path, title: str | No
     if np.all(np.isnan(fde)):
         raise ValueError(f"every epoch's val_min_fde_k{k} is missing or NaN")
     best = int(np.nanargmin(fde))
-    figure, axes = _figure(1, 2, (11, 4.2), sharex=True)
+    figure, axes = new_figure(1, 2, (11, 4.2), sharex=True)
     left, right = axes[0]
     _plot_losses(left, history, epochs, losses)
     handles, labels = _plot_validation(right, history, epochs, metrics, k)
@@ -529,7 +529,7 @@ def learning_curve_figure(history: list[dict], path: str | Path, title: str | No
     labels.append(f"best epoch {epochs[best]:g}: minFDE$_{k}$ {fde[best]:.2f} m")
     right.legend(handles, labels, ncols=2, **_LEGEND_BELOW)
     figure.suptitle(_learning_curve_title(history, title), fontsize=11)
-    return _save(figure, path)
+    return save_figure(figure, path)
 
 
 def _loss_keys(history: list[dict], metrics: dict) -> list[str]:
