@@ -144,3 +144,19 @@ def branches(paths: np.ndarray, probabilities: np.ndarray, mass: float) -> tuple
     masses = np.zeros(len(ways))
     masses[leaves] = np.where(alone, subtree[:, None], 0.0).max(axis=0) if len(leaves) else 0.0
     return np.repeat(road_branch[inverse], runs).astype(np.int64), masses
+
+
+ROAD_CONTEXTS = ("open road", "roads meet", "fork")  # road_context's values, in order
+
+
+def road_context(paths: np.ndarray, mask: np.ndarray) -> np.ndarray:
+    """(S,) what lies within each sample's candidates' reach, by their paths (``ROAD_CONTEXTS``): 0, every candidate on
+    the agent's own road (paths 1, or none); 1, roads that follow it but no fork (paths 11, 111: where lanes join or
+    end, as at a merge); 2, a fork (a junction, a roundabout's exit, a ramp off the road).
+
+    :param paths: (S, C) the candidates' paths; :param mask: (S, C) False on padding
+    """
+    mask = np.asarray(mask, dtype=bool)
+    fork = (mask & ((paths & (paths + 1)) != 0)).any(axis=1)
+    meets = (mask & (paths > 1)).any(axis=1)
+    return np.where(fork, 2, np.where(meets, 1, 0))

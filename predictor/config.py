@@ -88,6 +88,10 @@ class TNTConfig:
     # weighs every mode by its probability in every scenario. 1: the scores as trained (over-confident but on the
     # highway: docs/results/calibration_val.json).
     mode_temperature: float = 1.0
+    # T per road context within the sample's reach (branches.ROAD_CONTEXTS: open road, roads meet, fork); None: every
+    # context takes mode_temperature. One T cannot serve all: at T = 3.36 the open road's likeliest mode was stated at
+    # 0.75 and within 2 m 92 % of the time, while the junctions were over-confident.
+    context_temperatures: tuple[float, float, float] | None = None
 
     # Training (paper: 0.1 / 1.0 / 0.1, Adam, lr 1e-3, batch 128, ~50 epochs).
     loss_weights: tuple[float, float, float] = (0.1, 1.0, 0.1)
@@ -123,6 +127,10 @@ class TNTConfig:
             raise ValueError(f"branch_mass must be in (0, 1], got {self.branch_mass}")
         if not np.isfinite(self.mode_temperature) or self.mode_temperature <= 0:
             raise ValueError(f"mode_temperature must be positive and finite, got {self.mode_temperature}")
+        if self.context_temperatures is not None:
+            t = np.asarray(self.context_temperatures, dtype=float)
+            if t.shape != (3,) or not np.isfinite(t).all() or (t <= 0).any():
+                raise ValueError(f"context_temperatures must be 3 positive finite values (open road, roads meet, fork) or None, got {self.context_temperatures}")
         if self.target_mode not in ("lane", "grid"):
             raise ValueError(f"target_mode must be 'lane' or 'grid', got {self.target_mode!r}")
         if self.grid_centre not in ("agent", "constant_velocity"):
@@ -153,6 +161,11 @@ class TNTConfig:
         return self.future_steps * self.dt
 
     @property
+    def temperatures(self) -> tuple[float, float, float]:
+        """The mode temperature of each road context (``context_temperatures``, else ``mode_temperature`` for all)."""
+        return (self.mode_temperature,) * 3 if self.context_temperatures is None else tuple(self.context_temperatures)
+
+    @property
     def scene_radius(self) -> float:
         """Around each predicted agent, the distance within which a scene must hold every lane point (features.py, Context)."""
         return self.lane_range + self.polyline_vectors * self.lane_vector_length
@@ -165,6 +178,8 @@ class TNTConfig:
     def to_dict(self) -> dict:
         data = asdict(self)
         data["loss_weights"] = list(self.loss_weights)
+        if self.context_temperatures is not None:
+            data["context_temperatures"] = list(self.context_temperatures)
         return data
 
     @classmethod
@@ -176,4 +191,6 @@ class TNTConfig:
         data = dict(data)
         if "loss_weights" in data:
             data["loss_weights"] = tuple(data["loss_weights"])
+        if data.get("context_temperatures") is not None:
+            data["context_temperatures"] = tuple(data["context_temperatures"])
         return cls(**data)

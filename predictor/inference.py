@@ -9,6 +9,7 @@ import torch
 
 from predictor.config import TNTConfig
 from predictor.models.tnt_net import TNTNet
+from predictor.branches import road_context
 from predictor.selection import cover_branches, select_trajectories
 
 
@@ -22,7 +23,8 @@ class Inference:
     trajectories: np.ndarray  # (S, M, T, 2) stage 2, one per target
     scores: np.ndarray  # (S, M) stage 3 phi, softmax over the valid M (times p_target^a, renormalised: selection_distribution)
     selected: np.ndarray  # (S, K) indices into M, stage 3 selection, best first
-    temperature: float = 1.0  # TNTConfig.mode_temperature, applied in final()
+    temperature: np.ndarray | float = 1.0  # (S,) or one for all: TNTConfig.temperature of each context; applied in final()
+    context: np.ndarray | None = None  # (S,) what road lies within the sample's reach (branches.road_context)
     # Stage 1 over all candidates, padded to the batch's most (None where not kept: evaluation
     # over many batches would hold every window's ~1000 candidates).
     candidates: np.ndarray | None = None  # (S, C, 2)
@@ -37,11 +39,18 @@ class Inference:
         return self.trajectories[rows, self.selected[rows, order]], probabilities[rows, order]
 
 
-def tempered(probabilities: np.ndarray, temperature: float) -> np.ndarray:
-    """(S, K) p^(1/T), renormalised over each row (``TNTConfig.mode_temperature``; T = 1: renormalised only)."""
-    if temperature != 1.0:
-        probabilities = np.maximum(probabilities, 1e-300) ** (1.0 / temperature)
+def tempered(probabilities: np.ndarray, temperature: np.ndarray | float) -> np.ndarray:
+    """(S, K) p^(1/T), renormalised over each row; T one for all or (S,) one per row (T = 1: renormalised only)."""
+    temperature = np.asarray(temperature, dtype=float)
+    if (temperature != 1.0).any():
+        exponent = 1.0 / (temperature[:, None] if temperature.ndim == 1 else temperature)
+        probabilities = np.maximum(probabilities, 1e-300) ** exponent
     return probabilities / probabilities.sum(axis=1, keepdims=True)
+
+
+def mode_temperatures(config: TNTConfig, context: np.ndarray) -> np.ndarray:
+    """(S,) each sample's temperature, by its road context (``TNTConfig.temperatures``)."""
+    return np.asarray(config.temperatures, dtype=float)[context]
 
 
 def to_tensors(arrays: dict[str, np.ndarray]) -> dict[str, torch.Tensor]:
@@ -99,11 +108,13 @@ def infer(net: TNTNet, batch: dict[str, torch.Tensor], config: TNTConfig, sessio
     candidates = batch["candidates"].numpy().astype(float)
     candidate_probabilities = outputs["candidate_probabilities"][:, : candidate_mask.shape[1]].astype(float)
     selected = select_trajectories(trajectories, ranked, k, config.nms_threshold)
+    paths = batch["candidate_paths"].numpy()
+    context = road_context(paths, candidate_mask)
     if config.selection == "branch":
-        paths = batch["candidate_paths"].numpy()
         selected = cover_branches(selected, ranked, outputs["target_candidates"], candidate_mask, candidate_probabilities, paths, config.branch_mass)
     return Inference(
-        temperature=config.mode_temperature,
+        temperature=mode_temperatures(config, context),
+        context=context,
         candidates=candidates,
         candidate_probabilities=candidate_probabilities,
         candidate_mask=candidate_mask,

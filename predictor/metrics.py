@@ -109,6 +109,7 @@ def calibration_samples(predictions: np.ndarray, probabilities: np.ndarray, trut
         "closest": closest,
         "errors": mode_frame_errors(predictions[rows, closest], truth),
         "nll": endpoint_nll(predictions, probabilities, truth, std),
+        "likeliest_hit": likeliest_hits(predictions, probabilities, truth),
         "std_source": "forecast" if std is not None else f"{DEFAULT_STD} m",
     }
 
@@ -117,30 +118,61 @@ def pool_calibration(parts: list[dict]) -> dict:
     """``calibration_samples`` of several parts as one."""
     if not parts:
         raise ValueError("no calibration samples to pool")
-    pooled = {name: np.concatenate([p[name] for p in parts]) for name in ("probabilities", "closest", "errors", "nll")}
+    pooled = {name: np.concatenate([p[name] for p in parts]) for name in ("probabilities", "closest", "errors", "nll", "likeliest_hit")}
     pooled["std_source"] = "/".join(sorted({p["std_source"] for p in parts}))
     return pooled
 
 
-def reliability(probabilities: np.ndarray, closest: np.ndarray, bins: int = RELIABILITY_BINS) -> dict:
-    """How often the mode given probability p is the closest one, in equal-width bins of p, and the expected calibration
-    error (ECE: the count-weighted mean gap between a bin's mean p and its frequency), over every mode of every sample."""
-    probabilities = np.asarray(probabilities, dtype=float)
-    hit = np.zeros(probabilities.shape, dtype=bool)
-    hit[np.arange(len(closest)), closest] = True
-    p, h = probabilities.ravel(), hit.ravel()
+def binned_reliability(confidence: np.ndarray, outcome: np.ndarray, bins: int = RELIABILITY_BINS) -> dict:
+    """How often an event stated at probability p happened, in equal-width bins of p, and the expected calibration error
+    (ECE: the count-weighted mean gap between a bin's mean p and its frequency)."""
+    p, h = np.asarray(confidence, dtype=float).ravel(), np.asarray(outcome, dtype=bool).ravel()
     index = np.clip((p * bins).astype(int), 0, bins - 1)
     counts = np.bincount(index, minlength=bins)
-    confidence = np.bincount(index, weights=p, minlength=bins) / np.maximum(counts, 1)
+    mean_p = np.bincount(index, weights=p, minlength=bins) / np.maximum(counts, 1)
     frequency = np.bincount(index, weights=h, minlength=bins) / np.maximum(counts, 1)
-    ece = float((counts * np.abs(confidence - frequency)).sum() / max(counts.sum(), 1))
+    ece = float((counts * np.abs(mean_p - frequency)).sum() / max(counts.sum(), 1))
     return {
         "edges": np.linspace(0, 1, bins + 1).tolist(),
         "counts": counts.tolist(),
-        "confidence": confidence.tolist(),
+        "confidence": mean_p.tolist(),
         "frequency": frequency.tolist(),
         "ece": ece,
     }
+
+
+def reliability(probabilities: np.ndarray, closest: np.ndarray, bins: int = RELIABILITY_BINS) -> dict:
+    """Pooled over every mode of every sample: how often the mode given probability p is the closest one (``binned_reliability``).
+
+    Most of the K modes sit in the lowest bin, where the gap cannot exceed its width, and the closest mode counts as a hit
+    however far it lies: read it beside ``likeliest_reliability`` and ``brier_score``."""
+    probabilities = np.asarray(probabilities, dtype=float)
+    hit = np.zeros(probabilities.shape, dtype=bool)
+    hit[np.arange(len(closest)), closest] = True
+    return binned_reliability(probabilities, hit, bins)
+
+
+def likeliest_hits(predictions: np.ndarray, probabilities: np.ndarray, truth: np.ndarray, threshold: float = MISS_THRESHOLD) -> np.ndarray:
+    """(N,) whether the likeliest mode's endpoint lies within ``threshold`` of the truth's (Argoverse's 2 m)."""
+    _, fde = displacement_errors(predictions, truth)
+    top = np.asarray(probabilities, dtype=float).argmax(axis=1)
+    return fde[np.arange(len(top)), top] <= threshold
+
+
+def likeliest_reliability(probabilities: np.ndarray, hits: np.ndarray, bins: int = RELIABILITY_BINS) -> dict:
+    """The likeliest mode's reliability: is it within 2 m (``likeliest_hits``) p of the time? Its ECE, mean p and hit rate."""
+    top = np.asarray(probabilities, dtype=float).max(axis=1)
+    hits = np.asarray(hits, dtype=bool)
+    return {**binned_reliability(top, hits, bins), "mean_probability": float(top.mean()) if len(top) else None,
+            "hit_rate": float(hits.mean()) if len(hits) else None}  # fmt: skip
+
+
+def brier_score(probabilities: np.ndarray, closest: np.ndarray) -> float:
+    """The mean over samples of sum_k (p_k - [k is the closest mode])^2: a proper score of the K probabilities (0 best, 2 worst)."""
+    probabilities = np.asarray(probabilities, dtype=float)
+    outcome = np.zeros(probabilities.shape)
+    outcome[np.arange(len(closest)), closest] = 1.0
+    return float(((probabilities - outcome) ** 2).sum(axis=1).mean()) if len(closest) else float("nan")
 
 
 def probability_bins(probabilities: np.ndarray, edges=ERROR_BINS) -> np.ndarray:
@@ -166,13 +198,16 @@ def error_quantiles(errors: np.ndarray, probabilities: np.ndarray, edges=ERROR_B
 
 
 def calibration_summary(samples: dict) -> dict:
-    """The calibration report of pooled ``calibration_samples``: reliability and ECE, the mixture's endpoint NLL, and the
-    closest mode's along/across error quantiles per step by its probability."""
+    """The calibration report of pooled ``calibration_samples``: the pooled reliability and ECE, the likeliest mode's
+    reliability (within 2 m?), the Brier score over modes, the mixture's endpoint NLL, and the closest mode's
+    along/across error quantiles per step by its probability."""
     probabilities, closest = samples["probabilities"], samples["closest"]
     rows = np.arange(len(closest))
     return {
         "count": int(len(closest)),
         "reliability": reliability(probabilities, closest),
+        "likeliest": likeliest_reliability(probabilities, samples["likeliest_hit"]),
+        "brier": brier_score(probabilities, closest),
         "nll": float(samples["nll"].mean()) if len(closest) else None,
         "nll_std": samples["std_source"],
         "errors": error_quantiles(samples["errors"], probabilities[rows, closest]),

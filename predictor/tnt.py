@@ -237,6 +237,11 @@ class TNT:
 
     def predict(self, scene: Scene, agent_ids: Sequence[int] | None = None) -> dict[int, AgentForecast]:
         """K world-frame trajectories per agent (default: every agent but the ego), in one batched pass."""
+        return self.predict_with_context(scene, agent_ids)[0]
+
+    def predict_with_context(self, scene: Scene, agent_ids: Sequence[int] | None = None) -> tuple[dict[int, AgentForecast], dict[int, int]]:
+        """``predict``'s forecasts, and per agent the road context within its reach (``branches.road_context``, whose
+        temperature its probabilities took: ``TNTConfig.temperatures``), which calibration fits apart."""
         if not isinstance(scene, Scene):
             raise ValueError(f"predict expects a Scene, got {type(scene).__name__}")
         if agent_ids is None:
@@ -245,7 +250,7 @@ class TNT:
         if len(set(agent_ids)) != len(agent_ids):
             raise ValueError(f"agent_ids contains duplicates: {agent_ids}")
         if not agent_ids:
-            return {}
+            return {}, {}
         result, origins, headings = self.infer(scene, agent_ids)
         trajectories, probabilities = result.final()
         std = self.position_std(probabilities)
@@ -270,4 +275,4 @@ class TNT:
                 target_selection=selection,
                 position_std=None if std is None else std[i],
             )
-        return forecasts
+        return forecasts, {agent: int(result.context[i]) for i, agent in enumerate(agent_ids)}

@@ -51,7 +51,8 @@ def run_inference(model: TNT, data: TrainingSet, batch_size: int = 256) -> Infer
         trajectories=stack("trajectories", 0.0),
         scores=stack("scores", 0.0),
         selected=stack("selected", 0),
-        temperature=model.config.mode_temperature,
+        temperature=np.concatenate([np.broadcast_to(p.temperature, len(p.selected)) for p in parts]),
+        context=np.concatenate([p.context for p in parts]),
     )
 
 

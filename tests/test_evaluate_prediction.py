@@ -25,7 +25,11 @@ def test_live_view_scores_the_agents_near_the_ego_against_what_they_did():
     assert calibration["nll_std"] == "forecast" and calibration["count"] == entry["windows"]
     top = calibration["errors"]["along"][2]
     assert top is not None and top[1][-1] > top[1][0] and top[1][-1] >= top[0][-1]
-    assert "ECE" in format_report(report)
+    likeliest = calibration["likeliest"]
+    assert sum(likeliest["counts"]) == entry["windows"] and 0 <= likeliest["ece"] <= 1 and 0 <= calibration["brier"] <= 2
+    # Within 2 m is what the miss rate counts: the likeliest mode can hit no more often than some mode does.
+    assert likeliest["hit_rate"] <= 1 - tnt6["miss_rate"] + 1e-9 and likeliest["hit_rate"] == pytest.approx(1 - tnt1["miss_rate"])
+    assert "likeliest mode p" in format_report(report) and "Brier" in format_report(report)
 
 
 def test_reliability_plot_of_live_reports(tmp_path):
@@ -35,7 +39,7 @@ def test_reliability_plot_of_live_reports(tmp_path):
     (tmp_path / "merge.json").write_text(json.dumps(report))
     assert main(["plot", "reliability", str(tmp_path / "merge.json"), "--out", str(tmp_path / "r.png")]) == 0
     assert (tmp_path / "r.png").stat().st_size > 10_000
-    del report["scenarios"]["merge"]["calibration"]
+    del report["scenarios"]["merge"]["calibration"]["likeliest"]  # a report from before the likeliest mode was measured
     (tmp_path / "old.json").write_text(json.dumps(report))
     assert main(["plot", "reliability", str(tmp_path / "old.json"), "--out", str(tmp_path / "o.png")]) == 2
 

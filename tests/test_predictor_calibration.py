@@ -4,7 +4,7 @@ and how TNT ships them (predictor.tnt.PositionErrors, AgentForecast.position_std
 import numpy as np
 import pytest
 
-from predictor.metrics import calibration_samples, calibration_summary, endpoint_nll, mode_frame_errors, reliability
+from predictor.metrics import brier_score, calibration_samples, calibration_summary, endpoint_nll, mode_frame_errors, reliability
 from predictor.tnt import PositionErrors, TNT
 from tnt_plan import AgentForecast
 from tnt_plan.evaluate.prediction.calibration import fit_temperature, position_errors_table
@@ -107,13 +107,74 @@ def test_calibrate_fits_on_live_scenes_and_the_weights_file_keeps_it(tmp_path):
     calibrated, report = calibrate(TNT(), traffic={"merge": (1, None)}, progress=False)
     assert report["seed"] == 1 and report["scenarios"]["merge"]["windows"] > 10
     assert report["temperature"] in TEMPERATURES and calibrated.config.mode_temperature == report["temperature"]
-    after = report["scenarios"]["merge"]["after"]["reliability"]["ece"]
-    assert after == pytest.approx(min(report["ece_by_scenario"]["merge"]))  # one scenario: T is its ECE's best
-    assert after <= report["scenarios"]["merge"]["before"]["reliability"]["ece"] + 1e-9  # T = 1 is on the grid
+    assert calibrated.config.context_temperatures == tuple(report["context_temperatures"].values())
+    for name, curve in report["contexts"].items():  # a context with enough samples takes its own score's best T
+        if curve["brier"] is not None:
+            assert report["context_temperatures"][name] == TEMPERATURES[int(np.argmin(curve["brier"]))]
+    before, after = report["scenarios"]["merge"]["before"], report["scenarios"]["merge"]["after"]
+    assert after["brier"] <= before["brier"] + 1e-9  # T = 1 is on the grid
+    assert after["likeliest"]["hit_rate"] == before["likeliest"]["hit_rate"]  # a temperature keeps the modes' order
     calibrated.save(tmp_path / "c.pt")
     loaded = TNT.load(tmp_path / "c.pt")
     np.testing.assert_array_equal(loaded.position_errors.std, calibrated.position_errors.std)
     assert loaded.config == calibrated.config
+
+
+def test_calibrate_refuses_the_test_split(tmp_path, capsys):
+    from tnt_plan.cli import main
+    from tnt_plan.evaluate.prediction.calibration import TEST_SEED, calibrate
+
+    with pytest.raises(ValueError, match="test split"):
+        calibrate(TNT(), seed=TEST_SEED, traffic={"merge": (1, None)}, progress=False)
+    assert main(["calibrate", "--seed", "2", "--out", str(tmp_path / "out.pt"), "--quiet"]) == 2
+    assert "test split" in capsys.readouterr().err and not (tmp_path / "out.pt").exists()
+
+
+def test_the_likeliest_modes_reliability_and_the_brier_score():
+    # Two modes 10 m apart; the truth sits on the likeliest one 70 % of the time and on neither otherwise.
+    rng = np.random.default_rng(3)
+    n, t = 4000, 3
+    modes = np.zeros((n, 2, t, 2))
+    modes[:, 0, :, 0] = np.arange(1, t + 1)
+    modes[:, 1] = modes[:, 0] + [0.0, 10.0]
+    hit = rng.random(n) < 0.7
+    truth = modes[:, 0].copy()
+    truth[~hit] += [0.0, -10.0]  # a miss by 10 m, whichever mode is closest
+    stated = np.tile([0.7, 0.3], (n, 1))
+    samples = calibration_samples(modes, stated, truth)
+    assert samples["likeliest_hit"].mean() == pytest.approx(hit.mean())
+    summary = calibration_summary(samples)
+    # The pooled view counts every miss as a hit of the closest mode, so it reads 0.7 stated as 100 % right ...
+    assert summary["reliability"]["ece"] > 0.1
+    # ... while the likeliest mode, stated at 0.7 and within 2 m 70 % of the time, is calibrated.
+    assert summary["likeliest"]["ece"] < 0.03 and summary["likeliest"]["mean_probability"] == pytest.approx(0.7)
+    over = calibration_summary(calibration_samples(modes, np.tile([0.95, 0.05], (n, 1)), truth))
+    assert over["likeliest"]["ece"] == pytest.approx(0.95 - hit.mean(), abs=1e-9)
+    # Brier: sum_k (p_k - [k closest])^2, 0 for a sure right answer, 2 for a sure wrong one.
+    assert brier_score(np.array([[1.0, 0.0]]), np.array([0])) == 0.0 and brier_score(np.array([[1.0, 0.0]]), np.array([1])) == 2.0
+    assert brier_score(np.array([[0.7, 0.3]]), np.array([0])) == pytest.approx(0.18)
+
+
+def test_temperatures_per_road_context(highway_scene):
+    from predictor.branches import road_context
+    from predictor.config import TNTConfig
+    from predictor.inference import tempered
+
+    paths = np.array([[1, 1, 0], [1, 3, 7], [1, 3, 5], [1, 5, 0]])
+    mask = np.array([[True, True, False], [True, True, True], [True, True, True], [True, False, False]])
+    np.testing.assert_array_equal(road_context(paths, mask), [0, 1, 2, 0])  # a fork only on padding does not count
+    p = np.array([[0.8, 0.2], [0.8, 0.2]])
+    np.testing.assert_allclose(tempered(p, np.array([1.0, 2.0])), [[0.8, 0.2], [2 / 3, 1 / 3]])
+    with pytest.raises(ValueError, match="context_temperatures"):
+        TNTConfig(context_temperatures=(1.0, -1.0, 2.0))
+    assert TNTConfig(mode_temperature=2.0).temperatures == (2.0, 2.0, 2.0)
+    config = TNTConfig(context_temperatures=(1.5, 2.0, 3.0))
+    assert TNTConfig.from_dict(config.to_dict()) == config
+    # The shipped model forecasts the highway, one road, at the open road's T.
+    model = TNT()
+    forecasts, context = model.predict_with_context(highway_scene)
+    assert set(context.values()) == {0} and set(forecasts) == set(context)
+    assert model.config.temperatures[0] != model.config.temperatures[2]
 
 
 def test_calibrate_command_refuses_a_missing_weights_file(tmp_path, capsys):

@@ -7,13 +7,15 @@ from dataclasses import replace
 
 import numpy as np
 
+from predictor.branches import ROAD_CONTEXTS
 from predictor.inference import tempered
-from predictor.metrics import ERROR_BINS, GAUSSIAN_90, calibration_samples, calibration_summary, error_quantiles, pool_calibration, reliability
+from predictor.metrics import ERROR_BINS, GAUSSIAN_90, brier_score, calibration_samples, calibration_summary, error_quantiles, pool_calibration
 from predictor.tnt import TNT, PositionErrors
 from tnt_plan.evaluate.prediction.open_loop import live_forecasts
 
 # The validation split's traffic (the Makefile's seed-1 generate lines), as ``calibrate`` replays it live.
 VALIDATION_SEED = 1
+TEST_SEED = 2  # the test split's (the Makefile's seed-2 generate and eval-live lines): never calibrated on
 VALIDATION_TRAFFIC = {
     "highway": (4, {"lanes_count": [2, 3, 5], "vehicles_density": [0.7, 1.6]}),
     "merge": (15, None),
@@ -21,22 +23,36 @@ VALIDATION_TRAFFIC = {
     "intersection": (8, None),
     "exit": (5, {"lanes_count": [2, 3], "vehicles_density": [1.0, 1.6]}),
 }
-TEMPERATURES = np.exp(np.linspace(np.log(0.25), np.log(4.0), 49))  # the grid T is chosen on
+TEMPERATURES = np.exp(np.linspace(np.log(0.25), np.log(8.0), 61))  # the grid T is chosen on (steps of 6 %)
 MIN_BIN = 100  # samples a probability bin needs for its own error quantiles
+MIN_CONTEXT = 100  # samples a road context needs for a temperature of its own
 
 
-def fit_temperature(probabilities: np.ndarray, closest: np.ndarray, temperatures=TEMPERATURES) -> tuple[float, np.ndarray]:
-    """The T of ``TNTConfig.mode_temperature`` that minimises the mean -log p_T of the closest mode, and that loss on
-    the grid. p_T = p^(1/T), renormalised: T > 1 flattens over-confident probabilities, T < 1 sharpens."""
-    log_p = np.log(np.maximum(np.asarray(probabilities, dtype=float), 1e-300))
+SCORES = ("brier", "nll")  # the proper scores a temperature can be fitted on
+
+
+def temperature_losses(probabilities: np.ndarray, closest: np.ndarray, temperatures=TEMPERATURES, score: str = "brier") -> np.ndarray:
+    """A proper score of p_T = p^(1/T), renormalised, on each T of the grid: the mean Brier score over the K modes
+    (``brier_score``) or the mean -log p_T of the closest mode ("nll")."""
+    if score not in SCORES:
+        raise ValueError(f"unknown score {score!r}; known: {', '.join(SCORES)}")
+    closest = np.asarray(closest)
     rows = np.arange(len(closest))
     losses = []
     for t in temperatures:
-        scaled = log_p / t
-        top = scaled.max(axis=1, keepdims=True)
-        log_norm = top[:, 0] + np.log(np.exp(scaled - top).sum(axis=1))
-        losses.append(float(np.mean(log_norm - scaled[rows, closest])))
-    return float(temperatures[int(np.argmin(losses))]), np.array(losses)
+        scaled = tempered(np.asarray(probabilities, dtype=float), t)
+        if score == "brier":
+            losses.append(brier_score(scaled, closest))
+        else:
+            losses.append(float(-np.log(np.maximum(scaled[rows, closest], 1e-300)).mean()))
+    return np.array(losses)
+
+
+def fit_temperature(probabilities: np.ndarray, closest: np.ndarray, temperatures=TEMPERATURES, score: str = "brier") -> tuple[float, np.ndarray]:
+    """The T of ``TNTConfig.mode_temperature`` with the least ``temperature_losses``, and those losses on the grid.
+    T > 1 flattens over-confident probabilities, T < 1 sharpens."""
+    losses = temperature_losses(probabilities, closest, temperatures, score)
+    return float(np.asarray(temperatures)[int(np.argmin(losses))]), losses
 
 
 def position_errors_table(samples: dict, edges=ERROR_BINS, command: str = "") -> PositionErrors:
@@ -54,54 +70,93 @@ def position_errors_table(samples: dict, edges=ERROR_BINS, command: str = "") ->
     return PositionErrors(np.asarray(edges, dtype=float), std, command)
 
 
-def calibrate(model: TNT, seed: int = VALIDATION_SEED, traffic: dict | None = None, progress: bool = True, command: str = "") -> tuple[TNT, dict]:
-    """Fit ``model``'s mode temperature and position errors on live validation scenes (``live_forecasts``).
+class _WithContext:
+    """A TNT that remembers the road context (``branches.road_context``) of each forecast it makes, keyed by the forecast."""
 
-    The scenes are the validation split's traffic (``VALIDATION_TRAFFIC``, seed 1), never the test's. T is the one of
-    ``TEMPERATURES`` with the least worst-scenario ECE (the pooled NLL's optimum, ``fit_temperature``, is reported
-    beside it); then the errors of the closest mode are binned by its calibrated probability (``position_errors_table``).
+    def __init__(self, model: TNT):
+        self.model, self.context = model, {}
 
-    :return: the calibrated model (a new ``TNT`` of the same weights) and a report: T, and per scenario the ECE and
-        NLL before and after
+    def predict(self, scene, agent_ids):
+        forecasts, context = self.model.predict_with_context(scene, agent_ids)
+        for agent, forecast in forecasts.items():
+            self.context[id(forecast)] = context[agent]
+        return forecasts
+
+
+def fit_context_temperatures(probabilities: np.ndarray, closest: np.ndarray, context: np.ndarray, score: str = "brier") -> tuple[float, tuple, dict]:
+    """The pooled T (``fit_temperature``) and one T per road context (``ROAD_CONTEXTS``), each of the least ``score`` on
+    its own samples; a context with fewer than ``MIN_CONTEXT`` samples takes the pooled T.
+
+    :return: the pooled T, the three context Ts, and per context its sample count and score on the grid
     """
+    pooled, _ = fit_temperature(probabilities, closest, score=score)
+    temperatures, curves = [], {}
+    for c, name in enumerate(ROAD_CONTEXTS):
+        chosen = context == c
+        if chosen.sum() < MIN_CONTEXT:
+            temperatures.append(pooled)
+            curves[name] = {"samples": int(chosen.sum()), score: None}
+            continue
+        t, losses = fit_temperature(probabilities[chosen], closest[chosen], score=score)
+        temperatures.append(t)
+        curves[name] = {"samples": int(chosen.sum()), score: losses.tolist()}
+    return pooled, tuple(temperatures), curves
+
+
+def calibrate(model: TNT, seed: int = VALIDATION_SEED, traffic: dict | None = None, progress: bool = True, command: str = "") -> tuple[TNT, dict]:
+    """Fit ``model``'s mode temperatures and position errors on live validation scenes (``live_forecasts``).
+
+    The scenes are the validation split's traffic (``VALIDATION_TRAFFIC``, seed 1); the test split's seed is refused. Each
+    road context (open road, roads meet, fork within reach) gets the T of least Brier score over the modes, a proper score
+    (``fit_context_temperatures``; on validation it calibrated the likeliest mode better than the NLL did); then the errors of the closest mode are binned by its calibrated probability
+    (``position_errors_table``).
+
+    :return: the calibrated model (a new ``TNT`` of the same weights) and a report: the Ts, and per scenario the pooled
+        ECE, the likeliest mode's reliability, the Brier score and the NLL before and after
+    """
+    if seed == TEST_SEED:
+        raise ValueError(f"seed {TEST_SEED} is the test split's traffic: calibrate on validation scenes (seed {VALIDATION_SEED}), never on those it is scored on")
     traffic = VALIDATION_TRAFFIC if traffic is None else traffic
     raw = TNT(weights=model.to_bytes(), threads=model.threads, runtime=model.runtime)
-    raw.config = replace(raw.config, mode_temperature=1.0)
+    raw.config = replace(raw.config, mode_temperature=1.0, context_temperatures=None)
     raw.position_errors = None
     collected = {}
     for scenario, (episodes, ranges) in traffic.items():
-        forecasts, truth = live_forecasts({"tnt": raw}, scenario, episodes, seed, ranges, progress=progress)
-        collected[scenario] = (np.array([f.trajectories for f in forecasts["tnt"]]), np.array([f.probabilities for f in forecasts["tnt"]]), truth)
-    before = {name: calibration_samples(*data) for name, data in collected.items()}
+        recorded = _WithContext(raw)
+        forecasts, truth = live_forecasts({"tnt": recorded}, scenario, episodes, seed, ranges, progress=progress)
+        made = forecasts["tnt"]
+        collected[scenario] = (np.array([f.trajectories for f in made]), np.array([f.probabilities for f in made]), truth,
+                               np.array([recorded.context[id(f)] for f in made], dtype=int))  # fmt: skip
+    before = {name: calibration_samples(*data[:3]) for name, data in collected.items()}
     pooled = pool_calibration(list(before.values()))
-    nll_temperature, losses = fit_temperature(pooled["probabilities"], pooled["closest"])
-
-    # The planner weighs every mode by its probability in every scenario, so T is the one whose worst scenario's ECE
-    # is least (ties: the lower pooled NLL); the pooled-NLL optimum is reported beside it.
-    eces = np.array([[reliability(tempered(b["probabilities"], t), b["closest"])["ece"] for t in TEMPERATURES] for b in before.values()])
-    worst = eces.max(axis=0)
-    temperature = float(TEMPERATURES[np.lexsort((losses, np.round(worst, 4)))[0]])
+    context = np.concatenate([data[3] for data in collected.values()])
+    pooled_temperature, temperatures, curves = fit_context_temperatures(pooled["probabilities"], pooled["closest"], context)
     calibrated = TNT(weights=raw.to_bytes(), threads=model.threads, runtime=model.runtime)
-    calibrated.config = replace(raw.config, mode_temperature=temperature)
+    calibrated.config = replace(raw.config, mode_temperature=pooled_temperature, context_temperatures=temperatures)
 
-    scaled = {name: tempered(p, temperature) for name, (_, p, _) in collected.items()}
-    after = {name: calibration_samples(paths, scaled[name], truth) for name, (paths, _, truth) in collected.items()}
+    scaled = {name: tempered(p, np.asarray(temperatures)[c]) for name, (_, p, _, c) in collected.items()}
+    after = {name: calibration_samples(paths, scaled[name], truth) for name, (paths, _, truth, _) in collected.items()}
     calibrated.position_errors = position_errors_table(pool_calibration(list(after.values())), command=command)
     final = {
         name: calibration_samples(paths, scaled[name], truth, calibrated.position_std(scaled[name]))
-        for name, (paths, _, truth) in collected.items()
+        for name, (paths, _, truth, _) in collected.items()
     }
     report = {
         "seed": seed,
         "traffic": {name: {"episodes": e, "ranges": r} for name, (e, r) in traffic.items()},
-        "temperature": temperature,
-        "nll_temperature": nll_temperature,
+        "score": "Brier score over the modes",
+        "temperature": pooled_temperature,
+        "context_temperatures": dict(zip(ROAD_CONTEXTS, temperatures)),
         "temperature_grid": TEMPERATURES.tolist(),
-        "closest_mode_nll": losses.tolist(),
-        "ece_by_scenario": {name: row.tolist() for name, row in zip(before, eces)},
+        "contexts": curves,
         "position_errors": calibrated.position_errors.to_dict(),
         "scenarios": {
-            name: {"windows": len(collected[name][2]), "before": calibration_summary(before[name]), "after": calibration_summary(final[name])}
+            name: {
+                "windows": len(collected[name][2]),
+                "contexts": {c: int((collected[name][3] == i).sum()) for i, c in enumerate(ROAD_CONTEXTS)},
+                "before": calibration_summary(before[name]),
+                "after": calibration_summary(final[name]),
+            }
             for name in collected
         },
     }
@@ -109,16 +164,22 @@ def calibrate(model: TNT, seed: int = VALIDATION_SEED, traffic: dict | None = No
 
 
 def format_calibration(report: dict) -> str:
-    """``calibrate``'s report as text: T, and per scenario the ECE and the NLL before and after."""
+    """``calibrate``'s report as text: the Ts, and per scenario the calibration before and after."""
+    temperatures = ", ".join(f"{name} {t:.3f}" for name, t in report["context_temperatures"].items())
     lines = [
-        f"temperature T = {report['temperature']:.3f}: the least worst-scenario ECE (pooled NLL's optimum {report['nll_temperature']:.3f}), "
+        f"temperature T by road context: {temperatures} (least Brier score over the modes; pooled {report['temperature']:.3f}), "
         f"validation seed {report['seed']}",
-        "  NLL: of the endpoint, before with sigma 1 m, after with the fitted position errors",
-        f"  {'scenario':<13} {'windows':>7} {'ECE before':>10} {'after':>6} {'NLL before':>10} {'after':>6}",
+        "  likeliest: the likeliest mode's mean p / how often within 2 m, and its ECE; NLL: of the endpoint, before with sigma 1 m,",
+        "  after with the fitted position errors",
+        f"  {'scenario':<13} {'windows':>7} {'pooled ECE':>10} {'after':>6} {'likeliest p / hit':>17} {'after':>11} {'ECE':>6} {'after':>6}"
+        f" {'Brier':>6} {'after':>6} {'NLL':>6} {'after':>6}",
     ]  # fmt: skip
     for name, entry in report["scenarios"].items():
         b, a = entry["before"], entry["after"]
+        lb, la = b["likeliest"], a["likeliest"]
         lines.append(
-            f"  {name:<13} {entry['windows']:>7} {b['reliability']['ece']:>10.3f} {a['reliability']['ece']:>6.3f} {b['nll']:>10.2f} {a['nll']:>6.2f}"
+            f"  {name:<13} {entry['windows']:>7} {b['reliability']['ece']:>10.3f} {a['reliability']['ece']:>6.3f}"
+            f" {lb['mean_probability']:>10.2f} / {lb['hit_rate']:.2f} {la['mean_probability']:>5.2f} / {la['hit_rate']:.2f}"
+            f" {lb['ece']:>6.3f} {la['ece']:>6.3f} {b['brier']:>6.3f} {a['brier']:>6.3f} {b['nll']:>6.2f} {a['nll']:>6.2f}"
         )
     return "\n".join(lines)

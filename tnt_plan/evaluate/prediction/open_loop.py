@@ -287,7 +287,7 @@ def evaluate_live(
 
 
 def calibration_line(calibration: dict) -> str:
-    """ECE, NLL and the closest mode's 90 % errors at 1, 2 and 3 s, on one line."""
+    """The pooled ECE, the likeliest mode's reliability, the Brier score, the NLL and the closest mode's 90 % errors at 1, 2 and 3 s."""
     errors, steps = calibration["errors"], []
     q90 = errors["quantiles"].index(0.9)
     for t in (9, 19, 29):
@@ -295,9 +295,12 @@ def calibration_line(calibration: dict) -> str:
         across = [b[q90][t] for b in errors["across"] if b is not None and t < len(b[q90])]
         if along:
             steps.append(f"{(t + 1) / 10:.0f} s {max(along):.2f}/{max(across):.2f}")
+    likeliest = calibration.get("likeliest")  # reports from before it was measured lack it
+    top = (f"likeliest mode p {likeliest['mean_probability']:.2f}, within 2 m {100 * likeliest['hit_rate']:.1f} %, its ECE {likeliest['ece']:.3f}; "
+           f"Brier {calibration['brier']:.3f}; " if likeliest else "")  # fmt: skip
     return (
-        f"  calibration: ECE {calibration['reliability']['ece']:.3f}, endpoint NLL {calibration['nll']:.2f} (sigma: {calibration['nll_std']}); "
-        f"closest mode's 90 % error along/across, worst probability bin [m]: {', '.join(steps)}"
+        f"  calibration: {top}pooled ECE {calibration['reliability']['ece']:.3f}, endpoint NLL {calibration['nll']:.2f} (sigma: {calibration['nll_std']})\n"
+        f"  closest mode's 90 % error along/across, worst probability bin [m]: {', '.join(steps)}"
     )
 
 
