@@ -26,7 +26,9 @@ def test_drive_report_plots_the_scoreboard_and_refuses_what_is_not_a_report(tmp_
     figure = tmp_path / "scoreboard.png"
     assert main(["drive-report", *reports, "--plot", str(figure)]) == 0
     out = capsys.readouterr().out
-    assert out.count("\n| ") == len([r for r in reports if not r.endswith(".timings.json")])  # one row per report; timings files go with theirs
+    rows = [line for line in out.splitlines() if line.startswith("| ")][1:]  # under the header; the notes above it say what columns mean
+    assert len(rows) == len([r for r in reports if not r.endswith(".timings.json")])  # one row per report; timings files go with theirs
+    assert out.startswith("completed: ") and "TTC: nuPlan's" in out
     image = iio.imread(figure)
     assert image.shape[0] > 400 and len(set(map(tuple, image.reshape(-1, image.shape[2])[::97]))) > 20
     bad = tmp_path / "bad.json"

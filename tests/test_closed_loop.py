@@ -35,6 +35,14 @@ def test_idm_reference_policy_and_aggregate():
     summary = aggregate(results)
     assert summary["episodes"] == 2 and summary["collision_rate"] == 0.0 and summary["mean_speed"] > 15
     assert summary["planner_time_median"] is None and results[0]["prediction"] is None
+    # 2 s end long before the merge is passed: no arrival, not completed (the merge's goal)
+    assert summary["arrival_rate"] == 0.0 and summary["completion_rate"] == 0.0 and summary["time_to_arrive_median"] is None
+    highway = aggregate([run_episode(EpisodeTask("highway", 0, "idm", "none", steps=5))])
+    assert highway["arrival_rate"] is None and highway["completion_rate"] == 1.0, "no goal: running to the step limit completes"
+    assert highway["ttc_below_bound_episode_rate"] in (0.0, 1.0) and highway["ttc_below_bound_step_rate"] is not None
+    old = [{k: v for k, v in r.items() if k not in ("arrived", "time_to_arrive", "ttc_below_bound_step_share")} for r in results]
+    before = aggregate(old)  # episodes from before the arrival and the bounded TTC: unknown, not figures over some
+    assert before["arrival_rate"] is None and before["ttc_below_bound_episode_rate"] is None and before["min_ttc"] is None
 
 
 def test_video_shows_the_plan(tmp_path):
@@ -85,24 +93,80 @@ def test_drive_with_a_weights_file_writes_it_into_the_report(tmp_path, capsys):
 
 
 def test_exit_counts_as_completed_only_once_the_ego_took_the_exit():
-    from tnt_plan.evaluate.loop.closed_loop import completed, reached_exit
+    from tnt_plan.evaluate.loop.closed_loop import GOALS, completed, reached_exit
     from tnt_plan.highway import make_env
 
     env = make_env("exit")
     env.reset(seed=0)
     ego = env.unwrapped.vehicle
-    assert not reached_exit(env)
-    assert not completed(env, crashed=False, off_road=False, truncated=True, terminated=False, exited=False)
+    assert not reached_exit(env) and not GOALS["exit"].test(env)
+    assert not completed("exit", crashed=False, off_road=False, timed_out=True, arrived=False), "driving past the ramp to the time limit"
     exit_lane = env.unwrapped.road.network.get_lane(("1", "2", env.unwrapped.config["lanes_count"]))
     ego.position = exit_lane.position(50.0, 0.0)
     ego.heading = exit_lane.heading_at(50.0)
     ego.on_state_update()
-    assert reached_exit(env)
-    assert completed(env, crashed=False, off_road=False, truncated=True, terminated=False, exited=True)
+    assert reached_exit(env) and GOALS["exit"].test(env)
+    assert completed("exit", crashed=False, off_road=False, timed_out=True, arrived=True)
+    assert not completed("exit", crashed=True, off_road=False, timed_out=True, arrived=True)
     highway = make_env("highway", vehicles_count=5)
     highway.reset(seed=0)
     assert not reached_exit(highway)
     env.close()
+
+
+def test_every_scenario_says_what_completed_and_arrived_mean():
+    from tnt_plan.evaluate.loop.closed_loop import GOALS, completed, completed_means
+    from tnt_plan.highway import SCENARIOS
+
+    assert set(GOALS) == set(SCENARIOS)
+    for scenario, goal in GOALS.items():
+        assert "time limit" in completed_means(scenario)
+        if goal is None:  # no goal: running to the time limit is the task
+            assert completed(scenario, crashed=False, off_road=False, timed_out=True, arrived=None)
+            assert not completed(scenario, crashed=False, off_road=True, timed_out=True, arrived=None)
+        else:  # a goal: the time limit without arriving is no success
+            assert goal.arrived and not completed(scenario, crashed=False, off_road=False, timed_out=True, arrived=False)
+            assert completed(scenario, crashed=False, off_road=False, timed_out=False, arrived=True)
+
+
+def _place_ego(env, lane_index, s):
+    ego = env.unwrapped.vehicle
+    lane = env.unwrapped.road.network.get_lane(lane_index)
+    ego.position, ego.heading = lane.position(s, 0.0), lane.heading_at(s)
+    ego.on_state_update()
+
+
+def test_the_roundabout_and_the_merge_arrive_where_their_egos_are_going():
+    from tnt_plan.evaluate.loop.closed_loop import GOALS, MERGE_END
+    from tnt_plan.highway import ego_destination, make_env
+
+    roundabout = make_env("roundabout", seed=0)
+    assert ego_destination(roundabout) == "nxr" and not GOALS["roundabout"].test(roundabout)
+    _place_ego(roundabout, ("nx", "ne", 0), 5.0)  # on the ring, past the exit's start
+    assert not GOALS["roundabout"].test(roundabout)
+    _place_ego(roundabout, ("nxs", "nxr", 0), 10.0)
+    assert GOALS["roundabout"].test(roundabout)
+    merge = make_env("merge", seed=0)
+    assert not GOALS["merge"].test(merge)
+    _place_ego(merge, ("c", "d", 1), MERGE_END + 1.0 - 310.0)  # c-d starts at x = 310 m
+    assert GOALS["merge"].test(merge)
+
+
+def test_a_timed_out_intersection_episode_is_neither_arrived_nor_completed():
+    """Issue 40: seed 401's IDM ego drove all 150 steps (highway-env ends the episode on arrival) and counted as completed."""
+    timed_out = run_episode(EpisodeTask("intersection", 401, "idm", "none"))
+    assert timed_out["steps"] == 150 and not timed_out["collision"] and not timed_out["off_road"]
+    assert timed_out["arrived"] is False and timed_out["time_to_arrive"] is None and not timed_out["completed"]
+    cut = run_episode(EpisodeTask("intersection", 407, "idm", "none", steps=20))  # the step limit ends it as the time limit does
+    assert cut["steps"] == 20 and cut["arrived"] is False and not cut["completed"]
+    arrived = run_episode(EpisodeTask("intersection", 407, "idm", "none"))
+    assert arrived["arrived"] is True and arrived["completed"] and arrived["time_to_arrive"] == pytest.approx(arrived["steps"] * 0.1)
+    assert arrived["steps"] < 150, "highway-env ends the episode as the ego arrives"
+    summary = aggregate([timed_out, cut, arrived])
+    assert summary["completion_rate"] == pytest.approx(1 / 3) and summary["arrival_rate"] == pytest.approx(1 / 3)
+    assert summary["time_to_arrive_median"] == summary["time_to_arrive_mean"] == arrived["time_to_arrive"]
+    for result in (timed_out, arrived):
+        assert 0.0 <= result["ttc_below_bound_step_share"] <= 1.0 and "mean_min_ttc" not in summary
 
 
 def test_a_dense_highway_episode_with_the_scenario_tree():

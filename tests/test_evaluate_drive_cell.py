@@ -26,3 +26,25 @@ def test_bad_cells_and_counts_are_refused():
         DriveCell("highway", planner={"lanes": {"headwy": 1.0}})
     with pytest.raises(ValueError, match="episodes must be >= 1"):
         drive_cell(DriveCell("highway", "mpc", "cv"), 0, 1000)
+
+
+def test_a_report_of_an_older_format_is_not_extended(tmp_path):
+    """Issue 40 changed what completed means and the TTC: a report from before is redriven, not mixed with new episodes."""
+    import json
+
+    from tnt_plan.evaluate.loop.drive_cell import REPORT_FORMAT
+
+    out = tmp_path / "merge.json"
+    cell = DriveCell("merge", "idm", "none")
+    report = drive_cell(cell, 1, 7, out=out, progress=False)
+    assert report["format"] == REPORT_FORMAT == json.loads(out.read_text())["format"]
+    assert "arrived" in report["episodes"][0] and "arrival_rate" in report["aggregate"]
+    old = json.loads(out.read_text())
+    del old["format"]  # as every report written before the format was recorded
+    out.write_text(json.dumps(old))
+    with pytest.raises(ValueError, match="report format 1.*delete it"):
+        drive_cell(cell, 2, 7, out=out, progress=False)
+    out.unlink()
+    (tmp_path / "merge.json.partial").write_text(json.dumps({k: v for k, v in report["episodes"][0].items() if k != "arrived"}) + "\n")
+    with pytest.raises(ValueError, match="before report format 2"):
+        drive_cell(cell, 2, 7, out=out, progress=False)

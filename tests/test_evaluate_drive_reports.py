@@ -36,3 +36,32 @@ def test_report_paths_leave_out_the_timings_files_of_reports_given_beside_them()
 
     given = ["d/a.json", "d/a.timings.json", "d/b.timings.json", "d/c.json"]
     assert report_paths(given) == [Path("d/a.json"), Path("d/b.timings.json"), Path("d/c.json")]  # b's report is not given: read, and refused
+
+
+def _report(scenario: str, aggregate: dict) -> dict:
+    base = {"episodes": 10, "collision_rate": 0.1, "at_fault_collision_rate": 0.1, "background_collision_rate": 0.0, "off_road_rate": 0.0,
+            "completion_rate": 0.8, "mean_speed": 10.0, "mean_distance": 100.0, "mean_rms_jerk": 1.0, "max_lateral_acceleration": 1.0,
+            "min_gap": 1.0, "planner_time_median": None, "planner_time_p99": None, "fallbacks": 0, "real_time_factor": None,
+            "prediction_min_ade": None, "prediction_min_fde": None}  # fmt: skip
+    return {"scenario": scenario, "policy": "idm", "predictor": "none", "aggregate": {**base, **aggregate}}
+
+
+def test_the_table_says_what_completed_arrived_and_the_ttc_mean():
+    from tnt_plan.evaluate.report.drive_reports import TABLE_HEADER, format_table
+
+    new = {"arrival_rate": 0.8, "time_to_arrive_median": 11.25, "time_to_arrive_mean": 11.0,
+           "ttc_below_bound_episode_rate": 0.3, "ttc_below_bound_step_rate": 0.012, "min_ttc": 0.4}  # fmt: skip
+    no_goal = {**new, "arrival_rate": None, "time_to_arrive_median": None, "time_to_arrive_mean": None}
+    old = {"min_ttc": 1.9e4, "mean_min_ttc": 28.0}  # a report from before issue 40: unbounded minima, no arrival
+    table = format_table([_report("intersection", new), _report("highway", no_goal), _report("intersection", old)])
+    lines = table.splitlines()
+    header = lines.index(TABLE_HEADER)
+    notes, rows = lines[:header], lines[header + 2 :]
+    assert "TTC < 0.95 s: episodes / steps" in TABLE_HEADER and "min TTC" not in TABLE_HEADER
+    assert notes[0].startswith("completed: intersection: arrived before the time limit") and "highway: ran to the time limit" in notes[0]
+    assert "intersection: 25 m down its destination's exit lane" in notes[1] and "highway: no goal" in notes[1]
+    assert "0.1 s up to 3 s" in notes[2]
+    assert "| 80 % | 80 % (11.2 s) |" in rows[0] and "| 30 % / 1.2 % |" in rows[0]
+    assert "| 80 % | - |" in rows[1], "no goal: no arrival"
+    assert "| 80 % | n/a |" in rows[2] and "28" not in rows[2].split("|")[13], "an old report: n/a, never its mean of minima"
+    assert all(len(row.split("|")) == len(TABLE_HEADER.split("|")) for row in rows)

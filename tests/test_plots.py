@@ -115,6 +115,18 @@ def test_scoreboard_hatches_the_at_fault_collisions(small_reports, tmp_path):
         plots.scoreboard_figure(small_reports, tmp_path / "bad.png")
 
 
+def test_scoreboard_marks_completion_from_before_arrival(small_reports, tmp_path):
+    """Issue 40: a report of a scenario with a goal from before arrival was recorded counted timed-out episodes: starred."""
+    before = pixels(plots.scoreboard_figure(small_reports, tmp_path / "before.png"))  # merge has a goal: its old bars starred
+    for r in small_reports:
+        r["aggregate"]["arrival_rate"] = None if r["scenario"] == "highway" else r["aggregate"]["completion_rate"]
+    after = pixels(plots.scoreboard_figure(small_reports, tmp_path / "after.png"))
+    assert before.shape == after.shape and (before != after).any(axis=2).mean() > 0.0005
+    small_reports[3]["aggregate"]["arrival_rate"] = "most"
+    with pytest.raises(ValueError, match="arrival_rate of report 3"):
+        plots.scoreboard_figure(small_reports, tmp_path / "bad.png")
+
+
 @pytest.mark.parametrize("n", [1, 50, 100, 1000])
 def test_wilson_intervals_hold_the_rate_at_0_and_100_percent(n):
     for rate in (0.0, 1.0, 0.5):

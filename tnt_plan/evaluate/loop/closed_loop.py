@@ -78,22 +78,64 @@ def make_predictor(name: str, weights: str | bytes | None = None, horizon: int =
 
 
 def reached_exit(env) -> bool:
-    """Exit scenario: the ego is on the exit lane or the ramp (highway-env's own success test)."""
+    """Exit scenario: the ego is on the exit lane or the ramp (highway-env's ``ExitEnv._is_success``, on the lane the
+    ego is on for every policy: highway-env's own test takes an IDM ego's target lane, where it is only heading)."""
     unwrapped = env.unwrapped
-    return isinstance(unwrapped, ExitEnv) and bool(unwrapped._is_success())
+    if not isinstance(unwrapped, ExitEnv):
+        return False
+    lane = unwrapped.vehicle.lane_index
+    return lane == ("1", "2", unwrapped.config["lanes_count"]) or lane == ("2", "exit", 0)
 
 
-def completed(env, crashed: bool, off_road: bool, truncated: bool, terminated: bool, exited: bool = False) -> bool:
-    """Reached the scenario's goal (intersection: arrived; exit: took the exit), or else the time
-    limit where the scenario has no goal, without a collision or leaving the road."""
+def _intersection_arrived(env) -> bool:
+    """highway-env's ``has_arrived`` (25 m down an exit lane, where it ends the episode), by the ego's own destination."""
+    unwrapped = env.unwrapped
+    ego = unwrapped.vehicle
+    return bool(unwrapped.has_arrived(ego)) and ego.lane_index[1] == unwrapped.ego_destination
+
+
+MERGE_END = 370.0  # m: highway-env's MergeEnv ends the episode once the ego is past x = 370 m ("the access ramp has been passed")
+ROUNDABOUT_EXIT = {("nx", "nxs"), ("nxs", "nxr")}  # the north exit's lanes, out of the ring, to the ego's destination nxr
+
+
+@dataclass(frozen=True)
+class Goal:
+    """Where a scenario's ego is going: ``arrived`` says it in words (``drive-report`` prints it), ``test(env)`` checks it."""
+
+    arrived: str
+    test: object  # (env) -> bool, after a step
+
+
+# What "arrived" and "completed" mean, per scenario: the one place that says it. A scenario with a goal counts an
+# episode completed when the ego arrived before the time limit; one without counts it completed when it ran to the
+# time limit; neither after a collision or leaving the road. Every episode reports ``arrived`` (None without a goal)
+# and ``time_to_arrive``.
+GOALS: dict[str, Goal | None] = {
+    "highway": None,
+    "merge": Goal(f"past the merge, x > {MERGE_END:.0f} m (highway-env ends the episode there)",
+                  lambda env: env.unwrapped.vehicle.position[0] > MERGE_END),
+    "roundabout": Goal("out of the ring by the north exit, its destination (lane nx-nxs or nxs-nxr)",
+                       lambda env: env.unwrapped.vehicle.lane_index[:2] in ROUNDABOUT_EXIT),
+    "intersection": Goal("25 m down its destination's exit lane (highway-env's has_arrived; it ends the episode there)", _intersection_arrived),
+    "exit": Goal("on the exit lane or the ramp (highway-env's success test)", reached_exit),
+    # highway-env's 10 s end before the turn is driven: no ego, IDM or MPC, was past it (lane c-d) in time.
+    "u-turn": None,
+}  # fmt: skip
+COMPLETED_WITH_GOAL = "arrived before the time limit, without a collision or leaving the road"
+COMPLETED_WITHOUT_GOAL = "ran to the time limit without a collision or leaving the road"
+
+
+def completed_means(scenario: str) -> str:
+    """What ``completed`` means for ``scenario``, in words (``GOALS``)."""
+    return COMPLETED_WITH_GOAL if GOALS[scenario] is not None else COMPLETED_WITHOUT_GOAL
+
+
+def completed(scenario: str, *, crashed: bool, off_road: bool, timed_out: bool, arrived: bool | None) -> bool:
+    """The episode did what ``scenario`` asks (``GOALS``): arrived, where it has a goal, or else ran to the time limit
+    (``timed_out``: the time or step limit ended it); never after a collision or leaving the road."""
     if crashed or off_road:
         return False
-    unwrapped = env.unwrapped
-    if isinstance(unwrapped, ExitEnv):  # driving past the ramp until the time limit is no success
-        return exited
-    if terminated and hasattr(unwrapped, "has_arrived"):  # intersection: ended by arriving, or not
-        return bool(unwrapped.has_arrived(unwrapped.vehicle))
-    return truncated or terminated
+    return bool(arrived) if GOALS[scenario] is not None else timed_out
 
 
 def _open_loop_errors(forecasts: list[tuple[int, dict]], recorder: SceneRecorder) -> dict:
@@ -171,23 +213,31 @@ class _PlanLog:
 
 @dataclass
 class _EpisodeEnd:
-    """How the episode stopped: highway-env's last terminated/truncated, and whether the ego ever crashed, left the
-    road or took the exit (each sticks once seen)."""
+    """How the episode stopped: highway-env's last terminated/truncated, and whether the ego ever crashed or left the
+    road (each sticks once seen), and the step it first arrived at its scenario's goal (``GOALS``; None: not, or no goal)."""
 
+    goal: Goal | None = None
     crashed: bool = False
     off_road: bool = False
     terminated: bool = False
     truncated: bool = False
-    exited: bool = False
+    steps: int = 0
+    arrived_step: int | None = None
 
     def update(self, env, terminated, truncated) -> bool:
         """Take in a step's outcome; True when the episode ends here."""
         self.terminated, self.truncated = terminated, truncated
+        self.steps += 1
         vehicle = env.unwrapped.vehicle
         self.crashed = self.crashed or bool(vehicle.crashed)
         self.off_road = self.off_road or not bool(vehicle.on_road)
-        self.exited = self.exited or reached_exit(env)
+        if self.goal is not None and self.arrived_step is None and self.goal.test(env):
+            self.arrived_step = self.steps
         return terminated or truncated or self.crashed or self.off_road
+
+    @property
+    def arrived(self) -> bool | None:
+        return None if self.goal is None else self.arrived_step is not None
 
 
 @dataclass
@@ -208,7 +258,7 @@ class _Episode:
 
     def run(self, progress: bool = False) -> _EpisodeEnd:
         """Step until the step limit, the end of the scenario, the first crash or leaving the road."""
-        end = _EpisodeEnd()
+        end = _EpisodeEnd(GOALS[self.task.scenario])
         for step in tqdm(range(self.steps), desc=f"{self.task.scenario} seed {self.task.seed}", unit="step", disable=not progress, leave=False):
             action = self._act(step)
             if self.task.video:
@@ -249,7 +299,8 @@ class _Episode:
         ids, states, valid, size = recorder.tracks()
         others = ids != EGO_ID
         collision = self._collision(ids) if end.crashed else None
-        truncated = end.truncated or recorder.step >= self.steps  # the step limit ends an episode as the time limit does
+        timed_out = end.truncated or recorder.step >= self.steps  # the step limit ends an episode as the time limit does
+        at_fault = bool(collision and collision.at_fault)
         return {
             # the planner's config is the report's (one per cell), not every episode's; its tree settings stay here
             **{k: v for k, v in asdict(self.task).items() if k != "planner"},
@@ -257,14 +308,17 @@ class _Episode:
             "risk": self.planner_config.tree.risk,
             "steps": recorder.step,
             "collision": end.crashed,
-            "collision_at_fault": bool(collision and collision.at_fault),
+            "collision_at_fault": at_fault,
             "collision_kind": collision.kind if collision else None,
             "collision_with": list(collision.others) if collision else None,
             "background_collision": self.monitor.background_collision,
             "background_crashed_vehicles": self.monitor.background_crashed_vehicles,
             "off_road": end.off_road,
-            "completed": completed(self.env, end.crashed, end.off_road, truncated, end.terminated, end.exited),
-            **driving_metrics(states[~others][0], states[others], valid[others], DT, lengths=(float(size[~others][0, 0]), size[others, 0])),
+            "completed": completed(self.task.scenario, crashed=end.crashed, off_road=end.off_road, timed_out=timed_out, arrived=end.arrived),
+            "arrived": end.arrived,
+            "time_to_arrive": None if end.arrived_step is None else round(end.arrived_step * DT, 6),  # s from the start
+            **driving_metrics(states[~others][0], states[others], valid[others], DT, sizes=(size[~others][0], size[others]),
+                              at_fault_collision=at_fault),
             **_plan_statistics(log),
             "fault_counts": {**self.faults.counts, "coasted": self.tracker.coasted} if self.tracker else self.faults.counts,
             "real_time_factor": recorder.step * DT / wall if wall > 0 else None,
@@ -374,8 +428,32 @@ def _summed(counts) -> dict[str, int]:
     return total
 
 
+def _arrivals(results: list[dict]) -> dict:
+    """The arrival rate and the mean and median time to arrive of the episodes that arrived; None where the scenario
+    has no goal or an episode predates the figures (a report extended after the change)."""
+    if not all("arrived" in r for r in results) or all(r["arrived"] is None for r in results):
+        return {"arrival_rate": None, "time_to_arrive_mean": None, "time_to_arrive_median": None}
+    times = [r["time_to_arrive"] for r in results if r["arrived"]]
+    return {
+        "arrival_rate": float(np.mean([bool(r["arrived"]) for r in results])),
+        "time_to_arrive_mean": float(np.mean(times)) if times else None,
+        "time_to_arrive_median": float(np.median(times)) if times else None,
+    }
+
+
+def _ttc_rates(results: list[dict]) -> dict:
+    """The share of episodes with a TTC under ``TTC_BOUND`` at some step, and of all their steps pooled (each episode's
+    recorded states: its start and after every step); None if an episode predates the bounded TTC."""
+    if not all("ttc_below_bound_step_share" in r for r in results):
+        return {"ttc_below_bound_episode_rate": None, "ttc_below_bound_step_rate": None}
+    shares = np.array([r["ttc_below_bound_step_share"] for r in results], dtype=float)
+    frames = np.array([r["steps"] + 1 for r in results], dtype=float)
+    return {"ttc_below_bound_episode_rate": float(np.mean(shares > 0)), "ttc_below_bound_step_rate": float(shares @ frames / frames.sum())}
+
+
 def aggregate(results: list[dict]) -> dict:
-    """Rates and means over episodes; planner time median/p99 over the episodes' medians/p99s."""
+    """Rates and means over episodes; planner time median/p99 over the episodes' medians/p99s. ``min_ttc`` is the
+    smallest episode's (None: no projected collision within the horizon in any), the TTC rates are those under the bound."""
     if not results:
         raise ValueError("no episode results to aggregate")
 
@@ -384,7 +462,7 @@ def aggregate(results: list[dict]) -> dict:
         return float(np.mean(values)) if values else None
 
     def minimum(key):
-        values = [r[key] for r in results if r[key] is not None]
+        values = [r[key] for r in results if r.get(key) is not None]
         return float(np.min(values)) if values else None
 
     ade = [r["prediction"]["min_ade"] for r in results if r.get("prediction") and r["prediction"]["min_ade"] is not None]
@@ -407,12 +485,13 @@ def aggregate(results: list[dict]) -> dict:
         "background_collision_rate": rate("background_collision"),
         "off_road_rate": float(np.mean([r["off_road"] for r in results])),
         "completion_rate": float(np.mean([r["completed"] for r in results])),
+        **_arrivals(results),
         "mean_speed": mean("mean_speed"),
         "mean_distance": mean("distance"),
         "mean_rms_jerk": mean("rms_jerk"),
         "max_lateral_acceleration": mean("max_lateral_acceleration"),
-        "min_ttc": minimum("min_ttc"),
-        "mean_min_ttc": mean("min_ttc"),
+        "min_ttc": minimum("min_ttc") if all("ttc_below_bound_step_share" in r for r in results) else None,
+        **_ttc_rates(results),
         "min_gap": minimum("min_gap"),
         "planner_time_median": float(np.median(times)) if times else None,
         "planner_time_p99": float(np.max(p99)) if p99 else None,

@@ -22,6 +22,12 @@ from tnt_plan.evaluate.timing import machine_summary
 from tnt_plan.io import write_atomic, write_json
 
 
+# What a report's episodes hold. 2 (issue 40): "completed" is arrival where the scenario has a goal (it counted timed-out
+# intersection episodes before), with "arrived" and "time_to_arrive", and the TTC is nuPlan's, bounded. A report of an
+# older format (none recorded: 1) is not extended with episodes of this one: their figures would mix two definitions.
+REPORT_FORMAT = 2
+
+
 def weights_digest(predictor: str | None, weights: str | Path | None) -> str | None:
     """The first 16 hex digits of the sha256 of the TNT weights a run uses (None for other predictors),
     so that a report says which model drove it and is never extended with another's episodes."""
@@ -145,9 +151,15 @@ def drive_cell(
         if DriveCell.identity_of(previous) != cell.identity():
             raise ValueError(f"{out} holds another cell {previous['scenario']}/{previous['policy']}/"
                              f"{previous['predictor']} (or other weights, faults or planner settings); choose another --json or delete it")  # fmt: skip
+        if previous.get("format", 1) != REPORT_FORMAT:
+            raise ValueError(f"{out} was written in report format {previous.get('format', 1)}, before this one ({REPORT_FORMAT}: "
+                             "arrival and a bounded TTC, issue 40); delete it to drive its episodes again")  # fmt: skip
         done = {record["seed"]: record for record in previous["episodes"]}
     if partial and partial.exists():
-        done.update(resume_partial(partial))
+        resumed = resume_partial(partial)
+        if any("arrived" not in record for record in resumed.values()):
+            raise ValueError(f"{partial} holds episodes driven before report format {REPORT_FORMAT} (issue 40); delete it to drive them again")
+        done.update(resumed)
     todo = [t for t in tasks if t.seed not in done]
     if len(todo) < len(tasks) and on_resume is not None:
         on_resume(len(tasks) - len(todo), len(todo))
@@ -157,6 +169,7 @@ def drive_cell(
             _append_line(partial, json.dumps(result))
     results = [done[t.seed] for t in tasks]
     report = {
+        "format": REPORT_FORMAT,
         "command": command,
         "machine": machine_summary(),
         "scenario": cell.scenario, "policy": cell.policy, "predictor": cell.predictor, "weights": cell.weights,

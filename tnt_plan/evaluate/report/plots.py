@@ -165,8 +165,9 @@ def _index_reports(reports: list[dict]) -> dict[tuple[str, str], dict]:
         for field in AGGREGATE_KEYS:
             # mean_speed is None for a report of zero-length episodes; the rates and counts always exist.
             _number(aggregate[field], f"{field} of {_name(report, index)}", optional=field == "mean_speed")
-        # Absent or None in reports driven before collisions were classified (drawn as "?").
+        # Absent or None in reports driven before collisions were classified (drawn as "?"), or before arrival was (issue 40).
         _number(aggregate.get("at_fault_collision_rate"), f"at_fault_collision_rate of {_name(report, index)}", optional=True)
+        _number(aggregate.get("arrival_rate"), f"arrival_rate of {_name(report, index)}", optional=True)
         key = (str(report["scenario"]), policy_label(report))
         if key in cells:
             raise ValueError(f"two reports for scenario {key[0]!r} and policy {key[1]!r}")
@@ -264,6 +265,21 @@ def scoreboard_figure(reports: list[dict], path: str | Path) -> Path:
     _caption(axes[0, 0], "whole bar: all collisions; hatched: the ego at fault (docs/collisions.md)"
              + ("\n?: a report from before collisions were classified" if unknown else ""))  # fmt: skip
     _caption(axes[0, 1], _machines(cells.values()))
+    # What completed means (closed_loop.GOALS); a report from before arrival was recorded, of a scenario with a goal,
+    # counted an episode that timed out before arriving.
+    from tnt_plan.evaluate.loop.closed_loop import GOALS
+
+    def before_arrival(scenario: str, policy: str) -> bool:
+        return (scenario, policy) in cells and GOALS.get(scenario) is not None and "arrival_rate" not in cells[scenario, policy]["aggregate"]
+
+    old = any(before_arrival(s, p) for s, p in cells)
+    _caption(axes[1, 0], "arrived, where the scenario has a goal; else ran to the time limit"
+             + ("\n*: a report from before arrival (timed-out episodes counted)" if old else ""))  # fmt: skip
+    for i, policy in enumerate(policies):
+        width = 0.8 / len(policies)
+        for x, scenario in zip(np.arange(len(scenarios)) + (i - (len(policies) - 1) / 2) * width, scenarios):
+            if before_arrival(scenario, policy):
+                axes[1, 0].annotate("*", (x, 0), xytext=(0, 1), textcoords="offset points", ha="center", va="bottom", fontsize=8, color="0.3")
     handles, labels = axes[0, 0].get_legend_handles_labels()
     # Below the panels: a legend above them would fight the title for the same strip.
     figure.legend(handles, labels, loc="outside lower center", ncols=len(policies), frameon=False)
