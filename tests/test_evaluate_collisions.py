@@ -7,33 +7,45 @@ from highway_env.vehicle.kinematics import Vehicle
 
 from tnt_plan.cli import main
 from tnt_plan.evaluate.loop.closed_loop import EpisodeTask, aggregate, run_episode
-from tnt_plan.evaluate.loop.collisions import CollisionMonitor, comfort_deceleration, polygon_gap
+from tnt_plan.evaluate.loop.collisions import CollisionMonitor, follower_braking_limit, polygon_gap
 from tnt_plan.highway import continuous_action, make_env
 
 OLD_REPORT = Path(__file__).resolve().parents[1] / "docs" / "results" / "drive_previous" / "intersection_mpc_tnt.json"  # driven before the split
 NEW_KEYS = ("collision_at_fault", "collision_kind", "collision_with", "background_collision", "background_crashed_vehicles")
 
 
-def drive(ego: tuple, others: list[tuple], acceleration=0.0, steering=0.0, steps=40):
-    """A two-lane highway with only the ego and ``others`` (plain vehicles: they hold their speed),
-    each placed as (x [m], lane 0 or 1, speed [m/s]); the ego acts constantly until it crashes.
+def drive(ego: tuple, others: list[tuple], acceleration=0.0, steering=0.0, steps=40, lanes_count=2, others_steering=(),
+          control=None):  # fmt: skip
+    """A straight highway of ``lanes_count`` lanes with only the ego and ``others`` (plain vehicles: they hold
+    their speed and steering), each placed as (x [m], lane, speed [m/s][, lateral offset from the lane's
+    centre, m]); the ego acts until it crashes: ``acceleration`` is a number or a function of the ego.
+    The ego may brake at up to 10 m/s^2 here (the project's ego: 6).
 
+    :param others_steering: the others' constant steering [rad], in their order (none: straight)
+    :param control: a function of the ego giving its (acceleration, steering), instead of the two
     :return: (the monitor, its Collision or None, the env)
     """
-    env = make_env("highway", seed=0, lanes_count=2, vehicles_count=0, duration=10)
+    env = make_env("highway", seed=0, lanes_count=lanes_count, vehicles_count=0, duration=10)
+    env.unwrapped.action_type.acceleration_range = (-10.0, 5.0)
     road, ego_vehicle = env.unwrapped.road, env.unwrapped.vehicle
 
-    def place(vehicle, x, lane_id, speed):
+    def place(vehicle, x, lane_id, speed, offset=0.0):
         lane = road.network.get_lane(("0", "1", lane_id))
-        vehicle.position, vehicle.heading, vehicle.speed = lane.position(x, 0.0), lane.heading_at(x), speed
+        vehicle.position, vehicle.heading, vehicle.speed = lane.position(x, offset), lane.heading_at(x), speed
         vehicle.lane_index, vehicle.lane = ("0", "1", lane_id), lane
         return vehicle
 
     place(ego_vehicle, *ego)
     road.vehicles[:] = [ego_vehicle] + [place(Vehicle(road, np.zeros(2)), *other) for other in others]
+    for vehicle, steer in zip(road.vehicles[1:], others_steering):
+        vehicle.act({"acceleration": 0.0, "steering": steer})  # a plain Vehicle repeats its last action
     monitor = CollisionMonitor(env)
     for _ in range(steps):
-        env.step(continuous_action(acceleration, steering, env))
+        if control is not None:
+            command = control(ego_vehicle)
+        else:
+            command = (acceleration(ego_vehicle) if callable(acceleration) else acceleration, steering)
+        env.step(continuous_action(*command, env))
         monitor.update(env)
         if ego_vehicle.crashed:
             return monitor, monitor.classify(env), env
@@ -49,20 +61,14 @@ def test_rear_ended_while_stopped_is_not_at_fault():
 
 def test_front_into_a_stopped_car_is_at_fault():
     _, collision, _ = drive((30.0, 0, 15.0), [(50.0, 0, 0.0)])
-    assert collision.at_fault and collision.kind == "front into 1"
+    assert collision.at_fault and collision.kind == "front into stopped 1"
 
 
 def test_changing_lane_into_a_car_beside_is_at_fault():
-    _, collision, env = drive((50.0, 0, 20.0), [(50.0, 1, 20.0)], steering=0.05)
-    assert collision.at_fault and collision.kind == "side into 1 while changing lane"
+    # The car 2 m behind: its front meets the ego's side, which the ego steers into its lane.
+    _, collision, env = drive((50.0, 0, 20.0), [(48.0, 1, 20.0)], steering=0.05)
+    assert collision.at_fault and collision.kind == "hit on the side by 1 while changing lane"
     assert polygon_gap(env.unwrapped.vehicle.polygon(), env.unwrapped.road.vehicles[1].polygon()) < 0.25
-
-
-@pytest.mark.parametrize("braking, at_fault", [(2.0, False), (6.0, True)])
-def test_rear_ended_while_braking_is_at_fault_only_beyond_the_drivers_comfort_limit(braking, at_fault):
-    _, collision, _ = drive((50.0, 0, 20.0), [(35.0, 0, 28.0)], acceleration=-braking)
-    assert collision.at_fault is at_fault
-    assert collision.kind.startswith("rear-ended") and f"{braking:.1f} m/s^2" in collision.kind
 
 
 def test_backing_into_a_car_behind_is_at_fault():
@@ -76,9 +82,13 @@ def test_background_cars_touching_are_counted_and_the_ego_is_not_crashed():
     assert monitor.background_collision and monitor.background_crashed_vehicles == 2
 
 
-def test_the_comfort_limit_is_the_scenarios_own_drivers():
-    assert comfort_deceleration(make_env("highway", seed=0)) == 5.0  # highway-env's IDMVehicle
-    assert comfort_deceleration(make_env("intersection", seed=0)) == 3.0  # the intersection tunes its drivers
+def test_a_follower_brakes_at_most_at_its_acc_max_not_at_idms_comfortable_deceleration():
+    highway, intersection = make_env("highway", seed=0), make_env("intersection", seed=0)
+    assert follower_braking_limit(highway) == 6.0  # the scenario's IDMVehicle.ACC_MAX, not -COMFORT_ACC_MIN (5)
+    assert follower_braking_limit(intersection) == 6.0  # the intersection's drivers: COMFORT_ACC_MIN -3, ACC_MAX 6
+    car = intersection.unwrapped.road.vehicles[1]
+    assert follower_braking_limit(intersection, car) == type(car).ACC_MAX == 6.0 and type(car).COMFORT_ACC_MIN == -3.0
+    assert follower_braking_limit(highway, Vehicle(highway.unwrapped.road, np.zeros(2))) == 6.0  # no ACC_MAX: the scenario's
 
 
 @pytest.mark.parametrize("policy, predictor", [("idm", "none"), ("mpc", "cv")])
