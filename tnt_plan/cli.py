@@ -465,7 +465,7 @@ def _add_calibrate(add_command) -> None:
     )
     calibration.add_argument("--weights", type=Path, help="weights file (default: the shipped weights)")
     calibration.add_argument("--out", type=Path, required=True, help="the calibrated weights file to write")
-    calibration.add_argument("--seed", type=int, default=1, help="traffic seed; the default is the validation split's (never the test's 2)")
+    calibration.add_argument("--seed", type=int, default=1, help="traffic seed; the default is the validation split's; the test split's 2 is refused")
     calibration.add_argument("--json", type=Path, help="write the calibration report here")
     calibration.add_argument("--quiet", action="store_true", help="no progress bar")
     calibration.set_defaults(run=_calibrate)

@@ -408,10 +408,12 @@ def latency_figure(result: dict, path: str | Path) -> Path:
 
 
 def reliability_figure(reports: list[dict], path: str | Path) -> Path:
-    """The calibration of eval-live / eval-pred reports: per scenario, how often the mode given probability p was the
-    closest one, against p (left), and the closest mode's 90 % error along and across it per horizon step (right).
+    """The calibration of eval-live / eval-pred reports, per scenario: how often the likeliest mode, stated at p, lay
+    within 2 m (left); how often the mode given p was the closest one, every mode pooled (middle); and the closest
+    mode's 90 % error along and across it per horizon step (right).
 
-    :param reports: eval-live or eval-pred ``--json`` reports (each scenario must have a "calibration" entry)
+    :param reports: eval-live or eval-pred ``--json`` reports (each scenario must have a "calibration" entry with
+        the likeliest mode's reliability)
     """
     entries = {}
     for report in reports:
@@ -422,37 +424,44 @@ def reliability_figure(reports: list[dict], path: str | Path) -> Path:
         for scenario, entry in report["scenarios"].items():
             if scenario == "all":
                 continue
-            if "calibration" not in entry:
-                raise ValueError(f"the {view} report of {scenario} has no calibration (made before it was measured?)")
+            if "likeliest" not in entry.get("calibration", {}):
+                raise ValueError(f"the {view} report of {scenario} has no likeliest-mode calibration (made before it was measured?)")
             entries[f"{scenario} ({view})" if several_views else scenario] = entry["calibration"]
     if not entries:
         raise ValueError("no scenario with a calibration in the reports")
-    figure, axes = new_figure(1, 2, (11, 4.5))
-    left, right = axes[0]
-    left.plot([0, 1], [0, 1], color="0.6", linestyle=":", linewidth=1, label="calibrated")
+    figure, axes = new_figure(1, 3, (16, 4.8))
+    top, pooled, right = axes[0]
+    for ax in (top, pooled):
+        ax.plot([0, 1], [0, 1], color="0.6", linestyle=":", linewidth=1, label="calibrated")
     for i, (name, calibration) in enumerate(entries.items()):
-        r = calibration["reliability"]
-        counts = np.array(r["counts"])
-        used = counts >= 20  # a bin of a few modes says little
         color = f"C{i}"
-        left.plot(np.array(r["confidence"])[used], np.array(r["frequency"])[used], marker="o", color=color,
-                  label=f"{name}: ECE {r['ece']:.3f}")  # fmt: skip
+        likeliest = calibration["likeliest"]
+        for ax, r, label in (
+            (top, likeliest, f"{name}: ECE {likeliest['ece']:.3f}, Brier {calibration['brier']:.3f}"),
+            (pooled, calibration["reliability"], f"{name}: ECE {calibration['reliability']['ece']:.3f}"),
+        ):
+            used = np.array(r["counts"]) >= 20  # a bin of a few modes says little
+            ax.plot(np.array(r["confidence"])[used], np.array(r["frequency"])[used], marker="o", color=color, label=label)
         errors = calibration["errors"]
-        top = max(range(len(errors["counts"])), key=lambda b: errors["counts"][b])
+        most = max(range(len(errors["counts"])), key=lambda b: errors["counts"][b])
         q90 = errors["quantiles"].index(0.9)
-        steps = np.arange(1, len(errors["along"][top][q90]) + 1) * DT
-        within = f"p {errors['edges'][top]:g}-{errors['edges'][top + 1]:g}"
-        right.plot(steps, errors["along"][top][q90], color=color, label=f"{name} ({within}): along")
-        right.plot(steps, errors["across"][top][q90], color=color, linestyle="--", label=f"{name} ({within}): across")
-    left.set_xlim(0, 1)
-    left.set_ylim(0, 1)
-    left.set_xlabel("mode probability p (bin mean)")
-    left.set_ylabel("how often that mode was the closest")
-    left.set_title("reliability of the mode probabilities (bins of 20+ modes)", loc="left", fontsize=11)
-    left.legend(frameon=False, fontsize=8)
+        steps = np.arange(1, len(errors["along"][most][q90]) + 1) * DT
+        within = f"p {errors['edges'][most]:g}-{errors['edges'][most + 1]:g}"
+        right.plot(steps, errors["along"][most][q90], color=color, label=f"{name} ({within}): along")
+        right.plot(steps, errors["across"][most][q90], color=color, linestyle="--", label=f"{name} ({within}): across")
+    for ax in (top, pooled):
+        ax.set_xlim(0, 1)
+        ax.set_ylim(0, 1)
+        ax.legend(frameon=False, fontsize=8, loc="upper left")
+    top.set_xlabel("the likeliest mode's probability p (bin mean)")
+    top.set_ylabel("how often it lay within 2 m at 3 s")
+    top.set_title("the likeliest mode: within 2 m p of the time?", loc="left", fontsize=11)
+    pooled.set_xlabel("mode probability p, every mode (bin mean)")
+    pooled.set_ylabel("how often that mode was the closest")
+    pooled.set_title("every mode pooled (bins of 20+ modes)", loc="left", fontsize=11)
     right.set_xlabel("horizon (s)")
     right.set_ylabel("90 % quantile of |error| (m)")
-    right.set_title("the closest mode's error (its most common probability bin)", loc="left", fontsize=11)
+    right.set_title("the closest mode's error (its most common p bin)", loc="left", fontsize=11)
     right.legend(frameon=False, fontsize=7, ncol=2)
     return save_figure(figure, path)
 
