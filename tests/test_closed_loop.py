@@ -203,3 +203,20 @@ def test_a_misspelt_planner_setting_is_refused_before_any_episode(tmp_path, caps
     out = tmp_path / "r.json"
     assert main(["drive", "--scenario", "u-turn", "--episodes", "1", "--predictor", "cv", "--quiet", "--json", str(out), "--set", "lanes.headwy=1"]) == 2
     assert "did you mean headway" in capsys.readouterr().err and not out.exists()
+
+
+def test_a_crash_on_the_step_the_goal_is_reached_is_no_arrival():
+    from types import SimpleNamespace
+
+    from tnt_plan.evaluate.loop.closed_loop import Goal, _EpisodeEnd
+
+    def env(crashed):
+        return SimpleNamespace(unwrapped=SimpleNamespace(vehicle=SimpleNamespace(crashed=crashed, on_road=True)))
+
+    at_goal = Goal("anywhere", lambda _: True)
+    end = _EpisodeEnd(at_goal)
+    assert end.update(env(True), False, False) and end.arrived is False
+    end = _EpisodeEnd(at_goal)
+    end.update(env(False), False, False)
+    end.update(env(True), False, False)  # arrived first, crashed after: it did arrive (and is not completed)
+    assert end.arrived is True and end.arrived_step == 1

@@ -173,3 +173,11 @@ def test_the_front_bumper_is_on_the_other_when_no_part_of_the_ego_is_closer(plac
     ego.position, ego.heading = np.array([50.0, 0.0]), 0.0
     x, y, heading = place
     assert front_bumper_on(ego, Vehicle(env.unwrapped.road, np.array([50.0 + x, y]), heading=heading)) is front
+
+
+def test_a_leader_rolling_back_into_an_ego_that_changed_lane_behind_it_is_not_the_egos_fault():
+    # The ego steers into lane 1 behind a car there, stops, and that car rolls back into its front within 2 s of the
+    # change: the ego came into the lane behind it, so it cut in front of no one; a stopped ego (nuPlan's first case).
+    _, collision, env = drive((50.0, 0, 5.0), [(70.0, 1, -2.0)], control=steering_into_lane_1, steps=60)
+    assert env.unwrapped.vehicle.lane_index == ("0", "1", 1) and env.unwrapped.time < 3.0
+    assert (collision.at_fault, collision.kind) == (False, "hit at the front while stopped by 1")

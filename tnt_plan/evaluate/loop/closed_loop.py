@@ -231,7 +231,8 @@ class _EpisodeEnd:
         vehicle = env.unwrapped.vehicle
         self.crashed = self.crashed or bool(vehicle.crashed)
         self.off_road = self.off_road or not bool(vehicle.on_road)
-        if self.goal is not None and self.arrived_step is None and self.goal.test(env):
+        # Arrived: at the goal before any collision or leaving the road (a crash on the step it gets there is no arrival).
+        if self.goal is not None and self.arrived_step is None and not self.crashed and not self.off_road and self.goal.test(env):
             self.arrived_step = self.steps
         return terminated or truncated or self.crashed or self.off_road
 

@@ -109,6 +109,13 @@ def _in_ego_frame(ego, point) -> np.ndarray:
     return np.array([c * dx + s * dy, -s * dx + c * dy])
 
 
+def _leads(ego, other) -> bool:
+    """Whether ``other`` is ahead of the ego and in line with it: its rear beyond the ego's front (to half a metre) and
+    its centre within the ego's width of the ego's axis. An ego that came into its lane behind it cut in front of no one."""
+    x, y = _in_ego_frame(ego, other.position)
+    return x - other.LENGTH / 2 > ego.LENGTH / 2 - 0.5 and abs(y) < ego.WIDTH
+
+
 def is_behind(ego, other) -> bool:
     """nuPlan's ``is_agent_behind``: the other's centre lies more than 150 degrees off the ego's heading, seen
     from the ego's rear axle (``REAR_AXLE`` of its length behind its centre)."""
@@ -227,6 +234,8 @@ class CollisionMonitor:
         time, the ego is still on another lane of the same road. "entering its lane": the same, at a
         crossing or merge (another road).
         """
+        if _leads(ego, other):
+            return None  # a car ahead of the ego in line was not cut in front of (a leader rolling back into a stopped ego)
         lanes = [lane for _, lane, _ in self._ego]
         for k in range(1, len(lanes)):
             if lanes[k] != lanes[k - 1] and lanes[k] is not None and self._lane_before(other, k - 1) == lanes[k]:
