@@ -83,9 +83,9 @@ class TNTConfig:
     # The stage-1 mass a branch needs to be covered. 0.05 (chosen on the validation seeds among 0.02-0.2,
     # docs/results/branch_sweep_val.json): a way out that stage 1 gives one chance in twenty is one a planner must see.
     branch_mass: float = 0.05
-    # T: the K mode probabilities are p^(1/T), renormalised (temperature scaling, Guo et al. 2017); fitted on live
-    # validation scenes so that the worst scenario's calibration error is least (``tnt-plan calibrate``): the planner
-    # weighs every mode by its probability in every scenario. 1: the scores as trained (over-confident but on the
+    # T: the K mode probabilities are p^(1/T), renormalised (temperature scaling, Guo et al. 2017), in every road context
+    # where context_temperatures is None; ``tnt-plan calibrate`` sets it to the pooled validation optimum of the Brier
+    # score (reported, and unused once the contexts have their own). 1: the scores as trained (over-confident but on the
     # highway: docs/results/calibration_val.json).
     mode_temperature: float = 1.0
     # T per road context within the sample's reach (branches.ROAD_CONTEXTS: open road, roads meet, fork); None: every
@@ -128,6 +128,7 @@ class TNTConfig:
         if not np.isfinite(self.mode_temperature) or self.mode_temperature <= 0:
             raise ValueError(f"mode_temperature must be positive and finite, got {self.mode_temperature}")
         if self.context_temperatures is not None:
+            object.__setattr__(self, "context_temperatures", tuple(float(x) for x in self.context_temperatures))  # hashable, as from a file
             t = np.asarray(self.context_temperatures, dtype=float)
             if t.shape != (3,) or not np.isfinite(t).all() or (t <= 0).any():
                 raise ValueError(f"context_temperatures must be 3 positive finite values (open road, roads meet, fork) or None, got {self.context_temperatures}")

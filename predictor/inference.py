@@ -23,7 +23,7 @@ class Inference:
     trajectories: np.ndarray  # (S, M, T, 2) stage 2, one per target
     scores: np.ndarray  # (S, M) stage 3 phi, softmax over the valid M (times p_target^a, renormalised: selection_distribution)
     selected: np.ndarray  # (S, K) indices into M, stage 3 selection, best first
-    temperature: np.ndarray | float = 1.0  # (S,) or one for all: TNTConfig.temperature of each context; applied in final()
+    temperature: np.ndarray | float = 1.0  # (S,) or one for all: TNTConfig.temperatures of each context; applied in final()
     context: np.ndarray | None = None  # (S,) what road lies within the sample's reach (branches.road_context)
     # Stage 1 over all candidates, padded to the batch's most (None where not kept: evaluation
     # over many batches would hold every window's ~1000 candidates).

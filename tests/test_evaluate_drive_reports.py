@@ -63,5 +63,5 @@ def test_the_table_says_what_completed_arrived_and_the_ttc_mean():
     assert "0.1 s up to 3 s" in notes[2]
     assert "| 80 % | 80 % (11.2 s) |" in rows[0] and "| 30 % / 1.2 % |" in rows[0]
     assert "| 80 % | - |" in rows[1], "no goal: no arrival"
-    assert "| 80 % | n/a |" in rows[2] and "28" not in rows[2].split("|")[13], "an old report: n/a, never its mean of minima"
+    assert "| 80 % (older rule) | n/a |" in rows[2] and "28" not in rows[2].split("|")[13], "an old report: n/a, never its mean of minima"
     assert all(len(row.split("|")) == len(TABLE_HEADER.split("|")) for row in rows)

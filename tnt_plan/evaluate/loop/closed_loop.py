@@ -117,7 +117,7 @@ GOALS: dict[str, Goal | None] = {
     "roundabout": Goal("out of the ring by the north exit, its destination (lane nx-nxs or nxs-nxr)",
                        lambda env: env.unwrapped.vehicle.lane_index[:2] in ROUNDABOUT_EXIT),
     "intersection": Goal("25 m down its destination's exit lane (highway-env's has_arrived; it ends the episode there)", _intersection_arrived),
-    "exit": Goal("on the exit lane or the ramp (highway-env's success test)", reached_exit),
+    "exit": Goal("on the exit lane or the ramp (highway-env's success test, on the lane the ego is on)", reached_exit),
     # highway-env's 10 s end before the turn is driven: no ego, IDM or MPC, was past it (lane c-d) in time.
     "u-turn": None,
 }  # fmt: skip

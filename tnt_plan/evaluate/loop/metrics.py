@@ -114,9 +114,11 @@ def time_to_collision(
 
     As nuPlan: a stopped ego (speed <= 5 mm/s) has none; vehicles behind it (centre more than 150 degrees off its
     heading) are left out; a vehicle the ego is touching is left out from then on (a collision, not a time to one),
-    and an at-fault collision is a TTC of 0 at its step. nuPlan also leaves out the vehicles beside the ego (20 to 150
-    degrees off) while the ego keeps to its route's lanes outside a junction; the recorded tracks hold no lanes, so here
-    they always count, as nuPlan counts them in junctions and lane changes. The boxes' first contact is found in
+    and an at-fault collision is a TTC of 0 at its step. Two departures: nuPlan also leaves out the vehicles beside the
+    ego (30 to 150 degrees off, ``is_agent_ahead``/``is_agent_behind``) while the ego keeps to its route's lanes outside
+    a junction; the recorded tracks hold no lanes, so here they always count, as nuPlan counts them in junctions and
+    lane changes. And the 150 degrees are seen from the ego's centre, not its rear axle: a car beside and a little
+    behind may count as behind here and not for nuPlan (road objects, which the tracks do not hold, never count). The boxes' first contact is found in
     closed form (``_contact_window``) and rounded up to nuPlan's 0.1 s grid, which is what testing the grid finds.
 
     :param ego: the ego's states (T, 5); ``ego_size``: its length and width [m]

@@ -1,4 +1,4 @@
-"""Calibrating TNT's probabilities for the planner: the mode temperature and the position errors, fitted on live
+"""Calibrating TNT's probabilities for the planner: the mode temperatures (one per road context) and the position errors, fitted on live
 validation scenes (``tnt-plan calibrate``; the metrics themselves are ``predictor.metrics``')."""
 
 from __future__ import annotations

@@ -172,12 +172,15 @@ def format_table(reports: list[dict]) -> str:
         else:
             median = a.get("time_to_arrive_median")
             arrived = percent("arrival_rate") + ("" if median is None else f" ({median:.1f} s)")
+        completion = f"{100 * a['completion_rate']:.0f} %"
+        if "arrival_rate" not in a and report["scenario"] != "highway":  # an older report counted timed-out episodes
+            completion += " (older rule)"
         ttc = f"{percent('ttc_below_bound_episode_rate')} / {percent('ttc_below_bound_step_rate', 1)}"
         ttc = "n/a" if a.get("ttc_below_bound_episode_rate") is None else ttc
         rows.append(
             f"| {report['scenario']} | {label} | {a['episodes']} | {percent('at_fault_collision_rate')} / {100 * a['collision_rate']:.0f} % |"
             f" {percent('background_collision_rate')} | {100 * a['off_road_rate']:.0f} % |"
-            f" {100 * a['completion_rate']:.0f} % | {arrived} | {num(a['mean_speed'], 1)} | {num(a['mean_distance'], 0)} | {num(a['mean_rms_jerk'])} |"
+            f" {completion} | {arrived} | {num(a['mean_speed'], 1)} | {num(a['mean_distance'], 0)} | {num(a['mean_rms_jerk'])} |"
             f" {num(a['max_lateral_acceleration'])} | {ttc} | {num(a['min_gap'], 1)} | {ms(a['planner_time_median'])} |"
             f" {ms(a['planner_time_p99'])} | {a['fallbacks']} | {num(a['real_time_factor'], 1)} | {num(a['prediction_min_ade'])} / {num(a['prediction_min_fde'])} |"
         )
