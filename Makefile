@@ -73,8 +73,8 @@ weights-heading: data
 
 # The shipped weights (predictor/weights/tnt_highway_path.pt, TNT()'s default since issue 30): stage 1 also reads each
 # candidate's lane direction and path residual; stage 3 ranks by phi x p_target (target_weight 1) and covers the lane
-# graph's branches (branch_mass 0.05), both chosen on validation; then the mode temperature and position errors are
-# fitted on live validation scenes (tnt-plan calibrate, seed 1). Its network: 2 threads, --early-stop 5, nothing beside it.
+# graph's branches (branch_mass 0.05), both chosen on validation; then the mode temperatures (one per road context, least Brier
+# score) and position errors are fitted on live validation scenes (tnt-plan calibrate, seed 1). Its network: 2 threads, --early-stop 5, nothing beside it.
 weights-path: data
 	$(TRAIN) --encoder scene --candidate-heading --candidate-path --early-stop 5 --out runs/tnt_scene_path.pt
 	$(BIN)/python -c "from dataclasses import replace; from predictor.tnt import TNT; m = TNT.load('runs/tnt_scene_path.pt'); \
