@@ -52,7 +52,7 @@ def test_ctrl_c_prints_one_line_exits_130_and_the_run_resumes(tmp_path):
                 "--episodes", str(episodes), "--workers", "2", "--json", str(out)]  # fmt: skip
 
     env = dict(os.environ, SDL_VIDEODRIVER="offscreen")
-    proc = subprocess.Popen(drive(0, 6) + ["--quiet"], cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True)
+    proc = subprocess.Popen(drive(0, 20) + ["--quiet"], cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True)
     deadline = time.monotonic() + 240
     while not (partial.exists() and partial.read_text().endswith("\n")):
         assert proc.poll() is None and time.monotonic() < deadline, proc.stderr.read() if proc.poll() is not None else "no episode in 240 s"
@@ -62,7 +62,7 @@ def test_ctrl_c_prints_one_line_exits_130_and_the_run_resumes(tmp_path):
     assert proc.returncode == 130
     assert error.strip().splitlines() == ["tnt-plan drive: interrupted; the same command resumes where it stopped"]
     finished = [json.loads(line) for line in partial.read_text().splitlines()]
-    assert finished and all(record["seed"] in range(6) for record in finished)
+    assert finished and all(record["seed"] in range(20) for record in finished)
     # The finished episodes are kept: asking for the first of them drives nothing new.
     first = min(record["seed"] for record in finished)
     done = subprocess.run(drive(first, 1) + ["--quiet"], cwd=ROOT, env=env, capture_output=True, text=True, timeout=120)
