@@ -52,7 +52,10 @@ def test_ctrl_c_prints_one_line_exits_130_and_the_run_resumes(tmp_path):
                 "--episodes", str(episodes), "--workers", "2", "--json", str(out)]  # fmt: skip
 
     env = dict(os.environ, SDL_VIDEODRIVER="offscreen")
-    proc = subprocess.Popen(drive(0, 20) + ["--quiet"], cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True)
+    # The child starts with Ctrl-C's default action, as a shell's foreground job does: a process that ignores SIGINT
+    # (a test runner's worker may) would hand that on through exec, and Python then never raises KeyboardInterrupt.
+    proc = subprocess.Popen(drive(0, 20) + ["--quiet"], cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            start_new_session=True, preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))  # fmt: skip
     deadline = time.monotonic() + 240
     while not (partial.exists() and partial.read_text().endswith("\n")):
         assert proc.poll() is None and time.monotonic() < deadline, proc.stderr.read() if proc.poll() is not None else "no episode in 240 s"
