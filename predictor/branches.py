@@ -90,6 +90,12 @@ class RoadGraph:
         return mask
 
 
+def past_a_fork(paths: np.ndarray) -> np.ndarray:
+    """Which paths run past a fork of the road tree. Breadth first, a chain of roads takes bits 0, 1, 2, ... in turn, so
+    its paths are 1, 11, 111, ... (2^n - 1); a path with any other bits left the chain at a fork."""
+    return (paths & (paths + 1)) != 0
+
+
 def candidate_paths(graph: RoadGraph | None, candidate_lanes: np.ndarray, local_points: np.ndarray, local_directions: np.ndarray) -> np.ndarray:
     """Paths of one agent's lane candidates (``NO_PATH`` for all without a graph or a road under the agent).
 
@@ -125,7 +131,7 @@ def branches(paths: np.ndarray, probabilities: np.ndarray, mass: float) -> tuple
     starts = np.flatnonzero(np.concatenate([[True], paths[1:] != paths[:-1]]))
     ways, inverse = np.unique(paths[starts], return_inverse=True)
     runs = np.diff(np.append(starts, len(paths)))
-    if not ((ways & (ways + 1)) != 0).any():  # paths 0, 1, 11, 111, ...: one road after another, no fork
+    if not past_a_fork(ways).any():  # paths 0, 1, 11, 111, ...: one road after another, no fork
         return np.full(len(paths), NO_BRANCH, dtype=np.int64), np.zeros(len(ways))
     road_mass = np.bincount(inverse, weights=np.add.reduceat(probabilities, starts), minlength=len(ways))
     valid = ways != NO_PATH
@@ -157,6 +163,6 @@ def road_context(paths: np.ndarray, mask: np.ndarray) -> np.ndarray:
     :param paths: (S, C) the candidates' paths; :param mask: (S, C) False on padding
     """
     mask = np.asarray(mask, dtype=bool)
-    fork = (mask & ((paths & (paths + 1)) != 0)).any(axis=1)
+    fork = (mask & past_a_fork(paths)).any(axis=1)
     meets = (mask & (paths > 1)).any(axis=1)
     return np.where(fork, 2, np.where(meets, 1, 0))

@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from predictor.branches import NO_BRANCH, branches
+from predictor.branches import NO_BRANCH, branches, past_a_fork
 
 
 def select_trajectories(trajectories: np.ndarray, scores: np.ndarray, k: int, threshold: float) -> np.ndarray:
@@ -77,7 +77,7 @@ def cover_branches(
     :return: (S, K), best first
     """
     selected = selected.copy()
-    forks = candidate_mask & ((candidate_paths & (candidate_paths + 1)) != 0)  # a path past a first road: a tree to branch
+    forks = candidate_mask & past_a_fork(candidate_paths)  # a tree to branch
     for s in np.flatnonzero(forks.any(axis=1)):
         branch, masses = branches(candidate_paths[s], np.where(candidate_mask[s], candidate_probabilities[s], 0.0), mass)
         heavy = np.flatnonzero(masses)
