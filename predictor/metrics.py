@@ -53,12 +53,6 @@ MIN_STD = 0.1  # m: a floor on a mode's sigma in the likelihood, so that a forec
 DEFAULT_STD = 1.0  # m: the sigma of a mode whose predictor gives none
 
 
-def closest_modes(predictions: np.ndarray, truth: np.ndarray) -> np.ndarray:
-    """(N,) the mode whose endpoint is nearest the truth's: the one the miss rate and minFDE score."""
-    _, fde = displacement_errors(predictions, truth)
-    return fde.argmin(axis=1)
-
-
 def mode_frame_errors(modes: np.ndarray, truth: np.ndarray) -> np.ndarray:
     """(N, T, 2) the truth minus each mode, along the mode's direction of travel at that step and across it (left positive).
 
@@ -102,14 +96,15 @@ def calibration_samples(predictions: np.ndarray, probabilities: np.ndarray, trut
     predictions, probabilities = np.asarray(predictions, dtype=float), np.asarray(probabilities, dtype=float)
     if probabilities.shape != predictions.shape[:2]:
         raise ValueError(f"probabilities {probabilities.shape} do not match predictions {predictions.shape}")
-    closest = closest_modes(predictions, truth)
+    _, fde = displacement_errors(predictions, truth)
+    closest = fde.argmin(axis=1)  # the mode whose endpoint is nearest the truth's: the one the miss rate and minFDE score
     rows = np.arange(len(closest))
     return {
         "probabilities": probabilities,
         "closest": closest,
         "errors": mode_frame_errors(predictions[rows, closest], truth),
         "nll": endpoint_nll(predictions, probabilities, truth, std),
-        "likeliest_hit": likeliest_hits(predictions, probabilities, truth),
+        "likeliest_hit": likeliest_hits(fde, probabilities),
         "std_source": "forecast" if std is not None else f"{DEFAULT_STD} m",
     }
 
@@ -152,9 +147,11 @@ def reliability(probabilities: np.ndarray, closest: np.ndarray, bins: int = RELI
     return binned_reliability(probabilities, hit, bins)
 
 
-def likeliest_hits(predictions: np.ndarray, probabilities: np.ndarray, truth: np.ndarray, threshold: float = MISS_THRESHOLD) -> np.ndarray:
-    """(N,) whether the likeliest mode's endpoint lies within ``threshold`` of the truth's (Argoverse's 2 m)."""
-    _, fde = displacement_errors(predictions, truth)
+def likeliest_hits(fde: np.ndarray, probabilities: np.ndarray, threshold: float = MISS_THRESHOLD) -> np.ndarray:
+    """(N,) whether the likeliest mode's endpoint lies within ``threshold`` of the truth's (Argoverse's 2 m).
+
+    :param fde: (N, K) every mode's endpoint error (``displacement_errors``); :param probabilities: (N, K)
+    """
     top = np.asarray(probabilities, dtype=float).argmax(axis=1)
     return fde[np.arange(len(top)), top] <= threshold
 
