@@ -192,6 +192,4 @@ class TNTConfig:
         data = dict(data)
         if "loss_weights" in data:
             data["loss_weights"] = tuple(data["loss_weights"])
-        if data.get("context_temperatures") is not None:
-            data["context_temperatures"] = tuple(data["context_temperatures"])
         return cls(**data)

@@ -442,14 +442,17 @@ def _arrivals(results: list[dict]) -> dict:
     }
 
 
-def _ttc_rates(results: list[dict]) -> dict:
-    """The share of episodes with a TTC under ``TTC_BOUND`` at some step, and of all their steps pooled (each episode's
-    recorded states: its start and after every step); None if an episode predates the bounded TTC."""
+def _ttc_figures(results: list[dict]) -> dict:
+    """The smallest episode's ``min_ttc`` (None: no projected collision within the horizon in any), and the share of
+    episodes with a TTC under ``TTC_BOUND`` at some step and of all their steps pooled (each episode's recorded states:
+    its start and after every step); all None if an episode predates the bounded TTC."""
     if not all("ttc_below_bound_step_share" in r for r in results):
-        return {"ttc_below_bound_episode_rate": None, "ttc_below_bound_step_rate": None}
+        return {"min_ttc": None, "ttc_below_bound_episode_rate": None, "ttc_below_bound_step_rate": None}
     shares = np.array([r["ttc_below_bound_step_share"] for r in results], dtype=float)
     frames = np.array([r["steps"] + 1 for r in results], dtype=float)
-    return {"ttc_below_bound_episode_rate": float(np.mean(shares > 0)), "ttc_below_bound_step_rate": float(shares @ frames / frames.sum())}
+    finite = [r["min_ttc"] for r in results if r.get("min_ttc") is not None]
+    return {"min_ttc": float(np.min(finite)) if finite else None, "ttc_below_bound_episode_rate": float(np.mean(shares > 0)),
+            "ttc_below_bound_step_rate": float(shares @ frames / frames.sum())}  # fmt: skip
 
 
 def aggregate(results: list[dict]) -> dict:
@@ -491,8 +494,7 @@ def aggregate(results: list[dict]) -> dict:
         "mean_distance": mean("distance"),
         "mean_rms_jerk": mean("rms_jerk"),
         "max_lateral_acceleration": mean("max_lateral_acceleration"),
-        "min_ttc": minimum("min_ttc") if all("ttc_below_bound_step_share" in r for r in results) else None,
-        **_ttc_rates(results),
+        **_ttc_figures(results),
         "min_gap": minimum("min_gap"),
         "planner_time_median": float(np.median(times)) if times else None,
         "planner_time_p99": float(np.max(p99)) if p99 else None,
