@@ -93,7 +93,7 @@ def test_drive_with_a_weights_file_writes_it_into_the_report(tmp_path, capsys):
 
 
 def test_exit_counts_as_completed_only_once_the_ego_took_the_exit():
-    from tnt_plan.evaluate.loop.closed_loop import GOALS, completed, reached_exit
+    from tnt_plan.evaluate.loop.goals import GOALS, completed, reached_exit
     from tnt_plan.highway import make_env
 
     env = make_env("exit")
@@ -115,7 +115,7 @@ def test_exit_counts_as_completed_only_once_the_ego_took_the_exit():
 
 
 def test_every_scenario_says_what_completed_and_arrived_mean():
-    from tnt_plan.evaluate.loop.closed_loop import GOALS, completed, completed_means
+    from tnt_plan.evaluate.loop.goals import GOALS, completed, completed_means
     from tnt_plan.highway import SCENARIOS
 
     assert set(GOALS) == set(SCENARIOS)
@@ -137,7 +137,7 @@ def _place_ego(env, lane_index, s):
 
 
 def test_the_roundabout_and_the_merge_arrive_where_their_egos_are_going():
-    from tnt_plan.evaluate.loop.closed_loop import GOALS, MERGE_END
+    from tnt_plan.evaluate.loop.goals import GOALS, MERGE_END
     from tnt_plan.highway import ego_destination, make_env
 
     roundabout = make_env("roundabout", seed=0)
@@ -208,7 +208,8 @@ def test_a_misspelt_planner_setting_is_refused_before_any_episode(tmp_path, caps
 def test_a_crash_on_the_step_the_goal_is_reached_is_no_arrival():
     from types import SimpleNamespace
 
-    from tnt_plan.evaluate.loop.closed_loop import Goal, _EpisodeEnd
+    from tnt_plan.evaluate.loop.closed_loop import _EpisodeEnd
+    from tnt_plan.evaluate.loop.goals import Goal
 
     def env(crashed):
         return SimpleNamespace(unwrapped=SimpleNamespace(vehicle=SimpleNamespace(crashed=crashed, on_road=True)))

@@ -130,8 +130,8 @@ TABLE_HEADER = (
 
 
 def table_notes(scenarios) -> list[str]:
-    """What the table's completed, arrived and TTC columns mean, for ``scenarios`` (``closed_loop.GOALS``)."""
-    from tnt_plan.evaluate.loop.closed_loop import GOALS, completed_means
+    """What the table's completed, arrived and TTC columns mean, for ``scenarios`` (``goals.GOALS``)."""
+    from tnt_plan.evaluate.loop.goals import GOALS, completed_means
     scenarios = [s for s in dict.fromkeys(scenarios) if s in GOALS]
     by_meaning: dict[str, list[str]] = {}
     for scenario in scenarios:

@@ -265,9 +265,9 @@ def scoreboard_figure(reports: list[dict], path: str | Path) -> Path:
     _caption(axes[0, 0], "whole bar: all collisions; hatched: the ego at fault (docs/collisions.md)"
              + ("\n?: a report from before collisions were classified" if unknown else ""))  # fmt: skip
     _caption(axes[0, 1], _machines(cells.values()))
-    # What completed means (closed_loop.GOALS); a report from before arrival was recorded, of a scenario with a goal,
+    # What completed means (goals.GOALS); a report from before arrival was recorded, of a scenario with a goal,
     # counted an episode that timed out before arriving.
-    from tnt_plan.evaluate.loop.closed_loop import GOALS
+    from tnt_plan.evaluate.loop.goals import GOALS
 
     def before_arrival(scenario: str, policy: str) -> bool:
         return (scenario, policy) in cells and GOALS.get(scenario) is not None and "arrival_rate" not in cells[scenario, policy]["aggregate"]
