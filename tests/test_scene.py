@@ -47,11 +47,21 @@ def test_valid_scene_and_accessors():
         (dict(dt=0.0), "dt"),
         (dict(time=np.nan), "time"),
         (dict(lanes=["not a lane"]), "lanes"),
+        (dict(ego_plan=np.zeros((30, 3))), "ego_plan"),
+        (dict(ego_plan=np.zeros((0, 2))), "ego_plan"),
+        (dict(ego_plan=np.zeros(30)), "ego_plan"),
+        (dict(ego_plan=np.full((30, 2), np.nan)), "ego_plan"),
     ],
 )
 def test_bad_scene_names_the_field(overrides, field):
     with pytest.raises(ValueError, match=field):
         make_scene(**overrides)
+
+
+def test_ego_plan_is_optional_and_kept_as_floats():
+    assert make_scene().ego_plan is None
+    plan = make_scene(ego_plan=[[1, 0], [2, 0]]).ego_plan
+    assert plan.dtype == float and plan.shape == (2, 2)
 
 
 def test_nan_only_matters_in_valid_entries():

@@ -160,6 +160,15 @@ def _checked_state_cov(state_cov, num_agents: int) -> np.ndarray:
     return cov
 
 
+def _checked_ego_plan(ego_plan) -> np.ndarray:
+    """A Scene's (T, 2) ego plan as floats: at least one step, finite."""
+    plan = np.asarray(ego_plan, dtype=float)
+    if plan.ndim != 2 or plan.shape[1] != 2 or len(plan) < 1:
+        raise ValueError(f"ego_plan must have shape (T, 2) with T >= 1, got {plan.shape}")
+    _finite("ego_plan", plan)
+    return plan
+
+
 @dataclass(frozen=True)
 class Scene:
     """One time instant: agent histories, the controlled vehicle and nearby lanes.
@@ -179,6 +188,12 @@ class Scene:
     **Uncertainty.** ``state_cov`` is optional: a tracker's covariance of each agent's current
     position and velocity (``tnt_plan.tracking.Tracker`` fills it). The planner widens its collision
     margins by it (``planner.modes.stack_modes``); None means the states are exact.
+
+    **Intent.** ``ego_plan`` is optional: the (T, 2) x, y the ego intends to be at, one row per
+    ``dt`` from the next step on (``ego_plan[0]`` is at ``time + dt``). The planner fills it from its
+    last plan, shifted to now, and the scenario tree from each branch's plan; a predictor that reads
+    it (TNT trained with ``TNTConfig.conditioned``) forecasts the others given what the ego will do,
+    one that does not (constant velocity) ignores it. None: the ego's intent is unknown.
     """
 
     time: float
@@ -192,6 +207,8 @@ class Scene:
     lane_region: tuple[np.ndarray, float] | None = None  # (centre (2,), radius) where lanes are complete
     # (A, 4, 4) covariance of each agent's current [x, y, vx, vy] as a tracker estimates it; None: exact
     state_cov: np.ndarray | None = None
+    # (T, 2) the ego's intended x, y at time + dt, time + 2 dt, ...; None: unknown
+    ego_plan: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         agent_ids = _checked_agent_ids(self.agent_ids, self.ego_id)
@@ -209,6 +226,8 @@ class Scene:
             object.__setattr__(self, "lane_region", _checked_lane_region(self.lane_region))
         if self.state_cov is not None:
             object.__setattr__(self, "state_cov", _checked_state_cov(self.state_cov, len(agent_ids)))
+        if self.ego_plan is not None:
+            object.__setattr__(self, "ego_plan", _checked_ego_plan(self.ego_plan))
         # Keep the checked arrays, not what was passed (lists, other dtypes); frozen, hence object.__setattr__.
         object.__setattr__(self, "agent_ids", agent_ids.astype(np.int64))
         object.__setattr__(self, "ego_id", int(self.ego_id))
