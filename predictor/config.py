@@ -111,6 +111,13 @@ class TNTConfig:
     # Robustness (RobustTraj, CoRL 2022): sigma [m] of Gaussian noise on every observed past position of
     # the training windows (data.perturb_history), drawn once per window; validation stays clean. Off in the paper.
     history_noise: float = 0.0
+    # Conditional behaviour prediction (Tolstaya et al., ICRA 2021): True, the context also holds one agent's intended
+    # future as a polyline of its own (features.py, Condition): the ego's plan in use (Scene.ego_plan), in training a
+    # nearby agent's true future, any agent's, so that the network learns how drivers answer one another, not the ego
+    # alone. condition_dropout: the share of training samples whose plan is left out (drawn per batch), so that a
+    # scene without a plan is forecast as by a model trained without any.
+    conditioned: bool = False
+    condition_dropout: float = 0.5
 
     def __post_init__(self) -> None:
         if self.encoder not in ("agent", "scene"):
@@ -146,6 +153,10 @@ class TNTConfig:
                 raise ValueError(f"{name} must be >= 0, got {getattr(self, name)}")
         if not np.isfinite(self.target_weight) or self.target_weight < 0:
             raise ValueError(f"target_weight must be non-negative and finite, got {self.target_weight}")
+        if self.conditioned and self.encoder != "scene":
+            raise ValueError("conditioned needs the scene encoder: the plan polyline is shared like every other")
+        if not 0.0 <= self.condition_dropout <= 1.0:
+            raise ValueError(f"condition_dropout must be in [0, 1], got {self.condition_dropout}")
         if self.candidate_path and not self.candidate_heading:
             raise ValueError("candidate_path needs candidate_heading: the arc to a candidate is set by its lane direction")
         if self.early_stop < 1:

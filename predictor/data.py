@@ -1,7 +1,8 @@
 """Training sets: featurised (scene, agent, future) samples, cached on disk.
 
 ``build_training_set`` takes any iterable of ``(scene, agent_id, future)`` with ``future`` (T, 2) in the
-world frame (highway-env episodes, ETH/UCY, ...). ``windows_training_set`` builds and caches one data
+world frame (highway-env episodes, ETH/UCY, ...), or ``(scene, agent_id, future, condition)`` with another agent's
+true future as its plan (``SceneFeaturizer``'s ``condition``), read by a conditioned config. ``windows_training_set`` builds and caches one data
 folder's set from a window dataset (``tnt_plan.highway.dataset.WindowDataset``: ``folders``, ``files``,
 ``select`` and ``dataset[i]`` with ``.scene``, ``.agent_id``, ``.future``, ``.scenario``); it is named by
 what it reads, not imported, since the predictor imports only the vocabulary.
@@ -19,7 +20,7 @@ import numpy as np
 from tqdm import tqdm
 
 from predictor.config import TNTConfig
-from predictor.features import SceneFeaturizer
+from predictor.features import SceneFeaturizer, plan_in_context
 from predictor.geometry import rotation
 from predictor.samples import Samples
 from tnt_plan.io import write_atomic
@@ -30,11 +31,11 @@ FEATURE_FIELDS = (
     "encoder", "history_steps", "future_steps", "dt", "agent_range", "lane_range", "lane_behind", "lane_vector_length", "polyline_vectors",
     "position_scale", "speed_scale", "target_mode", "target_spacing", "max_candidates", "candidate_behind",
     "reach_acceleration", "reach_margin",
-    "grid_size", "grid_cell", "grid_centre",
+    "grid_size", "grid_cell", "grid_centre", "conditioned",
 )  # fmt: skip
 # 2: lanes anchored to Lane.start; 3: shared polylines (context, poses), whole segments, reach; 4: candidate directions;
-# 5: candidate paths (predictor.branches)
-CACHE_VERSION = 5
+# 5: candidate paths (predictor.branches); 6: plan polylines (conditioned)
+CACHE_VERSION = 6
 NOISE_SEED = 13  # the history noise of a window is drawn from (this, window index)
 
 
@@ -49,10 +50,12 @@ class TrainingSet:
     def __len__(self) -> int:
         return len(self.futures)
 
-    def batch(self, indices: np.ndarray) -> dict[str, np.ndarray]:
+    def batch(self, indices: np.ndarray, drop_plans: np.ndarray | None = None) -> dict[str, np.ndarray]:
+        """The padded batch of ``indices``; ``drop_plans`` (B,) bool leaves those samples' plan polylines out of their
+        context (``TNTConfig.condition_dropout``)."""
         arrays = self.samples.pad(indices)
         arrays["future"] = self.futures[indices].astype(np.float32)
-        return arrays
+        return arrays if drop_plans is None else without_plans(arrays, drop_plans)
 
     def save(self, path: Path) -> None:
         arrays = {f.name: getattr(self.samples, f.name) for f in fields(Samples)}
@@ -77,6 +80,14 @@ class TrainingSet:
         )
 
 
+def without_plans(arrays: dict[str, np.ndarray], drop: np.ndarray | bool) -> dict[str, np.ndarray]:
+    """``Samples.pad``'s arrays with the plan polylines of the samples ``drop`` ((B,) bool, or one bool for all) masked
+    out of their context: those samples are forecast as if no one's plan were known."""
+    drop = np.broadcast_to(np.asarray(drop, dtype=bool), arrays["context_mask"].shape[:1])
+    arrays["context_mask"] = arrays["context_mask"] & ~(plan_in_context(arrays["polylines"], arrays["context"]) & drop[:, None])
+    return arrays
+
+
 def perturb_history(scene: Scene, sigma: float, rng: np.random.Generator) -> Scene:
     """``scene`` with N(0, sigma^2) added to every observed past x and y of every agent (now and the future untouched).
 
@@ -96,11 +107,11 @@ def build_training_set(windows: Iterable, config: TNTConfig, label: str = "", to
     """Featurise ``(scene, agent_id, future)`` windows one at a time."""
     featurizer = SceneFeaturizer(config)
     parts, futures = [], []
-    for scene, agent_id, future in tqdm(windows, total=total, desc=f"features {label}".strip(), unit="window", disable=not progress):
+    for scene, agent_id, future, *condition in tqdm(windows, total=total, desc=f"features {label}".strip(), unit="window", disable=not progress):
         future = np.asarray(future, dtype=float)
         if future.shape != (config.future_steps, 2):
             raise ValueError(f"future must have shape ({config.future_steps}, 2), got {future.shape}")
-        sample = featurizer(scene, [agent_id])
+        sample = featurizer(scene, [agent_id], condition[0] if condition else None)
         futures.append((future - sample.origins[0]) @ rotation(sample.headings[0]).T)
         parts.append(sample)
     if not parts:
@@ -156,7 +167,7 @@ def windows_training_set(dataset, config: TNTConfig, stride: int, max_windows: i
 
     def windows():
         for scene, window in noisy_windows(dataset, indices, noise):
-            yield scene, window.agent_id, window.future
+            yield scene, window.agent_id, window.future, window.condition
 
     return cached_training_set(
         folder / f"tnt_features_{key}.npz", lambda: build_training_set(windows(), config, label=label, total=len(indices), progress=progress)

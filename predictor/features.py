@@ -19,6 +19,12 @@ of the vector's direction (lanes), ``8`` time relative to now in [-1, 0] (agents
 ``10`` is-agent, ``11`` is-the-predicted-agent (``"agent"`` only: in ``"scene"`` a polyline is shared
 by every sample, and the predicted agent is the first of its context instead), ``12`` lane width / 4 m.
 
+**Condition** (``TNTConfig.conditioned``). One agent's intended future (``Scene.ego_plan``; in training, a
+nearby agent's true future) is a polyline of its own type: an agent's, but ahead in time, ``8`` in (0, 1]
+where a history's is in [-1, 0]. Its ``PLAN_VECTORS`` vectors join its positions ``PLAN_STRIDE`` steps
+apart from now on, in that agent's frame; ``4-5`` is the vector's velocity and ``6-7`` its direction. It is
+in the context of every sample within ``agent_range`` of that agent, but its own.
+
 **Context.** A lane segment is in an agent's context when any of its points is within
 ``lane_range`` of the agent (and it is not wholly ``lane_behind`` behind), and then it is used
 whole. So the scene must hold every lane point within ``TNTConfig.scene_radius`` (``lane_range``
@@ -40,6 +46,27 @@ from predictor.samples import Samples, unique_inverse
 from tnt_plan.scene import Lane, Scene, arc_length
 
 NUM_FEATURES = 13
+PLAN_STRIDE = 3  # steps between a plan polyline's points: 10 vectors of 0.3 s for a 3 s plan
+
+
+def plan_vector_count(future_steps: int) -> int:
+    """Vectors of a plan polyline over ``future_steps`` (the last one may span fewer than ``PLAN_STRIDE`` steps)."""
+    return -(-future_steps // PLAN_STRIDE)
+
+
+def plan_points(plan: np.ndarray, steps: int) -> np.ndarray:
+    """(steps, 2) of a (T, 2) plan: cut to ``steps``, or carried on at its last step's velocity (a plan shorter than the
+    forecast says nothing of the rest; constant velocity is the least it can mean)."""
+    plan = np.asarray(plan, dtype=float)
+    if len(plan) >= steps:
+        return plan[:steps]
+    velocity = plan[-1] - plan[-2] if len(plan) > 1 else np.zeros(2)
+    return np.concatenate([plan, plan[-1] + velocity * np.arange(1, steps - len(plan) + 1)[:, None]])
+
+
+def plan_in_context(polylines: np.ndarray, context: np.ndarray) -> np.ndarray:
+    """(B, P) which entries of a padded batch's context (``Samples.pad``'s arrays) are plan polylines: time ahead of now."""
+    return polylines[context, 0, Feature.TIME] > 0
 
 
 class Feature:
@@ -50,7 +77,7 @@ class Feature:
     VELOCITY = slice(4, 6)  # agents
     DIRECTION = slice(6, 8)  # cos, sin of the agent's heading or of the lane vector's direction
     COS, SIN = 6, 7
-    TIME = 8  # agents: relative to now, in [-1, 0]
+    TIME = 8  # agents: relative to now, in [-1, 0]; a plan's, in (0, 1]
     IS_LANE = 9
     IS_AGENT = 10
     IS_PREDICTED = 11  # "agent" encoder only
@@ -181,6 +208,9 @@ class SceneFeaturizer:
     def __init__(self, config: TNTConfig):
         self.config = config
         self.vectors = max(config.history_steps + 1, config.polyline_vectors)
+        if config.conditioned and plan_vector_count(config.future_steps) > self.vectors:
+            raise ValueError(f"a plan of {config.future_steps} steps needs {plan_vector_count(config.future_steps)} vectors; "
+                             f"polylines hold {self.vectors} (raise polyline_vectors)")  # fmt: skip
         self._road: tuple[tuple, _Road] | None = None  # (key, road), one attribute so a reader never sees a torn pair
 
     def road(self, scene: Scene) -> _Road:
@@ -262,7 +292,12 @@ class SceneFeaturizer:
             cells = cells + velocity * c.horizon
         return cells
 
-    def __call__(self, scene: Scene, agent_ids) -> Samples:
+    def __call__(self, scene: Scene, agent_ids, condition: tuple[int, np.ndarray] | None = None) -> Samples:
+        """The samples of ``agent_ids`` in ``scene``.
+
+        :param condition: (agent id, its (T, 2) intended world positions from the next step on), read where
+            ``TNTConfig.conditioned`` (TNT passes the scene's ego and ``Scene.ego_plan``); None: no one's intent is known
+        """
         c = self.config
         if scene.history_steps != c.history_steps:
             raise ValueError(f"scene has {scene.history_steps} history steps, the model expects {c.history_steps}")
@@ -289,8 +324,13 @@ class SceneFeaturizer:
         rot = rotations(headings)  # (S, 2, 2)
         velocities = np.einsum("sij,sj->si", rot, current[rows, 2:4])
         members, sizes = self._contexts(scene, road, rows, origins, rot)
-        encode = self._shared if c.encoder == "scene" else self._per_agent
-        polylines, vector_mask, context, poses = encode(scene, road, members, sizes, origins, headings, rot)
+        plan = None
+        if condition is not None and c.conditioned:
+            members, sizes, plan = self._with_plan(scene, road, condition, members, sizes, rows, origins)
+        if c.encoder == "scene":
+            polylines, vector_mask, context, poses = self._shared(scene, road, members, sizes, origins, headings, rot, plan)
+        else:
+            polylines, vector_mask, context, poses = self._per_agent(scene, road, members, sizes, origins, headings, rot)
         candidates, directions, paths, counts = self._candidates(road, origins, rot, velocities)
         return Samples(
             polylines=polylines.astype(np.float32, copy=False),
@@ -330,14 +370,53 @@ class SceneFeaturizer:
         chosen = np.concatenate([np.ones((count, 1), dtype=bool), nearest, lane_near], axis=1)
         return table[chosen], chosen.sum(axis=1)
 
-    def _shared(self, scene, road, members, sizes, origins, headings, rot):
-        """Each agent and lane segment some sample reads, once, in its own frame; poses relate them to each predicted agent."""
+    def _with_plan(self, scene, road, condition, members, sizes, rows, origins):
+        """``members`` and ``sizes`` with the plan polyline (row A + L, after the lanes) last in the context of every
+        sample within ``agent_range`` of the planning agent, but its own; and the plan: (its vectors (1, V, F), mask
+        (1, V), the agent's scene row)."""
+        c = self.config
+        agent, positions = condition
+        row = scene.index_of(agent)
+        positions = np.asarray(positions, dtype=float)
+        if positions.ndim != 2 or positions.shape[1] != 2 or len(positions) < 1 or not np.isfinite(positions).all():
+            raise ValueError(f"condition: agent {agent}'s plan must be finite with shape (T, 2), T >= 1, got {positions.shape}")
+        now = scene.history[row, -1]
+        points = np.concatenate([now[None, :2], plan_points(positions, c.future_steps)])[::PLAN_STRIDE]
+        if (len(points) - 1) * PLAN_STRIDE < c.future_steps:  # the last point of the plan ends the polyline
+            points = np.concatenate([points, plan_points(positions, c.future_steps)[-1:]])
+        rot = rotations(np.array([now[4]]))
+        local = to_frames(points[None], now[None, :2], rot)[0] / c.position_scale
+        start, end = local[:-1], local[1:]
+        spans = np.diff(np.append(np.arange(0, c.future_steps, PLAN_STRIDE), c.future_steps))  # steps each vector spans
+        step = end - start
+        length = np.linalg.norm(step, axis=1, keepdims=True)
+        features = np.zeros((1, self.vectors, NUM_FEATURES))
+        n = len(step)
+        features[0, :n, Feature.START], features[0, :n, Feature.END] = start, end
+        features[0, :n, Feature.VELOCITY] = step * c.position_scale / (spans[:, None] * c.dt) / c.speed_scale
+        features[0, :n, Feature.DIRECTION] = np.where(length > 1e-6, step / np.maximum(length, 1e-6), 0.0)
+        features[0, :n, Feature.TIME] = np.cumsum(spans) / c.future_steps
+        features[0, :n, Feature.IS_AGENT] = 1.0
+        mask = np.zeros((1, self.vectors), dtype=bool)
+        mask[0, :n] = True
+        near = (np.linalg.norm(origins - now[:2], axis=1) <= c.agent_range) & (rows != row)
+        ends = np.cumsum(sizes)
+        members = np.insert(members, ends[near], scene.num_agents + len(road.mask))
+        return members, sizes + near, (features, mask, row)
+
+    def _shared(self, scene, road, members, sizes, origins, headings, rot, plan=None):
+        """Each agent and lane segment some sample reads, once, in its own frame; poses relate them to each predicted agent.
+        :param plan: ``_with_plan``'s, whose polyline is row A + L of ``members``"""
         c = self.config
         current, agents = scene.history[:, -1], scene.num_agents
         sample = np.repeat(np.arange(len(sizes)), sizes)
+        frame_origins, frame_headings = np.concatenate([current[:, :2], road.frame_origins]), np.concatenate([current[:, 4], road.frame_headings])
+        if plan is not None:  # the plan sits in its agent's frame
+            frame_origins = np.concatenate([frame_origins, current[plan[2], None, :2]])
+            frame_headings = np.append(frame_headings, current[plan[2], 4])
         # np.take: row gathers by fancy indexing are several times slower
-        offset = np.take(np.concatenate([current[:, :2], road.frame_origins]), members, axis=0) - np.take(origins, sample, axis=0)
-        angle = np.concatenate([current[:, 4], road.frame_headings])[members] - headings[sample]
+        offset = np.take(frame_origins, members, axis=0) - np.take(origins, sample, axis=0)
+        angle = frame_headings[members] - headings[sample]
         r = np.take(rot.reshape(-1, 4), sample, axis=0).T
         poses = np.stack(
             [
@@ -350,13 +429,17 @@ class SceneFeaturizer:
         )
         # Only the polylines some sample reads are featurised (a training window predicts one agent of many);
         # ``used`` is sorted, so its agents come first, then its lane segments.
-        used, context = unique_inverse(members, agents + len(road.mask))
-        agent_rows, lane_rows = used[used < agents], used[used >= agents] - agents
+        lanes = len(road.mask)
+        used, context = unique_inverse(members, agents + lanes + 1)
+        agent_rows, lane_rows = used[used < agents], used[(used >= agents) & (used < agents + lanes)] - agents
         history, valid = np.take(scene.history, agent_rows, axis=0), np.take(scene.valid, agent_rows, axis=0)
         vectors, agent_mask = self._agent_vectors(history, valid, history[:, -1, :2], history[:, -1, 4])
-        polylines = np.concatenate([vectors.astype(np.float32), np.take(road.vectors, lane_rows, axis=0)])
-        vector_mask = np.concatenate([agent_mask, np.take(road.vector_mask, lane_rows, axis=0)])
-        return polylines, vector_mask, context.astype(np.int64), poses
+        polylines = [vectors.astype(np.float32), np.take(road.vectors, lane_rows, axis=0)]
+        vector_mask = [agent_mask, np.take(road.vector_mask, lane_rows, axis=0)]
+        if used[-1] == agents + lanes:  # some sample reads the plan
+            polylines.append(plan[0].astype(np.float32))
+            vector_mask.append(plan[1])
+        return np.concatenate(polylines), np.concatenate(vector_mask), context.astype(np.int64), poses
 
     def _per_agent(self, scene, road, members, sizes, origins, headings, rot):
         """The paper's: every sample's own copy of its context, in its predicted agent's frame."""

@@ -208,8 +208,10 @@ class TNT:
         write_atomic(path, lambda handle: handle.write(data))
 
     def infer(self, scene: Scene, agent_ids: Sequence[int]) -> tuple[Inference, np.ndarray, np.ndarray]:
-        """All stage outputs in each agent's frame, plus the frames' origins and headings."""
-        samples = self.featurizer(scene, agent_ids)
+        """All stage outputs in each agent's frame, plus the frames' origins and headings. A conditioned model
+        (``TNTConfig.conditioned``) reads the scene's ``ego_plan``; any other ignores it."""
+        condition = None if scene.ego_plan is None else (scene.ego_id, scene.ego_plan)
+        samples = self.featurizer(scene, agent_ids, condition)
         if self.net.training:  # a caller trained it; eval() walks every module, so only when needed
             self.net.eval()
         batch = to_tensors(samples.pad(np.arange(len(samples))))

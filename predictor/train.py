@@ -18,7 +18,7 @@ from torch.utils.data import DistributedSampler
 from tqdm import tqdm
 
 from predictor.config import TNTConfig
-from predictor.data import TrainingSet
+from predictor.data import TrainingSet, without_plans
 from predictor.inference import Inference, infer, to_tensors
 from predictor.losses import TNTLoss
 from predictor.metrics import prediction_metrics
@@ -26,12 +26,14 @@ from predictor.tnt import TNT
 from tnt_plan.io import write_atomic, write_json
 
 
-def run_inference(model: TNT, data: TrainingSet, batch_size: int = 256) -> Inference:
-    """Stage outputs for every sample of ``data``, batch by batch."""
+def run_inference(model: TNT, data: TrainingSet, batch_size: int = 256, plans: bool = True) -> Inference:
+    """Stage outputs for every sample of ``data``, batch by batch; ``plans`` False leaves every plan polyline out
+    (``TNTConfig.conditioned``)."""
     parts = []
     for start in range(0, len(data), batch_size):
         indices = np.arange(start, min(start + batch_size, len(data)))
-        parts.append(infer(model.net, to_tensors(data.samples.pad(indices)), model.config))
+        arrays = data.samples.pad(indices)
+        parts.append(infer(model.net, to_tensors(arrays if plans else without_plans(arrays, True)), model.config))
     m = max(p.targets.shape[1] for p in parts)
 
     def stack(name: str, fill) -> np.ndarray:
@@ -57,14 +59,19 @@ def run_inference(model: TNT, data: TrainingSet, batch_size: int = 256) -> Infer
 
 
 def evaluate(model: TNT, data: TrainingSet) -> dict:
-    """minADE/minFDE/MR at K = 1 and K = num_modes on ``data`` (agent frame; distances are frame-free)."""
+    """minADE/minFDE/MR at K = 1 and K = num_modes on ``data`` (agent frame; distances are frame-free).
+
+    A conditioned model is scored without plans (what it must not do worse than a model trained without them: the
+    checkpoint and the early stop read it), and with them under the ``conditioned_`` names.
+    """
     model.net.eval()
-    trajectories, _ = run_inference(model, data).final()
     k = model.config.num_modes
     result = {}
-    for name, modes in (("k1", 1), (f"k{k}", k)):
-        metrics = prediction_metrics(trajectories, data.futures, k=modes)
-        result.update({f"{key}_{name}": metrics[key] for key in ("min_ade", "min_fde", "miss_rate")})
+    for prefix, plans in (("", False), ("conditioned_", True)) if model.config.conditioned else (("", True),):
+        trajectories, _ = run_inference(model, data, plans=plans).final()
+        for name, modes in (("k1", 1), (f"k{k}", k)):
+            metrics = prediction_metrics(trajectories, data.futures, k=modes)
+            result.update({f"{prefix}{key}_{name}": metrics[key] for key in ("min_ade", "min_fde", "miss_rate")})
     return result
 
 
@@ -85,14 +92,17 @@ def _epoch_batches(count: int, batch_size: int, seed: int, epoch: int, world: in
     return batches if max_batches is None else batches[:max_batches]
 
 
-def _train_epoch(model: TNT, losses_of, optimizer, scheduler, train_set: TrainingSet, batches, device, *, desc: str, progress: bool) -> torch.Tensor:
+def _train_epoch(model: TNT, losses_of, optimizer, scheduler, train_set: TrainingSet, batches, device, *, desc: str, progress: bool,
+                 rng: np.random.Generator) -> torch.Tensor:  # fmt: skip
     """One pass over ``batches``, a step of the optimizer (and of ``scheduler``, a per-batch one, when given) each; the
-    summed losses (``LOSS_NAMES``)."""
+    summed losses (``LOSS_NAMES``). ``rng`` draws which samples' plans are dropped (``TNTConfig.condition_dropout``)."""
     model.net.train()
+    config = model.config
     sums = torch.zeros(len(LOSS_NAMES), dtype=torch.float64)
     bar = tqdm(batches, desc=desc, unit="batch", disable=not progress)
     for indices in bar:
-        batch = {name: tensor.to(device) for name, tensor in to_tensors(train_set.batch(np.sort(indices))).items()}
+        drop = rng.random(len(indices)) < config.condition_dropout if config.conditioned else None
+        batch = {name: tensor.to(device) for name, tensor in to_tensors(train_set.batch(np.sort(indices), drop)).items()}
         losses = losses_of(batch)
         optimizer.zero_grad()
         losses["total"].backward()
@@ -300,7 +310,8 @@ def _run_epoch(
     batches = _epoch_batches(len(train_set), config.batch_size, seed, epoch, world, trainer.rank, max_batches)
     per_batch = trainer.scheduler if config.lr_schedule == "cosine" else None
     sums = _train_epoch(model, trainer.losses_of, trainer.optimizer, per_batch, train_set, batches, trainer.device,
-                        desc=f"epoch {epoch + 1}/{epochs}", progress=progress and trainer.rank == 0)  # fmt: skip
+                        desc=f"epoch {epoch + 1}/{epochs}", progress=progress and trainer.rank == 0,
+                        rng=np.random.default_rng([seed, epoch, trainer.rank]))  # fmt: skip
     if trainer.distributed:  # every process's mean loss, averaged
         dist.all_reduce(sums)
         sums /= world

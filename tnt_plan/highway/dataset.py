@@ -100,12 +100,17 @@ def episode_lanes(data: dict) -> list[Lane]:
 
 @dataclass(frozen=True)
 class Window:
-    """One training sample: a Scene centred on ``agent_id`` (its ego_id) and that agent's true future."""
+    """One training sample: a Scene centred on ``agent_id`` (its ego_id) and that agent's true future.
+
+    ``condition`` is another agent of the scene with its true future, what a conditioned predictor reads as that
+    agent's plan: one drawn from the others with a full future (the same for a window whoever reads it), or None.
+    """
 
     scene: Scene
     agent_id: int
     future: np.ndarray  # (FUTURE_STEPS, 2) world positions at dt ... FUTURE_STEPS dt
     scenario: str
+    condition: tuple[int, np.ndarray] | None = None  # (agent id, (FUTURE_STEPS, 2) its world positions)
 
 
 def episode_files(folder: Path) -> list[Path]:
@@ -210,7 +215,12 @@ def window_from_episode(data: dict, lanes: list[Lane], agent_row: int, step: int
         lane_region=(centre, covered),
     )
     future = states[agent_row, step + 1 : step + 1 + FUTURE_STEPS, :2].astype(float)
-    return Window(scene=scene, agent_id=agent_id, future=future, scenario=str(data["scenario"]))
+    others = rows[(rows != agent_row) & valid[rows, step + 1 : step + 1 + FUTURE_STEPS].all(axis=1)]
+    condition = None
+    if len(others):
+        other = int(np.random.default_rng([int(data.get("episode", 0)), agent_row, step]).choice(others))
+        condition = (int(data["agent_ids"][other]), states[other, step + 1 : step + 1 + FUTURE_STEPS, :2].astype(float))
+    return Window(scene=scene, agent_id=agent_id, future=future, scenario=str(data["scenario"]), condition=condition)
 
 
 def full_future_windows(valid: np.ndarray, future_steps: int = FUTURE_STEPS) -> np.ndarray:
