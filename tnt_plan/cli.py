@@ -89,7 +89,7 @@ def _train(args: argparse.Namespace) -> int:
                                    ("score_temperature", args.score_temperature), ("candidate_heading", args.candidate_heading),
                                    ("candidate_path", args.candidate_path),
                                    ("score_target_probability", args.score_target_probability),
-                                   ("early_stop", args.early_stop))
+                                   ("early_stop", args.early_stop), ("conditioned", args.conditioned))
                  if v is not None}  # fmt: skip
     config = TNTConfig(**overrides)
 
@@ -415,6 +415,9 @@ def _add_train(add_command) -> None:
                        help="with --candidate-heading: stage 1 also reads each candidate's arc length beyond speed x horizon")
     train.add_argument("--score-target-probability", action=argparse.BooleanOptionalAction,
                        help="stage 3 also reads stage 1's log probability of each trajectory's target")
+    train.add_argument("--conditioned", action=argparse.BooleanOptionalAction,
+                       help="the context also holds a nearby agent's true future as its plan, dropped for half the samples "
+                            "(TNTConfig.conditioned: TNT then reads Scene.ego_plan)")
     train.add_argument("--stride", type=int, default=5, help="use windows whose step is a multiple of this")
     train.add_argument("--max-windows", type=int, help="at most this many windows per folder (a seeded subset)")
     train.add_argument("--seed", type=int, default=0, help="initialisation and shuffling seed (not a traffic seed)")
