@@ -377,6 +377,10 @@ class PlannerConfig:
         and highway-env's speed differences, farther ones cannot reach the ego's plan
     :param prediction_budget: forecasts that take longer than this are replaced by the fallback
         predictor's [s] (None: no limit; a control step is 0.1 s)
+    :param condition_forecasts: the predictor is told what the ego intends: the scene it gets carries the last
+        plan shifted to now as ``Scene.ego_plan`` (a scene that has one already keeps it). A predictor that
+        conditions on it (TNT trained with ``TNTConfig.conditioned``) forecasts the others given the ego's plan;
+        others ignore it. False asks for unconditioned forecasts of the same model, to compare the two closed loop
     :param substeps: Euler steps of the model per step (the env's simulation / policy frequency)
     :param desired_speed: speed wanted where the lane's speed limit and traffic allow [m/s]
     :param max_speed: upper speed bound (highway-env's Vehicle.MAX_SPEED) [m/s]
@@ -414,6 +418,7 @@ class PlannerConfig:
     dt: float = DT
     forecast_range: float = 60.0
     prediction_budget: float | None = None
+    condition_forecasts: bool = True
     substeps: int = 1
     desired_speed: float = 30.0
     max_speed: float = 40.0
@@ -447,6 +452,9 @@ class PlannerConfig:
                integer=[("horizon", 1), ("substeps", 1), ("max_branches", 1)])  # fmt: skip
         if self.prediction_budget is not None:
             _check(self, positive=("prediction_budget",))
+        if not isinstance(self.condition_forecasts, (bool, np.bool_)):
+            raise ValueError(f"PlannerConfig.condition_forecasts must be true or false, got {self.condition_forecasts!r}")
+        object.__setattr__(self, "condition_forecasts", bool(self.condition_forecasts))  # a numpy bool would not go to JSON
         if not (np.isfinite(self.min_acceleration) and self.min_acceleration < 0):
             raise ValueError(f"PlannerConfig.min_acceleration must be negative, got {self.min_acceleration}")
         for name, kind in (("weights", CostWeights), ("collision", CollisionSettings), ("lanes", LaneChoiceSettings), ("junction", JunctionSettings), ("solver", SolverSettings),

@@ -2,7 +2,8 @@
 
 One control step (``plan``):
 
-1. forecast the other agents (the predictor) and keep each agent's likeliest modes;
+1. forecast the other agents (the predictor, given the ego's last plan shifted to now as
+   ``Scene.ego_plan``: ``PlannerConfig.condition_forecasts``) and keep each agent's likeliest modes;
 2. choose the lane to follow (current / beside, by cost with hysteresis; along the route at
    junctions) and build its reference path (``planner.lane_choice``);
 3. linearise the bicycle model along the previous solution shifted by one step (real-time
@@ -68,7 +69,7 @@ class Plan:
     :param solve_time: planning time without prediction: lane choice, linearisation, constraints,
         QP assembly and solve [s]
     :param qp_time: the solver call alone [s]
-    :param prediction_time: the predictor call [s] (0 when forecasts were given)
+    :param prediction_time: the predictor call, with the shifted plan it is given [s] (0 when forecasts were given)
     :param iterations: solver iterations
     :param lane_id: the lane followed at the ego's position
     :param lane_costs: the lane choice's candidate costs {lane id: m/s-equivalent}
@@ -206,10 +207,12 @@ class Planner:
         if not np.all(np.isfinite(ego)):
             raise ValueError(f"ego state contains NaN or infinite values: {ego}")
         graph = self._lane_graph(scene)
+        heading = float(ego[4])
+        state = np.array([ego[0], ego[1], heading, ego[2] * np.cos(heading) + ego[3] * np.sin(heading)])
         prediction_time, fault = 0.0, ""
         if forecasts is None:
             start = time.perf_counter()
-            forecasts, fault = self._forecast(scene, ego)
+            forecasts, fault = self._forecast(self._conditioned(scene, state), ego)
             prediction_time = time.perf_counter() - start
         else:  # the caller's own forecasts: bad ones are its error
             forecasts = validate_forecasts(forecasts, scene, horizon=config.horizon, dt=config.dt)
@@ -218,8 +221,6 @@ class Planner:
         collision = config.collision
         modes = stack_modes(scene, forecasts, config.horizon, epsilon=collision.mode_epsilon, min_probability=collision.min_probability,
                             min_travel=collision.min_travel)  # fmt: skip
-        heading = float(ego[4])
-        state = np.array([ego[0], ego[1], heading, ego[2] * np.cos(heading) + ego[3] * np.sin(heading)])
         ego_size = scene.size[scene.index_of(scene.ego_id)]
         try:
             choice = self.lanes.choose(graph, state, modes, route, scene.time)
@@ -239,11 +240,42 @@ class Planner:
         self.last_plan = plan
         return plan
 
+    def _conditioned(self, scene: Scene, state: np.ndarray) -> Scene:
+        """The scene the predictors are asked about: with ``ego_plan`` the ego's intended positions (``_shifted_plan``),
+        where ``PlannerConfig.condition_forecasts`` asks for it and the caller gave none (the caller's is kept)."""
+        if not self.config.condition_forecasts or scene.ego_plan is not None:
+            return scene
+        intended = self._shifted_plan(scene.time, state)
+        return scene if intended is None else replace(scene, ego_plan=intended)
+
+    def _shifted_plan(self, time_now: float, state: np.ndarray) -> np.ndarray | None:
+        """(N, 2) the x, y the ego intends to be at ``time_now`` + dt, + 2 dt, ...: the last plan shifted to now.
+
+        The shifted plan is the controls the next linearisation starts from (the last plan's; after a tree, its most
+        cautious branch's), rolled out from ``state``, the ego now, since the ego may have left the plan; where the
+        shift leaves the last steps uncovered, the plan's last step's displacement goes on (constant velocity).
+        None without a plan within the horizon (the first step, after ``reset``, or a stale one).
+        """
+        if self._previous is None:
+            return None
+        n, dt = self.config.horizon, self.config.dt
+        elapsed = int(round((time_now - self._previous[0]) / dt))
+        if not 0 <= elapsed < n:  # a plan from the future is another episode's; one N steps old has nothing left ahead
+            return None
+        left = n - elapsed
+        # rollout takes N controls; the states past the plan's end are replaced by the constant-velocity tail below
+        controls = np.vstack([self._previous[1][elapsed:], np.zeros((elapsed, CONTROL_SIZE))])
+        positions = self.model.rollout(state, controls)[: left + 1, :2]
+        tail = positions[-1] + np.arange(1, elapsed + 1)[:, None] * (positions[-1] - positions[-2])
+        intended = np.vstack([positions[1:], tail])
+        return intended if np.all(np.isfinite(intended)) else None  # a diverged rollout says nothing of the ego's intent
+
     def _forecast(self, scene: Scene, ego: np.ndarray) -> tuple[dict[int, AgentForecast], str]:
         """The predictor's forecasts of the agents within ``forecast_range``, or the fallback predictor's and why.
 
         A predictor is another component: in a running episode its failure is a fault to survive,
-        whatever it raised. The fallback predictor's own failure is not caught.
+        whatever it raised. The fallback predictor's own failure is not caught. Both get the same
+        scene (``_conditioned``: with the ego's intended positions).
         """
         config = self.config
         distance = np.linalg.norm(scene.history[:, -1, :2] - ego[:2], axis=1)

@@ -262,13 +262,14 @@ def _drive_cell_of(args: argparse.Namespace):
 
 
 def planner_config_of(args: argparse.Namespace):
-    """The PlannerConfig of a drive: ``--planner-config FILE`` (default: the defaults), then ``--max-branches`` and
-    ``--risk``, then every ``--set path.to.field=value`` in order."""
+    """The PlannerConfig of a drive: ``--planner-config FILE`` (default: the defaults), then ``--max-branches``,
+    ``--risk`` and ``--unconditioned``, then every ``--set path.to.field=value`` in order."""
     from planner import PlannerConfig
 
     config = PlannerConfig.from_toml(args.planner_config) if args.planner_config else PlannerConfig()
     shorthands = [f"max_branches={args.max_branches}"] if getattr(args, "max_branches", None) is not None else []
     shorthands += [f"tree.risk={args.risk}"] if getattr(args, "risk", None) is not None else []
+    shorthands += ["condition_forecasts=false"] if getattr(args, "unconditioned", False) else []
     return config.with_overrides([*shorthands, *(args.set or [])])
 
 
@@ -489,6 +490,9 @@ def _add_drive(add_command) -> None:
     _planner_arguments(drive)
     drive.add_argument("--max-branches", type=int, help="the MPC's scenario tree: at most this many branches (1: one plan); as --set max_branches=N")
     drive.add_argument("--risk", type=float, help="the tree's CVaR level in [0, 1) (0: expected cost over the branches); as --set tree.risk=X")
+    drive.add_argument("--unconditioned", action="store_true",
+                       help="forecast without the ego's shifted last plan (Scene.ego_plan), to compare with the conditioned default; "
+                            "as --set condition_forecasts=false")
     drive.add_argument("--quiet", action="store_true", help="no progress bar")
     faults = drive.add_argument_group("faults", "injected into what the planner receives (the simulator is untouched); seeded per episode")
     faults.add_argument("--position-noise", type=float, default=0.0, help="sigma of the other agents' observed positions [m]")

@@ -246,6 +246,7 @@ class _Episode:
             **{k: v for k, v in asdict(self.task).items() if k != "planner"},
             "max_branches": self.planner_config.max_branches,
             "risk": self.planner_config.tree.risk,
+            "condition_forecasts": self.planner_config.condition_forecasts,
             "steps": recorder.step,
             "collision": end.crashed,
             "collision_at_fault": at_fault,

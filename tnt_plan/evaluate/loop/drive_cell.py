@@ -42,7 +42,9 @@ def weights_digest(predictor: str | None, weights: str | Path | None) -> str | N
 
 def recorded_planner_config(report: dict) -> dict:
     """The PlannerConfig a drive report was driven with, as a dict. Reports from before the config was recorded
-    (issue 33) name only their tree; the rest was the defaults of their time, taken as today's."""
+    (issue 33) name only their tree; the rest was the defaults of their time, taken as today's. One from before
+    ``condition_forecasts`` reads as conditioned (the default): its predictors ignored ``Scene.ego_plan``, so they
+    drove as they would now given it, and a default drive extends it while an ``--unconditioned`` one is refused."""
     from planner import PlannerConfig, TreeSettings
 
     if "planner_config" in report:
@@ -174,7 +176,8 @@ def drive_cell(
         "machine": machine_summary(),
         "scenario": cell.scenario, "policy": cell.policy, "predictor": cell.predictor, "weights": cell.weights,
         "weights_sha256": digest, "faults": cell.faults.to_dict(),
-        "tracker": cell.tracker, "max_branches": cell.planner["max_branches"], "risk": cell.planner["tree"]["risk"], "planner_config": cell.planner,
+        "tracker": cell.tracker, "max_branches": cell.planner["max_branches"], "risk": cell.planner["tree"]["risk"],
+        "condition_forecasts": cell.planner["condition_forecasts"], "planner_config": cell.planner,
         "aggregate": aggregate(results), "episodes": results,
     }  # fmt: skip
     if out:
