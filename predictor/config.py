@@ -83,6 +83,11 @@ class TNTConfig:
     # The stage-1 mass a branch needs to be covered. 0.05 (chosen on the validation seeds among 0.02-0.2,
     # docs/results/branch_sweep_val.json): a way out that stage 1 gives one chance in twenty is one a planner must see.
     branch_mass: float = 0.05
+    # m/s^2, or None: where no mode travels about as little as braking at this deceleration from the agent's speed, the
+    # best-scored trajectory that does replaces the lowest-scored mode that is not its branch's only one (selection.py,
+    # A slow mode). Branch coverage spreads the modes over roads, not speeds, and most junction misses were cars
+    # slower than every mode: braking for others.
+    slow_deceleration: float | None = None
     # T: the K mode probabilities are p^(1/T), renormalised (temperature scaling, Guo et al. 2017), in every road context
     # where context_temperatures is None; ``tnt-plan calibrate`` sets it to the pooled validation optimum of the Brier
     # score (reported, and unused once the contexts have their own). 1: the scores as trained (over-confident but on the
@@ -132,6 +137,8 @@ class TNTConfig:
             raise ValueError(f"selection must be 'branch' or 'nms', got {self.selection!r}")
         if not 0.0 < self.branch_mass <= 1.0:
             raise ValueError(f"branch_mass must be in (0, 1], got {self.branch_mass}")
+        if self.slow_deceleration is not None and (not np.isfinite(self.slow_deceleration) or self.slow_deceleration <= 0):
+            raise ValueError(f"slow_deceleration must be positive and finite, or None, got {self.slow_deceleration}")
         if not np.isfinite(self.mode_temperature) or self.mode_temperature <= 0:
             raise ValueError(f"mode_temperature must be positive and finite, got {self.mode_temperature}")
         if self.context_temperatures is not None:

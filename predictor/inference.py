@@ -10,7 +10,7 @@ import torch
 from predictor.config import TNTConfig
 from predictor.models.tnt_net import TNTNet
 from predictor.branches import road_context
-from predictor.selection import cover_branches, select_trajectories
+from predictor.selection import cover_branches, keep_slow_mode, select_trajectories, target_branches
 
 
 @dataclass
@@ -112,6 +112,10 @@ def infer(net: TNTNet, batch: dict[str, torch.Tensor], config: TNTConfig, sessio
     context = road_context(paths, candidate_mask)
     if config.selection == "branch":
         selected = cover_branches(selected, ranked, outputs["target_candidates"], candidate_mask, candidate_probabilities, paths, config.branch_mass)
+    if config.slow_deceleration is not None:
+        labels = target_branches(ranked, outputs["target_candidates"], candidate_mask, candidate_probabilities, paths, config.branch_mass)
+        speeds = batch["speeds"].numpy().astype(float)
+        selected = keep_slow_mode(selected, ranked, trajectories, speeds, labels, config.slow_deceleration, config.horizon)
     return Inference(
         temperature=mode_temperatures(config, context),
         context=context,

@@ -8,6 +8,12 @@ best-scored trajectory in place of the lowest-scored mode of a branch that has t
 branches already, its selection stands. A trajectory's branch is that of the lane candidate its target came from
 (stage 1 adds an offset to the candidate, and stage 2 regresses the trajectory to that target); a target on a road
 that several branches share has none, and such a mode is never replaced.
+
+**A slow mode** (``TNTConfig.slow_deceleration``). NMS and branch coverage spread the modes over roads, not over
+speeds: a car that brakes for a crossing one, or stops at the entry, lies behind all six. So where no mode travels
+about as little as braking at that deceleration from the agent's speed would (within ``SLOW_MARGIN``), the
+best-scored trajectory that does, on the likeliest mode's branch where one does, takes the place of the
+lowest-scored mode that is not its branch's only one.
 """
 
 from __future__ import annotations
@@ -56,6 +62,65 @@ def select_trajectories(trajectories: np.ndarray, scores: np.ndarray, k: int, th
         near = np.add(dx, dy, out=dx).max(axis=0) <= threshold
         candidates &= ~chosen & ~(survivor[:, None] & near)
     return selected
+
+
+SLOW_MARGIN = 3.0  # m: NMS's 3 m (nms_threshold 9 m^2); a mode this close to the braking travel already covers it
+
+
+def braking_travel(speeds: np.ndarray, deceleration: float, horizon: float) -> np.ndarray:
+    """(S,) metres covered in ``horizon`` braking at ``deceleration`` from ``speeds`` (S,), to a stop at the most."""
+    speeds = np.asarray(speeds, dtype=float)
+    stop = speeds / deceleration
+    t = np.minimum(stop, horizon)
+    return speeds * t - 0.5 * deceleration * t * t
+
+
+def travel(trajectories: np.ndarray) -> np.ndarray:
+    """(..., ) the path length of trajectories (..., T, 2) that start from the origin (the agent frame)."""
+    steps = np.diff(trajectories, axis=-2, prepend=np.zeros_like(trajectories[..., :1, :]))
+    return np.sqrt((steps * steps).sum(axis=-1)).sum(axis=-1)
+
+
+def keep_slow_mode(selected: np.ndarray, scores: np.ndarray, trajectories: np.ndarray, speeds: np.ndarray, labels: np.ndarray,
+                   deceleration: float, horizon: float) -> np.ndarray:  # fmt: skip
+    """``selected`` with a mode that travels as little as braking at ``deceleration`` would (module docstring).
+
+    :param selected: (S, K) best first; :param scores: (S, M), -inf on padding; :param trajectories: (S, M, T, 2) agent frame
+    :param speeds: (S,) m/s now; :param labels: (S, M) each trajectory's branch (``target_branches``)
+    :return: (S, K), best first
+    """
+    selected = selected.copy()
+    distance = travel(trajectories)
+    goal = braking_travel(speeds, deceleration, horizon)
+    rows = np.arange(len(selected))
+    covered = (distance[rows[:, None], selected] <= goal[:, None] + SLOW_MARGIN).any(axis=1)
+    for s in np.flatnonzero(~covered):
+        slow = np.isfinite(scores[s]) & (np.abs(distance[s] - goal[s]) <= SLOW_MARGIN)
+        slow[selected[s]] = False
+        same = slow & (labels[s] == labels[s, selected[s, 0]])
+        pool = same if same.any() else slow
+        kept = labels[s, selected[s]]
+        victims = np.flatnonzero((kept[:, None] == kept[None, :]).sum(axis=1) >= 2)
+        victims = victims[victims > 0]  # never the likeliest
+        if not pool.any() or not len(victims):
+            continue
+        victim = victims[np.argmin(scores[s][selected[s][victims]])]
+        selected[s, victim] = int(np.argmax(np.where(pool, scores[s], -np.inf)))
+        selected[s] = selected[s][np.argsort(-scores[s][selected[s]], kind="stable")]
+    return selected
+
+
+def target_branches(scores: np.ndarray, target_candidates: np.ndarray, candidate_mask: np.ndarray, candidate_probabilities: np.ndarray,
+                    candidate_paths: np.ndarray, mass: float) -> np.ndarray:  # fmt: skip
+    """(S, M) the branch of each trajectory's target (``NO_BRANCH`` on a shared road, with no fork, or on padding);
+    the parameters are ``cover_branches``'."""
+    labels = np.full(scores.shape, NO_BRANCH, dtype=np.int64)
+    forks = candidate_mask & past_a_fork(candidate_paths)
+    for s in np.flatnonzero(forks.any(axis=1)):
+        branch, _ = branches(candidate_paths[s], np.where(candidate_mask[s], candidate_probabilities[s], 0.0), mass)
+        index = np.minimum(target_candidates[s], len(branch) - 1)
+        labels[s] = np.where(np.isfinite(scores[s]), branch[index], NO_BRANCH)
+    return labels
 
 
 def cover_branches(

@@ -117,3 +117,40 @@ def test_a_straight_road_selects_as_plain_nms(highway_scene):
     for agent in theirs:
         np.testing.assert_array_equal(ours[agent].trajectories, theirs[agent].trajectories)
         np.testing.assert_array_equal(ours[agent].probabilities, theirs[agent].probabilities)
+
+
+def straight_modes(travels):
+    """(1, M, 30, 2) trajectories along x at constant speed covering ``travels`` metres in 3 s."""
+    t = np.arange(1, 31) / 30
+    return np.array([[np.stack([d * t, np.zeros(30)], axis=1) for d in travels]])
+
+
+def test_braking_travel_stops_at_zero_speed():
+    from predictor.selection import braking_travel
+
+    assert np.allclose(braking_travel(np.array([10.0, 3.0, 0.0]), 3.0, 3.0), [30 - 13.5, 1.5, 0.0])
+
+
+def test_a_slow_mode_replaces_the_lowest_scored_duplicate_where_no_mode_brakes():
+    from predictor.selection import keep_slow_mode
+
+    travels = [30, 27, 24, 21, 20, 18, 17, 12]  # agent at 10 m/s: braking at 3 m/s^2 covers 16.5 m
+    scores = np.array([[0.3, 0.2, 0.15, 0.1, 0.09, 0.08, 0.05, 0.03]])
+    labels = np.full((1, 8), NO_BRANCH)
+    selected = np.array([[0, 1, 2, 3, 4]])  # every mode travels 20 m or more
+    out = keep_slow_mode(selected, scores, straight_modes(travels), np.array([10.0]), labels, 3.0, 3.0)
+    # the best-scored trajectory within 3 m of 16.5 m (18 m, index 5) replaces the lowest-scored mode (index 4)
+    assert out[0].tolist() == [0, 1, 2, 3, 5]
+    covered = np.array([[0, 1, 2, 3, 7]])  # 12 m: slower than braking at 3 m/s^2 already
+    assert np.array_equal(keep_slow_mode(covered, scores, straight_modes(travels), np.array([10.0]), labels, 3.0, 3.0), covered)
+
+
+def test_a_slow_mode_never_takes_a_branchs_only_mode():
+    from predictor.selection import keep_slow_mode
+
+    travels = [30, 27, 24, 21, 18, 15]
+    scores = np.array([[0.4, 0.2, 0.15, 0.1, 0.1, 0.05]])
+    labels = np.array([[1, 2, 3, 4, 1, 5]])  # every kept mode is alone on its branch
+    selected = np.array([[0, 1, 2, 3]])
+    out = keep_slow_mode(selected, scores, straight_modes(travels), np.array([10.0]), labels, 3.0, 3.0)
+    assert np.array_equal(out, selected)

@@ -191,7 +191,7 @@ class Scene:
 
     **Intent.** ``ego_plan`` is optional: the (T, 2) x, y the ego intends to be at, one row per
     ``dt`` from the next step on (``ego_plan[0]`` is at ``time + dt``). The planner fills it from its
-    last plan, shifted to now, and the scenario tree from each branch's plan; a predictor that reads
+    last plan (after a scenario tree, its most cautious branch), shifted to now; a predictor that reads
     it (TNT trained with ``TNTConfig.conditioned``) forecasts the others given what the ego will do,
     one that does not (constant velocity) ignores it. None: the ego's intent is unknown.
     """
