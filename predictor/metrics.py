@@ -72,6 +72,34 @@ def mode_frame_errors(modes: np.ndarray, truth: np.ndarray) -> np.ndarray:
     return np.stack([along, across], axis=-1)
 
 
+def along_path_misses(predictions: np.ndarray, truth: np.ndarray, threshold: float = MISS_THRESHOLD) -> dict:
+    """Where the misses lie: among samples whose closest mode (by endpoint) ends more than ``threshold`` from the truth's
+    endpoint, how many have that endpoint error mostly along the mode's direction of travel (|along| > |across| in
+    ``mode_frame_errors`` at the last step: a speed error, not a wrong way), and of those how many have the truth behind
+    the mode (along < 0: the agent went slower than predicted).
+
+    :param predictions: (N, K, T, 2); :param truth: (N, T, 2)
+    :return: {"count", "misses", "along", "behind"} counts, "along_share" (along / misses) and "behind_share"
+        (behind / along), None where there is nothing to share
+    """
+    _, fde = displacement_errors(predictions, truth)
+    predictions = np.asarray(predictions, dtype=float)
+    closest = fde.argmin(axis=1) if len(fde) else np.zeros(0, dtype=int)
+    error = mode_frame_errors(predictions[np.arange(len(closest)), closest], truth)[:, -1] if len(fde) else np.zeros((0, 2))
+    miss = np.linalg.norm(error, axis=-1) > threshold
+    along = miss & (np.abs(error[:, 0]) > np.abs(error[:, 1]))
+    behind = along & (error[:, 0] < 0)
+    misses, along_count, behind_count = int(miss.sum()), int(along.sum()), int(behind.sum())
+    return {
+        "count": int(len(error)),
+        "misses": misses,
+        "along": along_count,
+        "behind": behind_count,
+        "along_share": along_count / misses if misses else None,
+        "behind_share": behind_count / along_count if along_count else None,
+    }
+
+
 def endpoint_nll(predictions: np.ndarray, probabilities: np.ndarray, truth: np.ndarray, std: np.ndarray | None = None) -> np.ndarray:
     """(N,) -log of the truth's endpoint density [log 1/m^2] under the mixture of the K modes: a Gaussian per mode at its
     endpoint, with sigma along and across it from ``std`` (N, K, T, 2) at the last step (floored at ``MIN_STD``), or

@@ -30,6 +30,14 @@ def test_live_view_scores_the_agents_near_the_ego_against_what_they_did():
     # Within 2 m is what the miss rate counts: the likeliest mode can hit no more often than some mode does.
     assert likeliest["hit_rate"] <= 1 - tnt6["miss_rate"] + 1e-9 and likeliest["hit_rate"] == pytest.approx(1 - tnt1["miss_rate"])
     assert "likeliest mode p" in format_report(report) and "Brier" in format_report(report)
+    # Where the misses lie (predictor.metrics.along_path_misses), for every predictor of the view.
+    along = entry["along_path"]
+    assert set(along) == {"tnt_k1", "tnt_k6", "constant_velocity", "constant_speed_lane"}
+    for name in along:
+        metrics = entry[name]["all"]
+        assert along[name]["count"] == entry["windows"] and along[name]["misses"] == round(metrics["miss_rate"] * entry["windows"])
+        assert along[name]["behind"] <= along[name]["along"] <= along[name]["misses"]
+    assert "misses along the closest mode's path" in format_report(report)
 
 
 def test_reliability_plot_of_live_reports(tmp_path):

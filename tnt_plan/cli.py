@@ -149,6 +149,10 @@ def _eval_pred(args: argparse.Namespace) -> int:
 
 
 def _eval_live(args: argparse.Namespace) -> int:
+    if args.conditioning:
+        return _eval_conditioning(args)
+    if args.predictors is not None:
+        raise ValueError("--predictors applies to --conditioning only")
     from predictor.tnt import TNT
     from tnt_plan.evaluate.prediction.open_loop import evaluate_live, format_report
 
@@ -158,6 +162,20 @@ def _eval_live(args: argparse.Namespace) -> int:
         forecast_range=args.forecast_range, progress=not args.quiet, default_traffic=args.traffic == "default",
     )  # fmt: skip
     print(format_report(report))
+    if args.json:
+        write_json(args.json, {"command": _command(), **report})
+    return 0
+
+
+def _eval_conditioning(args: argparse.Namespace) -> int:
+    from tnt_plan.evaluate.prediction.conditioning import conditioning_predictors, evaluate_conditioning, format_conditioning
+
+    predictors = conditioning_predictors((args.predictors or "tnt,cv").split(","), args.weights)
+    report = evaluate_conditioning(
+        predictors, args.scenario, args.episodes, args.seed, ranges=_traffic_ranges(args), every=args.every,
+        forecast_range=args.forecast_range, progress=not args.quiet, default_traffic=args.traffic == "default",
+    )  # fmt: skip
+    print(format_conditioning(report))
     if args.json:
         write_json(args.json, {"command": _command(), **report})
     return 0
@@ -458,6 +476,12 @@ def _add_eval_live(add_command) -> None:
         help="drawn: traffic drawn as generate draws it (default); default: highway-env's own config and drivers",
     )  # fmt: skip
     live.add_argument("--weights", type=Path, help="weights file (default: the shipped weights)")
+    live.add_argument(
+        "--conditioning", action="store_true",
+        help="score the same scenes unconditioned, conditioned on the ego's actual future (Scene.ego_plan), and, at junction "
+             "entries (intersection, roundabout), on a forked counterfactual where the ego stops before the entry",
+    )  # fmt: skip
+    live.add_argument("--predictors", help="with --conditioning: predictors to score, of tnt,cv (default: both)")
     live.add_argument("--json", type=Path, help="write the full report here")
     live.add_argument("--quiet", action="store_true", help="no progress bar")
     live.set_defaults(run=_eval_live)

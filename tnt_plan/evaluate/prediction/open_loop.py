@@ -20,7 +20,7 @@ from tqdm import tqdm
 
 from predictor.config import TNTConfig
 from predictor.data import noisy_windows, windows_training_set
-from predictor.metrics import calibration_samples, calibration_summary, pool_calibration, prediction_metrics, summarize
+from predictor.metrics import along_path_misses, calibration_samples, calibration_summary, pool_calibration, prediction_metrics, summarize
 from predictor.train import run_inference
 from predictor.tnt import TNT
 from tnt_plan.engines import run_jobs
@@ -280,6 +280,13 @@ def evaluate_live(
         "constant_velocity": _metrics(stacked["constant_velocity"], truth, 1, subset),
         "constant_speed_lane": _metrics(stacked["constant_speed_lane"], truth, 1, subset),
         "calibration": calibration_summary(forecast_calibration(predictions["tnt"], truth)),
+        # where the misses lie: along the closest mode's path (a speed error) or across it, and behind it or ahead
+        "along_path": {
+            "tnt_k1": along_path_misses(stacked["tnt"][:, :1], truth),
+            f"tnt_k{k}": along_path_misses(stacked["tnt"][:, :k], truth),
+            "constant_velocity": along_path_misses(stacked["constant_velocity"], truth),
+            "constant_speed_lane": along_path_misses(stacked["constant_speed_lane"], truth),
+        },
     }
     view = {"episodes": episodes, "seed": seed, "ranges": ranges, "every": every, "forecast_range": forecast_range,
             "traffic": "default" if default_traffic else "drawn"}  # fmt: skip
@@ -304,6 +311,20 @@ def calibration_line(calibration: dict) -> str:
     )
 
 
+def along_path_line(along_path: dict) -> str:
+    """The along-path miss shares of a live report's predictors, one line."""
+    names = {"tnt_k1": "TNT K=1", "constant_velocity": "CV", "constant_speed_lane": "lane"}
+
+    def cell(name: str, entry: dict) -> str:
+        label = names.get(name, name.replace("tnt_k", "TNT K="))
+        if not entry["misses"]:
+            return f"{label} no misses"
+        behind = f" ({100 * entry['behind_share']:.0f} % behind)" if entry["behind_share"] is not None else ""
+        return f"{label} {100 * entry['along_share']:.0f} % of {entry['misses']}{behind}"
+
+    return "  misses along the closest mode's path (behind it: slower than predicted): " + ", ".join(cell(n, e) for n, e in along_path.items())
+
+
 def format_report(report: dict) -> str:
     """The report as text tables."""
     k, m = report["num_modes"], report["num_targets"]
@@ -326,6 +347,8 @@ def format_report(report: dict) -> str:
         lines.append(row("const. speed on lane", result["constant_speed_lane"]))
         if "calibration" in result:
             lines.append(calibration_line(result["calibration"]))
+        if "along_path" in result:  # the live view's; reports from before it lack it
+            lines.append(along_path_line(result["along_path"]))
         if "breakdown" not in result:  # the live view has none
             continue
         b = result["breakdown"]

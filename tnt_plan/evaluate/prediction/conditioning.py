@@ -1,0 +1,631 @@
+"""Open-loop scores of forecasts conditioned on the ego's plan (``Scene.ego_plan``), on live scenes.
+
+The scenes are those of the live view (``open_loop.live_forecasts``): recorded by ``SceneRecorder`` in episodes with
+highway-env's IDM ego, every agent within ``forecast_range`` of the ego scored. The same scenes are forecast three ways:
+
+- **unconditioned**: the scene as recorded (``ego_plan`` None), scored against what the agents did;
+- **actual future**: ``ego_plan`` = the ego's true next T positions (``recorder.future(EGO_ID, step, T)``), against the
+  same truth. The scenes are kept and forecast after the episode, once the ego's future is known;
+- **counterfactual** (intersection, roundabout): at the scored instants where the real ego enters the junction within
+  T steps, the simulation is forked there (``fork``: a deep copy of the env, whose RNG is copied with it, so that a fork
+  driven as the real env was reproduces its future: ``replay_error``), the ego is made to stop before the entry instead
+  (``StopBeforeEntry``), T steps are simulated, and the other agents' futures in the fork are the truth and the ego's
+  positions the plan. Scored are the forecast conditioned on that plan and the unconditioned forecast, both against the
+  counterfactual truth; and both again on the agents whose true future the counterfactual moved (endpoint more than
+  ``changed_threshold`` from the real one): where conditioning can matter at all.
+
+**The junction and its entry.** A junction lane is, at the intersection, a lane leaving an inner node (``ir*`` to
+``il*``: the turns and the straight through the crossing); at the roundabout, a lane of the ring (both its nodes among
+``RING_NODES``). The ego enters the junction within T steps of an instant if its lane (``vehicle.lane_index``, recorded
+after every step) is not a junction lane then and is one at some step of the next T. The lane it was on at the step
+before that is the approach lane, and the entry is the approach lane's end (``lane.position(lane.length, 0)``: where
+it meets the junction, the stop line of the intersection, the yield line of the ring).
+
+**How the ego stops.** The fork's ego keeps highway-env's IDM steering (lane following, its route) and its IDM
+acceleration is overridden every simulation step by -b, b = v^2 / (2 d) with d the distance along its lanes from its
+centre to the stop point (``stop_margin`` before the entry, plus half its length: its front stops ``stop_margin``
+short), recomputed every step (so constant in continuous time, corrected for the Euler step), floored at
+``min_deceleration`` and capped at ``max_deceleration``, never more than brings it to rest within the step (no
+reversing), and never less braking than IDM itself asks for (its leader). An instant where even the cap cannot keep
+the ego's front out of the junction (v^2 / (2 cap) beyond it) gives no counterfactual (``skipped_cannot_stop``).
+
+The machinery is generic over predictors: anything with ``predict(scene, agent_ids) -> {id: AgentForecast}``; one that
+ignores ``ego_plan`` (constant velocity) gives the same forecast in every condition.
+"""
+
+from __future__ import annotations
+
+import copy
+from dataclasses import asdict, dataclass, field, replace
+
+import numpy as np
+from tqdm import tqdm
+
+from predictor.metrics import MISS_THRESHOLD, along_path_misses, calibration_samples, calibration_summary, prediction_metrics
+from tnt_plan.forecast import AgentForecast
+from tnt_plan.highway import DT, EGO_ID, SceneRecorder
+from tnt_plan.highway.datagen import start_episode
+from tnt_plan.scene import FUTURE_STEPS, Scene
+
+NUM_MODES = 6  # minFDE_6 and brier-minFDE_6, Argoverse 2's K
+RING_NODES = frozenset(("se", "ex", "ee", "nx", "ne", "wx", "we", "sx"))  # highway-env's roundabout ring
+JUNCTION_SCENARIOS = ("intersection", "roundabout")
+CONDITIONS = ("unconditioned", "actual_future", "counterfactual", "counterfactual_unconditioned")
+SKIPS = ("cannot_stop", "no_route")  # why a junction instant gave no counterfactual
+
+
+@dataclass(frozen=True)
+class CounterfactualSettings:
+    """How the counterfactual ego stops before the junction, and what counts as a future it changed.
+
+    :param stop_margin: m between the ego's front and the entry where it stops: a couple of metres, as a driver stops
+        short of a stop line
+    :param min_deceleration: m/s^2, the least braking: an ego far from the entry and slow still visibly stops within
+        the horizon rather than creeping to the line over 3 s
+    :param max_deceleration: m/s^2, the most braking: highway-env's own drivers' (``IDMVehicle.ACC_MAX``) and the
+        ego's action range (``EGO_ACCELERATION_RANGE``)
+    :param changed_threshold: m; an agent whose counterfactual endpoint lies further than this from its real one
+        reacted to the ego's stop
+    :param replay: also drive a second fork unchanged and measure how far it strays from the recorded futures
+        (``replay_error``: 0 when the fork is faithful)
+    """
+
+    stop_margin: float = 2.0
+    min_deceleration: float = 1.0
+    max_deceleration: float = 6.0
+    changed_threshold: float = 1.0
+    replay: bool = True
+
+    def __post_init__(self) -> None:
+        for name in ("stop_margin", "min_deceleration", "max_deceleration", "changed_threshold"):
+            value = getattr(self, name)
+            if not np.isfinite(value) or value < 0:
+                raise ValueError(f"{name} must be non-negative and finite, got {value}")
+        if self.min_deceleration > self.max_deceleration or self.max_deceleration <= 0:
+            raise ValueError(f"need 0 < min_deceleration <= max_deceleration, got {self.min_deceleration} and {self.max_deceleration}")
+
+
+def is_junction_lane(scenario: str, lane_index: tuple) -> bool:
+    """Whether ``lane_index`` (highway-env's (from, to, i)) lies in the scenario's junction: the intersection's
+    crossing (from an inner node ``ir*``), the roundabout's ring; no lane of any other scenario."""
+    start, end = lane_index[0], lane_index[1]
+    if scenario == "intersection":
+        return start.startswith("ir")
+    if scenario == "roundabout":
+        return start in RING_NODES and end in RING_NODES
+    return False
+
+
+def junction_entry(scenario: str, lanes: list[tuple], step: int, horizon: int) -> tuple[tuple, int] | None:
+    """Whether the ego, off the junction at ``step``, enters it within ``horizon`` steps.
+
+    :param lanes: the ego's lane index at every recorded step
+    :return: (the approach lane: the ego's lane at the step before it first is on a junction lane, steps until then), or None
+    """
+    if step >= len(lanes) or is_junction_lane(scenario, lanes[step]):
+        return None
+    for k in range(1, horizon + 1):
+        if step + k >= len(lanes):
+            return None
+        if is_junction_lane(scenario, lanes[step + k]):
+            return lanes[step + k - 1], k
+    return None
+
+
+def approach_chain(network, lane_index: tuple, approach: tuple) -> list[tuple]:
+    """The lanes from ``lane_index`` to ``approach`` along the road network (both included)."""
+    if lane_index == approach:
+        return [lane_index]
+    if lane_index[1] == approach[0]:
+        return [lane_index, approach]
+    path = network.shortest_path(lane_index[1], approach[0])
+    if not path:
+        raise ValueError(f"no road from lane {lane_index} to the approach lane {approach}")
+    return [lane_index, *[(a, b, 0) for a, b in zip(path[:-1], path[1:])], approach]
+
+
+def distance_to_entry(network, chain: list[tuple], position: np.ndarray) -> float:
+    """Metres along ``chain``'s lanes from ``position`` to the end of its last lane (the entry); negative past it.
+    The lane ``position`` is on is the chain's lane nearest it (``AbstractLane.distance``)."""
+    lanes = [network.get_lane(index) for index in chain]
+    nearest = int(np.argmin([lane.distance(position) for lane in lanes]))
+    s = lanes[nearest].local_coordinates(position)[0]
+    return float(lanes[nearest].length - s + sum(lane.length for lane in lanes[nearest + 1 :]))
+
+
+class StopBeforeEntry:
+    """Make a highway-env IDM vehicle stop before a junction entry: installed as its ``act``, it calls IDM's own (for
+    the steering and IDM's acceleration) and then brakes at b = v^2 / (2 d) to the stop point (module docstring).
+
+    :param vehicle: the (forked) ego; :param chain: ``approach_chain`` from its lane to the approach lane
+    :param frequency: the simulation frequency [Hz], for the no-reversing bound
+    """
+
+    def __init__(self, vehicle, chain: list[tuple], settings: CounterfactualSettings, frequency: float):
+        self.vehicle, self.chain, self.settings, self.dt = vehicle, chain, settings, 1.0 / frequency
+        self.network = vehicle.road.network
+        self.offset = settings.stop_margin + vehicle.LENGTH / 2  # the centre's stop point, before the entry
+        self.act = type(vehicle).act  # IDM's own
+        self.decelerations: list[float] = []
+
+    def to_stop(self) -> float:
+        """m from the ego's centre to its stop point along its lanes."""
+        return distance_to_entry(self.network, self.chain, self.vehicle.position) - self.offset
+
+    def deceleration(self) -> float:
+        """b [m/s^2] now, before the cap on reversing."""
+        v, d = max(self.vehicle.speed, 0.0), self.to_stop()
+        wanted = v * v / (2.0 * d) if d > 1e-6 else np.inf
+        return float(np.clip(wanted, self.settings.min_deceleration, self.settings.max_deceleration))
+
+    def __call__(self, action=None) -> None:
+        vehicle = self.vehicle
+        self.act(vehicle, action)
+        if vehicle.crashed:
+            return
+        b = min(self.deceleration(), max(vehicle.speed, 0.0) / self.dt)  # at rest within the step at most
+        vehicle.action["acceleration"] = float(min(vehicle.action["acceleration"], -b))
+        self.decelerations.append(b)
+
+    def install(self) -> StopBeforeEntry:
+        self.vehicle.act = self  # road.act() and the action type call vehicle.act()
+        return self
+
+
+def fork(env, vehicles: dict[int, object]) -> tuple[object, dict[int, object]]:
+    """A copy of ``env`` to simulate on (its highway-env env: gymnasium's wrappers only check the calls), and its copies
+    of ``vehicles`` ({agent id: vehicle of env}).
+
+    One ``copy.deepcopy`` of both, so the copies keep their identities and links (each vehicle's road, the env's and
+    the road's RNG, the ego); the road network, static, is shared, as the oracle shares it."""
+    base = env.unwrapped
+    network = base.road.network
+    ids = list(vehicles)
+    copied_env, copied = copy.deepcopy((base, [vehicles[a] for a in ids]), memo={id(network): network})
+    return copied_env, dict(zip(ids, copied))
+
+
+def simulate(env, vehicles: dict[int, object], steps: int) -> dict[int, np.ndarray]:
+    """Step ``env`` ``steps`` times (the ego is IDM-driven: the action is ignored) and return each vehicle's (steps, 2)
+    positions, NaN at the steps where it was no longer on the road."""
+    paths = {a: np.full((steps, 2), np.nan) for a in vehicles}
+    action = np.zeros(2, dtype=np.float32)
+    for t in range(steps):
+        env.step(action)
+        present = {id(v) for v in env.unwrapped.road.vehicles}
+        for agent, vehicle in vehicles.items():
+            if id(vehicle) in present:
+                paths[agent][t] = vehicle.position
+    return paths
+
+
+@dataclass
+class Counterfactual:
+    """The forked future of one scored instant where the real ego entered the junction.
+
+    :param step: the instant; :param entry_in: steps until the real ego was first on a junction lane
+    :param approach: the lane it entered from; :param entry: (2,) the approach lane's end
+    :param to_stop: m from the ego's centre to its stop point at the fork; :param deceleration: b there [m/s^2]
+    :param ego: (T, 2) the counterfactual ego's positions (the plan); :param agents: {agent: (T, 2)} the others'
+        counterfactual futures, NaN where one left the road
+    :param short_of_entry: m from the ego's front to the entry at the horizon's end, along its lanes (negative: it entered)
+    :param replay_error: m, the unchanged fork's largest deviation from the recorded futures (None: not replayed)
+    """
+
+    step: int
+    entry_in: int
+    approach: tuple
+    entry: np.ndarray
+    to_stop: float
+    deceleration: float
+    ego: np.ndarray
+    agents: dict[int, np.ndarray]
+    short_of_entry: float
+    replay_error: float | None = None
+
+
+@dataclass
+class EpisodeRecord:
+    """One recorded episode: the recorder, the scored instants (step, scene, agents near the ego), the ego's lane at
+    every step, the counterfactuals, and how many junction instants gave none, by reason (``SKIPS``: the ego could not
+    stop before the entry; no road from the ego's lane to the approach lane)."""
+
+    recorder: SceneRecorder
+    instants: list[tuple[int, Scene, list[int]]]
+    ego_lanes: list[tuple]
+    counterfactuals: dict[int, Counterfactual] = field(default_factory=dict)
+    skipped: dict[str, int] = field(default_factory=lambda: dict.fromkeys(SKIPS, 0))
+
+
+def counterfactual_stop(scenario: str, copy_env, copies: dict[int, object], lanes: list[tuple], step: int, horizon: int,
+                        settings: CounterfactualSettings) -> Counterfactual | str | None:  # fmt: skip
+    """Drive a fork (``fork``) of the instant ``step`` with its ego stopping before the junction it really entered.
+
+    :param lanes: the real ego's lane at every recorded step (``junction_entry``)
+    :return: the counterfactual; None if the real ego did not enter the junction within ``horizon`` steps; else why
+        there is none (``SKIPS``): "cannot_stop" if its front would cross the entry even at ``max_deceleration``,
+        "no_route" if no road leads from the lane it is on to the approach lane (highway-env's closest lane, near a node)
+    """
+    entry = junction_entry(scenario, lanes, step, horizon)
+    if entry is None:
+        return None
+    approach, entry_in = entry
+    ego = copies[EGO_ID]
+    network = ego.road.network
+    try:
+        chain = approach_chain(network, tuple(ego.lane_index), tuple(approach))
+    except ValueError:
+        return "no_route"
+    frequency = float(copy_env.unwrapped.config["simulation_frequency"])
+    stopper = StopBeforeEntry(ego, chain, settings, frequency)
+    front_to_entry = distance_to_entry(network, chain, ego.position) - ego.LENGTH / 2
+    if max(ego.speed, 0.0) ** 2 / (2 * settings.max_deceleration) > front_to_entry:
+        return "cannot_stop"
+    to_stop, deceleration = stopper.to_stop(), stopper.deceleration()
+    stopper.install()
+    paths = simulate(copy_env, copies, horizon)
+    approach_lane = network.get_lane(approach)
+    plan = paths.pop(EGO_ID)
+    return Counterfactual(
+        step=step, entry_in=entry_in, approach=tuple(approach), entry=np.asarray(approach_lane.position(approach_lane.length, 0.0)),
+        to_stop=to_stop, deceleration=deceleration, ego=plan, agents=paths,
+        short_of_entry=distance_to_entry(network, chain, plan[-1]) - ego.LENGTH / 2,
+    )  # fmt: skip
+
+
+def replay_error(replayed: dict[int, np.ndarray], recorder: SceneRecorder, step: int) -> float | None:
+    """The largest distance [m] between a fork's unchanged futures and the recorded ones, over the agents and steps both
+    have (None: none)."""
+    worst = None
+    for agent, path in replayed.items():
+        horizon = min(len(path), recorder.step - step)
+        if horizon < 1:
+            continue
+        _, states, valid, _ = recorder.tracks([agent], step + 1, step + 1 + horizon)
+        both = valid[0] & np.isfinite(path[:horizon]).all(axis=1)
+        missing = valid[0] != np.isfinite(path[:horizon]).all(axis=1)
+        if missing.any():
+            return float("inf")  # one left the road in one future and not in the other
+        if both.any():
+            error = float(np.linalg.norm(path[:horizon][both] - states[0, both, :2], axis=1).max())
+            worst = error if worst is None else max(worst, error)
+    return worst
+
+
+def record_episode(
+    scenario: str, seed: int, episode: int, ranges: dict | None = None, every: int = 10, forecast_range: float = 60.0,
+    default_traffic: bool = False, horizon: int = FUTURE_STEPS, settings: CounterfactualSettings | None = None,
+    duration: float | None = None,
+) -> EpisodeRecord:  # fmt: skip
+    """One IDM-ego episode as the live view drives it (``open_loop._live_episode``), keeping the scored scenes, and, in
+    a junction scenario, forking the env at every scored instant off the junction; after the episode, each fork whose
+    instant the real ego entered the junction within ``horizon`` steps is driven with the ego stopping before the entry
+    (module docstring), the others discarded.
+
+    :param duration: seconds to simulate (default the scenario's ``data_duration``, as the live view)
+    """
+    settings = CounterfactualSettings() if settings is None else settings
+    env, traffic = start_episode(scenario, seed, episode, duration=duration, ranges=ranges, default=default_traffic)
+    recorder = SceneRecorder()  # the planner's own recorder and defaults
+    recorder.reset(env)
+    steps = int(round(traffic["duration"] / DT))
+    junction = scenario in JUNCTION_SCENARIOS
+    lanes = [tuple(env.unwrapped.vehicle.lane_index)]
+    record = EpisodeRecord(recorder, [], lanes)
+    forks = {}  # step -> (env copy, {agent: vehicle copy}), and a second copy to replay unchanged
+    for step in range(steps):
+        if step % every == 0:
+            scene = recorder.scene()
+            ego = scene.current(EGO_ID)[:2]
+            near = [int(a) for a in scene.agent_ids if a != EGO_ID and np.linalg.norm(scene.current(a)[:2] - ego) <= forecast_range]
+            if near:
+                record.instants.append((recorder.step, scene, near))
+                if junction and not is_junction_lane(scenario, lanes[-1]):
+                    vehicles = {a: recorder.vehicle(a) for a in [EGO_ID, *near]}
+                    forks[recorder.step] = [fork(env, vehicles) for _ in range(2 if settings.replay else 1)]
+        env.step(np.zeros(2, dtype=np.float32))  # the IDM ego ignores the action
+        recorder.record(env)
+        lanes.append(tuple(env.unwrapped.vehicle.lane_index))
+        if env.unwrapped.vehicle.crashed:
+            break
+    env.close()
+    for step, copies in forks.items():
+        result = counterfactual_stop(scenario, *copies[0], lanes, step, horizon, settings)
+        if isinstance(result, str):
+            record.skipped[result] += 1
+        elif result is not None:
+            if settings.replay:
+                replayed = simulate(*copies[1], horizon)
+                result.replay_error = replay_error(replayed, recorder, step)
+            record.counterfactuals[step] = result
+    return record
+
+
+@dataclass
+class Samples:
+    """One condition's scored samples: per predictor its forecasts, and the truths, plans and (episode, step, agent) keys."""
+
+    forecasts: dict[str, list[AgentForecast]]
+    truth: list[np.ndarray] = field(default_factory=list)
+    plans: list[np.ndarray | None] = field(default_factory=list)
+    keys: list[tuple[int, int, int]] = field(default_factory=list)
+
+    @classmethod
+    def empty(cls, names) -> Samples:
+        return cls({name: [] for name in names})
+
+    def add(self, key, truth, plan, forecasts: dict[str, AgentForecast]) -> None:
+        self.keys.append(key)
+        self.truth.append(truth)
+        self.plans.append(plan)
+        for name, forecast in forecasts.items():
+            self.forecasts[name].append(forecast)
+
+    def extend(self, other: Samples) -> None:
+        self.truth += other.truth
+        self.plans += other.plans
+        self.keys += other.keys
+        for name in self.forecasts:
+            self.forecasts[name] += other.forecasts[name]
+
+
+def _predict(predictors: dict, scene: Scene, agents: list[int], horizon: int) -> dict[str, dict[int, AgentForecast]]:
+    out = {}
+    for name, predictor in predictors.items():
+        forecasts = predictor.predict(scene, agents)
+        for agent in agents:
+            if forecasts[agent].horizon != horizon:
+                raise ValueError(f"predictor {name!r} forecast {forecasts[agent].horizon} steps, the evaluation's horizon is {horizon}")
+        out[name] = forecasts
+    return out
+
+
+def episode_samples(predictors: dict, record: EpisodeRecord, episode: int = 0, horizon: int = FUTURE_STEPS,
+                    changed_threshold: float = 1.0) -> tuple[dict[str, Samples], list[bool]]:  # fmt: skip
+    """Every condition's samples of one recorded episode (``CONDITIONS``), and per counterfactual sample whether its
+    agent's future changed (its real future known and its endpoint moved more than ``changed_threshold``).
+
+    The unconditioned and actual-future samples are the same agents of the same scenes: those whose own future and the
+    ego's are known; the two counterfactual conditions are the same agents too (those whose counterfactual future is).
+    """
+    names = list(predictors)
+    samples = {condition: Samples.empty(names) for condition in CONDITIONS}
+    changed = []
+    recorder = record.recorder
+    for step, scene, near in record.instants:
+        unconditioned = _predict(predictors, scene, near, horizon)
+        plan = recorder.future(EGO_ID, step, horizon)
+        if plan is not None:
+            actual = _predict(predictors, replace(scene, ego_plan=plan), near, horizon)
+            for agent in near:
+                future = recorder.future(agent, step, horizon)
+                if future is None:
+                    continue
+                key = (episode, step, agent)
+                samples["unconditioned"].add(key, future, None, {n: unconditioned[n][agent] for n in names})
+                samples["actual_future"].add(key, future, plan, {n: actual[n][agent] for n in names})
+        counterfactual = record.counterfactuals.get(step)
+        if counterfactual is None or not np.isfinite(counterfactual.ego).all():
+            continue
+        agents = [a for a in near if np.isfinite(counterfactual.agents[a]).all()]
+        if not agents:
+            continue
+        forked = _predict(predictors, replace(scene, ego_plan=counterfactual.ego), agents, horizon)
+        for agent in agents:
+            truth, key = counterfactual.agents[agent], (episode, step, agent)
+            samples["counterfactual"].add(key, truth, counterfactual.ego, {n: forked[n][agent] for n in names})
+            samples["counterfactual_unconditioned"].add(key, truth, None, {n: unconditioned[n][agent] for n in names})
+            real = recorder.future(agent, step, horizon)
+            changed.append(real is not None and float(np.linalg.norm(truth[-1] - real[-1])) > changed_threshold)
+    return samples, changed
+
+
+def stack_forecasts(forecasts: list[AgentForecast]) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
+    """(N, K, T, 2) trajectories, (N, K) probabilities and (N, K, T, 2) position std (None unless all have one), with
+    forecasts of fewer modes than the most padded by their likeliest mode at probability 0 (which changes no min, no
+    likeliest mode and no closest mode: a tie goes to the first)."""
+    k = max(f.num_modes for f in forecasts)
+
+    def pad(array: np.ndarray, fill: np.ndarray) -> np.ndarray:
+        return np.concatenate([array, np.repeat(fill[None], k - len(array), axis=0)]) if len(array) < k else array
+
+    trajectories = np.array([pad(f.trajectories, f.trajectories[0]) for f in forecasts])
+    probabilities = np.array([np.concatenate([f.probabilities, np.zeros(k - f.num_modes)]) for f in forecasts])
+    stds = [f.position_std for f in forecasts]
+    std = np.array([pad(s, s[0]) for s in stds]) if all(s is not None for s in stds) else None
+    return trajectories, probabilities, std
+
+
+def brier_min_fde(predictions: np.ndarray, probabilities: np.ndarray, truth: np.ndarray) -> np.ndarray:
+    """(N,) Argoverse 2's brier-minFDE: the endpoint error of the mode whose endpoint is closest to the truth's, plus
+    (1 - its probability)^2."""
+    fde = np.linalg.norm(np.asarray(predictions)[:, :, -1] - np.asarray(truth)[:, None, -1], axis=-1)
+    closest = fde.argmin(axis=1)
+    rows = np.arange(len(closest))
+    return fde[rows, closest] + (1.0 - np.asarray(probabilities)[rows, closest]) ** 2
+
+
+def condition_metrics(forecasts: list[AgentForecast], truth, k: int = NUM_MODES) -> dict:
+    """minFDE_k, MR@2m, brier-minFDE_k, the likeliest mode's ECE (``calibration_summary``'s "likeliest"), the
+    along-path miss shares (``along_path_misses``) at k of forecasts against their (N, T, 2) truths."""
+    if not forecasts:
+        return {"count": 0, "modes": None, "min_fde": None, "min_ade": None, "miss_rate": None, "brier_min_fde": None,
+                "likeliest_ece": None, "likeliest_hit_rate": None, "likeliest_probability": None, "along_path": None}  # fmt: skip
+    truth = np.asarray(truth, dtype=float)
+    trajectories, probabilities, std = stack_forecasts(forecasts)
+    k = min(k, trajectories.shape[1])
+    at_k = trajectories[:, :k]
+    accuracy = prediction_metrics(at_k, truth)
+    likeliest = calibration_summary(calibration_samples(trajectories, probabilities, truth, std))["likeliest"]
+    return {
+        "count": len(forecasts),
+        "modes": k,
+        "min_fde": accuracy["min_fde"],
+        "min_ade": accuracy["min_ade"],
+        "miss_rate": accuracy["miss_rate"],
+        "brier_min_fde": float(brier_min_fde(at_k, probabilities[:, :k], truth).mean()),
+        "likeliest_ece": likeliest["ece"],
+        "likeliest_hit_rate": likeliest["hit_rate"],
+        "likeliest_probability": likeliest["mean_probability"],
+        "along_path": along_path_misses(at_k, truth),
+    }
+
+
+def _likeliest_endpoints(forecasts: list[AgentForecast]) -> np.ndarray:
+    return np.array([f.trajectories[int(np.argmax(f.probabilities)), -1] for f in forecasts]).reshape(-1, 2)
+
+
+def _mean(values: np.ndarray) -> float | None:
+    return float(np.mean(values)) if len(values) else None
+
+
+def conditioning_entry(predictors: dict, samples: dict[str, Samples], changed: list[bool], records: list[EpisodeRecord]) -> dict:
+    """The report of one scenario from its pooled samples (``episode_samples``) and records."""
+    changed = np.asarray(changed, dtype=bool)
+    cf, cf_plain = samples["counterfactual"], samples["counterfactual_unconditioned"]
+    real_shift = []  # how far the counterfactual moved each agent's endpoint, where its real future is known
+    for (episode, step, agent), truth in zip(cf.keys, cf.truth):
+        real = records[episode].recorder.future(agent, step, len(truth))
+        real_shift.append(np.nan if real is None else float(np.linalg.norm(truth[-1] - real[-1])))
+    real_shift = np.asarray(real_shift)
+    counterfactuals = [c for r in records for c in r.counterfactuals.values()]
+    replays = [c.replay_error for c in counterfactuals if c.replay_error is not None]
+    entry = {
+        "instants": sum(len(r.instants) for r in records),
+        "samples": len(samples["unconditioned"].truth),
+        "counterfactual": {
+            "instants": len(counterfactuals),
+            "skipped": {reason: sum(r.skipped[reason] for r in records) for reason in SKIPS},
+            "agents": len(cf.truth),
+            "agents_with_real_future": int(np.isfinite(real_shift).sum()),
+            "changed_agents": int(changed.sum()),
+            "truth_shift_mean": _mean(real_shift[np.isfinite(real_shift)]),
+            "replay_error_max": max(replays) if replays else None,
+            "forks": [{"episode": e, "step": c.step, "entry_in": c.entry_in, "approach": list(c.approach), "to_stop": c.to_stop,
+                       "deceleration": c.deceleration, "short_of_entry": c.short_of_entry, "replay_error": c.replay_error}
+                      for e, r in enumerate(records) for c in r.counterfactuals.values()],  # fmt: skip
+        },
+        "predictors": {},
+    }
+    for name, predictor in predictors.items():
+        config = getattr(predictor, "config", None)
+        shift = np.linalg.norm(_likeliest_endpoints(cf.forecasts[name]) - _likeliest_endpoints(cf_plain.forecasts[name]), axis=1)
+        entry["predictors"][name] = {
+            "reads_ego_plan": getattr(config, "conditioned", None) if config is not None else None,
+            **{condition: condition_metrics(samples[condition].forecasts[name], samples[condition].truth) for condition in CONDITIONS},
+            "changed": {
+                condition: condition_metrics([f for f, c in zip(samples[condition].forecasts[name], changed) if c],
+                                             [t for t, c in zip(samples[condition].truth, changed) if c])
+                for condition in ("counterfactual", "counterfactual_unconditioned")
+            },  # fmt: skip
+            # how far conditioning on the stop moved the likeliest endpoint, beside how far the stop moved the truth
+            "forecast_shift_mean": _mean(shift),
+            "forecast_shift_changed_mean": _mean(shift[changed]),
+        }
+    return entry
+
+
+def evaluate_conditioning(
+    predictors: dict, scenario: str, episodes: int, seed: int, ranges: dict | None = None, every: int = 10,
+    forecast_range: float | None = None, progress: bool = True, default_traffic: bool = False,
+    settings: CounterfactualSettings | None = None, duration: float | None = None,
+) -> dict:  # fmt: skip
+    """The conditioning report: every predictor unconditioned, conditioned on the ego's actual future, and on a
+    counterfactual stop before the junction (module docstring), on live scenes of ``episodes`` IDM-ego episodes
+    (``open_loop.live_forecasts``' parameters).
+
+    :param predictors: {name: predictor}, each with ``predict(scene, agent_ids)``
+    :return: {"view": "conditioning", "settings", "scenarios": {scenario: ``conditioning_entry``}}
+    """
+    from planner import PlannerConfig
+
+    if episodes < 1 or every < 1:
+        raise ValueError(f"episodes and every must be >= 1, got {episodes} and {every}")
+    if not predictors:
+        raise ValueError("no predictors to evaluate")
+    settings = CounterfactualSettings() if settings is None else settings
+    forecast_range = PlannerConfig().forecast_range if forecast_range is None else forecast_range
+    pooled = {condition: Samples.empty(predictors) for condition in CONDITIONS}
+    changed, records = [], []
+    for episode in tqdm(range(episodes), desc=f"conditioning {scenario}", unit="episode", disable=not progress):
+        record = record_episode(scenario, seed, episode, ranges, every, forecast_range, default_traffic, FUTURE_STEPS, settings, duration)
+        samples, flags = episode_samples(predictors, record, episode, FUTURE_STEPS, settings.changed_threshold)
+        records.append(record)
+        for condition in CONDITIONS:
+            pooled[condition].extend(samples[condition])
+        changed += flags
+    if not pooled["unconditioned"].truth:
+        raise ValueError(f"no {scenario} agent within {forecast_range} m of the ego had a full future to score")
+    view = {"episodes": episodes, "seed": seed, "ranges": ranges, "every": every, "forecast_range": forecast_range,
+            "traffic": "default" if default_traffic else "drawn", "horizon": FUTURE_STEPS, "duration": duration,
+            "counterfactual": asdict(settings), "predictors": list(predictors)}  # fmt: skip
+    return {"view": "conditioning", "settings": view, "num_modes": NUM_MODES, "miss_threshold": MISS_THRESHOLD,
+            "scenarios": {scenario: conditioning_entry(predictors, pooled, changed, records)}}  # fmt: skip
+
+
+PREDICTOR_NAMES = ("tnt", "cv")
+
+
+def conditioning_predictors(names: list[str], weights=None) -> dict:
+    """{name: predictor} for the names of ``PREDICTOR_NAMES``: "tnt" (the shipped weights, or ``weights``), "cv"
+    (constant velocity, which ignores the plan: the reference every condition shares)."""
+    unknown = [n for n in names if n not in PREDICTOR_NAMES]
+    if unknown or not names:
+        raise ValueError(f"unknown predictors {unknown or names}; known: {', '.join(PREDICTOR_NAMES)}")
+    out = {}
+    for name in names:
+        if name == "tnt":
+            from predictor.tnt import TNT
+
+            out[name] = TNT() if weights is None else TNT.load(weights)
+        else:
+            from tnt_plan.forecast import ConstantVelocity
+
+            out[name] = ConstantVelocity()
+    return out
+
+
+LABELS = {
+    "unconditioned": "(a) unconditioned",
+    "actual_future": "(b) on actual future",
+    "counterfactual": "(c) on the stop",
+    "counterfactual_unconditioned": "(c) unconditioned",
+}
+
+
+def _cell(value, spec: str, percent: bool = False) -> str:
+    """``value`` formatted by ``spec`` (as a percentage with a % sign), "-" in its width when None."""
+    width = int(spec.split(".")[0]) + percent
+    return f"{'-':>{width}}" if value is None else (f"{100 * value:{spec}}%" if percent else f"{value:{spec}}")
+
+
+def format_conditioning(report: dict) -> str:
+    """The report as a text table per scenario: per predictor and condition N, minFDE_6, MR@2m, brier-minFDE, the
+    likeliest mode's ECE and the along-path miss shares; the counterfactual's counts above it."""
+    lines = []
+    threshold = report["settings"]["counterfactual"]["changed_threshold"]
+    for scenario, entry in report["scenarios"].items():
+        cf = entry["counterfactual"]
+        replay = "-" if cf["replay_error_max"] is None else f"{cf['replay_error_max']:.1e} m"
+        lines.append(f"{scenario}: {entry['instants']} instants, {entry['samples']} agents scored; counterfactual stops at "
+                     f"{cf['instants']} junction instants ({cf['skipped']['cannot_stop']} could not stop), {cf['agents']} agents, "
+                     f"{cf['changed_agents']} of {cf['agents_with_real_future']} moved > {threshold:g} m; unchanged fork's replay error {replay}")  # fmt: skip
+        lines.append(f"  {'':<28} {'N':>5} {'minFDE6':>8} {'MR@2m':>6} {'brier':>6} {'ECE':>6} {'along':>6} {'behind':>6}")
+
+        def row(label: str, m: dict) -> str:
+            along = m["along_path"] or {}
+            return (f"  {label:<28} {m['count']:5d} {_cell(m['min_fde'], '8.3f')} {_cell(m['miss_rate'], '5.1f', True)} "
+                    f"{_cell(m['brier_min_fde'], '6.3f')} {_cell(m['likeliest_ece'], '6.3f')} "
+                    f"{_cell(along.get('along_share'), '5.1f', True)} {_cell(along.get('behind_share'), '5.1f', True)}")  # fmt: skip
+
+        for name, result in entry["predictors"].items():
+            for condition in CONDITIONS:
+                lines.append(row(f"{name} {LABELS[condition]}", result[condition]))
+            for condition, metrics in result["changed"].items():
+                lines.append(row(f"{name} {LABELS[condition]}, moved", metrics))
+            shift = result["forecast_shift_mean"]
+            if shift is not None:
+                lines.append(f"  {name}: conditioning on the stop moved the likeliest endpoint {shift:.2f} m on average "
+                             f"(the truth moved {cf['truth_shift_mean'] or 0.0:.2f} m)")  # fmt: skip
+        lines.append("  along: share of misses (> 2 m) along the closest mode's path; behind: of those, the truth behind it (slower)")
+    return "\n".join(lines)
