@@ -4,6 +4,7 @@ and how TNT ships them (predictor.tnt.PositionErrors, AgentForecast.position_std
 import numpy as np
 import pytest
 
+from predictor.config import TNTConfig
 from predictor.metrics import brier_score, calibration_samples, calibration_summary, endpoint_nll, mode_frame_errors, reliability
 from predictor.tnt import PositionErrors, TNT
 from tnt_plan import AgentForecast
@@ -182,3 +183,15 @@ def test_calibrate_command_refuses_a_missing_weights_file(tmp_path, capsys):
 
     assert main(["calibrate", "--weights", str(tmp_path / "none.pt"), "--out", str(tmp_path / "out.pt"), "--quiet"]) == 2
     assert "does not exist" in capsys.readouterr().err and not (tmp_path / "out.pt").exists()
+
+
+def test_a_conditioned_model_is_calibrated_with_and_without_the_egos_actual_future():
+    from tnt_plan.evaluate.prediction.calibration import calibrate
+
+    plain = TNT(weights=None, config=TNTConfig(conditioned=False), runtime="torch")
+    conditioned = TNT(weights=None, config=TNTConfig(conditioned=True), runtime="torch")
+    _, once = calibrate(plain, traffic={"merge": (1, None)}, progress=False)
+    _, twice = calibrate(conditioned, traffic={"merge": (1, None)}, progress=False)
+    assert once["conditions"] == ["unconditioned"] and twice["conditions"] == ["unconditioned", "actual_future"]
+    # the same scenes, each scored twice (the agents whose and the ego's futures are known, at most all of them again)
+    assert once["scenarios"]["merge"]["windows"] < twice["scenarios"]["merge"]["windows"] <= 2 * once["scenarios"]["merge"]["windows"]

@@ -11,6 +11,7 @@ from predictor.branches import ROAD_CONTEXTS
 from predictor.inference import tempered
 from predictor.metrics import ERROR_BINS, GAUSSIAN_90, brier_score, calibration_samples, calibration_summary, error_quantiles, pool_calibration
 from predictor.tnt import TNT, PositionErrors
+from tnt_plan.evaluate.prediction.conditioning import actual_future_forecasts
 from tnt_plan.evaluate.prediction.open_loop import live_forecasts
 
 # The validation split's traffic (the Makefile's seed-1 generate lines), as ``calibrate`` replays it live.
@@ -106,7 +107,9 @@ def fit_context_temperatures(probabilities: np.ndarray, closest: np.ndarray, con
 def calibrate(model: TNT, seed: int = VALIDATION_SEED, traffic: dict | None = None, progress: bool = True, command: str = "") -> tuple[TNT, dict]:
     """Fit ``model``'s mode temperatures and position errors on live validation scenes (``live_forecasts``).
 
-    The scenes are the validation split's traffic (``VALIDATION_TRAFFIC``, seed 1); the test split's seed is refused. Each
+    The scenes are the validation split's traffic (``VALIDATION_TRAFFIC``, seed 1); the test split's seed is refused. A
+    conditioned model (``TNTConfig.conditioned``) is fitted on each scene twice, without ``ego_plan`` and given the ego's
+    actual future (``conditioning.actual_future_forecasts``), since the planner asks it the second way. Each
     road context (open road, roads meet, fork within reach) gets the T of least Brier score over the modes, a proper score
     (``fit_context_temperatures``; on validation it calibrated the likeliest mode better than the NLL did); then the errors of the closest mode are binned by its calibrated probability
     (``position_errors_table``).
@@ -125,6 +128,9 @@ def calibrate(model: TNT, seed: int = VALIDATION_SEED, traffic: dict | None = No
         recorded = _WithContext(raw)
         forecasts, truth = live_forecasts({"tnt": recorded}, scenario, episodes, seed, ranges, progress=progress)
         made = forecasts["tnt"]
+        if raw.config.conditioned:  # as the planner asks it: given the ego's plan, here the ego's actual future, as well as without
+            given, truth_given = actual_future_forecasts(recorded, scenario, episodes, seed, ranges, progress=progress)
+            made, truth = made + given, np.concatenate([truth, truth_given])
         collected[scenario] = (np.array([f.trajectories for f in made]), np.array([f.probabilities for f in made]), truth,
                                np.array([recorded.context[id(f)] for f in made], dtype=int))  # fmt: skip
     before = {name: calibration_samples(*data[:3]) for name, data in collected.items()}
@@ -145,6 +151,7 @@ def calibrate(model: TNT, seed: int = VALIDATION_SEED, traffic: dict | None = No
         "seed": seed,
         "traffic": {name: {"episodes": e, "ranges": r} for name, (e, r) in traffic.items()},
         "score": "Brier score over the modes",
+        "conditions": ["unconditioned", "actual_future"] if raw.config.conditioned else ["unconditioned"],
         "temperature": pooled_temperature,
         "context_temperatures": dict(zip(ROAD_CONTEXTS, temperatures)),
         "temperature_grid": TEMPERATURES.tolist(),

@@ -295,7 +295,7 @@ def replay_error(replayed: dict[int, np.ndarray], recorder: SceneRecorder, step:
 def record_episode(
     scenario: str, seed: int, episode: int, ranges: dict | None = None, every: int = 10, forecast_range: float = 60.0,
     default_traffic: bool = False, horizon: int = FUTURE_STEPS, settings: CounterfactualSettings | None = None,
-    duration: float | None = None,
+    duration: float | None = None, counterfactuals: bool = True,
 ) -> EpisodeRecord:  # fmt: skip
     """One IDM-ego episode as the live view drives it (``open_loop._live_episode``), keeping the scored scenes, and, in
     a junction scenario, forking the env at every scored instant off the junction; after the episode, each fork whose
@@ -303,13 +303,14 @@ def record_episode(
     (module docstring), the others discarded.
 
     :param duration: seconds to simulate (default the scenario's ``data_duration``, as the live view)
+    :param counterfactuals: False: no forks, only the scenes (what the actual-future condition needs)
     """
     settings = CounterfactualSettings() if settings is None else settings
     env, traffic = start_episode(scenario, seed, episode, duration=duration, ranges=ranges, default=default_traffic)
     recorder = SceneRecorder()  # the planner's own recorder and defaults
     recorder.reset(env)
     steps = int(round(traffic["duration"] / DT))
-    junction = scenario in JUNCTION_SCENARIOS
+    junction = counterfactuals and scenario in JUNCTION_SCENARIOS
     lanes = [tuple(env.unwrapped.vehicle.lane_index)]
     record = EpisodeRecord(recorder, [], lanes)
     forks = {}  # step -> (env copy, {agent: vehicle copy}), and a second copy to replay unchanged
@@ -629,3 +630,23 @@ def format_conditioning(report: dict) -> str:
                              f"(the truth moved {cf['truth_shift_mean'] or 0.0:.2f} m)")  # fmt: skip
         lines.append("  along: share of misses (> 2 m) along the closest mode's path; behind: of those, the truth behind it (slower)")
     return "\n".join(lines)
+
+
+def actual_future_forecasts(predictor, scenario: str, episodes: int, seed: int, ranges: dict | None = None, every: int = 10,
+                            forecast_range: float = 60.0, progress: bool = True) -> tuple[list[AgentForecast], np.ndarray]:  # fmt: skip
+    """``predictor``'s forecasts of the live view's scenes conditioned on the ego's actual future (``ego_plan``), and the
+    (N, T, 2) true futures: the agents whose own and the ego's futures are known (``episode_samples``' actual_future)."""
+    forecasts, truth = [], []
+    for episode in tqdm(range(episodes), desc=f"actual-future {scenario}", unit="episode", disable=not progress):
+        record = record_episode(scenario, seed, episode, ranges, every, forecast_range, counterfactuals=False)
+        for step, scene, near in record.instants:
+            plan = record.recorder.future(EGO_ID, step, FUTURE_STEPS)
+            if plan is None:
+                continue
+            made = predictor.predict(replace(scene, ego_plan=plan), near)
+            for agent in near:
+                future = record.recorder.future(agent, step, FUTURE_STEPS)
+                if future is not None:
+                    forecasts.append(made[agent])
+                    truth.append(future)
+    return forecasts, np.array(truth).reshape(-1, FUTURE_STEPS, 2)
