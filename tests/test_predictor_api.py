@@ -195,6 +195,15 @@ def test_latency_benchmark_times_both_thread_settings_under_load():
     assert result["runtime"] == "onnx"
     for series in ("tnt", "tnt_torch", "tnt_torch_threads", "constant_velocity"):
         assert set(result[series]) == {1, 4} and all(entry["median_ms"] > 0 for entry in result[series].values())
+    assert "tnt_conditioned" not in result  # the shipped model reads no plan
+
+
+def test_latency_benchmark_times_a_conditioned_model_given_the_egos_plan_too():
+    from tnt_plan.evaluate.bench.latency import format_latency, predict_latency
+
+    result = predict_latency(TNT(weights=None, config=TNTConfig(conditioned=True)), (4,), repeats=2, progress=False)
+    assert result["tnt_conditioned"][4]["median_ms"] > 0
+    assert "given the ego's plan" in format_latency(result)
 
 
 def test_a_file_from_before_the_cosine_schedule_reads_as_trained_on_the_plateau_rule(tmp_path):

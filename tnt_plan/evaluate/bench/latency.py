@@ -5,6 +5,7 @@ from __future__ import annotations
 import contextlib
 import itertools
 import time
+from dataclasses import replace
 
 import numpy as np
 from tqdm import tqdm
@@ -31,6 +32,12 @@ def dense_highway_scenes(seed: int = 0, vehicles: int = 80, start: int = 12, cou
         if step >= start:
             scenes.append(recorder.scene())
     return scenes
+
+
+def ego_plan_ahead(scene, steps: int = 30) -> np.ndarray:
+    """(steps, 2) the ego going on at its velocity now: a plan for timing (its cost does not depend on what it says)."""
+    now = scene.current(scene.ego_id)
+    return now[:2] + now[2:4] * scene.dt * np.arange(1, steps + 1)[:, None]
 
 
 def _second_episode(stop_at: float) -> None:
@@ -68,6 +75,9 @@ def predict_latency(model, agent_counts=(1, 8, 16, 32), repeats: int = 50, busy:
         raise ValueError(f"busy must be >= 0, got {busy}")
     baseline = ConstantVelocity()
     result = _latency_header(model, scenes, others, busy)
+    planned = [replace(scene, ego_plan=ego_plan_ahead(scene)) for scene in scenes]
+    if model.config.conditioned:
+        result["tnt_conditioned"] = {}
     with _second_episodes(busy, busy_limit):
         for count in tqdm(agent_counts, desc="agent counts timed", unit="count", disable=not progress):
 
@@ -77,6 +87,9 @@ def predict_latency(model, agent_counts=(1, 8, 16, 32), repeats: int = 50, busy:
                 return lambda: predictor.predict(scenes[(i := next(order))], others[i][:count])
 
             _time_model(result, model, count, steps, repeats)
+            if model.config.conditioned:  # the same calls, told the ego's plan (what the planner asks)
+                order = itertools.cycle(range(len(planned)))
+                result["tnt_conditioned"][count] = time_calls(lambda: model.predict(planned[(i := next(order))], others[i][:count]), repeats)
             result["constant_velocity"][count] = time_calls(steps(baseline), repeats)
             if reference is not None:
                 result["reference_encoder"] = reference.config.encoder
@@ -147,10 +160,13 @@ def format_latency(result: dict) -> str:
     for count, tnt in result["tnt"].items():
         on_torch, torch_threads, cv = result["tnt_torch"][count], result["tnt_torch_threads"][count], result["constant_velocity"][count]
         reference = result.get("reference", {}).get(count)
+        conditioned = result.get("tnt_conditioned", {}).get(count)
         lines.append(
             f"  {count:3d} agents: TNT ({result['runtime']}) median {tnt['median_ms']:.2f} ms, p95 {tnt['p95_ms']:.2f} ms;"
             f" on torch median {on_torch['median_ms']:.2f} ms, with torch's {result['torch_threads']} threads {torch_threads['median_ms']:.2f} ms;"
             f" constant velocity median {cv['median_ms']:.3f} ms"
             + (f"; reference ({result['reference_encoder']} encoder) median {reference['median_ms']:.2f} ms" if reference else "")
+            + (f"; given the ego's plan median {conditioned['median_ms']:.2f} ms ({100 * (conditioned['median_ms'] / tnt['median_ms'] - 1):+.0f} %)"
+               if conditioned else "")
         )
     return "\n".join(lines)
