@@ -221,3 +221,20 @@ def test_a_crash_on_the_step_the_goal_is_reached_is_no_arrival():
     end.update(env(False), False, False)
     end.update(env(True), False, False)  # arrived first, crashed after: it did arrive (and is not completed)
     assert end.arrived is True and end.arrived_step == 1
+
+
+def test_an_intersection_episode_reports_the_brakes_it_forced_on_others():
+    results = [run_episode(EpisodeTask("intersection", seed, "idm", "none", steps=steps)) for seed, steps in ((0, 30), (1, 70))]
+    assert results[1]["forced_brakes"] >= 1, "seed 1: a driver brakes hard at about 5 s, led by the IDM ego across the junction"
+    for result in results:
+        assert isinstance(result["forced_brakes"], int) and result["forced_brakes"] == len(result["forced_brake_events"])
+        assert result["forced_brake"] is (result["forced_brakes"] > 0)
+        for event in result["forced_brake_events"]:
+            assert event["agent"] > 0 and np.isfinite(event["peak_deceleration"]) and event["peak_deceleration"] > 3.0
+            assert set(event["conflicts"]) <= {"ttc", "leader", "yield"} and event["conflicts"]
+    summary = aggregate(results)
+    assert 0.0 <= summary["forced_brake_episode_rate"] <= 1.0 and np.isfinite(summary["forced_brakes_per_minute"])
+    minutes = sum(r["steps"] for r in results) * 0.1 / 60
+    assert summary["forced_brakes_per_minute"] == pytest.approx(sum(r["forced_brakes"] for r in results) / minutes)
+    old = aggregate([{k: v for k, v in r.items() if not k.startswith("forced_brake")} for r in results])
+    assert old["forced_brake_episode_rate"] is None and old["forced_brakes_per_minute"] is None, "an older report: unknown"

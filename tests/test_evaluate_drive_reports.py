@@ -65,3 +65,19 @@ def test_the_table_says_what_completed_arrived_and_the_ttc_mean():
     assert "| 80 % | - |" in rows[1], "no goal: no arrival"
     assert "| 80 % (older rule) | n/a |" in rows[2] and "28" not in rows[2].split("|")[13], "an old report: n/a, never its mean of minima"
     assert all(len(row.split("|")) == len(TABLE_HEADER.split("|")) for row in rows)
+
+
+def test_the_table_and_summary_show_the_forced_brakes_and_older_reports_read_as_na():
+    from tnt_plan.evaluate.report.drive_reports import TABLE_HEADER, format_summary, format_table
+
+    new = {"forced_brake_episode_rate": 0.2, "forced_brakes_per_minute": 1.5}
+    table = format_table([_report("intersection", new), _report("intersection", {})])
+    lines = table.splitlines()
+    header = lines.index(TABLE_HEADER)
+    rows = lines[header + 2 :]
+    column = TABLE_HEADER.split("|").index(" forced brakes: episodes / per min ")
+    assert rows[0].split("|")[column] == " 20 % / 1.50 " and rows[1].split("|")[column] == " n/a ", "a report from before the figure: n/a"
+    assert any(note.startswith("forced brakes: another car braking harder than 3 m/s^2") for note in lines[:header])
+    assert all(len(row.split("|")) == len(TABLE_HEADER.split("|")) for row in [lines[header + 1], *rows])
+    summary = format_summary({"forced_brake_episode_rate": 0.25, "forced_brakes_per_minute": 2.0, "fallbacks": 0})
+    assert "25.0 %" in summary and "2 per minute driven" in summary

@@ -5,11 +5,14 @@ from tnt_plan.evaluate.loop.metrics import (
     TTC_BOUND,
     TTC_HORIZON,
     TTC_TIME_STEP,
+    braking,
     driving_metrics,
+    forced_brakes,
     max_lateral_acceleration,
     min_gap,
     rms_jerk,
     time_to_collision,
+    time_to_collision_into_ego,
     ttc_summary,
 )
 
@@ -220,3 +223,143 @@ def test_driving_metrics_summary_and_bad_shapes():
         driving_metrics(ego[:, :4], *none, DT, sizes=(BOX, np.zeros((0, 2))))
     with pytest.raises(ValueError, match="sizes"):
         driving_metrics(ego, straight(30.0, 10.0)[None], ONE, DT, sizes=(5.0, np.array([5.0])))
+
+
+def drive(x0, y0, speeds, lateral=None):
+    """States of a car from (x0, y0) at the given speeds along x (one per step), its y following ``lateral`` (one per
+    step, default y0), heading along its velocity (backwards when reversing): positions integrated from the speeds."""
+    speeds = np.asarray(speeds, dtype=float)
+    y = np.full(len(speeds), y0) if lateral is None else np.asarray(lateral, dtype=float)
+    states = np.zeros((len(speeds), 5))
+    states[:, 0] = x0 + np.concatenate([[0.0], np.cumsum(speeds[:-1]) * DT])
+    states[:, 1] = y
+    vy = np.gradient(y, DT)
+    states[:, 2], states[:, 3] = speeds, vy
+    states[:, 4] = np.arctan2(vy, np.abs(speeds))
+    return states
+
+
+def braking_follower(deceleration, start=20, duration=20, steps=80, speed=20.0):
+    """A car at x = 0 in lane y = 0 at ``speed``, braking at ``deceleration`` from step ``start`` for ``duration`` steps."""
+    t = np.arange(steps)
+    braking = np.clip(t - start, 0, duration) * DT * deceleration
+    return drive(0.0, 0.0, speed - braking)
+
+
+def cut_in(x0, steps=80, speed=18.0, out=None):
+    """The ego from the next lane (y = 4) into lane 0 between steps 5 and 15, ``x0`` ahead of the follower (and back
+    out over the 10 steps from ``out``)."""
+    t = np.arange(steps)
+    lateral = 4.0 * (1 - np.clip((t - 5) / 10, 0, 1))
+    if out is not None:
+        lateral += 4.0 * np.clip((t - out) / 10, 0, 1)
+    return drive(x0, 4.0, np.full(steps, speed), lateral)
+
+
+def forced(ego, *others, **kwargs):
+    others = np.stack(others)
+    return forced_brakes(ego, BOX, others, np.tile(BOX, (len(others), 1)), np.ones(others.shape[:2], dtype=bool), DT, **kwargs)
+
+
+def test_a_follower_braking_hard_right_after_the_ego_cut_in_is_one_forced_brake():
+    events = forced(cut_in(15.0), braking_follower(4.0))
+    assert len(events) == 1, events
+    event = events[0]
+    assert event["agent"] == 0 and event["conflicts"] == ["leader"], "15 m ahead at 18 m/s: within its 40 m IDM gap, no TTC"
+    assert event["peak_deceleration"] == pytest.approx(4.0)
+    # braking at 4 m/s^2 over steps 21-40: the 0.5 s window up to a step sheds more than 1.5 m/s at steps 24 to 41
+    assert event["step"] == 24 and event["steps"] == 18
+
+
+def test_no_forced_brake_far_from_the_ego_or_when_braking_gently():
+    assert forced(cut_in(100.0), braking_follower(4.0)) == [], "the same braking with the ego 100 m ahead: not within its gap"
+    assert forced(cut_in(15.0), braking_follower(2.5)) == [], "2.5 m/s^2 is not a hard brake"
+    # The ego cuts in and back out (in the follower's lane band over steps 10-30): a brake whose 0.5 s window begins
+    # within 2 s of that is forced, one 3 s later is not.
+    assert len(forced(cut_in(15.0, out=25), braking_follower(4.0, start=40))) == 1
+    assert forced(cut_in(15.0, out=25), braking_follower(4.0, start=60)) == [], "no conflict in the 2.5 s before its first hard step"
+    behind = drive(-30.0, 0.0, np.full(80, 18.0))
+    led = np.zeros((1, 80), dtype=bool)
+    led[0, 10:20] = True  # a conflict just before, as the simulator saw it ...
+    assert len(forced(cut_in(15.0), braking_follower(4.0), led=led)) == 1
+    assert forced(behind, braking_follower(4.0), led=led) == [], "... but the ego is behind the braking car: no cause"
+
+
+def test_a_long_braking_run_counts_once_and_two_runs_twice():
+    ego = cut_in(15.0, steps=120)
+    long = braking_follower(3.5, start=20, duration=50, steps=120, speed=25.0)  # 5 s at 3.5 m/s^2
+    events = forced(ego, long)
+    assert len(events) == 1 and events[0]["steps"] > 45
+    speeds = np.full(120, 20.0)
+    speeds[20:] -= 0.4 * np.clip(np.arange(100), 0, 10)  # 1 s at 4 m/s^2
+    speeds[40:] -= 0.4 * np.clip(np.arange(80), 0, 10)  # after 1 s of coasting, another
+    assert len(forced(ego, drive(0.0, 0.0, speeds))) == 2
+
+
+def test_braking_is_the_forward_speed_shed_over_half_a_second():
+    speeds = np.concatenate([np.full(10, 3.0), 3.0 - 0.6 * np.arange(1, 11), np.full(10, -3.0)])  # 3 m/s to -3 at 6 m/s^2
+    rate = braking(drive(0.0, 0.0, speeds)[None], np.ones((1, 30), dtype=bool), DT)[0]
+    assert np.isnan(rate[:5]).all() and rate[5:10] == pytest.approx(0.0)
+    assert rate[14] == pytest.approx(6.0), "3 m/s shed in 0.5 s, to a stop"
+    assert rate[17] == pytest.approx(1.2 / 0.5) and rate[20] == pytest.approx(0.0), "reversing (highway-env's IDM does) is no brake"
+
+
+def test_a_single_step_spike_is_not_a_hard_brake():
+    speeds = np.full(80, 20.0)
+    speeds[25:] -= 0.6  # one 0.1 s step at 6 m/s^2 (highway-env's IDM limit), then steady
+    assert forced(cut_in(15.0), drive(0.0, 0.0, speeds)) == []
+    speeds[26:] -= 1.2  # two more: 1.8 m/s shed within 0.5 s
+    assert len(forced(cut_in(15.0), drive(0.0, 0.0, speeds))) == 1
+
+
+def test_a_crossing_ego_is_a_conflict_by_its_time_to_collision_seen_from_the_other():
+    # The ego crosses the other's path from the side, 18 m ahead of it, at 8 m/s; the other brakes at 5 m/s^2 from step 10.
+    ego = drive(18.0, -14.0, np.zeros(60), lateral=-14.0 + np.arange(60) * DT * 8.0)
+    ego[:, 2], ego[:, 3], ego[:, 4] = 0.0, 8.0, np.pi / 2
+    other = braking_follower(5.0, start=10, duration=15, steps=60, speed=8.0)
+    into_ego = time_to_collision_into_ego(ego, BOX, other[None], np.array([BOX]), np.ones((1, 60), dtype=bool))[0]
+    assert into_ego[0] == pytest.approx(1.9) and into_ego[10] == pytest.approx(0.9), "its boxes meet the ego's at constant velocity"
+    not_led = np.zeros((1, 60), dtype=bool)  # the simulator's driver did not have the ego as its front vehicle
+    events = forced(ego, other, led=not_led)
+    assert len(events) == 1 and events[0]["conflicts"] == ["ttc"], "under 0.95 s from step 10 on"
+    late = drive(30.0, -14.0, np.zeros(60), lateral=-14.0 + np.arange(60) * DT * 8.0)
+    late[:, 2], late[:, 3], late[:, 4] = 0.0, 8.0, np.pi / 2
+    assert forced(late, other, led=not_led) == [], "30 m ahead: its time to collision never falls under 0.95 s"
+
+
+def test_time_to_collision_into_the_ego_swaps_the_roles():
+    stopped = straight(0.0, 0.0)
+    coming = straight(-30.0, 10.0)  # closes from behind on a stopped ego: contact in 2.5 s
+    valid = np.ones((1, 50), dtype=bool)
+    assert np.isinf(time_to_collision(stopped, BOX, coming[None], np.array([BOX]), valid)).all(), "a stopped ego has none"
+    into = time_to_collision_into_ego(stopped, BOX, coming[None], np.array([BOX]), valid)[0]
+    assert into[0] == pytest.approx(2.5) and into[16] == pytest.approx(0.9), "the follower's own TTC into the ego"
+    ahead = straight(30.0, 10.0)  # the ego behind a car it closes on: the car's view has the ego behind it
+    assert np.isinf(time_to_collision_into_ego(straight(0.0, 20.0), BOX, ahead[None], np.array([BOX]), valid)).all()
+
+
+def test_simulator_masks_say_who_was_led_yielded_or_crashed():
+    far = cut_in(100.0)
+    follower = braking_follower(4.0)
+    led = np.zeros((1, 80), dtype=bool)
+    led[0, 10:20] = True  # the simulator's driver had the ego as its front vehicle within its gap
+    assert forced(far, follower, led=led)[0]["conflicts"] == ["leader"], "led replaces the tracks' lane band"
+    yields = np.zeros((1, 80), dtype=bool)
+    yields[0, 15] = True
+    assert forced(far, follower, led=np.zeros((1, 80), dtype=bool), yields=yields)[0]["conflicts"] == ["yield"]
+    crashed = np.zeros((1, 80), dtype=bool)
+    crashed[0, 18:] = True  # highway-env stops a crashed car: no brake
+    assert forced(cut_in(15.0), follower, crashed=crashed) == []
+    spawned = np.zeros((1, 80), dtype=bool)
+    spawned[0, :30] = True  # in conflict from its first frame on: the spawn's, not the ego's
+    assert forced(far, follower, led=spawned) == []
+
+
+def test_driving_metrics_count_the_forced_brakes():
+    follower, seen, sizes = braking_follower(4.0)[None], np.ones((1, 80), dtype=bool), (BOX, np.array([BOX]))
+    result = driving_metrics(cut_in(15.0), follower, seen, DT, sizes=sizes, agent_ids=[7])
+    assert result["forced_brakes"] == 1 and result["forced_brake"] is True and result["forced_brake_events"][0]["agent"] == 7
+    calm = driving_metrics(cut_in(100.0), follower, seen, DT, sizes=sizes)
+    assert calm["forced_brakes"] == 0 and calm["forced_brake"] is False and calm["forced_brake_events"] == []
+    with pytest.raises(ValueError, match="yields"):
+        driving_metrics(cut_in(15.0), follower, seen, DT, sizes=sizes, yields=np.zeros((1, 3)))

@@ -17,6 +17,7 @@ from tqdm import tqdm
 from tnt_plan.forecast import ConstantVelocity, Static
 from tnt_plan.engines import run_jobs
 from tnt_plan.evaluate.loop.collisions import CollisionMonitor
+from tnt_plan.evaluate.loop.interactions import InteractionLog
 from tnt_plan.evaluate.loop.metrics import driving_metrics
 from tnt_plan.evaluate.loop.faults import Faults, FaultSettings
 from tnt_plan.evaluate.loop.goals import GOALS, Goal, completed
@@ -192,6 +193,7 @@ class _Episode:
     tracker: Tracker | None
     recorder: SceneRecorder
     monitor: CollisionMonitor
+    interactions: InteractionLog  # what the tracks lack for the forced brakes: whom the ego led or had yield, crashes
     steps: int
     log: _PlanLog = field(default_factory=_PlanLog)
     frames: list = field(default_factory=list)
@@ -207,6 +209,7 @@ class _Episode:
             if self.driver is None:
                 self.recorder.record(self.env)
             self.monitor.update(self.env)
+            self.interactions.update(self.env)
             if end.update(self.env, terminated, truncated):
                 break
         return end
@@ -241,6 +244,7 @@ class _Episode:
         collision = self._collision(ids) if end.crashed else None
         timed_out = end.truncated or recorder.step >= self.steps  # the step limit ends an episode as the time limit does
         at_fault = bool(collision and collision.at_fault)
+        interactions = self.interactions.masks([recorder.vehicle(int(a)) for a in ids[others]], states.shape[1])
         return {
             # the planner's config is the report's (one per cell), not every episode's; its tree settings stay here
             **{k: v for k, v in asdict(self.task).items() if k != "planner"},
@@ -259,7 +263,7 @@ class _Episode:
             "arrived": end.arrived,
             "time_to_arrive": None if end.arrived_step is None else round(end.arrived_step * DT, 6),  # s from the start
             **driving_metrics(states[~others][0], states[others], valid[others], DT, sizes=(size[~others][0], size[others]),
-                              at_fault_collision=at_fault),
+                              at_fault_collision=at_fault, agent_ids=ids[others], **interactions),
             **_plan_statistics(log),
             "fault_counts": {**self.faults.counts, "coasted": self.tracker.coasted} if self.tracker else self.faults.counts,
             "real_time_factor": recorder.step * DT / wall if wall > 0 else None,
@@ -328,7 +332,8 @@ def run_episode(task: EpisodeTask, weights: str | bytes | None = None, progress:
     if driver is None:
         recorder.reset(env)
     monitor = CollisionMonitor(env)  # after the IDM hand-over: it follows the ego in place now
-    episode = _Episode(task, env, planner_config, faults, driver, tracker, recorder, monitor, _step_limit(task, env, config))
+    interactions = InteractionLog(env)  # the same
+    episode = _Episode(task, env, planner_config, faults, driver, tracker, recorder, monitor, interactions, _step_limit(task, env, config))
     started = time.perf_counter()
     end = episode.run(progress)
     wall = time.perf_counter() - started
@@ -395,6 +400,16 @@ def _ttc_figures(results: list[dict]) -> dict:
             "ttc_below_bound_step_rate": float(shares @ frames / frames.sum())}  # fmt: skip
 
 
+def _forced_brake_figures(results: list[dict]) -> dict:
+    """The share of episodes in which the ego forced another vehicle to brake hard at least once, and the forced brakes
+    per minute driven, pooled (all episodes' brakes over all their recorded time); None if an episode predates them."""
+    if not all("forced_brakes" in r for r in results):
+        return {"forced_brake_episode_rate": None, "forced_brakes_per_minute": None}
+    minutes = sum(r["steps"] for r in results) * DT / 60.0
+    return {"forced_brake_episode_rate": float(np.mean([r["forced_brakes"] > 0 for r in results])),
+            "forced_brakes_per_minute": sum(r["forced_brakes"] for r in results) / minutes if minutes > 0 else None}  # fmt: skip
+
+
 def aggregate(results: list[dict]) -> dict:
     """Rates and means over episodes; planner time median/p99 over the episodes' medians/p99s. ``min_ttc`` is the
     smallest episode's (None: no projected collision within the horizon in any), the TTC rates are those under the bound."""
@@ -436,6 +451,7 @@ def aggregate(results: list[dict]) -> dict:
         "max_lateral_acceleration": mean("max_lateral_acceleration"),
         **_ttc_figures(results),
         "min_gap": minimum("min_gap"),
+        **_forced_brake_figures(results),
         "planner_time_median": float(np.median(times)) if times else None,
         "planner_time_p99": float(np.max(p99)) if p99 else None,
         "plan_time_median": float(np.median(solve)) if solve else None,

@@ -11,7 +11,7 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-from tnt_plan.evaluate.loop.metrics import TTC_BOUND, TTC_HORIZON, TTC_TIME_STEP
+from tnt_plan.evaluate.loop.metrics import BRAKE_THRESHOLD, CONFLICT_WINDOW, TTC_BOUND, TTC_HORIZON, TTC_TIME_STEP
 
 TIMING_KEYS = ("planner_time_median", "planner_time_p99", "plan_time_median", "plan_time_p99", "real_time_factor")
 
@@ -102,7 +102,7 @@ SUMMARY_UNITS = {
     "time_to_arrive_median": ("s, of the episodes that arrived", 1.0),
     "mean_speed": ("m/s", 1.0), "mean_distance": ("m", 1.0), "mean_rms_jerk": ("m/s^3", 1.0), "max_lateral_acceleration": ("m/s^2", 1.0),
     "min_ttc": ("s, within nuPlan's 3 s horizon", 1.0), "ttc_below_bound_episode_rate": ("%", 100.0), "ttc_below_bound_step_rate": ("%", 100.0),
-    "min_gap": ("m", 1.0),
+    "min_gap": ("m", 1.0), "forced_brake_episode_rate": ("%", 100.0), "forced_brakes_per_minute": ("per minute driven", 1.0),
     "planner_time_median": ("ms, Driver.act: prediction + plan", 1000.0), "planner_time_p99": ("ms, Driver.act", 1000.0),
     "plan_time_median": ("ms, plan without prediction", 1000.0), "plan_time_p99": ("ms, plan without prediction", 1000.0),
     "real_time_factor": ("x real time", 1.0), "prediction_min_ade": ("m", 1.0), "prediction_min_fde": ("m", 1.0),
@@ -124,13 +124,14 @@ def format_summary(aggregate: dict) -> str:
 
 TABLE_HEADER = (
     "| scenario | policy | episodes | collisions: at fault / all | background crashes | off-road | completed | arrived (median time) | "
-    f"mean speed (m/s) | distance (m) | RMS jerk (m/s^3) | max lat. acc. (m/s^2) | TTC < {TTC_BOUND:g} s: episodes / steps | min gap (m) | `Driver.act` median (ms) | "
+    f"mean speed (m/s) | distance (m) | RMS jerk (m/s^3) | max lat. acc. (m/s^2) | TTC < {TTC_BOUND:g} s: episodes / steps | min gap (m) | "
+    "forced brakes: episodes / per min | `Driver.act` median (ms) | "
     "`Driver.act` p99 (ms) | fallbacks | x real time | minADE / minFDE (m) |"
 )
 
 
 def table_notes(scenarios) -> list[str]:
-    """What the table's completed, arrived and TTC columns mean, for ``scenarios`` (``goals.GOALS``)."""
+    """What the table's completed, arrived, TTC and forced-brake columns mean, for ``scenarios`` (``goals.GOALS``)."""
     from tnt_plan.evaluate.loop.goals import GOALS, completed_means
     scenarios = [s for s in dict.fromkeys(scenarios) if s in GOALS]
     by_meaning: dict[str, list[str]] = {}
@@ -142,6 +143,9 @@ def table_notes(scenarios) -> list[str]:
     notes.append("arrived: " + "; ".join(arrivals + ([f"{', '.join(without)}: no goal (-)"] if without else [])))
     notes.append(f"TTC: nuPlan's time_to_collision_within_bound: the ego and every vehicle not behind it carried on at constant velocity, "
                  f"tested every {TTC_TIME_STEP:g} s up to {TTC_HORIZON:g} s; the episodes with a step under {TTC_BOUND:g} s / the steps under it")  # fmt: skip
+    notes.append(f"forced brakes: another car braking harder than {BRAKE_THRESHOLD:g} m/s^2 (over 0.5 s) within {CONFLICT_WINDOW:g} s of a "
+                 f"conflict with the ego (its TTC into the ego under {TTC_BOUND:g} s, the ego its IDM leader within its desired gap, or "
+                 "it yielding to the ego), each braking run once; the episodes with one / all of them per minute driven")  # fmt: skip
     notes.append("n/a: a report from before the figure was recorded")
     return notes
 
@@ -157,7 +161,7 @@ def format_table(reports: list[dict]) -> str:
     def num(value, digits=2):
         return "-" if value is None else f"{value:.{digits}f}"
 
-    rows = [*table_notes(r["scenario"] for r in reports), "", TABLE_HEADER, "|" + "---|" * 19]
+    rows = [*table_notes(r["scenario"] for r in reports), "", TABLE_HEADER, "|" + "---|" * 20]
     for report in reports:
         a = report["aggregate"]
         label = "IDM ego" if report["policy"] == "idm" else f"MPC + {report['predictor']}"
@@ -177,11 +181,12 @@ def format_table(reports: list[dict]) -> str:
             completion += " (older rule)"
         ttc = f"{percent('ttc_below_bound_episode_rate')} / {percent('ttc_below_bound_step_rate', 1)}"
         ttc = "n/a" if a.get("ttc_below_bound_episode_rate") is None else ttc
+        forced = "n/a" if a.get("forced_brake_episode_rate") is None else f"{percent('forced_brake_episode_rate')} / {num(a.get('forced_brakes_per_minute'))}"
         rows.append(
             f"| {report['scenario']} | {label} | {a['episodes']} | {percent('at_fault_collision_rate')} / {100 * a['collision_rate']:.0f} % |"
             f" {percent('background_collision_rate')} | {100 * a['off_road_rate']:.0f} % |"
             f" {completion} | {arrived} | {num(a['mean_speed'], 1)} | {num(a['mean_distance'], 0)} | {num(a['mean_rms_jerk'])} |"
-            f" {num(a['max_lateral_acceleration'])} | {ttc} | {num(a['min_gap'], 1)} | {ms(a['planner_time_median'])} |"
+            f" {num(a['max_lateral_acceleration'])} | {ttc} | {num(a['min_gap'], 1)} | {forced} | {ms(a['planner_time_median'])} |"
             f" {ms(a['planner_time_p99'])} | {a['fallbacks']} | {num(a['real_time_factor'], 1)} | {num(a['prediction_min_ade'])} / {num(a['prediction_min_fde'])} |"
         )
     return "\n".join(rows)
