@@ -26,8 +26,6 @@ from predictor.tnt import TNT
 from tnt_plan.engines import run_jobs
 from tnt_plan.evaluate.prediction.constant_speed_lane import ConstantSpeedLane
 from tnt_plan.forecast import ConstantVelocity
-from tnt_plan.highway import DT, EGO_ID, SceneRecorder
-from tnt_plan.highway.datagen import start_episode
 from tnt_plan.highway.dataset import WindowDataset
 
 MANEUVER_CV_FDE = 1.0  # m: a window whose constant-velocity FDE exceeds this is "maneuvering"
@@ -168,38 +166,25 @@ def evaluate_folders(
 
 
 def _live_episode(predictors: dict, scenario: str, seed: int, episode: int, ranges, every: int, forecast_range: float, default: bool):
-    """One IDM-ego episode: every ``every`` steps, each predictor forecasts the agents near the ego
-    from the recorder's scene; afterwards, the forecasts of agents with a full future are scored.
+    """One IDM-ego episode (``conditioning.record_episode``, no forks): every ``every`` steps, each predictor forecasts
+    the agents near the ego from the recorder's scene; the forecasts of agents with a full future are scored.
 
     :return: {predictor name: AgentForecasts}, the (T, 2) futures, in the same order
     """
-    env, traffic = start_episode(scenario, seed, episode, ranges=ranges, default=default)
-    recorder = SceneRecorder()  # the planner's own recorder and defaults
-    recorder.reset(env)
-    steps = int(round(traffic["duration"] / DT))
-    made = []  # (step, agent, {name: forecast})
-    for step in range(steps):
-        if step % every == 0:
-            scene = recorder.scene()
-            ego = scene.current(EGO_ID)[:2]
-            near = [int(a) for a in scene.agent_ids if a != EGO_ID and np.linalg.norm(scene.current(a)[:2] - ego) <= forecast_range]
-            if near:
-                by_name = {name: predictor.predict(scene, near) for name, predictor in predictors.items()}
-                made.extend((recorder.step, agent, {name: f[agent] for name, f in by_name.items()}) for agent in near)
-        env.step(np.zeros(2, dtype=np.float32))  # the IDM ego ignores the action
-        recorder.record(env)
-        if env.unwrapped.vehicle.crashed:
-            break
-    env.close()
+    from tnt_plan.evaluate.prediction.conditioning import record_episode
+
+    record = record_episode(scenario, seed, episode, ranges, every, forecast_range, default_traffic=default, counterfactuals=False)
     predictions = {name: [] for name in predictors}
     futures = []
-    for step, agent, forecasts in made:
-        future = recorder.future(agent, step, next(iter(forecasts.values())).horizon)
-        if future is None:
-            continue
-        futures.append(future)
-        for name, forecast in forecasts.items():
-            predictions[name].append(forecast)
+    for step, scene, near in record.instants:
+        by_name = {name: predictor.predict(scene, near) for name, predictor in predictors.items()}
+        for agent in near:
+            future = record.recorder.future(agent, step, next(iter(by_name.values()))[agent].horizon)
+            if future is None:
+                continue
+            futures.append(future)
+            for name, forecasts in by_name.items():
+                predictions[name].append(forecasts[agent])
     return predictions, futures
 
 
