@@ -8,7 +8,7 @@ export SDL_VIDEODRIVER := offscreen
 # Extra arguments of the demo, e.g. make demo DEMO_ARGS="--steps 30"
 DEMO_ARGS ?=
 
-.PHONY: setup demo test clean data weights weights-noise weights-reference weights-heading weights-path eval-pred eval-live scoreboard
+.PHONY: setup demo test clean data weights weights-noise weights-reference weights-heading weights-path weights-interactive eval-pred eval-live scoreboard
 
 $(BIN)/activate:
 	$(PYTHON) -m venv $(VENV)
@@ -80,6 +80,16 @@ weights-path: data
 	$(BIN)/python -c "from dataclasses import replace; from predictor.tnt import TNT; m = TNT.load('runs/tnt_scene_path.pt'); \
 		m.config = replace(m.config, target_weight=1.0, selection='branch', branch_mass=0.05); m.save('runs/tnt_scene_path_branch.pt')"
 	$(T) calibrate --weights runs/tnt_scene_path_branch.pt --out predictor/weights/tnt_highway_path.pt --json docs/results/calibration_val.json
+
+# The interactive weights (predictor/weights/tnt_highway_interactive.pt, predictor.tnt.INTERACTIVE_WEIGHTS; issue 41): the path
+# recipe with each window conditioned on a nearby agent's true future (TNTConfig.conditioned, dropped for half of each batch),
+# so that TNT reads Scene.ego_plan; calibrated on the validation scenes with and without the ego's actual future. Trained with
+# --threads 1 beside other work (data from today's traffic: highway-env's neighbour search on connected lanes).
+weights-interactive: data
+	$(TRAIN) --encoder scene --candidate-heading --candidate-path --early-stop 5 --conditioned --out runs/tnt_scene_path_cond.pt
+	$(BIN)/python -c "from dataclasses import replace; from predictor.tnt import TNT; m = TNT.load('runs/tnt_scene_path_cond.pt'); \
+		m.config = replace(m.config, target_weight=1.0, selection='branch', branch_mass=0.05); m.save('runs/tnt_scene_path_cond_branch.pt')"
+	$(T) calibrate --weights runs/tnt_scene_path_cond_branch.pt --out predictor/weights/tnt_highway_interactive.pt --json docs/results/interactive/calibration_val.json
 
 # The paper's agent-centric encoder, the same recipe: the reference the shipped weights are measured against.
 weights-reference: data

@@ -30,6 +30,8 @@ PREVIOUS_WEIGHTS = WEIGHTS_DIR / "tnt_highway.pt"  # the default before: positio
 REFERENCE_WEIGHTS = WEIGHTS_DIR / "tnt_highway_agent.pt"  # the paper's agent-centric encoder, same recipe (make weights-reference)
 NOISE_WEIGHTS = WEIGHTS_DIR / "tnt_highway_noise0.5.pt"  # trained with 0.5 m of history noise (make weights-noise)
 HEADING_WEIGHTS = WEIGHTS_DIR / "tnt_highway_heading.pt"  # stage 1 reads the candidates' lane directions (make weights-heading)
+# The path recipe trained on today's traffic and conditioned on one agent's plan: it reads Scene.ego_plan (make weights-interactive)
+INTERACTIVE_WEIGHTS = WEIGHTS_DIR / "tnt_highway_interactive.pt"
 FILE_FORMAT = "tnt-plan/tnt-weights"
 FILE_VERSION = 2  # 2: TNTConfig.encoder, reach, plateau schedule
 _SHIPPED = object()

@@ -78,3 +78,16 @@ def test_runtime_settings():
     session = model._onnx()
     assert session.session.get_session_options().intra_op_num_threads == 1
     assert model._onnx() is session, "exported once for unchanged weights"
+
+
+def test_the_interactive_weights_are_conditioned_and_agree_on_both_runtimes_given_a_plan(highway_scene):
+    from dataclasses import replace
+
+    from predictor.tnt import INTERACTIVE_WEIGHTS
+
+    onnx, torch_ = TNT(INTERACTIVE_WEIGHTS), TNT(INTERACTIVE_WEIGHTS, runtime="torch")
+    assert onnx.config.conditioned and onnx.config.candidate_path and onnx.config.context_temperatures is not None
+    now = highway_scene.current(highway_scene.ego_id)
+    stopping = replace(highway_scene, ego_plan=np.tile(now[:2], (30, 1)))
+    assert_same_forecasts(onnx.predict(stopping), torch_.predict(stopping))
+    # How much the forecasts answer the plan is the network's (BENCHMARKS.md: these weights all but ignore it).
