@@ -128,3 +128,17 @@ def test_the_connected_lanes_neighbour_search_is_on_by_default_and_can_be_switch
     env.reset(seed=1)
     assert env.unwrapped.road.neighbour_vehicles_connected_lanes is False, "a new episode keeps the caller's choice"
     env.close()
+
+
+@pytest.mark.parametrize("driver", ["IDMVehicle", "DefensiveVehicle"])
+def test_a_drawn_intersection_driver_is_tuned_on_a_subclass_of_its_own(driver):
+    """``tnt-plan generate`` draws the intersection's driver class: highway-env's tuning must stay on the intersection's."""
+    from highway_env import utils
+
+    base = utils.class_from_path(f"highway_env.vehicle.behavior.{driver}")
+    before = (base.DISTANCE_WANTED, base.COMFORT_ACC_MAX, base.COMFORT_ACC_MIN)
+    env = make_env("intersection", seed=0, other_vehicles_type=f"highway_env.vehicle.behavior.{driver}")
+    traffic = [v for v in env.unwrapped.road.vehicles if v is not env.unwrapped.vehicle]
+    assert traffic and all(isinstance(v, base) and v.DISTANCE_WANTED == 7 and v.COMFORT_ACC_MIN == -3 for v in traffic)
+    assert (base.DISTANCE_WANTED, base.COMFORT_ACC_MAX, base.COMFORT_ACC_MIN) == before
+    env.close()

@@ -15,6 +15,7 @@ from dataclasses import dataclass, field
 
 import gymnasium as gym
 import numpy as np
+from highway_env import utils
 from highway_env.envs.exit_env import ExitEnv
 from highway_env.envs.highway_env import HighwayEnv
 from highway_env.envs.intersection_env import IntersectionEnv
@@ -89,6 +90,18 @@ class IntersectionIDMVehicle(IDMVehicle):
     """
 
 
+def intersection_driver(path: str) -> str:
+    """The dotted path of the intersection's own subclass of the driver class at ``path`` (``IntersectionIDMVehicle``
+    for IDM), made once: the class ``IntersectionEnv`` sets its attributes on, whichever driver the traffic draws."""
+    base = utils.class_from_path(path)
+    if base.__name__.startswith("Intersection") and base.__module__ == __name__:
+        return path
+    name = f"Intersection{base.__name__}"
+    if name not in globals():
+        globals()[name] = type(name, (base,), {"__doc__": f"{base.__name__}, as the intersection's traffic (IntersectionIDMVehicle)."})
+    return f"{__name__}.{name}"
+
+
 class TntIntersectionEnv(_ContinuousRewards, IntersectionEnv):
     """Four-way unsignalised intersection; the ego's destination is drawn per episode."""
 
@@ -103,6 +116,7 @@ class TntIntersectionEnv(_ContinuousRewards, IntersectionEnv):
         # Draw the destination here (highway-env draws it too, but forgets it for a plain Vehicle).
         self.ego_destination = configured or "o" + str(self.np_random.integers(1, 4))
         self.config["destination"] = self.ego_destination
+        self.config["other_vehicles_type"] = intersection_driver(self.config["other_vehicles_type"])
         try:
             super()._make_vehicles(n_vehicles)
         finally:
@@ -279,7 +293,6 @@ def hand_ego_to_idm(env: gym.Env, target_speed: float | None = None):
     continuous action passed to ``env.step`` is then ignored: the IDM driver decides, as the
     scenario's traffic does (``other_vehicles_type``).
     """
-    from highway_env import utils
 
     unwrapped = env.unwrapped
     ego = unwrapped.vehicle
