@@ -149,33 +149,25 @@ def _eval_pred(args: argparse.Namespace) -> int:
 
 
 def _eval_live(args: argparse.Namespace) -> int:
-    if args.conditioning:
-        return _eval_conditioning(args)
-    if args.predictors is not None:
+    """The live view of TNT and the baselines, or with ``--conditioning`` the same scenes scored three ways."""
+    if args.predictors is not None and not args.conditioning:
         raise ValueError("--predictors applies to --conditioning only")
-    from predictor.tnt import TNT
-    from tnt_plan.evaluate.prediction.open_loop import evaluate_live, format_report
+    if args.conditioning:
+        from tnt_plan.evaluate.prediction.conditioning import conditioning_predictors, evaluate_conditioning, format_conditioning
 
-    model = TNT() if args.weights is None else TNT.load(args.weights)
-    report = evaluate_live(
-        model, args.scenario, args.episodes, args.seed, ranges=_traffic_ranges(args), every=args.every,
+        subject = conditioning_predictors((args.predictors or "tnt,cv").split(","), args.weights)
+        evaluate, format_result = evaluate_conditioning, format_conditioning
+    else:
+        from predictor.tnt import TNT
+        from tnt_plan.evaluate.prediction.open_loop import evaluate_live, format_report
+
+        subject = TNT() if args.weights is None else TNT.load(args.weights)
+        evaluate, format_result = evaluate_live, format_report
+    report = evaluate(
+        subject, args.scenario, args.episodes, args.seed, ranges=_traffic_ranges(args), every=args.every,
         forecast_range=args.forecast_range, progress=not args.quiet, default_traffic=args.traffic == "default",
     )  # fmt: skip
-    print(format_report(report))
-    if args.json:
-        write_json(args.json, {"command": _command(), **report})
-    return 0
-
-
-def _eval_conditioning(args: argparse.Namespace) -> int:
-    from tnt_plan.evaluate.prediction.conditioning import conditioning_predictors, evaluate_conditioning, format_conditioning
-
-    predictors = conditioning_predictors((args.predictors or "tnt,cv").split(","), args.weights)
-    report = evaluate_conditioning(
-        predictors, args.scenario, args.episodes, args.seed, ranges=_traffic_ranges(args), every=args.every,
-        forecast_range=args.forecast_range, progress=not args.quiet, default_traffic=args.traffic == "default",
-    )  # fmt: skip
-    print(format_conditioning(report))
+    print(format_result(report))
     if args.json:
         write_json(args.json, {"command": _command(), **report})
     return 0
