@@ -110,10 +110,11 @@ def infer(net: TNTNet, batch: dict[str, torch.Tensor], config: TNTConfig, sessio
     selected = select_trajectories(trajectories, ranked, k, config.nms_threshold)
     paths = batch["candidate_paths"].numpy()
     context = road_context(paths, candidate_mask)
+    if config.selection == "branch" or config.slow_deceleration is not None:
+        labels, masses = target_branches(ranked, outputs["target_candidates"], candidate_mask, candidate_probabilities, paths, config.branch_mass)
     if config.selection == "branch":
-        selected = cover_branches(selected, ranked, outputs["target_candidates"], candidate_mask, candidate_probabilities, paths, config.branch_mass)
+        selected = cover_branches(selected, ranked, labels, masses)
     if config.slow_deceleration is not None:
-        labels = target_branches(ranked, outputs["target_candidates"], candidate_mask, candidate_probabilities, paths, config.branch_mass)
         speeds = batch["speeds"].numpy().astype(float)
         selected = keep_slow_mode(selected, ranked, trajectories, speeds, labels, config.slow_deceleration, config.horizon)
     return Inference(

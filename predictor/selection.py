@@ -86,7 +86,7 @@ def keep_slow_mode(selected: np.ndarray, scores: np.ndarray, trajectories: np.nd
     """``selected`` with a mode that travels as little as braking at ``deceleration`` would (module docstring).
 
     :param selected: (S, K) best first; :param scores: (S, M), -inf on padding; :param trajectories: (S, M, T, 2) agent frame
-    :param speeds: (S,) m/s now; :param labels: (S, M) each trajectory's branch (``target_branches``)
+    :param speeds: (S,) m/s now; :param labels: (S, M) each trajectory's branch (``target_branches``' first)
     :return: (S, K), best first
     """
     selected = selected.copy()
@@ -111,59 +111,58 @@ def keep_slow_mode(selected: np.ndarray, scores: np.ndarray, trajectories: np.nd
 
 
 def target_branches(scores: np.ndarray, target_candidates: np.ndarray, candidate_mask: np.ndarray, candidate_probabilities: np.ndarray,
-                    candidate_paths: np.ndarray, mass: float) -> np.ndarray:  # fmt: skip
-    """(S, M) the branch of each trajectory's target (``NO_BRANCH`` on a shared road, with no fork, or on padding);
-    the parameters are ``cover_branches``'."""
-    labels = np.full(scores.shape, NO_BRANCH, dtype=np.int64)
-    forks = candidate_mask & past_a_fork(candidate_paths)
-    for s in np.flatnonzero(forks.any(axis=1)):
-        branch, _ = branches(candidate_paths[s], np.where(candidate_mask[s], candidate_probabilities[s], 0.0), mass)
-        index = np.minimum(target_candidates[s], len(branch) - 1)
-        labels[s] = np.where(np.isfinite(scores[s]), branch[index], NO_BRANCH)
-    return labels
+                    candidate_paths: np.ndarray, mass: float) -> tuple[np.ndarray, list[np.ndarray | None]]:  # fmt: skip
+    """Each trajectory's branch, that of the candidate its target came from, and each sample's branch masses.
 
-
-def cover_branches(
-    selected: np.ndarray,
-    scores: np.ndarray,
-    target_candidates: np.ndarray,
-    candidate_mask: np.ndarray,
-    candidate_probabilities: np.ndarray,
-    candidate_paths: np.ndarray,
-    mass: float,
-) -> np.ndarray:
-    """``selected`` with every branch that holds at least ``mass`` of stage 1's probability given a mode (module docstring).
-
-    :param selected: (S, K) ``select_trajectories``' choice, best first
     :param scores: (S, M) what stage 3 ranks by, -inf on padding
     :param target_candidates: (S, M) the candidate each trajectory's target came from (an index into C)
     :param candidate_mask, candidate_probabilities, candidate_paths: (S, C) each: False on padding; stage 1's
         probabilities; the candidates' paths (``predictor.branches``; 0: none)
+    :param mass: the stage-1 mass a branch needs (``TNTConfig.branch_mass``)
+    :return: (S, M) branch numbers (``NO_BRANCH`` on a shared road, where no fork is in reach, and on padding), and per
+        sample the mass of each branch number (``branches``), None where no fork is in reach
+    """
+    labels = np.full(scores.shape, NO_BRANCH, dtype=np.int64)
+    masses: list[np.ndarray | None] = [None] * len(scores)
+    forks = candidate_mask & past_a_fork(candidate_paths)  # a tree to branch
+    for s in np.flatnonzero(forks.any(axis=1)):
+        branch, masses[s] = branches(candidate_paths[s], np.where(candidate_mask[s], candidate_probabilities[s], 0.0), mass)
+        index = np.minimum(target_candidates[s], len(branch) - 1)  # a padded target (never selected) may point past C
+        labels[s] = np.where(np.isfinite(scores[s]), branch[index], NO_BRANCH)
+    return labels, masses
+
+
+def cover_branches(selected: np.ndarray, scores: np.ndarray, labels: np.ndarray, masses: list[np.ndarray | None]) -> np.ndarray:
+    """``selected`` with every branch that holds at least the branch mass of stage 1's probability given a mode (module
+    docstring).
+
+    :param selected: (S, K) ``select_trajectories``' choice, best first
+    :param scores: (S, M) what stage 3 ranks by, -inf on padding
+    :param labels, masses: ``target_branches``'
     :return: (S, K), best first
     """
     selected = selected.copy()
-    forks = candidate_mask & past_a_fork(candidate_paths)  # a tree to branch
-    for s in np.flatnonzero(forks.any(axis=1)):
-        branch, masses = branches(candidate_paths[s], np.where(candidate_mask[s], candidate_probabilities[s], 0.0), mass)
-        heavy = np.flatnonzero(masses)
+    for s, sample_masses in enumerate(masses):
+        if sample_masses is None:
+            continue
+        heavy = np.flatnonzero(sample_masses)
         if len(heavy) < 2:
             continue
-        index = np.minimum(target_candidates[s], len(branch) - 1)  # a padded target (never selected) may point past C
-        target_branch = np.where(np.isfinite(scores[s]), branch[index], NO_BRANCH)
-        labels = target_branch[selected[s]]
-        if np.isin(heavy, labels).all():  # NMS covers every branch: its choice stands
+        target_branch = labels[s]
+        kept = target_branch[selected[s]]
+        if np.isin(heavy, kept).all():  # NMS covers every branch: its choice stands
             continue
-        for key in heavy[np.argsort(-masses[heavy], kind="stable")]:
-            if (labels == key).any():
+        for key in heavy[np.argsort(-sample_masses[heavy], kind="stable")]:
+            if (kept == key).any():
                 continue
             on = target_branch == key
             on[selected[s]] = False
-            counts = (labels[:, None] == labels[None, :]).sum(axis=1)
-            victims = np.flatnonzero((counts >= 2) & (labels != NO_BRANCH))
+            counts = (kept[:, None] == kept[None, :]).sum(axis=1)
+            victims = np.flatnonzero((counts >= 2) & (kept != NO_BRANCH))
             if not on.any() or not len(victims):
                 continue
             victim = victims[np.argmin(scores[s][selected[s][victims]])]
             selected[s, victim] = int(np.argmax(np.where(on, scores[s], -np.inf)))
-            labels = target_branch[selected[s]]
+            kept = target_branch[selected[s]]
         selected[s] = selected[s][np.argsort(-scores[s][selected[s]], kind="stable")]
     return selected

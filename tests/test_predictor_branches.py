@@ -5,7 +5,7 @@ import pytest
 from dataclasses import replace
 
 from predictor.branches import NO_BRANCH, NO_PATH, RoadGraph, branches
-from predictor.selection import cover_branches
+from predictor.selection import cover_branches, target_branches
 
 
 def test_road_graph_reads_highway_env_lane_ids_and_nothing_else():
@@ -62,13 +62,13 @@ def test_cover_branches_gives_a_heavy_branch_without_a_mode_one_in_place_of_a_du
     origins = np.array([[0, 1, 2, 0, 1, 2, 3, 4]])
     scores = np.array([[0.3, 0.2, 0.15, 0.1, 0.08, 0.07, 0.06, 0.04]])
     nms = np.array([[0, 1, 2]])  # all on b:c
-    covered = cover_branches(nms, scores, origins, mask, probabilities, paths, 0.1)
+    covered = cover_branches(nms, scores, *target_branches(scores, origins, mask, probabilities, paths, 0.1))
     assert covered[0].tolist() == [0, 1, 6]  # the weakest b:c mode gave way to the best b:d one, best first
     # b:d below the mass: NMS's choice stands; and without paths (no graph) too.
-    assert cover_branches(nms, scores, origins, mask, probabilities, paths, 0.2).tolist() == nms.tolist()
-    assert cover_branches(nms, scores, origins, mask, probabilities, np.zeros((1, 5), np.int64), 0.1).tolist() == nms.tolist()
+    assert cover_branches(nms, scores, *target_branches(scores, origins, mask, probabilities, paths, 0.2)).tolist() == nms.tolist()
+    assert cover_branches(nms, scores, *target_branches(scores, origins, mask, probabilities, np.zeros((1, 5), np.int64), 0.1)).tolist() == nms.tolist()
     # A padded candidate does not count, whatever its path says.
-    assert cover_branches(nms, scores, origins, np.array([[1, 1, 1, 0, 0]], bool), probabilities, paths, 0.1).tolist() == nms.tolist()
+    assert cover_branches(nms, scores, *target_branches(scores, origins, np.array([[1, 1, 1, 0, 0]], bool), probabilities, paths, 0.1)).tolist() == nms.tolist()
 
 
 def _model(selection: str):
