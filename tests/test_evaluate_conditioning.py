@@ -8,10 +8,8 @@ import pytest
 
 from predictor.metrics import along_path_misses
 from tnt_plan.cli import main
-from tnt_plan.evaluate.prediction.conditioning import (
-    CONDITIONS, CounterfactualSettings, condition_metrics, episode_samples, evaluate_conditioning, fork, is_junction_lane,
-    junction_entry, record_episode, simulate,
-)  # fmt: skip
+from tnt_plan.evaluate.prediction.conditioning import CONDITIONS, condition_metrics, episode_samples, evaluate_conditioning, record_episode
+from tnt_plan.evaluate.prediction.counterfactual import CounterfactualSettings, fork, is_junction_lane, junction_entry, simulate
 from tnt_plan.forecast import AgentForecast, ConstantVelocity
 from tnt_plan.highway import EGO_ID, SceneRecorder
 from tnt_plan.highway.datagen import start_episode
