@@ -75,8 +75,8 @@ def predict_latency(model, agent_counts=(1, 8, 16, 32), repeats: int = 50, busy:
         raise ValueError(f"busy must be >= 0, got {busy}")
     baseline = ConstantVelocity()
     result = _latency_header(model, scenes, others, busy)
-    planned = [replace(scene, ego_plan=ego_plan_ahead(scene)) for scene in scenes]
     if model.config.conditioned:
+        planned = [replace(scene, ego_plan=ego_plan_ahead(scene)) for scene in scenes]
         result["tnt_conditioned"] = {}
     with _second_episodes(busy, busy_limit):
         for count in tqdm(agent_counts, desc="agent counts timed", unit="count", disable=not progress):
