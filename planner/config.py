@@ -281,9 +281,11 @@ class JunctionSettings:
     gap: float = 1.0
     release: float = 0.5
     length: float = 60.0
+    risk: float = 0.0
 
     def __post_init__(self) -> None:
-        _check(self, positive=("go_acceleration", "release", "length"), non_negative=("time_margin", "hysteresis", "gap"))
+        _check(self, positive=("go_acceleration", "release", "length"), non_negative=("time_margin", "hysteresis", "gap"),
+               probability=("risk",))  # fmt: skip
 
 
 @dataclass(frozen=True)

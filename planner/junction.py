@@ -1,33 +1,51 @@
-"""Commit or yield at a junction: one go / yield decision per conflict, kept with hysteresis.
+"""Junctions: where the lane the ego is in ends and traffic crosses or merges beyond it (an intersection's entry, a
+roundabout's ring segment). This module owns the concept: the conflicts, the go / yield rule with its hysteresis,
+the decision's memory (one junction at a time), and where a yielding ego stops.
 
-A conflict is a likely forecast mode that crosses or merges into the ego's path beyond the end of the
-lane the ego is in (a junction's entry, a roundabout's ring segment). Per conflicting mode the
-decision compares times along the ego's path (``planner.lane_choice`` samples the modes every 0.2 s
-over the forecast and 2 s beyond it):
+A conflict is a likely forecast mode that crosses or merges into the ego's path beyond the entry. Per conflicting mode
+the rule compares times along the ego's path (``planner.lane_choice`` samples the modes every 0.2 s over the forecast
+and ``JunctionSettings.entry_lookahead`` beyond it):
 
-- the ego goes first if, accelerating at ``go_acceleration`` up to the lane's speed, its rear is past
-  the mode's crossing point ``time_margin`` before the mode arrives there;
-- the mode goes first if it has left the ego's path ``time_margin`` before the ego's front would
-  reach it, driving that way.
+- the ego goes first if, driving the path's own speed profile (``SpeedProfile``: the speed limit, the curve cap the
+  QP's speed reference uses, reached at ``go_acceleration``), its rear is past the mode's crossing point
+  ``time_margin`` before the mode arrives there;
+- the mode goes first if it has left the ego's path ``time_margin`` before the ego's front would reach it, driving
+  that way.
 
-The ego goes when every conflicting mode passes one of the two tests, and yields otherwise: it then
-stops with its front at the lane's end (``Decision.stop``). Hysteresis keeps the choice from
-flickering: a yielding ego goes only once the tests pass with ``hysteresis`` more margin, and a
-committed ego yields again only while it can still stop before the entry at ``yield_deceleration``
-and the tests fail with no margin at all. Past that point the commitment holds; only the collision rows may still brake it then, when a collision is otherwise
-certain. A decision outlives a conflict that a forecast drops for a step or two by ``release``.
+A mode that passes neither test fails. The ego goes when the failing modes' probabilities sum to at most ``risk`` (a
+chance constraint over the junction's conflicts, in the manner of Nair et al. 2022; 0: every likely mode must
+pass), and yields otherwise: it then stops with its front at the entry (``Decision.stop``; the QP keeps it behind that
+line, ``step_data``). Hysteresis keeps the choice from flickering: a yielding ego goes only once the tests pass with
+``hysteresis`` more margin, and a committed ego yields again only while it can still stop before the entry at
+``yield_deceleration`` and the tests fail with no margin at all. Past that point the commitment holds; only the
+collision rows may still brake it then, when a collision is otherwise certain. A decision outlives a conflict that a
+forecast drops for a step or two by ``release``, and is forgotten when the ego leaves the junction's entry lane.
+
+The scenario tree's branches re-decide with the same rule (``Decision.stop_given``), from the decision held before
+this step, on the conflicts of the modes each branch keeps.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
 from planner.config import JunctionSettings
 from planner.modes import ForecastModes
+from planner.timing import continues
 
 GO, YIELD = "go", "yield"
+
+
+def stopping_distance(speed: float | np.ndarray, deceleration: float) -> float | np.ndarray:
+    """Distance to stop from ``speed`` braking at ``deceleration`` [m]."""
+    return np.square(speed) / (2.0 * deceleration)
+
+
+def stopping_speed(distance: float | np.ndarray, deceleration: float) -> float | np.ndarray:
+    """The speed that stops within ``distance`` (<= 0: stopped) braking at ``deceleration`` [m/s]."""
+    return np.sqrt(2.0 * deceleration * np.maximum(distance, 0.0))
 
 
 @dataclass(frozen=True)
@@ -40,6 +58,7 @@ class Conflicts:
     :param s: (C,) arc length where it first occupies the path [m]
     :param width: (C,) the mode's vehicle width [m]
     :param stays: (C,) whether it is still on the path at the last sample (it merges into the ego's lane)
+    :param probability: (C,) the mode's probability
     """
 
     mode: np.ndarray
@@ -48,6 +67,7 @@ class Conflicts:
     s: np.ndarray
     width: np.ndarray
     stays: np.ndarray
+    probability: np.ndarray
 
     @property
     def count(self) -> int:
@@ -56,14 +76,13 @@ class Conflicts:
     def only(self, keep: np.ndarray) -> Conflicts:
         """The conflicts of the modes ``keep`` (M,) bool selects."""
         chosen = keep[self.mode]
-        return Conflicts(*(getattr(self, name)[chosen] for name in ("mode", "arrive", "leave", "s", "width", "stays")))
+        return Conflicts(*(getattr(self, name)[chosen] for name in ("mode", "arrive", "leave", "s", "width", "stays", "probability")))
 
 
 def find_conflicts(s_items, e_items, crossing, times, lane_width: float, entry: float, modes: ForecastModes,
                    check_probability: float, length: float) -> Conflicts:  # fmt: skip
     """The likely modes (at least ``check_probability``) that cross the path beyond ``entry`` (within ``length`` metres,
-    ``JunctionSettings.length``):
-    when each first and last overlaps the path there, and where.
+    ``JunctionSettings.length``): when each first and last overlaps the path there, and where.
 
     :param s_items: (M, S) the mode samples' arc length along the path; :param e_items: (M, S) their lateral offset
     :param crossing: (M, S) whether each sample moves across the path; :param times: (S,) the samples' times [s]
@@ -79,27 +98,110 @@ def find_conflicts(s_items, e_items, crossing, times, lane_width: float, entry: 
     gone = ~on_path[chosen] & (np.arange(len(times)) > first[:, None])
     stays = ~gone.any(axis=1)
     last = np.where(stays, len(times) - 1, gone.argmax(axis=1) - 1)
-    return Conflicts(chosen, times[first], times[last], s_items[chosen, first], modes.size[chosen, 1], stays)
+    return Conflicts(chosen, times[first], times[last], s_items[chosen, first], modes.size[chosen, 1], stays, modes.probability[chosen])
 
 
-def time_to_travel(distance: np.ndarray, speed: float, acceleration: float, top_speed: float) -> np.ndarray:
-    """Time to drive ``distance`` (>= 0) from ``speed``, accelerating at ``acceleration`` up to ``top_speed`` [s]."""
-    distance = np.maximum(np.asarray(distance, dtype=float), 0.0)
-    speed = min(max(speed, 0.0), top_speed)
-    ramp = (top_speed**2 - speed**2) / (2.0 * acceleration)  # distance covered while speeding up
-    speeding_up = (np.sqrt(speed**2 + 2.0 * acceleration * np.minimum(distance, ramp)) - speed) / acceleration
-    return speeding_up + np.maximum(distance - ramp, 0.0) / max(top_speed, 1e-9)
+@dataclass(frozen=True)
+class SpeedProfile:
+    """When the ego, driving as fast as its path lets it, reaches each arc length ahead.
+
+    The speed at each path point is the least of ``cap`` there (the speed limit, the lane's desired speed and the
+    curve cap: what the QP's speed reference tracks) and what accelerating at ``acceleration`` from the ego's speed
+    reaches: v(s)^2 = min(v0^2 + 2 a (s - s0), min over points j <= s of cap_j^2 + 2 a (s - s_j)). Braking into a
+    curve is taken as instant, which the curve cap's look-ahead makes nearly so.
+
+    :param s: (K,) arc lengths from the ego's on [m]; :param time: (K,) when the ego reaches them [s]
+    :param speed: (K,) its speed there [m/s]
+    """
+
+    s: np.ndarray
+    time: np.ndarray
+    speed: np.ndarray
+
+    MIN_SPEED = 0.1  # m/s: a cap of zero would never arrive; this arrives late enough to lose every test
+
+    @classmethod
+    def along(cls, arc: np.ndarray, cap: np.ndarray, *, s_ego: float, speed: float, acceleration: float) -> SpeedProfile:
+        """:param arc: (P,) a path's points' arc lengths; :param cap: (P,) the speed allowed at each [m/s]"""
+        start = int(np.searchsorted(arc, s_ego, side="right"))
+        s = np.concatenate([[s_ego], arc[start:]])
+        cap = np.maximum(np.concatenate([cap[max(start - 1, 0) : max(start, 1)], cap[start:]]), cls.MIN_SPEED)
+        v0 = max(speed, 0.0)
+        squared = 2.0 * acceleration * s + np.minimum(v0**2 - 2.0 * acceleration * s_ego, np.minimum.accumulate(cap**2 - 2.0 * acceleration * s))
+        v = np.maximum(np.sqrt(np.maximum(squared, 0.0)), cls.MIN_SPEED)
+        time = np.concatenate([[0.0], np.cumsum(2.0 * np.diff(s) / (v[1:] + v[:-1]))])
+        return cls(s, time, v)
+
+    def time_to(self, s: np.ndarray) -> np.ndarray:
+        """(n,) when the ego reaches arc lengths ``s`` [s]: 0 behind it, at the last speed past the path's end."""
+        s = np.asarray(s, dtype=float)
+        beyond = np.maximum(s - self.s[-1], 0.0) / self.speed[-1]
+        return np.interp(s, self.s, self.time, left=0.0) + beyond
 
 
-def passes(conflicts: Conflicts, *, s_ego: float, speed: float, top_speed: float, ego_length: float, settings: JunctionSettings,
-           margin: float) -> np.ndarray:  # fmt: skip
+def passes(conflicts: Conflicts, profile: SpeedProfile, *, ego_length: float, settings: JunctionSettings, margin: float) -> np.ndarray:
     """(C,) whether each conflict is resolved with ``margin`` [s]: the ego clears it first, or it clears first."""
     half = 0.5 * ego_length + 0.5 * conflicts.width + settings.gap
-    clear = time_to_travel(conflicts.s + half - s_ego, speed, settings.go_acceleration, top_speed)
-    reach = time_to_travel(conflicts.s - half - s_ego, speed, settings.go_acceleration, top_speed)
-    ego_first = clear + margin <= conflicts.arrive
-    mode_first = ~conflicts.stays & (conflicts.leave + margin <= reach)
+    ego_first = profile.time_to(conflicts.s + half) + margin <= conflicts.arrive
+    mode_first = ~conflicts.stays & (conflicts.leave + margin <= profile.time_to(conflicts.s - half))
     return ego_first | mode_first
+
+
+@dataclass(frozen=True)
+class Approach:
+    """The ego's approach to one junction at one step: what the rule reads.
+
+    :param lane: the lane the ego is in, whose end is the junction's entry (the decision's key)
+    :param entry: the entry's arc length along the path [m]
+    :param s_ego: the ego's arc length [m]; :param speed: its speed [m/s]
+    :param profile: the path's speed profile from the ego on
+    :param conflicts: this step's conflicts
+    :param held: the decision held from the last step at this junction ("" none)
+    """
+
+    lane: str
+    entry: float
+    s_ego: float
+    speed: float
+    profile: SpeedProfile
+    conflicts: Conflicts
+    held: str = ""
+
+
+class JunctionRule:
+    """The go / yield rule (module docstring): the same for the plan and every branch of the scenario tree.
+
+    :param settings: margins, hysteresis, risk and the ego's go acceleration
+    :param yield_deceleration: a yield needs the ego able to stop before the entry at this rate [m/s^2]
+    :param ego_length: [m]
+    """
+
+    def __init__(self, settings: JunctionSettings, *, yield_deceleration: float, ego_length: float):
+        self.settings, self.yield_deceleration, self.ego_length = settings, yield_deceleration, ego_length
+
+    def stop_at(self, entry: float) -> float:
+        """Where a yielding ego's centre stops: its front at ``entry`` [m of arc]."""
+        return entry - 0.5 * self.ego_length
+
+    def can_stop(self, approach: Approach) -> bool:
+        """Whether the ego can still stop with its front at the entry braking at ``yield_deceleration``."""
+        return self.stop_at(approach.entry) - approach.s_ego >= stopping_distance(approach.speed, self.yield_deceleration)
+
+    def failing(self, conflicts: Conflicts, profile: SpeedProfile, margin: float) -> np.ndarray:
+        """(C,) the conflicts that pass neither test with ``margin``."""
+        return ~passes(conflicts, profile, ego_length=self.ego_length, settings=self.settings, margin=margin)
+
+    def action(self, approach: Approach, conflicts: Conflicts) -> str:
+        """"go" or "yield" given ``conflicts`` (the approach's, or a branch's share of them)."""
+        s = self.settings
+        if conflicts.count == 0:
+            return GO
+        if approach.held == GO:  # committed: yield again only while able to stop, and only if the conflicts fail with no margin
+            risk = conflicts.probability[self.failing(conflicts, approach.profile, 0.0)].sum()
+            return YIELD if self.can_stop(approach) and risk > s.risk else GO
+        margin = s.time_margin + (s.hysteresis if approach.held == YIELD else 0.0)  # a yielding ego needs more to go
+        risk = conflicts.probability[self.failing(conflicts, approach.profile, margin)].sum()
+        return GO if risk <= s.risk or not self.can_stop(approach) else YIELD
 
 
 @dataclass(frozen=True)
@@ -110,67 +212,54 @@ class Decision:
     :param stop: arc length where a yielding ego's centre stops (its front at the entry); inf otherwise [m]
     :param blocking: (M,) the modes that fail both tests: each would make the ego yield on its own (a scenario tree
         branches on an agent whose modes disagree on who goes first)
+    :param approach: what the rule read (None: nothing conflicted this step)
+    :param rule: the rule that decided, for ``stop_given``
     """
 
     action: str
     stop: float
     blocking: np.ndarray
+    approach: Approach | None = None
+    rule: JunctionRule | None = None
+
+    def stop_given(self, keep: np.ndarray) -> float:
+        """Where the ego stops if only the modes ``keep`` (M,) can happen (a tree branch): the rule on the branch's
+        conflicts, from the decision held before this step; without conflicts this step, the decision's own stop."""
+        if self.approach is None or self.approach.conflicts.count == 0:
+            return self.stop
+        action = self.rule.action(self.approach, self.approach.conflicts.only(keep))
+        return self.rule.stop_at(self.approach.entry) if action == YIELD else np.inf
 
 
 class JunctionDecision:
-    """The go / yield decision across steps (one per planner; ``reset`` at a new episode).
+    """The decision across steps: one junction at a time, keyed by its entry lane (``reset`` at a new episode)."""
 
-    :param settings: margins, hysteresis and the ego's go acceleration
-    :param yield_deceleration: a yield needs the ego able to stop before the entry at this rate [m/s^2]
-    :param ego_length: [m]
-    """
-
-    def __init__(self, settings: JunctionSettings, *, yield_deceleration: float, ego_length: float):
-        self.settings, self.yield_deceleration, self.ego_length = settings, yield_deceleration, ego_length
+    def __init__(self, rule: JunctionRule):
+        self.rule = rule
         self.reset()
 
     def reset(self) -> None:
+        self.lane = None
         self.action = ""
         self.last_time = -np.inf
         self.last_conflict = -np.inf
 
-    def evaluate(self, conflicts: Conflicts, *, s_ego: float, speed: float, top_speed: float, entry: float, margin: float) -> str:
-        """"go" if every conflict passes with ``margin``, else "yield" where the ego can still stop before the entry, else "go"."""
-        if conflicts.count == 0:
-            return ""
-        ok = passes(conflicts, s_ego=s_ego, speed=speed, top_speed=top_speed, ego_length=self.ego_length, settings=self.settings, margin=margin)
-        if ok.all() or not self.can_stop(s_ego, speed, entry):
-            return GO
-        return YIELD
-
-    def stop_at(self, entry: float) -> float:
-        """Where a yielding ego's centre stops: its front at ``entry`` [m of arc]."""
-        return entry - 0.5 * self.ego_length
-
-    def can_stop(self, s_ego: float, speed: float, entry: float) -> bool:
-        """Whether the ego can still stop with its front at ``entry`` braking at ``yield_deceleration``."""
-        return self.stop_at(entry) - s_ego >= speed**2 / (2.0 * self.yield_deceleration)
-
-    def decide(self, conflicts: Conflicts, count: int, *, s_ego: float, speed: float, top_speed: float, entry: float, time: float) -> Decision:
-        """This step's decision, given the step's conflicts (of ``count`` modes) and the last step's decision."""
-        s = self.settings
-        if not 0.0 < time - self.last_time <= s.release:  # a new episode, or no step for a while: nothing to keep
-            self.reset()
+    def decide(self, approach: Approach, count: int, time: float) -> Decision:
+        """This step's decision at the approach's junction (its ``held`` is filled in here), for ``count`` modes."""
+        s = self.rule.settings
+        if approach.lane != self.lane or not continues(time, self.last_time, s.release):
+            self.reset()  # another junction, a new episode, or no step for a while: nothing to keep
+            self.lane = approach.lane
         self.last_time = time
+        approach = replace(approach, held=self.action)
         blocking = np.zeros(count, dtype=bool)
-        stop = self.stop_at(entry)
-        if conflicts.count == 0:
+        stop = self.rule.stop_at(approach.entry)
+        if approach.conflicts.count == 0:
             # A conflict a forecast drops for a step or two is kept: the decision outlives it by ``release``.
             if time - self.last_conflict > s.release:
                 self.action = ""
-            return Decision(self.action, stop if self.action == YIELD else np.inf, blocking)
+            return Decision(self.action, stop if self.action == YIELD else np.inf, blocking, approach, self.rule)
         self.last_conflict = time
-        kwargs = dict(s_ego=s_ego, speed=speed, top_speed=top_speed, ego_length=self.ego_length, settings=s)
-        if self.action == GO:  # committed: yield again only while able to stop, and only if the conflicts fail with no margin
-            action = YIELD if self.can_stop(s_ego, speed, entry) and not passes(conflicts, margin=0.0, **kwargs).all() else GO
-        else:  # a yielding ego needs the hysteresis on top of the margin to go
-            margin = s.time_margin + (s.hysteresis if self.action == YIELD else 0.0)
-            action = self.evaluate(conflicts, s_ego=s_ego, speed=speed, top_speed=top_speed, entry=entry, margin=margin)
-        self.action = action
-        blocking[conflicts.mode[~passes(conflicts, margin=s.time_margin, **kwargs)]] = True
-        return Decision(action, stop if action == YIELD else np.inf, blocking)
+        self.action = self.rule.action(approach, approach.conflicts)
+        blocking[approach.conflicts.mode[self.rule.failing(approach.conflicts, approach.profile, s.time_margin)]] = True
+        return Decision(self.action, stop if self.action == YIELD else np.inf, blocking, approach, self.rule)

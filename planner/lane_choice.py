@@ -6,7 +6,7 @@ Works on the lane graph (``planner.lanes``) and the stacked forecast modes (``pl
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import NamedTuple
 
@@ -15,10 +15,11 @@ import numpy as np
 from planner.config import JunctionSettings, LaneChoiceSettings
 from planner.errors import PlanningError
 from planner.gap_acceptance import gap_is_safe
-from planner.junction import GO, YIELD, Decision, JunctionDecision, find_conflicts
+from planner.junction import Approach, Decision, JunctionDecision, JunctionRule, SpeedProfile, find_conflicts, stopping_speed
 from planner.lanes import LaneGraph, ReferencePath
 from planner.modes import ForecastModes
 from planner.route import RouteEdge
+from planner.timing import continues
 from planner.speed_allowance import expected_allowance, speed_allowed
 
 
@@ -36,8 +37,6 @@ class LaneChoice:
     :param modes: the modes the allowances were read from
     :param junction: the go / yield decision at the junction ahead (``planner.junction``)
     :param stop: arc length along ``path`` where a yielding ego's centre stops (inf: no stop) [m]
-    :param stop_for: ``stop_given``'s inputs: (the decision's keeper, conflicts, s_ego, speed, top speed, entry), None
-        without conflicts
     """
 
     path: ReferencePath
@@ -49,7 +48,6 @@ class LaneChoice:
     modes: ForecastModes | None = None
     junction: Decision | None = None
     stop: float = np.inf
-    stop_for: tuple | None = None
     limiting: float = LaneChoiceSettings.limiting  # the chooser passes its own settings' value
 
     def limiting_modes(self) -> np.ndarray:
@@ -75,14 +73,7 @@ class LaneChoice:
     def stop_given(self, keep: np.ndarray) -> float:
         """Where the ego stops if only the modes ``keep`` (M,) can happen (a tree branch): the yield branch stops
         before the junction, the go branch crosses; a commitment past the point of no return holds in every branch."""
-        if self.stop_for is None:
-            return self.stop
-        decider, conflicts, s_ego, speed, top_speed, entry = self.stop_for
-        if self.junction.action == GO and not decider.can_stop(s_ego, speed, entry):
-            return np.inf
-        action = decider.evaluate(conflicts.only(keep), s_ego=s_ego, speed=speed, top_speed=top_speed, entry=entry,
-                                  margin=decider.settings.time_margin)  # fmt: skip
-        return decider.stop_at(entry) if action == YIELD else np.inf
+        return self.stop if self.junction is None else self.junction.stop_given(keep)
 
 
 class _ModesOnPath(NamedTuple):
@@ -135,12 +126,14 @@ class LaneSelector:
     """
 
     def __init__(self, settings: LaneChoiceSettings, *, desired_speed: float, horizon: int, dt: float, vehicle_length: float,
-                 junction: JunctionSettings | None = None):  # fmt: skip
+                 junction: JunctionSettings | None = None, curve_speed: Callable[[ReferencePath, float], np.ndarray] | None = None):  # fmt: skip
         self.settings = settings
         self.desired_speed, self.horizon, self.dt = desired_speed, horizon, dt
         self.horizon_time = horizon * dt
         self.vehicle_length = vehicle_length
-        self.junction = JunctionDecision(junction or JunctionSettings(), yield_deceleration=settings.yield_deceleration, ego_length=vehicle_length)
+        self.junction = JunctionDecision(JunctionRule(junction or JunctionSettings(), yield_deceleration=settings.yield_deceleration,
+                                                      ego_length=vehicle_length))  # fmt: skip
+        self.curve_speed = curve_speed
         self.reset()
 
     def reset(self) -> None:
@@ -184,12 +177,16 @@ class LaneSelector:
             paths[chosen] = graph.path(chosen, position, ahead, settings.path_behind, route)
         self.remember(paths[chosen], time)
         # The junction ahead: go or yield, on the target's path (the one whose entry and samples were read).
-        decision, stop, stop_for = None, np.inf, None
-        if np.isfinite(read.entry) and chosen == target:
-            decision, stop_for = self._junction_decision(graph, read, target, max(lanes.desired[chosen], 1.0), speed, modes, time)
+        # It is decided on every step with an entry ahead, but a lane change's step follows another path, whose arc
+        # lengths the stop is not in: there the decision is kept, and not applied.
+        decision, stop = None, np.inf
+        if np.isfinite(read.entry):
+            decision = self._junction_decision(graph, paths[target], read, target, lanes.desired[target], speed, modes, time)
+            if chosen != target:
+                decision = None
+        if decision is not None and np.isfinite(decision.stop):  # the speed that stops the ego at the entry from here
             stop = decision.stop
-        if np.isfinite(stop):  # the speed that stops the ego at the entry from here
-            speed_wanted = min(speed_wanted, float(np.sqrt(2.0 * self.settings.yield_deceleration * max(stop - read.s_ego, 0.0))))
+            speed_wanted = min(speed_wanted, float(stopping_speed(stop - read.s_ego, self.settings.yield_deceleration)))
         return LaneChoice(
             path=paths[chosen],
             lane_id=graph.lanes[chosen].id,
@@ -200,7 +197,6 @@ class LaneSelector:
             modes=modes,
             junction=decision,
             stop=stop,
-            stop_for=stop_for,
             limiting=self.settings.limiting,
         )
 
@@ -269,14 +265,18 @@ class LaneSelector:
                 terms.append((lanes.mode_allowed[lane], lanes.desired[lane], floor))
         return speed_wanted, terms
 
-    def _junction_decision(self, graph: LaneGraph, read: _ModesOnPath, target: int, top_speed: float, speed: float, modes: ForecastModes,
-                           time: float) -> tuple[Decision, tuple | None]:  # fmt: skip
-        """The go / yield decision at the junction the target's lane ends in, and ``LaneChoice.stop_for``."""
+    def _junction_decision(self, graph: LaneGraph, path: ReferencePath, read: _ModesOnPath, target: int, desired: float, speed: float,
+                           modes: ForecastModes, time: float) -> Decision:  # fmt: skip
+        """The go / yield decision at the junction the target's lane ends in, on the speeds its path can be driven at."""
+        settings = self.junction.rule.settings
         conflicts = find_conflicts(read.s_items, read.e_items, read.crossing, read.times, graph.width[target], read.entry, modes,
-                                   self.settings.check_probability, self.junction.settings.length)  # fmt: skip
-        decision = self.junction.decide(conflicts, modes.count, s_ego=float(read.s_ego), speed=speed, top_speed=top_speed, entry=read.entry, time=time)
-        stop_for = (self.junction, conflicts, float(read.s_ego), speed, top_speed, read.entry) if conflicts.count else None
-        return decision, stop_for
+                                   self.settings.check_probability, settings.length)  # fmt: skip
+        cap = np.minimum(path.speed_limit, desired)
+        if self.curve_speed is not None:
+            cap = np.minimum(cap, self.curve_speed(path, speed))
+        profile = SpeedProfile.along(path.arc, cap, s_ego=float(read.s_ego), speed=speed, acceleration=settings.go_acceleration)
+        approach = Approach(path.lane_at(float(read.s_ego)), read.entry, float(read.s_ego), speed, profile, conflicts)
+        return self.junction.decide(approach, modes.count, time)
 
     def _target(self, graph: LaneGraph, position, heading: float, on_route: set[int], route, time: float) -> tuple[int, int, int]:
         """The lane the ego is in, the lane kept from the last step, and the lane its path starts in."""
@@ -284,7 +284,7 @@ class LaneSelector:
         if physical is None:
             raise PlanningError("no lane in the scene runs in the ego's direction")
         target = start = physical
-        if self.previous is not None and 0.0 < time - self.previous_time <= self.settings.consecutive:
+        if self.previous is not None and continues(time, self.previous_time, self.settings.consecutive):
             # Keep the lane chosen last step: the lane its path follows where the ego is now.
             s_prev, _ = self.previous.project(position[None])
             kept = graph.index(self.previous.lane_at(float(s_prev[0])))

@@ -22,6 +22,7 @@ Anything else is a bug and raises.
 
 from __future__ import annotations
 
+import functools
 import time
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field, replace
@@ -38,7 +39,8 @@ from planner.modes import ForecastModes, stack_modes, validate_forecasts
 from planner.qp import CollisionRows, MpcQP
 from planner.solvers import QPSolution
 from planner.route import RouteEdge, admissible_lanes
-from planner.step_data import step_data
+from planner.step_data import curve_speeds, step_data
+from planner.timing import continues
 from planner.tracker import track
 from planner.tree import ScenarioTree, branch_references, grow_tree, risk_weights, row_shares, violation_cost
 from tnt_plan.forecast import AgentForecast, ConstantVelocity
@@ -158,7 +160,8 @@ class Planner:
         self.qp = build_qp(config)
         self.qps = {1: self.qp}  # the QP per number of branches (planner.tree)
         self.lanes = LaneSelector(config.lanes, desired_speed=config.desired_speed, horizon=config.horizon, dt=config.dt,
-                                  vehicle_length=self.model.length, junction=config.junction)  # fmt: skip
+                                  vehicle_length=self.model.length, junction=config.junction,
+                                  curve_speed=functools.partial(curve_speeds, config))  # fmt: skip
         self.reset()
 
     def reset(self) -> None:
@@ -428,7 +431,7 @@ class Planner:
         """
         n, dt = self.config.horizon, self.config.dt
         path, speed = choice.path, choice.speed
-        shifted = self._previous is not None and 0.0 < time_now - self._previous[0] <= 1.5 * dt
+        shifted = self._previous is not None and continues(time_now, self._previous[0], 1.5 * dt)  # the next step, to rounding
         controls = np.vstack([self._previous[1][1:], self._previous[1][-1:]]) if shifted else self._track(state, path, speed)
         nominal = self.model.rollout(state, controls)
         one_second = min(n, int(round(1.0 / dt)))

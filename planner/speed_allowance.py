@@ -8,6 +8,7 @@ from __future__ import annotations
 import numpy as np
 
 from planner.config import LaneChoiceSettings
+from planner.junction import stopping_distance
 from planner.modes import ForecastModes
 
 
@@ -40,7 +41,7 @@ def speed_allowed(s_items, in_lane, crossing, times, *, s_ego: float, speed: flo
     ahead &= np.arange(1, len(times)) < (len(times) if forecast is None else forecast)
     ahead &= ~(crossing[:, later] & (s_items[:, later] > entry))
     room = s_items[:, later] - s_ego - vehicle_length - settings.min_gap
-    stopping = speed**2 / (2.0 * settings.yield_deceleration)
+    stopping = stopping_distance(speed, settings.yield_deceleration)
     # Yield to a crossing car only while the ego can still stop before it at a firm rate;
     # past that point, stopping would leave it in the crossing car's way: it commits.
     ahead &= ~crossing[:, later] | (room >= stopping)

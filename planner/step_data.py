@@ -7,6 +7,7 @@ from __future__ import annotations
 import numpy as np
 
 from planner.config import BoundSettings, PlannerConfig
+from planner.junction import stopping_speed
 from planner.lanes import LaneGraph, ReferencePath
 from planner.model import CONTROL_SIZE, BicycleModel
 from planner.qp import StepData
@@ -76,11 +77,17 @@ def _lane_frame(path: ReferencePath, state: np.ndarray, nominal: np.ndarray):
     return s_now, s, lateral, normal, heading, ref_heading
 
 
+def curve_speeds(config: PlannerConfig, path: ReferencePath, speed: float) -> np.ndarray:
+    """(P,) the speed the path's curves allow at each of its points, for an ego at ``speed``: looking
+    ``curve_lookahead_time`` of travel ahead (at no less than ``min_curve_lookahead_speed``), so that the ego slows
+    before a curve rather than in it. The speed reference's cap, and the junction's go test's (``planner.junction``)."""
+    lookahead = max(speed, config.min_curve_lookahead_speed) * config.curve_lookahead_time
+    return path.curve_speed(config.curve_acceleration, lookahead=lookahead)
+
+
 def _curve_speed(config: PlannerConfig, path: ReferencePath, s: np.ndarray, state: np.ndarray) -> np.ndarray:
-    """(N,) the speed the path's curves allow at ``s``, looking ``curve_lookahead_time`` of travel ahead (at no less
-    than ``min_curve_lookahead_speed``), so that the ego slows before a curve rather than in it."""
-    lookahead = max(state[3], config.min_curve_lookahead_speed) * config.curve_lookahead_time
-    return path.value_at(path.curve_speed(config.curve_acceleration, lookahead=lookahead), s)
+    """(N,) ``curve_speeds`` at ``s``."""
+    return path.value_at(curve_speeds(config, path, state[3]), s)
 
 
 def _control_bounds(model: BicycleModel, config: PlannerConfig, controls: np.ndarray, nominal: np.ndarray) -> np.ndarray:
@@ -129,8 +136,7 @@ def _speed_reference(config: PlannerConfig, path: ReferencePath, s: np.ndarray, 
     speed_ref = np.minimum(np.minimum(ramp, path.value_at(path.speed_limit, s)), curve)
     stop = np.asarray(stop, dtype=float)
     if np.isfinite(stop).any():
-        to_stop = np.maximum(stop[..., None] - s, 0.0)
-        speed_ref = np.minimum(speed_ref, np.sqrt(2.0 * config.lanes.yield_deceleration * to_stop))
+        speed_ref = np.minimum(speed_ref, stopping_speed(stop[..., None] - s, config.lanes.yield_deceleration))
     return speed_ref
 
 

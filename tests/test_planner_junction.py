@@ -5,7 +5,7 @@ import pytest
 
 from planner import Planner, PlannerConfig
 from planner.config import JunctionSettings
-from planner.junction import Conflicts, JunctionDecision, passes, time_to_travel
+from planner.junction import Approach, Conflicts, JunctionDecision, JunctionRule, SpeedProfile, passes
 from tnt_plan.forecast import AgentForecast
 from tnt_plan.scene import Lane, Scene
 
@@ -14,38 +14,106 @@ SETTINGS = JunctionSettings()
 
 def conflicts(arrive, leave, s, stays=False):
     one = np.ones(1)
-    return Conflicts(np.array([0]), arrive * one, leave * one, s * one, 2.0 * one, np.array([stays]))
+    return Conflicts(np.array([0]), arrive * one, leave * one, s * one, 2.0 * one, np.array([stays]), one)
 
 
-def test_time_to_travel_matches_integrating_the_motion():
-    dt, speed, acceleration, top = 1e-4, 3.0, 2.0, 10.0
-    t = np.arange(0, 20, dt)
-    v = np.minimum(speed + acceleration * t, top)
-    travelled = np.concatenate([[0.0], np.cumsum(0.5 * (v[1:] + v[:-1]) * dt)])
+def straight(speed, top, acceleration=SETTINGS.go_acceleration, length=300.0):
+    """The profile along a straight path at ``top`` everywhere, from s = 0 at ``speed``."""
+    arc = np.arange(0.0, length, 0.5)
+    return SpeedProfile.along(arc, np.full(len(arc), top), s_ego=0.0, speed=speed, acceleration=acceleration)
+
+
+def integrated(speed, acceleration, caps, dt=1e-4):
+    """(times, distances) of driving at most ``caps(s)``, accelerating at ``acceleration`` from ``speed``, by Euler steps."""
+    t = np.arange(0, 30, dt)
+    s, v = np.zeros(len(t)), np.zeros(len(t))
+    v[0] = min(speed, caps(0.0))
+    for i in range(1, len(t)):
+        s[i] = s[i - 1] + v[i - 1] * dt
+        v[i] = min(v[i - 1] + acceleration * dt, caps(s[i]))
+    return t, s
+
+
+def test_the_profile_on_a_straight_road_is_constant_acceleration_up_to_the_top_speed():
+    profile = straight(3.0, 10.0, acceleration=2.0)
+    t, travelled = integrated(3.0, 2.0, lambda s: 10.0)
     for distance in (0.0, 5.0, 22.75, 60.0):
-        assert time_to_travel(distance, speed, acceleration, top) == pytest.approx(t[np.searchsorted(travelled, distance)], abs=1e-3)
-    assert time_to_travel(-3.0, speed, acceleration, top) == 0.0  # already past
+        assert profile.time_to(np.array([distance]))[0] == pytest.approx(t[np.searchsorted(travelled, distance)], abs=2e-3)
+    assert profile.time_to(np.array([-3.0]))[0] == 0.0  # already past
+    assert profile.time_to(np.array([400.0]))[0] == pytest.approx(profile.time_to(np.array([299.5]))[0] + 100.5 / 10.0)
+
+
+def test_the_profile_on_a_left_turn_drives_the_curve_cap_not_the_lane_limit():
+    """The approach (20 m straight), then a left turn of radius 12 m, then straight on: 10 m/s limit everywhere. The
+    QP's speed reference is capped in the arc by sqrt(4 / (1 / 12)) = 6.9 m/s; so is the go test's profile now."""
+    from planner.config import PlannerConfig
+    from planner.lanes import ReferencePath
+    from planner.step_data import curve_speeds
+
+    radius = 12.0
+    approach = np.stack([np.arange(-20.0, 0.0, 0.5), np.zeros(40)], axis=1)
+    angles = np.arange(0.0, np.pi / 2, 0.5 / radius)
+    arc = np.stack([radius * np.sin(angles), radius * (1 - np.cos(angles))], axis=1)
+    exit_ = np.stack([np.full(40, radius), radius + np.arange(0.0, 20.0, 0.5)], axis=1)
+    points = np.concatenate([approach, arc, exit_])
+    path = ReferencePath(points, np.full(len(points), 10.0), np.full(len(points), 4.0), ("approach",))
+    config = PlannerConfig()
+    cap = np.minimum(path.speed_limit, curve_speeds(config, path, 5.0))
+    profile = SpeedProfile.along(path.arc, cap, s_ego=0.0, speed=5.0, acceleration=SETTINGS.go_acceleration)
+    in_turn = (path.arc > 25.0) & (path.arc < 35.0)
+    assert np.sqrt(4.0 * radius) - 0.5 < np.interp(30.0, profile.s, profile.speed) < np.sqrt(4.0 * radius) + 0.3
+    assert cap[in_turn].max() < 7.5
+    # Through the turn's end (20 + 18.8 m) it is later than the lane's limit alone says, by what the cap costs.
+    end = np.array([20.0 + radius * np.pi / 2])
+    limit_only = SpeedProfile.along(path.arc, path.speed_limit, s_ego=0.0, speed=5.0, acceleration=SETTINGS.go_acceleration)
+    t, travelled = integrated(5.0, SETTINGS.go_acceleration, lambda s: float(np.interp(s, path.arc, cap)))
+    assert profile.time_to(end)[0] == pytest.approx(t[np.searchsorted(travelled, end[0])], abs=0.05)
+    assert profile.time_to(end)[0] > limit_only.time_to(end)[0] + 0.3
 
 
 def test_the_ego_goes_first_or_lets_the_mode_go_first_with_the_margin():
     # At 10 m/s, a conflict 20 m ahead is cleared when the rear is past it: 20 + 2.5 + 1 + 1 = 24.5 m, 2.45 s.
-    kwargs = dict(s_ego=0.0, speed=10.0, top_speed=10.0, ego_length=5.0, settings=SETTINGS)
-    assert passes(conflicts(3.45, 4.0, 20.0), margin=1.0, **kwargs).all()
-    assert not passes(conflicts(3.40, 4.0, 20.0), margin=1.0, **kwargs).any()
+    kwargs = dict(ego_length=5.0, settings=SETTINGS)
+    profile = straight(10.0, 10.0)
+    assert passes(conflicts(3.45, 4.0, 20.0), profile, margin=1.0, **kwargs).all()
+    assert not passes(conflicts(3.40, 4.0, 20.0), profile, margin=1.0, **kwargs).any()
     # The front reaches it at 20 - 4.5 = 15.5 m, 1.55 s: a mode gone 1 s before that goes first ...
-    assert passes(conflicts(0.2, 0.55, 20.0), margin=1.0, **kwargs).all()
+    assert passes(conflicts(0.2, 0.55, 20.0), profile, margin=1.0, **kwargs).all()
     # ... unless it stays on the path (it merges into the ego's lane).
-    assert not passes(conflicts(0.2, 0.55, 20.0, stays=True), margin=1.0, **kwargs).any()
+    assert not passes(conflicts(0.2, 0.55, 20.0, stays=True), profile, margin=1.0, **kwargs).any()
+
+
+def approach(conflict, held="", lane="a:b:0"):
+    return Approach(lane, 30.0, 0.0, 5.0, straight(5.0, 10.0), conflict, held)
 
 
 def test_a_yield_lasts_through_a_conflict_the_forecast_drops_for_a_step():
-    decider = JunctionDecision(SETTINGS, yield_deceleration=3.0, ego_length=5.0)
-    kwargs = dict(s_ego=0.0, speed=5.0, top_speed=10.0, entry=30.0)
-    assert decider.decide(conflicts(2.0, 6.0, 35.0, stays=True), 1, time=0.0, **kwargs).action == "yield"
-    none = Conflicts(*(np.zeros(0, dtype=int) for _ in range(3)), np.zeros(0), np.zeros(0), np.zeros(0, bool))
-    held = decider.decide(none, 1, time=0.1, **kwargs)
+    decider = JunctionDecision(JunctionRule(SETTINGS, yield_deceleration=3.0, ego_length=5.0))
+    assert decider.decide(approach(conflicts(2.0, 6.0, 35.0, stays=True)), 1, time=0.0).action == "yield"
+    none = Conflicts(*(np.zeros(0, dtype=int) for _ in range(3)), np.zeros(0), np.zeros(0), np.zeros(0, bool), np.zeros(0))
+    held = decider.decide(approach(none), 1, time=0.1)
     assert held.action == "yield" and held.stop == pytest.approx(30.0 - 2.5)
-    assert decider.decide(none, 1, time=0.7, **kwargs).action == ""  # gone for longer than ``release``
+    assert decider.decide(approach(none), 1, time=0.7).action == ""  # gone for longer than ``release``
+
+
+def test_a_decision_belongs_to_its_junction():
+    decider = JunctionDecision(JunctionRule(SETTINGS, yield_deceleration=3.0, ego_length=5.0))
+    assert decider.decide(approach(conflicts(2.0, 6.0, 35.0, stays=True)), 1, time=0.0).action == "yield"
+    # The next junction's entry lane: the yield is not carried over, and a conflict there is decided afresh.
+    none = Conflicts(*(np.zeros(0, dtype=int) for _ in range(3)), np.zeros(0), np.zeros(0), np.zeros(0, bool), np.zeros(0))
+    assert decider.decide(approach(none, lane="b:c:0"), 1, time=0.1).action == ""
+
+
+def test_the_risk_budget_lets_the_ego_go_past_unlikely_failing_modes():
+    """Two modes of a crossing car that arrive with the ego: 0.15 and 0.25 of mass. Risk 0 yields to either; a budget
+    of 0.2 goes past the 0.15 one alone, not past both (0.4)."""
+    two = np.ones(2)
+    both = Conflicts(np.array([0, 1]), 2.0 * two, 6.0 * two, 35.0 * two, 2.0 * two, np.ones(2, bool), np.array([0.15, 0.25]))
+    strict = JunctionRule(SETTINGS, yield_deceleration=3.0, ego_length=5.0)
+    budget = JunctionRule(JunctionSettings(risk=0.2), yield_deceleration=3.0, ego_length=5.0)
+    assert strict.action(approach(both), both.only(np.array([True, False]))) == "yield"
+    assert budget.action(approach(both), both.only(np.array([True, False]))) == "go"
+    assert budget.action(approach(both), both) == "yield"
 
 
 def junction_scene(ego_x=-25.0, ego_speed=6.0, car_speed=2.5):
