@@ -94,7 +94,10 @@ class CollisionSettings:
         linearisation point [m]; farther ones cannot bind within one step's correction
     :param rows_per_step: R, the most collision rows per step (closest first)
     :param merge_angle: an agent's rows at one step with normals within this bin [rad] merge into
-        the tightest, carrying their summed probability (0: no merging)
+        the tightest, carrying their summed probability (0: no merging) ...
+    :param merge_tolerance: ... when their room is within this of the tightest's [m]: the tightest row then implies
+        them to within it, so their summed mass is the row's, its hardness included. Farther apart, a p = 0.1 mode's
+        row would be made hard by a p = 0.45 mode it does not stand for
     :param follower_factor: weight factor (and never hard) for agents that start behind the ego
         heading its way: the ego does not swerve for traffic closing in from behind
     :param mode_epsilon: each agent's least likely modes are dropped while at most this mass goes
@@ -116,6 +119,7 @@ class CollisionSettings:
     gate: float = 8.0
     rows_per_step: int = 12
     merge_angle: float = float(np.deg2rad(15.0))
+    merge_tolerance: float = 0.5
     follower_factor: float = 0.1
     mode_epsilon: float = 0.2
     min_probability: float = 0.0
@@ -127,7 +131,7 @@ class CollisionSettings:
     active_residual: float = 1e-3
 
     def __post_init__(self) -> None:
-        _check(self, positive=("gate", "soft_weight", "hard_weight"),
+        _check(self, positive=("gate", "soft_weight", "hard_weight", "merge_tolerance"),
                non_negative=("margin", "max_uncertainty_margin", "merge_angle", "follower_factor", "min_travel", "active_multiplier",
                              "active_residual"),
                probability=("min_probability", "hard_probability"), integer=[("rows_per_step", 0)])  # fmt: skip

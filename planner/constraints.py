@@ -38,7 +38,7 @@ class CollisionConstraints:
     :param agent_id: (C,) agent of the row
     :param mode: (C,) mode index within that agent's forecast (the tightest of those merged)
     :param step: (C,) ego step t in 1..N that the row constrains
-    :param probability: (C,) p_jk of the mode (summed over the modes merged into the row)
+    :param probability: (C,) p_jk of the mode (summed over the modes merged into the row: ``CollisionSettings.merge_tolerance``)
     :param normal: (C, 2) unit normal n pointing from the agent to the ego
     :param offset: (C,) right-hand side b
     :param clearance: (C,) ``n . p_bar - b + margin``: signed rectangle distance at the linearisation point
@@ -248,21 +248,25 @@ def _near_pairs(ego_positions, ego_headings, ego_size, modes: ForecastModes, set
     return near_mode[within], near_step[within], normal[within], clearance[within], extra[within]
 
 
-def _merge_parallel(near_mode, near_step, normal, room, probability, agent_row, horizon: int, merge_angle: float):
-    """Which rows to keep, and their summed probabilities: one per (agent, step, normal direction bin).
+def _merge_parallel(near_mode, near_step, normal, room, probability, agent_row, horizon: int, merge_angle: float, tolerance: float):
+    """Which rows to keep, and their summed probabilities: one per (agent, step, normal direction bin, room band).
 
     The modes of one agent often give nearly the same half-plane at a step (they all start where the agent is): the
-    tightest row (the least ``room`` once its own margin is kept) stands for them with their summed probability. With
-    parallel normals the tightest row implies the others.
+    tightest row (the least ``room`` once its own margin is kept) stands for those whose normal is in its bin and
+    whose room is within ``tolerance`` of the tightest row of their bin's band, with their summed probability. With
+    parallel normals the tightest row then implies the others to within ``tolerance``; a mode farther off keeps a row,
+    and a probability, of its own.
     """
     bins = int(np.ceil(2 * np.pi / merge_angle))
     direction = np.floor((np.arctan2(normal[:, 1], normal[:, 0]) + np.pi) / merge_angle).astype(np.int64) % bins
     key = (agent_row * (horizon + 1) + near_step) * bins + direction
     order = np.lexsort((room, key))
-    key_sorted = key[order]
-    first = np.flatnonzero(np.concatenate([[True], key_sorted[1:] != key_sorted[:-1]]))
-    group = np.cumsum(np.concatenate([[True], key_sorted[1:] != key_sorted[:-1]])) - 1
-    return order[first], np.bincount(group, weights=probability[order])
+    key_sorted, room_sorted = key[order], room[order]
+    starts = np.concatenate([[True], key_sorted[1:] != key_sorted[:-1]])
+    tightest = room_sorted[np.maximum.accumulate(np.where(starts, np.arange(len(order)), 0))]
+    band = np.floor((room_sorted - tightest) / tolerance).astype(np.int64)
+    new = starts | np.concatenate([[False], band[1:] != band[:-1]])
+    return order[new], np.bincount(np.cumsum(new) - 1, weights=probability[order])
 
 
 def collision_constraints(
@@ -332,7 +336,8 @@ def _merged_and_sorted(near_mode, near_step, normal, clearance, extra, modes: Fo
     probability = modes.probability[near_mode]
     if settings.merge_angle > 0 and len(near_mode):
         agent_row = modes.agent_index[near_mode]
-        keep, probability = _merge_parallel(near_mode, near_step, normal, clearance - extra, probability, agent_row, horizon, settings.merge_angle)
+        keep, probability = _merge_parallel(near_mode, near_step, normal, clearance - extra, probability, agent_row, horizon,
+                                            settings.merge_angle, settings.merge_tolerance)  # fmt: skip
         near_mode, near_step, normal, clearance, extra = near_mode[keep], near_step[keep], normal[keep], clearance[keep], extra[keep]
     order = np.lexsort((clearance - extra, near_step))
     return near_mode[order], near_step[order], normal[order], clearance[order], probability[order], extra[order]

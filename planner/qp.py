@@ -20,9 +20,10 @@ Constraint rows (``l <= A dz <= u``), in this order:
     -h_t - (psi_bar_t - psi_ref_t) <= dpsi_t <= h_t - (...)     N   (heading error bound)
     lower_t - e_bar_t <= n_t . dp_t <= upper_t - e_bar_t        N   (lateral road bounds, n_t = path normal)
     normal . dp_t + s_col >= rhs                                N R (collision half-planes)
+    tau_t . dp_t <= stop_t - s_bar_t                            N   (a yielding ego's stop line, tau_t = path tangent)
 
-All bounds are hard. The planner widens the road and heading bounds to include the linearisation
-point, and the control and speed bounds can always be met (braking towards standstill is
+All bounds are hard. The planner widens the road, heading and stop-line bounds to include the linearisation
+point (the stop line's is free, +inf, unless the ego yields at a junction), and the control and speed bounds can always be met (braking towards standstill is
 admissible, and v_min_t <= min(0, v_0 + a_max t)), so only collision rows can conflict, and those
 are soft. Their slacks are free and penalised quadratically (``weight * s^2``): a negative slack
 only tightens its row, so the optimum keeps it >= 0 without a bound row. (An L1 penalty with
@@ -65,6 +66,8 @@ class StepData:
     :param speed_bounds: (2, N) [v_min_t, v_max_t]
     :param heading_bound: (N,) largest heading error h_t against the lane direction [rad]
     :param road_bounds: (2, N) lateral [lower_t, upper_t] for the ego centre
+    :param progress_bounds: (N,) how much farther along the path's tangent than the linearisation point the ego
+        centre may be at step t: a yielding ego's stop line, INFINITY where there is none; (B, N) one per branch
     :param steering_gain: (N,) lateral acceleration per unit steering at step t, v_bar_t^2 / L
         [m/s^2/rad]; zeros leave out the lateral-acceleration term
     :param steering_reference: (N,) steering that follows the path's curvature at step t [rad]
@@ -86,6 +89,7 @@ class StepData:
     road_bounds: np.ndarray
     steering_gain: np.ndarray
     steering_reference: np.ndarray
+    progress_bounds: np.ndarray | None = None
 
 
 @dataclass
@@ -164,7 +168,8 @@ class MpcQP:
         self.row_heading = self.row_speed + n * b
         self.row_road = self.row_heading + n * b
         self.row_collision = self.row_road + n * b
-        self.row_shared = self.row_collision + n * r * b
+        self.row_stop = self.row_collision + n * r * b
+        self.row_shared = self.row_stop + n * b
         self.num_rows = self.row_shared + CONTROL_SIZE * n * (b - 1)
 
         self._build_patterns(steps)
@@ -207,6 +212,8 @@ class MpcQP:
             np.stack([col_rows, col_rows, col_rows], -1),
             np.stack([np.repeat(x[..., None], r, -1), np.repeat(y[..., None], r, -1), self.branch_slack_index], -1),
         )
+        stop_rows = self.row_stop + np.arange(n * b).reshape(b, n)
+        self.a_stop = rows.add(np.stack([stop_rows, stop_rows], -1), np.stack([x, y], -1))
         shared_rows = self.row_shared + np.arange(CONTROL_SIZE * n * (b - 1)).reshape(b - 1, n, CONTROL_SIZE)
         self.a_shared = rows.add(
             np.stack([shared_rows, shared_rows], -1), np.stack([ui[1:], np.broadcast_to(ui[:1], ui[1:].shape)], -1)
@@ -303,6 +310,7 @@ class MpcQP:
         a_values[self.a_jac_x] = -np.tile(data.jac_state.ravel(), b)
         a_values[self.a_jac_u] = -np.tile(data.jac_control.ravel(), b)
         a_values[self.a_road] = np.tile(data.normal.ravel(), b)
+        a_values[self.a_stop] = np.tile(np.stack([data.normal[:, 1], -data.normal[:, 0]], axis=1).ravel(), b)  # the tangent
         col = np.zeros((n * r * b, 3))
         col[:, 2] = slack_scale
         col[rows.slot, :2] = rows.normal
@@ -330,8 +338,10 @@ class MpcQP:
         upper[self.row_road : self.row_collision] = per_branch(data.road_bounds[1] - data.lateral)
         col_lower = np.full(n * r * b, -INFINITY)
         col_lower[rows.slot] = rows.rhs
-        lower[self.row_collision : self.row_shared] = col_lower
-        upper[self.row_collision : self.row_shared] = INFINITY
+        lower[self.row_collision : self.row_stop] = col_lower
+        upper[self.row_collision : self.row_stop] = INFINITY
+        lower[self.row_stop : self.row_shared] = -INFINITY
+        upper[self.row_stop : self.row_shared] = INFINITY if data.progress_bounds is None else np.broadcast_to(data.progress_bounds, (b, n)).ravel()
         if b > 1:
             shared = np.zeros((b - 1, n, CONTROL_SIZE))
             free = np.arange(n) >= shared_steps
@@ -388,6 +398,7 @@ class MpcQP:
         shift(self.row_speed, 1)
         shift(self.row_heading, 1)
         shift(self.row_road, 1)
+        shift(self.row_stop, 1)
         shift(self.row_shared, CONTROL_SIZE, b - 1)
         old_slot, old_key = keys
         new_slot, new_key = self._keys

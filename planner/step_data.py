@@ -34,7 +34,8 @@ def step_data(
     :param ego_size: [length, width]
     :param previous_control: the control applied last step (for the rate terms)
     :param stop: arc length along ``path`` where a yielding ego stops (inf: none); (B,) one per branch. The speed
-        reference is capped by the speed that stops there at ``LaneChoiceSettings.yield_deceleration``
+        reference is capped by the speed that stops there at ``LaneChoiceSettings.yield_deceleration``, and the QP
+        keeps the ego centre behind it (``StepData.progress_bounds``)
     """
     n = config.horizon
     jac_state, jac_control, next_states = model.linearise(nominal, controls)
@@ -60,6 +61,7 @@ def step_data(
         # Control t acts from state t; small-angle bicycle: yaw rate ~ v delta / L.
         steering_gain=nominal[:-1, 3] ** 2 / model.length,
         steering_reference=model.steering_for_curvature(path.value_at(path.curvature, np.concatenate([s[:1], s[:-1]]))),
+        progress_bounds=_progress_bounds(config, float(s_now[0]), s, float(state[3]), stop, times),
     )
 
 
@@ -83,6 +85,19 @@ def curve_speeds(config: PlannerConfig, path: ReferencePath, speed: float) -> np
     before a curve rather than in it. The speed reference's cap, and the junction's go test's (``planner.junction``)."""
     lookahead = max(speed, config.min_curve_lookahead_speed) * config.curve_lookahead_time
     return path.curve_speed(config.curve_acceleration, lookahead=lookahead)
+
+
+def _progress_bounds(config: PlannerConfig, s_now: float, s: np.ndarray, speed: float, stop: float | np.ndarray, times: np.ndarray) -> np.ndarray:
+    """(N,) or (B, N): how much farther along the path than the linearisation point (at arc lengths ``s``) a yielding
+    ego's centre may be at each step: up to its stop, or, where even full braking from now (``min_acceleration``)
+    cannot stop it there, as far as that braking takes it (plus ``bounds.admit``), so that the QP stays feasible;
+    inf without a stop."""
+    braking = -config.min_acceleration
+    braked = np.minimum(times, max(speed, 0.0) / braking)
+    least = s_now + max(speed, 0.0) * braked - 0.5 * braking * braked**2 + config.bounds.admit
+    stop = np.asarray(stop, dtype=float)
+    room = np.maximum(stop[..., None], least) - s
+    return np.where(np.isfinite(stop)[..., None], room, np.inf)
 
 
 def _curve_speed(config: PlannerConfig, path: ReferencePath, s: np.ndarray, state: np.ndarray) -> np.ndarray:

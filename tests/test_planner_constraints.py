@@ -306,6 +306,25 @@ def test_identical_modes_merge_into_one_row_with_their_summed_probability():
     assert (merged.mode == 1).all()  # the tighter (closer) mode stands for both
 
 
+def test_rows_merge_only_where_their_geometry_agrees_and_a_far_mode_keeps_its_own_hardness():
+    """A likely mode (0.45) 2 m farther than an unlikely one (0.1), same normals: the unlikely row is not made hard by
+    the likely mode's mass (the tightest row would stand for a row 2 m looser); each keeps its own row and mass."""
+    ego, heading = ego_straight(speed=0.0)
+    scene = make_scene({1: (8.0, 0.0, 0.0, 0.0, 0.0)})
+    hold = np.tile([8.0, 0.0], (N, 1))
+    forecasts = {1: AgentForecast(1, np.stack([np.full((N, 2), 500.0), hold + [2.0, 0.0], hold]), np.array([0.45, 0.45, 0.1]))}
+    modes = stack_modes(scene, forecasts, N, epsilon=0.0)
+    rows = collision_constraints(ego, heading, SIZE, modes, settings=replace(DEFAULTS, merge_angle=np.deg2rad(15), hard_probability=0.5))
+    assert rows.count == 2 * N
+    near, far = rows.mode == 2, rows.mode == 1
+    np.testing.assert_allclose(rows.probability[near], 0.1)
+    np.testing.assert_allclose(rows.probability[far], 0.45)
+    assert not rows.hard.any()
+    # Within the tolerance they merge (into the tighter), and their summed mass is the row's.
+    merged = collision_constraints(ego, heading, SIZE, modes, settings=replace(DEFAULTS, merge_angle=np.deg2rad(15), merge_tolerance=2.5))
+    assert merged.count == N and merged.hard.all() and (merged.mode == 2).all()
+
+
 def test_followers_get_weak_soft_rows():
     ego, heading = ego_straight(speed=20.0)
     scene = make_scene({1: (-7.0, 0.0, 30.0, 0.0, 0.0)})

@@ -137,12 +137,29 @@ def test_a_yielding_plan_stops_before_the_junction_and_a_going_one_crosses():
     scene, forecasts = junction_scene()
     plan = planner.plan(scene, forecasts)
     assert plan.junction == "yield"
-    assert plan.trajectory[:, 0].max() <= -2.5 + 0.3  # the front stays at the junction's lane start, to a QP tolerance
+    assert plan.trajectory[:, 0].max() <= -2.5 + 0.02  # the front stays at the junction's lane start: the QP's stop line
     assert plan.trajectory[-1, 3] < 1.0  # and it has (nearly) stopped there within the horizon
     planner.reset()
     scene, forecasts = junction_scene(car_speed=0.5)  # the car reaches the path after 18 s: no conflict in view
     plan = planner.plan(scene, forecasts)
     assert plan.junction == "" and plan.trajectory[-1, 0] > 0.0
+
+
+def test_the_stop_line_admits_only_what_full_braking_cannot_avoid():
+    """The QP's bound on progress (``StepData.progress_bounds``): the stop where the ego can brake to it at
+    ``min_acceleration`` (-6 m/s^2), else where that braking gets it, so that the QP stays feasible."""
+    from planner.step_data import _progress_bounds
+
+    config = PlannerConfig()
+    times = np.arange(1, 31) * 0.1
+    s = 10.0 * times  # a linearisation point driving on at 10 m/s from s = 0
+    room = _progress_bounds(config, 0.0, s, 10.0, 20.0, times)
+    np.testing.assert_allclose(room, 20.0 - s)  # 20 m away: 10^2 / 12 = 8.3 m of braking reach it
+    close = _progress_bounds(config, 0.0, s, 10.0, 5.0, times)  # 5 m away: braking stops the ego at 8.33 m
+    assert close[-1] == pytest.approx(100.0 / 12.0 + config.bounds.admit - s[-1])
+    assert np.isinf(_progress_bounds(config, 0.0, s, 10.0, np.inf, times)).all()
+    branches = _progress_bounds(config, 0.0, s, 10.0, np.array([np.inf, 20.0]), times)  # the tree: one row a branch
+    assert branches.shape == (2, 30) and np.isinf(branches[0]).all() and np.allclose(branches[1], room)
 
 
 class _NoPredictor:

@@ -127,6 +127,23 @@ def test_collision_rows_are_enforced():
     assert qp.collision_slack(result.dz, problem).max() < 0.05
 
 
+def test_the_stop_line_bounds_the_progress_however_fast_the_speed_reference():
+    """A yielding ego (planner.junction) at 10 m/s, 20 m from its stop, with the speed reference left at 10 m/s and a
+    linearisation point that drives through: the stop line alone holds it, on the osqp and a qpsolvers QP."""
+    model = BicycleModel(horizon=N)
+    for backend in ("osqp", "qpsolvers:piqp"):
+        qp = MpcQP(horizon=N, rows_per_step=R, weights=CostWeights(), solver=SolverSettings(backend=backend))
+        nominal, data = step_data(model, speed=10.0, speed_ref=10.0)
+        free = qp.solve(qp.assemble(data, no_rows()))
+        assert solution(qp, nominal, data, free.dz)[0][:, 0].max() > 25.0
+        qp.reset()
+        data = replace(data, progress_bounds=20.0 - nominal[1:, 0])
+        result = qp.solve(qp.assemble(data, no_rows()))
+        assert result.ok, (backend, result.status)
+        states, controls = solution(qp, nominal, data, result.dz)
+        assert states[:, 0].max() <= 20.0 + 1e-3 and controls[0, 0] < -1.0, backend
+
+
 def test_soft_rows_give_way_by_their_weight():
     model = BicycleModel(horizon=N)
     nominal, data = step_data(model, speed=20.0)
