@@ -99,7 +99,9 @@ class CollisionSettings:
         them to within it, so their summed mass is the row's, its hardness included. Farther apart, a p = 0.1 mode's
         row would be made hard by a p = 0.45 mode it does not stand for
     :param follower_factor: weight factor (and never hard) for agents that start behind the ego
-        heading its way: the ego does not swerve for traffic closing in from behind
+        heading its way: the ego does not swerve for traffic closing in from behind ...
+    :param follower_angle: ... within this of the ego's heading [rad]: a car in the ego's lane or the next, not one
+        crossing behind it
     :param mode_epsilon: each agent's least likely modes are dropped while at most this mass goes
     :param min_probability: modes at or below this probability are always dropped (p = 0 never counts)
     :param hard_probability: modes at least this likely get hard rows
@@ -121,6 +123,7 @@ class CollisionSettings:
     merge_angle: float = float(np.deg2rad(15.0))
     merge_tolerance: float = 0.5
     follower_factor: float = 0.1
+    follower_angle: float = float(np.pi / 4)
     mode_epsilon: float = 0.2
     min_probability: float = 0.0
     hard_probability: float = 0.5
@@ -219,8 +222,6 @@ class LaneChoiceSettings:
         but not an emergency stop [m/s^2]
     :param sample_every: the forecasts are read this often [s]: a car crossing at 8 m/s spends about half a second
         on the ego's path, so 0.2 s sees it there
-    :param entry_lookahead: a junction's entry also looks this far past the forecasts, each mode carried on at its
-        last velocity [s]: a left turn from standstill takes about 5 s, the forecasts reach 3
     :param crossing_speed: a mode moving faster than this ... [m/s]
     :param crossing_angle: ... and more than this off the path's direction crosses it [rad]
     :param route_speed_floor: waiting beside a gap the route needs, the ego keeps at least this share of its lane's
@@ -244,7 +245,6 @@ class LaneChoiceSettings:
     check_probability: float = 0.1
     yield_deceleration: float = 3.0
     sample_every: float = 0.2
-    entry_lookahead: float = 2.0
     crossing_speed: float = 1.0
     crossing_angle: float = float(np.pi / 4)
     route_speed_floor: float = 0.5
@@ -257,7 +257,7 @@ class LaneChoiceSettings:
     def __post_init__(self) -> None:
         _check(self, positive=("headway", "yield_deceleration", "sample_every", "min_path_ahead", "consecutive"),
                probability=("check_probability", "route_speed_floor"),
-               non_negative=("change_cost", "route_cost", "dead_end_cost", "dead_end_distance", "dwell_time", "min_gap", "entry_lookahead",
+               non_negative=("change_cost", "route_cost", "dead_end_cost", "dead_end_distance", "dwell_time", "min_gap",
                              "crossing_speed", "crossing_angle", "limiting", "path_ahead", "path_behind"))  # fmt: skip
 
 
@@ -277,6 +277,15 @@ class JunctionSettings:
     :param gap: clearance kept between the ego and a crossing car along the ego's path [m]
     :param release: a decision outlives a conflict the forecasts drop for this long [s]
     :param length: a crossing mode conflicts within this distance past the entry [m]: the junction, not the next one
+    :param entry_lookahead: a junction's entry also looks this far past the forecasts, each mode carried on at its
+        last velocity [s]: a left turn from standstill takes about 5 s, the forecasts reach 3
+    :param risk: the ego goes while the conflicting modes that fail both tests hold at most this much probability
+        in all: a chance constraint over the junction's conflicts (Nair et al. 2022); 0: every conflicting mode must
+        pass. Modes within the budget keep their collision rows, soft below ``CollisionSettings.hard_probability``
+
+    Shared with the lane choice, and so in ``LaneChoiceSettings``: which modes count (``check_probability``), which
+    samples cross the path (``crossing_speed``, ``crossing_angle``) and the firm braking a yield needs
+    (``yield_deceleration``).
     """
 
     time_margin: float = 0.5
@@ -285,10 +294,11 @@ class JunctionSettings:
     gap: float = 1.0
     release: float = 0.5
     length: float = 60.0
+    entry_lookahead: float = 2.0
     risk: float = 0.0
 
     def __post_init__(self) -> None:
-        _check(self, positive=("go_acceleration", "release", "length"), non_negative=("time_margin", "hysteresis", "gap"),
+        _check(self, positive=("go_acceleration", "release", "length"), non_negative=("time_margin", "hysteresis", "gap", "entry_lookahead"),
                probability=("risk",))  # fmt: skip
 
 
@@ -402,8 +412,9 @@ class PlannerConfig:
     :param max_heading_error: bound on the heading error against the lane direction (relaxed to
         the current error when that is larger) [rad]
     :param slowing: where the lane wants the ego this much slower than it drives ... [m/s]
-    :param holding: ... and the last plan loses less than this in 1 s, the linearisation point starts from slowing
-        down (the tracker), not from that plan: its rows would be linearised passing in front [m/s]
+    :param holding: ... and the last plan loses less than this in ``holding_time``, the linearisation point starts from
+        slowing down (the tracker), not from that plan: its rows would be linearised passing in front [m/s]
+    :param holding_time: [s] (a second: long enough for a plan that means to slow down to show it)
     :param curve_lookahead_time: the curvature this far ahead caps the speed reference [s of travel] ...
     :param min_curve_lookahead_speed: ... at no less than this speed [m/s]
     :param weights: the QP's cost weights
@@ -437,6 +448,7 @@ class PlannerConfig:
     max_heading_error: float = 0.6
     slowing: float = 2.0
     holding: float = 0.5
+    holding_time: float = 1.0
     curve_lookahead_time: float = 1.5
     min_curve_lookahead_speed: float = 5.0
     weights: CostWeights = field(default_factory=CostWeights)
@@ -454,7 +466,7 @@ class PlannerConfig:
         _check(self, positive=("dt", "forecast_range", "desired_speed", "max_speed", "max_acceleration", "max_steering",
                                "max_lateral_acceleration", "curve_acceleration", "comfort_acceleration", "max_heading_error",
                                "curve_lookahead_time", "min_curve_lookahead_speed"),
-               non_negative=("slowing", "holding"),
+               non_negative=("slowing", "holding", "holding_time"),
                integer=[("horizon", 1), ("substeps", 1), ("max_branches", 1)])  # fmt: skip
         if self.prediction_budget is not None:
             _check(self, positive=("prediction_budget",))

@@ -280,7 +280,7 @@ def collision_constraints(
     :param modes: the kept forecast modes, positions at steps 1..N
     :param settings: margin, gate, hard/soft weights, merging and the follower factor (see
         ``CollisionSettings``); followers are agents that start behind the ego (centre behind its
-        rear) heading its way within 45 degrees, and their rows are never hard
+        rear) heading its way within ``follower_angle``, and their rows are never hard
     :return: the rows, sorted by step then clearance
     """
     ego_positions, ego_headings = _checked_ego_trajectory(ego_positions, ego_headings, modes)
@@ -349,18 +349,18 @@ def _row_weights(modes: ForecastModes, near_mode, probability, ego_positions, eg
     the probability."""
     # Traffic closing in from behind is its driver's to avoid: its rows stay soft and weak, so the
     # ego never swerves off the road or floors it for a car that would run into its back.
-    follower = followers(modes, ego_positions[0], float(ego_headings[0]), float(ego_size[0]))[near_mode]
+    follower = followers(modes, ego_positions[0], float(ego_headings[0]), float(ego_size[0]), settings.follower_angle)[near_mode]
     hard = (probability >= settings.hard_probability) & ~follower
     soft = settings.soft_weight * probability * np.where(follower, settings.follower_factor, 1.0)
     return hard, np.where(hard, settings.hard_weight, soft)
 
 
-def followers(modes: ForecastModes, ego_position: np.ndarray, ego_heading: float, ego_length: float) -> np.ndarray:
+def followers(modes: ForecastModes, ego_position: np.ndarray, ego_heading: float, ego_length: float, angle: float) -> np.ndarray:
     """(M,) whether each mode's agent follows the ego: its centre starts behind the ego's rear,
-    heading the ego's way within 45 degrees."""
+    heading the ego's way within ``angle`` (``CollisionSettings.follower_angle``)."""
     ego_direction = np.array([np.cos(ego_heading), np.sin(ego_heading)])
     behind = (modes.start - ego_position) @ ego_direction < -0.5 * ego_length
-    same_way = np.cos(modes.headings[:, 0] - ego_heading) > np.cos(np.pi / 4)
+    same_way = np.cos(modes.headings[:, 0] - ego_heading) > np.cos(angle)
     return behind & same_way
 
 

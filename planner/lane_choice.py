@@ -211,7 +211,7 @@ class LaneSelector:
         s_items, e_items = s_all[1 + len(others) :].reshape(points.shape[:2]), lateral_all[1 + len(others) :].reshape(points.shape[:2])
         crossing = self._crossing(points, s_items, every)
         entry = path.lane_end(float(s_ego[0]))
-        forecast = len(times)  # samples after these carry the modes on (entry_lookahead), for the wait at an entry only
+        forecast = len(times)  # samples after these carry the modes on (JunctionSettings.entry_lookahead), for the wait at an entry only
         if np.isfinite(entry) and forecast >= 2 and modes.count:
             extra, extra_times = self._lookahead(points, times, every)
             s_extra, e_extra = (x.reshape(extra.shape[:2]) for x in path.project(extra.reshape(-1, 2)))
@@ -381,7 +381,7 @@ class LaneSelector:
 
     def _lookahead(self, points: np.ndarray, times: np.ndarray, every: int) -> tuple[np.ndarray, np.ndarray]:
         """The mode samples (M, S, 2) carried on at their last velocity for ``entry_lookahead``: (M, E, 2) and the times (E,)."""
-        extra = np.arange(1, int(round(self.settings.entry_lookahead / (every * self.dt))) + 1) * every * self.dt
+        extra = np.arange(1, int(round(self.junction.rule.settings.entry_lookahead / (every * self.dt))) + 1) * every * self.dt
         velocity = (points[:, -1] - points[:, -2]) / (times[-1] - times[-2])
         return points[:, -1:] + velocity[:, None] * extra[None, :, None], times[-1] + extra
 

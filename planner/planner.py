@@ -311,7 +311,8 @@ class Planner:
         raises ``PlanningError`` when it gives no usable plan."""
         config = self.config
         controls, nominal, rows = self._linearisation_point(scene.time, state, ego_size, modes, choice)
-        tree = grow_tree(modes, choice, nominal, ego_size, rows.mode_clearance, max_branches=config.max_branches, settings=config.tree)
+        tree = grow_tree(modes, choice, nominal, ego_size, rows.mode_clearance, max_branches=config.max_branches, settings=config.tree,
+                         follower_angle=config.collision.follower_angle)  # fmt: skip
         speed, stop = (choice.speed, choice.stop) if tree is None else branch_references(tree, choice)
         data = step_data(self.model, config, graph, choice.path, speed, state, ego_size, controls, nominal, self._last_control, stop)
         qp, rows, slot, problem = self._assemble(data, tree, rows, nominal, ego_size)
@@ -434,8 +435,8 @@ class Planner:
         shifted = self._previous is not None and continues(time_now, self._previous[0], 1.5 * dt)  # the next step, to rounding
         controls = np.vstack([self._previous[1][1:], self._previous[1][-1:]]) if shifted else self._track(state, path, speed)
         nominal = self.model.rollout(state, controls)
-        one_second = min(n, int(round(1.0 / dt)))
-        slowing = speed < state[3] - self.config.slowing and nominal[one_second, 3] > state[3] - self.config.holding
+        later = min(n, int(round(self.config.holding_time / dt)))
+        slowing = speed < state[3] - self.config.slowing and nominal[later, 3] > state[3] - self.config.holding
         if slowing:
             controls = self._track(state, path, speed)
             nominal = self.model.rollout(state, controls)

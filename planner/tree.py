@@ -46,6 +46,7 @@ from planner.config import TreeSettings
 from planner.constraints import CollisionConstraints, followers
 from planner.modes import ForecastModes
 
+MIN_WEIGHT_SHARE = 0.01  # of a branch's probability that its CVaR weight keeps: a plan of its own, not a free ride
 
 
 @dataclass
@@ -217,7 +218,7 @@ def risk_weights(probability: np.ndarray, cost: np.ndarray, risk: float) -> np.n
     of CVaR's dual (Rockafellar and Uryasev), which puts up to p_b / (1 - risk) on the costliest
     branches first. ``risk = 0`` gives the probabilities themselves (the expected cost).
 
-    Each weight keeps at least 1 % of its probability, so that every branch still has a plan of its own.
+    Each weight keeps at least ``MIN_WEIGHT_SHARE`` of its probability, so that every branch still has a plan of its own.
 
     :param probability: (B,) branch probabilities summing to 1
     :param cost: (B,) each branch's cost at the linearisation point
@@ -232,7 +233,7 @@ def risk_weights(probability: np.ndarray, cost: np.ndarray, risk: float) -> np.n
     for branch in np.argsort(-np.asarray(cost), kind="stable"):
         weight[branch] = min(cap[branch], left)
         left -= weight[branch]
-    weight = np.maximum(weight, 0.01 * probability)
+    weight = np.maximum(weight, MIN_WEIGHT_SHARE * probability)
     return weight / weight.sum()
 
 
@@ -262,17 +263,18 @@ def row_shares(tree: ScenarioTree, rows: CollisionConstraints) -> np.ndarray:
 
 
 def grow_tree(modes: ForecastModes, choice, nominal: np.ndarray, ego_size, mode_clearance: np.ndarray, *, max_branches: int,
-              settings: TreeSettings) -> ScenarioTree | None:  # fmt: skip
+              settings: TreeSettings, follower_angle: float) -> ScenarioTree | None:  # fmt: skip
     """The step's scenario tree (None: one plan, with ``max_branches`` 1 or nothing to branch on).
 
     The tree may branch on the agents heading the ego's way that do not follow it, and at a junction on crossing
     traffic whose modes disagree on who goes first (``choice``, the step's ``LaneChoice``).
 
     :param nominal: (N+1, 4) the linearisation point; :param mode_clearance: (M,) each mode's least clearance to it
+    :param follower_angle: the collision rows' (``CollisionSettings.follower_angle``): a follower never branches the plan
     """
     if max_branches <= 1:
         return None
-    follower = followers(modes, nominal[0, :2], float(nominal[0, 2]), float(ego_size[0]))
+    follower = followers(modes, nominal[0, :2], float(nominal[0, 2]), float(ego_size[0]), follower_angle)
     eligible = eligible_modes(modes, follower, nominal[1:, 2], settings.same_way)
     if choice.junction is not None:
         eligible |= np.isin(modes.agent_id, modes.agent_id[choice.junction.blocking])

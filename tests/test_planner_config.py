@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from planner.config import BoundSettings, CollisionSettings, CostWeights, LaneChoiceSettings, PlannerConfig, SolverSettings
+from planner.config import BoundSettings, CollisionSettings, CostWeights, JunctionSettings, LaneChoiceSettings, PlannerConfig, SolverSettings
 
 PLANNER_DIR = Path(__file__).resolve().parents[1] / "planner"
 
@@ -168,11 +168,11 @@ def test_wrong_types_are_value_errors_naming_the_field(make, match):
 def test_a_config_round_trips_through_a_dict_json_and_toml(tmp_path):
     import json
 
-    config = PlannerConfig(desired_speed=25.0, lanes=LaneChoiceSettings(headway=1.4, entry_lookahead=1.5), max_branches=3)
+    config = PlannerConfig(desired_speed=25.0, lanes=LaneChoiceSettings(headway=1.4), junction=JunctionSettings(entry_lookahead=1.5), max_branches=3)
     assert PlannerConfig.from_dict(config.to_dict()) == config
     assert PlannerConfig.from_dict(json.loads(json.dumps(config.to_dict()))) == config
     path = tmp_path / "planner.toml"
-    path.write_text("desired_speed = 25.0\nmax_branches = 3\n[lanes]\nheadway = 1.4\nentry_lookahead = 1.5\n")
+    path.write_text("desired_speed = 25.0\nmax_branches = 3\n[lanes]\nheadway = 1.4\n[junction]\nentry_lookahead = 1.5\n")
     assert PlannerConfig.from_toml(path) == config
     assert PlannerConfig.from_dict({}) == PlannerConfig()
 

@@ -249,7 +249,7 @@ def test_followers_and_agreeing_agents_do_not_branch():
     behind = two_lane_scene({1: (-15.0, 4.0, 30.0, 0.0, 0.0)})
     forecasts = {1: forecast(1, [stay(-15.0, 30.0), cut_in(-15.0, 30.0)], [0.6, 0.4])}
     modes = stack_modes(behind, forecasts, N, epsilon=0.0)
-    follower = followers(modes, np.zeros(2), 0.0, SIZE[0])
+    follower = followers(modes, np.zeros(2), 0.0, SIZE[0], np.pi / 4)
     assert follower.all() and not eligible_modes(modes, follower, np.zeros(N), TreeSettings().same_way).any()
     assert build_tree(modes, np.zeros(modes.count), eligible_modes(modes, follower, np.zeros(N), TreeSettings().same_way), max_branches=4, settings=TreeSettings()) is None
     agreeing = {1: forecast(1, [stay(), stay(10.0, 21.0)], [0.6, 0.4])}  # both stay in their lane

@@ -48,8 +48,21 @@ def recorded_planner_config(report: dict) -> dict:
     from planner import PlannerConfig, TreeSettings
 
     if "planner_config" in report:
-        return PlannerConfig.from_dict(report["planner_config"]).to_dict()
+        return PlannerConfig.from_dict(_moved_settings(report["planner_config"])).to_dict()
     return PlannerConfig(max_branches=report.get("max_branches", 1), tree=TreeSettings(risk=report.get("risk", 0.0))).to_dict()
+
+
+# Settings that moved between parts since reports recorded their config: (old part, new part, field).
+MOVED_SETTINGS = (("lanes", "junction", "entry_lookahead"),)  # issue 42: the junction owns its thresholds
+
+
+def _moved_settings(config: dict) -> dict:
+    """A recorded config with each moved setting under its part of today (``MOVED_SETTINGS``)."""
+    config = {part: dict(value) if isinstance(value, dict) else value for part, value in config.items()}
+    for old, new, name in MOVED_SETTINGS:
+        if isinstance(config.get(old), dict) and name in config[old]:
+            config.setdefault(new, {}).setdefault(name, config[old].pop(name))
+    return config
 
 
 @dataclass(frozen=True)
