@@ -279,9 +279,10 @@ class JunctionSettings:
     :param length: a crossing mode conflicts within this distance past the entry [m]: the junction, not the next one
     :param entry_lookahead: a junction's entry also looks this far past the forecasts, each mode carried on at its
         last velocity [s]: a left turn from standstill takes about 5 s, the forecasts reach 3
-    :param risk: the ego goes while the conflicting modes that fail both tests hold at most this much probability
-        in all: a chance constraint over the junction's conflicts (Nair et al. 2022); 0: every conflicting mode must
-        pass. Modes within the budget keep their collision rows, soft below ``CollisionSettings.hard_probability``
+    :param stop_slack: an ego within this past its stop can still yield there [m]: the QP holds a stop to about a
+        centimetre, and an ego stopped at its line that counted as past it would have to go, into the traffic it waits for
+    :param risk: the ego goes while no crossing agent puts more than this of its probability on modes that fail
+        both tests: a chance constraint per agent (Nair et al. 2022); 0: every conflicting mode must pass. Modes within the budget keep their collision rows, soft below ``CollisionSettings.hard_probability``
 
     Shared with the lane choice, and so in ``LaneChoiceSettings``: which modes count (``check_probability``), which
     samples cross the path (``crossing_speed``, ``crossing_angle``) and the firm braking a yield needs
@@ -295,10 +296,11 @@ class JunctionSettings:
     release: float = 0.5
     length: float = 60.0
     entry_lookahead: float = 2.0
+    stop_slack: float = 0.5
     risk: float = 0.0
 
     def __post_init__(self) -> None:
-        _check(self, positive=("go_acceleration", "release", "length"), non_negative=("time_margin", "hysteresis", "gap", "entry_lookahead"),
+        _check(self, positive=("go_acceleration", "release", "length"), non_negative=("time_margin", "hysteresis", "gap", "entry_lookahead", "stop_slack"),
                probability=("risk",))  # fmt: skip
 
 

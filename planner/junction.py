@@ -10,11 +10,12 @@ and ``JunctionSettings.entry_lookahead`` beyond it):
   QP's speed reference uses, reached at ``go_acceleration``), its rear is past the mode's crossing point
   ``time_margin`` before the mode arrives there;
 - the mode goes first if it has left the ego's path ``time_margin`` before the ego's front would reach it, driving
-  that way.
+  that way; or, for a mode that merges into the ego's lane beyond the entry (it stays on the path, moving along it),
+  if it is on it ``time_margin`` before the ego's front gets there: the ego then follows it.
 
-A mode that passes neither test fails. The ego goes when the failing modes' probabilities sum to at most ``risk`` (a
-chance constraint over the junction's conflicts, in the manner of Nair et al. 2022; 0: every likely mode must
-pass), and yields otherwise: it then stops with its front at the entry (``Decision.stop``; the QP keeps it behind that
+A mode that passes neither test fails. The ego goes when no agent puts more than ``risk`` of its probability on
+failing modes (a chance constraint per crossing agent, as Nair et al. 2022 bound each obstacle's collision chance;
+0: every likely mode must pass), and yields otherwise: it then stops with its front at the entry (``Decision.stop``; the QP keeps it behind that
 line, ``step_data``). Hysteresis keeps the choice from flickering: a yielding ego goes only once the tests pass with
 ``hysteresis`` more margin, and a committed ego yields again only while it can still stop before the entry at
 ``yield_deceleration`` and the tests fail with no margin at all. Past that point the commitment holds; only the
@@ -57,8 +58,10 @@ class Conflicts:
     :param leave: (C,) time it last occupies it (the last sample, if it stays on) [s]
     :param s: (C,) arc length where it first occupies the path [m]
     :param width: (C,) the mode's vehicle width [m]
-    :param stays: (C,) whether it is still on the path at the last sample (it merges into the ego's lane)
+    :param stays: (C,) whether it is still on the path at the last sample (still crossing, or merged)
+    :param merges: (C,) whether it stays moving along the path: it has merged into the ego's lane, ahead of the ego
     :param probability: (C,) the mode's probability
+    :param agent: (C,) the mode's agent (its row in the ``ForecastModes``' agents)
     """
 
     mode: np.ndarray
@@ -67,7 +70,9 @@ class Conflicts:
     s: np.ndarray
     width: np.ndarray
     stays: np.ndarray
+    merges: np.ndarray
     probability: np.ndarray
+    agent: np.ndarray
 
     @property
     def count(self) -> int:
@@ -76,7 +81,7 @@ class Conflicts:
     def only(self, keep: np.ndarray) -> Conflicts:
         """The conflicts of the modes ``keep`` (M,) bool selects."""
         chosen = keep[self.mode]
-        return Conflicts(*(getattr(self, name)[chosen] for name in ("mode", "arrive", "leave", "s", "width", "stays", "probability")))
+        return Conflicts(*(getattr(self, name)[chosen] for name in ("mode", "arrive", "leave", "s", "width", "stays", "merges", "probability", "agent")))
 
 
 def find_conflicts(s_items, e_items, crossing, times, lane_width: float, entry: float, modes: ForecastModes,
@@ -98,7 +103,9 @@ def find_conflicts(s_items, e_items, crossing, times, lane_width: float, entry: 
     gone = ~on_path[chosen] & (np.arange(len(times)) > first[:, None])
     stays = ~gone.any(axis=1)
     last = np.where(stays, len(times) - 1, gone.argmax(axis=1) - 1)
-    return Conflicts(chosen, times[first], times[last], s_items[chosen, first], modes.size[chosen, 1], stays, modes.probability[chosen])
+    merges = stays & ~crossing[chosen, -1]
+    return Conflicts(chosen, times[first], times[last], s_items[chosen, first], modes.size[chosen, 1], stays, merges, modes.probability[chosen],
+                     modes.agent_index[chosen])  # fmt: skip
 
 
 @dataclass(frozen=True)
@@ -143,7 +150,10 @@ def passes(conflicts: Conflicts, profile: SpeedProfile, *, ego_length: float, se
     """(C,) whether each conflict is resolved with ``margin`` [s]: the ego clears it first, or it clears first."""
     half = 0.5 * ego_length + 0.5 * conflicts.width + settings.gap
     ego_first = profile.time_to(conflicts.s + half) + margin <= conflicts.arrive
-    mode_first = ~conflicts.stays & (conflicts.leave + margin <= profile.time_to(conflicts.s - half))
+    reach = profile.time_to(conflicts.s - half)
+    # A mode that has merged into the ego's lane is ahead of it, and the ego follows (its collision rows and the lane's
+    # speed allowance keep the gap); one that crosses must have left, and one still crossing at the end never goes first.
+    mode_first = np.where(conflicts.merges, conflicts.arrive + margin <= reach, ~conflicts.stays & (conflicts.leave + margin <= reach))
     return ego_first | mode_first
 
 
@@ -184,12 +194,21 @@ class JunctionRule:
         return entry - 0.5 * self.ego_length
 
     def can_stop(self, approach: Approach) -> bool:
-        """Whether the ego can still stop with its front at the entry braking at ``yield_deceleration``."""
-        return self.stop_at(approach.entry) - approach.s_ego >= stopping_distance(approach.speed, self.yield_deceleration)
+        """Whether the ego can still stop with its front at the entry braking at ``yield_deceleration`` (within
+        ``stop_slack`` past it: an ego stopped at its line, a centimetre over it, can stay there)."""
+        room = self.stop_at(approach.entry) - approach.s_ego + self.settings.stop_slack
+        return room >= stopping_distance(approach.speed, self.yield_deceleration)
 
     def failing(self, conflicts: Conflicts, profile: SpeedProfile, margin: float) -> np.ndarray:
         """(C,) the conflicts that pass neither test with ``margin``."""
         return ~passes(conflicts, profile, ego_length=self.ego_length, settings=self.settings, margin=margin)
+
+    def risk(self, conflicts: Conflicts, profile: SpeedProfile, margin: float) -> float:
+        """The most probability any one agent puts on its conflicting modes that fail with ``margin``."""
+        failing = self.failing(conflicts, profile, margin)
+        if not failing.any():
+            return 0.0
+        return float(np.bincount(conflicts.agent[failing], weights=conflicts.probability[failing]).max())
 
     def action(self, approach: Approach, conflicts: Conflicts) -> str:
         """"go" or "yield" given ``conflicts`` (the approach's, or a branch's share of them)."""
@@ -197,11 +216,9 @@ class JunctionRule:
         if conflicts.count == 0:
             return GO
         if approach.held == GO:  # committed: yield again only while able to stop, and only if the conflicts fail with no margin
-            risk = conflicts.probability[self.failing(conflicts, approach.profile, 0.0)].sum()
-            return YIELD if self.can_stop(approach) and risk > s.risk else GO
+            return YIELD if self.can_stop(approach) and self.risk(conflicts, approach.profile, 0.0) > s.risk else GO
         margin = s.time_margin + (s.hysteresis if approach.held == YIELD else 0.0)  # a yielding ego needs more to go
-        risk = conflicts.probability[self.failing(conflicts, approach.profile, margin)].sum()
-        return GO if risk <= s.risk or not self.can_stop(approach) else YIELD
+        return GO if self.risk(conflicts, approach.profile, margin) <= s.risk or not self.can_stop(approach) else YIELD
 
 
 @dataclass(frozen=True)

@@ -12,9 +12,9 @@ from tnt_plan.scene import Lane, Scene
 SETTINGS = JunctionSettings()
 
 
-def conflicts(arrive, leave, s, stays=False):
+def conflicts(arrive, leave, s, stays=False, merges=False):
     one = np.ones(1)
-    return Conflicts(np.array([0]), arrive * one, leave * one, s * one, 2.0 * one, np.array([stays]), one)
+    return Conflicts(np.array([0]), arrive * one, leave * one, s * one, 2.0 * one, np.array([stays or merges]), np.array([merges]), one, np.zeros(1, int))
 
 
 def straight(speed, top, acceleration=SETTINGS.go_acceleration, length=300.0):
@@ -79,8 +79,11 @@ def test_the_ego_goes_first_or_lets_the_mode_go_first_with_the_margin():
     assert not passes(conflicts(3.40, 4.0, 20.0), profile, margin=1.0, **kwargs).any()
     # The front reaches it at 20 - 4.5 = 15.5 m, 1.55 s: a mode gone 1 s before that goes first ...
     assert passes(conflicts(0.2, 0.55, 20.0), profile, margin=1.0, **kwargs).all()
-    # ... unless it stays on the path (it merges into the ego's lane).
+    # ... unless it is still crossing at the last sample; but one that has merged into the ego's lane, on it 1 s
+    # before the ego's front, goes first and the ego follows (on it only 0.55 s before, it does not).
     assert not passes(conflicts(0.2, 0.55, 20.0, stays=True), profile, margin=1.0, **kwargs).any()
+    assert passes(conflicts(0.2, 5.0, 20.0, merges=True), profile, margin=1.0, **kwargs).all()
+    assert not passes(conflicts(1.0, 5.0, 20.0, merges=True), profile, margin=1.0, **kwargs).any()
 
 
 def approach(conflict, held="", lane="a:b:0"):
@@ -89,8 +92,8 @@ def approach(conflict, held="", lane="a:b:0"):
 
 def test_a_yield_lasts_through_a_conflict_the_forecast_drops_for_a_step():
     decider = JunctionDecision(JunctionRule(SETTINGS, yield_deceleration=3.0, ego_length=5.0))
-    assert decider.decide(approach(conflicts(2.0, 6.0, 35.0, stays=True)), 1, time=0.0).action == "yield"
-    none = Conflicts(*(np.zeros(0, dtype=int) for _ in range(3)), np.zeros(0), np.zeros(0), np.zeros(0, bool), np.zeros(0))
+    assert decider.decide(approach(conflicts(2.0, 6.0, 35.0)), 1, time=0.0).action == "yield"
+    none = Conflicts(*(np.zeros(0, dtype=int) for _ in range(3)), np.zeros(0), np.zeros(0), np.zeros(0, bool), np.zeros(0, bool), np.zeros(0), np.zeros(0, int))
     held = decider.decide(approach(none), 1, time=0.1)
     assert held.action == "yield" and held.stop == pytest.approx(30.0 - 2.5)
     assert decider.decide(approach(none), 1, time=0.7).action == ""  # gone for longer than ``release``
@@ -98,24 +101,38 @@ def test_a_yield_lasts_through_a_conflict_the_forecast_drops_for_a_step():
 
 def test_a_decision_belongs_to_its_junction():
     decider = JunctionDecision(JunctionRule(SETTINGS, yield_deceleration=3.0, ego_length=5.0))
-    assert decider.decide(approach(conflicts(2.0, 6.0, 35.0, stays=True)), 1, time=0.0).action == "yield"
+    assert decider.decide(approach(conflicts(2.0, 6.0, 35.0)), 1, time=0.0).action == "yield"
     # The next junction's entry lane: the yield is not carried over, and a conflict there is decided afresh.
-    none = Conflicts(*(np.zeros(0, dtype=int) for _ in range(3)), np.zeros(0), np.zeros(0), np.zeros(0, bool), np.zeros(0))
+    none = Conflicts(*(np.zeros(0, dtype=int) for _ in range(3)), np.zeros(0), np.zeros(0), np.zeros(0, bool), np.zeros(0, bool), np.zeros(0), np.zeros(0, int))
     assert decider.decide(approach(none, lane="b:c:0"), 1, time=0.1).action == ""
 
 
+def test_an_ego_stopped_at_its_line_can_still_yield_there():
+    rule = JunctionRule(SETTINGS, yield_deceleration=3.0, ego_length=5.0)
+    stopped = Approach("a:b:0", 30.0, 27.51, 0.0, straight(0.0, 10.0), conflicts(2.0, 6.0, 35.0))  # 1 cm past its stop
+    assert rule.can_stop(stopped) and rule.action(stopped, stopped.conflicts) == "yield"
+    rolling = Approach("a:b:0", 30.0, 20.0, 8.0, straight(8.0, 10.0), conflicts(2.0, 6.0, 35.0))  # needs 10.7 m, has 7.5
+    assert not rule.can_stop(rolling) and rule.action(rolling, rolling.conflicts) == "go"
+
+
 def test_the_risk_budget_lets_the_ego_go_past_unlikely_failing_modes():
-    """Two modes of a crossing car that arrive with the ego: 0.15 and 0.25 of mass. Risk 0 yields to either; a budget
-    of 0.2 goes past the 0.15 one alone, not past both (0.4)."""
-    two = np.ones(2)
-    both = Conflicts(np.array([0, 1]), 2.0 * two, 6.0 * two, 35.0 * two, 2.0 * two, np.ones(2, bool), np.array([0.15, 0.25]))
+    """A crossing car's two modes that arrive with the ego: 0.15 and 0.25 of its mass. Risk 0 yields to either; a
+    budget of 0.2 goes past the 0.15 one alone, not past both (0.4). Another car's 0.15 adds to no one's."""
+    def two(agents):
+        pair = np.ones(2)
+        return Conflicts(np.array([0, 1]), 2.0 * pair, 6.0 * pair, 35.0 * pair, 2.0 * pair, np.zeros(2, bool), np.zeros(2, bool),
+                         np.array([0.15, 0.25]) if agents == [0, 0] else np.array([0.15, 0.15]), np.array(agents))  # fmt: skip
+
     strict = JunctionRule(SETTINGS, yield_deceleration=3.0, ego_length=5.0)
     budget = JunctionRule(JunctionSettings(risk=0.2), yield_deceleration=3.0, ego_length=5.0)
-    assert strict.action(approach(both), both.only(np.array([True, False]))) == "yield"
-    assert budget.action(approach(both), both.only(np.array([True, False]))) == "go"
-    assert budget.action(approach(both), both) == "yield"
-
-
+    one_car = two([0, 0])
+    first = np.array([True, False])
+    assert strict.action(approach(one_car), one_car.only(first)) == "yield"
+    assert budget.action(approach(one_car), one_car.only(first)) == "go"
+    assert budget.action(approach(one_car), one_car) == "yield"
+    two_cars = two([0, 1])
+    assert budget.risk(two_cars, approach(two_cars).profile, 0.5) == pytest.approx(0.15)
+    assert budget.action(approach(two_cars), two_cars) == "go"
 def junction_scene(ego_x=-25.0, ego_speed=6.0, car_speed=2.5):
     """The approach lane a:b:0 (x <= -1), the junction's lane b:c:0 (0..30), then c:d:0; a car 12 m to the side of
     x = 15 crossing northwards at ``car_speed``."""
