@@ -20,7 +20,8 @@ line, ``step_data``). Hysteresis keeps the choice from flickering: a yielding eg
 ``hysteresis`` more margin, and a committed ego yields again only while it can still stop before the entry at
 ``yield_deceleration`` and the tests fail with no margin at all. Past that point the commitment holds; only the
 collision rows may still brake it then, when a collision is otherwise certain. A decision outlives a conflict that a
-forecast drops for a step or two by ``release``, and is forgotten when the ego leaves the junction's entry lane.
+forecast drops for a step or two by ``release``. It belongs to its junction: a commitment holds through the lane
+beyond the entry (the junction itself, whose end is no place to wait), and the decision after that is fresh.
 
 The scenario tree's branches re-decide with the same rule (``Decision.stop_given``), from the decision held before
 this step, on the conflicts of the modes each branch keeps.
@@ -258,18 +259,27 @@ class JunctionDecision:
     def reset(self) -> None:
         self.lane = None
         self.action = ""
+        self.carried = False
         self.last_time = -np.inf
         self.last_conflict = -np.inf
 
     def decide(self, approach: Approach, count: int, time: float) -> Decision:
-        """This step's decision at the approach's junction (its ``held`` is filled in here), for ``count`` modes."""
+        """This step's decision at the approach's junction (its ``held`` is filled in here), for ``count`` modes.
+
+        A commitment holds through the junction it was made for: the lane beyond the entry is the junction itself, and
+        its end is no place to wait, so there the ego goes on (``carried``); the decision after it is fresh."""
         s = self.rule.settings
-        if approach.lane != self.lane or not continues(time, self.last_time, s.release):
-            self.reset()  # another junction, a new episode, or no step for a while: nothing to keep
+        continuing = continues(time, self.last_time, s.release)
+        if approach.lane != self.lane or not continuing:
+            carried = continuing and self.action == GO and not self.carried
+            self.reset()  # another junction, a new episode, or no step for a while: nothing to keep ...
             self.lane = approach.lane
+            self.action, self.carried = (GO, True) if carried else ("", False)  # ... but a commitment into the junction
         self.last_time = time
-        approach = replace(approach, held=self.action)
         blocking = np.zeros(count, dtype=bool)
+        if self.carried:
+            return Decision(GO, np.inf, blocking)
+        approach = replace(approach, held=self.action)
         stop = self.rule.stop_at(approach.entry)
         if approach.conflicts.count == 0:
             # A conflict a forecast drops for a step or two is kept: the decision outlives it by ``release``.

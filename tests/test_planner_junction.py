@@ -1,5 +1,7 @@
 """The go / yield decision at junctions: its timing tests, its hysteresis, and a yielding plan that stops at the line."""
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 
@@ -102,9 +104,16 @@ def test_a_yield_lasts_through_a_conflict_the_forecast_drops_for_a_step():
 def test_a_decision_belongs_to_its_junction():
     decider = JunctionDecision(JunctionRule(SETTINGS, yield_deceleration=3.0, ego_length=5.0))
     assert decider.decide(approach(conflicts(2.0, 6.0, 35.0)), 1, time=0.0).action == "yield"
-    # The next junction's entry lane: the yield is not carried over, and a conflict there is decided afresh.
+    # The next lane: a yield is not carried over, and a conflict there is decided afresh.
     none = Conflicts(*(np.zeros(0, dtype=int) for _ in range(3)), np.zeros(0), np.zeros(0), np.zeros(0, bool), np.zeros(0, bool), np.zeros(0), np.zeros(0, int))
     assert decider.decide(approach(none, lane="b:c:0"), 1, time=0.1).action == ""
+    # A commitment holds through the junction's own lane (never a yield inside it), then the next decision is fresh.
+    decider.reset()
+    arriving = conflicts(2.0, 6.0, 35.0)
+    assert decider.decide(replace(approach(arriving), s_ego=25.0, speed=10.0), 1, time=0.0).action == "go"  # too close to stop
+    inside = decider.decide(approach(arriving, lane="b:c:0"), 1, time=0.1)
+    assert inside.action == "go" and inside.stop == np.inf and inside.stop_given(np.ones(1, bool)) == np.inf
+    assert decider.decide(approach(arriving, lane="c:d:0"), 1, time=0.2).action == "yield"
 
 
 def test_an_ego_stopped_at_its_line_can_still_yield_there():
