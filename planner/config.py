@@ -279,6 +279,9 @@ class JunctionSettings:
     :param length: a crossing mode conflicts within this distance past the entry [m]: the junction, not the next one
     :param entry_lookahead: a junction's entry also looks this far past the forecasts, each mode carried on at its
         last velocity [s]: a left turn from standstill takes about 5 s, the forecasts reach 3
+    :param approach_deceleration: a yielding ego approaches its stop no faster than braking at this rate stops it
+        there [m/s^2]; below ``yield_deceleration``, a decision to go leaves the ego a stretch in which it can still
+        stop for a conflict that a later forecast shows
     :param stop_slack: an ego within this past its stop can still yield there [m]: the QP holds a stop to about a
         centimetre, and an ego stopped at its line that counted as past it would have to go, into the traffic it waits for
     :param risk: the ego goes while no crossing agent puts more than this of its probability on modes that fail
@@ -296,12 +299,13 @@ class JunctionSettings:
     release: float = 0.5
     length: float = 60.0
     entry_lookahead: float = 2.0
+    approach_deceleration: float = 3.0
     stop_slack: float = 0.5
     risk: float = 0.0
 
     def __post_init__(self) -> None:
-        _check(self, positive=("go_acceleration", "release", "length"), non_negative=("time_margin", "hysteresis", "gap", "entry_lookahead", "stop_slack"),
-               probability=("risk",))  # fmt: skip
+        _check(self, positive=("go_acceleration", "release", "length", "approach_deceleration"),
+               non_negative=("time_margin", "hysteresis", "gap", "entry_lookahead", "stop_slack"), probability=("risk",))  # fmt: skip
 
 
 @dataclass(frozen=True)

@@ -186,7 +186,7 @@ class LaneSelector:
                 decision = None
         if decision is not None and np.isfinite(decision.stop):  # the speed that stops the ego at the entry from here
             stop = decision.stop
-            speed_wanted = min(speed_wanted, float(stopping_speed(stop - read.s_ego, self.settings.yield_deceleration)))
+            speed_wanted = min(speed_wanted, float(stopping_speed(stop - read.s_ego, self.junction.rule.settings.approach_deceleration)))
         return LaneChoice(
             path=paths[chosen],
             lane_id=graph.lanes[chosen].id,

@@ -34,7 +34,7 @@ def step_data(
     :param ego_size: [length, width]
     :param previous_control: the control applied last step (for the rate terms)
     :param stop: arc length along ``path`` where a yielding ego stops (inf: none); (B,) one per branch. The speed
-        reference is capped by the speed that stops there at ``LaneChoiceSettings.yield_deceleration``, and the QP
+        reference is capped by the speed that stops there at ``JunctionSettings.approach_deceleration``, and the QP
         keeps the ego centre behind it (``StepData.progress_bounds``)
     """
     n = config.horizon
@@ -151,7 +151,7 @@ def _speed_reference(config: PlannerConfig, path: ReferencePath, s: np.ndarray, 
     speed_ref = np.minimum(np.minimum(ramp, path.value_at(path.speed_limit, s)), curve)
     stop = np.asarray(stop, dtype=float)
     if np.isfinite(stop).any():
-        speed_ref = np.minimum(speed_ref, stopping_speed(stop[..., None] - s, config.lanes.yield_deceleration))
+        speed_ref = np.minimum(speed_ref, stopping_speed(stop[..., None] - s, config.junction.approach_deceleration))
     return speed_ref
 
 
