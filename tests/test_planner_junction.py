@@ -132,7 +132,7 @@ def test_the_risk_budget_lets_the_ego_go_past_unlikely_failing_modes():
         return Conflicts(np.array([0, 1]), 2.0 * pair, 6.0 * pair, 35.0 * pair, 2.0 * pair, np.zeros(2, bool), np.zeros(2, bool),
                          np.array([0.15, 0.25]) if agents == [0, 0] else np.array([0.15, 0.15]), np.array(agents))  # fmt: skip
 
-    strict = JunctionRule(SETTINGS, yield_deceleration=3.0, ego_length=5.0)
+    strict = JunctionRule(JunctionSettings(risk=0.0), yield_deceleration=3.0, ego_length=5.0)
     budget = JunctionRule(JunctionSettings(risk=0.2), yield_deceleration=3.0, ego_length=5.0)
     one_car = two([0, 0])
     first = np.array([True, False])
@@ -203,12 +203,13 @@ def test_junction_settings_are_checked():
 
 
 def test_the_tree_branches_on_who_goes_first():
-    """Two futures of the crossing car, one on the path when the ego arrives (0.3), one turning away (0.7): the
-    yield branch stops before the junction, the go branch crosses, and they share their first controls."""
+    """Two futures of the crossing car, one on the path when the ego arrives (0.4, over the 0.3 risk budget), one
+    turning away (0.6): the yield branch stops before the junction, the go branch crosses, and they share their first
+    controls."""
     scene, forecasts = junction_scene()
     crossing = forecasts[1].trajectories[0]
     away = crossing * np.array([1.0, -1.0]) + np.array([0.0, -24.0])  # the mirror image: southwards, off the path
-    forecasts = {1: AgentForecast(1, np.stack([away, crossing]), np.array([0.7, 0.3]))}
+    forecasts = {1: AgentForecast(1, np.stack([away, crossing]), np.array([0.6, 0.4]))}
     planner = Planner(predictor=_NoPredictor(), config=PlannerConfig(max_branches=2), strict=True)
     plan = planner.plan(scene, forecasts)
     tree = plan.tree

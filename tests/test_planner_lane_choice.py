@@ -34,8 +34,9 @@ def road(agents: dict):
     return LaneGraph(scene.lanes), stack_modes(scene, constant_velocity(scene), N, epsilon=0.0)
 
 
-# The junction tests' arithmetic assumes a 1 s time margin and a 2 m/s^2 go acceleration (not the defaults).
-JUNCTION = JunctionSettings(time_margin=1.0, hysteresis=0.5, go_acceleration=2.0)
+# The junction tests' arithmetic assumes a 1 s time margin, a 2 m/s^2 go acceleration, a 3 m/s^2 approach and no
+# risk budget (not the defaults).
+JUNCTION = JunctionSettings(time_margin=1.0, hysteresis=0.5, go_acceleration=2.0, approach_deceleration=3.0, risk=0.0)
 
 
 def selector(**settings):
