@@ -96,8 +96,10 @@ class CollisionSettings:
     :param merge_angle: an agent's rows at one step with normals within this bin [rad] merge into
         the tightest, carrying their summed probability (0: no merging) ...
     :param merge_tolerance: ... when their room is within this of the tightest's [m]: the tightest row then implies
-        them to within it, so their summed mass is the row's, its hardness included. Farther apart, a p = 0.1 mode's
-        row would be made hard by a p = 0.45 mode it does not stand for
+        them to within it, so their summed mass is the row's, its hardness included; a mode farther off keeps a row,
+        a mass and a hardness of its own. None: every row of the bin merges, as before issue 42, the default. At 0.5
+        m the rows of a car closing in on a roundabout entry stayed soft where merged they were hard, and the ego
+        sped up to the ring instead of braking (roundabout development seed 13: off the road and into the ring car)
     :param follower_factor: weight factor (and never hard) for agents that start behind the ego
         heading its way: the ego does not swerve for traffic closing in from behind ...
     :param follower_angle: ... within this of the ego's heading [rad]: a car in the ego's lane or the next, not one
@@ -121,7 +123,7 @@ class CollisionSettings:
     gate: float = 8.0
     rows_per_step: int = 12
     merge_angle: float = float(np.deg2rad(15.0))
-    merge_tolerance: float = 0.5
+    merge_tolerance: float | None = None
     follower_factor: float = 0.1
     follower_angle: float = float(np.pi / 4)
     mode_epsilon: float = 0.2
@@ -134,10 +136,12 @@ class CollisionSettings:
     active_residual: float = 1e-3
 
     def __post_init__(self) -> None:
-        _check(self, positive=("gate", "soft_weight", "hard_weight", "merge_tolerance"),
+        _check(self, positive=("gate", "soft_weight", "hard_weight"),
                non_negative=("margin", "max_uncertainty_margin", "merge_angle", "follower_factor", "min_travel", "active_multiplier",
                              "active_residual"),
                probability=("min_probability", "hard_probability"), integer=[("rows_per_step", 0)])  # fmt: skip
+        if self.merge_tolerance is not None:
+            _check(self, positive=("merge_tolerance",))
         if not 0 <= self.mode_epsilon < 1:
             raise ValueError(f"CollisionSettings.mode_epsilon must be in [0, 1), got {self.mode_epsilon}")
         if not (isinstance(self.risk_level, (int, float)) and 0 < self.risk_level <= 0.5):

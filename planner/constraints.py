@@ -248,12 +248,13 @@ def _near_pairs(ego_positions, ego_headings, ego_size, modes: ForecastModes, set
     return near_mode[within], near_step[within], normal[within], clearance[within], extra[within]
 
 
-def _merge_parallel(near_mode, near_step, normal, room, probability, agent_row, horizon: int, merge_angle: float, tolerance: float):
+def _merge_parallel(near_mode, near_step, normal, room, probability, agent_row, horizon: int, merge_angle: float, tolerance: float | None):
     """Which rows to keep, and their summed probabilities: one per (agent, step, normal direction bin, room band).
 
     The modes of one agent often give nearly the same half-plane at a step (they all start where the agent is): the
     tightest row (the least ``room`` once its own margin is kept) stands for those whose normal is in its bin and
-    whose room is within ``tolerance`` of the tightest row of their bin's band, with their summed probability. With
+    whose room is within ``tolerance`` of the tightest row of their bin's band (None: all of the bin), with their
+    summed probability. With
     parallel normals the tightest row then implies the others to within ``tolerance``; a mode farther off keeps a row,
     and a probability, of its own.
     """
@@ -264,7 +265,7 @@ def _merge_parallel(near_mode, near_step, normal, room, probability, agent_row, 
     key_sorted, room_sorted = key[order], room[order]
     starts = np.concatenate([[True], key_sorted[1:] != key_sorted[:-1]])
     tightest = room_sorted[np.maximum.accumulate(np.where(starts, np.arange(len(order)), 0))]
-    band = np.floor((room_sorted - tightest) / tolerance).astype(np.int64)
+    band = np.zeros(len(order), dtype=np.int64) if tolerance is None else np.floor((room_sorted - tightest) / tolerance).astype(np.int64)
     new = starts | np.concatenate([[False], band[1:] != band[:-1]])
     return order[new], np.bincount(np.cumsum(new) - 1, weights=probability[order])
 

@@ -20,8 +20,8 @@ line, ``step_data``). Hysteresis keeps the choice from flickering: a yielding eg
 ``hysteresis`` more margin, and a committed ego yields again only while it can still stop before the entry at
 ``yield_deceleration`` and the tests fail with no margin at all. Past that point the commitment holds; only the
 collision rows may still brake it then, when a collision is otherwise certain. A decision outlives a conflict that a
-forecast drops for a step or two by ``release``. It belongs to its junction: a commitment holds through the lane
-beyond the entry (the junction itself, whose end is no place to wait), and the decision after that is fresh.
+forecast drops for a step or two by ``release``. It belongs to its junction: a commitment carries into the lane
+beyond the entry, as a commitment (``JunctionDecision.decide``), and the decision after that lane is fresh.
 
 The scenario tree's branches re-decide with the same rule (``Decision.stop_given``), from the decision held before
 this step, on the conflicts of the modes each branch keeps.
@@ -266,8 +266,10 @@ class JunctionDecision:
     def decide(self, approach: Approach, count: int, time: float) -> Decision:
         """This step's decision at the approach's junction (its ``held`` is filled in here), for ``count`` modes.
 
-        A commitment holds through the junction it was made for: the lane beyond the entry is the junction itself, and
-        its end is no place to wait, so there the ego goes on (``carried``); the decision after it is fresh."""
+        A commitment carries into the lane beyond the entry it was made at (``carried``): there the ego is in the
+        junction, or on its last stretch before one, and it yields again only as a committed ego does (able to stop, the
+        conflicts over budget with no margin). A fresh decision there, with the margin, stopped egos inside the
+        intersection in the way of the traffic they had crossed in front of. The decision after that lane is fresh."""
         s = self.rule.settings
         continuing = continues(time, self.last_time, s.release)
         if approach.lane != self.lane or not continuing:
@@ -277,8 +279,6 @@ class JunctionDecision:
             self.action, self.carried = (GO, True) if carried else ("", False)  # ... but a commitment into the junction
         self.last_time = time
         blocking = np.zeros(count, dtype=bool)
-        if self.carried:
-            return Decision(GO, np.inf, blocking)
         approach = replace(approach, held=self.action)
         stop = self.rule.stop_at(approach.entry)
         if approach.conflicts.count == 0:

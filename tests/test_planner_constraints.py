@@ -314,15 +314,18 @@ def test_rows_merge_only_where_their_geometry_agrees_and_a_far_mode_keeps_its_ow
     hold = np.tile([8.0, 0.0], (N, 1))
     forecasts = {1: AgentForecast(1, np.stack([np.full((N, 2), 500.0), hold + [2.0, 0.0], hold]), np.array([0.45, 0.45, 0.1]))}
     modes = stack_modes(scene, forecasts, N, epsilon=0.0)
-    rows = collision_constraints(ego, heading, SIZE, modes, settings=replace(DEFAULTS, merge_angle=np.deg2rad(15), hard_probability=0.5))
+    rows = collision_constraints(ego, heading, SIZE, modes, settings=replace(DEFAULTS, merge_angle=np.deg2rad(15), merge_tolerance=0.5))
     assert rows.count == 2 * N
     near, far = rows.mode == 2, rows.mode == 1
     np.testing.assert_allclose(rows.probability[near], 0.1)
     np.testing.assert_allclose(rows.probability[far], 0.45)
     assert not rows.hard.any()
-    # Within the tolerance they merge (into the tighter), and their summed mass is the row's.
+    # Within the tolerance they merge (into the tighter), and their summed mass is the row's; so they do without one
+    # (the default, every row of the bin).
     merged = collision_constraints(ego, heading, SIZE, modes, settings=replace(DEFAULTS, merge_angle=np.deg2rad(15), merge_tolerance=2.5))
     assert merged.count == N and merged.hard.all() and (merged.mode == 2).all()
+    whole_bin = collision_constraints(ego, heading, SIZE, modes, settings=replace(DEFAULTS, merge_angle=np.deg2rad(15)))
+    assert whole_bin.count == N and whole_bin.hard.all()
 
 
 def test_followers_get_weak_soft_rows():

@@ -107,13 +107,13 @@ def test_a_decision_belongs_to_its_junction():
     # The next lane: a yield is not carried over, and a conflict there is decided afresh.
     none = Conflicts(*(np.zeros(0, dtype=int) for _ in range(3)), np.zeros(0), np.zeros(0), np.zeros(0, bool), np.zeros(0, bool), np.zeros(0), np.zeros(0, int))
     assert decider.decide(approach(none, lane="b:c:0"), 1, time=0.1).action == ""
-    # A commitment holds through the junction's own lane (never a yield inside it), then the next decision is fresh.
+    # A commitment carries into the next lane as a commitment: a conflict that passes with no margin (but not with
+    # the 0.5 s of a fresh decision) keeps it going there; in the lane after, the decision is fresh.
     decider.reset()
-    arriving = conflicts(2.0, 6.0, 35.0)
-    assert decider.decide(replace(approach(arriving), s_ego=25.0, speed=10.0), 1, time=0.0).action == "go"  # too close to stop
-    inside = decider.decide(approach(arriving, lane="b:c:0"), 1, time=0.1)
-    assert inside.action == "go" and inside.stop == np.inf and inside.stop_given(np.ones(1, bool)) == np.inf
-    assert decider.decide(approach(arriving, lane="c:d:0"), 1, time=0.2).action == "yield"
+    tight = conflicts(4.5, 6.0, 35.0)  # from s = 0 at 5 m/s the rear clears it at 4.37 s
+    assert decider.decide(replace(approach(tight), s_ego=25.0, speed=10.0), 1, time=0.0).action == "go"  # too close to stop
+    assert decider.decide(approach(tight, lane="b:c:0"), 1, time=0.1).action == "go"
+    assert decider.decide(approach(tight, lane="c:d:0"), 1, time=0.2).action == "yield"
 
 
 def test_an_ego_stopped_at_its_line_can_still_yield_there():
