@@ -89,14 +89,15 @@ def curve_speeds(config: PlannerConfig, path: ReferencePath, speed: float) -> np
 
 def _progress_bounds(config: PlannerConfig, s_now: float, s: np.ndarray, speed: float, stop: float | np.ndarray, times: np.ndarray) -> np.ndarray:
     """(N,) or (B, N): how much farther along the path than the linearisation point (at arc lengths ``s``) a yielding
-    ego's centre may be at each step: up to its stop, or, where even full braking from now (``min_acceleration``)
-    cannot stop it there, as far as that braking takes it (plus ``bounds.admit``), so that the QP stays feasible;
-    inf without a stop."""
+    ego's centre may be at each step: up to its stop; where even full braking from now (``min_acceleration``) cannot
+    stop it there, as far as that braking takes it (plus ``bounds.admit``); and never less than where the linearisation
+    point already is, so that it stays admissible, as the road bounds do (a linearisation point past the stop is then
+    held where it is, and the capped speed reference brings the next ones back); inf without a stop."""
     braking = -config.min_acceleration
     braked = np.minimum(times, max(speed, 0.0) / braking)
     least = s_now + max(speed, 0.0) * braked - 0.5 * braking * braked**2 + config.bounds.admit
     stop = np.asarray(stop, dtype=float)
-    room = np.maximum(stop[..., None], least) - s
+    room = np.maximum(np.maximum(stop[..., None], least) - s, 0.0)
     return np.where(np.isfinite(stop)[..., None], room, np.inf)
 
 

@@ -173,18 +173,20 @@ def test_a_yielding_plan_stops_before_the_junction_and_a_going_one_crosses():
 
 def test_the_stop_line_admits_only_what_full_braking_cannot_avoid():
     """The QP's bound on progress (``StepData.progress_bounds``): the stop where the ego can brake to it at
-    ``min_acceleration`` (-6 m/s^2), else where that braking gets it, so that the QP stays feasible."""
+    ``min_acceleration`` (-6 m/s^2), else where that braking gets it, and never behind the linearisation point, so
+    that the QP stays feasible."""
     from planner.step_data import _progress_bounds
 
     config = PlannerConfig()
     times = np.arange(1, 31) * 0.1
-    s = 10.0 * times  # a linearisation point driving on at 10 m/s from s = 0
-    room = _progress_bounds(config, 0.0, s, 10.0, 20.0, times)
-    np.testing.assert_allclose(room, 20.0 - s)  # 20 m away: 10^2 / 12 = 8.3 m of braking reach it
-    close = _progress_bounds(config, 0.0, s, 10.0, 5.0, times)  # 5 m away: braking stops the ego at 8.33 m
-    assert close[-1] == pytest.approx(100.0 / 12.0 + config.bounds.admit - s[-1])
+    s = 5.0 * times  # a linearisation point that slows to stop at s = 15: 5 m/s for 3 s
+    room = _progress_bounds(config, 0.0, s, 5.0, 20.0, times)
+    np.testing.assert_allclose(room, 20.0 - s)  # 20 m away: 25 / 12 = 2.1 m of braking reach it
+    close = _progress_bounds(config, 0.0, s, 10.0, 1.0, times)  # 1 m away at 10 m/s: braking stops the ego at 8.33 m
+    assert close[5] == pytest.approx(10.0 * 0.6 - 3.0 * 0.36 + config.bounds.admit - s[5])
+    assert (close >= 0).all() and close[-1] == 0.0  # past 8.33 m the linearisation point itself
     assert np.isinf(_progress_bounds(config, 0.0, s, 10.0, np.inf, times)).all()
-    branches = _progress_bounds(config, 0.0, s, 10.0, np.array([np.inf, 20.0]), times)  # the tree: one row a branch
+    branches = _progress_bounds(config, 0.0, s, 5.0, np.array([np.inf, 20.0]), times)  # the tree: one row a branch
     assert branches.shape == (2, 30) and np.isinf(branches[0]).all() and np.allclose(branches[1], room)
 
 
