@@ -285,14 +285,15 @@ class JunctionSettings:
         last velocity [s]: a left turn from standstill takes about 5 s, the forecasts reach 3
     :param approach_deceleration: a yielding ego approaches its stop no faster than braking at this rate stops it
         there [m/s^2]; below ``yield_deceleration``, a decision to go leaves the ego a stretch in which it can still
-        stop for a conflict that a later forecast shows. On intersection development seeds 0-59 at risk 0.3, 2 gave 0
-        collisions in 60 at 5.35 m/s, 3 gave 2 (1 at fault) at 5.65 m/s
+        stop for a conflict that a later forecast shows. On intersection development seeds 0-59 at risk 0.3 (rows
+        merged within 0.5 m), 2 gave 0 collisions in 60 at 5.35 m/s, 3 gave 2 (1 at fault) at 5.65 m/s
     :param stop_slack: an ego within this past its stop can still yield there [m]: the QP holds a stop to about a
         centimetre, and an ego stopped at its line that counted as past it would have to go, into the traffic it waits for
     :param risk: the ego goes while no crossing agent puts more than this of its probability on modes that fail
         both tests: a chance constraint per agent (Nair et al. 2022); 0: every conflicting mode must pass. Chosen on
-        intersection development seeds 0-59 (docs/planner.md, section 4: the curve): 0.3 arrived in 55 % of 60
-        episodes at 5.35 m/s without a collision, 0 in 42 % at 4.6 m/s, 0.5 in 62 % with 5 collisions at fault. Modes within the budget keep their collision rows, soft below ``CollisionSettings.hard_probability``
+        intersection development seeds 0-59 (docs/planner.md, sections 4 and 7): with the stop line and the rows as
+        shipped, 0.3 arrived in 52 % of 60 episodes at 5.24 m/s (1 collision, not at fault), 0 in 35 % at 4.1 m/s,
+        and 0.5 as 0.3 (52 %, 5.27 m/s, none); with earlier variants 0.5 gave 5 collisions at fault, 0.3 none Modes within the budget keep their collision rows, soft below ``CollisionSettings.hard_probability``
 
     Shared with the lane choice, and so in ``LaneChoiceSettings``: which modes count (``check_probability``), which
     samples cross the path (``crossing_speed``, ``crossing_angle``) and the firm braking a yield needs

@@ -16,7 +16,7 @@ from tnt_plan.cli import main
 
 ROOT = Path(__file__).resolve().parents[1]
 WEIGHTS = ROOT / "predictor" / "weights" / "tnt_highway.pt"
-DRIVE_REPORT = ROOT / "docs" / "results" / "drive" / "merge_mpc_cv.json"
+DRIVE_REPORT = ROOT / "docs" / "results" / "drive" / "roundabout_mpc_cv.json"
 LATENCY = ROOT / "docs" / "results" / "latency.json"
 HISTORY = ROOT / "docs" / "results" / "train_history_tnt_scene.json"
 
@@ -97,7 +97,7 @@ def test_drive_report_timings(corruption, tmp_path, capsys):
 def test_resumed_drive_report(corruption, tmp_path, capsys):
     path = tmp_path / "cell.json"
     path.write_bytes(CORRUPTIONS[corruption](DRIVE_REPORT.read_bytes()))
-    status, err = run_broken(["drive", "--scenario", "merge", "--episodes", "1", "--predictor", "cv", "--json", path, "--quiet"], path, capsys)
+    status, err = run_broken(["drive", "--scenario", "roundabout", "--episodes", "1", "--predictor", "cv", "--json", path, "--quiet"], path, capsys)
     if corruption == "nan" and status == 0:
         return
     assert_one_line_error(status, err, "drive")

@@ -5,7 +5,7 @@ from pathlib import Path
 
 from tnt_plan.evaluate.report.drive_reports import TIMING_KEYS, merge_timings, split_timings, timings_path
 
-REPORT = Path(__file__).resolve().parents[1] / "docs" / "results" / "drive" / "merge_mpc_cv.json"
+REPORT = Path(__file__).resolve().parents[1] / "docs" / "results" / "drive" / "roundabout_mpc_cv.json"
 
 
 def test_split_then_merge_gives_the_report_back():
