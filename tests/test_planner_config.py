@@ -335,3 +335,12 @@ def test_the_new_fields_are_read_where_they_are_used():
     assert np.all(data(heading_now_margin=1.0).heading_bound >= 1.0) and np.all(default.heading_bound < 1.0)
     friction = data(min_friction_speed=40.0).control_bounds[1, :, 1]
     assert np.all(friction <= default.control_bounds[1, :, 1]) and np.any(friction < default.control_bounds[1, :, 1])
+
+
+def test_a_report_that_recorded_a_moved_setting_reads_it_in_its_new_place():
+    from tnt_plan.evaluate.loop.drive_cell import recorded_planner_config
+
+    old = PlannerConfig().to_dict()
+    old["lanes"]["entry_lookahead"] = 1.5  # where it was before issue 42
+    del old["junction"]["entry_lookahead"]
+    assert recorded_planner_config({"planner_config": old})["junction"]["entry_lookahead"] == 1.5
