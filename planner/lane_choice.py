@@ -19,8 +19,8 @@ from planner.junction import Approach, Decision, JunctionDecision, JunctionRule,
 from planner.lanes import LaneGraph, ReferencePath
 from planner.modes import ForecastModes
 from planner.route import RouteEdge
-from planner.timing import continues
 from planner.speed_allowance import expected_allowance, speed_allowed
+from planner.timing import continues
 
 
 @dataclass
