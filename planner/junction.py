@@ -230,7 +230,7 @@ class Decision:
     :param stop: arc length where a yielding ego's centre stops (its front at the entry); inf otherwise [m]
     :param blocking: (M,) the modes that fail both tests: each would make the ego yield on its own (a scenario tree
         branches on an agent whose modes disagree on who goes first)
-    :param approach: what the rule read (None: nothing conflicted this step)
+    :param approach: what the rule read (None only for a decision made without one)
     :param rule: the rule that decided, for ``stop_given``
     """
 
