@@ -23,8 +23,8 @@ collision rows may still brake it then, when a collision is otherwise certain. A
 forecast drops for a step or two by ``release``. It belongs to its junction: a commitment carries into the lane
 beyond the entry, as a commitment (``JunctionDecision.decide``), and the decision after that lane is fresh.
 
-The scenario tree's branches re-decide with the same rule (``Decision.stop_given``), from the decision held before
-this step, on the conflicts of the modes each branch keeps.
+The scenario tree does not branch on crossing traffic: every branch holds the plan's decision and its stop
+(``planner.tree``; docs/planner.md, section 9, says why from traces).
 """
 
 from __future__ import annotations
@@ -78,11 +78,6 @@ class Conflicts:
     @property
     def count(self) -> int:
         return len(self.mode)
-
-    def only(self, keep: np.ndarray) -> Conflicts:
-        """The conflicts of the modes ``keep`` (M,) bool selects."""
-        chosen = keep[self.mode]
-        return Conflicts(*(getattr(self, name)[chosen] for name in ("mode", "arrive", "leave", "s", "width", "stays", "merges", "probability", "agent")))
 
 
 def find_conflicts(s_items, e_items, crossing, times, lane_width: float, entry: float, modes: ForecastModes,
@@ -228,25 +223,12 @@ class Decision:
 
     :param action: "go", "yield", or "" where nothing conflicts
     :param stop: arc length where a yielding ego's centre stops (its front at the entry); inf otherwise [m]
-    :param blocking: (M,) the modes that fail both tests: each would make the ego yield on its own (a scenario tree
-        branches on an agent whose modes disagree on who goes first)
     :param approach: what the rule read (None only for a decision made without one)
-    :param rule: the rule that decided, for ``stop_given``
     """
 
     action: str
     stop: float
-    blocking: np.ndarray
     approach: Approach | None = None
-    rule: JunctionRule | None = None
-
-    def stop_given(self, keep: np.ndarray) -> float:
-        """Where the ego stops if only the modes ``keep`` (M,) can happen (a tree branch): the rule on the branch's
-        conflicts, from the decision held before this step; without conflicts this step, the decision's own stop."""
-        if self.approach is None or self.approach.conflicts.count == 0:
-            return self.stop
-        action = self.rule.action(self.approach, self.approach.conflicts.only(keep))
-        return self.rule.stop_at(self.approach.entry) if action == YIELD else np.inf
 
 
 class JunctionDecision:
@@ -263,8 +245,8 @@ class JunctionDecision:
         self.last_time = -np.inf
         self.last_conflict = -np.inf
 
-    def decide(self, approach: Approach, count: int, time: float) -> Decision:
-        """This step's decision at the approach's junction (its ``held`` is filled in here), for ``count`` modes.
+    def decide(self, approach: Approach, time: float) -> Decision:
+        """This step's decision at the approach's junction (its ``held`` is filled in here).
 
         A commitment carries into the lane beyond the entry it was made at (``carried``): there the ego is in the
         junction, or on its last stretch before one, and it yields again only as a committed ego does (able to stop, the
@@ -278,15 +260,13 @@ class JunctionDecision:
             self.lane = approach.lane
             self.action, self.carried = (GO, True) if carried else ("", False)  # ... but a commitment into the junction
         self.last_time = time
-        blocking = np.zeros(count, dtype=bool)
         approach = replace(approach, held=self.action)
         stop = self.rule.stop_at(approach.entry)
         if approach.conflicts.count == 0:
             # A conflict a forecast drops for a step or two is kept: the decision outlives it by ``release``.
             if time - self.last_conflict > s.release:
                 self.action = ""
-            return Decision(self.action, stop if self.action == YIELD else np.inf, blocking, approach, self.rule)
+            return Decision(self.action, stop if self.action == YIELD else np.inf, approach)
         self.last_conflict = time
         self.action = self.rule.action(approach, approach.conflicts)
-        blocking[approach.conflicts.mode[self.rule.failing(approach.conflicts, approach.profile, s.time_margin)]] = True
-        return Decision(self.action, stop if self.action == YIELD else np.inf, blocking, approach, self.rule)
+        return Decision(self.action, stop if self.action == YIELD else np.inf, approach)

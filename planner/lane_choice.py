@@ -51,15 +51,13 @@ class LaneChoice:
     limiting: float = LaneChoiceSettings.limiting  # the chooser passes its own settings' value
 
     def limiting_modes(self) -> np.ndarray:
-        """(M,) the modes that take more than ``limiting`` off the speed of a lane that limits the ego's, or would make
-        it yield at the junction ahead (the scenario tree branches on the agents they belong to)."""
+        """(M,) the modes that take more than ``limiting`` off the speed of a lane that limits the ego's (the scenario
+        tree branches on the agents they belong to)."""
         if self.modes is None:
             return np.zeros(0, dtype=bool)
         limiting = np.zeros(self.modes.count, dtype=bool)
         for allowance, desired, _ in self.speed_terms:
             limiting |= allowance < desired - self.limiting
-        if self.junction is not None:
-            limiting |= self.junction.blocking
         return limiting
 
     def speed_given(self, keep: np.ndarray) -> float:
@@ -70,10 +68,6 @@ class LaneChoice:
             speed = min(speed, max(expected_allowance(allowance, self.modes, desired, keep), floor))
         return float(speed) if self.speed_terms else self.speed
 
-    def stop_given(self, keep: np.ndarray) -> float:
-        """Where the ego stops if only the modes ``keep`` (M,) can happen (a tree branch): the yield branch stops
-        before the junction, the go branch crosses; a commitment past the point of no return holds in every branch."""
-        return self.stop if self.junction is None else self.junction.stop_given(keep)
 
 
 class _ModesOnPath(NamedTuple):
@@ -276,7 +270,7 @@ class LaneSelector:
             cap = np.minimum(cap, self.curve_speed(path, speed))
         profile = SpeedProfile.along(path.arc, cap, s_ego=float(read.s_ego), speed=speed, acceleration=settings.go_acceleration)
         approach = Approach(path.lane_at(float(read.s_ego)), read.entry, float(read.s_ego), speed, profile, conflicts)
-        return self.junction.decide(approach, modes.count, time)
+        return self.junction.decide(approach, time)
 
     def _target(self, graph: LaneGraph, position, heading: float, on_route: set[int], route, time: float) -> tuple[int, int, int]:
         """The lane the ego is in, the lane kept from the last step, and the lane its path starts in."""

@@ -14,11 +14,11 @@ The rules, with their reasons (docs/planner.md, "The scenario tree"):
   not following it. A branch's contingency is to brake, and braking keeps clear of a car that
   cuts in, merges or slows ahead; it does not keep clear of a crossing or oncoming car, whose
   path the ego may be standing in when it stops (in the first closed-loop runs, branching on
-  crossing traffic at the intersection tripled the collisions: BENCHMARKS.md). The exception is
-  crossing traffic whose modes disagree on who goes first at the junction ahead (``planner.junction``,
-  ``Decision.blocking``): there the yield branch stops before the junction (``LaneChoice.stop_given``),
-  out of the crossing car's path, and the go branch crosses. Followers are left out because the ego
-  does not answer them (their rows stay weak).
+  crossing traffic at the intersection tripled the collisions: BENCHMARKS.md). Nor does crossing
+  traffic at a junction: every branch holds the plan's go / yield decision and its stop line
+  (``branch_references``). Branching there on who goes first, with a yield and a go branch, changed
+  nothing the ego did (docs/planner.md, section 9). Followers are left out because the ego does not
+  answer them (their rows stay weak).
 - **Branching agents.** Those whose modes disagree most about the ego's way: the variance
   P(in) (1 - P(in)) of "in the way" under the agent's kept modes, largest first. An agent whose
   two groups stay within ``split_distance`` of each other until less than ``min_branch_steps``
@@ -266,8 +266,8 @@ def grow_tree(modes: ForecastModes, choice, nominal: np.ndarray, ego_size, mode_
               settings: TreeSettings, follower_angle: float) -> ScenarioTree | None:  # fmt: skip
     """The step's scenario tree (None: one plan, with ``max_branches`` 1 or nothing to branch on).
 
-    The tree may branch on the agents heading the ego's way that do not follow it, and at a junction on crossing
-    traffic whose modes disagree on who goes first (``choice``, the step's ``LaneChoice``).
+    The tree may branch on the agents heading the ego's way that do not follow it (``choice``, the step's ``LaneChoice``,
+    tells which modes take speed off the ego's lane).
 
     :param nominal: (N+1, 4) the linearisation point; :param mode_clearance: (M,) each mode's least clearance to it
     :param follower_angle: the collision rows' (``CollisionSettings.follower_angle``): a follower never branches the plan
@@ -276,15 +276,13 @@ def grow_tree(modes: ForecastModes, choice, nominal: np.ndarray, ego_size, mode_
         return None
     follower = followers(modes, nominal[0, :2], float(nominal[0, 2]), float(ego_size[0]), follower_angle)
     eligible = eligible_modes(modes, follower, nominal[1:, 2], settings.same_way)
-    if choice.junction is not None:
-        eligible |= np.isin(modes.agent_id, modes.agent_id[choice.junction.blocking])
     return build_tree(modes, mode_clearance, eligible, max_branches=max_branches, settings=settings, limiting=choice.limiting_modes())
 
 
 def branch_references(tree: ScenarioTree, choice) -> tuple[np.ndarray, np.ndarray]:
-    """Each branch's speed allowance and stop (B,): the speed its own futures allow, and the yield branch's stop before the
-    junction, approached from the speed the lane allows."""
+    """Each branch's speed allowance and stop (B,): the speed its own futures allow, and the plan's stop before the
+    junction, which every branch holds (approached from the speed the lane allows)."""
     speed = np.array([choice.speed_given(keep) for keep in tree.keep])
-    stop = np.array([choice.stop_given(keep) for keep in tree.keep])
+    stop = np.full(tree.count, choice.stop)
     return np.where(np.isfinite(stop), np.minimum(speed, choice.speed), speed), stop
 

@@ -1,6 +1,6 @@
 """The go / yield decision at junctions: its timing tests, its hysteresis, and a yielding plan that stops at the line."""
 
-from dataclasses import replace
+from dataclasses import fields, replace
 
 import numpy as np
 import pytest
@@ -94,26 +94,26 @@ def approach(conflict, held="", lane="a:b:0"):
 
 def test_a_yield_lasts_through_a_conflict_the_forecast_drops_for_a_step():
     decider = JunctionDecision(JunctionRule(SETTINGS, yield_deceleration=3.0, ego_length=5.0))
-    assert decider.decide(approach(conflicts(2.0, 6.0, 35.0)), 1, time=0.0).action == "yield"
+    assert decider.decide(approach(conflicts(2.0, 6.0, 35.0)), time=0.0).action == "yield"
     none = Conflicts(*(np.zeros(0, dtype=int) for _ in range(3)), np.zeros(0), np.zeros(0), np.zeros(0, bool), np.zeros(0, bool), np.zeros(0), np.zeros(0, int))
-    held = decider.decide(approach(none), 1, time=0.1)
+    held = decider.decide(approach(none), time=0.1)
     assert held.action == "yield" and held.stop == pytest.approx(30.0 - 2.5)
-    assert decider.decide(approach(none), 1, time=0.7).action == ""  # gone for longer than ``release``
+    assert decider.decide(approach(none), time=0.7).action == ""  # gone for longer than ``release``
 
 
 def test_a_decision_belongs_to_its_junction():
     decider = JunctionDecision(JunctionRule(SETTINGS, yield_deceleration=3.0, ego_length=5.0))
-    assert decider.decide(approach(conflicts(2.0, 6.0, 35.0)), 1, time=0.0).action == "yield"
+    assert decider.decide(approach(conflicts(2.0, 6.0, 35.0)), time=0.0).action == "yield"
     # The next lane: a yield is not carried over, and a conflict there is decided afresh.
     none = Conflicts(*(np.zeros(0, dtype=int) for _ in range(3)), np.zeros(0), np.zeros(0), np.zeros(0, bool), np.zeros(0, bool), np.zeros(0), np.zeros(0, int))
-    assert decider.decide(approach(none, lane="b:c:0"), 1, time=0.1).action == ""
+    assert decider.decide(approach(none, lane="b:c:0"), time=0.1).action == ""
     # A commitment carries into the next lane as a commitment: a conflict that passes with no margin (but not with
     # the 0.5 s of a fresh decision) keeps it going there; in the lane after, the decision is fresh.
     decider.reset()
     tight = conflicts(4.5, 6.0, 35.0)  # from s = 0 at 5 m/s the rear clears it at 4.37 s
-    assert decider.decide(replace(approach(tight), s_ego=25.0, speed=10.0), 1, time=0.0).action == "go"  # too close to stop
-    assert decider.decide(approach(tight, lane="b:c:0"), 1, time=0.1).action == "go"
-    assert decider.decide(approach(tight, lane="c:d:0"), 1, time=0.2).action == "yield"
+    assert decider.decide(replace(approach(tight), s_ego=25.0, speed=10.0), time=0.0).action == "go"  # too close to stop
+    assert decider.decide(approach(tight, lane="b:c:0"), time=0.1).action == "go"
+    assert decider.decide(approach(tight, lane="c:d:0"), time=0.2).action == "yield"
 
 
 def test_an_ego_stopped_at_its_line_can_still_yield_there():
@@ -135,9 +135,9 @@ def test_the_risk_budget_lets_the_ego_go_past_unlikely_failing_modes():
     strict = JunctionRule(JunctionSettings(risk=0.0), yield_deceleration=3.0, ego_length=5.0)
     budget = JunctionRule(JunctionSettings(risk=0.2), yield_deceleration=3.0, ego_length=5.0)
     one_car = two([0, 0])
-    first = np.array([True, False])
-    assert strict.action(approach(one_car), one_car.only(first)) == "yield"
-    assert budget.action(approach(one_car), one_car.only(first)) == "go"
+    first = Conflicts(**{f.name: getattr(one_car, f.name)[:1] for f in fields(Conflicts)})  # the 0.15 mode alone
+    assert strict.action(approach(first), first) == "yield"
+    assert budget.action(approach(first), first) == "go"
     assert budget.action(approach(one_car), one_car) == "yield"
     two_cars = two([0, 1])
     assert budget.risk(two_cars, approach(two_cars).profile, 0.5) == pytest.approx(0.15)
@@ -204,20 +204,16 @@ def test_junction_settings_are_checked():
         PlannerConfig(junction="fast")
 
 
-def test_the_tree_branches_on_who_goes_first():
+def test_the_tree_does_not_branch_on_who_goes_first():
     """Two futures of the crossing car, one on the path when the ego arrives (0.4, over the 0.3 risk budget), one
-    turning away (0.6): the yield branch stops before the junction, the go branch crosses, and they share their first
-    controls."""
+    turning away (0.6): crossing traffic does not branch the tree, so it plans what one plan does, bit for bit,
+    and stops before the junction (a yield and a go branch changed nothing in the closed loop: docs/planner.md, section 9)."""
     scene, forecasts = junction_scene()
     crossing = forecasts[1].trajectories[0]
     away = crossing * np.array([1.0, -1.0]) + np.array([0.0, -24.0])  # the mirror image: southwards, off the path
     forecasts = {1: AgentForecast(1, np.stack([away, crossing]), np.array([0.6, 0.4]))}
-    planner = Planner(predictor=_NoPredictor(), config=PlannerConfig(max_branches=2), strict=True)
-    plan = planner.plan(scene, forecasts)
-    tree = plan.tree
-    assert tree is not None and tree.count == 2
-    ends = tree.trajectories[:, -1, 0]
-    stops = [b for b in range(2) if tree.keep[b][1]]  # the branch that keeps the crossing mode
-    goes = [b for b in range(2) if not tree.keep[b][1]]
-    assert tree.trajectories[stops[0], :, 0].max() <= -2.5 + 0.3 and ends[goes[0]] > ends[stops[0]] + 3.0
-    np.testing.assert_array_equal(tree.controls[0, : tree.shared_steps], tree.controls[1, : tree.shared_steps])
+    tree = Planner(predictor=_NoPredictor(), config=PlannerConfig(max_branches=2), strict=True).plan(scene, forecasts)
+    single = Planner(predictor=_NoPredictor(), strict=True).plan(scene, forecasts)
+    assert tree.tree is None and tree.junction == single.junction == "yield"
+    np.testing.assert_array_equal(tree.controls, single.controls)
+    assert tree.trajectory[:, 0].max() <= -2.5 + 0.02

@@ -206,11 +206,7 @@ def test_too_close_to_stop_before_the_line_it_commits():
 def test_a_mode_below_check_probability_does_not_hold_the_ego():
     assert junction_choice(-30.0, 8.0, {(0.0, 2.5): 0.05, tuple(TURNING_AWAY): 0.95}).junction.action == ""
     held = junction_choice(-30.0, 8.0, {(0.0, 2.5): 0.3, tuple(TURNING_AWAY): 0.7})
-    assert held.junction.action == "yield"
-    # The tree: the branch without the crossing mode goes, the one with it stops; the crossing mode is contested.
-    assert held.stop_given(np.array([True, False])) == np.inf  # modes: turning away (0.7), crossing (0.3)
-    assert stop_x(held, held.stop_given(np.array([False, True]))) == pytest.approx(HOLD)
-    assert held.limiting_modes().tolist() == [False, True]
+    assert held.junction.action == "yield" and stop_x(held, held.stop) == pytest.approx(HOLD)
 
 
 def test_the_decision_holds_with_hysteresis():

@@ -107,3 +107,18 @@ def test_the_example_drives_and_writes_its_video(tmp_path):
                           cwd=Path(__file__).resolve().parents[1], capture_output=True, text=True, env={**os.environ, "SDL_VIDEODRIVER": "offscreen"})  # fmt: skip
     assert done.returncode == 0, done.stderr[-2000:]
     assert out.stat().st_size > 0 and "3 steps" in done.stdout
+
+
+def test_tree_trace_sets_the_tree_beside_one_plan():
+    """scripts/tree_trace.py on a few highway steps: one row a step, the tree's control against one plan's, summarised."""
+    sys.path.insert(0, str(SCRIPTS))
+    from tree_trace import summary, trace
+
+    rows = trace("highway", [22], branches=4, steps=8)
+    assert len(rows) == 8 and rows[-1]["end"] == {"crashed": False, "arrived": False}
+    result = summary(rows)
+    assert result["steps"] == 8 and result["episodes"] == 1 and result["by_decision"]["none"]["steps"] == 8
+    assert result["tree_steps"] >= 1 and result["branch_counts"]  # the car to the left may cut in from step 1
+    assert "branches" not in rows[0] and rows[0]["a_tree"] == rows[0]["a_one"]  # no tree yet: one plan's control, to the bit
+    with pytest.raises(ValueError, match="no steps"):
+        summary([])
