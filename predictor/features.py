@@ -211,13 +211,18 @@ class SceneFeaturizer:
         if config.conditioned and plan_vector_count(config.future_steps) > self.vectors:
             raise ValueError(f"a plan of {config.future_steps} steps needs {plan_vector_count(config.future_steps)} vectors; "
                              f"polylines hold {self.vectors} (raise polyline_vectors)")  # fmt: skip
-        self._road: tuple[tuple, _Road] | None = None  # (key, road), one attribute so a reader never sees a torn pair
+        self._road: tuple[tuple, tuple, _Road] | None = None  # (lanes, key, road), one attribute so a reader never sees a torn triple
 
     def road(self, scene: Scene) -> _Road:
-        key = tuple((lane.id, lane.start, lane.width, lane.centerline.shape, lane.centerline.tobytes()) for lane in scene.lanes)
+        lanes = tuple(scene.lanes)
         cached = self._road
-        if cached is not None and cached[0] == key:
-            return cached[1]
+        # The same lane objects are the same road (a Lane's centerline is read-only); equal lanes made anew are too.
+        if cached is not None and len(cached[0]) == len(lanes) and all(a is b for a, b in zip(cached[0], lanes)):
+            return cached[2]
+        key = tuple((lane.id, lane.start, lane.width, lane.centerline.shape, lane.centerline.tobytes()) for lane in lanes)
+        if cached is not None and cached[1] == key:
+            self._road = (lanes, key, cached[2])
+            return cached[2]
         points, mask, widths = self.lane_segments(scene)
         if self.config.target_mode == "lane":
             candidates, directions, lanes = self.lane_points(scene)
@@ -236,7 +241,7 @@ class SceneFeaturizer:
             frames = rotations(road.frame_headings)
             vectors, road.vector_mask = self._lane_vectors(points, mask, widths, road.frame_origins, frames)
             road.vectors = vectors.astype(np.float32)
-        self._road = (key, road)
+        self._road = (lanes, key, road)
         return road
 
     def lane_segments(self, scene: Scene) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

@@ -62,9 +62,9 @@ class OnnxNetwork:
     """
 
     def __init__(self, net: TNTNet, num_targets: int, threads: int | None = 1):
-        self.num_targets = num_targets
-        self.modules = list(net.modules())  # walked once: parameters_version runs before every predict
-        self.weights_version = parameters_version(self.modules)
+        self.net, self.num_targets = net, num_targets
+        self.tensors = weight_tensors(net)  # listed once: weights_changed runs before every predict
+        self.weights_version = [t._version for t in self.tensors]
         buffer = io.BytesIO()
         module = _Network(net, num_targets).eval()
         dynamic = {
@@ -89,6 +89,12 @@ class OnnxNetwork:
         self.session = onnxruntime.InferenceSession(model.SerializeToString(), options, providers=["CPUExecutionProvider"])
         self.inputs = [i.name for i in self.session.get_inputs()]  # an encoder that ignores the poses has no such input
 
+    def weights_changed(self, net: torch.nn.Module) -> bool:
+        """Whether the session no longer holds ``net``'s weights: a parameter or buffer modified in place since the
+        export (an optimiser step, ``load_state_dict``). Reads the tensors listed at the export, not the modules again:
+        a parameter or submodule replaced whole is not seen (``TNT._onnx`` exports anew for a new network)."""
+        return net is not self.net or any(t._version != v for t, v in zip(self.tensors, self.weights_version))
+
     def run(self, batch: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
         """``NETWORK_OUTPUTS`` for a padded batch (``Samples.pad``'s arrays)."""
         short = self.num_targets - batch["candidates"].shape[1]
@@ -101,8 +107,6 @@ class OnnxNetwork:
         return dict(zip(NETWORK_OUTPUTS, outputs))
 
 
-def parameters_version(modules) -> tuple:
-    """Changes whenever a parameter or buffer of ``modules`` (a network's ``modules()``) is modified in place (an optimiser
-    step, ``load_state_dict``) or replaced. A submodule replaced whole is not seen: pass the new ``modules()`` then."""
-    tensors = (t for module in modules for t in (*module._parameters.values(), *module._buffers.values()))
-    return tuple((id(t), t._version) for t in tensors if t is not None)
+def weight_tensors(net: torch.nn.Module) -> list[torch.Tensor]:
+    """Every parameter and buffer of ``net``, the tensors whose in-place changes ``OnnxNetwork.weights_changed`` sees."""
+    return [t for module in net.modules() for t in (*module._parameters.values(), *module._buffers.values()) if t is not None]

@@ -16,7 +16,7 @@ from predictor.features import SceneFeaturizer
 from predictor.geometry import to_world_frames
 from predictor.inference import Inference, infer, to_tensors
 from predictor.metrics import probability_bins
-from predictor.runtime import OnnxNetwork, parameters_version
+from predictor.runtime import OnnxNetwork
 from predictor.models.tnt_net import TNTNet
 from tnt_plan.forecast import AgentForecast, TargetSelection
 from tnt_plan.io import write_atomic
@@ -151,14 +151,17 @@ class TNT:
         twentyfold when other processes keep the cores busy (docs/results/latency_busy.json)
     :param runtime: what runs the network in ``predict``: "onnx" (ONNX Runtime, ``predictor.runtime``;
         the graph is exported on first use) or "torch". Training and ``run_inference`` use torch.
+    :param explain_targets: whether ``predict`` says what each agent's modes were chosen from
+        (``AgentForecast.target_selection``, for the video); off, a planning step does not pay for it
     """
 
-    def __init__(self, weights: str | Path | bytes | None = _SHIPPED, config: TNTConfig | None = None, threads: int | None = 1, runtime: str = "onnx"):  # type: ignore[assignment]
+    def __init__(self, weights: str | Path | bytes | None = _SHIPPED, config: TNTConfig | None = None, threads: int | None = 1, runtime: str = "onnx",
+                 explain_targets: bool = False):  # type: ignore[assignment]  # fmt: skip
         if threads is not None and (int(threads) != threads or threads < 1):
             raise ValueError(f"threads must be a positive integer or None, got {threads!r}")
         if runtime not in RUNTIMES:
             raise ValueError(f"unknown runtime {runtime!r}; known: {', '.join(RUNTIMES)}")
-        self.threads, self.runtime = threads, runtime
+        self.threads, self.runtime, self.explain_targets = threads, runtime, bool(explain_targets)
         self._session = None
         self.position_errors: PositionErrors | None = None  # fills AgentForecast.position_std where set
         if weights is _SHIPPED:
@@ -231,7 +234,7 @@ class TNT:
     def _onnx(self) -> OnnxNetwork:
         """The ONNX Runtime session of the current weights (exported again if they changed)."""
         session = self._session
-        if session is None or session.modules[0] is not self.net or session.weights_version != parameters_version(session.modules):
+        if session is None or session.weights_changed(self.net):
             self._session = OnnxNetwork(self.net, self.config.num_targets, self.threads)
         return self._session
 
@@ -260,23 +263,23 @@ class TNT:
         std = self.position_std(probabilities)
         # All samples' frames at once: per agent, these small transforms cost more than the network.
         trajectories = to_world_frames(trajectories, origins, headings)
+        selections = self._target_selections(result, origins, headings) if self.explain_targets else [None] * len(agent_ids)
+        forecasts = {
+            agent: AgentForecast(agent_id=agent, trajectories=trajectories[i], probabilities=probabilities[i], dt=self.config.dt,
+                                 target_selection=selections[i], position_std=None if std is None else std[i])  # fmt: skip
+            for i, agent in enumerate(agent_ids)
+        }
+        return forecasts, {agent: int(result.context[i]) for i, agent in enumerate(agent_ids)}
+
+    @staticmethod
+    def _target_selections(result: Inference, origins: np.ndarray, headings: np.ndarray) -> list[TargetSelection]:
+        """Per agent, the candidates and targets its modes were chosen from, in the world frame (``explain_targets``)."""
         candidates = to_world_frames(result.candidates, origins, headings)
         targets = to_world_frames(result.targets, origins, headings)
-        forecasts = {}
-        for i, agent in enumerate(agent_ids):
-            kept, valid = result.candidate_mask[i], result.valid[i]
-            selection = TargetSelection(  # np.compress: a few times faster than boolean indexing of these rows
-                candidates=np.compress(kept, candidates[i], axis=0),
-                candidate_probabilities=result.candidate_probabilities[i][kept],
-                targets=np.compress(valid, targets[i], axis=0),
-                target_probabilities=result.target_probabilities[i][valid],
-            )
-            forecasts[agent] = AgentForecast(
-                agent_id=agent,
-                trajectories=trajectories[i],
-                probabilities=probabilities[i],
-                dt=self.config.dt,
-                target_selection=selection,
-                position_std=None if std is None else std[i],
-            )
-        return forecasts, {agent: int(result.context[i]) for i, agent in enumerate(agent_ids)}
+        return [
+            TargetSelection(  # np.compress: a few times faster than boolean indexing of these rows
+                candidates=np.compress(kept, candidates[i], axis=0), candidate_probabilities=result.candidate_probabilities[i][kept],
+                targets=np.compress(valid, targets[i], axis=0), target_probabilities=result.target_probabilities[i][valid],
+            )  # fmt: skip
+            for i, (kept, valid) in enumerate(zip(result.candidate_mask, result.valid))
+        ]

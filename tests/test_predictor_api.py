@@ -79,7 +79,8 @@ def test_shipped_weights_are_small():
 
 
 def test_forecasts_carry_the_stage_one_targets_in_the_world_frame(highway_scene):
-    model = TNT()
+    assert all(f.target_selection is None for f in TNT().predict(highway_scene).values())  # only when asked for: the video
+    model = TNT(explain_targets=True)
     forecasts = model.predict(highway_scene)
     lane_points = np.concatenate([lane.centerline for lane in highway_scene.lanes])
     for agent, forecast in forecasts.items():

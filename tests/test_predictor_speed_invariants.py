@@ -49,9 +49,9 @@ def test_a_warm_model_forecasts_changed_lanes_as_a_cold_one(highway_scene, chang
     path = SHIPPED_WEIGHTS if weights == "shipped" else REFERENCE_WEIGHTS
     agents = nearest(highway_scene)
     changed = with_lanes(highway_scene, CHANGES[change])
-    warm = TNT(path)
+    warm = TNT(path, explain_targets=True)
     before = warm.predict(highway_scene, agents)
-    cold = TNT(path).predict(changed, agents)
+    cold = TNT(path, explain_targets=True).predict(changed, agents)
     assert_same_forecasts(warm.predict(changed, agents), cold)
     if change != "renamed":  # a name changes only the road graph, which a straight highway does not use
         assert max(np.abs(before[a].trajectories - cold[a].trajectories).max() for a in agents) > 0, "a stale road would show"
@@ -65,9 +65,9 @@ def test_recorded_steps_forecast_as_cold_models_across_a_lane_change():
     keys = [tuple((lane.id, lane.start, len(lane.centerline)) for lane in scene.lanes) for scene in scenes]
     change = next(i for i in range(1, len(keys)) if keys[i] != keys[i - 1])  # a chunk enters or leaves
     scenes = scenes[max(0, change - 2) : change + 2]
-    warm = TNT()
+    warm = TNT(explain_targets=True)
     for scene in scenes:
-        assert_same_forecasts(warm.predict(scene, nearest(scene, 16)), TNT().predict(scene, nearest(scene, 16)))
+        assert_same_forecasts(warm.predict(scene, nearest(scene, 16)), TNT(explain_targets=True).predict(scene, nearest(scene, 16)))
 
 
 @pytest.mark.parametrize("encoder", ["scene", "agent"])

@@ -31,7 +31,7 @@ def colour_pixels(frame, colour, tolerance=12):
 def planned_env():
     env = make_env("highway", seed=0, lanes_count=4, vehicles_density=2.0, **find_scenario("highway").screen)
     env.reset(seed=0)
-    driver = Driver(Planner(predictor=TNT()))
+    driver = Driver(Planner(predictor=TNT(explain_targets=True)))
     for _ in range(3):
         env.step(driver.act(env))
     driver.act(env)
@@ -95,7 +95,7 @@ def test_save_video_refuses_bad_paths_and_no_frames(tmp_path):
 def test_a_tree_is_drawn_branch_by_branch_with_its_prefix():
     env = make_env("highway", seed=2, **find_scenario("highway").closed_loop, **find_scenario("highway").screen)
     env.reset(seed=2)
-    driver = Driver(Planner(predictor=TNT(), config=PlannerConfig(max_branches=4)))
+    driver = Driver(Planner(predictor=TNT(explain_targets=True), config=PlannerConfig(max_branches=4)))
     for _ in range(10):
         action = driver.act(env)
         if driver.last_plan.tree is not None:

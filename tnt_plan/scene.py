@@ -52,7 +52,7 @@ def arc_length(points: np.ndarray) -> np.ndarray:
 
 @dataclass(frozen=True)
 class Lane:
-    """A lane centerline, ordered in driving direction, with points about 1 m apart.
+    """A lane centerline, ordered in driving direction, with points about 1 m apart (a read-only array).
 
     ``start`` is the distance along the map's lane of the first point. A lane cut out of a longer
     one keeps it, so whatever consumes lanes can anchor its sampling to the lane rather than to
@@ -76,6 +76,9 @@ class Lane:
             raise ValueError(f"Lane {self.id!r}: speed_limit must be positive and finite, got {self.speed_limit}")
         if not np.isfinite(self.start):
             raise ValueError(f"Lane {self.id!r}: start must be finite, got {self.start}")
+        if centerline.flags.writeable:  # read-only, so whoever keeps a lane (a road cache) can trust it unchanged
+            centerline = centerline.copy()
+            centerline.setflags(write=False)
         object.__setattr__(self, "centerline", centerline)
         object.__setattr__(self, "width", float(self.width))
         object.__setattr__(self, "start", float(self.start))

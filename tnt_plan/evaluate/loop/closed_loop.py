@@ -108,6 +108,8 @@ def _driver(task: EpisodeTask, env, planner_config, faults: Faults, weights):
         hand_ego_to_idm(env)
         return None, None
     predictor = make_predictor(task.predictor, weights, planner_config.horizon)
+    if task.video and task.explain != "none" and hasattr(predictor, "explain_targets"):
+        predictor.explain_targets = True  # the frames draw TNT's target selection; a plain step does not pay for it
     if hasattr(predictor, "bind"):
         predictor.bind(env)
     if task.faults.latency or task.faults.predictor_failure:
