@@ -156,7 +156,8 @@ class LaneSelector:
         physical, target, start = self._target(graph, position, heading, on_route, route, time)
         settings = self.settings
         ahead = max(speed * self.horizon_time + settings.path_ahead, settings.min_path_ahead)
-        paths = {target: graph.path(start, position, ahead, settings.path_behind, route)}
+        beyond = self.junction.rule.settings.length  # a crossing conflicts up to this far past a junction's entry
+        paths = {target: graph.path(start, position, ahead, settings.path_behind, route, beyond)}
         others = self._other_lanes(graph, physical, target, position, route, on_route)
         read = self._read_modes(graph, paths[target], position, others, modes)
         lanes = self._lane_terms(graph, read, target, physical, speed, modes, position, route, time)
@@ -168,7 +169,7 @@ class LaneSelector:
             self.last_change = time
         speed_wanted, terms = self._speed_wanted(graph, lanes, chosen, physical)
         if chosen not in paths:
-            paths[chosen] = graph.path(chosen, position, ahead, settings.path_behind, route)
+            paths[chosen] = graph.path(chosen, position, ahead, settings.path_behind, route, beyond)
         self.remember(paths[chosen], time)
         # The junction ahead: go or yield, on the target's path (the one whose entry and samples were read).
         # It is decided on every step with an entry ahead, but a lane change's step follows another path, whose arc

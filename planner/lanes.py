@@ -322,13 +322,18 @@ class LaneGraph:
         return int(candidates[np.argmin(score[candidates])])
 
     def path(
-        self, lane: int, position: np.ndarray, ahead: float, behind: float, route: Sequence[RouteEdge] | None
+        self, lane: int, position: np.ndarray, ahead: float, behind: float, route: Sequence[RouteEdge] | None, beyond: float = 0.0
     ) -> ReferencePath:
-        """The reference path along ``lane`` and its successors, from ``behind`` m before ``position`` to ``ahead`` m after it."""
+        """The reference path along ``lane`` and its successors, from ``behind`` m before ``position`` to ``ahead`` m after it.
+
+        The lanes it takes are cut ``beyond`` m past that (a lane's whole remainder can be a kilometre of highway, and
+        every projection and curvature along the path pays for its points); a straight extension follows.
+        """
         centerline, arc = self.lanes[lane].centerline, self.arcs[lane]
         here = int(np.argmin(np.sum((centerline - position) ** 2, axis=1)))  # points are ~1 m apart
         start_index = int(np.searchsorted(arc, arc[here] - behind))
-        pieces = [centerline[start_index:]]
+        end_index = int(np.searchsorted(arc, arc[here] + ahead + beyond, side="right")) + 1  # the first point past the cut kept
+        pieces = [centerline[start_index:end_index]]
         chain = [lane]
         length = arc[-1] - arc[start_index]
         while length < ahead + behind and len(chain) < self.settings.max_chain:
@@ -336,8 +341,9 @@ class LaneGraph:
             if nxt is None or nxt in chain:
                 break
             chain.append(nxt)
-            pieces.append(self.lanes[nxt].centerline)
-            gap = np.linalg.norm(pieces[-1][0] - pieces[-2][-1])
+            gap = np.linalg.norm(self.lanes[nxt].centerline[0] - pieces[-1][-1])
+            left = ahead + behind + beyond - length - gap  # of the cut, on this lane
+            pieces.append(self.lanes[nxt].centerline[: int(np.searchsorted(self.arcs[nxt], left, side="right")) + 1])
             length += gap + float(self.arcs[nxt][-1])
         points = np.concatenate(pieces)
         piece = np.concatenate([np.full(len(p), k) for k, p in enumerate(pieces)])
