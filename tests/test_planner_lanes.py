@@ -265,3 +265,20 @@ def test_lane_end_is_where_the_path_hands_over_to_the_next_lane():
     assert path.lane_end(11.5) == pytest.approx(12.0)
     assert path.lane_end(12.0) == np.inf  # the last lane: the path never leaves it
     assert path.lane_end(15.0) == np.inf
+
+
+def test_the_path_takes_its_lanes_only_as_far_as_the_cut():
+    """A kilometre of lane, then a bend: the path cut 40 m past 50 m ahead holds about 100 m of the lane and its straight
+    extension, not the whole kilometre, and projects what lies within the cut as the uncut path does."""
+    bend = Lane("b:c:0", arc_points(radius=20.0) + np.array([1000.0, 0.0]), 4.0, 30.0)
+    graph = LaneGraph([straight("a:b:0", 0.0, 0.0, length=1000), bend])
+    route = [RouteEdge("a", "b", (0,)), RouteEdge("b", "c", (0,))]
+    whole = graph.path(0, np.array([100.0, 0.0]), 50.0, 10.0, route, beyond=2000.0)
+    cut = graph.path(0, np.array([100.0, 0.0]), 50.0, 10.0, route, beyond=40.0)
+    assert whole.lane_ids == cut.lane_ids == ("a:b:0",)  # the same lanes: the cut drops points, not the chain's lanes
+    assert len(whole.points) > 900 and len(cut.points) < 200
+    queries = np.array([[95.0, 1.0], [150.0, -2.0], [189.0, 0.5]])
+    for a, b in zip(whole.project(queries), cut.project(queries)):
+        np.testing.assert_allclose(a, b, atol=1e-9)
+    near_end = graph.path(0, np.array([990.0, 0.0]), 50.0, 10.0, route, beyond=40.0)
+    assert near_end.lane_ids == ("a:b:0", "b:c:0") and near_end.points[:, 1].max() > 15.0  # the bend, cut 40 m on, is in it
