@@ -407,6 +407,9 @@ class PlannerConfig:
         and highway-env's speed differences, farther ones cannot reach the ego's plan
     :param prediction_budget: forecasts that take longer than this are replaced by the fallback
         predictor's [s] (None: no limit; a control step is 0.1 s)
+    :param predict_every: the predictor is asked every this many steps; between, its last forecasts are shifted to
+        now (``AgentForecast.shifted``). A step whose agents in range were not all forecast then, or after a
+        predictor's fault, asks it anew. 1: every step
     :param condition_forecasts: the predictor is told what the ego intends: the scene it gets carries the last
         plan shifted to now as ``Scene.ego_plan`` (a scene that has one already keeps it). A predictor that
         conditions on it (TNT trained with ``TNTConfig.conditioned``) forecasts the others given the ego's plan;
@@ -449,6 +452,7 @@ class PlannerConfig:
     dt: float = DT
     forecast_range: float = 60.0
     prediction_budget: float | None = None
+    predict_every: int = 1
     condition_forecasts: bool = True
     substeps: int = 1
     desired_speed: float = 30.0
@@ -481,7 +485,7 @@ class PlannerConfig:
                                "max_lateral_acceleration", "curve_acceleration", "comfort_acceleration", "max_heading_error",
                                "curve_lookahead_time", "min_curve_lookahead_speed"),
                non_negative=("slowing", "holding", "holding_time"),
-               integer=[("horizon", 1), ("substeps", 1), ("max_branches", 1)])  # fmt: skip
+               integer=[("horizon", 1), ("substeps", 1), ("max_branches", 1), ("predict_every", 1)])  # fmt: skip
         if self.prediction_budget is not None:
             _check(self, positive=("prediction_budget",))
         if not isinstance(self.condition_forecasts, (bool, np.bool_)):

@@ -173,6 +173,7 @@ class Planner:
         self._previous: tuple[float, np.ndarray] | None = None  # (time, controls) of the last plan
         self._last_control = np.zeros(CONTROL_SIZE)
         self._graph: LaneGraph | None = None
+        self._predicted: tuple[float, dict[int, AgentForecast]] | None = None  # (time, forecasts) the predictor last made
         self.last_plan: Plan | None = None
 
     def route_through(
@@ -283,6 +284,10 @@ class Planner:
         config = self.config
         distance = np.linalg.norm(scene.history[:, -1, :2] - ego[:2], axis=1)
         near = [int(a) for a, d in zip(scene.agent_ids, distance) if a != scene.ego_id and d <= config.forecast_range]
+        reused = self._reused(scene.time, near)
+        if reused is not None:
+            return reused, ""
+        self._predicted = None
         start = time.perf_counter()
         try:
             forecasts = validate_forecasts(self.predictor.predict(scene, near), scene, horizon=config.horizon, dt=config.dt)
@@ -293,12 +298,24 @@ class Planner:
             elif config.prediction_budget is not None and elapsed > config.prediction_budget:
                 fault = f"late: {1000 * elapsed:.0f} ms, budget {1000 * config.prediction_budget:.0f} ms"
             else:
+                self._predicted = (scene.time, forecasts)
                 return forecasts, ""
         except Exception as error:  # noqa: BLE001 - see the docstring: the predictor's failure is a fault here
             fault = f"{type(error).__name__}: {error}"
         if self.strict:
             raise PlanningError(f"predictor failed: {fault}")
         return validate_forecasts(self.fallback_predictor.predict(scene, near), scene, horizon=config.horizon, dt=config.dt), fault
+
+    def _reused(self, time_now: float, near: list[int]) -> dict[int, AgentForecast] | None:
+        """The predictor's last forecasts shifted to now, while ``PlannerConfig.predict_every`` says they still serve and
+        they cover every agent in range; None: ask the predictor."""
+        if self.config.predict_every == 1 or self._predicted is None:
+            return None
+        made, forecasts = self._predicted
+        elapsed = int(round((time_now - made) / self.config.dt))
+        if not 0 < elapsed < self.config.predict_every or any(a not in forecasts for a in near):
+            return None
+        return {a: forecasts[a].shifted(elapsed) for a in near}
 
     def _lane_graph(self, scene: Scene) -> LaneGraph:
         """The scene's lane graph, kept from the last step while the lanes stay the same."""

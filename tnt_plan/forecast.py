@@ -115,6 +115,22 @@ class AgentForecast:
     def horizon(self) -> int:
         return self.trajectories.shape[1]
 
+    def shifted(self, steps: int) -> AgentForecast:
+        """The forecast ``steps`` steps later: its first ``steps`` points dropped, the end extended at the last
+        velocity, as uncertain there as at its last step (a forecast reused between predictions, or a late one)."""
+        if int(steps) != steps or steps < 0:
+            raise ValueError(f"agent {self.agent_id}: steps must be a non-negative integer, got {steps!r}")
+        if steps == 0:
+            return self
+        trajectories = self.trajectories
+        velocity = trajectories[:, -1] - trajectories[:, -2] if trajectories.shape[1] > 1 else np.zeros_like(trajectories[:, -1])
+        extension = trajectories[:, -1:] + velocity[:, None] * np.arange(1, steps + 1)[None, :, None]
+        moved = np.concatenate([trajectories[:, steps:], extension], axis=1)[:, : trajectories.shape[1]]
+        std = self.position_std
+        if std is not None:
+            std = np.concatenate([std[:, steps:], np.repeat(std[:, -1:], steps, axis=1)], axis=1)[:, : std.shape[1]]
+        return AgentForecast(self.agent_id, moved, self.probabilities, self.dt, position_std=std)
+
 
 @runtime_checkable
 class Predictor(Protocol):

@@ -174,17 +174,5 @@ class FaultyPredictor:
         # Agents the old scene did not have get constant velocity from the current one.
         fresh = ConstantVelocity(horizon=max((f.horizon for f in late.values()), default=FUTURE_STEPS), dt=scene.dt).predict(scene, [a for a in asked if a not in late])
         if s.align_latency and delay:
-            late = {a: _shifted(f, delay) for a, f in late.items()}
+            late = {a: f.shifted(delay) for a, f in late.items()}
         return {**late, **fresh}
-
-
-def _shifted(forecast: AgentForecast, steps: int) -> AgentForecast:
-    """The forecast ``steps`` steps later: its first ``steps`` points dropped, the end extended at the last velocity."""
-    trajectories = forecast.trajectories
-    velocity = trajectories[:, -1] - trajectories[:, -2] if trajectories.shape[1] > 1 else np.zeros_like(trajectories[:, -1])
-    extension = trajectories[:, -1:] + velocity[:, None] * np.arange(1, steps + 1)[None, :, None]
-    shifted = np.concatenate([trajectories[:, steps:], extension], axis=1)[:, : trajectories.shape[1]]
-    std = forecast.position_std
-    if std is not None:  # the extension is as uncertain as the last step, at least
-        std = np.concatenate([std[:, steps:], np.repeat(std[:, -1:], steps, axis=1)], axis=1)[:, : std.shape[1]]
-    return AgentForecast(forecast.agent_id, shifted, forecast.probabilities, forecast.dt, position_std=std)
