@@ -238,3 +238,17 @@ def test_an_intersection_episode_reports_the_brakes_it_forced_on_others():
     assert summary["forced_brakes_per_minute"] == pytest.approx(sum(r["forced_brakes"] for r in results) / minutes)
     old = aggregate([{k: v for k, v in r.items() if not k.startswith("forced_brake")} for r in results])
     assert old["forced_brake_episode_rate"] is None and old["forced_brakes_per_minute"] is None, "an older report: unknown"
+
+
+@pytest.mark.parametrize("video, explain, asked", [(None, "nearest", False), ("e.gif", "nearest", True), ("e.gif", "none", False)])
+def test_tnt_explains_its_targets_only_for_a_video_that_draws_them(video, explain, asked):
+    from planner import PlannerConfig
+    from tnt_plan.evaluate.loop.closed_loop import _driver
+    from tnt_plan.evaluate.loop.faults import Faults
+    from tnt_plan.highway import make_env
+
+    task = EpisodeTask("highway", 2, "mpc", "tnt", video=video, explain=explain)
+    env = make_env("highway", seed=2)
+    driver, _ = _driver(task, env, PlannerConfig(), Faults(task.faults, task.seed), None)
+    env.close()
+    assert driver.planner.predictor.explain_targets is asked
