@@ -408,8 +408,8 @@ class PlannerConfig:
     :param prediction_budget: forecasts that take longer than this are replaced by the fallback
         predictor's [s] (None: no limit; a control step is 0.1 s)
     :param predict_every: the predictor is asked every this many steps; between, its last forecasts are shifted to
-        now (``AgentForecast.shifted``). A step whose agents in range were not all forecast then, or after a
-        predictor's fault, asks it anew. 1: every step
+        now (``AgentForecast.shifted``). A step whose agents in range were not all forecast then, after a
+        predictor's fault, or after a plan with a junction decision (``Plan.junction``) asks it anew. 1: every step
     :param condition_forecasts: the predictor is told what the ego intends: the scene it gets carries the last
         plan shifted to now as ``Scene.ego_plan`` (a scene that has one already keeps it). A predictor that
         conditions on it (TNT trained with ``TNTConfig.conditioned``) forecasts the others given the ego's plan;

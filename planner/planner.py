@@ -307,9 +307,10 @@ class Planner:
         return validate_forecasts(self.fallback_predictor.predict(scene, near), scene, horizon=config.horizon, dt=config.dt), fault
 
     def _reused(self, time_now: float, near: list[int]) -> dict[int, AgentForecast] | None:
-        """The predictor's last forecasts shifted to now, while ``PlannerConfig.predict_every`` says they still serve and
-        they cover every agent in range; None: ask the predictor."""
-        if self.config.predict_every == 1 or self._predicted is None:
+        """The predictor's last forecasts shifted to now, while ``PlannerConfig.predict_every`` says they still serve, they
+        cover every agent in range and the last plan saw no junction conflict (there the go / yield timing reads the
+        crossing traffic's newest forecast); None: ask the predictor."""
+        if self.config.predict_every == 1 or self._predicted is None or (self.last_plan is not None and self.last_plan.junction):
             return None
         made, forecasts = self._predicted
         elapsed = int(round((time_now - made) / self.config.dt))

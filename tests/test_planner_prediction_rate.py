@@ -73,3 +73,16 @@ def test_a_shifted_forecast_drops_its_first_points_and_carries_on_at_its_last_ve
     assert forecast.shifted(0) is forecast
     with pytest.raises(ValueError, match="steps"):
         forecast.shifted(-1)
+
+
+def test_at_a_junction_the_predictor_is_asked_every_step():
+    """The crossing car of the junction scene makes the plan yield: the next step asks for fresh forecasts."""
+    from test_planner_junction import junction_scene
+
+    scene, forecasts = junction_scene()
+    predictor = Recording(forecasts=forecasts)
+    planner = Planner(predictor, PlannerConfig(predict_every=5), strict=True)
+    first = planner.plan(scene)
+    assert first.junction == "yield"
+    planner.plan(scene_after(scene, first.trajectory[1]))
+    assert len(predictor.scenes) == 2
