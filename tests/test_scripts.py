@@ -122,3 +122,15 @@ def test_tree_trace_sets_the_tree_beside_one_plan():
     assert "branches" not in rows[0] and rows[0]["a_tree"] == rows[0]["a_one"]  # no tree yet: one plan's control, to the bit
     with pytest.raises(ValueError, match="no steps"):
         summary([])
+
+
+def test_step_profile_times_the_parts_and_asks_the_predictor_as_set():
+    """scripts/step_profile.py on three highway steps: every step predicts by default; with predict_every 3 only the
+    first does, so the median step spends nothing in predict."""
+    sys.path.insert(0, str(SCRIPTS))
+    from step_profile import profile
+
+    every = profile("highway", [1000], steps=3)
+    assert every["steps"] == 3 and every["parts"]["predict"]["median_ms"] > 0 and every["parts"]["act"]["mean_ms"] > 0
+    rarely = profile("highway", [1000], steps=3, predict_every=3)
+    assert rarely["parts"]["predict"]["median_ms"] == 0 and rarely["parts"]["predict"]["mean_ms"] > 0
