@@ -396,8 +396,8 @@ def latency_figure(result: dict, path: str | Path) -> Path:
     ax.xaxis.set_minor_locator(NullLocator())
     ax.set_xlabel("agents predicted in one call")
     ax.set_ylabel("predict() latency (ms)")
-    ax.legend(handles, labels, title="line: median, band: up to p95", loc="center left", frameon=False, fontsize=9,
-              title_fontsize=8)  # fmt: skip
+    # Below the axes: the lines span the whole frame, so any corner would cover one.
+    ax.legend(handles, labels, title="line: median, band: up to p95", ncols=2, title_fontsize=8, **_LEGEND_BELOW)
     repeats = {int(t.get("count", t.get("repeats", 0))) for table in series.values() for t in table.values()} - {0}  # "repeats" before issue 33
     details = [f"{result['scene_agents']}-agent highway scene" if "scene_agents" in result else None,
                f"{'/'.join(map(str, sorted(repeats)))} calls per point" if repeats else None,
