@@ -214,14 +214,14 @@ class SceneFeaturizer:
         self._road: tuple[tuple, tuple, _Road] | None = None  # (lanes, key, road), one attribute so a reader never sees a torn triple
 
     def road(self, scene: Scene) -> _Road:
-        lanes = tuple(scene.lanes)
+        given = tuple(scene.lanes)
         cached = self._road
         # The same lane objects are the same road (a Lane's centerline is read-only); equal lanes made anew are too.
-        if cached is not None and len(cached[0]) == len(lanes) and all(a is b for a, b in zip(cached[0], lanes)):
+        if cached is not None and len(cached[0]) == len(given) and all(a is b for a, b in zip(cached[0], given)):
             return cached[2]
-        key = tuple((lane.id, lane.start, lane.width, lane.centerline.shape, lane.centerline.tobytes()) for lane in lanes)
+        key = tuple((lane.id, lane.start, lane.width, lane.centerline.shape, lane.centerline.tobytes()) for lane in given)
         if cached is not None and cached[1] == key:
-            self._road = (lanes, key, cached[2])
+            self._road = (given, key, cached[2])
             return cached[2]
         points, mask, widths = self.lane_segments(scene)
         if self.config.target_mode == "lane":
@@ -241,7 +241,7 @@ class SceneFeaturizer:
             frames = rotations(road.frame_headings)
             vectors, road.vector_mask = self._lane_vectors(points, mask, widths, road.frame_origins, frames)
             road.vectors = vectors.astype(np.float32)
-        self._road = (lanes, key, road)
+        self._road = (given, key, road)
         return road
 
     def lane_segments(self, scene: Scene) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

@@ -106,3 +106,17 @@ def test_the_circle_tests_keep_every_point_on_curved_lanes(scenario, monkeypatch
     assert len(scene.lanes) > 10 and (every.candidate_paths > 1).any(), "curved lanes on several roads"
     for name in vars(skipping):
         np.testing.assert_array_equal(getattr(skipping, name), getattr(every, name), err_msg=name)
+
+
+def test_the_road_cache_hits_on_the_same_lanes_and_on_equal_ones_made_anew(highway_scene):
+    featurizer = SceneFeaturizer(TNTConfig())
+    road = featurizer.road(highway_scene)
+    assert featurizer.road(highway_scene) is road  # the same lane objects: no bytes compared
+    assert all(a is b for a, b in zip(featurizer._road[0], highway_scene.lanes))
+    anew = dataclasses.replace(highway_scene, lanes=[dataclasses.replace(lane) for lane in highway_scene.lanes])
+    assert featurizer.road(anew) is road  # equal lanes, other objects: the bytes agree
+    first = anew.lanes[0]
+    moved = dataclasses.replace(anew, lanes=[dataclasses.replace(first, centerline=first.centerline + 0.5), *anew.lanes[1:]])
+    assert featurizer.road(moved) is not road
+    with pytest.raises(ValueError, match="read-only"):
+        first.centerline[0, 0] = 0.0  # so a lane the cache holds cannot change underneath it
