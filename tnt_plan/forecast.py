@@ -117,7 +117,8 @@ class AgentForecast:
 
     def shifted(self, steps: int) -> AgentForecast:
         """The forecast ``steps`` steps later: its first ``steps`` points dropped, the end extended at the last
-        velocity, as uncertain there as at its last step (a forecast reused between predictions, or a late one)."""
+        velocity, as uncertain there as at its last step (a forecast reused between predictions, or a late one); the
+        target selection it was made from stays."""
         if int(steps) != steps or steps < 0:
             raise ValueError(f"agent {self.agent_id}: steps must be a non-negative integer, got {steps!r}")
         if steps == 0:
@@ -129,7 +130,7 @@ class AgentForecast:
         std = self.position_std
         if std is not None:
             std = np.concatenate([std[:, steps:], np.repeat(std[:, -1:], steps, axis=1)], axis=1)[:, : std.shape[1]]
-        return AgentForecast(self.agent_id, moved, self.probabilities, self.dt, position_std=std)
+        return AgentForecast(self.agent_id, moved, self.probabilities, self.dt, target_selection=self.target_selection, position_std=std)
 
 
 @runtime_checkable
