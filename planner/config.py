@@ -407,6 +407,10 @@ class PlannerConfig:
         and highway-env's speed differences, farther ones cannot reach the ego's plan
     :param prediction_budget: forecasts that take longer than this are replaced by the fallback
         predictor's [s] (None: no limit; a control step is 0.1 s)
+    :param reach_acceleration: where set, only the agents in range that could be where the ego's last plan (shifted to
+        now) puts it, when it is there, are forecast: from their speed now, accelerating at up to this [m/s^2], within
+        the two vehicles' half lengths and ``collision.margin``. The others get no forecast and no rows that step. None
+        (the default): every agent in range; so too on a step without a last plan
     :param predict_every: the predictor is asked every this many steps; between, its last forecasts are shifted to
         now (``AgentForecast.shifted``). A step whose agents in range were not all forecast then, after a
         predictor's fault, or after a plan with a junction decision (``Plan.junction``) asks it anew. 1: every step
@@ -452,6 +456,7 @@ class PlannerConfig:
     dt: float = DT
     forecast_range: float = 60.0
     prediction_budget: float | None = None
+    reach_acceleration: float | None = None
     predict_every: int = 1
     condition_forecasts: bool = True
     substeps: int = 1
@@ -488,6 +493,8 @@ class PlannerConfig:
                integer=[("horizon", 1), ("substeps", 1), ("max_branches", 1), ("predict_every", 1)])  # fmt: skip
         if self.prediction_budget is not None:
             _check(self, positive=("prediction_budget",))
+        if self.reach_acceleration is not None:
+            _check(self, positive=("reach_acceleration",))
         if not isinstance(self.condition_forecasts, (bool, np.bool_)):
             raise ValueError(f"PlannerConfig.condition_forecasts must be true or false, got {self.condition_forecasts!r}")
         object.__setattr__(self, "condition_forecasts", bool(self.condition_forecasts))  # a numpy bool would not go to JSON

@@ -216,7 +216,7 @@ class Planner:
         prediction_time, fault = 0.0, ""
         if forecasts is None:
             start = time.perf_counter()
-            forecasts, fault = self._forecast(self._conditioned(scene, state), ego)
+            forecasts, fault = self._forecast(self._conditioned(scene, state), ego, state)
             prediction_time = time.perf_counter() - start
         else:  # the caller's own forecasts: bad ones are its error
             forecasts = validate_forecasts(forecasts, scene, horizon=config.horizon, dt=config.dt)
@@ -274,7 +274,7 @@ class Planner:
         intended = np.vstack([positions[1:], tail])
         return intended if np.all(np.isfinite(intended)) else None  # a diverged rollout says nothing of the ego's intent
 
-    def _forecast(self, scene: Scene, ego: np.ndarray) -> tuple[dict[int, AgentForecast], str]:
+    def _forecast(self, scene: Scene, ego: np.ndarray, state: np.ndarray) -> tuple[dict[int, AgentForecast], str]:
         """The predictor's forecasts of the agents within ``forecast_range``, or the fallback predictor's and why.
 
         A predictor is another component: in a running episode its failure is a fault to survive,
@@ -284,6 +284,7 @@ class Planner:
         config = self.config
         distance = np.linalg.norm(scene.history[:, -1, :2] - ego[:2], axis=1)
         near = [int(a) for a, d in zip(scene.agent_ids, distance) if a != scene.ego_id and d <= config.forecast_range]
+        near = self._within_reach(scene, near, state)
         reused = self._reused(scene.time, near)
         if reused is not None:
             return reused, ""
@@ -305,6 +306,22 @@ class Planner:
         if self.strict:
             raise PlanningError(f"predictor failed: {fault}")
         return validate_forecasts(self.fallback_predictor.predict(scene, near), scene, horizon=config.horizon, dt=config.dt), fault
+
+    def _within_reach(self, scene: Scene, near: list[int], state: np.ndarray) -> list[int]:
+        """``near`` less the agents that cannot be where the ego's shifted plan puts it, when it is there
+        (``PlannerConfig.reach_acceleration``; every one of them without it, or without a last plan)."""
+        config = self.config
+        intended = None if config.reach_acceleration is None or not near else self._shifted_plan(scene.time, state)
+        if intended is None:
+            return near
+        rows = np.array([scene.index_of(a) for a in near])
+        now = scene.history[rows, -1]
+        t = np.arange(1, len(intended) + 1) * config.dt
+        ego_length = scene.size[scene.index_of(scene.ego_id), 0]
+        reach = (np.hypot(now[:, 2], now[:, 3])[:, None] * t + 0.5 * config.reach_acceleration * t**2
+                 + 0.5 * (scene.size[rows, 0] + ego_length)[:, None] + config.collision.margin)  # fmt: skip
+        can = (np.linalg.norm(intended[None] - now[:, None, :2], axis=2) <= reach).any(axis=1)
+        return [a for a, reaches in zip(near, can) if reaches]
 
     def _reused(self, time_now: float, near: list[int]) -> dict[int, AgentForecast] | None:
         """The predictor's last forecasts shifted to now, while ``PlannerConfig.predict_every`` says they still serve, they
