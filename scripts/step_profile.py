@@ -1,7 +1,7 @@
 """Where a closed-loop step's time goes, per scenario: record, predict, plan (lane choice, rows, QP), simulate.
 
     python scripts/step_profile.py --scenarios highway intersection roundabout --seeds 1000 1001 --json runs/step_profile.json
-    python scripts/step_profile.py --predict-every 2 ...     # the predictor asked every second step (PlannerConfig.predict_every)
+    python scripts/step_profile.py --set predict_every=2 ...     # a planner setting, as tnt-plan drive --set takes it
 
 ``Driver(Planner(TNT()))`` drives the scoreboard's traffic (``Scenario.closed_loop``). Each
 part is timed by wrapping the method that does it, summed within a step; the table gives the median
@@ -36,9 +36,9 @@ from speed_side_by_side import loop_config  # this folder: the scoreboard config
 PARTS = ("record", "predict", "lane choice", "linearisation + rows", "step data", "QP assembly", "QP solve", "plan, other", "simulate")
 
 
-def profile(scenario: str, seeds, steps: int, predict_every: int = 1) -> dict:
+def profile(scenario: str, seeds, steps: int, settings: tuple[str, ...] = ()) -> dict:
     """Time each part of ``Driver(Planner(TNT()))``'s steps on ``seeds`` of ``scenario`` (the parts: the module's docstring);
-    ``predict_every`` > 1: ``PlannerConfig(predict_every=...)`` (a tree from before the setting has only 1)."""
+    ``settings``: ``PlannerConfig`` overrides, as ``tnt-plan drive --set`` takes them ("predict_every=2")."""
     from planner import Planner, PlannerConfig
     from predictor.tnt import TNT
     from tnt_plan.highway import Driver
@@ -46,7 +46,7 @@ def profile(scenario: str, seeds, steps: int, predict_every: int = 1) -> dict:
     now: collections.Counter = collections.Counter()  # seconds per part within the current step
     model = TNT()
     with _timed_parts(type(model), now):
-        driver = Driver(Planner(model) if predict_every == 1 else Planner(model, PlannerConfig(predict_every=predict_every)))
+        driver = Driver(Planner(model, PlannerConfig().with_overrides(settings)) if settings else Planner(model))
         per_step, qp_time, wall, simulated = _drive(driver, scenario, seeds, steps, now)
     table = _part_table(per_step, qp_time)
     return {"steps": simulated, "seeds": list(seeds), "parts": table, "real_time_factor": simulated * 0.1 / wall}
@@ -133,13 +133,13 @@ def main(argv=None) -> int:
     parser.add_argument("--scenarios", nargs="+", default=["highway", "intersection", "roundabout"], help="scenarios to drive (default: %(default)s)")
     parser.add_argument("--seeds", type=int, nargs="+", default=[1000, 1001], help="episode seeds (default: %(default)s)")
     parser.add_argument("--steps", type=int, default=150, help="steps per episode at most (default: %(default)s)")
-    parser.add_argument("--predict-every", type=int, default=1, help="PlannerConfig.predict_every (default: %(default)s)")
+    parser.add_argument("--set", action="append", default=[], metavar="PATH=VALUE", help="a planner setting, as drive --set takes it (repeatable)")
     parser.add_argument("--json", type=Path, help="also write the tables here")
     args = parser.parse_args(argv)
     os.environ.setdefault("SDL_VIDEODRIVER", "offscreen")
-    result = {"machine": f"{os.cpu_count()} cores", "load_average_before": list(os.getloadavg()), "predict_every": args.predict_every}
+    result = {"machine": f"{os.cpu_count()} cores", "load_average_before": list(os.getloadavg()), "settings": args.set}
     for scenario in args.scenarios:
-        result[scenario] = profile(scenario, args.seeds, args.steps, args.predict_every)
+        result[scenario] = profile(scenario, args.seeds, args.steps, tuple(args.set))
         print(f"{scenario} done ({result[scenario]['steps']} steps)", file=sys.stderr, flush=True)
     result["load_average_after"] = list(os.getloadavg())
     header = "| part | " + " | ".join(f"{s} median / mean [ms]" for s in args.scenarios) + " |"

@@ -132,5 +132,5 @@ def test_step_profile_times_the_parts_and_asks_the_predictor_as_set():
 
     every = profile("highway", [1000], steps=3)
     assert every["steps"] == 3 and every["parts"]["predict"]["median_ms"] > 0 and every["parts"]["act"]["mean_ms"] > 0
-    rarely = profile("highway", [1000], steps=3, predict_every=3)
+    rarely = profile("highway", [1000], steps=3, settings=("predict_every=3",))
     assert rarely["parts"]["predict"]["median_ms"] == 0 and rarely["parts"]["predict"]["mean_ms"] > 0
