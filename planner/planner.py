@@ -216,7 +216,10 @@ class Planner:
         prediction_time, fault = 0.0, ""
         if forecasts is None:
             start = time.perf_counter()
-            forecasts, fault = self._forecast(self._conditioned(scene, state), ego, state)
+            # The ego's intent, once: the predictor may be told it, and the reach rule reads it.
+            wanted = config.condition_forecasts or config.reach_acceleration is not None
+            intended = self._shifted_plan(scene.time, state) if wanted else None
+            forecasts, fault = self._forecast(self._conditioned(scene, intended), ego, intended)
             prediction_time = time.perf_counter() - start
         else:  # the caller's own forecasts: bad ones are its error
             forecasts = validate_forecasts(forecasts, scene, horizon=config.horizon, dt=config.dt)
@@ -244,13 +247,12 @@ class Planner:
         self.last_plan = plan
         return plan
 
-    def _conditioned(self, scene: Scene, state: np.ndarray) -> Scene:
+    def _conditioned(self, scene: Scene, intended: np.ndarray | None) -> Scene:
         """The scene the predictors are asked about: with ``ego_plan`` the ego's intended positions (``_shifted_plan``),
         where ``PlannerConfig.condition_forecasts`` asks for it and the caller gave none (the caller's is kept)."""
-        if not self.config.condition_forecasts or scene.ego_plan is not None:
+        if not self.config.condition_forecasts or scene.ego_plan is not None or intended is None:
             return scene
-        intended = self._shifted_plan(scene.time, state)
-        return scene if intended is None else replace(scene, ego_plan=intended)
+        return replace(scene, ego_plan=intended)
 
     def _shifted_plan(self, time_now: float, state: np.ndarray) -> np.ndarray | None:
         """(N, 2) the x, y the ego intends to be at ``time_now`` + dt, + 2 dt, ...: the last plan shifted to now.
@@ -274,7 +276,7 @@ class Planner:
         intended = np.vstack([positions[1:], tail])
         return intended if np.all(np.isfinite(intended)) else None  # a diverged rollout says nothing of the ego's intent
 
-    def _forecast(self, scene: Scene, ego: np.ndarray, state: np.ndarray) -> tuple[dict[int, AgentForecast], str]:
+    def _forecast(self, scene: Scene, ego: np.ndarray, intended: np.ndarray | None) -> tuple[dict[int, AgentForecast], str]:
         """The predictor's forecasts of the agents within ``forecast_range``, or the fallback predictor's and why.
 
         A predictor is another component: in a running episode its failure is a fault to survive,
@@ -284,7 +286,7 @@ class Planner:
         config = self.config
         distance = np.linalg.norm(scene.history[:, -1, :2] - ego[:2], axis=1)
         near = [int(a) for a, d in zip(scene.agent_ids, distance) if a != scene.ego_id and d <= config.forecast_range]
-        near = self._within_reach(scene, near, state)
+        near = self._within_reach(scene, near, intended)
         reused = self._reused(scene.time, near)
         if reused is not None:
             return reused, ""
@@ -307,12 +309,11 @@ class Planner:
             raise PlanningError(f"predictor failed: {fault}")
         return validate_forecasts(self.fallback_predictor.predict(scene, near), scene, horizon=config.horizon, dt=config.dt), fault
 
-    def _within_reach(self, scene: Scene, near: list[int], state: np.ndarray) -> list[int]:
-        """``near`` less the agents that cannot be where the ego's shifted plan puts it, when it is there
+    def _within_reach(self, scene: Scene, near: list[int], intended: np.ndarray | None) -> list[int]:
+        """``near`` less the agents that cannot be where the ego's shifted plan ``intended`` puts it, when it is there
         (``PlannerConfig.reach_acceleration``; every one of them without it, or without a last plan)."""
         config = self.config
-        intended = None if config.reach_acceleration is None or not near else self._shifted_plan(scene.time, state)
-        if intended is None:
+        if config.reach_acceleration is None or intended is None or not near:
             return near
         rows = np.array([scene.index_of(a) for a in near])
         now = scene.history[rows, -1]
