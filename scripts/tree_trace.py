@@ -20,6 +20,7 @@ from collections import Counter
 from pathlib import Path
 
 import numpy as np
+from speed_side_by_side import loop_config  # this folder: the scoreboard's env config of a scenario
 
 
 def trace(scenario: str, seeds, branches: int = 4, steps: int | None = None) -> list[dict]:
@@ -27,15 +28,14 @@ def trace(scenario: str, seeds, branches: int = 4, steps: int | None = None) -> 
     os.environ.setdefault("SDL_VIDEODRIVER", "offscreen")
     from planner import Planner, PlannerConfig
     from predictor import TNT
-    from tnt_plan.evaluate.loop.closed_loop import OBSERVATION
     from tnt_plan.evaluate.loop.goals import GOALS
-    from tnt_plan.highway import Driver, find_scenario, make_env
+    from tnt_plan.highway import Driver, make_env
 
     tnt, rows = TNT(), []
     for seed in seeds:
         driver = Driver(Planner(predictor=tnt, config=PlannerConfig(max_branches=branches)))
         one = Planner(predictor=tnt)
-        env = make_env(scenario, observation=OBSERVATION, **find_scenario(scenario).closed_loop)
+        env = make_env(scenario, **loop_config(scenario))
         env.reset(seed=seed)
         limit = int(round(env.unwrapped.config["duration"] * env.unwrapped.config["policy_frequency"]))
         goal, arrived = GOALS[scenario], False
