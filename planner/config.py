@@ -293,7 +293,7 @@ class JunctionSettings:
         both tests: a chance constraint per agent (Nair et al. 2022); 0: every conflicting mode must pass. Chosen on
         intersection development seeds 0-59 (docs/planner.md, sections 4 and 7): with the stop line and the rows as
         shipped, 0.3 arrived in 52 % of 60 episodes at 5.24 m/s (1 collision, not at fault), 0 in 35 % at 4.1 m/s,
-        and 0.5 as 0.3 (52 %, 5.27 m/s, none); with earlier variants 0.5 gave 5 collisions at fault, 0.3 none Modes within the budget keep their collision rows, soft below ``CollisionSettings.hard_probability``
+        and 0.5 as 0.3 (52 %, 5.27 m/s, none); with earlier variants 0.5 gave 5 collisions at fault, 0.3 none. Modes within the budget keep their collision rows, soft below ``CollisionSettings.hard_probability``
 
     Shared with the lane choice, and so in ``LaneChoiceSettings``: which modes count (``check_probability``), which
     samples cross the path (``crossing_speed``, ``crossing_angle``) and the firm braking a yield needs
