@@ -63,7 +63,8 @@ class Plan:
 
     :param trajectory: (N+1, 4) [x, y, heading, speed] predicted by the model under ``controls``;
         row 0 is the current state
-    :param controls: (N, 2) [acceleration m/s^2, steering rad]; row 0 is applied now
+    :param controls: (N, 2) [acceleration m/s^2, steering rad], physical units; row 0 is applied now (highway-env's
+        ``env.step`` takes [-1, 1]: ``tnt_plan.highway.continuous_action`` maps a control to it)
     :param forecasts: the validated forecasts the plan was made against
     :param constraints: the collision rows in the QP, ``active`` and ``slack`` filled in
     :param fallback: True when the QP failed and the controls brake in lane instead

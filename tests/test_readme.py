@@ -84,6 +84,24 @@ def test_the_python_blocks_run_in_order(tmp_path, monkeypatch):
     for block in (b for b in BLOCKS if b["language"] == "python" and b["skip"] is None):
         exec(compile(block["body"], f"README.md, the block at line {block['line'] + 1}", "exec"), namespace)
     assert "forecasts" in namespace and namespace["plan"] is not None
+    # A reader who calls plan() is shown how its physical controls become env.step's [-1, 1] action
+    assert "continuous_action(*plan.controls[0], env)" in "".join(b["body"] for b in BLOCKS if b["skip"] is None)
+    assert namespace["action"].shape == (2,) and abs(namespace["action"]).max() <= 1.0
+
+
+def test_the_quickstart_puts_the_commands_on_path():
+    """The block after ``make demo`` runs as one shell in the clone with nothing of ours on PATH: a new user's shell."""
+    block = next(b for b in BLOCKS if "source .venv/bin/activate" in b["body"])
+    venv = ROOT / ".venv"
+    if not (venv / "bin" / "activate").is_file():
+        pytest.skip(f"no {venv}: this checkout was not set up by make, so the quickstart's environment is not here")
+    path = os.pathsep.join(p for p in os.environ["PATH"].split(os.pathsep) if Path(p).resolve() != (venv / "bin").resolve())
+    env = {k: v for k, v in os.environ.items() if k not in ("VIRTUAL_ENV", "PYTHONPATH")}
+    env.update(PATH=path, SDL_VIDEODRIVER="offscreen")
+    script = "set -e\n" + "\n".join(shell_commands(block["body"]))
+    done = subprocess.run(["bash", "-c", script], cwd=ROOT, env=env, capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0, f"the quickstart's environment block failed:\n{done.stdout[-2000:]}\n{done.stderr[-3000:]}"
+    assert done.stdout.startswith("tnt-plan ") and "--scenario" in done.stdout
 
 
 def _command(line: str, options: list[str], cwd: Path) -> list[str]:
