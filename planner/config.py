@@ -401,7 +401,7 @@ class SolverSettings:
 class PlannerConfig:
     """Planner parameters (SI units). Defaults match highway-env's vehicles and ContinuousAction.
 
-    :param horizon: N, planning steps (DESIGN.md: 30 steps of 0.1 s, the forecasts' horizon)
+    :param horizon: N, planning steps (docs/design.md: 30 steps of 0.1 s, the forecasts' horizon)
     :param dt: step [s]; scenes and forecasts must use the same
     :param forecast_range: only agents this close to the ego are forecast and constrained [m]; at 3 s
         and highway-env's speed differences, farther ones cannot reach the ego's plan

@@ -2,7 +2,7 @@
 
 ``PlanningError`` covers what can happen while planning valid input: no lane runs in the ego's
 direction, the QP solver fails or returns non-finite numbers. Bad input is a ``ValueError`` and
-anything else is a bug; both propagate (DESIGN.md, "Two kinds of failure").
+anything else is a bug; both propagate (docs/design.md, "Two kinds of failure").
 """
 
 

@@ -11,7 +11,7 @@ One control step (``plan``):
 4. build the collision half-planes at that linearisation point, fill the QP and solve it;
 5. if planning fails, brake in lane while tracking the lane centre (``fallback``).
 
-Where errors go (DESIGN.md, "Two kinds of failure"): input that breaks a contract raises
+Where errors go (docs/design.md, "Two kinds of failure"): input that breaks a contract raises
 ``ValueError`` at once (a scene that is not a Scene or has NaN states, a scene dt other than the
 planner's, no usable lane, forecasts that do not fit the plan, agents not in the scene). A
 well-formed scene that cannot be planned (no lane in the ego's direction, a failed QP, a

@@ -11,7 +11,7 @@ from tnt_plan.scene import DT, FUTURE_STEPS, HISTORY_STEPS
 
 @dataclass(frozen=True)
 class TNTConfig:
-    # Time: DESIGN.md's 10 + 1 history steps and 30 future steps at 0.1 s (tnt_plan.scene).
+    # Time: docs/design.md's 10 + 1 history steps and 30 future steps at 0.1 s (tnt_plan.scene).
     history_steps: int = HISTORY_STEPS
     future_steps: int = FUTURE_STEPS
     dt: float = DT

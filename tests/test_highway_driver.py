@@ -1,6 +1,5 @@
 """The Driver: a Planner in short closed loops in highway-env (real OSQP solves)."""
 
-import ast
 from pathlib import Path
 
 import numpy as np
@@ -74,16 +73,6 @@ def test_act_checks_the_env_matches_the_model():
     assert np.all(np.abs(action) <= 1.0)
     with pytest.raises(ValueError, match="plan"):
         Driver(ConstantVelocity())
-
-
-def test_no_planner_module_imports_the_simulator_or_its_adapter():
-    """Not even lazily inside a function (DESIGN.md: the planner knows no simulator)."""
-    banned = ("highway_env", "gymnasium", "torch", "tnt_plan.highway", "tnt_plan.evaluate", "predictor")
-    for path in (Path(__file__).parents[1] / "planner").rglob("*.py"):
-        for node in ast.walk(ast.parse(path.read_text())):
-            names = [a.name for a in node.names] if isinstance(node, ast.Import) else [node.module or ""] if isinstance(node, ast.ImportFrom) else []
-            for name in names:
-                assert not any(name == b or name.startswith(b + ".") for b in banned), f"{path.name} imports {name}"
 
 
 def test_a_predictor_failing_every_other_step_does_not_end_the_episode():

@@ -1,6 +1,6 @@
 """The scene contract: one time instant, everything needed to forecast and plan.
 
-Numpy only; imports nothing else from the project (see DESIGN.md). World frame, SI units.
+Numpy only; imports nothing else from the project (see docs/design.md). World frame, SI units.
 """
 
 from __future__ import annotations
@@ -10,7 +10,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 STATE_FIELDS = ("x", "y", "vx", "vy", "heading")
-# DESIGN.md's time steps, the one place they are written: 10 Hz, 1 s of history, 3 s ahead.
+# docs/design.md's time steps, the one place they are written: 10 Hz, 1 s of history, 3 s ahead.
 DT = 0.1  # s
 HISTORY_STEPS = 10  # past steps before the current one
 FUTURE_STEPS = 30  # forecast and planning horizon

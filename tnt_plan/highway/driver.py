@@ -1,6 +1,6 @@
 """Drive highway-env's ego with a planner: env -> Scene and route, plan -> ContinuousAction.
 
-The planner knows no simulator (DESIGN.md); this is its highway-env side, beside
+The planner knows no simulator (docs/design.md); this is its highway-env side, beside
 ``SceneRecorder``. It imports nothing of the planner either: any object with ``plan(scene,
 route=...)``, ``route_through(edges, ends)``, ``reset()``, ``last_plan`` and a ``config`` with the
 planner's dt, substeps and control bounds can be driven (``planner.Planner`` is one).

@@ -26,7 +26,7 @@ from highway_env.vehicle.behavior import IDMVehicle
 
 from tnt_plan.scene import DT
 
-POLICY_FREQUENCY = round(1.0 / DT)  # Hz: one action per scene step (DESIGN.md)
+POLICY_FREQUENCY = round(1.0 / DT)  # Hz: one action per scene step (docs/design.md)
 _NO_DISCRETE_ACTION = -1  # highway-env rewards test `action in [0, 2]`; a continuous action is neither
 
 

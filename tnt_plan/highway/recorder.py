@@ -35,7 +35,7 @@ class SceneRecorder:
     :param lane_range: a scene holds the lane points within this distance of every vehicle in it
         [m]: it is cut around the ego, out to the farthest vehicle's distance plus ``lane_range``
         plus ``PERCEPTION_MARGIN``,
-        and says so in ``Scene.lane_region`` (DESIGN.md, "Coverage"); the default is what TNT
+        and says so in ``Scene.lane_region`` (docs/design.md, "Coverage"); the default is what TNT
         reads around an agent (``TNTConfig().scene_radius``)
     :param lane_spacing: distance between centerline points [m]
     """

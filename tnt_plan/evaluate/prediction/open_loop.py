@@ -7,7 +7,7 @@
   the ego forecast in one call, scored against what it then did.
 
 A predictor that scores well on the first and badly on the second depends on where its scene was
-cut (DESIGN.md, "Coverage").
+cut (docs/design.md, "Coverage").
 """
 
 from __future__ import annotations

@@ -1,0 +1,114 @@
+"""docs/design.md's import rules hold: every module imports only what its layer's row allows, even lazily."""
+
+from __future__ import annotations
+
+import ast
+import re
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).parents[1]
+PACKAGES = ("tnt_plan", "predictor", "planner")
+MARKER = "<!-- import rules: tests/test_design.py parses the rows below -->"
+NO_SIMULATOR = ("torch", "gymnasium", "highway_env", "pygame")  # what planner must never import
+
+
+def import_rules(text: str) -> dict[str, tuple[str, list[str]]]:
+    """{layer prefix: (kind, names)} from the table after MARKER; kind is "only" (names allowed), "but" (names barred) or "all"."""
+    table = text.split(MARKER, 1)[1].strip().split("\n\n", 1)[0].splitlines()[2:]  # past the header and its rule
+    rules = {}
+    for row in table:
+        layer, _, allowed = (cell.strip() for cell in row.strip("|").split("|"))
+        names = re.findall(r"`([\w.]+)`", allowed)
+        kind = "all" if allowed == "everything" else "but" if allowed.startswith("everything but") else "only"
+        if kind == "only" and allowed != "nothing" and not names:
+            raise ValueError(f"design.md's row {layer!r} allows {allowed!r}: name modules, 'nothing' or 'everything [but ...]'")
+        for prefix in re.findall(r"`([\w.]+)`", layer):
+            rules[prefix] = (kind, names)
+    return rules
+
+
+def module_name(path: Path) -> str:
+    parts = list(path.relative_to(ROOT).with_suffix("").parts)
+    return ".".join(parts[:-1] if parts[-1] == "__init__" else parts)
+
+
+def imports_of(path: Path) -> set[str]:
+    """Every module an import statement in ``path`` names, inside functions and TYPE_CHECKING blocks too."""
+    names, here = set(), module_name(path)
+    package = here if path.name == "__init__.py" else here.rpartition(".")[0]
+    for node in ast.walk(ast.parse(path.read_text(), filename=str(path))):
+        if isinstance(node, ast.Import):
+            names |= {alias.name for alias in node.names}
+        elif isinstance(node, ast.ImportFrom):
+            base = node.module or ""
+            if node.level:  # relative: resolved against this module's package
+                anchor = package.split(".")[: len(package.split(".")) - node.level + 1]
+                base = ".".join(anchor + ([base] if base else []))
+            # from x import y: y may be a submodule of x
+            names |= {f"{base}.{a.name}" if (ROOT / Path(*base.split("."), a.name)).exists() or (ROOT / Path(*base.split("."), f"{a.name}.py")).exists() else base
+                      for a in node.names}  # fmt: skip
+    return names
+
+
+def layer_of(module: str, rules: dict) -> str:
+    matches = [prefix for prefix in rules if module == prefix or module.startswith(prefix + ".")]
+    if not matches:
+        raise AssertionError(f"{module} is in no layer of docs/design.md's import rules")
+    return max(matches, key=len)
+
+
+def violations(rules: dict) -> list[str]:
+    found = []
+    for package in PACKAGES:
+        for path in sorted((ROOT / package).rglob("*.py")):
+            module = module_name(path)
+            layer = layer_of(module, rules)
+            kind, names = rules[layer]
+            matches = lambda name, prefixes: any(name == p or name.startswith(p + ".") for p in prefixes)
+            for name in sorted(imports_of(path)):
+                if name.split(".")[0] not in PACKAGES or matches(name, [layer]):
+                    continue
+                if name == "tnt_plan":  # the package's own names are the vocabulary's (tnt_plan/__init__.py)
+                    ok = kind == "all" or (kind == "only" and {"tnt_plan.scene", "tnt_plan.forecast"} <= set(names)) or kind == "but"
+                else:
+                    ok = kind == "all" or (matches(name, names) if kind == "only" else not matches(name, names))
+                if not ok:
+                    found.append(f"{path.relative_to(ROOT)} ({layer}) imports {name}")
+    return found
+
+
+RULES = import_rules((ROOT / "docs" / "design.md").read_text())
+
+
+def test_the_rules_cover_every_layer_the_design_names():
+    assert {"tnt_plan.scene", "planner", "predictor", "tnt_plan.evaluate.loop", "tnt_plan.cli"} <= set(RULES)
+    assert RULES["tnt_plan.scene"] == ("only", [])
+    assert RULES["tnt_plan.evaluate.loop"][0] == "but" and "tnt_plan.evaluate.report" in RULES["tnt_plan.evaluate.loop"][1]
+    assert layer_of("tnt_plan.evaluate.loop.closed_loop", RULES) == "tnt_plan.evaluate.loop"
+    assert layer_of("tnt_plan.evaluate.report.plots", RULES) == "tnt_plan.evaluate"
+
+
+def test_the_checker_finds_a_barred_import(tmp_path):
+    """The checker itself: a lazy import inside a function counts, and a relative import resolves."""
+    path = ROOT / "planner" / "_probe_design_test.py"
+    path.write_text("def f():\n    from tnt_plan.highway import Driver\n    from .lanes import LaneGraph\n")
+    try:
+        assert imports_of(path) == {"tnt_plan.highway", "planner.lanes"}
+        assert any("imports tnt_plan.highway" in v for v in violations(RULES))
+    finally:
+        path.unlink()
+    with pytest.raises(ValueError, match="name modules"):
+        import_rules(f"{MARKER}\n| a | b | c |\n|---|---|---|\n| `x` | y | some things |\n")
+
+
+def test_every_module_imports_only_what_its_layer_allows():
+    assert violations(RULES) == []
+
+
+def test_planner_imports_no_simulator_and_no_torch():
+    """Not even lazily inside a function: the planner knows no simulator, and runs without torch."""
+    for path in (ROOT / "planner").rglob("*.py"):
+        barred = [name for name in imports_of(path) if name.split(".")[0] in NO_SIMULATOR]
+        assert not barred, f"{path.relative_to(ROOT)} imports {barred}"
