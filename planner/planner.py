@@ -32,6 +32,7 @@ import numpy as np
 from planner.config import PlannerConfig
 from planner.constraints import CollisionConstraints, collision_constraints, rank_within_step
 from planner.errors import PlanningError
+from planner.forecasting import agents_to_forecast, check_forecasts_reach, predict_or_fall_back, reused_forecasts
 from planner.lane_choice import LaneChoice, LaneSelector
 from planner.lanes import LaneGraph, ReferencePath
 from planner.model import CONTROL_SIZE, BicycleModel
@@ -118,20 +119,6 @@ class Plan:
         return self.path.sample(s_plan)[0]
 
 
-def _check_forecasts_reach(name: str, predictor, config: PlannerConfig) -> None:
-    """A predictor that says what it forecasts (``horizon`` steps of ``dt``) must cover the planner's horizon at its
-    step: otherwise every forecast would be refused mid-episode and the fallback would drive, with the plan looking fine."""
-    steps, dt = getattr(predictor, "horizon", None), getattr(predictor, "dt", None)
-    kind = type(predictor).__name__
-    if isinstance(dt, (int, float)) and abs(dt - config.dt) > 1e-9:
-        raise ValueError(f"{name} {kind} forecasts at dt {dt} s but PlannerConfig.dt is {config.dt} s; they must match")
-    if isinstance(steps, int) and steps < config.horizon:
-        raise ValueError(
-            f"PlannerConfig.horizon is {config.horizon} steps but {name} {kind} forecasts {steps}: every forecast would be "
-            f"refused and the fallback would drive. Plan at most {steps} steps, or give a predictor that forecasts {config.horizon}"
-        )
-
-
 class Planner:
     """Receding-horizon MPC: ``plan(scene)``; ``tnt_plan.highway.Driver(planner).act(env)`` drives highway-env with it.
 
@@ -155,7 +142,7 @@ class Planner:
             raise ValueError(f"config must be a PlannerConfig, got {type(config).__name__}")
         self.strict = bool(strict)
         for name, candidate in (("predictor", predictor), ("fallback_predictor", fallback_predictor)):
-            _check_forecasts_reach(name, candidate, config)
+            check_forecasts_reach(name, candidate, config)
         self.fallback_predictor = fallback_predictor or ConstantVelocity(config.horizon, config.dt)
         self.model = BicycleModel(dt=config.dt, substeps=config.substeps, horizon=config.horizon)
         self.qp = build_qp(config)
@@ -278,64 +265,18 @@ class Planner:
         return intended if np.all(np.isfinite(intended)) else None  # a diverged rollout says nothing of the ego's intent
 
     def _forecast(self, scene: Scene, ego: np.ndarray, intended: np.ndarray | None) -> tuple[dict[int, AgentForecast], str]:
-        """The predictor's forecasts of the agents within ``forecast_range``, or the fallback predictor's and why.
-
-        A predictor is another component: in a running episode its failure is a fault to survive,
-        whatever it raised. The fallback predictor's own failure is not caught. Both get the same
-        scene (``_conditioned``: with the ego's intended positions).
-        """
-        config = self.config
-        distance = np.linalg.norm(scene.history[:, -1, :2] - ego[:2], axis=1)
-        near = [int(a) for a, d in zip(scene.agent_ids, distance) if a != scene.ego_id and d <= config.forecast_range]
-        near = self._within_reach(scene, near, intended)
-        reused = self._reused(scene.time, near)
+        """The forecasts of the agents to forecast, and the fault that brought in the fallback predictor ("" if none);
+        ``planner.forecasting`` has the rules. Both predictors get the same scene (``_conditioned``)."""
+        near = agents_to_forecast(scene, ego, intended, self.config)
+        junction = self.last_plan is not None and bool(self.last_plan.junction)
+        reused = reused_forecasts(self._predicted, scene.time, near, self.config, junction)
         if reused is not None:
             return reused, ""
         self._predicted = None
-        start = time.perf_counter()
-        try:
-            forecasts = validate_forecasts(self.predictor.predict(scene, near), scene, horizon=config.horizon, dt=config.dt)
-            missing = sorted(set(near) - set(forecasts))
-            elapsed = time.perf_counter() - start
-            if missing:
-                fault = f"missing: no forecast for agents {missing}"
-            elif config.prediction_budget is not None and elapsed > config.prediction_budget:
-                fault = f"late: {1000 * elapsed:.0f} ms, budget {1000 * config.prediction_budget:.0f} ms"
-            else:
-                self._predicted = (scene.time, forecasts)
-                return forecasts, ""
-        except Exception as error:  # noqa: BLE001 - see the docstring: the predictor's failure is a fault here
-            fault = f"{type(error).__name__}: {error}"
-        if self.strict:
-            raise PlanningError(f"predictor failed: {fault}")
-        return validate_forecasts(self.fallback_predictor.predict(scene, near), scene, horizon=config.horizon, dt=config.dt), fault
-
-    def _within_reach(self, scene: Scene, near: list[int], intended: np.ndarray | None) -> list[int]:
-        """``near`` less the agents that cannot be where the ego's shifted plan ``intended`` puts it, when it is there
-        (``PlannerConfig.reach_acceleration``; every one of them without it, or without a last plan)."""
-        config = self.config
-        if config.reach_acceleration is None or intended is None or not near:
-            return near
-        rows = np.array([scene.index_of(a) for a in near])
-        now = scene.history[rows, -1]
-        t = np.arange(1, len(intended) + 1) * config.dt
-        ego_length = scene.size[scene.index_of(scene.ego_id), 0]
-        reach = (np.hypot(now[:, 2], now[:, 3])[:, None] * t + 0.5 * config.reach_acceleration * t**2
-                 + 0.5 * (scene.size[rows, 0] + ego_length)[:, None] + config.collision.margin)  # fmt: skip
-        can = (np.linalg.norm(intended[None] - now[:, None, :2], axis=2) <= reach).any(axis=1)
-        return [a for a, reaches in zip(near, can) if reaches]
-
-    def _reused(self, time_now: float, near: list[int]) -> dict[int, AgentForecast] | None:
-        """The predictor's last forecasts shifted to now, while ``PlannerConfig.predict_every`` says they still serve, they
-        cover every agent in range and the last plan saw no junction conflict (there the go / yield timing reads the
-        crossing traffic's newest forecast); None: ask the predictor."""
-        if self.config.predict_every == 1 or self._predicted is None or (self.last_plan is not None and self.last_plan.junction):
-            return None
-        made, forecasts = self._predicted
-        elapsed = int(round((time_now - made) / self.config.dt))
-        if not 0 < elapsed < self.config.predict_every or any(a not in forecasts for a in near):
-            return None
-        return {a: forecasts[a].shifted(elapsed) for a in near}
+        forecasts, fault = predict_or_fall_back(self.predictor, self.fallback_predictor, scene, near, self.config, self.strict)
+        if not fault:
+            self._predicted = (scene.time, forecasts)
+        return forecasts, fault
 
     def _lane_graph(self, scene: Scene) -> LaneGraph:
         """The scene's lane graph, kept from the last step while the lanes stay the same."""
