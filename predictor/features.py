@@ -35,13 +35,12 @@ holds the agent, however it was cut (``Scene.lane_region``; the featurizer refus
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import NamedTuple
-
 import numpy as np
 
 from predictor.branches import NO_PATH, RoadGraph, candidate_paths
 from predictor.config import TNTConfig
 from predictor.geometry import rotations, to_frames
+from predictor.point_runs import PointRuns
 from predictor.samples import Samples, unique_inverse
 from tnt_plan.scene import Lane, Scene, arc_length
 
@@ -84,71 +83,7 @@ class Feature:
     WIDTH = 12  # lanes: width / 4 m
 
 
-# The range tests (lane segments within lane_range, candidates within reach) skip whole runs of consecutive points
-# by the circle round each run, then test each point of the runs left as before. SLACK [m] widens the circles by far
-# more than any rounding, so a run skipped holds no point the test would keep.
-SLACK = 1.0
-CANDIDATE_RUN = 16  # lane candidates per run: 1 m apart, circles of about 8 m
-
-
-class _Seen(NamedTuple):
-    """The points of some runs seen from some frames, (sample, run) pair after pair (``_Runs.seen``)."""
-
-    dx: np.ndarray  # (N,) offset from the sample's origin
-    dy: np.ndarray  # (N,)
-    rot: np.ndarray  # (4, N) the sample's rotation, rows r00, r01, r10, r11
-    sample: np.ndarray  # (N,) each point's sample
-    point: np.ndarray  # (N,) its index in the runs
-    first: np.ndarray  # (Q,) where each pair's points start
-    pair_sample: np.ndarray  # (Q,)
-    pair_run: np.ndarray  # (Q,)
-
-    def along(self) -> np.ndarray:
-        """(N,) the points' x in their samples' frames, as ``_local`` gives it."""
-        return self.rot[0] * self.dx + self.rot[1] * self.dy
-
-
-@dataclass
-class _Runs:
-    """World points in runs of consecutive ones (a lane segment's, a stretch of lane candidates), each run in a circle."""
-
-    x: np.ndarray  # (P,)
-    y: np.ndarray  # (P,)
-    starts: np.ndarray  # (R,) each run's first point
-    sizes: np.ndarray  # (R,) its points, at least one
-    centres: np.ndarray  # (R, 2)
-    radii: np.ndarray  # (R,)
-
-    @staticmethod
-    def of(points: np.ndarray, sizes: np.ndarray) -> _Runs:
-        """Runs of ``points`` (P, 2), ``sizes`` of them one after another."""
-        sizes = np.asarray(sizes, dtype=np.intp)
-        starts = np.cumsum(sizes) - sizes
-        x, y = np.ascontiguousarray(points[:, 0]), np.ascontiguousarray(points[:, 1])
-        if not len(sizes):
-            return _Runs(x, y, starts, sizes, np.zeros((0, 2)), np.zeros(0))
-        centres = np.stack([np.add.reduceat(x, starts), np.add.reduceat(y, starts)], axis=1) / sizes[:, None]
-        own = np.repeat(np.arange(len(sizes)), sizes)
-        radii = np.sqrt(np.maximum.reduceat((x - centres[own, 0]) ** 2 + (y - centres[own, 1]) ** 2, starts))
-        return _Runs(x, y, starts, sizes, centres, radii)
-
-    def seen(self, origins: np.ndarray, rot: np.ndarray, reach: np.ndarray, behind: float) -> _Seen:
-        """The points of every run that may hold one within ``reach`` (S,) of a frame (origins (S, 2), rot (S, 2, 2))
-        and at most ``behind`` behind it, from that frame."""
-        wide = self.radii + SLACK
-        dx = self.centres[None, :, 0] - origins[:, 0, None]
-        dy = self.centres[None, :, 1] - origins[:, 1, None]
-        near = dx * dx + dy * dy <= (reach[:, None] + wide) ** 2
-        near &= rot[:, 0, 0, None] * dx + rot[:, 0, 1, None] * dy >= -behind - wide
-        sample, run = np.nonzero(near)
-        sizes = self.sizes[run]
-        first = np.cumsum(sizes) - sizes
-        point = np.arange(sizes.sum()) + np.repeat(self.starts[run] - first, sizes)
-        # Per pair, then repeated over its points: gathering rows per point is several times slower.
-        turn = np.repeat(np.take(rot.reshape(-1, 4), sample, axis=0).T, sizes, axis=1)
-        dx = self.x[point] - np.repeat(origins[sample, 0], sizes)
-        dy = self.y[point] - np.repeat(origins[sample, 1], sizes)
-        return _Seen(dx, dy, turn, np.repeat(sample, sizes), point, first, sample, run)
+CANDIDATE_RUN = 16  # lane candidates per run (point_runs): 1 m apart, circles of about 8 m
 
 
 def anchored_samples(lane: Lane, spacing: float) -> tuple[np.ndarray, np.ndarray]:
@@ -189,8 +124,8 @@ class _Road:
     candidate_directions: np.ndarray  # (Nc, 2) the lane's unit direction at each
     candidate_lanes: np.ndarray  # (Nc,) the scene lane of each
     graph: RoadGraph | None  # the roads of the scene's lanes (None: their ids name no nodes)
-    segment_runs: _Runs  # each segment's valid points, one run per segment
-    candidate_runs: _Runs  # the candidates, CANDIDATE_RUN a run
+    segment_runs: PointRuns  # each segment's valid points, one run per segment
+    candidate_runs: PointRuns  # the candidates, CANDIDATE_RUN a run
     # "scene" encoder (None for "agent"): each segment's frame (its first point, along its chord) and its vectors there.
     frame_origins: np.ndarray | None = None  # (L, 2)
     frame_headings: np.ndarray | None = None  # (L,)
@@ -231,7 +166,7 @@ class SceneFeaturizer:
         runs = np.diff(np.append(np.arange(0, len(candidates), CANDIDATE_RUN), len(candidates)))
         road = _Road(
             points, mask, widths, candidates, directions, lanes, RoadGraph.from_lane_ids([lane.id for lane in scene.lanes]),
-            segment_runs=_Runs.of(points[mask], mask.sum(axis=1)), candidate_runs=_Runs.of(candidates, runs),
+            segment_runs=PointRuns.of(points[mask], mask.sum(axis=1)), candidate_runs=PointRuns.of(candidates, runs),
         )  # fmt: skip
         if self.config.encoder == "scene":
             index = np.arange(len(points))

@@ -3,7 +3,7 @@ import pytest
 import torch
 
 from predictor.config import TNTConfig
-import predictor.features as features
+import predictor.point_runs as point_runs
 from predictor.features import NUM_FEATURES, SceneFeaturizer
 from predictor.geometry import rotation, to_agent_frame, to_world_frame
 from predictor.models.tnt_net import TNTNet, path_residual
@@ -198,12 +198,12 @@ def test_featurizer_gives_the_same_samples_without_the_circle_tests(highway_scen
     config = TNTConfig(encoder=encoder)
     agents = [int(a) for a in highway_scene.agent_ids if a != highway_scene.ego_id]
     skipping = SceneFeaturizer(config)(highway_scene, agents)
-    monkeypatch.setattr(features, "SLACK", np.inf)
+    monkeypatch.setattr(point_runs, "SLACK", np.inf)
     every = SceneFeaturizer(config)(highway_scene, agents)
     assert len(agents) > 4 and len(skipping.candidates) > 100
     for name in vars(skipping):
         np.testing.assert_array_equal(getattr(skipping, name), getattr(every, name), err_msg=name)
-    monkeypatch.setattr(features, "SLACK", -3.0)  # circles too tight: runs with points in range are skipped, and it shows
+    monkeypatch.setattr(point_runs, "SLACK", -3.0)  # circles too tight: runs with points in range are skipped, and it shows
     assert len(SceneFeaturizer(config)(highway_scene, agents).candidates) < len(every.candidates)
 
 

@@ -6,7 +6,7 @@ import dataclasses
 import numpy as np
 import pytest
 
-import predictor.features as features
+import predictor.point_runs as point_runs
 from predictor.config import TNTConfig
 from predictor.features import SceneFeaturizer
 from predictor.tnt import REFERENCE_WEIGHTS, SHIPPED_WEIGHTS, TNT
@@ -101,7 +101,7 @@ def test_the_circle_tests_keep_every_point_on_curved_lanes(scenario, monkeypatch
     scene = recorder.scene()
     agents = [int(a) for a in scene.agent_ids]
     skipping = SceneFeaturizer(TNTConfig())(scene, agents)
-    monkeypatch.setattr(features, "SLACK", np.inf)
+    monkeypatch.setattr(point_runs, "SLACK", np.inf)
     every = SceneFeaturizer(TNTConfig())(scene, agents)
     assert len(scene.lanes) > 10 and (every.candidate_paths > 1).any(), "curved lanes on several roads"
     for name in vars(skipping):
