@@ -83,6 +83,17 @@ def min_gap(ego: np.ndarray, others: np.ndarray, valid: np.ndarray, lengths: tup
     return float(np.min(gaps[band])) if band.any() else float("inf")
 
 
+def gap_ahead(ego: np.ndarray, others: np.ndarray, valid: np.ndarray, lengths: tuple[float, np.ndarray]) -> np.ndarray:
+    """The bumper-to-bumper distance to the nearest vehicle ahead in the ego's lane band at every step (T,) [m]; inf
+    where none is (``min_gap``'s band, ahead only: a centre in front of the ego's)."""
+    if others.size == 0:
+        return np.full(len(ego), np.inf)
+    longitudinal, band = _in_lane_band(ego, others, valid)
+    ego_length, other_lengths = lengths
+    bumpers = 0.5 * (ego_length + np.broadcast_to(np.asarray(other_lengths, dtype=float), (len(others),)))[:, None]
+    return np.where(band & (longitudinal > 0), longitudinal - bumpers, np.inf).min(axis=0)
+
+
 def _axes(heading: np.ndarray) -> np.ndarray:
     """The unit vectors along a rectangle's length and width, (..., 2, 2)."""
     c, s = np.cos(heading), np.sin(heading)
