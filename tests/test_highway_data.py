@@ -193,3 +193,16 @@ def test_a_training_set_is_built_from_windows_cut_as_the_model_reads_them(merge_
     dataset = WindowDataset.for_predictor(folder, config)
     data = windows_training_set(dataset, config, stride=10, max_windows=4, progress=False)
     assert len(data) == 4 and set(data.labels) == {"merge"}
+
+
+def test_simulating_an_episode_gives_gymnasium_no_shared_infos_to_warn_of():
+    """gymnasium's env checker warns once per process when two steps' infos share an object (it broke the progress
+    bar of generate): the info holds the action passed in, so every step gets an action of its own."""
+    import warnings
+
+    from tnt_plan.highway.datagen import simulate_episode
+
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        simulate_episode("merge", 0, 0, duration=0.5)
+    assert not [w for w in caught if "share an object" in str(w.message)], [str(w.message) for w in caught]

@@ -106,9 +106,10 @@ def simulate_episode(scenario: str, seed: int, episode: int, duration: float | N
     recorder = SceneRecorder(HISTORY_STEPS)
     recorder.reset(env)
     steps = int(round(traffic["duration"] / DT))
-    action = np.zeros(2, dtype=np.float32)  # ignored by the IDM ego
     for _ in range(steps):
-        env.step(action)
+        # The IDM ego ignores the action, but the info returns it: one array for every step would share it
+        # between steps' infos, which gymnasium's env checker warns of.
+        env.step(np.zeros(2, dtype=np.float32))
         recorder.record(env)
         if env.unwrapped.vehicle.crashed:
             break

@@ -169,9 +169,8 @@ def simulate(env, vehicles: dict[int, object], steps: int) -> dict[int, np.ndarr
     """Step ``env`` ``steps`` times (the ego is IDM-driven: the action is ignored) and return each vehicle's (steps, 2)
     positions, NaN at the steps where it was no longer on the road."""
     paths = {a: np.full((steps, 2), np.nan) for a in vehicles}
-    action = np.zeros(2, dtype=np.float32)
     for t in range(steps):
-        env.step(action)
+        env.step(np.zeros(2, dtype=np.float32))  # an array per step: the info returns it (see datagen.simulate_episode)
         present = {id(v) for v in env.unwrapped.road.vehicles}
         for agent, vehicle in vehicles.items():
             if id(vehicle) in present:
