@@ -47,15 +47,23 @@ def _load_failure(source: Path | io.BytesIO) -> str:
     return "a torch archive that does not hold plain tensors and values (damaged, or saved by other code)"
 
 
+def weights_file(path: str | Path) -> Path:
+    """``path`` as a weights file to read; ValueError if it is a folder or missing."""
+    path = Path(path)
+    if path.is_dir():
+        raise ValueError(f"weights {path} is a folder, not a weights file")
+    if not path.is_file():
+        raise ValueError(f"weights file {path} does not exist")
+    return path
+
+
 def read_weights(path: str | Path | bytes) -> tuple[TNTConfig, dict, PositionErrors | None]:
     """Config, state dict and position errors (if the file has them) from a weights file (or its bytes, as a Ray task
     gets them from the object store); ValueError if it is missing, corrupt or not ours."""
     if isinstance(path, bytes):
         source, path = io.BytesIO(path), "(bytes)"
     else:
-        path = source = Path(path)
-        if not path.is_file():
-            raise ValueError(f"weights file {path} does not exist")
+        path = source = weights_file(path)
     try:
         payload = torch.load(source, map_location="cpu", weights_only=True)
     except Exception as error:  # torch's safe unpickler fails on random bytes with any error (IndexError, KeyError, ...)

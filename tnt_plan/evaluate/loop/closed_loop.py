@@ -54,12 +54,9 @@ class EpisodeTask:
 
 def tnt_weights_file(weights: str | Path | None) -> Path:
     """The TNT weights a run uses: ``weights``, or the shipped file."""
-    from predictor.tnt import SHIPPED_WEIGHTS
+    from predictor.tnt import SHIPPED_WEIGHTS, weights_file
 
-    path = Path(weights) if weights is not None else SHIPPED_WEIGHTS
-    if not path.is_file():
-        raise ValueError(f"weights file {path} does not exist")
-    return path
+    return weights_file(weights if weights is not None else SHIPPED_WEIGHTS)
 
 
 def make_predictor(name: str, weights: str | bytes | None = None, horizon: int = FUTURE_STEPS):
