@@ -262,12 +262,19 @@ def _drive_cell_of(args: argparse.Namespace):
     from tnt_plan.evaluate.loop.drive_cell import DriveCell
     from tnt_plan.evaluate.loop.faults import FaultSettings
 
+    # What the drive would not read is refused, not ignored (issue 44); --predictor none is what an IDM report records.
+    ignored = ([f"--predictor {args.predictor}"] if args.predictor not in (None, "none") else []) + (["--weights"] if args.weights else [])
+    if args.policy == "idm" and ignored:
+        raise ValueError(f"--policy idm drives without a predictor: leave out {' and '.join(ignored)}")
+    predictor = args.predictor or "tnt"
+    if args.weights is not None and predictor != "tnt":
+        raise ValueError(f"--weights is read by --predictor tnt only, not {predictor}")
     faults = FaultSettings(
         position_noise=args.position_noise, heading_noise=args.heading_noise, velocity_noise=args.velocity_noise, dropout=args.dropout,
         latency=args.latency, align_latency=not args.latency_ignored, predictor_failure=args.predictor_failure,
         qp_failure=args.qp_failure, seed=args.fault_seed,
     )  # fmt: skip
-    return DriveCell(args.scenario, args.policy, args.predictor, None if args.weights is None else str(args.weights), faults,
+    return DriveCell(args.scenario, args.policy, predictor, None if args.weights is None else str(args.weights), faults,
                      tracker=not args.no_tracker, planner=planner_config_of(args).to_dict())  # fmt: skip
 
 
@@ -496,7 +503,7 @@ def _add_drive(add_command) -> None:
     drive.add_argument("--scenario", required=True, choices=list(SCENARIOS), help="the scenario to drive")
     drive.add_argument("--episodes", type=int, default=10, help="episodes, seeds SEED .. SEED + EPISODES - 1")
     drive.add_argument("--seed", type=int, default=0, help="first seed; episode i uses seed + i for every policy. Planner choices were made on 0-299; BENCHMARKS.md's rows use 1000+")
-    drive.add_argument("--predictor", choices=["tnt", "cv", "oracle", "none"], default="tnt", help="the MPC's predictor (none: agents stand still)")
+    drive.add_argument("--predictor", choices=["tnt", "cv", "oracle", "none"], help="the MPC's predictor (default: tnt; none: agents stand still)")
     drive.add_argument("--policy", choices=["mpc", "idm"], default="mpc", help="idm: highway-env's own IDM/MOBIL ego")
     drive.add_argument("--weights", type=Path, help="TNT weights (default: the shipped ones)")
     _add_engine_arguments(drive)
