@@ -245,15 +245,22 @@ def _bench(args: argparse.Namespace) -> int:
 
 
 def _drive(args: argparse.Namespace) -> int:
-    from tnt_plan.evaluate.loop.drive_cell import drive_cell
+    from tnt_plan.evaluate.loop.drive_cell import drive_cell, episode_video
     from tnt_plan.evaluate.report.drive_reports import format_summary
+    from tnt_plan.evaluate.report.video import VIDEO_FORMATS
 
-    report = drive_cell(_drive_cell_of(args), args.episodes, args.seed, out=args.json, workers=args.workers, video=args.video,
+    if args.video and args.video.suffix.lower() in VIDEO_FORMATS:  # a video's name, surely meant as one file
+        raise ValueError(f"--video takes a folder (one video per episode goes into it), not a video's name: {args.video}")
+    cell = _drive_cell_of(args)
+    report = drive_cell(cell, args.episodes, args.seed, out=args.json, workers=args.workers, video=args.video,
                         video_format=args.video_format, progress=not args.quiet, engine=args.engine, address=args.address, command=_command(),
                         on_resume=lambda done, todo: print(f"resuming: {done} of {done + todo} episodes already driven, {todo} to go", flush=True))  # fmt: skip
     label = f"{report['policy']}" + (f"+{report['predictor']}" if report["policy"] == "mpc" else "")
     print(f"{args.scenario} {label}: {len(report['episodes'])} episodes (seeds {args.seed}..{args.seed + args.episodes - 1})")
     print(format_summary(report["aggregate"]))
+    if args.video:
+        filmed = sum(episode_video(args.video, cell, e["seed"], args.video_format).exists() for e in report["episodes"])
+        print(f"videos: {filmed} in {args.video}" + ("" if filmed == args.episodes else " (episodes an earlier run drove are not redriven)"))
     return 0
 
 

@@ -139,6 +139,11 @@ def _append_line(path: Path, line: str) -> None:
         sink.write(line + "\n")
 
 
+def episode_video(folder: str | Path, cell: DriveCell, seed: int, video_format: str = "gif") -> Path:
+    """Where ``drive_cell`` writes the video of seed ``seed`` of ``cell``."""
+    return Path(folder) / f"{cell.scenario}_{cell.policy}_{cell.predictor}_{seed}.{video_format}"
+
+
 def drive_cell(
     cell: DriveCell, episodes: int, seed: int, *, out: Path | None = None, workers: int = 1, video: Path | None = None, video_format: str = "gif",
     progress: bool = True, engine: str = "local", address: str | None = None, command: str = "", on_resume=None,
@@ -151,10 +156,12 @@ def drive_cell(
     """
     if episodes < 1:
         raise ValueError(f"episodes must be >= 1, got {episodes}")
+    if video and Path(video).exists() and not Path(video).is_dir():
+        raise ValueError(f"the video folder {video} is a file; name a folder, one video per episode goes into it")
     digest = cell.weights_sha256  # reads and checks the weights before the first episode
     tasks = [
         EpisodeTask(cell.scenario, seed + i, cell.policy, cell.predictor, faults=cell.faults, tracker=cell.tracker, planner=cell.planner,
-                    video=str(Path(video) / f"{cell.scenario}_{cell.policy}_{cell.predictor}_{seed + i}.{video_format}") if video else None)  # fmt: skip
+                    video=str(episode_video(video, cell, seed + i, video_format)) if video else None)  # fmt: skip
         for i in range(episodes)
     ]
     # Finished episodes are appended to OUT.partial, so an interrupted sweep resumes where it stopped,

@@ -1,0 +1,90 @@
+"""What a new user meets after the quickstart (issue 44): video paths, unclear errors, options that would be ignored."""
+
+from pathlib import Path
+
+import pytest
+
+from tnt_plan.cli import main
+
+MERGE = ["drive", "--scenario", "merge", "--episodes", "1", "--quiet"]
+
+
+@pytest.fixture
+def no_episodes(monkeypatch):
+    """A drive that reaches its first episode fails the test: what is refused is refused before."""
+
+    def refuse(*args, **kwargs):
+        raise AssertionError("an episode was driven")
+
+    monkeypatch.setattr("tnt_plan.evaluate.loop.drive_cell.iter_episodes", refuse)
+
+
+def one_line_error(capsys) -> str:
+    error = capsys.readouterr().err
+    assert error.count("\n") == 1, error
+    return error
+
+
+def test_a_video_path_that_cannot_be_a_folder_is_refused_before_any_episode(tmp_path, capsys, no_episodes):
+    afile = tmp_path / "afile"
+    afile.write_text("")
+    assert main([*MERGE, "--predictor", "none", "--video", str(afile)]) == 2
+    assert f"{afile} is a file" in one_line_error(capsys)
+    for name in ("out.gif", "out.MP4"):
+        assert main([*MERGE, "--predictor", "none", "--video", str(tmp_path / name)]) == 2
+        assert "--video takes a folder" in one_line_error(capsys)
+        assert not (tmp_path / name).exists()
+
+
+def test_drive_says_where_its_videos_went(tmp_path, capsys):
+    videos = tmp_path / "videos"
+    assert main([*MERGE, "--predictor", "none", "--video", str(videos)]) == 0
+    written = sorted(videos.iterdir())
+    assert len(written) == 1 and written[0].suffix == ".gif"
+    assert capsys.readouterr().out.splitlines()[-1] == f"videos: 1 in {videos}"
+
+
+def test_a_weights_folder_is_called_a_folder(tmp_path, capsys, no_episodes):
+    from predictor.tnt import TNT
+
+    with pytest.raises(ValueError, match="is a folder, not a weights file"):
+        TNT.load(tmp_path)
+    assert main([*MERGE, "--weights", str(tmp_path)]) == 2
+    assert f"weights {tmp_path} is a folder, not a weights file" in one_line_error(capsys)
+    assert main(["eval-pred", "--data", str(tmp_path), "--weights", str(tmp_path)]) == 2
+    assert "is a folder, not a weights file" in one_line_error(capsys)
+
+
+@pytest.mark.parametrize(
+    "options, says",
+    [
+        (["--predictor", "cv", "--weights", "w.pt"], "--weights is read by --predictor tnt only, not cv"),
+        (["--predictor", "oracle", "--weights", "w.pt"], "--weights is read by --predictor tnt only, not oracle"),
+        (["--policy", "idm", "--weights", "w.pt"], "--policy idm drives without a predictor: leave out --weights"),
+        (["--policy", "idm", "--predictor", "oracle"], "--policy idm drives without a predictor: leave out --predictor oracle"),
+        (["--policy", "idm", "--predictor", "tnt"], "--policy idm drives without a predictor: leave out --predictor tnt"),
+    ],
+)
+def test_options_a_drive_would_ignore_are_refused(options, says, capsys, no_episodes):
+    assert main([*MERGE, *options]) == 2
+    assert says in one_line_error(capsys)
+
+
+def test_the_default_command_lines_still_drive(tmp_path, monkeypatch):
+    """The scoreboard's cells (scripts/scoreboard.sh) and docs/collisions.md's IDM line: their cells as before."""
+    from tnt_plan.evaluate.loop import drive_cell
+
+    cells = []
+    monkeypatch.setattr(drive_cell, "drive_cell", lambda cell, *args, **kwargs: cells.append(cell) or _stop())
+    for options in ([], ["--predictor", "cv"], ["--policy", "idm"], ["--policy", "idm", "--predictor", "none"]):
+        with pytest.raises(_Stop):
+            main([*MERGE, *options])
+    assert [(c.policy, c.predictor) for c in cells] == [("mpc", "tnt"), ("mpc", "cv"), ("idm", "none"), ("idm", "none")]
+
+
+class _Stop(Exception):
+    pass
+
+
+def _stop():
+    raise _Stop
