@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import sys
 from pathlib import Path
 
 os.environ.setdefault("SDL_VIDEODRIVER", "offscreen")  # no screen needed; "dummy" renders blank frames
@@ -64,4 +65,8 @@ def main() -> None:
 
 
 if __name__ == "__main__":
-    main()
+    try:
+        main()
+    except KeyboardInterrupt:  # one line, as tnt-plan says it (the video is written when the episode ends)
+        print("\nclosed_loop.py: interrupted; no video written", file=sys.stderr)
+        sys.exit(130)  # 128 + SIGINT, as a shell reports it

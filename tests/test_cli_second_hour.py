@@ -88,3 +88,23 @@ class _Stop(Exception):
 
 def _stop():
     raise _Stop
+
+
+def test_ctrl_c_in_the_main_example_is_one_line_and_exit_130(tmp_path):
+    import os
+    import signal
+    import subprocess
+    import sys
+
+    root = Path(__file__).parents[1]
+    env = dict(os.environ, SDL_VIDEODRIVER="offscreen")
+    # Ctrl-C's default action in the child, as a shell's foreground job has it (see test_cli_first_hour)
+    proc = subprocess.Popen([sys.executable, "examples/closed_loop.py", "--out", str(tmp_path / "x.gif")], cwd=root, env=env,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True,
+                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))  # fmt: skip
+    assert proc.stdout.readline().startswith("driving highway seed 0"), proc.communicate()
+    proc.send_signal(signal.SIGINT)  # while it drives (a whole episode takes far longer than a signal)
+    _, error = proc.communicate(timeout=60)
+    assert proc.returncode == 130 and "Traceback" not in error, error
+    assert error.strip().splitlines()[-1] == "closed_loop.py: interrupted; no video written"
+    assert not (tmp_path / "x.gif").exists()
