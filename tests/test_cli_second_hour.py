@@ -108,3 +108,34 @@ def test_ctrl_c_in_the_main_example_is_one_line_and_exit_130(tmp_path):
     assert proc.returncode == 130 and "Traceback" not in error, error
     assert error.strip().splitlines()[-1] == "closed_loop.py: interrupted; no video written"
     assert not (tmp_path / "x.gif").exists()
+
+
+def test_version_typed_packages_and_license(capsys):
+    import importlib.metadata
+    import tomllib
+
+    root = Path(__file__).parents[1]
+    with pytest.raises(SystemExit) as exit_:
+        main(["--version"])
+    assert exit_.value.code == 0
+    assert capsys.readouterr().out == f"tnt-plan {importlib.metadata.version('tnt-plan')}\n"
+    project = tomllib.loads((root / "pyproject.toml").read_text())
+    package_data = project["tool"]["setuptools"]["package-data"]
+    for package in project["tool"]["setuptools"]["packages"]["find"]["include"]:
+        package = package.rstrip("*")
+        assert (root / package / "py.typed").is_file(), package
+        assert "py.typed" in package_data.get(package, []) + package_data.get("*", []), package
+    assert project["project"]["license"] == "MIT"
+    assert (root / "LICENSE").read_text().startswith("MIT License\n\nCopyright (c) 2026 the tnt-plan authors\n")
+
+
+def test_version_of_a_checkout_that_is_not_installed_says_so(monkeypatch, capsys):
+    import importlib.metadata
+
+    def missing(name):
+        raise importlib.metadata.PackageNotFoundError(name)
+
+    monkeypatch.setattr(importlib.metadata, "version", missing)
+    with pytest.raises(SystemExit):
+        main(["--version"])
+    assert capsys.readouterr().out == "tnt-plan: version unknown (not installed: pip install -e .)\n"

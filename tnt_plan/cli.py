@@ -630,8 +630,18 @@ def _add_inspect(add_command) -> None:
     inspect.set_defaults(run=_inspect)
 
 
+def _version() -> str:
+    from importlib import metadata
+
+    try:
+        return f"%(prog)s {metadata.version('tnt-plan')}"
+    except metadata.PackageNotFoundError:  # a checkout run through PYTHONPATH
+        return "%(prog)s: version unknown (not installed: pip install -e .)"
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="tnt-plan", description="Prediction-aware motion planning with TNT and MPC.")
+    parser.add_argument("--version", action="version", version=_version())
     commands = parser.add_subparsers(dest="command", required=True)
     add_command = functools.partial(commands.add_parser, formatter_class=HelpFormatter)
 
