@@ -56,6 +56,19 @@ def test_round_trip(merge_data):
         dataset[len(dataset)]
 
 
+def test_a_folder_is_described_by_its_counts_and_sample_windows(merge_data):
+    from tnt_plan.highway.dataset import describe_folder
+
+    out, manifest = merge_data
+    episodes = [load_episode(episode_path(out, e)) for e in range(2)]
+    lines = describe_folder(out, show=3).splitlines()
+    assert lines[0] == (f"{out}: 2 episodes ({{'merge': 2}}), {sum(len(e['agent_ids']) for e in episodes)} vehicles, "
+                        f"{sum(e['states'].shape[1] for e in episodes)} recorded steps, {manifest['windows']} windows")  # fmt: skip
+    assert len(lines) == 4 and all(line.startswith("  window ") and " [merge] agent " in line for line in lines[1:])
+    assert describe_folder(out, show=3) == "\n".join(lines), "the same sample windows each time"
+    assert describe_folder(out, show=0) == lines[0]
+
+
 def test_same_seed_same_data_and_resume(merge_data, tmp_path):
     out, manifest = merge_data
     again = tmp_path / "again"

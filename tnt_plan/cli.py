@@ -7,7 +7,6 @@ import functools
 import json
 import os
 import sys
-from collections import Counter
 from pathlib import Path
 
 import numpy as np
@@ -49,30 +48,9 @@ def _generate(args: argparse.Namespace) -> int:
 
 
 def _inspect(args: argparse.Namespace) -> int:
-    from tnt_plan.highway.dataset import WindowDataset, load_episode
+    from tnt_plan.highway.dataset import describe_folder
 
-    dataset = WindowDataset(args.data)
-    agents, steps, lanes, scenarios = 0, 0, 0, Counter()
-    for path in dataset.files:
-        episode = load_episode(path)
-        agents += len(episode["agent_ids"])
-        steps += episode["states"].shape[1]
-        lanes += len(episode["lane_ids"])
-        scenarios[str(episode["scenario"])] += 1
-    print(f"{args.data}: {len(dataset.files)} episodes ({dict(scenarios)}), {agents} vehicles, {steps} recorded steps, {len(dataset)} windows")
-    rng = np.random.default_rng(0)
-    shown = rng.choice(len(dataset), size=min(args.show, len(dataset)), replace=False) if len(dataset) else []
-    for index in shown:
-        window = dataset[int(index)]
-        scene = window.scene
-        state = scene.current(window.agent_id)
-        travelled = np.linalg.norm(window.future[-1] - state[:2])
-        print(
-            f"  window {int(index)} [{window.scenario}] agent {window.agent_id} at t={scene.time:.1f}s: "
-            f"{scene.num_agents} agents, {int(scene.valid[scene.index_of(window.agent_id)].sum())}/{scene.history.shape[1]} history steps, "
-            f"{len(scene.lanes)} lanes ({sum(len(l.centerline) for l in scene.lanes)} points), "
-            f"speed {np.hypot(*state[2:4]):.1f} m/s, moves {travelled:.1f} m in {len(window.future) * scene.dt:.1f} s"
-        )
+    print(describe_folder(args.data, args.show))
     return 0
 
 

@@ -186,6 +186,35 @@ class WindowDataset:
             yield self[index]
 
 
+def describe_folder(folder: str | Path, show: int = 5) -> str:
+    """What a data folder holds (``tnt-plan inspect``): its episodes, vehicles, steps and windows, then ``show``
+    windows drawn with seed 0, each as the scene a predictor reads and how far its agent moves."""
+    from collections import Counter
+
+    dataset = WindowDataset(folder)
+    agents, steps, scenarios = 0, 0, Counter()
+    for path in dataset.files:
+        episode = load_episode(path)
+        agents += len(episode["agent_ids"])
+        steps += episode["states"].shape[1]
+        scenarios[str(episode["scenario"])] += 1
+    lines = [f"{folder}: {len(dataset.files)} episodes ({dict(scenarios)}), {agents} vehicles, {steps} recorded steps, {len(dataset)} windows"]
+    rng = np.random.default_rng(0)
+    shown = rng.choice(len(dataset), size=min(show, len(dataset)), replace=False) if len(dataset) else []
+    for index in shown:
+        window = dataset[int(index)]
+        scene = window.scene
+        state = scene.current(window.agent_id)
+        travelled = np.linalg.norm(window.future[-1] - state[:2])
+        lines.append(
+            f"  window {int(index)} [{window.scenario}] agent {window.agent_id} at t={scene.time:.1f}s: "
+            f"{scene.num_agents} agents, {int(scene.valid[scene.index_of(window.agent_id)].sum())}/{scene.history.shape[1]} history steps, "
+            f"{len(scene.lanes)} lanes ({sum(len(l.centerline) for l in scene.lanes)} points), "
+            f"speed {np.hypot(*state[2:4]):.1f} m/s, moves {travelled:.1f} m in {len(window.future) * scene.dt:.1f} s"
+        )
+    return "\n".join(lines)
+
+
 def window_from_episode(data: dict, lanes: list[Lane], agent_row: int, step: int, agent_range: float, lane_range: float) -> Window:
     """Cut the window of ``agent_row`` at ``step`` out of a loaded episode."""
     states, valid = data["states"], data["valid"]
