@@ -139,3 +139,36 @@ def test_version_of_a_checkout_that_is_not_installed_says_so(monkeypatch, capsys
     with pytest.raises(SystemExit):
         main(["--version"])
     assert capsys.readouterr().out == "tnt-plan: version unknown (not installed: pip install -e .)\n"
+
+
+def test_every_model_option_of_train_reaches_its_tnt_config_field(monkeypatch, tmp_path):
+    from predictor.config import TNTConfig
+
+    seen = {}
+    monkeypatch.setattr("predictor.train.train_under_launcher", lambda make_sets, out, config, **kwargs: seen.update(config=config))
+    options = {"--epochs": ("epochs", "7"), "--encoder": ("encoder", "scene"), "--batch-size": ("batch_size", "16"),
+               "--lr": ("learning_rate", "0.01"), "--lr-schedule": ("lr_schedule", "plateau"), "--early-stop": ("early_stop", "5"),
+               "--score-temperature": ("score_temperature", "0.5"), "--history-noise": ("history_noise", "0.25")}  # fmt: skip
+    flags = {"--candidate-heading": "candidate_heading", "--candidate-path": "candidate_path",
+             "--score-target-probability": "score_target_probability", "--conditioned": "conditioned"}  # fmt: skip
+    argv = ["train", "--data", str(tmp_path), "--val", str(tmp_path), "--out", str(tmp_path / "w.pt"), "--quiet"]
+    assert main([*argv, *[item for option, (_, value) in options.items() for item in (option, value)], *flags]) == 0
+    config = seen.pop("config")
+    for field, value in options.values():
+        assert getattr(config, field) == type(getattr(TNTConfig(), field))(value), field
+    assert all(getattr(config, field) is True for field in flags.values())
+    assert main(argv) == 0 and seen["config"] == TNTConfig(), "options left out leave TNTConfig's defaults"
+
+
+def test_only_the_tnt_config_group_of_train_is_named_after_tnt_config_fields():
+    import argparse
+    import dataclasses
+
+    from predictor.config import TNTConfig
+    from tnt_plan.cli import build_parser
+
+    commands = next(a for a in build_parser()._actions if isinstance(a, argparse._SubParsersAction))
+    train = commands.choices["train"]
+    group = next(g for g in train._action_groups if g.title == "TNTConfig")
+    fields = {f.name for f in dataclasses.fields(TNTConfig)}
+    assert {a.dest for a in group._group_actions} == {a.dest for a in train._actions} & fields

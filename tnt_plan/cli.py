@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import functools
 import json
 import os
@@ -62,14 +63,8 @@ def _train(args: argparse.Namespace) -> int:
     from predictor.train import train_under_launcher
     from tnt_plan.highway.dataset import WindowDataset
 
-    overrides = {k: v for k, v in (("batch_size", args.batch_size), ("learning_rate", args.lr), ("epochs", args.epochs), ("encoder", args.encoder),
-                                   ("history_noise", args.history_noise), ("lr_schedule", args.lr_schedule),
-                                   ("score_temperature", args.score_temperature), ("candidate_heading", args.candidate_heading),
-                                   ("candidate_path", args.candidate_path),
-                                   ("score_target_probability", args.score_target_probability),
-                                   ("early_stop", args.early_stop), ("conditioned", args.conditioned))
-                 if v is not None}  # fmt: skip
-    config = TNTConfig(**overrides)
+    # The options of train's TNTConfig group are named after its fields: the ones given override its defaults.
+    config = TNTConfig(**{f.name: getattr(args, f.name) for f in dataclasses.fields(TNTConfig) if getattr(args, f.name, None) is not None})
 
     def make_sets(progress: bool):
         def windows(folders):
@@ -402,29 +397,30 @@ def _add_train(add_command) -> None:
     train.add_argument("--data", type=Path, nargs="+", required=True, help="training data folders")
     train.add_argument("--val", type=Path, nargs="+", required=True, help="validation data folders (other seeds)")
     train.add_argument("--out", type=Path, required=True, help="weights file; the best epoch is kept here, state in OUT.state")
-    train.add_argument("--epochs", type=int, help="at most this many epochs (early stopping usually ends training first)")
-    train.add_argument("--encoder", choices=["scene", "agent"], help="scene-centric (default) or the paper's agent-centric VectorNet")
     train.add_argument("--max-minutes", type=float, help="stop after the epoch that passes this much training time")
     train.add_argument("--threads", type=int, help="torch threads (default: torch's own)")
-    train.add_argument("--batch-size", type=int, help="windows per batch (default: TNTConfig's)")
-    train.add_argument("--lr", type=float, help="Adam learning rate (default: TNTConfig's)")
-    train.add_argument("--lr-schedule", choices=["cosine", "plateau"], help="cosine (default): to 1 %% of --lr over --epochs; plateau: x0.3 when validation stalls")
-    train.add_argument("--early-stop", type=int,
+    model = train.add_argument_group("TNTConfig", "each sets the TNTConfig field of its name (--lr: learning_rate); default: TNTConfig's")
+    model.add_argument("--epochs", type=int, help="at most this many epochs (early stopping usually ends training first)")
+    model.add_argument("--encoder", choices=["scene", "agent"], help="scene-centric (default) or the paper's agent-centric VectorNet")
+    model.add_argument("--batch-size", type=int, help="windows per batch")
+    model.add_argument("--lr", type=float, dest="learning_rate", metavar="LR", help="Adam learning rate")
+    model.add_argument("--lr-schedule", choices=["cosine", "plateau"], help="cosine (default): to 1 %% of --lr over --epochs; plateau: x0.3 when validation stalls")
+    model.add_argument("--early-stop", type=int,
                        help="epochs without a better validation minFDE_6 before stopping (default 3; more resumes a stopped run)")
-    train.add_argument("--score-temperature", type=float, help="alpha [m^2] of the stage-3 score targets softmax(-D / alpha) (paper and default: 0.01)")
-    train.add_argument("--candidate-heading", action=argparse.BooleanOptionalAction,
+    model.add_argument("--score-temperature", type=float, help="alpha [m^2] of the stage-3 score targets softmax(-D / alpha) (paper and default: 0.01)")
+    model.add_argument("--candidate-heading", action=argparse.BooleanOptionalAction,
                        help="stage 1 also reads each lane candidate's direction (off by default: the paper's position alone)")
-    train.add_argument("--candidate-path", action=argparse.BooleanOptionalAction,
+    model.add_argument("--candidate-path", action=argparse.BooleanOptionalAction,
                        help="with --candidate-heading: stage 1 also reads each candidate's arc length beyond speed x horizon")
-    train.add_argument("--score-target-probability", action=argparse.BooleanOptionalAction,
+    model.add_argument("--score-target-probability", action=argparse.BooleanOptionalAction,
                        help="stage 3 also reads stage 1's log probability of each trajectory's target")
-    train.add_argument("--conditioned", action=argparse.BooleanOptionalAction,
+    model.add_argument("--conditioned", action=argparse.BooleanOptionalAction,
                        help="the context also holds a nearby agent's true future as its plan, dropped for half the samples "
                             "(TNTConfig.conditioned: TNT then reads Scene.ego_plan)")
+    model.add_argument("--history-noise", type=float, help="sigma [m] of position noise on the training windows' histories (augmentation; off by default)")
     train.add_argument("--stride", type=int, default=5, help="use windows whose step is a multiple of this")
     train.add_argument("--max-windows", type=int, help="at most this many windows per folder (a seeded subset)")
     train.add_argument("--seed", type=int, default=0, help="initialisation and shuffling seed (not a traffic seed)")
-    train.add_argument("--history-noise", type=float, help="sigma [m] of position noise on the training windows' histories (augmentation; off by default)")
     train.add_argument("--device", choices=["cpu", "cuda"], default="cpu", help="cuda: one GPU per process (never needed)")
     train.add_argument("--nproc", type=int, help="train in N DistributedDataParallel processes on this machine (runs torchrun)")
     train.add_argument("--quiet", action="store_true", help="no progress bars")
