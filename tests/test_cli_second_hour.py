@@ -172,3 +172,15 @@ def test_only_the_tnt_config_group_of_train_is_named_after_tnt_config_fields():
     group = next(g for g in train._action_groups if g.title == "TNTConfig")
     fields = {f.name for f in dataclasses.fields(TNTConfig)}
     assert {a.dest for a in group._group_actions} == {a.dest for a in train._actions} & fields
+
+
+def test_a_benchmark_subcommand_prints_its_table_and_writes_its_result(tmp_path, capsys):
+    import json
+
+    out = tmp_path / "plan.json"
+    assert main(["bench", "plan", "--repeats", "2", "--steps", "0", "--scene-agents", "2", "--modes", "1", "--json", str(out)]) == 0
+    assert "plan median" in capsys.readouterr().out
+    result = json.loads(out.read_text())
+    assert result["command"].startswith("tnt-plan ") and result["scene"]["agents"] == 2
+    assert main(["bench", "qp", "--steps", "0"]) == 2
+    assert "--steps must be >= 1, got 0" in one_line_error(capsys)
