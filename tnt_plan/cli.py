@@ -192,7 +192,8 @@ def _drive_cell_of(args: argparse.Namespace):
     from tnt_plan.evaluate.loop.faults import FaultSettings
 
     # What the drive would not read is refused, not ignored (issue 44); --predictor none is what an IDM report records.
-    ignored = ([f"--predictor {args.predictor}"] if args.predictor not in (None, "none") else []) + (["--weights"] if args.weights else [])
+    ignored = [f"--predictor {args.predictor}"] if args.predictor not in (None, "none") else []
+    ignored += ["--weights"] if args.weights is not None else []
     if args.policy == "idm" and ignored:
         raise ValueError(f"--policy idm drives without a predictor: leave out {' and '.join(ignored)}")
     predictor = args.predictor or "tnt"
