@@ -56,6 +56,19 @@ def test_round_trip(merge_data):
         dataset[len(dataset)]
 
 
+def test_a_folder_is_described_by_its_counts_and_sample_windows(merge_data):
+    from tnt_plan.highway.dataset import describe_folder
+
+    out, manifest = merge_data
+    episodes = [load_episode(episode_path(out, e)) for e in range(2)]
+    lines = describe_folder(out, show=3).splitlines()
+    assert lines[0] == (f"{out}: 2 episodes ({{'merge': 2}}), {sum(len(e['agent_ids']) for e in episodes)} vehicles, "
+                        f"{sum(e['states'].shape[1] for e in episodes)} recorded steps, {manifest['windows']} windows")  # fmt: skip
+    assert len(lines) == 4 and all(line.startswith("  window ") and " [merge] agent " in line for line in lines[1:])
+    assert describe_folder(out, show=3) == "\n".join(lines), "the same sample windows each time"
+    assert describe_folder(out, show=0) == lines[0]
+
+
 def test_same_seed_same_data_and_resume(merge_data, tmp_path):
     out, manifest = merge_data
     again = tmp_path / "again"
@@ -193,3 +206,16 @@ def test_a_training_set_is_built_from_windows_cut_as_the_model_reads_them(merge_
     dataset = WindowDataset.for_predictor(folder, config)
     data = windows_training_set(dataset, config, stride=10, max_windows=4, progress=False)
     assert len(data) == 4 and set(data.labels) == {"merge"}
+
+
+def test_simulating_an_episode_gives_gymnasium_no_shared_infos_to_warn_of():
+    """gymnasium's env checker warns once per process when two steps' infos share an object (it broke the progress
+    bar of generate): the info holds the action passed in, so every step gets an action of its own."""
+    import warnings
+
+    from tnt_plan.highway.datagen import simulate_episode
+
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        simulate_episode("merge", 0, 0, duration=0.5)
+    assert not [w for w in caught if "share an object" in str(w.message)], [str(w.message) for w in caught]

@@ -3,11 +3,11 @@
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import functools
 import json
 import os
 import sys
-from collections import Counter
 from pathlib import Path
 
 import numpy as np
@@ -49,30 +49,9 @@ def _generate(args: argparse.Namespace) -> int:
 
 
 def _inspect(args: argparse.Namespace) -> int:
-    from tnt_plan.highway.dataset import WindowDataset, load_episode
+    from tnt_plan.highway.dataset import describe_folder
 
-    dataset = WindowDataset(args.data)
-    agents, steps, lanes, scenarios = 0, 0, 0, Counter()
-    for path in dataset.files:
-        episode = load_episode(path)
-        agents += len(episode["agent_ids"])
-        steps += episode["states"].shape[1]
-        lanes += len(episode["lane_ids"])
-        scenarios[str(episode["scenario"])] += 1
-    print(f"{args.data}: {len(dataset.files)} episodes ({dict(scenarios)}), {agents} vehicles, {steps} recorded steps, {len(dataset)} windows")
-    rng = np.random.default_rng(0)
-    shown = rng.choice(len(dataset), size=min(args.show, len(dataset)), replace=False) if len(dataset) else []
-    for index in shown:
-        window = dataset[int(index)]
-        scene = window.scene
-        state = scene.current(window.agent_id)
-        travelled = np.linalg.norm(window.future[-1] - state[:2])
-        print(
-            f"  window {int(index)} [{window.scenario}] agent {window.agent_id} at t={scene.time:.1f}s: "
-            f"{scene.num_agents} agents, {int(scene.valid[scene.index_of(window.agent_id)].sum())}/{scene.history.shape[1]} history steps, "
-            f"{len(scene.lanes)} lanes ({sum(len(l.centerline) for l in scene.lanes)} points), "
-            f"speed {np.hypot(*state[2:4]):.1f} m/s, moves {travelled:.1f} m in {len(window.future) * scene.dt:.1f} s"
-        )
+    print(describe_folder(args.data, args.show))
     return 0
 
 
@@ -84,14 +63,8 @@ def _train(args: argparse.Namespace) -> int:
     from predictor.train import train_under_launcher
     from tnt_plan.highway.dataset import WindowDataset
 
-    overrides = {k: v for k, v in (("batch_size", args.batch_size), ("learning_rate", args.lr), ("epochs", args.epochs), ("encoder", args.encoder),
-                                   ("history_noise", args.history_noise), ("lr_schedule", args.lr_schedule),
-                                   ("score_temperature", args.score_temperature), ("candidate_heading", args.candidate_heading),
-                                   ("candidate_path", args.candidate_path),
-                                   ("score_target_probability", args.score_target_probability),
-                                   ("early_stop", args.early_stop), ("conditioned", args.conditioned))
-                 if v is not None}  # fmt: skip
-    config = TNTConfig(**overrides)
+    # The options of train's TNTConfig group are named after its fields: the ones given override its defaults.
+    config = TNTConfig(**{f.name: getattr(args, f.name) for f in dataclasses.fields(TNTConfig) if getattr(args, f.name, None) is not None})
 
     def make_sets(progress: bool):
         def windows(folders):
@@ -186,74 +159,30 @@ def _calibrate(args: argparse.Namespace) -> int:
     return 0
 
 
-def _bench_av2(args: argparse.Namespace) -> dict:
-    from predictor.tnt import TNT
-    from tnt_plan.evaluate.bench.argoverse2 import av2_domain_gap, format_av2
-
-    result = av2_domain_gap(args.data, TNT() if args.weights is None else TNT.load(args.weights), progress=not args.quiet)
-    print(format_av2(result))
-    return result
-
-
-def _bench_eth_ucy(args: argparse.Namespace) -> dict:
-    from tnt_plan.evaluate.bench.eth_ucy import bench_eth_ucy, format_eth_ucy
-
-    if args.threads is not None:
-        import torch
-
-        torch.set_num_threads(args.threads)
-    result = bench_eth_ucy(args.data, work=args.work, eval_only=args.eval_only, epochs=args.epochs, progress=not args.quiet,
-                           install_weights=args.install_weights, max_minutes=args.max_minutes)  # fmt: skip
-    print(format_eth_ucy(result))
-    return result
-
-
-def _bench_latency(args: argparse.Namespace) -> dict:
-    from predictor.tnt import TNT
-    from tnt_plan.evaluate.bench.latency import format_latency, predict_latency
-
-    model = TNT() if args.weights is None else TNT.load(args.weights)
-    reference = None if args.reference is None else TNT.load(args.reference)
-    result = predict_latency(model, args.agents, args.repeats, busy=args.busy, reference=reference, progress=not args.quiet)
-    print(format_latency(result))
-    return result
-
-
-def _bench_plan(args: argparse.Namespace) -> dict:
-    from tnt_plan.evaluate.bench.plan import format_plan_latency, plan_latency
-
-    result = plan_latency(args.scene_agents, args.modes, steps=args.repeats, closed_loop_steps=args.steps, branches=tuple(args.branches))
-    print(format_plan_latency(result))
-    return result
-
-
-def _bench_qp(args: argparse.Namespace) -> dict:
-    from tnt_plan.evaluate.bench.qp import format_qp_table, qp_benchmark
-
-    if args.steps < 1:
-        raise ValueError(f"--steps must be >= 1, got {args.steps}")
-    result = qp_benchmark(steps=args.steps, progress=not args.quiet, command=_command())
-    print(format_qp_table(result))
-    return result
-
-
 def _bench(args: argparse.Namespace) -> int:
-    result = args.benchmark(args)
+    result = args.benchmark(args, _command())
     if args.json:
         write_json(args.json, {"command": _command(), **result})
     return 0
 
 
 def _drive(args: argparse.Namespace) -> int:
-    from tnt_plan.evaluate.loop.drive_cell import drive_cell
+    from tnt_plan.evaluate.loop.drive_cell import drive_cell, episode_video
     from tnt_plan.evaluate.report.drive_reports import format_summary
+    from tnt_plan.evaluate.report.video import VIDEO_FORMATS
 
-    report = drive_cell(_drive_cell_of(args), args.episodes, args.seed, out=args.json, workers=args.workers, video=args.video,
+    if args.video and args.video.suffix.lower() in VIDEO_FORMATS:  # a video's name, surely meant as one file
+        raise ValueError(f"--video takes a folder (one video per episode goes into it), not a video's name: {args.video}")
+    cell = _drive_cell_of(args)
+    report = drive_cell(cell, args.episodes, args.seed, out=args.json, workers=args.workers, video=args.video,
                         video_format=args.video_format, progress=not args.quiet, engine=args.engine, address=args.address, command=_command(),
                         on_resume=lambda done, todo: print(f"resuming: {done} of {done + todo} episodes already driven, {todo} to go", flush=True))  # fmt: skip
     label = f"{report['policy']}" + (f"+{report['predictor']}" if report["policy"] == "mpc" else "")
     print(f"{args.scenario} {label}: {len(report['episodes'])} episodes (seeds {args.seed}..{args.seed + args.episodes - 1})")
     print(format_summary(report["aggregate"]))
+    if args.video:
+        filmed = sum(episode_video(args.video, cell, e["seed"], args.video_format).exists() for e in report["episodes"])
+        print(f"videos: {filmed} in {args.video}" + ("" if filmed == args.episodes else " (episodes an earlier run drove are not redriven)"))
     return 0
 
 
@@ -262,12 +191,20 @@ def _drive_cell_of(args: argparse.Namespace):
     from tnt_plan.evaluate.loop.drive_cell import DriveCell
     from tnt_plan.evaluate.loop.faults import FaultSettings
 
+    # What the drive would not read is refused, not ignored (issue 44); --predictor none is what an IDM report records.
+    ignored = [f"--predictor {args.predictor}"] if args.predictor not in (None, "none") else []
+    ignored += ["--weights"] if args.weights is not None else []
+    if args.policy == "idm" and ignored:
+        raise ValueError(f"--policy idm drives without a predictor: leave out {' and '.join(ignored)}")
+    predictor = args.predictor or "tnt"
+    if args.weights is not None and predictor != "tnt":
+        raise ValueError(f"--weights is read by --predictor tnt only, not {predictor}")
     faults = FaultSettings(
         position_noise=args.position_noise, heading_noise=args.heading_noise, velocity_noise=args.velocity_noise, dropout=args.dropout,
         latency=args.latency, align_latency=not args.latency_ignored, predictor_failure=args.predictor_failure,
         qp_failure=args.qp_failure, seed=args.fault_seed,
     )  # fmt: skip
-    return DriveCell(args.scenario, args.policy, args.predictor, None if args.weights is None else str(args.weights), faults,
+    return DriveCell(args.scenario, args.policy, predictor, None if args.weights is None else str(args.weights), faults,
                      tracker=not args.no_tracker, planner=planner_config_of(args).to_dict())  # fmt: skip
 
 
@@ -410,29 +347,30 @@ def _add_train(add_command) -> None:
     train.add_argument("--data", type=Path, nargs="+", required=True, help="training data folders")
     train.add_argument("--val", type=Path, nargs="+", required=True, help="validation data folders (other seeds)")
     train.add_argument("--out", type=Path, required=True, help="weights file; the best epoch is kept here, state in OUT.state")
-    train.add_argument("--epochs", type=int, help="at most this many epochs (early stopping usually ends training first)")
-    train.add_argument("--encoder", choices=["scene", "agent"], help="scene-centric (default) or the paper's agent-centric VectorNet")
     train.add_argument("--max-minutes", type=float, help="stop after the epoch that passes this much training time")
     train.add_argument("--threads", type=int, help="torch threads (default: torch's own)")
-    train.add_argument("--batch-size", type=int, help="windows per batch (default: TNTConfig's)")
-    train.add_argument("--lr", type=float, help="Adam learning rate (default: TNTConfig's)")
-    train.add_argument("--lr-schedule", choices=["cosine", "plateau"], help="cosine (default): to 1 %% of --lr over --epochs; plateau: x0.3 when validation stalls")
-    train.add_argument("--early-stop", type=int,
+    model = train.add_argument_group("TNTConfig", "each sets the TNTConfig field of its name (--lr: learning_rate); default: TNTConfig's")
+    model.add_argument("--epochs", type=int, help="at most this many epochs (early stopping usually ends training first)")
+    model.add_argument("--encoder", choices=["scene", "agent"], help="scene-centric (default) or the paper's agent-centric VectorNet")
+    model.add_argument("--batch-size", type=int, help="windows per batch")
+    model.add_argument("--lr", type=float, dest="learning_rate", metavar="LR", help="Adam learning rate")
+    model.add_argument("--lr-schedule", choices=["cosine", "plateau"], help="cosine (default): to 1 %% of --lr over --epochs; plateau: x0.3 when validation stalls")
+    model.add_argument("--early-stop", type=int,
                        help="epochs without a better validation minFDE_6 before stopping (default 3; more resumes a stopped run)")
-    train.add_argument("--score-temperature", type=float, help="alpha [m^2] of the stage-3 score targets softmax(-D / alpha) (paper and default: 0.01)")
-    train.add_argument("--candidate-heading", action=argparse.BooleanOptionalAction,
+    model.add_argument("--score-temperature", type=float, help="alpha [m^2] of the stage-3 score targets softmax(-D / alpha) (paper and default: 0.01)")
+    model.add_argument("--candidate-heading", action=argparse.BooleanOptionalAction,
                        help="stage 1 also reads each lane candidate's direction (off by default: the paper's position alone)")
-    train.add_argument("--candidate-path", action=argparse.BooleanOptionalAction,
+    model.add_argument("--candidate-path", action=argparse.BooleanOptionalAction,
                        help="with --candidate-heading: stage 1 also reads each candidate's arc length beyond speed x horizon")
-    train.add_argument("--score-target-probability", action=argparse.BooleanOptionalAction,
+    model.add_argument("--score-target-probability", action=argparse.BooleanOptionalAction,
                        help="stage 3 also reads stage 1's log probability of each trajectory's target")
-    train.add_argument("--conditioned", action=argparse.BooleanOptionalAction,
+    model.add_argument("--conditioned", action=argparse.BooleanOptionalAction,
                        help="the context also holds a nearby agent's true future as its plan, dropped for half the samples "
                             "(TNTConfig.conditioned: TNT then reads Scene.ego_plan)")
+    model.add_argument("--history-noise", type=float, help="sigma [m] of position noise on the training windows' histories (augmentation; off by default)")
     train.add_argument("--stride", type=int, default=5, help="use windows whose step is a multiple of this")
     train.add_argument("--max-windows", type=int, help="at most this many windows per folder (a seeded subset)")
     train.add_argument("--seed", type=int, default=0, help="initialisation and shuffling seed (not a traffic seed)")
-    train.add_argument("--history-noise", type=float, help="sigma [m] of position noise on the training windows' histories (augmentation; off by default)")
     train.add_argument("--device", choices=["cpu", "cuda"], default="cpu", help="cuda: one GPU per process (never needed)")
     train.add_argument("--nproc", type=int, help="train in N DistributedDataParallel processes on this machine (runs torchrun)")
     train.add_argument("--quiet", action="store_true", help="no progress bars")
@@ -496,7 +434,7 @@ def _add_drive(add_command) -> None:
     drive.add_argument("--scenario", required=True, choices=list(SCENARIOS), help="the scenario to drive")
     drive.add_argument("--episodes", type=int, default=10, help="episodes, seeds SEED .. SEED + EPISODES - 1")
     drive.add_argument("--seed", type=int, default=0, help="first seed; episode i uses seed + i for every policy. Planner choices were made on 0-299; BENCHMARKS.md's rows use 1000+")
-    drive.add_argument("--predictor", choices=["tnt", "cv", "oracle", "none"], default="tnt", help="the MPC's predictor (none: agents stand still)")
+    drive.add_argument("--predictor", choices=["tnt", "cv", "oracle", "none"], help="the MPC's predictor (default: tnt; none: agents stand still)")
     drive.add_argument("--policy", choices=["mpc", "idm"], default="mpc", help="idm: highway-env's own IDM/MOBIL ego")
     drive.add_argument("--weights", type=Path, help="TNT weights (default: the shipped ones)")
     _add_engine_arguments(drive)
@@ -555,44 +493,10 @@ def _add_drive_report(add_command) -> None:
 
 
 def _add_bench(add_command) -> None:
+    from tnt_plan.evaluate.bench.commands import add_benchmarks
+
     bench = add_command("bench", help="benchmarks: one subcommand each, with its own options (BENCHMARKS.md)")
-    benchmarks = bench.add_subparsers(dest="benchmark_name", required=True)
-
-    def benchmark(name: str, run, help: str) -> argparse.ArgumentParser:
-        parser = benchmarks.add_parser(name, help=help, formatter_class=HelpFormatter)
-        parser.add_argument("--json", type=Path, help="also write the result here")
-        parser.set_defaults(run=_bench, benchmark=run)
-        return parser
-
-    latency = benchmark("latency", _bench_latency, "TNT().predict time per agent count on recorded dense highway scenes, against constant velocity")
-    latency.add_argument("--weights", type=Path, help="TNT weights file (default: the shipped weights)")
-    latency.add_argument("--agents", type=int, nargs="+", default=[1, 8, 16, 32], help="agent counts timed")
-    latency.add_argument("--repeats", type=int, default=50, help="timed calls per agent count")
-    latency.add_argument("--reference", type=Path, help="a second TNT weights file timed in the same run (e.g. the agent-centric encoder)")
-    latency.add_argument("--busy", type=int, default=0, help="processes that run TNT beside the timed calls (second episodes)")
-    latency.add_argument("--quiet", action="store_true", help="no progress bar")
-    plan = benchmark("plan", _bench_plan, "plan() time: the busy road, a hand-built scene and the highway loop, against their QP solves")
-    plan.add_argument("--scene-agents", type=int, default=10, help="agents in the hand-built scene")
-    plan.add_argument("--modes", type=int, default=6, help="forecast modes per agent in the hand-built scene")
-    plan.add_argument("--repeats", type=int, default=50, help="steps timed on the busy road and the hand-built scene")
-    plan.add_argument("--steps", type=int, default=300, help="closed-loop highway steps timed (0: none)")
-    plan.add_argument("--branches", type=int, nargs="+", default=[], help="also time the scenario tree with these max_branches")
-    qp = benchmark("qp", _bench_qp, "every QP backend on the QPs of recorded closed-loop steps")
-    qp.add_argument("--steps", type=int, default=300, help="closed-loop steps (seeds 1 and 2) whose QPs every solver replays")
-    qp.add_argument("--quiet", action="store_true", help="no progress bar")
-    eth = benchmark("eth-ucy", _bench_eth_ucy, "train and evaluate TNT on ETH/UCY pedestrians (leave-one-scene-out)")
-    eth.add_argument("--data", type=Path, required=True, help="the folder of ETH/UCY .txt files")
-    eth.add_argument("--work", type=Path, default=Path("runs/eth-ucy"), help="caches, checkpoints and the trained weights")
-    eth.add_argument("--eval-only", action="store_true", help="evaluate the shipped weights, no training")
-    eth.add_argument("--install-weights", action="store_true", help="copy the trained weights into predictor/weights/ (the shipped ones)")
-    eth.add_argument("--epochs", type=int, help="training epochs per split (default: the training's own)")
-    eth.add_argument("--max-minutes", type=float, help="each split's training budget in minutes (default: none)")
-    eth.add_argument("--threads", type=int, help="torch threads for training (default: torch's own)")
-    eth.add_argument("--quiet", action="store_true", help="no progress bars")
-    av2 = benchmark("av2", _bench_av2, "the shipped highway TNT on Argoverse 2 scenarios (the domain gap)")
-    av2.add_argument("--data", type=Path, required=True, help="the folder of Argoverse 2 scenario folders")
-    av2.add_argument("--weights", type=Path, help="TNT weights file (default: the shipped weights)")
-    av2.add_argument("--quiet", action="store_true", help="no progress bar")
+    add_benchmarks(bench.add_subparsers(dest="benchmark_name", required=True), HelpFormatter, run=_bench)
 
 
 def _add_plot(add_command) -> None:
@@ -616,8 +520,18 @@ def _add_inspect(add_command) -> None:
     inspect.set_defaults(run=_inspect)
 
 
+def _version() -> str:
+    from importlib import metadata
+
+    try:
+        return f"%(prog)s {metadata.version('tnt-plan')}"
+    except metadata.PackageNotFoundError:  # a checkout run through PYTHONPATH
+        return "%(prog)s: version unknown (not installed: pip install -e .)"
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="tnt-plan", description="Prediction-aware motion planning with TNT and MPC.")
+    parser.add_argument("--version", action="version", version=_version())
     commands = parser.add_subparsers(dest="command", required=True)
     add_command = functools.partial(commands.add_parser, formatter_class=HelpFormatter)
 
