@@ -25,6 +25,7 @@ from pathlib import Path
 os.environ.setdefault("SDL_VIDEODRIVER", "offscreen")  # no screen needed; "dummy" renders blank frames
 
 from tnt_plan.evaluate.loop.closed_loop import EpisodeTask, run_episode  # noqa: E402
+from tnt_plan.evaluate.report.episode_video import Video  # noqa: E402
 from tnt_plan.evaluate.report.video import VIDEO_FORMATS, check_explain  # noqa: E402
 from tnt_plan.highway import DT, SCENARIOS  # noqa: E402
 
@@ -51,8 +52,8 @@ def main() -> None:
         parser.error(str(error))
 
     task = EpisodeTask(
-        args.scenario, args.seed, policy="mpc", predictor="tnt", video=str(args.out), steps=args.steps,
-        explain=args.explain, snapshot=None if args.snapshot is None else str(args.snapshot), planner={"max_branches": args.max_branches},
+        args.scenario, args.seed, policy="mpc", predictor="tnt", steps=args.steps, planner={"max_branches": args.max_branches},
+        video=Video(str(args.out), explain=args.explain, snapshot=None if args.snapshot is None else str(args.snapshot)),
     )  # fmt: skip
     print(f"driving {args.scenario} seed {args.seed} with TNT-MPC; the video goes to {args.out}", flush=True)
     result = run_episode(task, progress=True)

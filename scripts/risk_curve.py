@@ -21,7 +21,7 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 
-from tnt_plan.evaluate.report.plots import wilson_interval  # noqa: E402
+from tnt_plan.evaluate.loop.metrics import wilson_interval  # noqa: E402
 
 
 def point(path: Path) -> dict:

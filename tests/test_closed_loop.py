@@ -7,6 +7,7 @@ import pytest
 
 from tnt_plan.cli import main
 from tnt_plan.evaluate.loop.closed_loop import EpisodeTask, aggregate, run_episode
+from tnt_plan.evaluate.report.episode_video import Video
 from tnt_plan.evaluate.report.video import blank_frames
 from tnt_plan.highway import find_scenario
 
@@ -47,7 +48,7 @@ def test_idm_reference_policy_and_aggregate():
 
 def test_video_shows_the_plan(tmp_path):
     path = tmp_path / "episode.gif"
-    run_episode(EpisodeTask("highway", 2, "mpc", "cv", video=str(path), config={"duration": 0.5}))
+    run_episode(EpisodeTask("highway", 2, "mpc", "cv", video=Video(str(path)), config={"duration": 0.5}))
     frames = iio.imread(path, index=None)
     assert frames.shape[0] == 5 and frames.shape[2] == find_scenario("highway").screen["screen_width"]
     assert not blank_frames(frames), "the road is drawn, not a blank frame"
@@ -247,7 +248,7 @@ def test_tnt_explains_its_targets_only_for_a_video_that_draws_them(video, explai
     from tnt_plan.evaluate.loop.faults import Faults
     from tnt_plan.highway import make_env
 
-    task = EpisodeTask("highway", 2, "mpc", "tnt", video=video, explain=explain)
+    task = EpisodeTask("highway", 2, "mpc", "tnt", video=None if video is None else Video(video, explain=explain))
     env = make_env("highway", seed=2)
     driver, _ = _driver(task, env, PlannerConfig(), Faults(task.faults, task.seed), None)
     env.close()

@@ -78,7 +78,7 @@ def test_drive_reports(corruption, tmp_path, capsys):
 
 @pytest.mark.parametrize("corruption", CORRUPTIONS)
 def test_drive_report_timings(corruption, tmp_path, capsys):
-    from tnt_plan.evaluate.report.drive_reports import merge_timings, split_timings, timings_path
+    from tnt_plan.evaluate.loop.reports import merge_timings, split_timings, timings_path
 
     path = tmp_path / "report.json"
     whole = merge_timings(json.loads(DRIVE_REPORT.read_text()), json.loads(timings_path(DRIVE_REPORT).read_text()))

@@ -7,6 +7,8 @@ import pytest
 from tnt_plan.cli import main
 from tnt_plan.evaluate.loop import degradation
 from tnt_plan.evaluate.loop.faults import FaultSettings
+from tnt_plan.evaluate.report.degradation import degradation_table
+from tnt_plan.evaluate.report.plots import closed_loop
 
 
 def _report(scenario, predictor, level_name, collision_rate, episodes=30):
@@ -36,9 +38,9 @@ def test_goals_follow_the_measured_rates():
         "noise 1.0 m + dropout 0.3: collisions <= clean + 5 points": False,
         "latency 3: shifted to now <= used as if fresh": True,
     }
-    table = degradation.degradation_table(reports)
+    table = degradation_table(reports)
     assert "| highway | tnt | 0 % | 0 % | 10 % |" in table and "| highway | cv | 4 % |" in table
-    fewer = degradation.degradation_table(reports + [{**_report("merge", "cv", "clean", 0.1, episodes=10), "aggregate": {
+    fewer = degradation_table(reports + [{**_report("merge", "cv", "clean", 0.1, episodes=10), "aggregate": {
         "episodes": 10, "collision_rate": 0.1, "off_road_rate": 0.2}}])  # fmt: skip
     assert "| merge | cv | 10 % / 20 % (10) |" in fewer
 
@@ -47,20 +49,18 @@ def test_a_report_of_no_level_or_twice_the_same_cell_is_refused():
     odd = _report("highway", "tnt", "clean", 0.0)
     odd["faults"] = FaultSettings(position_noise=0.3).to_dict()
     with pytest.raises(ValueError, match="no sweep level"):
-        degradation.degradation_table([odd])
+        degradation_table([odd])
     with pytest.raises(ValueError, match="two reports"):
-        degradation.degradation_table([_report("merge", "cv", "clean", 0.0)] * 2)
+        degradation_table([_report("merge", "cv", "clean", 0.0)] * 2)
 
 
 def test_figure_tells_the_predictors_apart_shows_intervals_and_hides_no_line(tmp_path, monkeypatch):
-    from tnt_plan.evaluate.report import plots
-
     figures = []
-    save = plots.save_figure
-    monkeypatch.setattr(plots, "save_figure", lambda figure, path: figures.append(figure) or save(figure, path))
+    save = closed_loop.save_figure
+    monkeypatch.setattr(closed_loop, "save_figure", lambda figure, path: figures.append(figure) or save(figure, path))
     reports = [_report(s, p, n, r if s == "roundabout" else 0.0) for s in ("highway", "roundabout") for p in ("tnt", "cv")
                for n, r in (("clean", 0.0), ("noise0.2", 0.03), ("drop0.1", 0.1))]  # fmt: skip
-    path = degradation.degradation_figure(reports, tmp_path / "curves.png")
+    path = closed_loop.degradation_figure(reports, tmp_path / "curves.png")
     assert path.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     (figure,) = figures
     legend = {text.get_text(): handle for handle, text in zip(figure.legends[0].legend_handles, figure.legends[0].get_texts())}
@@ -88,3 +88,4 @@ def test_a_tiny_sweep_runs_its_cells_and_resumes(tmp_path, capsys):
     assert (tmp_path / "cells" / "merge_cv_clean.json").stat().st_mtime_ns == before
     assert main(args[:-1] + ["--levels", "noise7"]) == 2
     assert main(args + ["--no-tracker"]) == 2 and "another --work" in capsys.readouterr().err
+

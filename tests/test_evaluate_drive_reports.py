@@ -3,7 +3,7 @@
 import json
 from pathlib import Path
 
-from tnt_plan.evaluate.report.drive_reports import TIMING_KEYS, merge_timings, split_timings, timings_path
+from tnt_plan.evaluate.loop.reports import TIMING_KEYS, merge_timings, split_timings, timings_path
 
 REPORT = Path(__file__).resolve().parents[1] / "docs" / "results" / "drive" / "roundabout_mpc_cv.json"
 
@@ -32,7 +32,7 @@ def test_the_timings_file_sits_beside_its_report():
 def test_report_paths_leave_out_the_timings_files_of_reports_given_beside_them():
     from pathlib import Path
 
-    from tnt_plan.evaluate.report.drive_reports import report_paths
+    from tnt_plan.evaluate.loop.reports import report_paths
 
     given = ["d/a.json", "d/a.timings.json", "d/b.timings.json", "d/c.json"]
     assert report_paths(given) == [Path("d/a.json"), Path("d/b.timings.json"), Path("d/c.json")]  # b's report is not given: read, and refused

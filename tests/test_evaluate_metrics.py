@@ -14,6 +14,7 @@ from tnt_plan.evaluate.loop.metrics import (
     time_to_collision,
     time_to_collision_into_ego,
     ttc_summary,
+    wilson_interval,
 )
 
 DT = 0.1
@@ -363,3 +364,11 @@ def test_driving_metrics_count_the_forced_brakes():
     assert calm["forced_brakes"] == 0 and calm["forced_brake"] is False and calm["forced_brake_events"] == []
     with pytest.raises(ValueError, match="yields"):
         driving_metrics(cut_in(15.0), follower, seen, DT, sizes=sizes, yields=np.zeros((1, 3)))
+
+
+@pytest.mark.parametrize("n", [1, 50, 100, 1000])
+def test_wilson_intervals_hold_the_rate_at_0_and_100_percent(n):
+    for rate in (0.0, 1.0, 0.5):
+        low, high = wilson_interval(rate, n)
+        assert 0.0 <= low <= rate <= high <= 1.0
+    assert wilson_interval(0.0, n)[1] > 0 and wilson_interval(1.0, n)[0] < 1, "no certainty from finitely many episodes"

@@ -7,8 +7,8 @@ import numpy as np
 import pytest
 from PIL import Image
 
-from tnt_plan.evaluate.report.drive_reports import load_reports
-from tnt_plan.evaluate.report import plots
+from tnt_plan.evaluate.loop.reports import load_reports
+from tnt_plan.evaluate.report.plots import benchmarks, closed_loop, prediction
 
 DRIVE_REPORTS = sorted((Path(__file__).resolve().parents[1] / "docs" / "results" / "drive").glob("*.json"))  # reports and their timings files
 LATENCY = Path(__file__).resolve().parents[1] / "docs" / "results" / "latency.json"
@@ -94,49 +94,42 @@ def history(epochs: int = 6) -> list[dict]:
 
 
 def test_importing_the_module_leaves_pyplot_and_the_backend_alone():
-    code = "import matplotlib; import tnt_plan.evaluate.report.plots; import sys; print('matplotlib.pyplot' in sys.modules)"
+    modules = "; ".join(f"import tnt_plan.evaluate.report.plots.{m}" for m in ("style", "inputs", "closed_loop", "prediction", "benchmarks"))
+    code = f"import matplotlib; {modules}; import sys; print('matplotlib.pyplot' in sys.modules)"
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
     assert out.strip() == "False"
 
 
 def test_scoreboard_from_hand_made_reports(small_reports, tmp_path):
-    rgb = pixels(plots.scoreboard_figure(small_reports, tmp_path / "sub" / "scoreboard.png"))
+    rgb = pixels(closed_loop.scoreboard_figure(small_reports, tmp_path / "sub" / "scoreboard.png"))
     assert rgb.shape[1] > rgb.shape[0]  # landscape, like the README's other figures
 
 
 def test_scoreboard_hatches_the_at_fault_collisions(small_reports, tmp_path):
-    unknown = pixels(plots.scoreboard_figure(small_reports, tmp_path / "unknown.png"))  # reports from before the split: "?"
+    unknown = pixels(closed_loop.scoreboard_figure(small_reports, tmp_path / "unknown.png"))  # reports from before the split: "?"
     for r in small_reports:
         r["aggregate"]["at_fault_collision_rate"] = r["aggregate"]["collision_rate"] / 2
-    hatched = pixels(plots.scoreboard_figure(small_reports, tmp_path / "hatched.png"))
+    hatched = pixels(closed_loop.scoreboard_figure(small_reports, tmp_path / "hatched.png"))
     assert unknown.shape == hatched.shape and (unknown != hatched).any(axis=2).mean() > 0.002
     small_reports[1]["aggregate"]["at_fault_collision_rate"] = "half"
     with pytest.raises(ValueError, match="at_fault_collision_rate of report 1"):
-        plots.scoreboard_figure(small_reports, tmp_path / "bad.png")
+        closed_loop.scoreboard_figure(small_reports, tmp_path / "bad.png")
 
 
 def test_scoreboard_marks_completion_from_before_arrival(small_reports, tmp_path):
     """Issue 40: a report of a scenario with a goal from before arrival was recorded counted timed-out episodes: starred."""
-    before = pixels(plots.scoreboard_figure(small_reports, tmp_path / "before.png"))  # merge has a goal: its old bars starred
+    before = pixels(closed_loop.scoreboard_figure(small_reports, tmp_path / "before.png"))  # merge has a goal: its old bars starred
     for r in small_reports:
         r["aggregate"]["arrival_rate"] = None if r["scenario"] == "highway" else r["aggregate"]["completion_rate"]
-    after = pixels(plots.scoreboard_figure(small_reports, tmp_path / "after.png"))
+    after = pixels(closed_loop.scoreboard_figure(small_reports, tmp_path / "after.png"))
     assert before.shape == after.shape and (before != after).any(axis=2).mean() > 0.0005
     small_reports[3]["aggregate"]["arrival_rate"] = "most"
     with pytest.raises(ValueError, match="arrival_rate of report 3"):
-        plots.scoreboard_figure(small_reports, tmp_path / "bad.png")
-
-
-@pytest.mark.parametrize("n", [1, 50, 100, 1000])
-def test_wilson_intervals_hold_the_rate_at_0_and_100_percent(n):
-    for rate in (0.0, 1.0, 0.5):
-        low, high = plots.wilson_interval(rate, n)
-        assert 0.0 <= low <= rate <= high <= 1.0
-    assert plots.wilson_interval(0.0, n)[1] > 0 and plots.wilson_interval(1.0, n)[0] < 1, "no certainty from finitely many episodes"
+        closed_loop.scoreboard_figure(small_reports, tmp_path / "bad.png")
 
 
 def test_scoreboard_from_the_real_reports(drive_reports, tmp_path):
-    pixels(plots.scoreboard_figure(drive_reports, tmp_path / "scoreboard.png"))
+    pixels(closed_loop.scoreboard_figure(drive_reports, tmp_path / "scoreboard.png"))
 
 
 @pytest.mark.parametrize(
@@ -154,39 +147,39 @@ def test_scoreboard_from_the_real_reports(drive_reports, tmp_path):
 def test_scoreboard_rejects_bad_reports(small_reports, tmp_path, change, message):
     change(small_reports)
     with pytest.raises(ValueError, match=message):
-        plots.scoreboard_figure(small_reports, tmp_path / "bad.png")
+        closed_loop.scoreboard_figure(small_reports, tmp_path / "bad.png")
     assert not (tmp_path / "bad.png").exists()
 
 
 def test_planner_time_from_hand_made_and_real_reports(small_reports, drive_reports, tmp_path):
-    pixels(plots.planner_time_figure(small_reports, tmp_path / "small.png"))
-    pixels(plots.planner_time_figure(drive_reports, tmp_path / "real.png"))
+    pixels(closed_loop.planner_time_figure(small_reports, tmp_path / "small.png"))
+    pixels(closed_loop.planner_time_figure(drive_reports, tmp_path / "real.png"))
 
 
 def test_planner_time_rejects_reports_without_times(small_reports, tmp_path):
     with pytest.raises(ValueError, match="no report has planner times"):
-        plots.planner_time_figure([r for r in small_reports if r["policy"] == "idm"], tmp_path / "idm.png")
+        closed_loop.planner_time_figure([r for r in small_reports if r["policy"] == "idm"], tmp_path / "idm.png")
     broken = [dict(small_reports[1], episodes=[{"collision": False}])]
     with pytest.raises(ValueError, match="lacks 'planner_time_median'"):
-        plots.planner_time_figure(broken, tmp_path / "broken.png")
+        closed_loop.planner_time_figure(broken, tmp_path / "broken.png")
     negative = [dict(small_reports[1], episodes=[episode(-0.01, 0.02)])]
     with pytest.raises(ValueError, match="not a positive finite number"):
-        plots.planner_time_figure(negative, tmp_path / "negative.png")
+        closed_loop.planner_time_figure(negative, tmp_path / "negative.png")
     with pytest.raises(ValueError, match="no drive reports"):
-        plots.planner_time_figure([], tmp_path / "empty.png")
+        closed_loop.planner_time_figure([], tmp_path / "empty.png")
 
 
 def test_latency_int_and_json_string_keys_draw_the_same_figure(tmp_path):
     result = latency_result()
-    from_ints = pixels(plots.latency_figure(result, tmp_path / "ints.png"))
-    from_json = pixels(plots.latency_figure(json.loads(json.dumps(result)), tmp_path / "strings.png"))
+    from_ints = pixels(benchmarks.latency_figure(result, tmp_path / "ints.png"))
+    from_json = pixels(benchmarks.latency_figure(json.loads(json.dumps(result)), tmp_path / "strings.png"))
     assert np.array_equal(from_ints, from_json)
 
 
 def test_latency_from_the_real_benchmark(tmp_path):
     if not LATENCY.is_file():
         pytest.skip("no docs/results/latency.json")
-    pixels(plots.latency_figure(json.loads(LATENCY.read_text()), tmp_path / "latency.png"))
+    pixels(benchmarks.latency_figure(json.loads(LATENCY.read_text()), tmp_path / "latency.png"))
 
 
 @pytest.mark.parametrize(
@@ -204,38 +197,38 @@ def test_latency_rejects_bad_results(tmp_path, change, message):
     result = latency_result()
     change(result)
     with pytest.raises(ValueError, match=message):
-        plots.latency_figure(result, tmp_path / "bad.png")
+        benchmarks.latency_figure(result, tmp_path / "bad.png")
     with pytest.raises(ValueError, match="is a list, not a dict"):
-        plots.latency_figure([], tmp_path / "bad.png")
+        benchmarks.latency_figure([], tmp_path / "bad.png")
 
 
 def test_qp_solver_figure_and_its_errors(tmp_path):
     rng = np.random.default_rng(0)
     result = {"solvers": {"osqp": {"times_ms": list(rng.lognormal(0, 0.5, 100)), "iterations": [1, 2]},
                           "ipopt": {"times_ms": [20.0, 31.0, 25.0]}}, "machine": "test machine"}  # fmt: skip
-    pixels(plots.qp_solver_figure(result, tmp_path / "qp.png"))
+    pixels(benchmarks.qp_solver_figure(result, tmp_path / "qp.png"))
     with pytest.raises(ValueError, match="lacks 'solvers'"):
-        plots.qp_solver_figure({"machine": "x"}, tmp_path / "bad.png")
+        benchmarks.qp_solver_figure({"machine": "x"}, tmp_path / "bad.png")
     with pytest.raises(ValueError, match="no solvers"):
-        plots.qp_solver_figure({"solvers": {}}, tmp_path / "bad.png")
+        benchmarks.qp_solver_figure({"solvers": {}}, tmp_path / "bad.png")
     with pytest.raises(ValueError, match="'ipopt': times_ms must be a non-empty list"):
-        plots.qp_solver_figure({"solvers": {"ipopt": {"times_ms": []}}}, tmp_path / "bad.png")
+        benchmarks.qp_solver_figure({"solvers": {"ipopt": {"times_ms": []}}}, tmp_path / "bad.png")
     with pytest.raises(ValueError, match="a solve time of 'osqp'"):
-        plots.qp_solver_figure({"solvers": {"osqp": {"times_ms": [1.0, "fast"]}}}, tmp_path / "bad.png")
+        benchmarks.qp_solver_figure({"solvers": {"osqp": {"times_ms": [1.0, "fast"]}}}, tmp_path / "bad.png")
 
 
 def test_learning_curve_and_its_errors(tmp_path):
-    pixels(plots.learning_curve_figure(history(), tmp_path / "curve.png", title="hand-made"))
+    pixels(prediction.learning_curve_figure(history(), tmp_path / "curve.png", title="hand-made"))
     no_miss_rate = [{k: v for k, v in record.items() if k != "val_miss_rate_k6"} for record in history(2)]  # one y axis
-    pixels(plots.learning_curve_figure(no_miss_rate, tmp_path / "two.png"))
+    pixels(prediction.learning_curve_figure(no_miss_rate, tmp_path / "two.png"))
     with pytest.raises(ValueError, match="history is empty"):
-        plots.learning_curve_figure([], tmp_path / "bad.png")
+        prediction.learning_curve_figure([], tmp_path / "bad.png")
     with pytest.raises(ValueError, match="no 'val_min_fde_k<K>' key"):
-        plots.learning_curve_figure([{"epoch": 1, "loss_total": 1.0}], tmp_path / "bad.png")
+        prediction.learning_curve_figure([{"epoch": 1, "loss_total": 1.0}], tmp_path / "bad.png")
     broken = history()
     broken[3].pop("loss_s2")
     with pytest.raises(ValueError, match="epoch record 3 lacks 'loss_s2'"):
-        plots.learning_curve_figure(broken, tmp_path / "bad.png")
+        prediction.learning_curve_figure(broken, tmp_path / "bad.png")
 
 
 def test_load_history_from_json_and_torch_state(tmp_path):
@@ -246,15 +239,16 @@ def test_load_history_from_json_and_torch_state(tmp_path):
     # What predictor.train writes to OUT.state, tensors included.
     torch.save({"model": {"w": torch.zeros(2)}, "history": records, "best": 1.0, "epoch": 3}, tmp_path / "out.pt.state")
     for name in ("list.json", "out.pt.history.json", "out.pt.state"):
-        assert plots.load_history(tmp_path / name) == records
+        assert prediction.load_history(tmp_path / name) == records
     (tmp_path / "other.json").write_text(json.dumps({"epochs": records}))
     with pytest.raises(ValueError, match="without a 'history' key"):
-        plots.load_history(tmp_path / "other.json")
+        prediction.load_history(tmp_path / "other.json")
     (tmp_path / "numbers.json").write_text("[1, 2]")
     with pytest.raises(ValueError, match="not a list of per-epoch dicts"):
-        plots.load_history(tmp_path / "numbers.json")
+        prediction.load_history(tmp_path / "numbers.json")
     (tmp_path / "garbage.state").write_bytes(b"\x00not a torch file")
     with pytest.raises(ValueError, match="neither JSON nor a readable torch state"):
-        plots.load_history(tmp_path / "garbage.state")
+        prediction.load_history(tmp_path / "garbage.state")
     with pytest.raises(ValueError, match="does not exist"):
-        plots.load_history(tmp_path / "missing.state")
+        prediction.load_history(tmp_path / "missing.state")
+

@@ -247,9 +247,11 @@ def _bench(args: argparse.Namespace) -> int:
 def _drive(args: argparse.Namespace) -> int:
     from tnt_plan.evaluate.loop.drive_cell import drive_cell
     from tnt_plan.evaluate.report.drive_reports import format_summary
+    from tnt_plan.evaluate.report.episode_video import VideoFolder
 
-    report = drive_cell(_drive_cell_of(args), args.episodes, args.seed, out=args.json, workers=args.workers, video=args.video,
-                        video_format=args.video_format, progress=not args.quiet, engine=args.engine, address=args.address, command=_command(),
+    videos = None if args.video is None else VideoFolder(str(args.video), args.video_format)
+    report = drive_cell(_drive_cell_of(args), args.episodes, args.seed, out=args.json, workers=args.workers, video=videos,
+                        progress=not args.quiet, engine=args.engine, address=args.address, command=_command(),
                         on_resume=lambda done, todo: print(f"resuming: {done} of {done + todo} episodes already driven, {todo} to go", flush=True))  # fmt: skip
     label = f"{report['policy']}" + (f"+{report['predictor']}" if report["policy"] == "mpc" else "")
     print(f"{args.scenario} {label}: {len(report['episodes'])} episodes (seeds {args.seed}..{args.seed + args.episodes - 1})")
@@ -286,41 +288,48 @@ def planner_config_of(args: argparse.Namespace):
 def _fault_sweep(args: argparse.Namespace) -> int:
     """Every (scenario, predictor, fault level) cell as a `drive --json` report in --work, then the table, goals and figure."""
     from tnt_plan.evaluate.loop import degradation
-    from tnt_plan.evaluate.report.drive_reports import load_report
+    from tnt_plan.evaluate.report.degradation import degradation_table, goal_lines
 
+    if args.plot:
+        from tnt_plan.evaluate.report.plots.style import figure_format
+
+        figure_format(args.plot)  # before any episode, not after the sweep
     levels = [degradation.level(name) for name in (args.levels or degradation.LEVEL_NAMES)]
     if args.episodes < 1:
         raise ValueError(f"--episodes must be >= 1, got {args.episodes}")
     args.work.mkdir(parents=True, exist_ok=True)
     cells = [(lv, scenario, predictor) for lv in levels for scenario in args.scenarios for predictor in args.predictors]
     with engines.session(args.engine, args.workers, args.address):  # one Ray for every cell
-        degradation.drive_sweep(cells, args.work, args.episodes, args.seed, planner=planner_config_of(args).to_dict(), fault_seed=args.fault_seed,
-                                tracker=not args.no_tracker, weights=None if args.weights is None else str(args.weights), workers=args.workers,
-                                engine=args.engine, address=args.address, quiet=args.quiet, command=_command())  # fmt: skip
-    reports = [load_report(degradation.report_path(args.work, s, p, lv.name)) for lv, s, p in cells]
-    print(degradation.degradation_table(reports))
+        reports = degradation.drive_sweep(cells, args.work, args.episodes, args.seed, planner=planner_config_of(args).to_dict(),
+                                          fault_seed=args.fault_seed, tracker=not args.no_tracker,
+                                          weights=None if args.weights is None else str(args.weights), workers=args.workers,
+                                          engine=args.engine, address=args.address, quiet=args.quiet, command=_command())  # fmt: skip
+    print(degradation_table(reports))
     checks = degradation.goals(reports)
-    for check in checks:
-        print(f"{check['scenario']}: {check['goal']}: {100 * check['faulty']:.0f} % against {100 * check['clean']:.0f} %"
-              f" -> {'met' if check['met'] else 'NOT met'}")  # fmt: skip
+    for line in goal_lines(checks):
+        print(line)
     if args.plot:
-        degradation.degradation_figure(reports, args.plot)
+        from tnt_plan.evaluate.report.plots.closed_loop import degradation_figure
+
+        degradation_figure(reports, args.plot)
     if args.json:
-        summary = {"command": _command(), "episodes": args.episodes, "seed": args.seed, "fault_seed": args.fault_seed, "goals": checks,
-                   "tracker": not args.no_tracker,
-                   "cells": [{"scenario": r["scenario"], "predictor": r["predictor"], "faults": r["faults"], "aggregate": r["aggregate"]}
-                             for r in reports]}  # fmt: skip
-        write_json(args.json, summary)
+        write_json(args.json, degradation.summary(reports, checks, command=_command(), episodes=args.episodes, seed=args.seed,
+                                                  fault_seed=args.fault_seed, tracker=not args.no_tracker))  # fmt: skip
     return 0
 
 
 def _drive_report(args: argparse.Namespace) -> int:
     """A markdown table of `drive --json` reports (one row per scenario and policy), and optionally a figure."""
-    from tnt_plan.evaluate.report.drive_reports import format_table, load_reports
+    from tnt_plan.evaluate.report.drive_reports import format_table
+    from tnt_plan.evaluate.report.plots.inputs import drive_reports
 
-    reports = load_reports(args.reports)
     if args.plot is not None:
-        from tnt_plan.evaluate.report.plots import scoreboard_figure  # matplotlib only when a figure is asked for
+        from tnt_plan.evaluate.report.plots.style import figure_format  # matplotlib only when a figure is asked for
+
+        figure_format(args.plot)  # before the table: a figure it cannot write is refused first
+    reports = drive_reports(args.reports)
+    if args.plot is not None:
+        from tnt_plan.evaluate.report.plots.closed_loop import scoreboard_figure
 
         scoreboard_figure(reports, args.plot)  # before the table: it names what a malformed report lacks
     print(format_table(reports))
@@ -329,40 +338,31 @@ def _drive_report(args: argparse.Namespace) -> int:
     return 0
 
 
-def _read_json(path: Path) -> dict:
-    try:
-        return json.loads(path.read_text())
-    except (OSError, json.JSONDecodeError) as error:
-        raise ValueError(f"{path} is not a readable JSON file ({error})") from error
-
-
 def _plot(args: argparse.Namespace) -> int:
-    """Figures from the files that training and the benchmarks write."""
-    from tnt_plan.evaluate.report import plots
-    from tnt_plan.evaluate.report.drive_reports import load_reports
+    """Figures from the files that training, the benchmarks and the closed loop write."""
+    from tnt_plan.evaluate.report.plots import benchmarks, closed_loop, prediction
+    from tnt_plan.evaluate.report.plots.inputs import drive_reports, read_input
+    from tnt_plan.evaluate.report.plots.style import figure_format
+
+    figure_format(args.out)  # before reading the inputs
 
     def one_input(what: str) -> Path:
         if len(args.inputs) != 1:
             raise ValueError(f"plot {args.what} takes one {what}, got {len(args.inputs)}")
         return args.inputs[0]
 
-    def one_json(what: str) -> dict:
-        return _read_json(one_input(what))
-
     if args.what == "learning-curve":
-        plots.learning_curve_figure(plots.load_history(one_input("history file")), args.out, title=args.title)
+        prediction.learning_curve_figure(prediction.load_history(one_input("history file")), args.out, title=args.title)
     elif args.what == "latency":
-        plots.latency_figure(one_json("JSON file"), args.out)
+        benchmarks.latency_figure(read_input(one_input("JSON file"), "latency"), args.out)
     elif args.what == "planner-time":
-        plots.planner_time_figure(load_reports(args.inputs), args.out)
+        closed_loop.planner_time_figure(drive_reports(args.inputs), args.out)
     elif args.what == "qp":
-        plots.qp_solver_figure(one_json("JSON file"), args.out)
+        benchmarks.qp_solver_figure(read_input(one_input("JSON file"), "qp"), args.out)
     elif args.what == "reliability":
-        plots.reliability_figure([_read_json(path) for path in args.inputs], args.out)
+        prediction.reliability_figure([read_input(path, "evaluation") for path in args.inputs], args.out)
     elif args.what == "degradation":
-        from tnt_plan.evaluate.loop.degradation import degradation_figure
-
-        degradation_figure(load_reports(args.inputs), args.out)
+        closed_loop.degradation_figure(drive_reports(args.inputs), args.out)
     print(f"figure: {args.out}")
     return 0
 
@@ -539,7 +539,7 @@ def _add_fault_sweep(add_command) -> None:
     sweep.add_argument("--weights", type=Path, help="TNT weights (default: the shipped ones)")
     _add_engine_arguments(sweep)
     sweep.add_argument("--json", type=Path, help="write the cells' aggregates and the goals here")
-    sweep.add_argument("--plot", type=Path, help="draw the degradation curves as this PNG")
+    sweep.add_argument("--plot", type=Path, help="draw the degradation curves here (.png, .jpg, .pdf or .svg)")
     sweep.add_argument("--quiet", action="store_true", help="no progress lines")
     sweep.set_defaults(run=_fault_sweep)
 
@@ -550,7 +550,7 @@ def _add_drive_report(add_command) -> None:
         "background crashes: episodes where other vehicles crashed into each other; n/a for reports from before these existed)",
     )  # fmt: skip
     report.add_argument("reports", type=Path, nargs="+", help="drive --json reports (a shell glob is fine: timings files are read with their reports)")
-    report.add_argument("--plot", type=Path, help="also draw the scoreboard (collisions, at fault hatched; off-road, completion, speed) as this PNG")
+    report.add_argument("--plot", type=Path, help="also draw the scoreboard (collisions, at fault hatched; off-road, completion, speed) here (.png, .jpg, .pdf or .svg)")
     report.set_defaults(run=_drive_report)
 
 
@@ -604,7 +604,7 @@ def _add_plot(add_command) -> None:
         "planner-time: drive --json reports of the MPC; qp: bench qp --json; reliability: eval-live or eval-pred --json reports; "
         "degradation: the drive reports in a fault-sweep's --work folder",
     )  # fmt: skip
-    plot.add_argument("--out", type=Path, required=True, help="the PNG to write")
+    plot.add_argument("--out", type=Path, required=True, help="the figure to write, in the format its suffix names: .png, .jpg, .pdf or .svg")
     plot.add_argument("--title", help="learning-curve: the figure's title")
     plot.set_defaults(run=_plot)
 

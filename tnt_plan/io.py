@@ -1,4 +1,5 @@
-"""Atomic file writes, shared by every long job (data generation, feature caches, checkpoints).
+"""Atomic file writes, shared by every long job (data generation, feature caches, checkpoints), and JSON reads
+that fail in one sentence naming the file.
 
 Standard library only, so any package may use it.
 """
@@ -29,3 +30,23 @@ def write_json(path: str | Path, payload, indent: int = 2) -> None:
     """``payload`` as JSON, written atomically (``write_atomic``)."""
     data = json.dumps(payload, indent=indent).encode()
     write_atomic(path, lambda handle: handle.write(data))
+
+
+def read_json(path: str | Path, what: str = "a JSON file"):
+    """The JSON ``path`` holds, or a ValueError naming the file and ``what`` it should have been: missing, a folder,
+    unreadable, empty or not JSON (json's own "Expecting value: line 1 column 1" names neither)."""
+    path = Path(path)
+    try:
+        text = path.read_text()
+    except FileNotFoundError:
+        raise ValueError(f"{path} does not exist (expected {what})") from None
+    except IsADirectoryError:
+        raise ValueError(f"{path} is a folder, not {what}") from None
+    except (OSError, UnicodeDecodeError) as error:
+        raise ValueError(f"{path} is not readable as {what} ({error})") from None
+    if not text.strip():
+        raise ValueError(f"{path} is empty: expected {what}")
+    try:
+        return json.loads(text)
+    except json.JSONDecodeError as error:
+        raise ValueError(f"{path} is not JSON ({error}): expected {what}") from None

@@ -1,7 +1,8 @@
 """Closed-loop episodes in highway-env: the MPC with a chosen predictor, or highway-env's own IDM ego.
 
 ``run_episode`` drives one episode and returns its metrics; ``iter_episodes`` runs many in parallel
-processes. The same (scenario, seed) gives the same initial traffic for every policy.
+processes. The same (scenario, seed) gives the same initial traffic for every policy. An episode writes data; its
+video is drawn by the frame callback its task carries (``Frames``; ``tnt_plan.evaluate.report.episode_video.Video``).
 """
 
 from __future__ import annotations
@@ -10,6 +11,7 @@ import os
 import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
+from typing import Protocol
 
 import numpy as np
 from tqdm import tqdm
@@ -21,7 +23,6 @@ from tnt_plan.evaluate.loop.interactions import InteractionLog
 from tnt_plan.evaluate.loop.metrics import driving_metrics
 from tnt_plan.evaluate.loop.faults import Faults, FaultSettings
 from tnt_plan.evaluate.loop.goals import GOALS, Goal, completed
-from tnt_plan.evaluate.report.video import check_explain, draw_frame, save_frame, save_video
 from tnt_plan.highway import DT, EGO_ID, Driver, SceneRecorder, find_scenario, hand_ego_to_idm, make_env
 from tnt_plan.highway.oracle import Oracle
 from tnt_plan.scene import FUTURE_STEPS
@@ -36,17 +37,29 @@ FORECAST_EVERY = 10  # steps between the forecasts scored open loop during an ep
 FORECAST_RANGE = 50.0  # m; forecasts of agents this close to the ego are scored
 
 
+class Frames(Protocol):
+    """An episode's frame callback (``tnt_plan.evaluate.report.episode_video.Video`` draws a video): it draws each
+    step's frame before the action is taken and saves them when the episode ends. The task carries it into the
+    process that runs the episode, so it must pickle (a small frozen dataclass does)."""
+
+    path: str  # recorded as the episode's "video"
+    explain: str  # whose TNT target selection it draws ("none": nobody's, so TNT need not work it out)
+    snapshot: str | None  # recorded as the episode's "snapshot"
+
+    def draw(self, env, plan, *, predictor: str, fallbacks: int, agents: dict, tree: bool): ...
+
+    def save(self, frames: list) -> None: ...
+
+
 @dataclass(frozen=True)
 class EpisodeTask:
     scenario: str
     seed: int
     policy: str = "mpc"
     predictor: str = "tnt"
-    video: str | None = None  # GIF or MP4 path
+    video: Frames | None = None  # draws and saves the episode's frames (None: no video)
     config: dict = field(default_factory=dict)  # highway-env overrides on top of the scenario's closed_loop settings
     steps: int | None = None  # stop after this many steps (default: the scenario's duration)
-    explain: str = "nearest"  # video: whose TNT target selection to draw (see video.draw_frame)
-    snapshot: str | None = None  # video: also write the last frame here as a PNG
     faults: FaultSettings = field(default_factory=FaultSettings)  # what goes wrong in the planner's inputs
     tracker: bool = True  # noisy or missed detections reach the planner through a tracker (tnt_plan.tracking)
     planner: dict = field(default_factory=dict)  # the MPC's PlannerConfig as a dict (PlannerConfig.to_dict; {}: the default)
@@ -108,7 +121,7 @@ def _driver(task: EpisodeTask, env, planner_config, faults: Faults, weights):
         hand_ego_to_idm(env)
         return None, None
     predictor = make_predictor(task.predictor, weights, planner_config.horizon)
-    if task.video and task.explain != "none" and hasattr(predictor, "explain_targets"):
+    if task.video is not None and task.video.explain != "none" and hasattr(predictor, "explain_targets"):
         predictor.explain_targets = True  # the frames draw TNT's target selection; a plain step does not pay for it
     if hasattr(predictor, "bind"):
         predictor.bind(env)
@@ -205,7 +218,7 @@ class _Episode:
         end = _EpisodeEnd(GOALS[self.task.scenario])
         for step in tqdm(range(self.steps), desc=f"{self.task.scenario} seed {self.task.seed}", unit="step", disable=not progress, leave=False):
             action = self._act(step)
-            if self.task.video:
+            if self.task.video is not None:
                 self.frames.append(self._frame())
             _, _, terminated, truncated, _ = self.env.step(action)
             if self.driver is None:
@@ -231,12 +244,12 @@ class _Episode:
             self.log.forecasts.append((self.recorder.step, near))
         return action
 
-    def _frame(self) -> np.ndarray:
+    def _frame(self):
         """The video frame of this step: the scene planned on and its plan, before the action is taken."""
         label = "IDM ego" if self.driver is None else self.task.predictor
         plan = self.driver.last_plan if self.driver else None
-        return draw_frame(self.env, plan, predictor=label, fallbacks=self.log.fallbacks, explain=self.task.explain,
-                          agents=self.recorder.vehicles_on_road(self.env), tree=self.planner_config.max_branches > 1)  # fmt: skip
+        return self.task.video.draw(self.env, plan, predictor=label, fallbacks=self.log.fallbacks,
+                                    agents=self.recorder.vehicles_on_road(self.env), tree=self.planner_config.max_branches > 1)  # fmt: skip
 
     def report(self, end: _EpisodeEnd, wall: float) -> dict:
         """The episode's result: the task, the collision (if any), driving metrics, plan statistics and faults."""
@@ -248,8 +261,7 @@ class _Episode:
         at_fault = bool(collision and collision.at_fault)
         interactions = self.interactions.masks([recorder.vehicle(int(a)) for a in ids[others]], states.shape[1])
         return {
-            # the planner's config is the report's (one per cell), not every episode's; its tree settings stay here
-            **{k: v for k, v in asdict(self.task).items() if k != "planner"},
+            **_task_record(self.task),
             "max_branches": self.planner_config.max_branches,
             "risk": self.planner_config.tree.risk,
             "condition_forecasts": self.planner_config.condition_forecasts,
@@ -279,6 +291,17 @@ class _Episode:
         return self.monitor.classify(self.env, lambda v: agent_of.get(id(v)))
 
 
+def _task_record(task: EpisodeTask) -> dict:
+    """The task as an episode records it, in the keys and order reports have always had (they replay byte for byte):
+    the video as its path, whose targets it explains ("nearest" without one, the default it had) and its snapshot. The
+    planner's config is the report's (one per cell), not every episode's; its tree settings follow the record."""
+    video = task.video
+    return {"scenario": task.scenario, "seed": task.seed, "policy": task.policy, "predictor": task.predictor,
+            "video": None if video is None else video.path, "config": task.config, "steps": task.steps,
+            "explain": "nearest" if video is None else video.explain, "snapshot": None if video is None else video.snapshot,
+            "faults": asdict(task.faults), "tracker": task.tracker}  # fmt: skip
+
+
 def _plan_statistics(log: _PlanLog) -> dict:
     """Planner (``act``) and solve time median/p99 (None without plans), tree steps, fallbacks and prediction faults."""
     return {
@@ -297,7 +320,7 @@ def _env_config(task: EpisodeTask) -> dict:
     """highway-env's config: the planner-free observation, the scenario's closed-loop settings, the task's overrides
     and, for a video, the scenario's screen."""
     config = {"observation": OBSERVATION, **find_scenario(task.scenario).closed_loop, **task.config}
-    if task.video:
+    if task.video is not None:
         os.environ.setdefault("SDL_VIDEODRIVER", "offscreen")  # pygame-ce's "dummy" driver renders blank frames
         config = {**find_scenario(task.scenario).screen, **config}
     return config
@@ -322,7 +345,6 @@ def run_episode(task: EpisodeTask, weights: str | bytes | None = None, progress:
 
     if task.policy not in POLICIES:
         raise ValueError(f"unknown policy {task.policy!r}; known: {', '.join(POLICIES)}")
-    check_explain(task.explain)
     planner_config = PlannerConfig.from_dict(task.planner)  # a bad config fails before the env is made
     config = _env_config(task)
     env = make_env(task.scenario, **config)
@@ -343,10 +365,8 @@ def run_episode(task: EpisodeTask, weights: str | bytes | None = None, progress:
         recorder.record(env)
     result = episode.report(end, wall)
     env.close()
-    if task.video and episode.frames:
-        save_video(episode.frames, task.video)
-        if task.snapshot:
-            save_frame(episode.frames[-1], task.snapshot)
+    if task.video is not None and episode.frames:
+        task.video.save(episode.frames)
     return result
 
 

@@ -9,6 +9,10 @@ carry the goals of issue 13:
 - at 0.5 m noise and dropout 0.1, TNT-MPC has no more collisions than in its own clean run;
 - at 1.0 m noise and dropout 0.3, TNT-MPC stays within 5 points of its own clean collision rate;
 - latency shifted to now (``align_latency``) beats latency used as if fresh.
+
+Here: the levels, the sweep's runner (``drive_sweep``), the goals' checks and the summary ``fault-sweep --json``
+writes. Its table and goal lines are ``tnt_plan.evaluate.report.degradation``'s, its figure
+``tnt_plan.evaluate.report.plots.closed_loop.degradation_figure``.
 """
 
 from __future__ import annotations
@@ -19,7 +23,7 @@ from pathlib import Path
 
 from tnt_plan.evaluate.loop.drive_cell import DriveCell, drive_cell
 from tnt_plan.evaluate.loop.faults import FaultSettings
-from tnt_plan.evaluate.report.drive_reports import load_report
+from tnt_plan.evaluate.loop.reports import load_report
 
 
 @dataclass(frozen=True)
@@ -75,9 +79,12 @@ def report_path(work: Path, scenario: str, predictor: str, level_name: str) -> P
 
 def drive_sweep(cells, work: Path, episodes: int, seed: int, *, planner: dict, fault_seed: int = 0, tracker: bool = True,
                 weights: str | None = None, workers: int = 1, engine: str = "local", address: str | None = None, quiet: bool = False,
-                command: str = "") -> None:  # fmt: skip
+                command: str = "") -> list[dict]:  # fmt: skip
     """Drive each (level, scenario, predictor) cell whose report in ``work`` is missing or short (``drive_cell``); a held
-    report of other settings is refused, so that one sweep's folder never mixes two."""
+    report of other settings is refused, so that one sweep's folder never mixes two.
+
+    :return: the cells' reports, in the order of ``cells``
+    """
     for number, (lv, scenario, predictor) in enumerate(cells, 1):
         path = report_path(work, scenario, predictor, lv.name)
         cell = DriveCell(scenario, "mpc", predictor, weights, replace(lv.faults, seed=fault_seed), tracker=tracker, planner=planner)
@@ -90,9 +97,10 @@ def drive_sweep(cells, work: Path, episodes: int, seed: int, *, planner: dict, f
         if not quiet:
             print(f"[{number}/{len(cells)}] {scenario} MPC + {predictor}, {lv.name}", flush=True)
         drive_cell(cell, episodes, seed, out=path, workers=workers, progress=False, engine=engine, address=address, command=command)
+    return [load_report(report_path(work, scenario, predictor, lv.name)) for lv, scenario, predictor in cells]
 
 
-def _cells(reports: Sequence[dict]) -> dict[tuple[str, str, str], dict]:
+def cells_of(reports: Sequence[dict]) -> dict[tuple[str, str, str], dict]:
     """{(scenario, predictor, level name): aggregate} of the reports, each matched to its level by its faults."""
     by_faults = {tuple(sorted(lv.faults.to_dict().items())): lv.name for lv in LEVELS}
     cells = {}
@@ -108,35 +116,9 @@ def _cells(reports: Sequence[dict]) -> dict[tuple[str, str, str], dict]:
     return cells
 
 
-def degradation_table(reports: Sequence[dict]) -> str:
-    """A markdown table: a row per scenario and predictor, a column per level; collisions in % of the
-    cell's episodes, off-road after a slash where any, the episode count in brackets where a cell has
-    fewer than the most."""
-    cells = _cells(reports)
-    rows = sorted({(s, p) for s, p, _ in cells}, key=lambda r: (r[0], r[1] != "tnt", r[1]))
-    levels = [name for name in LEVEL_NAMES if any((s, p, name) in cells for s, p in rows)]
-    most = max(a["episodes"] for a in cells.values())
-    lines = ["| scenario | MPC + | " + " | ".join(levels) + " |", "|---|---|" + "---|" * len(levels)]
-    for scenario, predictor in rows:
-        entries = []
-        for name in levels:
-            a = cells.get((scenario, predictor, name))
-            if a is None:
-                entries.append("-")
-                continue
-            text = f"{100 * a['collision_rate']:.0f} %"
-            if a["off_road_rate"]:
-                text += f" / {100 * a['off_road_rate']:.0f} %"
-            if a["episodes"] < most:
-                text += f" ({a['episodes']})"
-            entries.append(text)
-        lines.append(f"| {scenario} | {predictor} | " + " | ".join(entries) + " |")
-    return "\n".join(lines)
-
-
 def goals(reports: Sequence[dict], predictor: str = "tnt") -> list[dict]:
     """Issue 13's goals, checked per scenario on the measured rates (cells not measured are left out)."""
-    cells = _cells(reports)
+    cells = cells_of(reports)
     checks = []
     for scenario in sorted({s for s, p, _ in cells if p == predictor}):
         clean = cells.get((scenario, predictor, "clean"))
@@ -162,47 +144,7 @@ def goals(reports: Sequence[dict], predictor: str = "tnt") -> list[dict]:
     return checks
 
 
-PREDICTOR_STYLES = {"tnt": ("-", "o", "full"), "cv": ("--", "s", "none")}  # line, marker, fill: told apart in grey too
-OTHER_STYLE = (":", "^", "full")  # any other predictor
-
-
-def degradation_figure(reports: Sequence[dict], path: str | Path) -> Path:
-    """Collision rate against each fault axis: a panel per curve, a line per scenario (colour) and predictor
-    (line and marker), each point with its 95 % Wilson interval. The series of a panel are set a little apart
-    along x, so that lines at the same rate (several at 0 %) do not hide one another."""
-    from matplotlib.lines import Line2D
-
-    from tnt_plan.evaluate.report.plots import new_figure, save_figure, wilson_interval
-
-    cells = _cells(reports)
-    rows = sorted({(s, p) for s, p, _ in cells}, key=lambda r: (r[0], r[1]))
-    scenarios = sorted({s for s, _ in rows})
-    predictors = sorted({p for _, p in rows}, key=lambda p: (p not in PREDICTOR_STYLES, p))
-    figure, axes = new_figure(1, len(CURVES), (3.3 * len(CURVES), 3.6), sharey=True)
-    for panel, (title, (xs, names)) in zip(axes[0], CURVES.items()):
-        for k, (scenario, predictor) in enumerate(rows):
-            points = [(i, cells[(scenario, predictor, n)]) for i, n in enumerate(names) if (scenario, predictor, n) in cells]
-            if len(points) < 2:
-                continue
-            dodge = (k - (len(rows) - 1) / 2) * 0.06
-            x = [i + dodge for i, _ in points]
-            rates = [a["collision_rate"] for _, a in points]
-            low, high = zip(*(wilson_interval(a["collision_rate"], int(a["episodes"])) for _, a in points))
-            line, marker, fill = PREDICTOR_STYLES.get(predictor, OTHER_STYLE)
-            colour = f"C{scenarios.index(scenario)}"
-            panel.errorbar(x, [100 * r for r in rates], yerr=[[100 * (r - lo) for r, lo in zip(rates, low)], [100 * (hi - r) for r, hi in zip(rates, high)]],
-                           color=colour, linestyle=line, marker=marker, fillstyle=fill, markersize=5, capsize=2, elinewidth=0.8, linewidth=1.4)  # fmt: skip
-        panel.set_title(title, fontsize=9)
-        panel.set_xticks(range(len(xs)), [f"{x:g}" for x in xs])
-        panel.set_xlim(-0.4, len(xs) - 0.6)
-        panel.grid(alpha=0.3)
-    axes[0, 0].set_ylabel("collisions [% of episodes]")
-    episodes = sorted({int(a["episodes"]) for a in cells.values()})
-    figure.suptitle(f"Collisions under faults: {'/'.join(map(str, episodes))} episodes a point, bars their 95 % Wilson interval", fontsize=9)
-    colours = [Line2D([], [], color=f"C{i}", linewidth=6, label=s) for i, s in enumerate(scenarios)]
-    styles = []
-    for predictor in predictors:
-        line, marker, fill = PREDICTOR_STYLES.get(predictor, OTHER_STYLE)
-        styles.append(Line2D([], [], color="0.2", linestyle=line, marker=marker, fillstyle=fill, label=f"MPC + {predictor}"))
-    figure.legend(handles=colours + styles, loc="outside lower center", ncol=len(colours) + len(styles), fontsize=8, handlelength=3.5)
-    return save_figure(figure, path)
+def summary(reports: Sequence[dict], checks: list[dict], *, command: str, episodes: int, seed: int, fault_seed: int, tracker: bool) -> dict:
+    """What ``fault-sweep --json`` writes: the sweep's settings, the goals' ``checks`` and each cell's faults and aggregate."""
+    cells = [{"scenario": r["scenario"], "predictor": r["predictor"], "faults": r["faults"], "aggregate": r["aggregate"]} for r in reports]
+    return {"command": command, "episodes": episodes, "seed": seed, "fault_seed": fault_seed, "goals": checks, "tracker": tracker, "cells": cells}

@@ -4,7 +4,7 @@
 appends each finished episode to ``OUT.partial`` and resumes from there after an interrupt; it
 extends a finished report of the same cell with the seeds it lacks and refuses one of another cell
 (the identity: ``DriveCell.identity``); it writes the report without wall-clock timings, and the
-timings beside it (``drive_reports.timings_path``).
+timings beside it (``reports.write_report``).
 """
 
 from __future__ import annotations
@@ -12,14 +12,15 @@ from __future__ import annotations
 import functools
 import hashlib
 import json
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from tnt_plan.evaluate.loop.closed_loop import EpisodeTask, aggregate, iter_episodes, tnt_weights_file
-from tnt_plan.evaluate.report.drive_reports import load_report, split_timings, timings_path
+from tnt_plan.evaluate.loop.closed_loop import EpisodeTask, Frames, aggregate, iter_episodes, tnt_weights_file
 from tnt_plan.evaluate.loop.faults import FaultSettings
+from tnt_plan.evaluate.loop.reports import load_report, write_report
 from tnt_plan.evaluate.timing import machine_summary
-from tnt_plan.io import write_atomic, write_json
+from tnt_plan.io import write_atomic
 
 
 # What a report's episodes hold. 2 (issue 40): "completed" is arrival where the scenario has a goal (it counted timed-out
@@ -140,12 +141,13 @@ def _append_line(path: Path, line: str) -> None:
 
 
 def drive_cell(
-    cell: DriveCell, episodes: int, seed: int, *, out: Path | None = None, workers: int = 1, video: Path | None = None, video_format: str = "gif",
+    cell: DriveCell, episodes: int, seed: int, *, out: Path | None = None, workers: int = 1, video: Callable[[str], Frames] | None = None,
     progress: bool = True, engine: str = "local", address: str | None = None, command: str = "", on_resume=None,
 ) -> dict:  # fmt: skip
     """Drive seeds ``seed .. seed + episodes - 1`` of ``cell``; the report (written to ``out`` when given).
 
-    :param video: write one video per episode into this folder
+    :param video: each episode's frame callback, given the episode's name "<scenario>_<policy>_<predictor>_<seed>"
+        (``tnt_plan.evaluate.report.episode_video.VideoFolder``: one video per episode in a folder)
     :param on_resume: called with (episodes already driven, episodes to go) when a run resumes
     :return: the report: the cell, ``aggregate`` and ``episodes`` (timings included)
     """
@@ -154,7 +156,7 @@ def drive_cell(
     digest = cell.weights_sha256  # reads and checks the weights before the first episode
     tasks = [
         EpisodeTask(cell.scenario, seed + i, cell.policy, cell.predictor, faults=cell.faults, tracker=cell.tracker, planner=cell.planner,
-                    video=str(Path(video) / f"{cell.scenario}_{cell.policy}_{cell.predictor}_{seed + i}.{video_format}") if video else None)  # fmt: skip
+                    video=video(f"{cell.scenario}_{cell.policy}_{cell.predictor}_{seed + i}") if video else None)  # fmt: skip
         for i in range(episodes)
     ]
     # Finished episodes are appended to OUT.partial, so an interrupted sweep resumes where it stopped,
@@ -194,8 +196,6 @@ def drive_cell(
         "aggregate": aggregate(results), "episodes": results,
     }  # fmt: skip
     if out:
-        reproducible, timings = split_timings(report)
-        write_json(timings_path(out), timings)  # first: a report is never left without the timings of its episodes
-        write_json(out, reproducible)
+        write_report(out, report)
         partial.unlink(missing_ok=True)
     return report

@@ -8,11 +8,13 @@ within it, and reported as the share of episodes and of steps under a bound, nev
 Forced brakes (``forced_brakes``) are the other side: another vehicle braking harder than 3 m/s^2 within 2 s of a
 conflict with the ego (its own time to collision into the ego under the bound, the same nuPlan TTC with the roles
 swapped; the ego leading it within its IDM gap; or its having to yield to the ego), one per braking run
-(docs/collisions.md, "Forced brakes").
+(docs/collisions.md, "Forced brakes"). A rate over a cell's episodes carries its 95 % Wilson interval
+(``wilson_interval``).
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -388,3 +390,13 @@ def driving_metrics(
         "forced_brake": bool(events),
         "forced_brake_events": [{**event, "agent": int(names[event["agent"]])} for event in events],
     }
+
+
+def wilson_interval(rate: float, n: int, z: float = 1.96) -> tuple[float, float]:
+    """95 % Wilson score interval of a rate seen over ``n`` episodes (sane at 0 % and 100 %, unlike rate +- 2 SE)."""
+    if n <= 0:
+        return rate, rate
+    centre = (rate + z * z / (2 * n)) / (1 + z * z / n)
+    half = z / (1 + z * z / n) * math.sqrt(rate * (1 - rate) / n + z * z / (4 * n * n))
+    # The interval holds the rate itself: at 0 % and 100 % rounding would put a bound a hair beyond it.
+    return min(rate, max(0.0, centre - half)), max(rate, min(1.0, centre + half))

@@ -1,95 +1,16 @@
-"""Drive reports on disk: the reproducible report and, beside it, its wall-clock timings.
+"""Drive reports as text: the summary ``tnt-plan drive`` prints and the markdown table of ``tnt-plan drive-report``.
 
-Two runs of the same episodes give the same collisions, speeds and forecasts, but not the same
-planner times. So ``tnt-plan drive --json OUT`` writes OUT without them, reproducible byte for
-byte (an interrupted run resumed gives the file an uninterrupted one gives), and the timings to
-``timings_path(OUT)``. Readers put them back together with ``merge_timings``.
+The reports themselves, and their timings files, are read and written by ``tnt_plan.evaluate.loop.reports``.
 """
 
 from __future__ import annotations
 
-import json
-from pathlib import Path
-
 from tnt_plan.evaluate.loop.metrics import BRAKE_THRESHOLD, CONFLICT_WINDOW, TTC_BOUND, TTC_HORIZON, TTC_TIME_STEP
 
-TIMING_KEYS = ("planner_time_median", "planner_time_p99", "plan_time_median", "plan_time_p99", "real_time_factor")
 
-
-def timings_path(report: Path) -> Path:
-    """Where the wall-clock timings of the drive report ``report`` go."""
-    report = Path(report)
-    return report.with_name(report.name.removesuffix(".json") + ".timings.json")
-
-
-def report_paths(paths) -> list[Path]:
-    """The drive reports among ``paths``, as a shell glob such as ``runs/drive/*.json`` names them:
-    a timings file is read with its report, so one whose report is also given is left out."""
-    paths = [Path(p) for p in paths]
-    companions = {timings_path(p) for p in paths}
-    return [p for p in paths if p not in companions]
-
-
-def split_timings(report: dict) -> tuple[dict, dict]:
-    """A drive report without its wall-clock fields, and those fields: {"aggregate": {...}, "episodes": {seed: {...}}}."""
-    # Only the keys a report has: one written before a timing key existed keeps its shape.
-    timings = {"aggregate": {k: report["aggregate"][k] for k in TIMING_KEYS if k in report["aggregate"]},
-               "episodes": {str(e["seed"]): {k: e[k] for k in TIMING_KEYS if k in e} for e in report["episodes"]}}  # fmt: skip
-    reproducible = {
-        **report,
-        "aggregate": {k: v for k, v in report["aggregate"].items() if k not in TIMING_KEYS},
-        "episodes": [{k: v for k, v in e.items() if k not in TIMING_KEYS} for e in report["episodes"]],
-    }
-    return reproducible, timings
-
-
-def merge_timings(report: dict, timings: dict | None) -> dict:
-    """The report with its timings put back (None for any it has no timing of, e.g. its timings file is gone)."""
-    if not timings:
-        return {
-            **report,
-            "aggregate": {**dict.fromkeys(TIMING_KEYS), **report["aggregate"]},
-            "episodes": [{**dict.fromkeys(TIMING_KEYS), **e} for e in report["episodes"]],
-        }
-    per_episode = timings.get("episodes", {})
-    return {
-        **report,
-        "aggregate": {**dict.fromkeys(TIMING_KEYS), **timings.get("aggregate", {}), **report["aggregate"]},
-        "episodes": [{**per_episode.get(str(e["seed"]), dict.fromkeys(TIMING_KEYS)), **e} for e in report["episodes"]],
-    }
-
-
-def load_report(path: Path) -> dict:
-    """A ``drive --json`` report with its timings put back; ValueError naming the file if it is not one."""
-    try:
-        report = json.loads(Path(path).read_text())
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as error:
-        raise ValueError(f"{path} is not a readable drive report ({error})") from error
-    if not isinstance(report, dict):
-        raise ValueError(f"{path} is not a drive report: it holds a {type(report).__name__}, not an object")
-    missing = [key for key in ("scenario", "policy", "predictor", "aggregate", "episodes") if key not in report]
-    if missing:
-        raise ValueError(f"{path} is not a drive report: no {', '.join(missing)}")
-    if not isinstance(report["aggregate"], dict) or not isinstance(report["episodes"], list) or not all(
-        isinstance(e, dict) and "seed" in e for e in report["episodes"]
-    ):
-        raise ValueError(f"{path} is not a drive report: its aggregate must be an object and its episodes objects with a seed")
-    timings = timings_path(path)
-    if not timings.exists():  # reports from before the timings had a file of their own hold them inline
-        return report
-    try:
-        held = json.loads(timings.read_text())
-        if not isinstance(held, dict) or not isinstance(held.get("aggregate", {}), dict) or not isinstance(held.get("episodes", {}), dict):
-            raise ValueError("not an object of aggregate and episodes timings")
-        return merge_timings(report, held)
-    except (OSError, UnicodeDecodeError, ValueError, AttributeError) as error:  # json's errors are ValueErrors
-        raise ValueError(f"{timings} is not a readable timings file of {path} ({error}); delete it (the timings are then unknown)") from None
-
-
-def load_reports(paths) -> list[dict]:
-    """The drive reports a shell glob names (``runs/drive/*.json``), each with its timings; the timings files themselves are not reports."""
-    return [load_report(path) for path in report_paths(paths)]
-
+def policy_label(report: dict) -> str:
+    """The policy column of ``drive-report`` and the scoreboard's legend: "IDM ego" or "MPC + <predictor>"."""
+    return "IDM ego" if report["policy"] == "idm" else f"MPC + {report['predictor']}"
 
 
 # The aggregate's figures as a summary prints them: (unit, scale from the report's SI value). The three timings
@@ -164,7 +85,7 @@ def format_table(reports: list[dict]) -> str:
     rows = [*table_notes(r["scenario"] for r in reports), "", TABLE_HEADER, "|" + "---|" * 20]
     for report in reports:
         a = report["aggregate"]
-        label = "IDM ego" if report["policy"] == "idm" else f"MPC + {report['predictor']}"
+        label = policy_label(report)
 
         def percent(key, digits=0):  # a report from before the figure existed lacks the key: n/a
             return "n/a" if a.get(key) is None else f"{100 * a[key]:.{digits}f} %"
