@@ -63,7 +63,8 @@ def test_figure_tells_the_predictors_apart_shows_intervals_and_hides_no_line(tmp
     path = closed_loop.degradation_figure(reports, tmp_path / "curves.png")
     assert path.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     (figure,) = figures
-    legend = {text.get_text(): handle for handle, text in zip(figure.legends[0].legend_handles, figure.legends[0].get_texts())}
+    (legend,) = [ax.get_legend() for ax in figure.axes if ax.get_legend()]
+    legend = {text.get_text(): handle for handle, text in zip(legend.legend_handles, legend.get_texts())}
     assert set(legend) == {"highway", "roundabout", "MPC + tnt", "MPC + cv"}
     assert legend["MPC + cv"].get_linestyle() == "--" and legend["MPC + tnt"].get_linestyle() == "-"  # as the lines are drawn
     noise = figure.axes[0]
@@ -89,3 +90,17 @@ def test_a_tiny_sweep_runs_its_cells_and_resumes(tmp_path, capsys):
     assert main(args[:-1] + ["--levels", "noise7"]) == 2
     assert main(args + ["--no-tracker"]) == 2 and "another --work" in capsys.readouterr().err
 
+
+def test_the_figure_reads_at_the_readmes_width(tmp_path, monkeypatch):
+    """At ~800 px wide (a README column) every text is at least 9 px high: big enough fonts on a narrow enough figure."""
+    figures = []
+    save = closed_loop.save_figure
+    monkeypatch.setattr(closed_loop, "save_figure", lambda figure, path: figures.append(figure) or save(figure, path))
+    reports = [_report(s, p, n, 0.1) for s in ("highway", "intersection", "roundabout") for p in ("tnt", "cv") for n in degradation.LEVEL_NAMES]
+    closed_loop.degradation_figure(reports, tmp_path / "curves.png")
+    (figure,) = figures
+    figure.canvas.draw()
+    width_in = figure.get_size_inches()[0]
+    texts = [t for t in figure.findobj(lambda a: hasattr(a, "get_fontsize") and hasattr(a, "get_text")) if t.get_text().strip() and t.get_visible()]
+    smallest = min(texts, key=lambda t: t.get_fontsize())
+    assert smallest.get_fontsize() / 72 * 800 / width_in >= 9, f"{smallest.get_text()!r}: {smallest.get_fontsize()} pt on a {width_in:g} in figure"

@@ -252,3 +252,43 @@ def test_load_history_from_json_and_torch_state(tmp_path):
     with pytest.raises(ValueError, match="does not exist"):
         prediction.load_history(tmp_path / "missing.state")
 
+
+def drawn(monkeypatch, module, draw) -> "Figure":  # noqa: F821
+    """The matplotlib figure ``draw()`` saves through ``module.save_figure``."""
+    figures = []
+    save = module.save_figure
+    monkeypatch.setattr(module, "save_figure", lambda figure, path: figures.append(figure) or save(figure, path))
+    draw()
+    (figure,) = figures
+    return figure
+
+
+def test_the_scoreboard_title_counts_one_episode_in_the_singular(small_reports, monkeypatch, tmp_path):
+    for r in small_reports:
+        r["aggregate"]["episodes"] = 1
+    figure = drawn(monkeypatch, closed_loop, lambda: closed_loop.scoreboard_figure(small_reports, tmp_path / "one.png"))
+    title = figure.get_suptitle()
+    assert "1 episode per bar" in title and "1 episodes" not in title, title
+
+
+def test_planner_time_p99_swatch_is_drawn_as_its_ticks(small_reports, monkeypatch, tmp_path):
+    """The legend's p99 entry shows the ticks as they are drawn: one per predictor, in its colour, the ticks' size."""
+    import colorsys
+
+    from matplotlib.colors import to_rgb
+
+    figure = drawn(monkeypatch, closed_loop, lambda: closed_loop.planner_time_figure(small_reports, tmp_path / "p99.png"))
+    figure.canvas.draw()  # at the figure's own dpi, which the extents below are in
+    renderer = figure.canvas.get_renderer()
+    (legend,) = figure.legends
+    (text,) = [t for t in legend.get_texts() if t.get_text() == "per-episode p99"]
+    box = text.get_window_extent(renderer)
+    swatch_px = legend.handlelength * legend.prop.get_size_in_points() * figure.dpi / 72
+    rgb = np.asarray(figure.canvas.buffer_rgba())[..., :3].astype(float) / 255
+    height = rgb.shape[0]
+    region = rgb[int(height - box.y1): int(height - box.y0) + 1, int(box.x0 - swatch_px - 8): int(box.x0)]
+    hues = np.array([colorsys.rgb_to_hsv(*p)[0] for p in region.reshape(-1, 3) if p.max() - p.min() > 0.15])
+    expected = {"tnt": "C0", "cv": "C2", "my-new-predictor": "C3"}  # the predictors drawn: small_reports' MPC rows
+    for name, colour in expected.items():
+        apart = np.abs(hues - colorsys.rgb_to_hsv(*to_rgb(colour))[0])
+        assert (np.minimum(apart, 1 - apart) < 0.03).any(), f"the p99 swatch lacks {name}'s colour"  # hue is circular

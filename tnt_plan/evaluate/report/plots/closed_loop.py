@@ -9,7 +9,9 @@ from collections.abc import Callable, Iterable, Sequence
 from pathlib import Path
 
 import numpy as np
+from matplotlib.legend_handler import HandlerTuple
 from matplotlib.lines import Line2D
+from matplotlib.patches import Patch
 from matplotlib.ticker import PercentFormatter
 
 from tnt_plan.evaluate.loop.metrics import wilson_interval
@@ -22,6 +24,8 @@ from tnt_plan.evaluate.report.plots.style import (
 PLANNER_BUDGET_MS = 100.0  # one plan per 0.1 s control step keeps the 10 Hz loop real time
 SCOREBOARD_KEYS = ("scenario", "policy", "predictor", "aggregate")
 AGGREGATE_KEYS = ("episodes", "collision_rate", "off_road_rate", "completion_rate", "mean_speed")
+# An episode's p99 tick, drawn the same in the axes and in the legend's swatch.
+P99_TICK = {"marker": "_", "markersize": 7, "markeredgewidth": 1.4, "alpha": 0.5, "linestyle": "none"}
 # Degradation curves: line, marker, fill per predictor, told apart in grey too.
 PREDICTOR_STYLES = {"tnt": ("-", "o", "full"), "cv": ("--", "s", "none")}
 OTHER_STYLE = (":", "^", "full")  # any other predictor
@@ -53,12 +57,16 @@ def _index_reports(reports: list[dict]) -> dict[tuple[str, str], dict]:
     return cells
 
 
+def _episodes(n: int) -> str:
+    return f"{n} episode{'' if n == 1 else 's'}"
+
+
 def _episode_note(cells: dict[tuple[str, str], dict]) -> str:
     """"50 episodes per bar", naming the cells that ran another number of episodes."""
     counts = {key: int(r["aggregate"]["episodes"]) for key, r in cells.items()}
     usual = Counter(counts.values()).most_common(1)[0][0]
     others = [f"{scenario} / {policy}: {n}" for (scenario, policy), n in counts.items() if n != usual]
-    return f"{usual} episodes per bar" + (f" ({'; '.join(others)})" if others else "")
+    return f"{_episodes(usual)} per bar" + (f" ({'; '.join(others)})" if others else "")
 
 
 def _machines(reports: Iterable[dict]) -> str:
@@ -191,21 +199,29 @@ def planner_time_figure(reports: list[dict], path: str | Path) -> Path:
     figure, axes = new_figure(1, 1, (11, 4.8))
     ax = axes[0, 0]
     width = 0.8 / len(predictors)
+    handles, labels = [], []
     for i, predictor in enumerate(predictors):
         keys = [(s, predictor) for s in scenarios if (s, predictor) in runs]
         x = [slots(len(scenarios), len(predictors), i)[scenarios.index(s)] for s, _ in keys]
         boxes(ax, x, [runs[k][0] for k in keys], [palette[predictor]] * len(keys), width * 0.7)
         for slot, key in zip(x, keys):
             p99 = runs[key][1]
-            ax.scatter(np.full(len(p99), slot), p99, marker="_", s=40, color=palette[predictor], alpha=0.5, zorder=2)
-        ax.scatter([], [], marker="s", color=palette[predictor], alpha=0.6, label=f"MPC + {predictor}")
-    ax.scatter([], [], marker="_", s=40, color="0.3", label="per-episode p99")
+            ax.plot(np.full(len(p99), slot), p99, color=palette[predictor], zorder=2, **P99_TICK)
+        handles.append(Patch(facecolor=palette[predictor], edgecolor=palette[predictor], alpha=0.35))  # as its boxes
+        labels.append(f"MPC + {predictor}")
+    # The ticks' swatch: one tick per predictor in its colour, as the axes draw them.
+    handles.append(tuple(Line2D([], [], color=palette[p], **P99_TICK) for p in predictors))
+    labels.append("per-episode p99")
     budget_line(ax, PLANNER_BUDGET_MS, f"{PLANNER_BUDGET_MS:g} ms budget (10 Hz)")
+    handles.append(ax.get_lines()[-1])
+    labels.append(f"{PLANNER_BUDGET_MS:g} ms budget (10 Hz)")
     log_ms_axis(ax)
     ax.set_xticks(np.arange(len(scenarios)), scenarios)
     ax.set_xlim(-0.5, len(scenarios) - 0.5)
     ax.set_ylabel("time per step, prediction included (ms)")
-    figure.legend(*ax.get_legend_handles_labels(), loc="outside lower center", ncols=len(predictors) + 2, frameon=False, fontsize=9)
+    # Long handles: the p99 swatch's ticks sit side by side, each as wide as in the axes.
+    figure.legend(handles, labels, loc="outside lower center", ncols=len(predictors) + 2, frameon=False, fontsize=9, handlelength=4,
+                  handler_map={tuple: HandlerTuple(ndivide=None, pad=0.3)})  # fmt: skip
     figure.suptitle(
         "Driver.act() per step (prediction + plan): per-episode median (box 25–75 %, whiskers 5–95 %, dots: episodes), per-episode p99 (ticks)",
         fontsize=10,
@@ -215,17 +231,21 @@ def planner_time_figure(reports: list[dict], path: str | Path) -> Path:
 
 
 def degradation_figure(reports: Sequence[dict], path: str | Path) -> Path:
-    """Collision rate against each fault axis: a panel per curve, a line per scenario (colour) and predictor
-    (line and marker), each point with its 95 % Wilson interval. The series of a panel are set a little apart
-    along x, so that lines at the same rate (several at 0 %) do not hide one another."""
+    """Collision rate against each fault axis of a fault sweep (``loop.degradation.CURVES``): a panel per curve, a line
+    per scenario (colour) and predictor (line and marker), each point with its 95 % Wilson interval. The series of a
+    panel are set a little apart along x, so that lines at the same rate (several at 0 %) do not hide one another.
+    Three panels a row and the legend in the last slot: it reads at a README column's ~800 px."""
     from tnt_plan.evaluate.loop.degradation import CURVES, cells_of  # here: the sweep's runner imports highway-env, and pyplot with it
 
     cells = cells_of(reports)
     rows = sorted({(s, p) for s, p, _ in cells}, key=lambda r: (r[0], r[1]))
     scenarios = sorted({s for s, _ in rows})
     predictors = sorted({p for _, p in rows}, key=lambda p: (p not in PREDICTOR_STYLES, p))
-    figure, axes = new_figure(1, len(CURVES), (3.3 * len(CURVES), 3.6), sharey=True)
-    for panel, (title, (xs, names)) in zip(axes[0], CURVES.items()):
+    columns = 3
+    grid = -(-(len(CURVES) + 1) // columns)  # rows of panels, the legend's slot included
+    figure, axes = new_figure(grid, columns, (10, 3.3 * grid + 0.5), sharey=True)
+    panels = list(axes.flat)
+    for panel, (title, (xs, names)) in zip(panels, CURVES.items()):
         for k, (scenario, predictor) in enumerate(rows):
             points = [(i, cells[(scenario, predictor, n)]) for i, n in enumerate(names) if (scenario, predictor, n) in cells]
             if len(points) < 2:
@@ -237,18 +257,24 @@ def degradation_figure(reports: Sequence[dict], path: str | Path) -> Path:
             line, marker, fill = PREDICTOR_STYLES.get(predictor, OTHER_STYLE)
             colour = f"C{scenarios.index(scenario)}"
             panel.errorbar(x, [100 * r for r in rates], yerr=[[100 * (r - lo) for r, lo in zip(rates, low)], [100 * (hi - r) for r, hi in zip(rates, high)]],
-                           color=colour, linestyle=line, marker=marker, fillstyle=fill, markersize=5, capsize=2, elinewidth=0.8, linewidth=1.4)  # fmt: skip
-        panel.set_title(title, fontsize=9)
+                           color=colour, linestyle=line, marker=marker, fillstyle=fill, markersize=6, capsize=2.5, elinewidth=0.9, linewidth=1.6)  # fmt: skip
+        panel.set_title(title, fontsize=11)
         panel.set_xticks(range(len(xs)), [f"{x:g}" for x in xs])
         panel.set_xlim(-0.4, len(xs) - 0.6)
+        panel.tick_params(labelsize=10)
         panel.grid(alpha=0.3)
-    axes[0, 0].set_ylabel("collisions [% of episodes]")
-    episodes = sorted({int(a["episodes"]) for a in cells.values()})
-    figure.suptitle(f"Collisions under faults: {'/'.join(map(str, episodes))} episodes a point, bars their 95 % Wilson interval", fontsize=9)
+    for row in axes:
+        row[0].set_ylabel("collisions [% of episodes]", fontsize=10)
+    legend_slot, *unused = panels[len(CURVES):]
+    for ax in (legend_slot, *unused):
+        ax.axis("off")
     colours = [Line2D([], [], color=f"C{i}", linewidth=6, label=s) for i, s in enumerate(scenarios)]
     styles = []
     for predictor in predictors:
         line, marker, fill = PREDICTOR_STYLES.get(predictor, OTHER_STYLE)
         styles.append(Line2D([], [], color="0.2", linestyle=line, marker=marker, fillstyle=fill, label=f"MPC + {predictor}"))
-    figure.legend(handles=colours + styles, loc="outside lower center", ncol=len(colours) + len(styles), fontsize=8, handlelength=3.5)
+    legend_slot.legend(handles=colours + styles, loc="center", fontsize=10, handlelength=3.5, frameon=False)
+    counts = sorted({int(a["episodes"]) for a in cells.values()})
+    episodes = "/".join(map(str, counts)) + (" episode" if counts == [1] else " episodes")
+    figure.suptitle(f"Collisions under faults: {episodes} a point, bars their 95 % Wilson interval", fontsize=11)
     return save_figure(figure, path)
