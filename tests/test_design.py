@@ -112,3 +112,19 @@ def test_planner_imports_no_simulator_and_no_torch():
     for path in (ROOT / "planner").rglob("*.py"):
         barred = [name for name in imports_of(path) if name.split(".")[0] in NO_SIMULATOR]
         assert not barred, f"{path.relative_to(ROOT)} imports {barred}"
+
+
+def test_every_module_the_concept_table_names_exists():
+    """docs/design.md's "Where each concept lives" names files that are there (a move updates the page)."""
+    text = (ROOT / "docs" / "design.md").read_text()
+    table = text.split("## Where each concept lives", 1)[1].split("\n## ", 1)[0]
+    named = re.findall(r"`((?:tnt_plan|planner|predictor|report|loop)[\w/.]*)`", table)
+    assert len(named) > 20
+    missing = []
+    for name in named:
+        path = name if "/" in name or name.endswith(".py") else name.replace(".", "/") + ".py"
+        if name.startswith(("report/", "loop/")):
+            path = "tnt_plan/evaluate/" + name
+        if not (ROOT / path).exists():
+            missing.append(name)
+    assert missing == []

@@ -1,6 +1,5 @@
 """The Driver: a Planner in short closed loops in highway-env (real OSQP solves)."""
 
-from pathlib import Path
 
 import numpy as np
 import pytest

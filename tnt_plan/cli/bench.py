@@ -1,13 +1,15 @@
-"""``tnt-plan bench``: one subcommand per benchmark, each with its own options, and what it runs (BENCHMARKS.md).
+"""``bench``: one subcommand per benchmark, each with its own options, and what it runs (BENCHMARKS.md).
 
-Each subcommand's ``benchmark`` default is called with the parsed arguments and the command line; it prints the
-benchmark's table and returns its result, which ``tnt-plan bench --json`` writes.
+Each subcommand's handler prints the benchmark's table and returns its result, which ``tnt-plan bench --json`` writes.
 """
 
 from __future__ import annotations
 
 import argparse
 from pathlib import Path
+
+from tnt_plan.cli.common import HelpFormatter, command_line
+from tnt_plan.io import write_json
 
 
 def add_benchmarks(benchmarks, formatter_class: type[argparse.HelpFormatter], run) -> None:
@@ -99,3 +101,20 @@ def _bench_qp(args: argparse.Namespace, command: str) -> dict:
     result = qp_benchmark(steps=args.steps, progress=not args.quiet, command=command)
     print(format_qp_table(result))
     return result
+
+
+def _bench(args: argparse.Namespace) -> int:
+    result = args.benchmark(args, command_line())
+    if args.json:
+        write_json(args.json, {"command": command_line(), **result})
+    return 0
+
+
+def _add_bench(add_command) -> None:
+    bench = add_command("bench", help="benchmarks: one subcommand each, with its own options (BENCHMARKS.md)")
+    add_benchmarks(bench.add_subparsers(dest="benchmark_name", required=True), HelpFormatter, run=_bench)
+
+
+def register(add_command) -> None:
+    """Add ``bench`` (``add_command``: the subparsers' ``add_parser``)."""
+    _add_bench(add_command)
