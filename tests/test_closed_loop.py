@@ -6,7 +6,8 @@ import numpy as np
 import pytest
 
 from tnt_plan.cli import main
-from tnt_plan.evaluate.loop.closed_loop import EpisodeTask, aggregate, run_episode
+from tnt_plan.evaluate.loop.aggregate import aggregate
+from tnt_plan.evaluate.loop.closed_loop import EpisodeTask, run_episode
 from tnt_plan.evaluate.report.episode_video import Video
 from tnt_plan.evaluate.report.video import blank_frames
 from tnt_plan.highway import find_scenario

@@ -6,7 +6,8 @@ import pytest
 from highway_env.vehicle.kinematics import Vehicle
 
 from tnt_plan.cli import main
-from tnt_plan.evaluate.loop.closed_loop import EpisodeTask, aggregate, run_episode
+from tnt_plan.evaluate.loop.aggregate import aggregate
+from tnt_plan.evaluate.loop.closed_loop import EpisodeTask, run_episode
 from tnt_plan.evaluate.loop.collisions import CollisionMonitor, follower_braking_limit, polygon_gap
 from tnt_plan.highway import continuous_action, make_env
 

@@ -48,3 +48,24 @@ def test_a_report_of_an_older_format_is_not_extended(tmp_path):
     (tmp_path / "merge.json.partial").write_text(json.dumps({k: v for k, v in report["episodes"][0].items() if k != "arrived"}) + "\n")
     with pytest.raises(ValueError, match="before report format 2"):
         drive_cell(cell, 2, 7, out=out, progress=False)
+
+
+def test_each_episode_trace_goes_beside_the_report_and_an_extended_report_keeps_them(tmp_path):
+    """The report stays reproducible without the per-step traces (they would double its size); plot episode reads them."""
+    import json
+
+    from tnt_plan.evaluate.loop.reports import load_traces, traces_path
+
+    out = tmp_path / "merge.json"
+    cell = DriveCell("merge", "idm", "none")
+    first = drive_cell(cell, 1, 7, out=out, progress=False)["episodes"][0]
+    assert "trace" not in out.read_text()
+    trace = load_traces(out)["7"]
+    assert len(trace["time"]) == first["steps"] + 1 and len(trace["acceleration"]) == first["steps"]
+    assert trace["junction"] == [None] * first["steps"]  # the IDM ego has no plan to decide with
+    drive_cell(cell, 2, 7, out=out, progress=False)  # extended by seed 8: seed 7 is not redriven, and keeps its trace
+    traces = json.loads(traces_path(out).read_text())
+    assert sorted(traces) == ["7", "8"] and traces["7"] == trace
+    traces_path(out).unlink()
+    with pytest.raises(ValueError, match="no traces file"):
+        load_traces(out)

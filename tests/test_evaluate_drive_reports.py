@@ -81,3 +81,15 @@ def test_the_table_and_summary_show_the_forced_brakes_and_older_reports_read_as_
     assert all(len(row.split("|")) == len(TABLE_HEADER.split("|")) for row in [lines[header + 1], *rows])
     summary = format_summary({"forced_brake_episode_rate": 0.25, "forced_brakes_per_minute": 2.0, "fallbacks": 0})
     assert "25.0 %" in summary and "2 per minute driven" in summary
+
+
+def test_the_traces_split_off_and_sit_beside_their_report():
+    from tnt_plan.evaluate.loop.reports import split_traces, traces_path
+
+    report = {"aggregate": {}, "episodes": [{"seed": 3, "steps": 2, "trace": {"time": [0.0, 0.1]}}, {"seed": 4, "steps": 1}]}
+    reproducible, traces = split_traces(report)
+    assert reproducible["episodes"] == [{"seed": 3, "steps": 2}, {"seed": 4, "steps": 1}] and traces == {"3": {"time": [0.0, 0.1]}}
+    assert traces_path(Path("runs/cell.json")) == Path("runs/cell.traces.json")
+    from tnt_plan.evaluate.loop.reports import report_paths
+
+    assert report_paths(["d/a.json", "d/a.traces.json"]) == [Path("d/a.json")]  # a glob's traces file is read with its report

@@ -16,9 +16,10 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from tnt_plan.evaluate.loop.closed_loop import EpisodeTask, Frames, aggregate, iter_episodes, tnt_weights_file
+from tnt_plan.evaluate.loop.aggregate import aggregate
+from tnt_plan.evaluate.loop.closed_loop import EpisodeTask, Frames, iter_episodes, tnt_weights_file
 from tnt_plan.evaluate.loop.faults import FaultSettings
-from tnt_plan.evaluate.loop.reports import load_report, write_report
+from tnt_plan.evaluate.loop.reports import load_report, load_traces, traces_path, write_report
 from tnt_plan.evaluate.timing import machine_summary
 from tnt_plan.io import write_atomic
 
@@ -154,7 +155,7 @@ def drive_cell(
     :param video: each episode's frame callback, given the episode's name (``episode_name``)
         (``tnt_plan.evaluate.report.episode_video.VideoFolder``: one video per episode in a folder)
     :param on_resume: called with (episodes already driven, episodes to go) when a run resumes
-    :return: the report: the cell, ``aggregate`` and ``episodes`` (timings included)
+    :return: the report: the cell, ``aggregate`` and ``episodes`` (timings and traces included)
     """
     if episodes < 1:
         raise ValueError(f"episodes must be >= 1, got {episodes}")
@@ -176,7 +177,9 @@ def drive_cell(
         if previous.get("format", 1) != REPORT_FORMAT:
             raise ValueError(f"{out} was written in report format {previous.get('format', 1)}, before this one ({REPORT_FORMAT}: "
                              "arrival and a bounded TTC, issue 40); delete it to drive its episodes again")  # fmt: skip
-        done = {record["seed"]: record for record in previous["episodes"]}
+        traces = load_traces(Path(out)) if traces_path(Path(out)).exists() else {}  # an extended report keeps its traces
+        done = {record["seed"]: {**record, **({"trace": traces[str(record["seed"])]} if str(record["seed"]) in traces else {})}
+                for record in previous["episodes"]}  # fmt: skip
     if partial and partial.exists():
         resumed = resume_partial(partial)
         if any("arrived" not in record for record in resumed.values()):

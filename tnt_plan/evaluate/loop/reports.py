@@ -4,6 +4,8 @@ Two runs of the same episodes give the same collisions, speeds and forecasts, bu
 planner times. So ``tnt-plan drive --json OUT`` writes OUT without them, reproducible byte for
 byte (an interrupted run resumed gives the file an uninterrupted one gives), and the timings to
 ``timings_path(OUT)`` (``write_report``). Readers put them back together (``load_report``).
+Each episode's step-by-step trace (``loop.trace``) goes to ``traces_path(OUT)``, one line of JSON, read only by what
+draws one episode (``load_traces``).
 The tables and figures drawn from these reports are ``tnt_plan.evaluate.report``'s.
 """
 
@@ -25,11 +27,35 @@ def timings_path(report: Path) -> Path:
     return report.with_name(report.name.removesuffix(".json") + ".timings.json")
 
 
+def traces_path(report: Path) -> Path:
+    """Where the episodes' step-by-step traces of the drive report ``report`` go."""
+    report = Path(report)
+    return report.with_name(report.name.removesuffix(".json") + ".traces.json")
+
+
+def split_traces(report: dict) -> tuple[dict, dict]:
+    """A drive report without its episodes' traces, and the traces {seed: trace} of those that have one."""
+    traces = {str(e["seed"]): e["trace"] for e in report["episodes"] if e.get("trace") is not None}
+    return {**report, "episodes": [{k: v for k, v in e.items() if k != "trace"} for e in report["episodes"]]}, traces
+
+
+def load_traces(report: Path) -> dict[str, dict]:
+    """The traces {seed: trace} beside the drive report ``report``; ValueError naming the file if it is missing or not one."""
+    path = traces_path(report)
+    if not path.exists():
+        raise ValueError(f"{report} has no traces file ({path.name}): reports from before the traces, or whose traces were deleted, "
+                         "have none; drive its episodes again into a new --json")  # fmt: skip
+    traces = read_json(path, f"the traces of {report}")
+    if not isinstance(traces, dict) or not all(isinstance(trace, dict) and "time" in trace for trace in traces.values()):
+        raise ValueError(f"{path} is not a traces file: an object of {{seed: trace}} with each trace's time and series")
+    return traces
+
+
 def report_paths(paths) -> list[Path]:
     """The drive reports among ``paths``, as a shell glob such as ``runs/drive/*.json`` names them:
-    a timings file is read with its report, so one whose report is also given is left out."""
+    a timings or traces file is read with its report, so one whose report is also given is left out."""
     paths = [Path(p) for p in paths]
-    companions = {timings_path(p) for p in paths}
+    companions = {timings_path(p) for p in paths} | {traces_path(p) for p in paths}
     return [p for p in paths if p not in companions]
 
 
@@ -63,9 +89,13 @@ def merge_timings(report: dict, timings: dict | None) -> dict:
 
 
 def write_report(path: Path, report: dict) -> None:
-    """The report at ``path`` without its timings, and the timings beside it (``timings_path``)."""
-    reproducible, timings = split_timings(report)
-    write_json(timings_path(path), timings)  # first: a report is never left without the timings of its episodes
+    """The report at ``path`` without its timings and traces, and those beside it (``timings_path``, ``traces_path``)."""
+    reproducible, traces = split_traces(report)
+    reproducible, timings = split_timings(reproducible)
+    # First: a report is never left without the timings and traces of its episodes.
+    write_json(timings_path(path), timings)
+    if traces:
+        write_json(traces_path(path), traces, indent=None)  # some 10 numbers a step: one line, a fifth of the size
     write_json(path, reproducible)
 
 
