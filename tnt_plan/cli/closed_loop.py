@@ -26,7 +26,7 @@ def _drive(args: argparse.Namespace) -> int:
                         progress=not args.quiet, engine=args.engine, address=args.address, command=command_line(),
                         on_resume=lambda done, todo: print(f"resuming: {done} of {done + todo} episodes already driven, {todo} to go", flush=True))  # fmt: skip
     label = f"{report['policy']}" + (f"+{report['predictor']}" if report["policy"] == "mpc" else "")
-    print(f"{args.scenario} {label}: {len(report['episodes'])} episodes (seeds {args.seed}..{args.seed + args.episodes - 1})")
+    print(f"{args.scenario} {label}: {len(report['episodes'])} episode{'s' * (len(report['episodes']) != 1)} (seeds {args.seed}..{args.seed + args.episodes - 1})")
     print(format_summary(report["aggregate"]))
     if args.video:
         filmed = sum(Path(videos(episode_name(cell, e["seed"])).path).exists() for e in report["episodes"])
