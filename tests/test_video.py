@@ -1,5 +1,7 @@
 """Closed-loop video frames (real highway-env rendering, real TNT forecasts) and video files."""
 
+import itertools
+
 import imageio.v3 as iio
 import numpy as np
 import pytest
@@ -18,7 +20,7 @@ from tnt_plan.evaluate.report.video import (
 from tnt_plan.highway import Driver, find_scenario, make_env
 
 
-BAND_ROWS = 80  # more than either band: one line on top, two of legend below
+BAND_ROWS = 32  # more than either band: one line each
 
 
 def colour_pixels(frame, colour, tolerance=12):
@@ -122,7 +124,7 @@ def test_a_frame_names_its_cars_shows_only_what_it_draws_and_keeps_dots_off_cars
 
     env, plan = planned_env
     unwrapped = env.unwrapped
-    assert [kind for kind, _, _ in legend(tree=False, explained=False)] == ["plan", "line"], "no tree, no candidates: not in the legend"
+    assert [kind for kind, _, _ in legend(tree=False, explained=False)] == ["plan", "forecast"], "no tree, no candidates: not in the legend"
     assert len(legend(tree=True, explained=True)) == 6
     # The legend band of a plan without a tree has no branch colour; one of a tree episode has.
     def teal_in_legend(frame):
@@ -157,3 +159,162 @@ def test_the_wide_strip_follows_the_road_not_the_ego_across_it(planned_env):
     road_rows = frame[32:-32].reshape(-1, frame.shape[1], 3)
     white = (road_rows.min(axis=2) > 200).sum(axis=1) > 0.3 * frame.shape[1]  # the solid road edges
     assert white[:30].any() and white[-30:].any(), "both edges of the road in view, near the strip's top and bottom"
+
+
+# A fake env: a grey road view at 10 px/m with its origin at world (0, 0), and no camera to move. What the frame
+# draws on it is exactly what the plan holds.
+GREY = (100, 100, 100)
+
+
+class FakeVehicle:
+    LENGTH, WIDTH = 5.0, 2.0
+
+    def __init__(self, x, y):
+        self.position, self.heading, self.speed = np.array([x, y], float), 0.0, 10.0
+
+
+class FakeEnv:
+    def __init__(self, width=1280, height=208, cars=()):
+        self.unwrapped = self
+        surface = type("Surface", (), {"scaling": 10.0, "pos2pix": lambda self, x, y: (int(round(10 * x)), int(round(10 * y)))})()
+        self.viewer = type("Viewer", (), {"sim_surface": surface, "observer_vehicle": object()})()
+        self.config = {"screen_width": width, "screen_height": height}
+        self.vehicle = FakeVehicle(10.0, 10.0)
+        self.road = type("Road", (), {"vehicles": [self.vehicle, *cars]})()
+        self.time, self.size = 1.0, (width, height)
+
+    def render(self):
+        return np.full((self.size[1], self.size[0], 3), GREY, np.uint8)
+
+
+def straight(start, velocity, steps=30):
+    """(steps, 2) positions at dt, 2 dt, ... from ``start`` at ``velocity`` [m/s]."""
+    from tnt_plan.scene import DT
+
+    return np.asarray(start, float) + np.outer(np.arange(1, steps + 1) * DT, velocity)
+
+
+def fake_plan(forecasts, ego=(10.0, 10.0), speed=5.0):
+    from types import SimpleNamespace
+
+    trajectory = np.zeros((31, 4))
+    trajectory[:, :2] = np.concatenate([[ego], straight(ego, [speed, 0.0])])
+    return SimpleNamespace(forecasts=forecasts, trajectory=trajectory, tree=None, status="solved")
+
+
+def forecast(agent, paths, probabilities, explained=False):
+    from tnt_plan.forecast import AgentForecast, TargetSelection
+
+    paths = np.asarray(paths, float)
+    selection = None
+    if explained:
+        ends = paths[:, -1]
+        selection = TargetSelection(ends, np.full(len(ends), 1.0 / len(ends)), ends, np.full(len(ends), 1.0 / len(ends)))
+    return AgentForecast(agent, paths, np.asarray(probabilities, float), target_selection=selection)
+
+
+def road_of(frame, env):
+    """The road view of a frame: the bands are BAND_COLOUR in the left margin, the fake road is grey."""
+    margin = frame[:, 2]
+    rows = np.flatnonzero((margin == GREY).all(axis=1))
+    return frame[rows[0] : rows[-1] + 1], rows[0]
+
+
+def test_forecasts_have_a_dot_each_second_and_are_drawn_thicker():
+    from tnt_plan.evaluate.report.video import FORECAST
+
+    env = FakeEnv()
+    path = straight([20.0, 10.0], [10.0, 0.0])  # along y = 10 m (pixel row 100), 10 m a second
+    frame = draw_frame(env, fake_plan({5: forecast(5, [path], [1.0])}, ego=(10.0, 15.0)), explain="none")
+    road, _ = road_of(frame, env)
+
+    def across(x):
+        """Rows of forecast orange in pixel column ``x``."""
+        return int((np.abs(road[:, x].astype(int) - FORECAST).max(axis=1) <= 40).sum())
+
+    for second in (1, 2, 3):
+        x = int(round(10 * (20.0 + 10.0 * second)))
+        assert across(x) >= 6, f"a dot at {second} s"
+        assert across(x - 50) >= 3, "the line half a second before, at least 3 px thick"
+        assert across(x - 50) < across(x)
+
+
+def test_paths_out_of_view_draw_nothing_and_paths_leaving_it_are_cut():
+    env = FakeEnv()
+    empty = draw_frame(env, fake_plan({}), explain="all")
+    # Agent 7 sits 100 m ahead of the 128 m view and agent 8 100 m behind it, heading further away (no mode in
+    # view), and agent 9 20 m below the view, driving across it (its car is never seen); all explained ("all").
+    away = {
+        7: forecast(7, [straight([228.0, 10.0], [10.0, 0.0]), straight([228.0, 10.0], [10.0, 3.0])], [0.6, 0.4], explained=True),
+        8: forecast(8, [straight([-100.0, 10.0], [-10.0, 0.0])], [1.0], explained=True),
+        9: forecast(9, [straight([60.0, 40.8], [0.0, -10.0])], [1.0], explained=True),
+    }
+    frame = draw_frame(env, fake_plan(away), explain="all")
+    np.testing.assert_array_equal(road_of(frame, env)[0], road_of(empty, env)[0])
+    # A car in view whose mode leaves it: drawn up to the border, its probability not tagged at the border.
+    leaving = draw_frame(env, fake_plan({3: forecast(3, [straight([100.0, 5.0], [15.0, 0.0])], [1.0], explained=True)}), explain="all")
+    road, _ = road_of(leaving, env)
+    changed = np.abs(road.astype(int) - road_of(empty, env)[0].astype(int)).max(axis=2) > 0
+    assert changed[:, 1270:].any(), "the path reaches the right border"
+    assert not (road[:, 1200:].min(axis=2) > 230).any(), "no white probability tag at the border"
+
+
+def test_the_scale_bar_reads_on_a_white_road_edge():
+    from PIL import Image, ImageDraw
+
+    from tnt_plan.evaluate.report.video import _draw_scale
+
+    white = Image.new("RGBA", (300, 60), (255, 255, 255, 255))
+    overlay = Image.new("RGBA", white.size, (0, 0, 0, 0))
+    _draw_scale(ImageDraw.Draw(overlay), type("Surface", (), {"scaling": 10.0})(), 60)
+    pixels = np.asarray(Image.alpha_composite(white, overlay).convert("RGB")).astype(int)
+    bar = pixels[40:, 10:115]  # the bar's own rows and columns, left of its "10 m"
+    assert (bar.max(axis=2) < 120).sum() > 100, "a dark box or outline around the white bar"
+    assert (bar.min(axis=2) > 230).sum() > 100, "the bar itself, white"
+
+
+@pytest.mark.parametrize("size", [(1280, 208), (896, 640)])
+def test_the_legend_takes_a_tenth_of_the_frame_at_most(size):
+    env = FakeEnv(*size)
+    plan = fake_plan({4: forecast(4, [straight([40.0, 5.0], [10.0, 0.0])], [1.0], explained=True)})
+    for tree in (False, True):
+        frame = draw_frame(env, plan, explain="all", tree=tree, predictor="tnt")
+        _, top = road_of(frame, env)
+        legend_rows = len(frame) - top - size[1]
+        assert 0 < legend_rows <= 0.1 * len(frame), (tree, legend_rows, len(frame))
+        assert top <= 0.1 * len(frame), "the heads-up band"
+
+
+def test_a_crowded_frame_places_every_label_once_and_none_over_another(monkeypatch):
+    import tnt_plan.evaluate.report.video as video
+    from tnt_plan.evaluate.report.labels import overlaps
+
+    placed = []
+
+    def spy(labels, bounds, obstacles=()):
+        boxes = place_labels(labels, bounds, obstacles)
+        placed.append((labels, boxes, list(obstacles)))
+        return boxes
+
+    place_labels = video.place_labels
+    monkeypatch.setattr(video, "place_labels", spy)
+    # Five cars beside and ahead of the ego, close together, their six modes each ending within a few metres of
+    # each other and of the ego's 1 s, 2 s and 3 s marks (the ego at 10 m/s from x = 10 m).
+    cars = {agent: FakeVehicle(14.0 + 4 * agent, 10.0 + (-1) ** agent * 2.5) for agent in range(1, 6)}
+    forecasts = {
+        agent: forecast(agent, [straight(car.position, [speed, 0.3 * (mode - 2.5)]) for mode, speed in enumerate(np.linspace(2, 7, 6))],
+                        np.linspace(6, 1, 6) / 21, explained=True)
+        for agent, car in cars.items()
+    }  # fmt: skip
+    env = FakeEnv(cars=list(cars.values()))
+    draw_frame(env, fake_plan(forecasts, speed=10.0), explain="all", agents={0: env.vehicle, **cars})
+    (labels, boxes, obstacles), = placed
+    texts = len(labels)
+    assert texts == 3 + 6 + 5 * 6, "the ego's seconds, six ids and every mode's probability, placed together"
+    kept = [box for box in boxes if box is not None]
+    assert len(kept) >= 0.8 * texts
+    for a, b in itertools.combinations(kept + obstacles, 2):
+        assert not (overlaps(a, b) and (a in kept or b in kept)), (a, b)
+    # What was dropped is the least likely: every dropped probability is below every kept one.
+    dropped = [label.priority for label, box in zip(labels, boxes) if box is None]
+    assert not dropped or max(dropped) <= min(label.priority for label, box in zip(labels, boxes) if box is not None)

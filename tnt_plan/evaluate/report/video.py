@@ -1,10 +1,12 @@
 """Closed-loop video: highway-env's rendering with the plan, the forecasts and what TNT chose from.
 
-Each frame is the env's own rendering between two bands: a heads-up line on top (time, ego speed,
-predictor, plan status, fallbacks) and a legend below. On the road: the ego's plan (blue), every
-forecast mode of the other vehicles (orange, more opaque = more likely) and, for the explained
-agent, what the paper's Fig. 4 shows: TNT's stage-1 target candidates shaded by score, the M
-targets kept, and the K final trajectories with their probabilities.
+Each frame is the env's own rendering between two thin bands: a heads-up line on top (time, ego speed,
+predictor, plan status, fallbacks) and a one- or two-line legend below. On the road: the ego's plan (blue)
+and every forecast mode of the other vehicles (orange, more opaque = more likely), each with a dot every
+second, so that where each gets to when can be compared, and, for the explained agent, what the paper's
+Fig. 4 shows: TNT's stage-1 target candidates shaded by score, the M targets kept, and the K final
+trajectories with their probabilities. Paths are cut at the view's border; the labels (seconds, agent
+ids, probabilities) are placed so that none covers another (``labels``).
 
 ``save_video`` writes GIF or MP4 by the file's suffix, atomically.
 """
@@ -17,6 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
+from tnt_plan.evaluate.report.labels import Box, Label, clip_polyline, leader, place_labels
 from tnt_plan.scene import DT
 
 # Screens (widths divisible by 16, as H.264 wants; the bands pad the height): straight roads wide and zoomed
@@ -27,34 +30,39 @@ VIDEO_FORMATS = (".gif", ".mp4")
 
 EGO_PLAN = (30, 90, 255)
 # A scenario tree's branches after the shared prefix, likeliest first, each with the modes it answers.
-SECOND = int(round(1.0 / DT))  # steps between a branch's dots
+SECOND = int(round(1.0 / DT))  # steps between a path's dots
 BRANCH_COLOURS = [(30, 90, 255), (0, 200, 190), (170, 90, 255), (255, 70, 170), (120, 220, 60), (255, 210, 0)]
 FORECAST = (255, 140, 0)
 EXPLAINED = (220, 20, 90)
 TARGET = (20, 20, 20)
 BAND_COLOUR = (28, 28, 32)
 TEXT = (240, 240, 240)
-
-SWATCH = 28  # px before an item's text for its legend sample
-GRADIENT = 60  # px of the candidates' colour bar
-ITEM_GAP = 22  # px between items
-LINE_HEIGHT = 22
-BAND_PADDING = 10
 LABEL = (255, 255, 255)
+
+BAND_FONT = 14
+SWATCH = 24  # px before an item's text for its legend sample
+GRADIENT = 40  # px of the candidates' colour bar
+ITEM_GAP = 14  # px between items
+LINE_HEIGHT = 18
+BAND_PADDING = 6
 SCALE_METRES = 10.0  # the scale bar's length
+FORECAST_WIDTH = 3  # px of the other vehicles' forecast lines
+# Which labels win a spot first (and are dropped last): the ego's seconds, the tree's branches, agent ids,
+# then the explained agent's modes by probability (in [0, 1]).
+SECONDS_PRIORITY, BRANCH_PRIORITY, ID_PRIORITY = 4.0, 3.0, 2.0
 
 
 def legend(tree: bool, explained: bool) -> list[tuple]:
     """The legend band's items (swatch kind, colour, text): only what the frame can show."""
-    items = [("plan", EGO_PLAN, "ego plan, a dot each second" + (" (a tree: shared prefix thick)" if tree else ""))]
+    items = [("plan", EGO_PLAN, "ego plan, dots 1 s apart" + (", shared prefix thick" if tree else ""))]
     if tree:
-        items.append(("line", BRANCH_COLOURS[1], "tree branches, p, with the modes each answers"))
-    items.append(("line", FORECAST, "forecasts of the others (opacity = probability)"))
+        items.append(("line", BRANCH_COLOURS[1], "branches: p, modes answered"))
+    items.append(("forecast", FORECAST, "forecasts, opacity = p"))
     if explained:
         items += [
-            ("line", EXPLAINED, "explained agent (ringed): K trajectories, p"),
-            ("gradient", None, f"its stage-1 candidates, score 1/{10 ** CANDIDATE_DECADES:g} of the best to the best"),
-            ("ring", None, "its M selected targets"),
+            ("line", EXPLAINED, "ringed agent: K paths, p"),
+            ("gradient", None, "its candidates by score"),
+            ("ring", None, "its M targets"),
         ]
     return items
 
@@ -67,15 +75,15 @@ def _font(size: int):
     return ImageFont.load_default(size=size)
 
 
-def _explained_agents(plan, ego_position: np.ndarray, explain) -> list[int]:
-    """The agents whose target selection is drawn: "nearest", "all", "none" or one agent id."""
-    chosen = [a for a, f in plan.forecasts.items() if f.target_selection is not None]
+def _explained_agents(forecasts: dict, ego_position: np.ndarray, explain) -> list[int]:
+    """The agents whose target selection is drawn, of ``forecasts``: "nearest", "all", "none" or one agent id."""
+    chosen = [a for a, f in forecasts.items() if f.target_selection is not None]
     if explain == "none" or not chosen:
         return []
     if explain == "all":
         return chosen
     if explain == "nearest":
-        return [min(chosen, key=lambda a: np.linalg.norm(plan.forecasts[a].trajectories[0, 0] - ego_position))]
+        return [min(chosen, key=lambda a: np.linalg.norm(forecasts[a].trajectories[0, 0] - ego_position))]
     return [int(explain)] if int(explain) in chosen else []
 
 
@@ -110,61 +118,137 @@ def draw_frame(env, plan=None, *, predictor: str = "", fallbacks: int = 0, expla
     draw = ImageDraw.Draw(overlay)
     explained = []
     if unwrapped.viewer is not None:
-        surface = unwrapped.viewer.sim_surface
+        road = _Overlay(draw, unwrapped.viewer.sim_surface, rendering.size)
         if plan is not None:
-            explained = _draw_plan(draw, plan, surface, np.asarray(unwrapped.vehicle.position), explain, rendering.width, unwrapped.road.vehicles)
-        _draw_ids(draw, agents or {}, surface)
-        _draw_scale(draw, surface, rendering.height)
+            explained = _draw_plan(road, plan, np.asarray(unwrapped.vehicle.position), explain, unwrapped.road.vehicles)
+        _tag_ids(road, agents or {})
+        road.draw_tags()
+        _draw_scale(draw, road.surface, rendering.height)
     road = Image.alpha_composite(rendering, overlay).convert("RGB")
     items = legend(tree or (plan is not None and plan.tree is not None), explain != "none" and plan is not None)
     return _with_bands(road, draw, _heads_up(unwrapped, plan, predictor, fallbacks, explained, explain), items)
 
 
-def _draw_plan(draw, plan, surface, ego_position: np.ndarray, explain, width: int, vehicles) -> list[int]:
+class _Overlay:
+    """The road's overlay as it is drawn: paths cut at the view's border, dots, and the labels to place last."""
+
+    def __init__(self, draw, surface, size: tuple[int, int]):
+        self.draw, self.surface = draw, surface
+        self.bounds: Box = (0.0, 0.0, float(size[0]), float(size[1]))
+        self.tags: list[tuple[Label, str, dict]] = []
+        self.obstacles: list[Box] = []  # what no label may cover: the plan's dots
+
+    def pixels(self, points) -> list[tuple[int, int]]:
+        return [self.surface.pos2pix(float(x), float(y)) for x, y in points]
+
+    def inside(self, point) -> bool:
+        return self.bounds[0] <= point[0] <= self.bounds[2] and self.bounds[1] <= point[1] <= self.bounds[3]
+
+    def in_view(self, forecast) -> bool:
+        """Whether the forecast agent is in view (its body may be, within a car's length of the border): the
+        forecasts of cars out of view would enter it from nowhere."""
+        x, y = self.surface.pos2pix(*np.mean(forecast.trajectories[:, 0], axis=0))
+        margin = 5.0 * self.surface.scaling
+        return self.bounds[0] - margin <= x <= self.bounds[2] + margin and self.bounds[1] - margin <= y <= self.bounds[3] + margin
+
+    def path(self, points, colour, alpha: int, width: int):
+        """A world polyline, cut at the view's border; its end in pixels where in view (None: not)."""
+        pixels = self.pixels(points)
+        for run in clip_polyline(pixels, self.bounds):
+            self.draw.line(run, fill=(*colour, alpha), width=width)
+        return pixels[-1] if self.inside(pixels[-1]) else None
+
+    def dots(self, points, colour, alpha: int, radius: float, obstacle: bool = False, edge=None) -> list[tuple[int, int]]:
+        """A dot at each world point in view (``edge``: its outline colour); ``obstacle``: no label may cover them.
+        The dots drawn, in pixels."""
+        drawn = [p for p in self.pixels(points) if self.inside(p)]
+        for x, y in drawn:
+            outline = None if edge is None else (*edge, alpha)
+            self.draw.ellipse((x - radius, y - radius, x + radius, y + radius), fill=(*colour, alpha), outline=outline)
+            if obstacle:
+                self.obstacles.append((x - radius, y - radius, x + radius, y + radius))
+        return drawn
+
+    def tag(self, anchor, text: str, priority: float, *, size: int = 13, colour=LABEL, stroke=None, background=None,
+            above: bool = False) -> None:
+        """A label for ``anchor``: wanted just right of it, or centred ``above`` it; white-boxed (``background``) or
+        outlined (``stroke``); placed with every other by ``draw_tags``."""
+        if not self.inside(anchor):
+            return
+        font = _font(size)
+        width = 2 if stroke else 0
+        pad = (2, 1) if background else (0, 0)
+        left, top, right, bottom = self.draw.textbbox((0, 0), text, font=font, anchor="lt", stroke_width=width)
+        w, h = right - left + 2 * pad[0], bottom - top + 2 * pad[1]
+        offset = (-w / 2, -6 - h) if above else (6, -h / 2)
+        style = dict(font=font, colour=colour, stroke=stroke, width=width, background=background, origin=(pad[0] - left, pad[1] - top))
+        self.tags.append((Label(tuple(map(float, anchor)), (w, h), offset, priority), text, style))
+
+    def draw_tags(self) -> None:
+        """Every label where ``place_labels`` puts it, none over another or the plan's dots; a thin leader line to
+        its anchor where it had to move; the least important dropped where no spot is free."""
+        boxes = place_labels([label for label, _, _ in self.tags], self.bounds, self.obstacles)
+        for (label, text, style), box in zip(self.tags, boxes):
+            if box is None:
+                continue
+            if max(abs(a - b) for a, b in zip(box, label.wanted)) > 1:
+                line = style["stroke"] or style["colour"]
+                self.draw.line((label.anchor, leader(label.anchor, box)), fill=(*line, 255), width=1)
+            if style["background"] is not None:
+                self.draw.rectangle(box, fill=style["background"])
+            origin = (box[0] + style["origin"][0], box[1] + style["origin"][1])
+            self.draw.text(origin, text, fill=(*style["colour"], 255), font=style["font"], anchor="lt", stroke_width=style["width"],
+                           stroke_fill=None if style["stroke"] is None else (*style["stroke"], 255))  # fmt: skip
+
+
+def _seconds(path: np.ndarray, first: int) -> np.ndarray:
+    """The points of ``path`` each second: ``first`` is the index of 1 s (forecasts start at dt, plans at 0)."""
+    return path[first::SECOND]
+
+
+def _draw_plan(road: _Overlay, plan, ego_position: np.ndarray, explain, vehicles) -> list[int]:
     """The forecasts, the explained agents' target selection and the ego's plan, on the road; the explained agents."""
-    small = _font(13)
-
-    def pixels(points):
-        return [surface.pos2pix(float(x), float(y)) for x, y in points]
-
-    explained = _explained_agents(plan, ego_position, explain)
-    for agent, forecast in plan.forecasts.items():
+    forecasts = {agent: forecast for agent, forecast in plan.forecasts.items() if road.in_view(forecast)}
+    explained = _explained_agents(forecasts, ego_position, explain)
+    for agent, forecast in forecasts.items():
         if agent in explained:
             continue
         for path, probability in zip(forecast.trajectories, forecast.probabilities):
-            draw.line(pixels(path), fill=(*FORECAST, int(110 + 145 * float(probability))), width=2)
+            alpha = int(110 + 145 * float(probability))
+            road.path(path, FORECAST, alpha, FORECAST_WIDTH)
+            road.dots(_seconds(path, SECOND - 1), FORECAST, alpha, 3)
     for agent in explained:
-        _draw_target_selection(draw, plan.forecasts[agent], pixels, small, width, vehicles)
+        _draw_target_selection(road, plan.forecasts[agent], vehicles)
     if plan.tree is None:
-        draw.line(pixels(plan.trajectory[:, :2]), fill=(*EGO_PLAN, 255), width=4)
-        _draw_seconds(draw, pixels(plan.trajectory[SECOND::SECOND, :2]), EGO_PLAN, small)
+        road.path(plan.trajectory[:, :2], EGO_PLAN, 255, 4)
+        _draw_seconds(road, _seconds(plan.trajectory[:, :2], SECOND), EGO_PLAN)
     else:
-        _draw_tree(draw, plan, pixels, small, width)
+        _draw_tree(road, plan)
     return explained
 
 
-def _draw_target_selection(draw, forecast, pixels, font, width: int, vehicles) -> None:
+def _draw_target_selection(road: _Overlay, forecast, vehicles) -> None:
     """What the paper's Fig. 4 shows of one agent: the stage-1 candidates shaded by score, the M targets kept, the K
     trajectories with their probabilities, and a ring around the agent.
 
     Only candidates within ``CANDIDATE_DECADES`` of the best are drawn, and none on a car: the rest would
     cover every lane in dark dots and hide the traffic."""
-    selection = forecast.target_selection
+    draw, selection = road.draw, forecast.target_selection
     # Log shading: a few candidates hold most of the mass, and a linear scale shows only them.
     relative = selection.candidate_probabilities / max(selection.candidate_probabilities.max(), 1e-300)
     scores = np.clip(1.0 + np.log10(np.maximum(relative, 1e-300)) / CANDIDATE_DECADES, 0.0, 1.0)
     shown = (scores > 0) & ~_on_a_vehicle(np.asarray(selection.candidates, dtype=float), vehicles)
-    for (x, y), colour, score in zip(pixels(selection.candidates[shown]), candidate_colours(scores[shown]), scores[shown]):
+    for (x, y), colour, score in zip(road.pixels(selection.candidates[shown]), candidate_colours(scores[shown]), scores[shown]):
         draw.ellipse((x - 3, y - 3, x + 3, y + 3), fill=(*colour, int(140 + 115 * score)))
-    for x, y in pixels(selection.targets):
+    for x, y in road.pixels(selection.targets):
         draw.ellipse((x - 5, y - 5, x + 5, y + 5), outline=(*TARGET, 255), width=2)
-    labels = []
     for path, probability in zip(forecast.trajectories, forecast.probabilities):
-        points = pixels(path)
-        draw.line(points, fill=(*EXPLAINED, int(90 + 165 * float(probability))), width=3)
-        labels.append((points[-1], f"{probability:.2f}"))
-    _draw_labels(draw, labels, font, width)
-    x, y = pixels(forecast.trajectories[:1, 0])[0]
+        alpha = int(90 + 165 * float(probability))
+        end = road.path(path, EXPLAINED, alpha, 3)
+        road.dots(_seconds(path, SECOND - 1), EXPLAINED, alpha, 3)
+        if end is not None:
+            road.tag(end, f"{probability:.2f}", float(probability), colour=EXPLAINED, background=(255, 255, 255, 210))
+    x, y = road.pixels(forecast.trajectories[:1, 0])[0]
     draw.ellipse((x - 9, y - 9, x + 9, y + 9), outline=(*EXPLAINED, 255), width=2)
 
 
@@ -178,7 +262,7 @@ def _heads_up(unwrapped, plan, predictor: str, fallbacks: int, explained: list[i
     if explained:
         heads_up.append(f"targets of agent {', '.join(map(str, explained))}")
     elif plan is not None and explain not in ("nearest", "all", "none"):
-        heads_up.append(f"agent {explain}: no TNT forecast now (not in range)")
+        heads_up.append(f"agent {explain}: no TNT forecast now (out of range or view)")
     if plan is not None and plan.tree is not None:
         heads_up.append(f"tree: {plan.tree.count} branches on agent {', '.join(map(str, plan.tree.agents))}, "
                         f"prefix {plan.tree.shared_steps * DT:.1f} s")  # fmt: skip
@@ -191,7 +275,7 @@ def _with_bands(road, draw, heads_up: list[str], items: list[tuple]) -> np.ndarr
     from PIL import Image, ImageDraw
 
     width, height = road.size
-    font = _font(16)
+    font = _font(BAND_FONT)
     top = _layout(draw, [(None, None, text) for text in heads_up], width, font)
     bottom = _layout(draw, items, width, font)
     top_height = BAND_PADDING + LINE_HEIGHT * len(top)
@@ -205,28 +289,26 @@ def _with_bands(road, draw, heads_up: list[str], items: list[tuple]) -> np.ndarr
     return np.asarray(frame)
 
 
-def _draw_tree(draw, plan, pixels, font, width: int) -> None:
+def _draw_tree(road: _Overlay, plan) -> None:
     """The tree: each branch after the prefix, a dot at each second of it, and the branching agents'
     modes it answers, in one colour per branch, with its probability; then the shared prefix, thick, on top."""
     tree = plan.tree
-    labels = []
     for branch in reversed(range(tree.count)):  # the likeliest drawn last, on top
         colour = BRANCH_COLOURS[branch % len(BRANCH_COLOURS)]
         for agent, members in tree.groups[branch].items():
             forecast = plan.forecasts[agent]
             for mode in members:
-                draw.line(pixels(forecast.trajectories[mode]), fill=(*colour, 170), width=2)
+                road.path(forecast.trajectories[mode], colour, 170, 2)
+                road.dots(_seconds(forecast.trajectories[mode], SECOND - 1), colour, 170, 3)
         # The less likely a branch, the wider its line and dots, drawn first: where branches share a path, each
         # likelier one lies inside the one below it and every branch keeps a visible edge.
-        points = pixels(tree.trajectories[branch][tree.shared_steps :, :2])
-        draw.line(points, fill=(*colour, 255), width=3 + 3 * branch)
+        end = road.path(tree.trajectories[branch][tree.shared_steps :, :2], colour, 255, 3 + 3 * branch)
         # Branches on one lane differ in speed, not in path: a dot each second shows where each gets to.
-        radius = 5 + 2 * branch
-        for x, y in pixels(tree.trajectories[branch][SECOND :: SECOND, :2]):
-            draw.ellipse((x - radius, y - radius, x + radius, y + radius), fill=(*colour, 255))
-        labels.append((points[-1], f"{tree.probability[branch]:.2f}"))
-    draw.line(pixels(tree.trajectories[tree.likeliest][: tree.shared_steps + 1, :2]), fill=(*EGO_PLAN, 255), width=6)
-    _draw_labels(draw, labels, font, width)
+        road.dots(_seconds(tree.trajectories[branch][:, :2], SECOND), colour, 255, 5 + 2 * branch, obstacle=True)
+        if end is not None:
+            road.tag(end, f"{tree.probability[branch]:.2f}", BRANCH_PRIORITY + float(tree.probability[branch]), colour=EXPLAINED,
+                     background=(255, 255, 255, 210))  # fmt: skip
+    road.path(tree.trajectories[tree.likeliest][: tree.shared_steps + 1, :2], EGO_PLAN, 255, 6)
 
 
 def _render(env) -> np.ndarray:
@@ -269,30 +351,32 @@ def _on_a_vehicle(points: np.ndarray, vehicles) -> np.ndarray:
     return covered
 
 
-def _draw_seconds(draw, points, colour, font) -> None:
-    """A dot at each second along a drawn path, labelled "1 s", "2 s", ...: when the ego gets where."""
-    for second, (x, y) in enumerate(points, 1):
-        draw.ellipse((x - 4, y - 4, x + 4, y + 4), fill=(*colour, 255), outline=(*LABEL, 255))
-        draw.text((x, y - 7), f"{second} s", fill=(*LABEL, 255), font=font, anchor="mb", stroke_width=2, stroke_fill=(*colour, 255))
+def _draw_seconds(road: _Overlay, points, colour) -> None:
+    """A dot at each second along the ego's plan, labelled "1 s", "2 s", ...: when the ego gets where."""
+    for second, point in enumerate(points, 1):
+        for dot in road.dots([point], colour, 255, 4, obstacle=True, edge=LABEL):
+            road.tag(dot, f"{second} s", SECONDS_PRIORITY, stroke=colour, above=True)
 
 
-def _draw_ids(draw, agents: dict, surface) -> None:
+def _tag_ids(road: _Overlay, agents: dict) -> None:
     """Each car's agent id (the ego is 0), just above it: what "targets of agent N" and ``--explain N`` name."""
-    font = _font(12)
     for agent, vehicle in agents.items():
-        x, y = surface.pos2pix(float(vehicle.position[0]), float(vehicle.position[1]))
-        draw.text((x, y - 0.5 * vehicle.WIDTH * surface.scaling - 1), str(agent), fill=(*LABEL, 255), font=font, anchor="mb",
-                  stroke_width=2, stroke_fill=(0, 0, 0, 255))  # fmt: skip
+        x, y = road.surface.pos2pix(float(vehicle.position[0]), float(vehicle.position[1]))
+        road.tag((x, y - 0.5 * vehicle.WIDTH * road.surface.scaling + 5), str(agent), ID_PRIORITY, size=12, stroke=(0, 0, 0), above=True)
 
 
 def _draw_scale(draw, surface, height: int) -> None:
-    """A ``SCALE_METRES`` bar in the road view's bottom left corner."""
+    """A ``SCALE_METRES`` bar in the road view's bottom left corner, on a dark box: it reads on any road."""
+    font = _font(12)
     length = SCALE_METRES * surface.scaling
-    x, y = 12, height - 10
+    x, y = 12, height - 12
+    text = f"{SCALE_METRES:g} m"
+    right = x + length + 6 + draw.textlength(text, font=font)
+    draw.rounded_rectangle((x - 6, y - 9, right + 6, y + 8), radius=4, fill=(0, 0, 0, 160))
     draw.line((x, y, x + length, y), fill=(*LABEL, 255), width=3)
     for end in (x, x + length):
         draw.line((end, y - 5, end, y + 5), fill=(*LABEL, 255), width=2)
-    draw.text((x + length + 6, y), f"{SCALE_METRES:g} m", fill=(*LABEL, 255), font=_font(12), anchor="lm", stroke_width=2, stroke_fill=(0, 0, 0, 255))
+    draw.text((x + length + 6, y), text, fill=(*LABEL, 255), font=font, anchor="lm")
 
 
 def candidate_colours(scores: np.ndarray) -> list[tuple[int, int, int]]:
@@ -303,26 +387,11 @@ def candidate_colours(scores: np.ndarray) -> list[tuple[int, int, int]]:
     return [tuple(colour) for colour in rgb.tolist()]
 
 
-def _draw_labels(draw, labels: list[tuple[tuple[float, float], str]], font, width: int) -> None:
-    """Probability labels beside trajectory ends, kept inside the frame, each moved down until it overlaps no other."""
-    placed: list[tuple[float, float, float, float]] = []
-    for (x, y), text in labels:
-        left, top, right, bottom = draw.textbbox((x + 6, y - 7), text, font=font, anchor="lt")
-        dx = max(0.0, 3 - left) - max(0.0, right + 3 - width)
-        left, right = left + dx, right + dx
-        step = bottom - top + 2
-        while any(left < r and right > l and top < b and bottom > t for l, t, r, b in placed):
-            top, bottom = top + step, bottom + step
-        placed.append((left, top, right, bottom))
-        draw.rectangle((left - 2, top - 1, right + 2, bottom + 1), fill=(255, 255, 255, 210))
-        draw.text((left, top), text, fill=(*EXPLAINED, 255), font=font, anchor="lt")
-
-
 def _swatch_width(kind: str | None) -> int:
     """Pixels a legend item's sample takes before its text (none for a heads-up item)."""
     if kind is None:
         return 0
-    return GRADIENT + 8 if kind == "gradient" else SWATCH
+    return GRADIENT + 6 if kind == "gradient" else SWATCH
 
 
 def _layout(draw, items, width: int, font) -> list[list[tuple]]:
@@ -341,20 +410,19 @@ def _layout(draw, items, width: int, font) -> list[list[tuple]]:
 
 def _draw_band(draw, lines: list[list[tuple]], y: int, font) -> None:
     for line in lines:
-        x, middle = 10, y + 9
+        x, middle = 10, y + LINE_HEIGHT // 2
         for kind, colour, text in line:
-            if kind == "line":
-                draw.line((x, middle, x + 22, middle), fill=colour, width=4)
-            elif kind == "plan":
-                draw.line((x, middle, x + 22, middle), fill=colour, width=4)
-                draw.ellipse((x + 8, middle - 4, x + 16, middle + 4), fill=colour, outline=LABEL)
+            if kind in ("line", "plan", "forecast"):
+                draw.line((x, middle, x + 18, middle), fill=colour, width=4 if kind == "plan" else 3)
+            if kind in ("plan", "forecast"):
+                draw.ellipse((x + 5, middle - 4, x + 13, middle + 4), fill=colour, outline=LABEL)
             elif kind == "gradient":
                 for i, colour in enumerate(candidate_colours(np.linspace(0.0, 1.0, GRADIENT))):
-                    draw.rectangle((x + i, middle - 5, x + i, middle + 5), fill=colour)
+                    draw.rectangle((x + i, middle - 4, x + i, middle + 4), fill=colour)
             elif kind == "ring":
-                draw.ellipse((x + 6, middle - 5, x + 16, middle + 5), outline=TEXT, width=2)
+                draw.ellipse((x + 5, middle - 5, x + 15, middle + 5), outline=TEXT, width=2)
             x += _swatch_width(kind)
-            draw.text((x, y), text, fill=TEXT, font=font)
+            draw.text((x, middle), text, fill=TEXT, font=font, anchor="lm")
             x += int(draw.textlength(text, font=font)) + ITEM_GAP
         y += LINE_HEIGHT
 
