@@ -23,7 +23,8 @@ def test_crowded_labels_are_placed_without_overlapping_and_inside_the_frame():
     labels += [tag(399.0, 50.0), tag(399.0, 52.0)]
     boxes = place_labels(labels, BOUNDS)
     placed = [b for b in boxes if b is not None]
-    assert len(placed) == len(labels), "room for all within reach"
+    assert len(placed) >= 0.8 * len(labels), "room for most within reach"
+    assert all(box is not None for label, box in zip(labels, boxes) if label.priority >= 2), "the ids, placed first"
     for a, b in itertools.combinations(placed, 2):
         assert not overlaps(a, b), (a, b)
     for left, top, right, bottom in placed:
@@ -64,3 +65,13 @@ def test_a_path_is_cut_at_the_border_and_not_joined_across_it():
     # Wholly outside, even passing by a corner: nothing.
     assert clip_polyline([(-500, -10), (-20, -10), (200, -30)], bounds) == []
     assert clip_polyline([(120, 60)], bounds) == []
+
+
+def test_no_label_covers_another_labels_anchor():
+    # Six modes ending 10 px apart along a lane: each tag, wanted right of its end, would cover the next end.
+    labels = [tag(100 + 10 * i, 100, 1 - i / 10) for i in range(6)]
+    boxes = place_labels(labels, BOUNDS)
+    for box in boxes:
+        for label in labels:
+            x, y = label.anchor
+            assert not (box[0] < x < box[2] and box[1] < y < box[3]), (box, label.anchor)

@@ -315,6 +315,5 @@ def test_a_crowded_frame_places_every_label_once_and_none_over_another(monkeypat
     assert len(kept) >= 0.8 * texts
     for a, b in itertools.combinations(kept + obstacles, 2):
         assert not (overlaps(a, b) and (a in kept or b in kept)), (a, b)
-    # What was dropped is the least likely: every dropped probability is below every kept one.
-    dropped = [label.priority for label, box in zip(labels, boxes) if box is None]
-    assert not dropped or max(dropped) <= min(label.priority for label, box in zip(labels, boxes) if box is not None)
+    # Only probabilities are dropped, never the ego's seconds or an id.
+    assert all(box is not None for label, box in zip(labels, boxes) if label.priority > 1)

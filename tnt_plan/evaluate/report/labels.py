@@ -39,7 +39,8 @@ class Label:
 def place_labels(labels: list[Label], bounds: Box, obstacles: list[Box] = (), reach: float = 60.0, step: float = 3.0,
                  gap: float = 2.0) -> list[Box | None]:
     """Each label's box (None: dropped), in the order given: no two boxes come closer than ``gap``, none
-    overlaps an obstacle, and each lies inside ``bounds``. A label's spots are tried nearest its wanted box first."""
+    overlaps an obstacle or covers a label's anchor, and each lies inside ``bounds``. A label's spots are tried
+    nearest its wanted box first."""
     # Spots: shifts of the wanted box on a grid, nearest first (ties: vertical moves before horizontal ones, which
     # keep a label level with its anchor).
     ticks = np.arange(-reach, reach + step / 2, step)
@@ -49,7 +50,9 @@ def place_labels(labels: list[Label], bounds: Box, obstacles: list[Box] = (), re
     order = np.lexsort((np.abs(dx), np.hypot(dx, dy)))
     shifts = np.stack([dx[order], dy[order]], axis=1)
 
-    placed = np.array([b for b in obstacles], dtype=float).reshape(-1, 4)
+    # An anchor covered by another label would hide where that label points.
+    anchors = [(x - 1, y - 1, x + 1, y + 1) for x, y in (label.anchor for label in labels)]
+    placed = np.array([*obstacles, *anchors], dtype=float).reshape(-1, 4)
     boxes: list[Box | None] = [None] * len(labels)
     for index in sorted(range(len(labels)), key=lambda i: -labels[i].priority):
         left, top, right, bottom = _inside(labels[index].wanted, bounds)

@@ -188,12 +188,12 @@ class _Overlay:
         """Every label where ``place_labels`` puts it, none over another or the plan's dots; a thin leader line to
         its anchor where it had to move; the least important dropped where no spot is free."""
         boxes = place_labels([label for label, _, _ in self.tags], self.bounds, self.obstacles)
-        for (label, text, style), box in zip(self.tags, boxes):
-            if box is None:
-                continue
+        shown = [(label, text, style, box) for (label, text, style), box in zip(self.tags, boxes) if box is not None]
+        for label, _, style, box in shown:  # the leaders first: no label's text is crossed by another's leader
             if max(abs(a - b) for a, b in zip(box, label.wanted)) > 1:
                 line = style["stroke"] or style["colour"]
                 self.draw.line((label.anchor, leader(label.anchor, box)), fill=(*line, 255), width=1)
+        for label, text, style, box in shown:
             if style["background"] is not None:
                 self.draw.rectangle(box, fill=style["background"])
             origin = (box[0] + style["origin"][0], box[1] + style["origin"][1])
