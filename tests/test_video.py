@@ -251,6 +251,14 @@ def test_paths_out_of_view_draw_nothing_and_paths_leaving_it_are_cut():
     }
     frame = draw_frame(env, fake_plan(away), explain="all")
     np.testing.assert_array_equal(road_of(frame, env)[0], road_of(empty, env)[0])
+    # Known cars: one just behind the view (its front half a metre out of it) driving in is not drawn, one whose
+    # front is in view is.
+    hidden, showing = FakeVehicle(-3.0, 5.0), FakeVehicle(-2.0, 15.0)
+    entering = {1: forecast(1, [straight([-3.0, 5.0], [20.0, 0.0])], [1.0]), 2: forecast(2, [straight([-2.0, 15.0], [20.0, 0.0])], [1.0])}
+    frame = draw_frame(env, fake_plan(entering), explain="none", agents={1: hidden, 2: showing})
+    road, top = road_of(frame, env)
+    changed = np.abs(road.astype(int) - road_of(empty, env)[0].astype(int)).max(axis=2) > 0
+    assert not changed[40:60].any() and changed[140:160].any(), "car 1's lane (row 50) empty, car 2's (row 150) drawn"
     # A car in view whose mode leaves it: drawn up to the border, its probability not tagged at the border.
     leaving = draw_frame(env, fake_plan({3: forecast(3, [straight([100.0, 5.0], [15.0, 0.0])], [1.0], explained=True)}), explain="all")
     road, _ = road_of(leaving, env)

@@ -120,7 +120,7 @@ def draw_frame(env, plan=None, *, predictor: str = "", fallbacks: int = 0, expla
     if unwrapped.viewer is not None:
         road = _Overlay(draw, unwrapped.viewer.sim_surface, rendering.size)
         if plan is not None:
-            explained = _draw_plan(road, plan, np.asarray(unwrapped.vehicle.position), explain, unwrapped.road.vehicles)
+            explained = _draw_plan(road, plan, np.asarray(unwrapped.vehicle.position), explain, unwrapped.road.vehicles, agents or {})
         _tag_ids(road, agents or {})
         road.draw_tags()
         _draw_scale(draw, road.surface, rendering.height)
@@ -144,11 +144,13 @@ class _Overlay:
     def inside(self, point) -> bool:
         return self.bounds[0] <= point[0] <= self.bounds[2] and self.bounds[1] <= point[1] <= self.bounds[3]
 
-    def in_view(self, forecast) -> bool:
-        """Whether the forecast agent is in view (its body may be, within a car's length of the border): the
-        forecasts of cars out of view would enter it from nowhere."""
-        x, y = self.surface.pos2pix(*np.mean(forecast.trajectories[:, 0], axis=0))
-        margin = 5.0 * self.surface.scaling
+    def in_view(self, forecast, vehicle=None) -> bool:
+        """Whether the forecast agent is in view: some of its ``vehicle``'s body, or (no vehicle) its first forecast
+        point. The forecasts of cars out of view would enter it from nowhere."""
+        if vehicle is None:
+            return self.inside(self.pixels(forecast.trajectories[:1, 0])[0])
+        x, y = self.surface.pos2pix(float(vehicle.position[0]), float(vehicle.position[1]))
+        margin = 0.5 * vehicle.LENGTH * self.surface.scaling
         return self.bounds[0] - margin <= x <= self.bounds[2] + margin and self.bounds[1] - margin <= y <= self.bounds[3] + margin
 
     def path(self, points, colour, alpha: int, width: int):
@@ -206,9 +208,10 @@ def _seconds(path: np.ndarray, first: int) -> np.ndarray:
     return path[first::SECOND]
 
 
-def _draw_plan(road: _Overlay, plan, ego_position: np.ndarray, explain, vehicles) -> list[int]:
-    """The forecasts, the explained agents' target selection and the ego's plan, on the road; the explained agents."""
-    forecasts = {agent: forecast for agent, forecast in plan.forecasts.items() if road.in_view(forecast)}
+def _draw_plan(road: _Overlay, plan, ego_position: np.ndarray, explain, vehicles, agents: dict) -> list[int]:
+    """The forecasts of the cars in view (``agents``: {id: vehicle}, where known), the explained agents' target
+    selection and the ego's plan, on the road; the explained agents."""
+    forecasts = {agent: f for agent, f in plan.forecasts.items() if road.in_view(f, agents.get(agent))}
     explained = _explained_agents(forecasts, ego_position, explain)
     for agent, forecast in forecasts.items():
         if agent in explained:
@@ -250,6 +253,7 @@ def _draw_target_selection(road: _Overlay, forecast, vehicles) -> None:
             road.tag(end, f"{probability:.2f}", float(probability), colour=EXPLAINED, background=(255, 255, 255, 210))
     x, y = road.pixels(forecast.trajectories[:1, 0])[0]
     draw.ellipse((x - 9, y - 9, x + 9, y + 9), outline=(*EXPLAINED, 255), width=2)
+    road.obstacles.append((x - 9, y - 9, x + 9, y + 9))  # no label hides whom the frame explains
 
 
 def _heads_up(unwrapped, plan, predictor: str, fallbacks: int, explained: list[int], explain) -> list[str]:
