@@ -294,7 +294,7 @@ def test_the_legend_takes_a_tenth_of_the_frame_at_most(size):
 
 
 def test_a_crowded_frame_places_every_label_once_and_none_over_another(monkeypatch):
-    import tnt_plan.evaluate.report.video as video
+    import tnt_plan.evaluate.report.labels as labels_module
     from tnt_plan.evaluate.report.labels import overlaps
 
     placed = []
@@ -304,8 +304,8 @@ def test_a_crowded_frame_places_every_label_once_and_none_over_another(monkeypat
         placed.append((labels, boxes, list(obstacles)))
         return boxes
 
-    place_labels = video.place_labels
-    monkeypatch.setattr(video, "place_labels", spy)
+    place_labels = labels_module.place_labels
+    monkeypatch.setattr(labels_module, "place_labels", spy)
     # Five cars beside and ahead of the ego, close together, their six modes each ending within a few metres of
     # each other and of the ego's 1 s, 2 s and 3 s marks (the ego at 10 m/s from x = 10 m).
     cars = {agent: FakeVehicle(14.0 + 4 * agent, 10.0 + (-1) ** agent * 2.5) for agent in range(1, 6)}

@@ -1,9 +1,10 @@
 """Where the video's text labels go: beside their anchors, overlapping no other label, inside the frame.
 
-Greedy: labels are placed most important first; each takes the free spot nearest the one it wants, among
-spots a few pixels apart within ``reach`` of it, and is dropped only when none is free. A label placed away
-from where it wants to be gets a leader line to its anchor (``leader``). ``clip_polyline`` cuts a drawn path
-at the frame's border, so that what lies outside the view draws nothing.
+``Tags`` collects a frame's labels as it is drawn and places and draws them together last. Greedy: labels
+are placed most important first; each takes the free spot nearest the one it wants, among spots a few
+pixels apart within ``reach`` of it, and is dropped only when none is free. A label placed away from where
+it wants to be gets a leader line to its anchor (``leader``). ``clip_polyline`` cuts a drawn path at the
+frame's border, so that what lies outside the view draws nothing.
 """
 
 from __future__ import annotations
@@ -34,6 +35,49 @@ class Label:
     def wanted(self) -> Box:
         left, top = self.anchor[0] + self.offset[0], self.anchor[1] + self.offset[1]
         return left, top, left + self.size[0], top + self.size[1]
+
+
+class Tags:
+    """A frame's text labels, collected as it is drawn (``tag``) and placed and drawn together last (``draw_tags``),
+    so that none covers another, an ``obstacles`` box or a label's anchor. ``draw``: PIL's, on an RGBA overlay."""
+
+    def __init__(self, draw, bounds: Box):
+        self.draw, self.bounds = draw, bounds
+        self.tags: list[tuple[Label, str, dict]] = []
+        self.obstacles: list[Box] = []
+
+    def inside(self, point) -> bool:
+        return self.bounds[0] <= point[0] <= self.bounds[2] and self.bounds[1] <= point[1] <= self.bounds[3]
+
+    def tag(self, anchor, text: str, priority: float, font, *, colour=(255, 255, 255), stroke=None, background=None,
+            above: bool = False) -> None:
+        """A label for ``anchor``: wanted just right of it, or centred ``above`` it; white-boxed (``background``) or
+        outlined (``stroke``); placed with every other by ``draw_tags``."""
+        if not self.inside(anchor):
+            return
+        width = 2 if stroke else 0
+        pad = (2, 1) if background else (0, 0)
+        left, top, right, bottom = self.draw.textbbox((0, 0), text, font=font, anchor="lt", stroke_width=width)
+        w, h = right - left + 2 * pad[0], bottom - top + 2 * pad[1]
+        offset = (-w / 2, -6 - h) if above else (6, -h / 2)
+        style = dict(font=font, colour=colour, stroke=stroke, width=width, background=background, origin=(pad[0] - left, pad[1] - top))
+        self.tags.append((Label(tuple(map(float, anchor)), (w, h), offset, priority), text, style))
+
+    def draw_tags(self) -> None:
+        """Every label where ``place_labels`` puts it, none over another or the plan's dots; a thin leader line to
+        its anchor where it had to move; the least important dropped where no spot is free."""
+        boxes = place_labels([label for label, _, _ in self.tags], self.bounds, self.obstacles)
+        shown = [(label, text, style, box) for (label, text, style), box in zip(self.tags, boxes) if box is not None]
+        for label, _, style, box in shown:  # the leaders first: no label's text is crossed by another's leader
+            if max(abs(a - b) for a, b in zip(box, label.wanted)) > 1:
+                line = style["stroke"] or style["colour"]
+                self.draw.line((label.anchor, leader(label.anchor, box)), fill=(*line, 255), width=1)
+        for label, text, style, box in shown:
+            if style["background"] is not None:
+                self.draw.rectangle(box, fill=style["background"])
+            origin = (box[0] + style["origin"][0], box[1] + style["origin"][1])
+            self.draw.text(origin, text, fill=(*style["colour"], 255), font=style["font"], anchor="lt", stroke_width=style["width"],
+                           stroke_fill=None if style["stroke"] is None else (*style["stroke"], 255))  # fmt: skip
 
 
 def place_labels(labels: list[Label], bounds: Box, obstacles: list[Box] = (), reach: float = 60.0, step: float = 3.0,

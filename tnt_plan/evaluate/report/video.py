@@ -19,7 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
-from tnt_plan.evaluate.report.labels import Box, Label, clip_polyline, leader, place_labels
+from tnt_plan.evaluate.report.labels import Tags, clip_polyline
 from tnt_plan.scene import DT
 
 # Screens (widths divisible by 16, as H.264 wants; the bands pad the height): straight roads wide and zoomed
@@ -129,20 +129,15 @@ def draw_frame(env, plan=None, *, predictor: str = "", fallbacks: int = 0, expla
     return _with_bands(road, draw, _heads_up(unwrapped, plan, predictor, fallbacks, explained, explain), items)
 
 
-class _Overlay:
+class _Overlay(Tags):
     """The road's overlay as it is drawn: paths cut at the view's border, dots, and the labels to place last."""
 
     def __init__(self, draw, surface, size: tuple[int, int]):
-        self.draw, self.surface = draw, surface
-        self.bounds: Box = (0.0, 0.0, float(size[0]), float(size[1]))
-        self.tags: list[tuple[Label, str, dict]] = []
-        self.obstacles: list[Box] = []  # what no label may cover: the plan's dots
+        super().__init__(draw, (0.0, 0.0, float(size[0]), float(size[1])))
+        self.surface = surface
 
     def pixels(self, points) -> list[tuple[int, int]]:
         return [self.surface.pos2pix(float(x), float(y)) for x, y in points]
-
-    def inside(self, point) -> bool:
-        return self.bounds[0] <= point[0] <= self.bounds[2] and self.bounds[1] <= point[1] <= self.bounds[3]
 
     def in_view(self, forecast, vehicle=None) -> bool:
         """Whether the forecast agent is in view: some of its ``vehicle``'s body, or (no vehicle) its first forecast
@@ -171,36 +166,11 @@ class _Overlay:
                 self.obstacles.append((x - radius, y - radius, x + radius, y + radius))
         return drawn
 
-    def tag(self, anchor, text: str, priority: float, *, size: int = 13, colour=LABEL, stroke=None, background=None,
-            above: bool = False) -> None:
-        """A label for ``anchor``: wanted just right of it, or centred ``above`` it; white-boxed (``background``) or
-        outlined (``stroke``); placed with every other by ``draw_tags``."""
-        if not self.inside(anchor):
-            return
-        font = _font(size)
-        width = 2 if stroke else 0
-        pad = (2, 1) if background else (0, 0)
-        left, top, right, bottom = self.draw.textbbox((0, 0), text, font=font, anchor="lt", stroke_width=width)
-        w, h = right - left + 2 * pad[0], bottom - top + 2 * pad[1]
-        offset = (-w / 2, -6 - h) if above else (6, -h / 2)
-        style = dict(font=font, colour=colour, stroke=stroke, width=width, background=background, origin=(pad[0] - left, pad[1] - top))
-        self.tags.append((Label(tuple(map(float, anchor)), (w, h), offset, priority), text, style))
 
-    def draw_tags(self) -> None:
-        """Every label where ``place_labels`` puts it, none over another or the plan's dots; a thin leader line to
-        its anchor where it had to move; the least important dropped where no spot is free."""
-        boxes = place_labels([label for label, _, _ in self.tags], self.bounds, self.obstacles)
-        shown = [(label, text, style, box) for (label, text, style), box in zip(self.tags, boxes) if box is not None]
-        for label, _, style, box in shown:  # the leaders first: no label's text is crossed by another's leader
-            if max(abs(a - b) for a, b in zip(box, label.wanted)) > 1:
-                line = style["stroke"] or style["colour"]
-                self.draw.line((label.anchor, leader(label.anchor, box)), fill=(*line, 255), width=1)
-        for label, text, style, box in shown:
-            if style["background"] is not None:
-                self.draw.rectangle(box, fill=style["background"])
-            origin = (box[0] + style["origin"][0], box[1] + style["origin"][1])
-            self.draw.text(origin, text, fill=(*style["colour"], 255), font=style["font"], anchor="lt", stroke_width=style["width"],
-                           stroke_fill=None if style["stroke"] is None else (*style["stroke"], 255))  # fmt: skip
+def _dark(colour) -> tuple[int, int, int]:
+    """A forecast's dots' edge: a darker shade of its colour, so that a dot each second reads as a bead on its line,
+    not as one of TNT's candidate dots (unedged)."""
+    return tuple(c // 2 for c in colour)
 
 
 def _seconds(path: np.ndarray, first: int) -> np.ndarray:
@@ -219,7 +189,7 @@ def _draw_plan(road: _Overlay, plan, ego_position: np.ndarray, explain, vehicles
         for path, probability in zip(forecast.trajectories, forecast.probabilities):
             alpha = int(110 + 145 * float(probability))
             road.path(path, FORECAST, alpha, FORECAST_WIDTH)
-            road.dots(_seconds(path, SECOND - 1), FORECAST, alpha, 3)
+            road.dots(_seconds(path, SECOND - 1), FORECAST, alpha, 3.5, edge=_dark(FORECAST))
     for agent in explained:
         _draw_target_selection(road, plan.forecasts[agent], vehicles)
     if plan.tree is None:
@@ -248,9 +218,9 @@ def _draw_target_selection(road: _Overlay, forecast, vehicles) -> None:
     for path, probability in zip(forecast.trajectories, forecast.probabilities):
         alpha = int(90 + 165 * float(probability))
         end = road.path(path, EXPLAINED, alpha, 3)
-        road.dots(_seconds(path, SECOND - 1), EXPLAINED, alpha, 3)
+        road.dots(_seconds(path, SECOND - 1), EXPLAINED, alpha, 3.5, edge=_dark(EXPLAINED))
         if end is not None:
-            road.tag(end, f"{probability:.2f}", float(probability), colour=EXPLAINED, background=(255, 255, 255, 210))
+            road.tag(end, f"{probability:.2f}", float(probability), _font(13), colour=EXPLAINED, background=(255, 255, 255, 210))
     x, y = road.pixels(forecast.trajectories[:1, 0])[0]
     draw.ellipse((x - 9, y - 9, x + 9, y + 9), outline=(*EXPLAINED, 255), width=2)
     road.obstacles.append((x - 9, y - 9, x + 9, y + 9))  # no label hides whom the frame explains
@@ -303,14 +273,14 @@ def _draw_tree(road: _Overlay, plan) -> None:
             forecast = plan.forecasts[agent]
             for mode in members:
                 road.path(forecast.trajectories[mode], colour, 170, 2)
-                road.dots(_seconds(forecast.trajectories[mode], SECOND - 1), colour, 170, 3)
+                road.dots(_seconds(forecast.trajectories[mode], SECOND - 1), colour, 170, 3.5, edge=_dark(colour))
         # The less likely a branch, the wider its line and dots, drawn first: where branches share a path, each
         # likelier one lies inside the one below it and every branch keeps a visible edge.
         end = road.path(tree.trajectories[branch][tree.shared_steps :, :2], colour, 255, 3 + 3 * branch)
         # Branches on one lane differ in speed, not in path: a dot each second shows where each gets to.
         road.dots(_seconds(tree.trajectories[branch][:, :2], SECOND), colour, 255, 5 + 2 * branch, obstacle=True)
         if end is not None:
-            road.tag(end, f"{tree.probability[branch]:.2f}", BRANCH_PRIORITY + float(tree.probability[branch]), colour=EXPLAINED,
+            road.tag(end, f"{tree.probability[branch]:.2f}", BRANCH_PRIORITY + float(tree.probability[branch]), _font(13), colour=EXPLAINED,
                      background=(255, 255, 255, 210))  # fmt: skip
     road.path(tree.trajectories[tree.likeliest][: tree.shared_steps + 1, :2], EGO_PLAN, 255, 6)
 
@@ -359,14 +329,14 @@ def _draw_seconds(road: _Overlay, points, colour) -> None:
     """A dot at each second along the ego's plan, labelled "1 s", "2 s", ...: when the ego gets where."""
     for second, point in enumerate(points, 1):
         for dot in road.dots([point], colour, 255, 4, obstacle=True, edge=LABEL):
-            road.tag(dot, f"{second} s", SECONDS_PRIORITY, stroke=colour, above=True)
+            road.tag(dot, f"{second} s", SECONDS_PRIORITY, _font(13), stroke=colour, above=True)
 
 
 def _tag_ids(road: _Overlay, agents: dict) -> None:
     """Each car's agent id (the ego is 0), just above it: what "targets of agent N" and ``--explain N`` name."""
     for agent, vehicle in agents.items():
         x, y = road.surface.pos2pix(float(vehicle.position[0]), float(vehicle.position[1]))
-        road.tag((x, y - 0.5 * vehicle.WIDTH * road.surface.scaling + 5), str(agent), ID_PRIORITY, size=12, stroke=(0, 0, 0), above=True)
+        road.tag((x, y - 0.5 * vehicle.WIDTH * road.surface.scaling + 5), str(agent), ID_PRIORITY, _font(12), stroke=(0, 0, 0), above=True)
 
 
 def _draw_scale(draw, surface, height: int) -> None:
