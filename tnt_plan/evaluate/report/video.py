@@ -336,7 +336,9 @@ def _tag_ids(road: _Overlay, agents: dict) -> None:
     """Each car's agent id (the ego is 0), just above it: what "targets of agent N" and ``--explain N`` name."""
     for agent, vehicle in agents.items():
         x, y = road.surface.pos2pix(float(vehicle.position[0]), float(vehicle.position[1]))
-        road.tag((x, y - 0.5 * vehicle.WIDTH * road.surface.scaling + 5), str(agent), ID_PRIORITY, _font(12), stroke=(0, 0, 0), above=True)
+        # Anchored just inside the car's top edge: the tag sits 1 px above the car, and a leader, if any, starts on it.
+        top = y - 0.5 * vehicle.WIDTH * road.surface.scaling
+        road.tag((x, top + 5), str(agent), ID_PRIORITY, _font(12), stroke=(0, 0, 0), above=True)
 
 
 def _draw_scale(draw, surface, height: int) -> None:
@@ -388,8 +390,8 @@ def _draw_band(draw, lines: list[list[tuple]], y: int, font) -> None:
         for kind, colour, text in line:
             if kind in ("line", "plan", "forecast"):
                 draw.line((x, middle, x + 18, middle), fill=colour, width=4 if kind == "plan" else 3)
-            if kind in ("plan", "forecast"):
-                draw.ellipse((x + 5, middle - 4, x + 13, middle + 4), fill=colour, outline=LABEL)
+            if kind in ("plan", "forecast"):  # edged as on the road: the plan's dots white, the forecasts' darker
+                draw.ellipse((x + 5, middle - 4, x + 13, middle + 4), fill=colour, outline=LABEL if kind == "plan" else _dark(colour))
             elif kind == "gradient":
                 for i, colour in enumerate(candidate_colours(np.linspace(0.0, 1.0, GRADIENT))):
                     draw.rectangle((x + i, middle - 4, x + i, middle + 4), fill=colour)
