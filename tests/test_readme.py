@@ -123,5 +123,7 @@ def test_the_shell_blocks_run_in_order_in_a_fresh_folder(tmp_path):
             assert done.returncode == 0, f"README line {block['line'] + 1} block: `{line}` exited {done.returncode}:\n{done.stderr[-3000:]}"
     assert (tmp_path / "docs" / "figures" / "scoreboard.png").is_file()
     assert sorted(p.name for p in (tmp_path / "runs" / "drive").glob("*.json")) == [
-        "roundabout_idm.json", "roundabout_idm.timings.json", "roundabout_tnt.json", "roundabout_tnt.timings.json",
+        "roundabout_idm.json", "roundabout_idm.timings.json", "roundabout_idm.traces.json",
+        "roundabout_tnt.json", "roundabout_tnt.timings.json", "roundabout_tnt.traces.json",
     ]  # fmt: skip
+    assert (tmp_path / "runs" / "episode.png").is_file()
