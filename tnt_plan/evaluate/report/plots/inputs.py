@@ -12,7 +12,7 @@ from tnt_plan.io import read_json
 
 # kind: (what it is, what writes it, what draws it)
 KINDS = {
-    "drive": ("a drive report", "tnt-plan drive --json", "tnt-plan plot planner-time, plot degradation and drive-report --plot draw it"),
+    "drive": ("a drive report", "tnt-plan drive --json", "tnt-plan plot planner-time, plot degradation, plot episode and drive-report --plot draw it"),
     "latency": ("a predict latency result", "tnt-plan bench latency --json", "tnt-plan plot latency draws it"),
     "qp": ("a QP solver benchmark", "tnt-plan bench qp --json", "tnt-plan plot qp draws it"),
     "evaluation": ("an evaluation report", "tnt-plan eval-live or eval-pred --json", "tnt-plan plot reliability draws it"),
