@@ -34,9 +34,12 @@ def module_name(path: Path) -> str:
     return ".".join(parts[:-1] if parts[-1] == "__init__" else parts)
 
 
-def imports_of(path: Path) -> set[str]:
-    """Every module an import statement in ``path`` names, inside functions and TYPE_CHECKING blocks too."""
-    names, here = set(), module_name(path)
+def imports_of(path: Path, module: str | None = None) -> set[str]:
+    """Every module an import statement in ``path`` names, inside functions and TYPE_CHECKING blocks too.
+
+    :param module: the module ``path`` is (default: by its place under ROOT), for relative imports
+    """
+    names, here = set(), module or module_name(path)
     package = here if path.name == "__init__.py" else here.rpartition(".")[0]
     for node in ast.walk(ast.parse(path.read_text(), filename=str(path))):
         if isinstance(node, ast.Import):
@@ -59,23 +62,26 @@ def layer_of(module: str, rules: dict) -> str:
     return max(matches, key=len)
 
 
-def violations(rules: dict) -> list[str]:
+def project_modules() -> list[tuple[str, Path]]:
+    return [(module_name(path), path) for package in PACKAGES for path in sorted((ROOT / package).rglob("*.py"))]
+
+
+def violations(rules: dict, modules: list[tuple[str, Path]]) -> list[str]:
+    """What each of ``modules`` (name, path) imports that its layer's row does not allow."""
     found = []
-    for package in PACKAGES:
-        for path in sorted((ROOT / package).rglob("*.py")):
-            module = module_name(path)
-            layer = layer_of(module, rules)
-            kind, names = rules[layer]
-            matches = lambda name, prefixes: any(name == p or name.startswith(p + ".") for p in prefixes)
-            for name in sorted(imports_of(path)):
-                if name.split(".")[0] not in PACKAGES or matches(name, [layer]):
-                    continue
-                if name == "tnt_plan":  # the package's own names are the vocabulary's (tnt_plan/__init__.py)
-                    ok = kind == "all" or (kind == "only" and {"tnt_plan.scene", "tnt_plan.forecast"} <= set(names)) or kind == "but"
-                else:
-                    ok = kind == "all" or (matches(name, names) if kind == "only" else not matches(name, names))
-                if not ok:
-                    found.append(f"{path.relative_to(ROOT)} ({layer}) imports {name}")
+    for module, path in modules:
+        layer = layer_of(module, rules)
+        kind, names = rules[layer]
+        matches = lambda name, prefixes: any(name == p or name.startswith(p + ".") for p in prefixes)  # noqa: E731
+        for name in sorted(imports_of(path, module)):
+            if name.split(".")[0] not in PACKAGES or matches(name, [layer]):
+                continue
+            if name == "tnt_plan":  # the package's own names are the vocabulary's (tnt_plan/__init__.py)
+                ok = kind == "all" or (kind == "only" and {"tnt_plan.scene", "tnt_plan.forecast"} <= set(names)) or kind == "but"
+            else:
+                ok = kind == "all" or (matches(name, names) if kind == "only" else not matches(name, names))
+            if not ok:
+                found.append(f"{module} ({layer}) imports {name}")
     return found
 
 
@@ -91,20 +97,18 @@ def test_the_rules_cover_every_layer_the_design_names():
 
 
 def test_the_checker_finds_a_barred_import(tmp_path):
-    """The checker itself: a lazy import inside a function counts, and a relative import resolves."""
-    path = ROOT / "planner" / "_probe_design_test.py"
+    """The checker itself: a lazy import inside a function counts, and a relative import resolves (a module of its own
+    in tmp_path, named as if in planner: the tree is not written to, as other test processes read it)."""
+    path = tmp_path / "probe.py"
     path.write_text("def f():\n    from tnt_plan.highway import Driver\n    from .lanes import LaneGraph\n")
-    try:
-        assert imports_of(path) == {"tnt_plan.highway", "planner.lanes"}
-        assert any("imports tnt_plan.highway" in v for v in violations(RULES))
-    finally:
-        path.unlink()
+    assert imports_of(path, "planner.probe") == {"tnt_plan.highway", "planner.lanes"}
+    assert violations(RULES, [("planner.probe", path)]) == ["planner.probe (planner) imports tnt_plan.highway"]
     with pytest.raises(ValueError, match="name modules"):
         import_rules(f"{MARKER}\n| a | b | c |\n|---|---|---|\n| `x` | y | some things |\n")
 
 
 def test_every_module_imports_only_what_its_layer_allows():
-    assert violations(RULES) == []
+    assert violations(RULES, project_modules()) == []
 
 
 def test_planner_imports_no_simulator_and_no_torch():
