@@ -272,11 +272,8 @@ class TNT:
         # All samples' frames at once: per agent, these small transforms cost more than the network.
         trajectories = to_world_frames(trajectories, origins, headings)
         selections = self._target_selections(result, origins, headings) if self.explain_targets else [None] * len(agent_ids)
-        forecasts = {
-            agent: AgentForecast(agent_id=agent, trajectories=trajectories[i], probabilities=probabilities[i], dt=self.config.dt,
-                                 target_selection=selections[i], position_std=None if std is None else std[i])  # fmt: skip
-            for i, agent in enumerate(agent_ids)
-        }
+        made = AgentForecast.stacked(agent_ids, trajectories, probabilities, self.config.dt, std, selections)  # checked once, not per agent
+        forecasts = dict(zip(agent_ids, made))
         return forecasts, {agent: int(result.context[i]) for i, agent in enumerate(agent_ids)}
 
     @staticmethod

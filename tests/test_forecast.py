@@ -2,7 +2,7 @@ import numpy as np
 import pytest
 
 from tnt_plan import Scene
-from tnt_plan.forecast import ConstantVelocity, Static, forecast_agents
+from tnt_plan.forecast import AgentForecast, ConstantVelocity, Static, TargetSelection, forecast_agents
 
 
 def moving_scene():
@@ -39,3 +39,51 @@ def test_static_holds_every_vehicle_where_it_is():
     assert sorted(forecasts) == [8, 9]
     np.testing.assert_array_equal(forecasts[9].trajectories[0], np.tile([5.0, 4.0], (5, 1)))
     np.testing.assert_array_equal(forecasts[8].probabilities, [1.0])
+
+
+def stack(agents=3, modes=4, steps=30, seed=0):
+    rng = np.random.default_rng(seed)
+    probabilities = np.sort(rng.dirichlet(np.ones(modes), size=agents), axis=1)[:, ::-1]
+    return rng.normal(size=(agents, modes, steps, 2)), probabilities, rng.uniform(0.1, 2.0, size=(agents, modes, steps, 2))
+
+
+def test_stacked_forecasts_are_what_the_constructor_makes_of_each_row():
+    trajectories, probabilities, std = stack()
+    selection = TargetSelection(np.zeros((2, 2)), np.array([0.5, 0.5]), np.zeros((1, 2)), np.ones(1))
+    made = AgentForecast.stacked([4, 5, 6], trajectories, probabilities, 0.1, std, [None, selection, None])
+    for i, (agent, forecast) in enumerate(zip([4, 5, 6], made)):
+        one = AgentForecast(agent, trajectories[i], probabilities[i], 0.1, target_selection=[None, selection, None][i], position_std=std[i])
+        for name in ("agent_id", "dt", "target_selection"):
+            assert getattr(forecast, name) == getattr(one, name) and type(getattr(forecast, name)) is type(getattr(one, name))
+        for name in ("trajectories", "probabilities", "position_std"):
+            array = getattr(forecast, name)
+            assert array.dtype == getattr(one, name).dtype and array.tobytes() == getattr(one, name).tobytes()
+            assert not array.flags.writeable, f"{name} is read-only"
+            assert not np.shares_memory(array, {"trajectories": trajectories, "probabilities": probabilities, "position_std": std}[name])
+        assert forecast.shifted(3).trajectories.tobytes() == one.shifted(3).trajectories.tobytes()
+    assert AgentForecast.stacked([1, 2, 3], trajectories, probabilities)[2].position_std is None
+
+
+@pytest.mark.parametrize(
+    "spoil, message",
+    [
+        (lambda t, p, s: (t.__setitem__((1, 2, 3, 0), np.nan), p, s), "agent 2: trajectories contain NaN"),
+        (lambda t, p, s: (t, p[:, ::-1], s), "agent 1: probabilities must be sorted"),
+        (lambda t, p, s: (t, p * np.array([[1.0], [1.0], [0.9]]), s), "agent 3: probabilities must sum to 1"),
+        (lambda t, p, s: (t, p, -s), "agent 1: position_std must be finite and non-negative"),
+        (lambda t, p, s: (t[..., :1], p, s), "agent 1: trajectories must have shape"),
+    ],
+)
+def test_a_bad_row_of_a_stack_is_named_as_the_constructor_names_it(spoil, message):
+    trajectories, probabilities, std = stack()
+    spoiled = spoil(trajectories, probabilities, std)
+    trajectories = trajectories if spoiled[0] is None else spoiled[0]
+    with pytest.raises(ValueError, match=message):
+        AgentForecast.stacked([1, 2, 3], trajectories, spoiled[1], 0.1, spoiled[2])
+
+
+def test_a_sum_near_the_tolerance_is_left_to_the_constructor():
+    trajectories, probabilities, _ = stack(agents=2)
+    probabilities[1, 0] += 0.7e-4  # within the constructor's 1e-4, outside the stack's sure half
+    made = AgentForecast.stacked([1, 2], trajectories, probabilities)
+    assert [f.agent_id for f in made] == [1, 2] and made[1].probabilities.tobytes() == probabilities[1].tobytes()

@@ -107,6 +107,44 @@ class AgentForecast:
         object.__setattr__(self, "probabilities", probabilities)
         object.__setattr__(self, "dt", float(self.dt))
 
+    @classmethod
+    def stacked(cls, agent_ids: Sequence[int], trajectories: np.ndarray, probabilities: np.ndarray, dt: float = DT,
+                position_std: np.ndarray | None = None, target_selections: Sequence[TargetSelection | None] | None = None) -> list[AgentForecast]:  # fmt: skip
+        """One forecast per agent of stacked arrays (trajectories (S, K, T, 2), probabilities (S, K), position_std
+        (S, K, T, 2) or None): what the constructor makes of each row, its checks made once over the stack (a
+        predictor's batch: checking 16 agents one by one costs more than forecasting them). Each forecast's arrays are
+        read-only views of one read-only copy of the stack. Where any check may fail, every forecast is made by the
+        constructor, which says which agent and why."""
+        agent_ids = [int(a) for a in agent_ids]
+        selections = [None] * len(agent_ids) if target_selections is None else list(target_selections)
+        stack, p = _frozen(trajectories), _frozen(probabilities)
+        std = None if position_std is None else _frozen(position_std)
+        sure = (
+            stack.ndim == 4 and stack.shape[3] == 2 and 0 not in stack.shape[1:3] and len(stack) == len(agent_ids) == len(selections)
+            and p.shape == stack.shape[:2] and np.isfinite(stack).all() and np.isfinite(p).all() and not (p < 0).any()
+            # half the tolerance: a row that the constructor's own sum might take past it is left to the constructor
+            and not (np.abs(p.sum(axis=1) - 1.0) > 0.5 * PROBABILITY_TOLERANCE).any()
+            and not (p[:, 1:] - p[:, :-1] > PROBABILITY_TOLERANCE).any() and bool(np.isfinite(dt) and dt > 0)
+            and all(s is None or isinstance(s, TargetSelection) for s in selections)
+            and (std is None or (std.shape == stack.shape and np.isfinite(std).all() and not (std < 0).any()))
+        )  # fmt: skip
+        if not sure:
+            return [
+                cls(agent, trajectories[i], probabilities[i], dt, target_selection=selections[i], position_std=None if position_std is None else position_std[i])
+                for i, agent in enumerate(agent_ids)
+            ]  # fmt: skip
+        dt, made, new, setattr_ = float(dt), [], object.__new__, object.__setattr__
+        for i, agent in enumerate(agent_ids):
+            forecast = new(cls)
+            setattr_(forecast, "agent_id", agent)
+            setattr_(forecast, "trajectories", stack[i])
+            setattr_(forecast, "probabilities", p[i])
+            setattr_(forecast, "dt", dt)
+            setattr_(forecast, "target_selection", selections[i])
+            setattr_(forecast, "position_std", None if std is None else std[i])
+            made.append(forecast)
+        return made
+
     @property
     def num_modes(self) -> int:
         return self.trajectories.shape[0]
