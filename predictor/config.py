@@ -194,6 +194,12 @@ class TNTConfig:
         t = self.horizon
         return min(self.lane_range, speed * t + 0.5 * self.reach_acceleration * t * t + self.reach_margin)
 
+    def reaches(self, speeds: np.ndarray) -> np.ndarray:
+        """(S,) ``reach`` of each of ``speeds`` (S,), all at once: the same sums in the same order, so the same floats."""
+        t = self.horizon
+        radius = np.asarray(speeds, dtype=float) * t + 0.5 * self.reach_acceleration * t * t + self.reach_margin
+        return np.where(radius < self.lane_range, radius, float(self.lane_range))  # min(lane_range, radius), as reach
+
     def to_dict(self) -> dict:
         data = asdict(self)
         data["loss_weights"] = list(self.loss_weights)

@@ -133,6 +133,26 @@ class _Road:
     vector_mask: np.ndarray | None = None  # (L, V)
 
 
+COVER_MARGIN = 1e-6  # m: far more than the rounding by which one agent's distance and all agents' at once may differ
+
+
+def _maybe_uncovered(scene: Scene, points: np.ndarray, radius: float) -> np.ndarray:
+    """Indices of the ``points`` (S, 2) that ``scene.covers(point, radius)`` may refuse: all agents at once, those
+    within ``COVER_MARGIN`` of the region's edge too, so that ``Scene.covers`` alone decides each of them."""
+    if scene.lane_region is None:
+        return np.zeros(0, dtype=np.intp)
+    centre, region = scene.lane_region
+    offset = points - centre
+    distance = np.sqrt(offset[:, 0] * offset[:, 0] + offset[:, 1] * offset[:, 1])
+    return np.flatnonzero(~(distance + radius <= region + 1e-6 - COVER_MARGIN))  # NaN too, as Scene.covers refuses it
+
+
+def _no_tree(graph: RoadGraph | None) -> bool:
+    """Whether ``candidate_paths`` gives every candidate of ``graph``'s lanes one path without a road tree: no graph
+    (no path at all), or a single road (path 1)."""
+    return graph is None or len(graph.starts) == 1
+
+
 class SceneFeaturizer:
     """Turns a Scene and the agents to predict into ``Samples``, all agents in one vectorised pass.
 
@@ -251,7 +271,9 @@ class SceneFeaturizer:
             scene.index_of(agent)  # raises: not in the scene
         rows = match.argmax(axis=1)  # the first match, as Scene.index_of
         current = scene.history[:, -1]
-        for agent, row in zip(agent_ids, rows):
+        agent_ids = list(agent_ids)
+        for i in _maybe_uncovered(scene, current[rows, :2], c.scene_radius):  # Scene.covers itself for any it may not cover
+            agent, row = agent_ids[i], rows[i]
             if not scene.covers(current[row, :2], c.scene_radius):
                 centre, radius = scene.lane_region
                 raise ValueError(
@@ -453,20 +475,26 @@ class SceneFeaturizer:
         directions (agent frame) and paths in its road tree; else the grid, whose cells have no direction (zero) and no
         path. Samples one after another, and each one's count."""
         c = self.config
-        reach = np.array([c.reach(float(speed)) for speed in np.linalg.norm(velocities, axis=1)])
+        reach = c.reaches(np.linalg.norm(velocities, axis=1))
         seen = road.candidate_runs.seen(origins, rot, reach, c.candidate_behind)
         along = seen.along()
         kept = np.flatnonzero((seen.dx * seen.dx + seen.dy * seen.dy <= reach[seen.sample] ** 2) & (along >= -c.candidate_behind))
         # Kept points come sample by sample, each sample's in the road's order; over max_candidates, every step-th.
         found = np.bincount(seen.sample[kept], minlength=len(origins))
-        step = np.maximum(1, -(-found // c.max_candidates))  # ceil(found / max_candidates)
-        kept = kept[(np.arange(len(kept)) - np.repeat(np.cumsum(found) - found, found)) % step[seen.sample[kept]] == 0]
+        if found.max(initial=0) > c.max_candidates:
+            step = np.maximum(1, -(-found // c.max_candidates))  # ceil(found / max_candidates)
+            kept = kept[(np.arange(len(kept)) - np.repeat(np.cumsum(found) - found, found)) % step[seen.sample[kept]] == 0]
         sample, point, dx, dy = seen.sample[kept], seen.point[kept], seen.dx[kept], seen.dy[kept]
         r = np.take(seen.rot, kept, axis=1)
         local = np.stack([along[kept], r[2] * dx + r[3] * dy], axis=1)  # only the kept points in full
         towards_x, towards_y = np.take(road.candidate_directions, point, axis=0).T
         directions = np.stack([r[0] * towards_x + r[1] * towards_y, r[2] * towards_x + r[3] * towards_y], axis=1)
         bounds = np.searchsorted(sample, np.arange(len(origins) + 1))
+        counts = np.diff(bounds)
+        if counts.min() >= c.num_modes and _no_tree(road.graph):
+            # Every sample on lanes, of at most one road (a highway): candidate_paths' answer for all at once.
+            paths = np.full(len(local), NO_PATH if road.graph is None else 1, dtype=np.int64)
+            return local, directions, paths, counts
         points_out, directions_out, paths_out = [], [], []
         for s in range(len(origins)):
             part = slice(bounds[s], bounds[s + 1])

@@ -120,3 +120,57 @@ def test_the_road_cache_hits_on_the_same_lanes_and_on_equal_ones_made_anew(highw
     assert featurizer.road(moved) is not road
     with pytest.raises(ValueError, match="read-only"):
         first.centerline[0, 0] = 0.0  # so a lane the cache holds cannot change underneath it
+
+
+def samples_equal(a, b) -> None:
+    for name in vars(a):
+        x, y = getattr(a, name), getattr(b, name)
+        assert x.dtype == y.dtype and x.shape == y.shape and x.tobytes() == y.tobytes(), name
+
+
+def test_one_road_gives_every_candidate_its_path_at_once_as_sample_by_sample(highway_scene, monkeypatch):
+    """A highway's candidates all lie on one road: their paths come at once, the same as per sample through
+    candidate_paths; an agent with too few candidates for lanes (the grid) takes the way per sample."""
+    import predictor.features as features
+
+    agents = [int(a) for a in highway_scene.agent_ids]
+    at_once = SceneFeaturizer(TNTConfig())(highway_scene, agents)
+    assert (at_once.candidate_paths == 1).all()
+    monkeypatch.setattr(features, "_no_tree", lambda graph: False)
+    samples_equal(at_once, SceneFeaturizer(TNTConfig())(highway_scene, agents))
+
+
+def test_the_reach_of_all_agents_at_once_is_each_ones():
+    config = TNTConfig()
+    speeds = np.array([0.0, 0.1, 3.3, 12.5, 20.0, 29.9, 33.3, 40.0, 1e3, np.inf, np.nan, *np.random.default_rng(0).uniform(0, 40, 200)])
+    reaches = config.reaches(speeds)
+    assert np.array([config.reach(float(s)) for s in speeds]).tobytes() == reaches.tobytes()
+    assert reaches.max() == config.lane_range
+
+
+def test_many_candidates_are_thinned_to_every_step_th(highway_scene):
+    """Over max_candidates, a sample keeps every step-th of its candidates in the road's order."""
+    agents = nearest(highway_scene, 4)
+    every = SceneFeaturizer(TNTConfig())(highway_scene, agents)
+    few = SceneFeaturizer(TNTConfig(max_candidates=40))(highway_scene, agents)
+    for s in range(len(agents)):
+        found = every.candidates[every.candidate_offsets[s] : every.candidate_offsets[s + 1]]
+        kept = few.candidates[few.candidate_offsets[s] : few.candidate_offsets[s + 1]]
+        assert len(found) > 40 and len(kept) <= 40
+        np.testing.assert_array_equal(kept, found[:: -(-len(found) // 40)])
+
+
+def test_the_coverage_check_of_all_agents_at_once_leaves_every_doubtful_one_to_the_scene(highway_scene):
+    """Agents far inside the region pass at once; Scene.covers decides every one it might refuse (the edge, NaN)."""
+    from predictor.features import _maybe_uncovered
+
+    radius = TNTConfig().scene_radius
+    centre = highway_scene.lane_region[0]
+    rng = np.random.default_rng(0)
+    angle = rng.uniform(0, 2 * np.pi, 400)
+    distance = np.concatenate([rng.uniform(0, 50, 200), 50 + rng.uniform(-1e-5, 1e-5, 199), [np.nan]])
+    points = centre + distance[:, None] * np.stack([np.cos(angle), np.sin(angle)], axis=1)
+    scene = dataclasses.replace(highway_scene, lane_region=(centre, radius + 50.0))
+    doubtful = set(_maybe_uncovered(scene, points, radius).tolist())
+    refused = {i for i, point in enumerate(points) if not scene.covers(point, radius)}
+    assert refused and refused <= doubtful and len(doubtful) < len(points) and 399 in doubtful
