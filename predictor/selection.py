@@ -42,25 +42,29 @@ def select_trajectories(trajectories: np.ndarray, scores: np.ndarray, k: int, th
     selected = np.zeros((len(scores), k), dtype=np.int64)
     chosen = np.zeros_like(valid)
     candidates = valid.copy()  # neither chosen nor suppressed
-    # D(a, b) = max over t of ||a_t - b_t||^2 (the paper's distance), on time-major x and y: numpy reduces over a
-    # leading axis elementwise, three times faster than over the last.
-    x, y = (np.ascontiguousarray(np.moveaxis(trajectories[..., i], -1, 0)) for i in (0, 1))  # (T, S, M)
-    dx, dy = np.empty_like(x), np.empty_like(y)
+    open_scores = np.where(valid, scores, -np.inf)  # the candidates' scores, -inf elsewhere: kept as candidates shrink
+    # D(a, b) = max over t of ||a_t - b_t||^2 (the paper's distance), on time-major x and y (2, T, S, M): numpy reduces
+    # over a leading axis elementwise, three times faster than over the last; x and y in one array, half the calls.
+    xy = np.moveaxis(trajectories, (-1, -2), (0, 1)).copy()
+    flat, d = xy.reshape(*xy.shape[:2], -1), np.empty_like(xy)
     for slot in range(k):
-        best = np.where(candidates, scores, -np.inf).argmax(axis=1)
+        best = open_scores.argmax(axis=1)
         survivor = candidates[rows, best]
-        refill = np.where(valid & ~chosen, scores, -np.inf).argmax(axis=1)
-        pick = np.where(survivor, best, refill)
+        if survivor.all():
+            pick = best
+        else:  # a sample with no candidate left takes its best-scored suppressed trajectory
+            pick = np.where(survivor, best, np.where(valid & ~chosen, scores, -np.inf).argmax(axis=1))
         selected[:, slot] = pick
         chosen[rows, pick] = True
         if slot == k - 1:  # nothing left to pick: no suppression to compute
             break
-        np.subtract(x, x[:, rows, pick][:, :, None], out=dx)
-        np.subtract(y, y[:, rows, pick][:, :, None], out=dy)
-        np.multiply(dx, dx, out=dx)
-        np.multiply(dy, dy, out=dy)
-        near = np.add(dx, dy, out=dx).max(axis=0) <= threshold
-        candidates &= ~chosen & ~(survivor[:, None] & near)
+        np.subtract(xy, flat[:, :, rows * xy.shape[3] + pick, None], out=d)
+        np.multiply(d, d, out=d)
+        gone = np.add(d[0], d[1], out=d[0]).max(axis=0) <= threshold  # near the pick
+        gone &= survivor[:, None]
+        gone |= chosen
+        candidates &= ~gone
+        open_scores[gone] = -np.inf
     return selected
 
 

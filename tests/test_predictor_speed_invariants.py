@@ -174,3 +174,30 @@ def test_the_coverage_check_of_all_agents_at_once_leaves_every_doubtful_one_to_t
     doubtful = set(_maybe_uncovered(scene, points, radius).tolist())
     refused = {i for i, point in enumerate(points) if not scene.covers(point, radius)}
     assert refused and refused <= doubtful and len(doubtful) < len(points) and 399 in doubtful
+
+
+def greedy_nms(trajectories, scores, k, threshold):
+    """select_trajectories one sample at a time, as the paper says it: the reference of the vectorised one."""
+    picks = []
+    for traj, score in zip(trajectories.astype(np.float64), scores):
+        order = [m for m in np.argsort(-score, kind="stable") if np.isfinite(score[m])]
+        kept = []
+        for m in order:
+            if len(kept) < k and all(((traj[m] - traj[j]) ** 2).sum(axis=1).max() > threshold for j in kept):
+                kept.append(m)
+        kept += [m for m in order if m not in kept][: k - len(kept)]  # the best-scored suppressed ones
+        picks.append(kept)
+    return np.array(picks)
+
+
+def test_the_vectorised_nms_picks_as_greedy_nms_one_sample_at_a_time():
+    from predictor.selection import select_trajectories
+
+    rng = np.random.default_rng(1)
+    for trial in range(200):
+        samples, modes, steps = rng.integers(1, 6), rng.integers(6, 25), rng.integers(1, 5)
+        trajectories = (rng.integers(-4, 5, size=(samples, modes, steps, 2)) * 0.5).astype(np.float32)  # exact squares
+        scores = rng.permutation(samples * modes).reshape(samples, modes).astype(float)  # no ties
+        scores[:, 6:][rng.uniform(size=(samples, modes - 6)) < 0.3] = -np.inf
+        for threshold in (0.0, 1.0, 9.0, 1e3):
+            np.testing.assert_array_equal(select_trajectories(trajectories, scores, 6, threshold), greedy_nms(trajectories, scores, 6, threshold))
