@@ -395,8 +395,8 @@ class SceneFeaturizer:
         used, context = unique_inverse(members, agents + lanes + 1)
         agent_rows, lane_rows = used[used < agents], used[(used >= agents) & (used < agents + lanes)] - agents
         history, valid = np.take(scene.history, agent_rows, axis=0), np.take(scene.valid, agent_rows, axis=0)
-        vectors, agent_mask = self._agent_vectors(history, valid, history[:, -1, :2], history[:, -1, 4])
-        polylines = [vectors.astype(np.float32), np.take(road.vectors, lane_rows, axis=0)]
+        vectors, agent_mask = self._agent_vectors(history, valid, history[:, -1, :2], history[:, -1, 4], dtype=np.float32)
+        polylines = [vectors, np.take(road.vectors, lane_rows, axis=0)]
         vector_mask = [agent_mask, np.take(road.vector_mask, lane_rows, axis=0)]
         if used[-1] == agents + lanes:  # some sample reads the plan
             polylines.append(plan[0].astype(np.float32))
@@ -423,8 +423,9 @@ class SceneFeaturizer:
         vector_mask[is_agent], vector_mask[~is_agent] = agent_mask, lane_mask
         return polylines, vector_mask, np.arange(len(polylines), dtype=np.int64), np.zeros((len(polylines), 4))
 
-    def _agent_vectors(self, history, valid, origin, heading):
-        """Agent polylines (A, V, F) and masks, ``history`` (A, H+1, 5) in the frame(s) (origin (..., 2), heading (...))."""
+    def _agent_vectors(self, history, valid, origin, heading, dtype=float):
+        """Agent polylines (A, V, F) and masks, ``history`` (A, H+1, 5) in the frame(s) (origin (..., 2), heading (...)).
+        Worked in float64 and stored as ``dtype`` (float32: as ``astype`` would round them, without the copy)."""
         c = self.config
         rot = rotations(np.asarray(heading, dtype=float))
         origin = np.asarray(origin, dtype=float)
@@ -437,7 +438,7 @@ class SceneFeaturizer:
         start = np.concatenate([points[:, :1], points[:, :-1]], axis=1)
         start_valid = np.concatenate([np.zeros((count, 1), dtype=bool), valid[:, :-1]], axis=1)
         start = np.where(start_valid[:, :, None], start, points)
-        features = np.zeros((count, self.vectors, NUM_FEATURES))
+        features = np.zeros((count, self.vectors, NUM_FEATURES), dtype=dtype)
         features[:, :steps, Feature.START] = start
         features[:, :steps, Feature.END] = points
         features[:, :steps, Feature.VELOCITY] = velocity

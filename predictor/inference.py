@@ -57,6 +57,11 @@ def to_tensors(arrays: dict[str, np.ndarray]) -> dict[str, torch.Tensor]:
     return {name: torch.from_numpy(np.ascontiguousarray(value)) for name, value in arrays.items()}
 
 
+def _array(value: torch.Tensor | np.ndarray) -> np.ndarray:
+    """A batch entry as numpy: ONNX Runtime and the selection read arrays (``predict`` passes them as they are)."""
+    return value if isinstance(value, np.ndarray) else value.numpy()
+
+
 NETWORK_INPUTS = (
     "polylines", "vector_mask", "context", "context_mask", "poses", "candidates", "candidate_directions", "candidate_mask",
     "speeds",
@@ -91,31 +96,33 @@ def selection_distribution(
     return weights / weights.sum(axis=1, keepdims=True)
 
 
-def infer(net: TNTNet, batch: dict[str, torch.Tensor], config: TNTConfig, session=None) -> Inference:
-    """Run all three stages on a padded batch: the network on torch, or on ``session``
-    (a ``predictor.runtime.OnnxNetwork`` of ``net``), then the selection."""
+def infer(net: TNTNet, batch: dict[str, torch.Tensor | np.ndarray], config: TNTConfig, session=None) -> Inference:
+    """Run all three stages on a padded batch (``Samples.pad``'s arrays, or ``to_tensors`` of them): the network on
+    torch, or on ``session`` (a ``predictor.runtime.OnnxNetwork`` of ``net``), then the selection."""
     if session is None:
+        tensors = batch if all(isinstance(value, torch.Tensor) for value in batch.values()) else to_tensors(batch)
         with torch.inference_mode():
-            outputs = dict(zip(NETWORK_OUTPUTS, (x.numpy() for x in network_outputs(net, batch, config.num_targets))))
+            outputs = dict(zip(NETWORK_OUTPUTS, (x.numpy() for x in network_outputs(net, tensors, config.num_targets))))
     else:
-        outputs = session.run({name: batch[name].numpy() for name in NETWORK_INPUTS})
+        outputs = session.run({name: _array(batch[name]) for name in NETWORK_INPUTS})
+    batch = {name: _array(batch[name]) for name in ("candidate_mask", "candidates", "candidate_paths", "speeds")}
     trajectories, valid = outputs["trajectories"], outputs["valid"]
     phi, target_probabilities = outputs["scores"].astype(float), outputs["target_probabilities"].astype(float)
     scores = selection_distribution(phi, target_probabilities, valid, config.target_weight)
     k = min(config.num_modes, trajectories.shape[1])
     ranked = np.where(valid, scores, -np.inf)
-    candidate_mask = batch["candidate_mask"].numpy()
-    candidates = batch["candidates"].numpy().astype(float)
+    candidate_mask = batch["candidate_mask"]
+    candidates = batch["candidates"].astype(float)
     candidate_probabilities = outputs["candidate_probabilities"][:, : candidate_mask.shape[1]].astype(float)
     selected = select_trajectories(trajectories, ranked, k, config.nms_threshold)
-    paths = batch["candidate_paths"].numpy()
+    paths = batch["candidate_paths"]
     context = road_context(paths, candidate_mask)
     if config.selection == "branch" or config.slow_deceleration is not None:
         labels, masses = target_branches(ranked, outputs["target_candidates"], candidate_mask, candidate_probabilities, paths, config.branch_mass)
     if config.selection == "branch":
         selected = cover_branches(selected, ranked, labels, masses)
     if config.slow_deceleration is not None:
-        speeds = batch["speeds"].numpy().astype(float)
+        speeds = batch["speeds"].astype(float)
         selected = keep_slow_mode(selected, ranked, trajectories, speeds, labels, config.slow_deceleration, config.horizon)
     return Inference(
         temperature=mode_temperatures(config, context),

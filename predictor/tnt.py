@@ -227,9 +227,10 @@ class TNT:
         samples = self.featurizer(scene, agent_ids, condition)
         if self.net.training:  # a caller trained it; eval() walks every module, so only when needed
             self.net.eval()
-        batch = to_tensors(samples.pad(np.arange(len(samples))))
-        if self.runtime == "onnx":
+        batch = samples.pad(np.arange(len(samples)))
+        if self.runtime == "onnx":  # numpy in, numpy out: no torch tensors on the way
             return infer(self.net, batch, self.config, session=self._onnx()), samples.origins, samples.headings
+        batch = to_tensors(batch)
         previous = torch.get_num_threads()
         if self.threads is not None and previous != self.threads:
             torch.set_num_threads(self.threads)

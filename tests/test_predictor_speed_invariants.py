@@ -201,3 +201,20 @@ def test_the_vectorised_nms_picks_as_greedy_nms_one_sample_at_a_time():
         scores[:, 6:][rng.uniform(size=(samples, modes - 6)) < 0.3] = -np.inf
         for threshold in (0.0, 1.0, 9.0, 1e3):
             np.testing.assert_array_equal(select_trajectories(trajectories, scores, 6, threshold), greedy_nms(trajectories, scores, 6, threshold))
+
+
+@pytest.mark.parametrize("runtime", ["onnx", "torch"])
+def test_a_batch_of_arrays_infers_as_its_tensors(highway_scene, runtime):
+    """predict hands ONNX Runtime the padded arrays as they are; tensors of them (training, evaluation) infer alike."""
+    import dataclasses as dc
+
+    from predictor.inference import infer, to_tensors
+
+    model = TNT()
+    samples = model.featurizer(highway_scene, nearest(highway_scene))
+    batch = samples.pad(np.arange(len(samples)))
+    session = model._onnx() if runtime == "onnx" else None
+    arrays, tensors = infer(model.net, batch, model.config, session), infer(model.net, to_tensors(batch), model.config, session)
+    for field in dc.fields(arrays):
+        a, b = np.asarray(getattr(arrays, field.name)), np.asarray(getattr(tensors, field.name))
+        assert a.dtype == b.dtype and a.tobytes() == b.tobytes(), field.name
