@@ -326,7 +326,7 @@ class SceneFeaturizer:
         seen = road.segment_runs.seen(origins, rot, np.full(count, c.lane_range), c.lane_behind)
         if len(seen.first):
             near = np.minimum.reduceat(seen.dx * seen.dx + seen.dy * seen.dy, seen.first) <= c.lane_range**2
-            lane_near[seen.pair_sample, seen.pair_run] = near & (np.maximum.reduceat(seen.along(), seen.first) >= -c.lane_behind)
+            lane_near[seen.pair_sample, seen.pair_run] = near & (np.maximum.reduceat(seen.along, seen.first) >= -c.lane_behind)
         table = np.concatenate([rows[:, None], order, np.broadcast_to(agents + np.arange(lanes), (count, lanes))], axis=1)
         nearest = np.arange(agents) < others.sum(axis=1, keepdims=True)
         chosen = np.concatenate([np.ones((count, 1), dtype=bool), nearest, lane_near], axis=1)
@@ -478,15 +478,15 @@ class SceneFeaturizer:
         c = self.config
         reach = c.reaches(np.linalg.norm(velocities, axis=1))
         seen = road.candidate_runs.seen(origins, rot, reach, c.candidate_behind)
-        along = seen.along()
-        kept = np.flatnonzero((seen.dx * seen.dx + seen.dy * seen.dy <= reach[seen.sample] ** 2) & (along >= -c.candidate_behind))
+        along = seen.along
+        kept = np.flatnonzero((seen.dx * seen.dx + seen.dy * seen.dy <= (reach**2)[seen.sample]) & (along >= -c.candidate_behind))
         # Kept points come sample by sample, each sample's in the road's order; over max_candidates, every step-th.
         found = np.bincount(seen.sample[kept], minlength=len(origins))
         if found.max(initial=0) > c.max_candidates:
             step = np.maximum(1, -(-found // c.max_candidates))  # ceil(found / max_candidates)
             kept = kept[(np.arange(len(kept)) - np.repeat(np.cumsum(found) - found, found)) % step[seen.sample[kept]] == 0]
         sample, point, dx, dy = seen.sample[kept], seen.point[kept], seen.dx[kept], seen.dy[kept]
-        r = np.take(seen.rot, kept, axis=1)
+        r = np.take(rot.reshape(-1, 4), sample, axis=0).T  # each kept point's sample's rotation: r00, r01, r10, r11
         local = np.stack([along[kept], r[2] * dx + r[3] * dy], axis=1)  # only the kept points in full
         towards_x, towards_y = np.take(road.candidate_directions, point, axis=0).T
         directions = np.stack([r[0] * towards_x + r[1] * towards_y, r[2] * towards_x + r[3] * towards_y], axis=1)

@@ -21,16 +21,12 @@ class SeenPoints(NamedTuple):
 
     dx: np.ndarray  # (N,) offset from the sample's origin
     dy: np.ndarray  # (N,)
-    rot: np.ndarray  # (4, N) the sample's rotation, rows r00, r01, r10, r11
+    along: np.ndarray  # (N,) the points' x in their samples' frames, as an agent frame gives it (r00 dx + r01 dy)
     sample: np.ndarray  # (N,) each point's sample
     point: np.ndarray  # (N,) its index in the runs
     first: np.ndarray  # (Q,) where each pair's points start
     pair_sample: np.ndarray  # (Q,)
     pair_run: np.ndarray  # (Q,)
-
-    def along(self) -> np.ndarray:
-        """(N,) the points' x in their samples' frames, as an agent frame gives it."""
-        return self.rot[0] * self.dx + self.rot[1] * self.dy
 
 
 @dataclass
@@ -70,7 +66,7 @@ class PointRuns:
         first = np.cumsum(sizes) - sizes
         point = np.arange(sizes.sum()) + np.repeat(self.starts[run] - first, sizes)
         # Per pair, then repeated over its points: gathering rows per point is several times slower.
-        turn = np.repeat(np.take(rot.reshape(-1, 4), sample, axis=0).T, sizes, axis=1)
+        turn = np.repeat(np.take(rot.reshape(-1, 4)[:, :2], sample, axis=0).T, sizes, axis=1)  # r00, r01: along only
         dx = self.x[point] - np.repeat(origins[sample, 0], sizes)
         dy = self.y[point] - np.repeat(origins[sample, 1], sizes)
-        return SeenPoints(dx, dy, turn, np.repeat(sample, sizes), point, first, sample, run)
+        return SeenPoints(dx, dy, turn[0] * dx + turn[1] * dy, np.repeat(sample, sizes), point, first, sample, run)

@@ -21,7 +21,7 @@ def test_every_point_in_range_is_seen_and_from_its_own_frame():
         mine = seen.sample == sample
         assert within <= set(seen.point[mine])  # a superset: the points are then tested one by one
         local_x = (rot[sample] @ (points[seen.point[mine]] - origins[sample]).T)[0]
-        np.testing.assert_allclose(seen.along()[mine], local_x)
+        np.testing.assert_allclose(seen.along[mine], local_x)
     assert len(seen.point) < 3 * len(points)  # and runs far from every frame are skipped
 
 
