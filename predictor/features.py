@@ -39,7 +39,7 @@ import numpy as np
 
 from predictor.branches import NO_PATH, RoadGraph, candidate_paths
 from predictor.config import TNTConfig
-from predictor.geometry import rotations, to_frames
+from predictor.geometry import columns, rotations, to_frames
 from predictor.point_runs import PointRuns
 from predictor.samples import Samples, unique_inverse
 from tnt_plan.scene import Lane, Scene, arc_length
@@ -131,20 +131,6 @@ class _Road:
     frame_headings: np.ndarray | None = None  # (L,)
     vectors: np.ndarray | None = None  # (L, V, F) float32
     vector_mask: np.ndarray | None = None  # (L, V)
-
-
-COVER_MARGIN = 1e-6  # m: far more than the rounding by which one agent's distance and all agents' at once may differ
-
-
-def _maybe_uncovered(scene: Scene, points: np.ndarray, radius: float) -> np.ndarray:
-    """Indices of the ``points`` (S, 2) that ``scene.covers(point, radius)`` may refuse: all agents at once, those
-    within ``COVER_MARGIN`` of the region's edge too, so that ``Scene.covers`` alone decides each of them."""
-    if scene.lane_region is None:
-        return np.zeros(0, dtype=np.intp)
-    centre, region = scene.lane_region
-    offset = points - centre
-    distance = np.sqrt(offset[:, 0] * offset[:, 0] + offset[:, 1] * offset[:, 1])
-    return np.flatnonzero(~(distance + radius <= region + 1e-6 - COVER_MARGIN))  # NaN too, as Scene.covers refuses it
 
 
 def _no_tree(graph: RoadGraph | None) -> bool:
@@ -271,16 +257,13 @@ class SceneFeaturizer:
             scene.index_of(agent)  # raises: not in the scene
         rows = match.argmax(axis=1)  # the first match, as Scene.index_of
         current = scene.history[:, -1]
-        agent_ids = list(agent_ids)
-        for i in _maybe_uncovered(scene, current[rows, :2], c.scene_radius):  # Scene.covers itself for any it may not cover
-            agent, row = agent_ids[i], rows[i]
-            if not scene.covers(current[row, :2], c.scene_radius):
-                centre, radius = scene.lane_region
-                raise ValueError(
-                    f"agent {agent}: the scene's lanes are complete within {radius:.0f} m of {np.round(centre, 1).tolist()}, "
-                    f"which does not hold the {c.scene_radius:.0f} m around the agent that TNT reads (TNTConfig.scene_radius); "
-                    f"cut the scene around it (SceneRecorder covers every vehicle it holds)"
-                )
+        for i in np.flatnonzero(~scene.covers_each(current[rows, :2], c.scene_radius)):
+            centre, radius = scene.lane_region
+            raise ValueError(
+                f"agent {list(agent_ids)[i]}: the scene's lanes are complete within {radius:.0f} m of {np.round(centre, 1).tolist()}, "
+                f"which does not hold the {c.scene_radius:.0f} m around the agent that TNT reads (TNTConfig.scene_radius); "
+                f"cut the scene around it (SceneRecorder covers every vehicle it holds)"
+            )
         road = self.road(scene)
         origins, headings = current[rows, :2], current[rows, 4]
         rot = rotations(headings)  # (S, 2, 2)
@@ -380,14 +363,11 @@ class SceneFeaturizer:
         offset = np.take(frame_origins, members, axis=0) - np.take(origins, sample, axis=0)
         angle = frame_headings[members] - headings[sample]
         r = np.take(rot.reshape(-1, 4), sample, axis=0).T
-        poses = np.stack(
-            [
-                (r[0] * offset[:, 0] + r[1] * offset[:, 1]) / c.position_scale,
-                (r[2] * offset[:, 0] + r[3] * offset[:, 1]) / c.position_scale,
-                np.cos(angle),
-                np.sin(angle),
-            ],
-            axis=1,
+        poses = columns(
+            (r[0] * offset[:, 0] + r[1] * offset[:, 1]) / c.position_scale,
+            (r[2] * offset[:, 0] + r[3] * offset[:, 1]) / c.position_scale,
+            np.cos(angle),
+            np.sin(angle),
         )
         # Only the polylines some sample reads are featurised (a training window predicts one agent of many);
         # ``used`` is sorted, so its agents come first, then its lane segments.
@@ -487,9 +467,9 @@ class SceneFeaturizer:
             kept = kept[(np.arange(len(kept)) - np.repeat(np.cumsum(found) - found, found)) % step[seen.sample[kept]] == 0]
         sample, point, dx, dy = seen.sample[kept], seen.point[kept], seen.dx[kept], seen.dy[kept]
         r = np.take(rot.reshape(-1, 4), sample, axis=0).T  # each kept point's sample's rotation: r00, r01, r10, r11
-        local = np.stack([along[kept], r[2] * dx + r[3] * dy], axis=1)  # only the kept points in full
+        local = columns(along[kept], r[2] * dx + r[3] * dy)  # only the kept points in full
         towards_x, towards_y = np.take(road.candidate_directions, point, axis=0).T
-        directions = np.stack([r[0] * towards_x + r[1] * towards_y, r[2] * towards_x + r[3] * towards_y], axis=1)
+        directions = columns(r[0] * towards_x + r[1] * towards_y, r[2] * towards_x + r[3] * towards_y)
         bounds = np.searchsorted(sample, np.arange(len(origins) + 1))
         counts = np.diff(bounds)
         if counts.min() >= c.num_modes and _no_tree(road.graph):

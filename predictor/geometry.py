@@ -13,7 +13,18 @@ def rotation(heading: float) -> np.ndarray:
 def rotations(headings: np.ndarray) -> np.ndarray:
     """``rotation`` of every heading: (..., 2, 2)."""
     c, s = np.cos(headings), np.sin(headings)
-    return np.stack([np.stack([c, s], axis=-1), np.stack([-s, c], axis=-1)], axis=-2)
+    out = np.empty((*np.shape(c), 2, 2), dtype=np.result_type(c))  # filled in place: nested stacks cost more than the trig
+    out[..., 0, 0], out[..., 0, 1], out[..., 1, 0], out[..., 1, 1] = c, s, -s, c
+    return out
+
+
+def columns(*arrays: np.ndarray) -> np.ndarray:
+    """``np.stack(arrays, axis=-1)`` of arrays of one shape, filled in place (np.stack's checks cost more than the copy
+    on the small arrays of a planning step)."""
+    out = np.empty((*np.shape(arrays[0]), len(arrays)), dtype=np.result_type(*arrays))
+    for i, array in enumerate(arrays):
+        out[..., i] = array
+    return out
 
 
 def to_agent_frame(points: np.ndarray, origin: np.ndarray, heading: float) -> np.ndarray:
@@ -30,7 +41,7 @@ def to_world_frames(points: np.ndarray, origins: np.ndarray, headings: np.ndarra
     shape = (len(points),) + (1,) * (points.ndim - 2)
     c, s = np.cos(headings).reshape(shape), np.sin(headings).reshape(shape)
     x, y = points[..., 0], points[..., 1]
-    return np.stack([c * x - s * y + origins[:, 0].reshape(shape), s * x + c * y + origins[:, 1].reshape(shape)], axis=-1)
+    return columns(c * x - s * y + origins[:, 0].reshape(shape), s * x + c * y + origins[:, 1].reshape(shape))
 
 
 def to_frames(points: np.ndarray, origin: np.ndarray, rot: np.ndarray) -> np.ndarray:
@@ -39,4 +50,4 @@ def to_frames(points: np.ndarray, origin: np.ndarray, rot: np.ndarray) -> np.nda
     # Written out: numpy's matmul over many 2 x 2 blocks is several times slower.
     x = rot[..., 0, 0, None] * d[..., 0] + rot[..., 0, 1, None] * d[..., 1]
     y = rot[..., 1, 0, None] * d[..., 0] + rot[..., 1, 1, None] * d[..., 1]
-    return np.stack([x, y], axis=-1)
+    return columns(x, y)

@@ -20,7 +20,7 @@ class Inference:
     targets: np.ndarray  # (S, M, 2) stage 1 targets (candidate + offset), by target probability
     target_probabilities: np.ndarray  # (S, M)
     valid: np.ndarray  # (S, M) False where a sample had fewer than M candidates
-    trajectories: np.ndarray  # (S, M, T, 2) stage 2, one per target
+    trajectories: np.ndarray  # (S, M, T, 2) stage 2, one per target (float32 from infer(stages=False); final() gives float64)
     scores: np.ndarray  # (S, M) stage 3 phi, softmax over the valid M (times p_target^a, renormalised: selection_distribution)
     selected: np.ndarray  # (S, K) indices into M, stage 3 selection, best first
     temperature: np.ndarray | float = 1.0  # (S,) or one for all: TNTConfig.temperatures of each context; applied in final()
@@ -36,7 +36,7 @@ class Inference:
         rows = np.arange(len(self.selected))[:, None]
         probabilities = tempered(self.scores[rows, self.selected], self.temperature)
         order = np.argsort(-probabilities, axis=1, kind="stable")
-        return self.trajectories[rows, self.selected[rows, order]], probabilities[rows, order]
+        return self.trajectories[rows, self.selected[rows, order]].astype(float, copy=False), probabilities[rows, order]
 
 
 def tempered(probabilities: np.ndarray, temperature: np.ndarray | float) -> np.ndarray:
@@ -96,9 +96,14 @@ def selection_distribution(
     return weights / weights.sum(axis=1, keepdims=True)
 
 
-def infer(net: TNTNet, batch: dict[str, torch.Tensor | np.ndarray], config: TNTConfig, session=None) -> Inference:
+def infer(net: TNTNet, batch: dict[str, torch.Tensor | np.ndarray], config: TNTConfig, session=None, stages: bool = True) -> Inference:
     """Run all three stages on a padded batch (``Samples.pad``'s arrays, or ``to_tensors`` of them): the network on
-    torch, or on ``session`` (a ``predictor.runtime.OnnxNetwork`` of ``net``), then the selection."""
+    torch, or on ``session`` (a ``predictor.runtime.OnnxNetwork`` of ``net``), then the selection.
+
+    :param stages: False (``TNT.predict`` unless it explains its targets): the stage outputs that ``Inference.final``
+        does not read stay as the network gave them (float32 targets and trajectories, whose K selected ones final()
+        casts) and ``candidates`` is None; every forecast is the same
+    """
     if session is None:
         tensors = batch if all(isinstance(value, torch.Tensor) for value in batch.values()) else to_tensors(batch)
         with torch.inference_mode():
@@ -112,7 +117,7 @@ def infer(net: TNTNet, batch: dict[str, torch.Tensor | np.ndarray], config: TNTC
     k = min(config.num_modes, trajectories.shape[1])
     ranked = np.where(valid, scores, -np.inf)
     candidate_mask = batch["candidate_mask"]
-    candidates = batch["candidates"].astype(float)
+    candidates = batch["candidates"].astype(float) if stages else None
     candidate_probabilities = outputs["candidate_probabilities"][:, : candidate_mask.shape[1]].astype(float)
     selected = select_trajectories(trajectories, ranked, k, config.nms_threshold)
     paths = batch["candidate_paths"]
@@ -130,10 +135,10 @@ def infer(net: TNTNet, batch: dict[str, torch.Tensor | np.ndarray], config: TNTC
         candidates=candidates,
         candidate_probabilities=candidate_probabilities,
         candidate_mask=candidate_mask,
-        targets=outputs["targets"].astype(float),
-        target_probabilities=outputs["target_probabilities"].astype(float),
+        targets=outputs["targets"].astype(float) if stages else outputs["targets"],
+        target_probabilities=target_probabilities,
         valid=valid,
-        trajectories=trajectories.astype(float),
+        trajectories=trajectories.astype(float) if stages else trajectories,
         scores=scores,
         selected=selected,
     )

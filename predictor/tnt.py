@@ -220,22 +220,23 @@ class TNT:
         data = self.to_bytes()
         write_atomic(path, lambda handle: handle.write(data))
 
-    def infer(self, scene: Scene, agent_ids: Sequence[int]) -> tuple[Inference, np.ndarray, np.ndarray]:
+    def infer(self, scene: Scene, agent_ids: Sequence[int], stages: bool = True) -> tuple[Inference, np.ndarray, np.ndarray]:
         """All stage outputs in each agent's frame, plus the frames' origins and headings. A conditioned model
-        (``TNTConfig.conditioned``) reads the scene's ``ego_plan``; any other ignores it."""
+        (``TNTConfig.conditioned``) reads the scene's ``ego_plan``; any other ignores it. ``stages``: False, only what
+        the forecasts need (``inference.infer``'s)."""
         condition = None if scene.ego_plan is None else (scene.ego_id, scene.ego_plan)
         samples = self.featurizer(scene, agent_ids, condition)
         if self.net.training:  # a caller trained it; eval() walks every module, so only when needed
             self.net.eval()
         batch = samples.pad(np.arange(len(samples)))
         if self.runtime == "onnx":  # numpy in, numpy out: no torch tensors on the way
-            return infer(self.net, batch, self.config, session=self._onnx()), samples.origins, samples.headings
+            return infer(self.net, batch, self.config, self._onnx(), stages), samples.origins, samples.headings
         batch = to_tensors(batch)
         previous = torch.get_num_threads()
         if self.threads is not None and previous != self.threads:
             torch.set_num_threads(self.threads)
         try:
-            result = infer(self.net, batch, self.config)
+            result = infer(self.net, batch, self.config, stages=stages)
         finally:
             torch.set_num_threads(previous)
         return result, samples.origins, samples.headings
@@ -267,15 +268,16 @@ class TNT:
             raise ValueError(f"agent_ids contains duplicates: {agent_ids}")
         if not agent_ids:
             return {}, {}
-        result, origins, headings = self.infer(scene, agent_ids)
+        result, origins, headings = self.infer(scene, agent_ids, stages=self.explain_targets)
         trajectories, probabilities = result.final()
         std = self.position_std(probabilities)
         # All samples' frames at once: per agent, these small transforms cost more than the network.
         trajectories = to_world_frames(trajectories, origins, headings)
         selections = self._target_selections(result, origins, headings) if self.explain_targets else [None] * len(agent_ids)
-        made = AgentForecast.stacked(agent_ids, trajectories, probabilities, self.config.dt, std, selections)  # checked once, not per agent
+        # Checked once, not per agent; the arrays are this call's own, so they are the forecasts' read-only copies.
+        made = AgentForecast.stacked(agent_ids, trajectories, probabilities, self.config.dt, std, selections, copy=False)
         forecasts = dict(zip(agent_ids, made))
-        return forecasts, {agent: int(result.context[i]) for i, agent in enumerate(agent_ids)}
+        return forecasts, dict(zip(agent_ids, result.context.tolist()))
 
     @staticmethod
     def _target_selections(result: Inference, origins: np.ndarray, headings: np.ndarray) -> list[TargetSelection]:

@@ -87,3 +87,12 @@ def test_a_sum_near_the_tolerance_is_left_to_the_constructor():
     probabilities[1, 0] += 0.7e-4  # within the constructor's 1e-4, outside the stack's sure half
     made = AgentForecast.stacked([1, 2], trajectories, probabilities)
     assert [f.agent_id for f in made] == [1, 2] and made[1].probabilities.tobytes() == probabilities[1].tobytes()
+
+
+def test_stacked_forecasts_may_take_a_predictors_own_arrays_as_their_read_only_copies():
+    trajectories, probabilities, std = stack()
+    made = AgentForecast.stacked([1, 2, 3], trajectories, probabilities, 0.1, std, copy=False)
+    assert np.shares_memory(made[1].trajectories, trajectories) and not trajectories.flags.writeable
+    assert not made[0].position_std.flags.writeable and not made[2].probabilities.flags.writeable
+    single = AgentForecast.stacked([1], np.zeros((1, 2, 5, 2), dtype=np.float32), np.array([[0.5, 0.5]]), copy=False)[0]
+    assert single.trajectories.dtype == np.float64, "anything but float64 is copied, as the constructor copies it"

@@ -160,20 +160,19 @@ def test_many_candidates_are_thinned_to_every_step_th(highway_scene):
         np.testing.assert_array_equal(kept, found[:: -(-len(found) // 40)])
 
 
-def test_the_coverage_check_of_all_agents_at_once_leaves_every_doubtful_one_to_the_scene(highway_scene):
-    """Agents far inside the region pass at once; Scene.covers decides every one it might refuse (the edge, NaN)."""
-    from predictor.features import _maybe_uncovered
-
+def test_the_coverage_of_all_agents_at_once_is_each_ones(highway_scene):
+    """Scene.covers_each answers as Scene.covers point by point: far inside, at the edge (asked one by one), NaN."""
     radius = TNTConfig().scene_radius
     centre = highway_scene.lane_region[0]
     rng = np.random.default_rng(0)
     angle = rng.uniform(0, 2 * np.pi, 400)
-    distance = np.concatenate([rng.uniform(0, 50, 200), 50 + rng.uniform(-1e-5, 1e-5, 199), [np.nan]])
+    distance = np.concatenate([rng.uniform(0, 50, 200), 50 + 1e-6 + rng.uniform(-1e-6, 1e-6, 199), [np.nan]])
     points = centre + distance[:, None] * np.stack([np.cos(angle), np.sin(angle)], axis=1)
     scene = dataclasses.replace(highway_scene, lane_region=(centre, radius + 50.0))
-    doubtful = set(_maybe_uncovered(scene, points, radius).tolist())
-    refused = {i for i, point in enumerate(points) if not scene.covers(point, radius)}
-    assert refused and refused <= doubtful and len(doubtful) < len(points) and 399 in doubtful
+    each = scene.covers_each(points, radius)
+    assert each.tolist() == [scene.covers(point, radius) for point in points]
+    assert each[:200].all() and not each[-1] and 0 < each[200:].sum() < 199, "inside, NaN, and either side of the edge"
+    assert dataclasses.replace(scene, lane_region=None).covers_each(points, radius).all()
 
 
 def greedy_nms(trajectories, scores, k, threshold):
@@ -218,3 +217,31 @@ def test_a_batch_of_arrays_infers_as_its_tensors(highway_scene, runtime):
     for field in dc.fields(arrays):
         a, b = np.asarray(getattr(arrays, field.name)), np.asarray(getattr(tensors, field.name))
         assert a.dtype == b.dtype and a.tobytes() == b.tobytes(), field.name
+
+
+def test_rotations_and_columns_are_numpys_stacks_filled_in_place():
+    from predictor.geometry import columns, rotations
+
+    rng = np.random.default_rng(2)
+    for headings in (rng.uniform(-7, 7, (5, 3)), np.array(0.3), rng.uniform(-3, 3, 4).astype(np.float32), np.zeros(0)):
+        c, s = np.cos(headings), np.sin(headings)
+        expected = np.stack([np.stack([c, s], axis=-1), np.stack([-s, c], axis=-1)], axis=-2)
+        got = rotations(headings)
+        assert got.dtype == expected.dtype and got.shape == expected.shape and got.tobytes() == expected.tobytes()
+    parts = [rng.normal(size=(4, 3)), rng.normal(size=(4, 3)).astype(np.float32), rng.integers(0, 9, (4, 3))]
+    got, expected = columns(*parts), np.stack(parts, axis=-1)
+    assert got.dtype == expected.dtype and got.tobytes() == expected.tobytes()
+
+
+def test_predict_builds_only_what_its_forecasts_need_and_forecasts_alike(highway_scene):
+    """Without explained targets the stages the forecasts do not read are left as the network gave them; the
+    forecasts are those of a model that keeps every stage."""
+    agents = nearest(highway_scene, 16)
+    lean, full = TNT(), TNT(explain_targets=True)
+    result = lean.infer(highway_scene, agents, stages=False)[0]
+    assert result.candidates is None and result.trajectories.dtype == np.float32
+    assert full.infer(highway_scene, agents)[0].trajectories.dtype == np.float64
+    a, b = lean.predict(highway_scene, agents), full.predict(highway_scene, agents)
+    for agent in agents:
+        for name in ("trajectories", "probabilities", "position_std"):
+            assert getattr(a[agent], name).tobytes() == getattr(b[agent], name).tobytes()

@@ -27,6 +27,14 @@ def _frozen(values, dtype=float) -> np.ndarray:
     return array
 
 
+def _owned(values) -> np.ndarray:
+    """``_frozen`` of an array that nothing else holds: itself, made read-only, where it is float64 already."""
+    if not isinstance(values, np.ndarray) or values.dtype != np.float64:
+        return _frozen(values)
+    values.setflags(write=False)
+    return values
+
+
 @dataclass(frozen=True)
 class TargetSelection:
     """What a target-driven predictor chose its modes from (TNT's stage 1), world frame; for plots.
@@ -109,16 +117,19 @@ class AgentForecast:
 
     @classmethod
     def stacked(cls, agent_ids: Sequence[int], trajectories: np.ndarray, probabilities: np.ndarray, dt: float = DT,
-                position_std: np.ndarray | None = None, target_selections: Sequence[TargetSelection | None] | None = None) -> list[AgentForecast]:  # fmt: skip
+                position_std: np.ndarray | None = None, target_selections: Sequence[TargetSelection | None] | None = None,
+                copy: bool = True) -> list[AgentForecast]:  # fmt: skip
         """One forecast per agent of stacked arrays (trajectories (S, K, T, 2), probabilities (S, K), position_std
         (S, K, T, 2) or None): what the constructor makes of each row, its checks made once over the stack (a
         predictor's batch: checking 16 agents one by one costs more than forecasting them). Each forecast's arrays are
         read-only views of one read-only copy of the stack. Where any check may fail, every forecast is made by the
-        constructor, which says which agent and why."""
+        constructor, which says which agent and why. ``copy``: False takes float64 arrays that nothing else holds (a
+        predictor's own fresh results) as the copy, made read-only in place."""
         agent_ids = [int(a) for a in agent_ids]
         selections = [None] * len(agent_ids) if target_selections is None else list(target_selections)
-        stack, p = _frozen(trajectories), _frozen(probabilities)
-        std = None if position_std is None else _frozen(position_std)
+        own = _frozen if copy else _owned
+        stack, p = own(trajectories), own(probabilities)
+        std = None if position_std is None else own(position_std)
         sure = (
             stack.ndim == 4 and stack.shape[3] == 2 and 0 not in stack.shape[1:3] and len(stack) == len(agent_ids) == len(selections)
             and p.shape == stack.shape[:2] and np.isfinite(stack).all() and np.isfinite(p).all() and not (p < 0).any()

@@ -14,6 +14,7 @@ STATE_FIELDS = ("x", "y", "vx", "vy", "heading")
 DT = 0.1  # s
 HISTORY_STEPS = 10  # past steps before the current one
 FUTURE_STEPS = 30  # forecast and planning horizon
+COVER_MARGIN = 1e-6  # m, Scene.covers_each: far more than any rounding between one point's distance and all points' at once
 
 
 def _finite(name: str, array: np.ndarray) -> None:
@@ -261,6 +262,19 @@ class Scene:
             return True
         centre, region = self.lane_region
         return float(np.linalg.norm(np.asarray(point, dtype=float) - centre)) + radius <= region + 1e-6
+
+    def covers_each(self, points: np.ndarray, radius: float) -> np.ndarray:
+        """(N,) ``covers`` of each of ``points`` (N, 2), the same answers at once: the distances all together, and
+        ``covers`` itself for any within ``COVER_MARGIN`` of the edge, where they might round otherwise."""
+        points = np.asarray(points, dtype=float)
+        if self.lane_region is None:
+            return np.ones(len(points), dtype=bool)
+        centre, region = self.lane_region
+        offset = points - centre
+        sure = np.sqrt(offset[:, 0] * offset[:, 0] + offset[:, 1] * offset[:, 1]) + radius <= region + 1e-6 - COVER_MARGIN
+        for i in np.flatnonzero(~sure):  # near the edge, or NaN
+            sure[i] = self.covers(points[i], radius)
+        return sure
 
     def current(self, agent_id: int) -> np.ndarray:
         """State ``[x, y, vx, vy, heading]`` of ``agent_id`` now."""
