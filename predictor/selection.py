@@ -41,30 +41,29 @@ def select_trajectories(trajectories: np.ndarray, scores: np.ndarray, k: int, th
     rows = np.arange(len(scores))
     selected = np.zeros((len(scores), k), dtype=np.int64)
     chosen = np.zeros_like(valid)
-    candidates = valid.copy()  # neither chosen nor suppressed
-    open_scores = np.where(valid, scores, -np.inf)  # the candidates' scores, -inf elsewhere: kept as candidates shrink
+    # The scores of the candidates (neither chosen nor suppressed), -inf elsewhere: a valid score is finite.
+    open_scores = np.where(valid, scores, -np.inf)
     # D(a, b) = max over t of ||a_t - b_t||^2 (the paper's distance), on time-major x and y (2, T, S, M): numpy reduces
     # over a leading axis elementwise, three times faster than over the last; x and y in one array, half the calls.
     xy = np.moveaxis(trajectories, (-1, -2), (0, 1)).copy()
-    flat, d = xy.reshape(*xy.shape[:2], -1), np.empty_like(xy)
+    flat, d, first = xy.reshape(*xy.shape[:2], -1), np.empty_like(xy), rows * xy.shape[3]
     for slot in range(k):
         best = open_scores.argmax(axis=1)
-        survivor = candidates[rows, best]
-        if survivor.all():
-            pick = best
-        else:  # a sample with no candidate left takes its best-scored suppressed trajectory
-            pick = np.where(survivor, best, np.where(valid & ~chosen, scores, -np.inf).argmax(axis=1))
+        survivor = open_scores[rows, best] > -np.inf
+        every = survivor.all()
+        # A sample with no candidate left takes its best-scored suppressed trajectory.
+        pick = best if every else np.where(survivor, best, np.where(valid & ~chosen, scores, -np.inf).argmax(axis=1))
         selected[:, slot] = pick
         chosen[rows, pick] = True
         if slot == k - 1:  # nothing left to pick: no suppression to compute
             break
-        np.subtract(xy, flat[:, :, rows * xy.shape[3] + pick, None], out=d)
+        np.subtract(xy, flat[:, :, first + pick, None], out=d)
         np.multiply(d, d, out=d)
-        gone = np.add(d[0], d[1], out=d[0]).max(axis=0) <= threshold  # near the pick
-        gone &= survivor[:, None]
-        gone |= chosen
-        candidates &= ~gone
-        open_scores[gone] = -np.inf
+        near = np.add(d[0], d[1], out=d[0]).max(axis=0) <= threshold
+        if not every:
+            near &= survivor[:, None]
+        open_scores[near] = -np.inf
+        open_scores[rows, pick] = -np.inf
     return selected
 
 
