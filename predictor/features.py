@@ -39,7 +39,7 @@ import numpy as np
 
 from predictor.branches import NO_PATH, RoadGraph, candidate_paths
 from predictor.config import TNTConfig
-from predictor.geometry import columns, rotations, to_frames
+from predictor.geometry import columns, norms, rotations, to_frames
 from predictor.point_runs import PointRuns
 from predictor.samples import Samples, unique_inverse
 from tnt_plan.scene import Lane, Scene, arc_length
@@ -299,7 +299,7 @@ class SceneFeaturizer:
         c = self.config
         count, agents = len(rows), scene.num_agents
         current = scene.history[:, -1]
-        distance = np.linalg.norm(current[None, :, :2] - origins[:, None], axis=2)  # (S, A)
+        distance = norms(current[None, :, :2] - origins[:, None])  # (S, A)
         others = distance <= c.agent_range
         others[np.arange(count), rows] = False
         # Stable, so equal distances keep the agents' order; those left out sort last.
@@ -310,9 +310,10 @@ class SceneFeaturizer:
         if len(seen.first):
             near = np.minimum.reduceat(seen.dx * seen.dx + seen.dy * seen.dy, seen.first) <= c.lane_range**2
             lane_near[seen.pair_sample, seen.pair_run] = near & (np.maximum.reduceat(seen.along, seen.first) >= -c.lane_behind)
-        table = np.concatenate([rows[:, None], order, np.broadcast_to(agents + np.arange(lanes), (count, lanes))], axis=1)
-        nearest = np.arange(agents) < others.sum(axis=1, keepdims=True)
-        chosen = np.concatenate([np.ones((count, 1), dtype=bool), nearest, lane_near], axis=1)
+        table = np.empty((count, 1 + agents + lanes), dtype=np.int64)
+        table[:, 0], table[:, 1 : 1 + agents], table[:, 1 + agents :] = rows, order, agents + np.arange(lanes)
+        chosen = np.empty(table.shape, dtype=bool)
+        chosen[:, 0], chosen[:, 1 : 1 + agents], chosen[:, 1 + agents :] = True, np.arange(agents) < others.sum(axis=1, keepdims=True), lane_near
         return table[chosen], chosen.sum(axis=1)
 
     def _with_plan(self, scene, road, condition, members, sizes, rows, origins):
@@ -456,7 +457,7 @@ class SceneFeaturizer:
         directions (agent frame) and paths in its road tree; else the grid, whose cells have no direction (zero) and no
         path. Samples one after another, and each one's count."""
         c = self.config
-        reach = c.reaches(np.linalg.norm(velocities, axis=1))
+        reach = c.reaches(norms(velocities))
         seen = road.candidate_runs.seen(origins, rot, reach, c.candidate_behind)
         along = seen.along
         kept = np.flatnonzero((seen.dx * seen.dx + seen.dy * seen.dy <= (reach**2)[seen.sample]) & (along >= -c.candidate_behind))

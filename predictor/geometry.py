@@ -27,6 +27,13 @@ def columns(*arrays: np.ndarray) -> np.ndarray:
     return out
 
 
+def norms(vectors: np.ndarray) -> np.ndarray:
+    """``np.linalg.norm(vectors, axis=-1)`` of 2-vectors (..., 2), the same floats: the root of the two squares' sum,
+    without norm's own checks and copies."""
+    x, y = vectors[..., 0], vectors[..., 1]
+    return np.sqrt(x * x + y * y)
+
+
 def to_agent_frame(points: np.ndarray, origin: np.ndarray, heading: float) -> np.ndarray:
     return (np.asarray(points) - origin) @ rotation(heading).T
 

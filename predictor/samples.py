@@ -7,6 +7,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from predictor.branches import NO_PATH
+from predictor.geometry import norms
 
 
 @dataclass
@@ -84,7 +85,7 @@ class Samples:
             candidate_directions=directions,
             candidate_mask=c_valid,
             candidate_paths=paths,
-            speeds=np.linalg.norm(self.velocities[indices], axis=1).astype(np.float32),
+            speeds=norms(self.velocities[indices]).astype(np.float32),
         )
 
 

@@ -219,8 +219,8 @@ def test_a_batch_of_arrays_infers_as_its_tensors(highway_scene, runtime):
         assert a.dtype == b.dtype and a.tobytes() == b.tobytes(), field.name
 
 
-def test_rotations_and_columns_are_numpys_stacks_filled_in_place():
-    from predictor.geometry import columns, rotations
+def test_rotations_columns_and_norms_are_numpys_own_floats():
+    from predictor.geometry import columns, norms, rotations
 
     rng = np.random.default_rng(2)
     for headings in (rng.uniform(-7, 7, (5, 3)), np.array(0.3), rng.uniform(-3, 3, 4).astype(np.float32), np.zeros(0)):
@@ -231,6 +231,9 @@ def test_rotations_and_columns_are_numpys_stacks_filled_in_place():
     parts = [rng.normal(size=(4, 3)), rng.normal(size=(4, 3)).astype(np.float32), rng.integers(0, 9, (4, 3))]
     got, expected = columns(*parts), np.stack(parts, axis=-1)
     assert got.dtype == expected.dtype and got.tobytes() == expected.tobytes()
+    for scale in (1e-6, 1.0, 1e6):
+        vectors = rng.normal(size=(7, 5, 2)) * scale
+        assert norms(vectors).tobytes() == np.linalg.norm(vectors, axis=-1).tobytes()
 
 
 def test_predict_builds_only_what_its_forecasts_need_and_forecasts_alike(highway_scene):
