@@ -11,6 +11,7 @@ whenever the weights have changed since (a model trained after it predicted).
 from __future__ import annotations
 
 import io
+import operator
 import warnings
 
 import numpy as np
@@ -24,6 +25,7 @@ from predictor.inference import NETWORK_INPUTS, NETWORK_OUTPUTS, network_outputs
 from predictor.models.tnt_net import TNTNet
 
 OPSET = 17
+_VERSION = operator.attrgetter("_version")  # a tensor's in-place modification count
 
 
 class _Network(nn.Module):
@@ -64,7 +66,7 @@ class OnnxNetwork:
     def __init__(self, net: TNTNet, num_targets: int, threads: int | None = 1):
         self.net, self.num_targets = net, num_targets
         self.tensors = weight_tensors(net)  # listed once: weights_changed runs before every predict
-        self.weights_version = [t._version for t in self.tensors]
+        self.weights_version = list(map(_VERSION, self.tensors))
         buffer = io.BytesIO()
         module = _Network(net, num_targets).eval()
         dynamic = {
@@ -93,7 +95,7 @@ class OnnxNetwork:
         """Whether the session no longer holds ``net``'s weights: a parameter or buffer modified in place since the
         export (an optimiser step, ``load_state_dict``). Reads the tensors listed at the export, not the modules again:
         a parameter or submodule replaced whole is not seen (``TNT._onnx`` exports anew for a new network)."""
-        return net is not self.net or any(t._version != v for t, v in zip(self.tensors, self.weights_version))
+        return net is not self.net or list(map(_VERSION, self.tensors)) != self.weights_version  # C loops, no generator
 
     def run(self, batch: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
         """``NETWORK_OUTPUTS`` for a padded batch (``Samples.pad``'s arrays)."""
