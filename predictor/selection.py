@@ -40,7 +40,6 @@ def select_trajectories(trajectories: np.ndarray, scores: np.ndarray, k: int, th
         raise ValueError(f"every sample needs at least k={k} valid trajectories, got {valid.sum(axis=1).min()}")
     rows = np.arange(len(scores))
     selected = np.zeros((len(scores), k), dtype=np.int64)
-    chosen = np.zeros_like(valid)
     # The scores of the candidates (neither chosen nor suppressed), -inf elsewhere: a valid score is finite.
     open_scores = np.where(valid, scores, -np.inf)
     # D(a, b) = max over t of ||a_t - b_t||^2 (the paper's distance), on time-major x and y (2, T, S, M): numpy reduces
@@ -51,10 +50,13 @@ def select_trajectories(trajectories: np.ndarray, scores: np.ndarray, k: int, th
         best = open_scores.argmax(axis=1)
         survivor = open_scores[rows, best] > -np.inf
         every = survivor.all()
-        # A sample with no candidate left takes its best-scored suppressed trajectory.
-        pick = best if every else np.where(survivor, best, np.where(valid & ~chosen, scores, -np.inf).argmax(axis=1))
+        if every:
+            pick = best
+        else:  # a sample with no candidate left takes its best-scored suppressed trajectory, one not chosen yet
+            chosen = np.zeros_like(valid)
+            chosen[rows[:, None], selected[:, :slot]] = True
+            pick = np.where(survivor, best, np.where(valid & ~chosen, scores, -np.inf).argmax(axis=1))
         selected[:, slot] = pick
-        chosen[rows, pick] = True
         if slot == k - 1:  # nothing left to pick: no suppression to compute
             break
         np.subtract(xy, flat[:, :, first + pick, None], out=d)
