@@ -462,21 +462,21 @@ class SceneFeaturizer:
         along = seen.along
         kept = np.flatnonzero((seen.dx * seen.dx + seen.dy * seen.dy <= (reach**2)[seen.sample]) & (along >= -c.candidate_behind))
         # Kept points come sample by sample, each sample's in the road's order; over max_candidates, every step-th.
-        found = np.bincount(seen.sample[kept], minlength=len(origins))
-        if found.max(initial=0) > c.max_candidates:
-            step = np.maximum(1, -(-found // c.max_candidates))  # ceil(found / max_candidates)
-            kept = kept[(np.arange(len(kept)) - np.repeat(np.cumsum(found) - found, found)) % step[seen.sample[kept]] == 0]
+        counts = np.bincount(seen.sample[kept], minlength=len(origins))
+        if counts.max(initial=0) > c.max_candidates:
+            step = np.maximum(1, -(-counts // c.max_candidates))  # ceil(found / max_candidates)
+            kept = kept[(np.arange(len(kept)) - np.repeat(np.cumsum(counts) - counts, counts)) % step[seen.sample[kept]] == 0]
+            counts = np.bincount(seen.sample[kept], minlength=len(origins))
         sample, point, dx, dy = seen.sample[kept], seen.point[kept], seen.dx[kept], seen.dy[kept]
         r = np.take(rot.reshape(-1, 4), sample, axis=0).T  # each kept point's sample's rotation: r00, r01, r10, r11
         local = columns(along[kept], r[2] * dx + r[3] * dy)  # only the kept points in full
         towards_x, towards_y = np.take(road.candidate_directions, point, axis=0).T
         directions = columns(r[0] * towards_x + r[1] * towards_y, r[2] * towards_x + r[3] * towards_y)
-        bounds = np.searchsorted(sample, np.arange(len(origins) + 1))
-        counts = np.diff(bounds)
         if counts.min() >= c.num_modes and _no_tree(road.graph):
             # Every sample on lanes, of at most one road (a highway): candidate_paths' answer for all at once.
             paths = np.full(len(local), NO_PATH if road.graph is None else 1, dtype=np.int64)
             return local, directions, paths, counts
+        bounds = np.concatenate([[0], np.cumsum(counts)])  # the kept points come sample by sample
         points_out, directions_out, paths_out = [], [], []
         for s in range(len(origins)):
             part = slice(bounds[s], bounds[s + 1])
