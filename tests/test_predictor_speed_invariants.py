@@ -193,7 +193,7 @@ def test_the_vectorised_nms_picks_as_greedy_nms_one_sample_at_a_time():
     from predictor.selection import select_trajectories
 
     rng = np.random.default_rng(1)
-    for trial in range(200):
+    for _ in range(200):
         samples, modes, steps = rng.integers(1, 6), rng.integers(6, 25), rng.integers(1, 5)
         trajectories = (rng.integers(-4, 5, size=(samples, modes, steps, 2)) * 0.5).astype(np.float32)  # exact squares
         scores = rng.permutation(samples * modes).reshape(samples, modes).astype(float)  # no ties
