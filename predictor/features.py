@@ -39,7 +39,7 @@ import numpy as np
 
 from predictor.branches import NO_PATH, RoadGraph, candidate_paths
 from predictor.config import TNTConfig
-from predictor.geometry import rotations, to_frames
+from predictor.geometry import columns, norms, rotations, to_frames
 from predictor.point_runs import PointRuns
 from predictor.samples import Samples, unique_inverse
 from tnt_plan.scene import Lane, Scene, arc_length
@@ -131,6 +131,12 @@ class _Road:
     frame_headings: np.ndarray | None = None  # (L,)
     vectors: np.ndarray | None = None  # (L, V, F) float32
     vector_mask: np.ndarray | None = None  # (L, V)
+
+
+def _no_tree(graph: RoadGraph | None) -> bool:
+    """Whether ``candidate_paths`` gives every candidate of ``graph``'s lanes one path without a road tree: no graph
+    (no path at all), or a single road (path 1)."""
+    return graph is None or len(graph.starts) == 1
 
 
 class SceneFeaturizer:
@@ -251,14 +257,13 @@ class SceneFeaturizer:
             scene.index_of(agent)  # raises: not in the scene
         rows = match.argmax(axis=1)  # the first match, as Scene.index_of
         current = scene.history[:, -1]
-        for agent, row in zip(agent_ids, rows):
-            if not scene.covers(current[row, :2], c.scene_radius):
-                centre, radius = scene.lane_region
-                raise ValueError(
-                    f"agent {agent}: the scene's lanes are complete within {radius:.0f} m of {np.round(centre, 1).tolist()}, "
-                    f"which does not hold the {c.scene_radius:.0f} m around the agent that TNT reads (TNTConfig.scene_radius); "
-                    f"cut the scene around it (SceneRecorder covers every vehicle it holds)"
-                )
+        for i in np.flatnonzero(~scene.covers_each(current[rows, :2], c.scene_radius)):
+            centre, radius = scene.lane_region
+            raise ValueError(
+                f"agent {list(agent_ids)[i]}: the scene's lanes are complete within {radius:.0f} m of {np.round(centre, 1).tolist()}, "
+                f"which does not hold the {c.scene_radius:.0f} m around the agent that TNT reads (TNTConfig.scene_radius); "
+                f"cut the scene around it (SceneRecorder covers every vehicle it holds)"
+            )
         road = self.road(scene)
         origins, headings = current[rows, :2], current[rows, 4]
         rot = rotations(headings)  # (S, 2, 2)
@@ -294,7 +299,7 @@ class SceneFeaturizer:
         c = self.config
         count, agents = len(rows), scene.num_agents
         current = scene.history[:, -1]
-        distance = np.linalg.norm(current[None, :, :2] - origins[:, None], axis=2)  # (S, A)
+        distance = norms(current[None, :, :2] - origins[:, None])  # (S, A)
         others = distance <= c.agent_range
         others[np.arange(count), rows] = False
         # Stable, so equal distances keep the agents' order; those left out sort last.
@@ -304,10 +309,11 @@ class SceneFeaturizer:
         seen = road.segment_runs.seen(origins, rot, np.full(count, c.lane_range), c.lane_behind)
         if len(seen.first):
             near = np.minimum.reduceat(seen.dx * seen.dx + seen.dy * seen.dy, seen.first) <= c.lane_range**2
-            lane_near[seen.pair_sample, seen.pair_run] = near & (np.maximum.reduceat(seen.along(), seen.first) >= -c.lane_behind)
-        table = np.concatenate([rows[:, None], order, np.broadcast_to(agents + np.arange(lanes), (count, lanes))], axis=1)
-        nearest = np.arange(agents) < others.sum(axis=1, keepdims=True)
-        chosen = np.concatenate([np.ones((count, 1), dtype=bool), nearest, lane_near], axis=1)
+            lane_near[seen.pair_sample, seen.pair_run] = near & (np.maximum.reduceat(seen.along, seen.first) >= -c.lane_behind)
+        table = np.empty((count, 1 + agents + lanes), dtype=np.int64)
+        table[:, 0], table[:, 1 : 1 + agents], table[:, 1 + agents :] = rows, order, agents + np.arange(lanes)
+        chosen = np.empty(table.shape, dtype=bool)
+        chosen[:, 0], chosen[:, 1 : 1 + agents], chosen[:, 1 + agents :] = True, np.arange(agents) < others.sum(axis=1, keepdims=True), lane_near
         return table[chosen], chosen.sum(axis=1)
 
     def _with_plan(self, scene, road, condition, members, sizes, rows, origins):
@@ -358,14 +364,11 @@ class SceneFeaturizer:
         offset = np.take(frame_origins, members, axis=0) - np.take(origins, sample, axis=0)
         angle = frame_headings[members] - headings[sample]
         r = np.take(rot.reshape(-1, 4), sample, axis=0).T
-        poses = np.stack(
-            [
-                (r[0] * offset[:, 0] + r[1] * offset[:, 1]) / c.position_scale,
-                (r[2] * offset[:, 0] + r[3] * offset[:, 1]) / c.position_scale,
-                np.cos(angle),
-                np.sin(angle),
-            ],
-            axis=1,
+        poses = columns(
+            (r[0] * offset[:, 0] + r[1] * offset[:, 1]) / c.position_scale,
+            (r[2] * offset[:, 0] + r[3] * offset[:, 1]) / c.position_scale,
+            np.cos(angle),
+            np.sin(angle),
         )
         # Only the polylines some sample reads are featurised (a training window predicts one agent of many);
         # ``used`` is sorted, so its agents come first, then its lane segments.
@@ -373,8 +376,8 @@ class SceneFeaturizer:
         used, context = unique_inverse(members, agents + lanes + 1)
         agent_rows, lane_rows = used[used < agents], used[(used >= agents) & (used < agents + lanes)] - agents
         history, valid = np.take(scene.history, agent_rows, axis=0), np.take(scene.valid, agent_rows, axis=0)
-        vectors, agent_mask = self._agent_vectors(history, valid, history[:, -1, :2], history[:, -1, 4])
-        polylines = [vectors.astype(np.float32), np.take(road.vectors, lane_rows, axis=0)]
+        vectors, agent_mask = self._agent_vectors(history, valid, history[:, -1, :2], history[:, -1, 4], dtype=np.float32)
+        polylines = [vectors, np.take(road.vectors, lane_rows, axis=0)]
         vector_mask = [agent_mask, np.take(road.vector_mask, lane_rows, axis=0)]
         if used[-1] == agents + lanes:  # some sample reads the plan
             polylines.append(plan[0].astype(np.float32))
@@ -401,8 +404,9 @@ class SceneFeaturizer:
         vector_mask[is_agent], vector_mask[~is_agent] = agent_mask, lane_mask
         return polylines, vector_mask, np.arange(len(polylines), dtype=np.int64), np.zeros((len(polylines), 4))
 
-    def _agent_vectors(self, history, valid, origin, heading):
-        """Agent polylines (A, V, F) and masks, ``history`` (A, H+1, 5) in the frame(s) (origin (..., 2), heading (...))."""
+    def _agent_vectors(self, history, valid, origin, heading, dtype=float):
+        """Agent polylines (A, V, F) and masks, ``history`` (A, H+1, 5) in the frame(s) (origin (..., 2), heading (...)).
+        Worked in float64 and stored as ``dtype`` (float32: as ``astype`` would round them, without the copy)."""
         c = self.config
         rot = rotations(np.asarray(heading, dtype=float))
         origin = np.asarray(origin, dtype=float)
@@ -415,7 +419,7 @@ class SceneFeaturizer:
         start = np.concatenate([points[:, :1], points[:, :-1]], axis=1)
         start_valid = np.concatenate([np.zeros((count, 1), dtype=bool), valid[:, :-1]], axis=1)
         start = np.where(start_valid[:, :, None], start, points)
-        features = np.zeros((count, self.vectors, NUM_FEATURES))
+        features = np.zeros((count, self.vectors, NUM_FEATURES), dtype=dtype)
         features[:, :steps, Feature.START] = start
         features[:, :steps, Feature.END] = points
         features[:, :steps, Feature.VELOCITY] = velocity
@@ -453,20 +457,26 @@ class SceneFeaturizer:
         directions (agent frame) and paths in its road tree; else the grid, whose cells have no direction (zero) and no
         path. Samples one after another, and each one's count."""
         c = self.config
-        reach = np.array([c.reach(float(speed)) for speed in np.linalg.norm(velocities, axis=1)])
+        reach = c.reaches(norms(velocities))
         seen = road.candidate_runs.seen(origins, rot, reach, c.candidate_behind)
-        along = seen.along()
-        kept = np.flatnonzero((seen.dx * seen.dx + seen.dy * seen.dy <= reach[seen.sample] ** 2) & (along >= -c.candidate_behind))
+        along = seen.along
+        kept = np.flatnonzero((seen.dx * seen.dx + seen.dy * seen.dy <= (reach**2)[seen.sample]) & (along >= -c.candidate_behind))
         # Kept points come sample by sample, each sample's in the road's order; over max_candidates, every step-th.
-        found = np.bincount(seen.sample[kept], minlength=len(origins))
-        step = np.maximum(1, -(-found // c.max_candidates))  # ceil(found / max_candidates)
-        kept = kept[(np.arange(len(kept)) - np.repeat(np.cumsum(found) - found, found)) % step[seen.sample[kept]] == 0]
+        counts = np.bincount(seen.sample[kept], minlength=len(origins))
+        if counts.max(initial=0) > c.max_candidates:
+            step = np.maximum(1, -(-counts // c.max_candidates))  # ceil(found / max_candidates)
+            kept = kept[(np.arange(len(kept)) - np.repeat(np.cumsum(counts) - counts, counts)) % step[seen.sample[kept]] == 0]
+            counts = np.bincount(seen.sample[kept], minlength=len(origins))
         sample, point, dx, dy = seen.sample[kept], seen.point[kept], seen.dx[kept], seen.dy[kept]
-        r = np.take(seen.rot, kept, axis=1)
-        local = np.stack([along[kept], r[2] * dx + r[3] * dy], axis=1)  # only the kept points in full
+        r = np.take(rot.reshape(-1, 4), sample, axis=0).T  # each kept point's sample's rotation: r00, r01, r10, r11
+        local = columns(along[kept], r[2] * dx + r[3] * dy)  # only the kept points in full
         towards_x, towards_y = np.take(road.candidate_directions, point, axis=0).T
-        directions = np.stack([r[0] * towards_x + r[1] * towards_y, r[2] * towards_x + r[3] * towards_y], axis=1)
-        bounds = np.searchsorted(sample, np.arange(len(origins) + 1))
+        directions = columns(r[0] * towards_x + r[1] * towards_y, r[2] * towards_x + r[3] * towards_y)
+        if counts.min() >= c.num_modes and _no_tree(road.graph):
+            # Every sample on lanes, of at most one road (a highway): candidate_paths' answer for all at once.
+            paths = np.full(len(local), NO_PATH if road.graph is None else 1, dtype=np.int64)
+            return local, directions, paths, counts
+        bounds = np.concatenate([[0], np.cumsum(counts)])  # the kept points come sample by sample
         points_out, directions_out, paths_out = [], [], []
         for s in range(len(origins)):
             part = slice(bounds[s], bounds[s + 1])
