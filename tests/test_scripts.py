@@ -134,3 +134,16 @@ def test_step_profile_times_the_parts_and_asks_the_predictor_as_set():
     assert every["steps"] == 3 and every["parts"]["predict"]["median_ms"] > 0 and every["parts"]["act"]["mean_ms"] > 0
     rarely = profile("highway", [1000], steps=3, settings=("predict_every=3",))
     assert rarely["parts"]["predict"]["median_ms"] == 0 and rarely["parts"]["predict"]["mean_ms"] > 0
+
+
+def test_predict_fixture_finds_any_bit_that_moved():
+    """scripts/predict_fixture.py's comparison, the harness of predictor changes meant to move nothing."""
+    sys.path.insert(0, str(SCRIPTS))
+    from predict_fixture import compare
+
+    recorded = {"a": np.array([1.0, 2.0]), "b": np.array([3], dtype=np.int64), "gone": np.zeros(1)}
+    now = {"a": np.array([1.0, np.nextafter(2.0, 3.0)]), "b": np.array([3], dtype=np.int32), "new": np.zeros(1)}
+    problems = compare(recorded, now)
+    assert "missing now: gone" in problems and "new: new" in problems
+    assert any(p.startswith("a: differs") for p in problems) and any(p.startswith("b: int64(1,) recorded") for p in problems)
+    assert compare(recorded, dict(recorded)) == []
