@@ -132,3 +132,12 @@ def test_every_module_the_concept_table_names_exists():
         if not (ROOT / path).exists():
             missing.append(name)
     assert missing == []
+
+
+def test_no_source_file_is_over_500_lines():
+    """Issue 44's house rule: a module that outgrows 500 lines is split by concept (the settings' one file aside)."""
+    allowed = {Path("planner/config.py")}  # every planner setting with its unit and reason: one concept, one file
+    long = [f"{path.relative_to(ROOT)} ({count} lines)" for package in (*PACKAGES, "examples", "scripts")
+            for path in sorted((ROOT / package).rglob("*.py"))
+            if path.relative_to(ROOT) not in allowed and (count := len(path.read_text().splitlines())) > 500]  # fmt: skip
+    assert long == []
