@@ -21,17 +21,11 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from speed_side_by_side import SEEDS, STEPS, loop_config  # noqa: E402
+from speed_side_by_side import coasting_scenes, loop_config, nearest  # noqa: E402
 
 OTHERS = {"intersection": (0, 1, 2), "roundabout": (0, 1), "merge": (0,), "exit": (0,), "u-turn": (0,)}
 OTHER_STEPS = range(1, 41)  # every one predicted; at FRESH_STEPS also by a fresh model and an explaining one
 FRESH_STEPS = (20, 30, 40)
-
-
-def _nearest(scene, count: int = 16) -> list[int]:
-    ego = scene.current(scene.ego_id)
-    distance = np.linalg.norm(scene.history[:, -1, :2] - ego[:2], axis=1)
-    return [int(scene.agent_ids[i]) for i in np.argsort(distance) if scene.agent_ids[i] != scene.ego_id][:count]
 
 
 def _store(out: dict, name: str, forecasts: dict, contexts: dict) -> None:
@@ -57,17 +51,8 @@ def forecasts() -> dict[str, np.ndarray]:
 
     out: dict[str, np.ndarray] = {}
     model = TNT()
-    config = loop_config("highway")
-    for seed in SEEDS:  # exactly as _measure_predict
-        env = make_env("highway", seed=seed, **config)
-        recorder = SceneRecorder()
-        recorder.reset(env)
-        for step in range(STEPS):
-            env.step(np.zeros(2, dtype=np.float32))
-            recorder.record(env)
-            scene = recorder.scene()
-            _store(out, f"highway/{seed}/{step}", *model.predict_with_context(scene, _nearest(scene)))
-        env.close()
+    for seed, step, scene in coasting_scenes(loop_config("highway")):  # exactly as speed_side_by_side's predict
+        _store(out, f"highway/{seed}/{step}", *model.predict_with_context(scene, nearest(scene)))
     explaining = TNT(explain_targets=True)
     for scenario, seeds in OTHERS.items():
         for seed in seeds:
@@ -80,7 +65,7 @@ def forecasts() -> dict[str, np.ndarray]:
                 scene = recorder.scene()
                 name = f"{scenario}/{seed}/{step}"
                 _store(out, name, *model.predict_with_context(scene))
-                _store(out, f"{name}/near", *model.predict_with_context(scene, _nearest(scene, 4)))
+                _store(out, f"{name}/near", *model.predict_with_context(scene, nearest(scene, 4)))
                 if step in FRESH_STEPS:
                     _store(out, f"{name}/fresh", *TNT().predict_with_context(scene))
                     _store(out, f"{name}/explained", *explaining.predict_with_context(scene))

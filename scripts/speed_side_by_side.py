@@ -80,13 +80,17 @@ def _measure_busy() -> dict:
         f"{name}_plan_over_qp": [result[name]["plan_over_qp"] / 1000] for name in ("warm", "cold")}  # fmt: skip
 
 
-def _measure_predict(config: dict) -> dict:
-    """``TNT().predict`` of the 16 vehicles nearest the ego, per step of the coasting ego's highway (after 3 steps
-    of warm-up)."""
-    from predictor.tnt import TNT
+def nearest(scene, count: int = 16) -> list[int]:
+    """The ``count`` agents nearest the ego, nearest first."""
+    ego = scene.current(scene.ego_id)
+    distance = np.linalg.norm(scene.history[:, -1, :2] - ego[:2], axis=1)
+    return [int(scene.agent_ids[i]) for i in np.argsort(distance) if scene.agent_ids[i] != scene.ego_id][:count]
+
+
+def coasting_scenes(config: dict):
+    """(seed, step, scene) of the coasting ego's highway, ``SEEDS`` x ``STEPS``, recorded as the ``Driver`` records them."""
     from tnt_plan.highway import SceneRecorder, make_env
 
-    model, samples = TNT(), []
     for seed in SEEDS:
         env = make_env("highway", seed=seed, **config)
         recorder = SceneRecorder()
@@ -94,15 +98,22 @@ def _measure_predict(config: dict) -> dict:
         for step in range(STEPS):
             env.step(np.zeros(2, dtype=np.float32))
             recorder.record(env)
-            scene = recorder.scene()
-            ego = scene.current(scene.ego_id)
-            distance = np.linalg.norm(scene.history[:, -1, :2] - ego[:2], axis=1)
-            nearest = [int(scene.agent_ids[i]) for i in np.argsort(distance) if scene.agent_ids[i] != scene.ego_id][:16]
-            start = time.perf_counter()
-            model.predict(scene, nearest)
-            if step >= 3:
-                samples.append(time.perf_counter() - start)
+            yield seed, step, recorder.scene()
         env.close()
+
+
+def _measure_predict(config: dict) -> dict:
+    """``TNT().predict`` of the 16 vehicles nearest the ego, per step of the coasting ego's highway (after 3 steps
+    of warm-up)."""
+    from predictor.tnt import TNT
+
+    model, samples = TNT(), []
+    for _, step, scene in coasting_scenes(config):
+        agents = nearest(scene)
+        start = time.perf_counter()
+        model.predict(scene, agents)
+        if step >= 3:
+            samples.append(time.perf_counter() - start)
     return {"predict": samples}
 
 
