@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from tnt_plan.evaluate.loop.metrics import gap_ahead
+from tnt_plan.evaluate.loop.metrics import gap_ahead, time_to_collision
 from tnt_plan.evaluate.loop.trace import StepLog, episode_trace
 
 
@@ -48,16 +48,28 @@ def test_the_trace_holds_every_state_and_step_and_no_infinity():
     log = StepLog()
     for _ in range(4):
         log.add(Env({"acceleration": -1.5, "steering": 0.01}), Plan())
-    trace = episode_trace(log, ego, others, valid, sizes, 0.1)
+    trace = episode_trace(log, ego, others, valid, sizes, 0.1, time_to_collision(ego, sizes[0], others, sizes[1], valid))
     assert len(trace["time"]) == len(trace["speed"]) == len(trace["gap_ahead"]) == len(trace["ttc"]) == 5
     assert trace["acceleration"] == [-1.5] * 4 and trace["junction"] == ["yield"] * 4 and trace["fallback"] == [False] * 4
     assert trace["ttc"][0] == pytest.approx(1.5, abs=0.1)  # 15 m at 10 m/s closing, on nuPlan's 0.1 s grid
     assert trace["speed"] == [10.0] * 5
     valid[0] = False
-    trace = episode_trace(log, ego, others, valid, sizes, 0.1)
+    trace = episode_trace(log, ego, others, valid, sizes, 0.1, time_to_collision(ego, sizes[0], others, sizes[1], valid))
     assert trace["gap_ahead"] == [None] * 5 and trace["ttc"] == [None] * 5  # JSON holds no infinity
     idm = StepLog()
     idm.add(Env({"acceleration": 0.3}))
     assert idm.junction == [None] and idm.steering == [None]  # the IDM ego: no plan, and what highway-env did not say is None
     with pytest.raises(ValueError, match="steps logged"):
-        episode_trace(StepLog(acceleration=[0.0] * 6), ego, others, valid, sizes, 0.1)
+        episode_trace(StepLog(acceleration=[0.0] * 6), ego, others, valid, sizes, 0.1, np.full(5, np.inf))
+    with pytest.raises(ValueError, match="one value per recorded state"):
+        episode_trace(log, ego, others, valid, sizes, 0.1, np.full(4, np.inf))
+
+
+def test_driving_metrics_read_a_given_ttc_as_their_own():
+    from tnt_plan.evaluate.loop.metrics import driving_metrics
+
+    ego, others, valid, sizes = tracks()
+    ttc = time_to_collision(ego, sizes[0], others, sizes[1], valid)
+    assert driving_metrics(ego, others, valid, 0.1, sizes=sizes, ttc=ttc) == driving_metrics(ego, others, valid, 0.1, sizes=sizes)
+    with pytest.raises(ValueError, match="one value per ego state"):
+        driving_metrics(ego, others, valid, 0.1, sizes=sizes, ttc=ttc[:-1])

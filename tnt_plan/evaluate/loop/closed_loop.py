@@ -20,7 +20,7 @@ from tnt_plan.forecast import ConstantVelocity, Static
 from tnt_plan.engines import run_jobs
 from tnt_plan.evaluate.loop.collisions import CollisionMonitor
 from tnt_plan.evaluate.loop.interactions import InteractionLog
-from tnt_plan.evaluate.loop.metrics import driving_metrics
+from tnt_plan.evaluate.loop.metrics import driving_metrics, time_to_collision
 from tnt_plan.evaluate.loop.trace import StepLog, episode_trace
 from tnt_plan.evaluate.loop.faults import Faults, FaultSettings
 from tnt_plan.evaluate.loop.goals import GOALS, Goal, completed
@@ -260,6 +260,8 @@ class _Episode:
         timed_out = end.truncated or recorder.step >= self.steps  # the step limit ends an episode as the time limit does
         at_fault = bool(collision and collision.at_fault)
         interactions = self.interactions.masks([recorder.vehicle(int(a)) for a in ids[others]], states.shape[1])
+        ego, tracks, seen, sizes = states[~others][0], states[others], valid[others], (size[~others][0], size[others])
+        ttc = time_to_collision(ego, sizes[0], tracks, sizes[1], seen, at_fault_collision=at_fault)  # the metrics' and the trace's
         return {
             **_task_record(self.task),
             "max_branches": self.planner_config.max_branches,
@@ -276,14 +278,12 @@ class _Episode:
             "completed": completed(self.task.scenario, crashed=end.crashed, off_road=end.off_road, timed_out=timed_out, arrived=end.arrived),
             "arrived": end.arrived,
             "time_to_arrive": None if end.arrived_step is None else round(end.arrived_step * DT, 6),  # s from the start
-            **driving_metrics(states[~others][0], states[others], valid[others], DT, sizes=(size[~others][0], size[others]),
-                              at_fault_collision=at_fault, agent_ids=ids[others], **interactions),
+            **driving_metrics(ego, tracks, seen, DT, sizes=sizes, at_fault_collision=at_fault, agent_ids=ids[others], ttc=ttc, **interactions),
             **_plan_statistics(log),
             "fault_counts": {**self.faults.counts, "coasted": self.tracker.coasted} if self.tracker else self.faults.counts,
             "real_time_factor": recorder.step * DT / wall if wall > 0 else None,
             "prediction": _open_loop_errors(log.forecasts, recorder) if driven else None,
-            "trace": episode_trace(self.step_log, states[~others][0], states[others], valid[others], (size[~others][0], size[others]), DT,
-                                   at_fault_collision=at_fault),  # fmt: skip
+            "trace": episode_trace(self.step_log, ego, tracks, seen, sizes, DT, ttc),
         }
 
     def _collision(self, ids):

@@ -71,6 +71,15 @@ def _in_lane_band(ego: np.ndarray, others: np.ndarray, valid: np.ndarray):
     return longitudinal, valid & (np.abs(lateral) < LANE_BAND)
 
 
+def _bumper_gaps(ego: np.ndarray, others: np.ndarray, valid: np.ndarray, lengths: tuple[float, np.ndarray]):
+    """Longitudinal offsets (A, T) of the others in the ego frame, which are in its lane band, and the bumper-to-bumper
+    distance along it (A, T) [m]."""
+    longitudinal, band = _in_lane_band(ego, others, valid)
+    ego_length, other_lengths = lengths
+    bumpers = 0.5 * (ego_length + np.broadcast_to(np.asarray(other_lengths, dtype=float), (len(others),)))[:, None]
+    return longitudinal, band, np.abs(longitudinal) - bumpers
+
+
 def min_gap(ego: np.ndarray, others: np.ndarray, valid: np.ndarray, lengths: tuple[float, np.ndarray]) -> float:
     """Smallest bumper-to-bumper distance to a vehicle in the ego's lane band [m]; inf if none.
 
@@ -78,10 +87,7 @@ def min_gap(ego: np.ndarray, others: np.ndarray, valid: np.ndarray, lengths: tup
     """
     if others.size == 0:
         return float("inf")
-    longitudinal, band = _in_lane_band(ego, others, valid)
-    ego_length, other_lengths = lengths
-    bumpers = 0.5 * (ego_length + np.broadcast_to(np.asarray(other_lengths, dtype=float), (len(others),)))[:, None]
-    gaps = np.abs(longitudinal) - bumpers
+    _, band, gaps = _bumper_gaps(ego, others, valid, lengths)
     return float(np.min(gaps[band])) if band.any() else float("inf")
 
 
@@ -90,10 +96,8 @@ def gap_ahead(ego: np.ndarray, others: np.ndarray, valid: np.ndarray, lengths: t
     where none is (``min_gap``'s band, ahead only: a centre in front of the ego's)."""
     if others.size == 0:
         return np.full(len(ego), np.inf)
-    longitudinal, band = _in_lane_band(ego, others, valid)
-    ego_length, other_lengths = lengths
-    bumpers = 0.5 * (ego_length + np.broadcast_to(np.asarray(other_lengths, dtype=float), (len(others),)))[:, None]
-    return np.where(band & (longitudinal > 0), longitudinal - bumpers, np.inf).min(axis=0)
+    longitudinal, band, gaps = _bumper_gaps(ego, others, valid, lengths)
+    return np.where(band & (longitudinal > 0), gaps, np.inf).min(axis=0)
 
 
 def _axes(heading: np.ndarray) -> np.ndarray:
@@ -366,7 +370,7 @@ def forced_brakes(
 def driving_metrics(
     ego: np.ndarray, others: np.ndarray, valid: np.ndarray, dt: float, *, sizes: tuple, at_fault_collision: bool = False,
     agent_ids=None, gap: FollowingGap = FollowingGap(), led: np.ndarray | None = None, yields: np.ndarray | None = None,
-    crashed: np.ndarray | None = None,
+    crashed: np.ndarray | None = None, ttc: np.ndarray | None = None,
 ) -> dict:  # fmt: skip
     """Speed, distance, comfort and safety margins of one episode's ego track, and the hard brakes it forced on others.
 
@@ -374,6 +378,7 @@ def driving_metrics(
     :param at_fault_collision: the episode ended in a collision the ego caused (its TTC is 0 at that step)
     :param agent_ids: the others' (A,) ids, which name them in ``forced_brake_events`` (default: their rows)
     :param gap, led, yields, crashed: ``forced_brakes``'s (the others' IDM gap; (A, T) masks: led by the ego, yielding to it, crashed)
+    :param ttc: ``time_to_collision`` of these tracks, where the caller has it already (None: worked out here)
     """
     if ego.ndim != 2 or ego.shape[1] != 5 or len(ego) == 0:
         raise ValueError(f"ego states must have shape (T, 5) with T >= 1, got {ego.shape}")
@@ -388,7 +393,10 @@ def driving_metrics(
     names = np.arange(len(others)) if agent_ids is None else np.asarray(agent_ids)
     if names.shape != (len(others),):
         raise ValueError(f"agent_ids must name the {len(others)} others, got shape {names.shape}")
-    ttc = time_to_collision(ego, ego_size, others, other_sizes, valid, at_fault_collision=at_fault_collision)
+    if ttc is None:
+        ttc = time_to_collision(ego, ego_size, others, other_sizes, valid, at_fault_collision=at_fault_collision)
+    elif np.shape(ttc) != (len(ego),):
+        raise ValueError(f"ttc must have one value per ego state, shape ({len(ego)},), got {np.shape(ttc)}")
     events = forced_brakes(ego, ego_size, others, other_sizes, valid, dt, gap=gap, led=led, yields=yields, crashed=crashed)
     return {
         "mean_speed": float(speeds(ego).mean()),

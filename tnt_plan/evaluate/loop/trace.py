@@ -13,7 +13,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from tnt_plan.evaluate.loop.metrics import gap_ahead, speeds, time_to_collision
+from tnt_plan.evaluate.loop.metrics import gap_ahead, speeds
 
 
 @dataclass
@@ -39,18 +39,19 @@ def _finite_or_none(value) -> float | None:
 
 
 def episode_trace(log: StepLog, ego: np.ndarray, others: np.ndarray, valid: np.ndarray, sizes: tuple, dt: float,
-                  at_fault_collision: bool = False) -> dict:  # fmt: skip
+                  ttc: np.ndarray) -> dict:  # fmt: skip
     """The episode's trace (module docstring) from its ``log`` and the recorded tracks.
 
     :param ego: the ego's states (T, 5); ``others`` (A, T, 5) with ``valid`` (A, T); ``sizes``: the ego's (2,) and the
         others' (A, 2) lengths and widths
-    :param at_fault_collision: the episode ended in a collision the ego caused (its TTC is 0 at the last state)
+    :param ttc: (T,) ``metrics.time_to_collision`` of these tracks (the episode's driving metrics read the same)
     """
     if len(log.acceleration) > len(ego):
         raise ValueError(f"{len(log.acceleration)} steps logged but only {len(ego)} states recorded")
+    if np.shape(ttc) != (len(ego),):
+        raise ValueError(f"ttc must have one value per recorded state, shape ({len(ego)},), got {np.shape(ttc)}")
     ego_size, other_sizes = np.asarray(sizes[0], dtype=float), np.asarray(sizes[1], dtype=float).reshape(-1, 2)
     gap = gap_ahead(ego, others, valid, (float(ego_size[0]), other_sizes[:, 0]))
-    ttc = time_to_collision(ego, ego_size, others, other_sizes, valid, at_fault_collision=at_fault_collision)
     finite = lambda values: [round(float(v), 4) if np.isfinite(v) else None for v in values]  # noqa: E731
     return {
         "dt": dt,
